@@ -1,0 +1,325 @@
+"""One typed, validated configuration for the whole method.
+
+Sections mirror the stages of the flow (``preprocess``, ``noise``, ``icp``,
+``frame_to_frame``, ``keyframe``, ``map``, ...). Every field has a documented unit and an
+allowed range; YAML files may set any subset of fields, and anything unknown or out of
+range is a :class:`~voxslam.errors.ConfigError` naming the key, the file and what is
+allowed.
+
+Shipped files (in ``configs/``):
+
+- ``thesis.yaml`` — the thesis's values exactly (reproduces its chapter).
+- ``default.yaml`` — the improved default method (the values of ``Config()``).
+
+Units: metres, seconds, degrees.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import ConfigError
+from .fileio import atomic_write_text
+
+__all__ = [
+    "Config",
+    "load_config",
+    "config_from_dict",
+    "CONFIG_DIR",
+]
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+def param(default, doc: str, *, lo=None, hi=None, lo_open=False, hi_open=False, choices=None):
+    """A config field with its documentation and allowed range (inclusive unless *_open)."""
+    meta = {"doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "choices": choices}
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------- sections
+@dataclass
+class PreprocessConfig:
+    """Per-frame preprocessing (thesis 4.1.3): downsample, outliers, normals."""
+
+    voxel_size: float = param(0.05, "voxel-grid downsampling cell (m); centroid per cell", lo=0.001, hi=2.0)
+    outlier_removal: bool = param(True, "statistical outlier removal after downsampling")
+    outlier_nb_neighbors: int = param(20, "neighbours considered by the outlier filter", lo=1, hi=200)
+    outlier_std_ratio: float = param(2.0, "std-dev multiplier of the outlier filter", lo=0.0, lo_open=True, hi=20.0)
+    normal_radius_factor: float = param(15.0, "frame normal radius = factor x voxel_size", lo=0.5, hi=100.0)
+    normal_max_nn: int = param(30, "at most this many neighbours for a normal", lo=3, hi=500)
+    map_normal_radius_factor: float = param(15.0, "map-cloud normal radius = factor x map voxel size", lo=0.5, hi=100.0)
+    min_range: float = param(0.0, "drop points closer than this to the sensor (m)", lo=0.0, hi=100.0)
+    max_range: float = param(0.0, "drop points farther than this (m); 0 disables", lo=0.0, hi=1000.0)
+
+
+@dataclass
+class NoiseConfig:
+    """Synthetic noise (thesis 4.1.2): the per-point mask and a depth sensor model."""
+
+    model: str = param("mask", "'mask' (thesis), 'sensor' (depth-dependent along the ray) or 'both'",
+                       choices=("mask", "sensor", "both"))
+    mean: float = param(0.0, "mean of the per-axis Gaussian offset (m)", lo=-1.0, hi=1.0)
+    std: float = param(0.01, "std-dev of the per-axis Gaussian offset (m)", lo=0.0, hi=1.0)
+    probability: float = param(0.3, "probability that a point is perturbed", lo=0.0, hi=1.0)
+
+
+@dataclass
+class IcpConfig:
+    """ICP solver settings shared by every registration."""
+
+    method: str = param("point_to_plane", "ICP error metric", choices=("point_to_plane", "point_to_point"))
+    max_iterations: int = param(50, "maximum ICP iterations", lo=1, hi=10000)
+    relative_fitness: float = param(1e-3, "stop when fitness changes less than this", lo=0.0, hi=1.0)
+    relative_rmse: float = param(1e-3, "stop when inlier RMSE changes less than this", lo=0.0, hi=1.0)
+
+
+@dataclass
+class FrameToFrameConfig:
+    """Frame-to-frame tracking and its acceptance test."""
+
+    check_every: int = param(3, "every n-th frame since the last map update forces a keyframe check", lo=1, hi=10000)
+    min_fitness: float = param(0.98, "accept f2f ICP only above this fitness", lo=0.0, hi=1.0)
+    max_rmse: float = param(0.02, "accept f2f ICP only below this inlier RMSE (m)", lo=0.0, lo_open=True, hi=10.0)
+    max_step_distance: float = param(0.06, "accept f2f ICP only if the step is shorter (m)", lo=0.0, lo_open=True, hi=100.0)
+    max_step_angle_deg: float = param(1.0, "accept f2f ICP only if the step rotates less (deg)", lo=0.0, lo_open=True, hi=180.0)
+    correspondence_distance: float = param(0.2, "f2f ICP max correspondence distance (m)", lo=0.0, lo_open=True, hi=100.0)
+
+
+@dataclass
+class KeyframeConfig:
+    """Keyframe selection, map refinement and the novelty test."""
+
+    min_distance: float = param(0.10, "new keyframe when motion from the keyframe exceeds this (m)", lo=0.0, hi=100.0)
+    min_angle_deg: float = param(3.0, "... or when it rotates more than this (deg)", lo=0.0, hi=180.0)
+    correspondence_distance: float = param(0.2, "frame-to-keyframe ICP correspondence distance (m)", lo=0.0, lo_open=True, hi=100.0)
+    map_correspondence_distance: float = param(0.2, "frame-to-map ICP correspondence distance (m)", lo=0.0, lo_open=True, hi=100.0)
+    map_crop_half_extent: float = param(5.0, "map crop box half side around the keyframe pose (m)", lo=0.0, lo_open=True, hi=1000.0)
+    novelty_threshold: float = param(0.05, "insert into the map when novelty ratio exceeds this", lo=0.0, hi=1.0)
+    novelty_max_samples: int = param(2000, "at most this many sampled points for the novelty ratio", lo=1, hi=10_000_000)
+    novelty_match_distance: float = param(0.2, "a sampled point is 'known' within this distance of the map (m)", lo=0.0, lo_open=True, hi=100.0)
+
+
+@dataclass
+class MapConfig:
+    """The probabilistic voxel map (Bonxai/OctoMap semantics)."""
+
+    voxel_size: float = param(0.05, "map voxel edge length (m)", lo=0.001, hi=10.0)
+    prob_hit: float = param(0.7, "occupancy probability of a ray endpoint", lo=0.5, lo_open=True, hi=1.0, hi_open=True)
+    prob_miss: float = param(0.4, "occupancy probability of a traversed cell", lo=0.0, lo_open=True, hi=0.5, hi_open=True)
+    clamp_min: float = param(0.12, "lower probability clamp", lo=0.0, lo_open=True, hi=0.5)
+    clamp_max: float = param(0.97, "upper probability clamp", lo=0.5, hi=1.0, hi_open=True)
+    occupancy_threshold: float = param(0.5, "a cell is occupied above this probability", lo=0.0, lo_open=True, hi=1.0, hi_open=True)
+    max_range: float = param(5.0, "rays are cut at this range (m); 0 = unlimited", lo=0.0, hi=1000.0)
+    ray_casting: bool = param(True, "clear free space along rays (False: endpoints only)")
+
+
+@dataclass
+class LocalizationConfig:
+    """Which localization method runs."""
+
+    method: str = param("thesis", "'thesis' (frame-to-frame + keyframes, 4.1.3)", choices=("thesis",))
+
+
+@dataclass
+class Config:
+    """The whole configuration. ``Config()`` is the default method."""
+
+    seed: int = param(0, "seed of every random step (noise, sampling)", lo=0, hi=2**32 - 1)
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    icp: IcpConfig = field(default_factory=IcpConfig)
+    frame_to_frame: FrameToFrameConfig = field(default_factory=FrameToFrameConfig)
+    keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+
+    # ---------------------------------------------------------------- helpers
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    def save(self, path: str | Path) -> None:
+        """Write the fully resolved config as YAML (atomically)."""
+        atomic_write_text(path, self.to_yaml())
+
+    def with_overrides(self, overrides: dict[str, Any], source: str = "overrides") -> "Config":
+        """A validated copy with dotted-key overrides, e.g. ``{"keyframe.min_distance": 0.2}``."""
+        nested: dict = self.to_dict()
+        for dotted, value in overrides.items():
+            node = nested
+            parts = dotted.split(".")
+            for part in parts[:-1]:
+                if not isinstance(node.get(part), dict):
+                    raise ConfigError(f"{source}: unknown config section {part!r} in key {dotted!r}; "
+                                      f"known sections: {', '.join(_section_names())}")
+                node = node[part]
+            node[parts[-1]] = value
+        return config_from_dict(nested, source=source)
+
+    @staticmethod
+    def describe() -> list[dict]:
+        """Every field: key, default, doc and allowed range (for docs and widgets)."""
+        rows = []
+        for key, f, default in _walk_fields(Config):
+            rows.append({"key": key, "default": default, "doc": f.metadata.get("doc", ""),
+                         "allowed": _allowed_text(f)})
+        return rows
+
+
+# ------------------------------------------------------------------ validation
+def _section_names() -> list[str]:
+    return [f.name for f in dataclasses.fields(Config) if dataclasses.is_dataclass(_resolve(f))]
+
+
+def _resolve(f: dataclasses.Field):
+    """The real type of a dataclass field (annotations are strings here)."""
+    return _FIELD_TYPES[id(f)]
+
+
+def _walk_fields(cls, prefix=""):
+    inst = cls()
+    for f in dataclasses.fields(cls):
+        typ = _resolve(f)
+        if dataclasses.is_dataclass(typ):
+            yield from _walk_fields(typ, prefix + f.name + ".")
+        else:
+            yield prefix + f.name, f, getattr(inst, f.name)
+
+
+def _allowed_text(f: dataclasses.Field) -> str:
+    meta = f.metadata
+    typ = _resolve(f)
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    if typ is bool:
+        return "true or false"
+    lo, hi = meta.get("lo"), meta.get("hi")
+    name = "integer" if typ is int else "number"
+    text = "value"
+    if lo is not None:
+        text = f"{lo} {'<' if meta.get('lo_open') else '<='} {text}"
+    if hi is not None:
+        text = f"{text} {'<' if meta.get('hi_open') else '<='} {hi}"
+    return name if text == "value" else f"{name}, {text}"
+
+
+def _check_value(key: str, f: dataclasses.Field, value, source: str):
+    typ = _resolve(f)
+    meta = f.metadata
+    allowed = _allowed_text(f)
+    where = f"{source}: {key} = {value!r}"
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} has the wrong type; allowed: {allowed}")
+        return value
+    if typ in (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} has the wrong type; allowed: {allowed}")
+        if typ is int:
+            if isinstance(value, float) and not value.is_integer():
+                raise ConfigError(f"{where} is not an integer; allowed: {allowed}")
+            value = int(value)
+        else:
+            value = float(value)
+            if not math.isfinite(value):
+                raise ConfigError(f"{where} is not finite; allowed: {allowed}")
+        lo, hi = meta.get("lo"), meta.get("hi")
+        bad_lo = lo is not None and (value <= lo if meta.get("lo_open") else value < lo)
+        bad_hi = hi is not None and (value >= hi if meta.get("hi_open") else value > hi)
+        if bad_lo or bad_hi:
+            raise ConfigError(f"{where} is out of range; allowed: {allowed} ({meta.get('doc', '')})")
+        return value
+    if typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} has the wrong type; allowed: {allowed}")
+        if meta.get("choices") and value not in meta["choices"]:
+            raise ConfigError(f"{where} is not allowed; allowed: {allowed}")
+        return value
+    return value
+
+
+def _build(cls, data: Any, source: str, prefix: str):
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: {prefix.rstrip('.') or 'the top level'} must be a mapping of keys to values, "
+                          f"got {type(data).__name__}")
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = [k for k in data if k not in known]
+    if unknown:
+        import difflib
+
+        key = unknown[0]
+        hint = difflib.get_close_matches(str(key), list(known), n=1)
+        did_you_mean = f" (did you mean '{prefix}{hint[0]}'?)" if hint else ""
+        raise ConfigError(f"{source}: unknown key '{prefix}{key}'{did_you_mean}; "
+                          f"known keys here: {', '.join(known)}")
+    kwargs = {}
+    for name, f in known.items():
+        if name not in data:
+            continue
+        typ = _resolve(f)
+        if dataclasses.is_dataclass(typ):
+            kwargs[name] = _build(typ, data[name], source, prefix + name + ".")
+        else:
+            kwargs[name] = _check_value(prefix + name, f, data[name], source)
+    obj = cls(**kwargs)
+    _check_cross_field(obj, source, prefix)
+    return obj
+
+
+def _check_cross_field(obj, source: str, prefix: str) -> None:
+    if isinstance(obj, MapConfig) and not obj.clamp_min < obj.occupancy_threshold < obj.clamp_max:
+        raise ConfigError(f"{source}: {prefix}clamp_min < {prefix}occupancy_threshold < {prefix}clamp_max must hold, "
+                          f"got {obj.clamp_min} / {obj.occupancy_threshold} / {obj.clamp_max}")
+
+
+def config_from_dict(data: dict, source: str = "<dict>") -> Config:
+    """Validate a (possibly partial) nested dict onto the defaults."""
+    return _build(Config, data, source, "")
+
+
+def load_config(path_or_name: str | Path | None = None) -> Config:
+    """Load a config from a YAML path, or a shipped name (``"thesis"``, ``"default"``).
+
+    ``None`` returns the default ``Config()``. Missing keys take their defaults.
+    """
+    if path_or_name is None:
+        return Config()
+    path = Path(path_or_name)
+    if not path.suffix and not path.exists():
+        shipped = CONFIG_DIR / f"{path_or_name}.yaml"
+        if not shipped.is_file():
+            names = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+            raise ConfigError(f"no config file {path} and no shipped config named {path_or_name!r}; "
+                              f"shipped: {', '.join(names)}")
+        path = shipped
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    return config_from_dict(data or {}, source=str(path))
+
+
+def _index_field_types(cls, out: dict) -> dict:
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        out[id(f)] = hints[f.name]
+        if dataclasses.is_dataclass(hints[f.name]):
+            _index_field_types(hints[f.name], out)
+    return out
+
+
+_FIELD_TYPES: dict[int, type] = _index_field_types(Config, {})
