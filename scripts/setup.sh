@@ -26,7 +26,7 @@ if [ ! -f "$stamp" ]; then
     .venv/bin/python -m pip install -q --upgrade pip
     args=(); for r in "${reqs[@]}"; do args+=(-r "$r"); done
     .venv/bin/python -m pip install -q "${args[@]}"
-    .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
+    .venv/bin/python -m pip install -q --no-deps -e .
     .venv/bin/python -m ipykernel install --sys-prefix --name python3 >/dev/null
     touch "$stamp"
 fi
