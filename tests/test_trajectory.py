@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+
+from voxslam import se3
+from voxslam.errors import TrajectoryError
+from voxslam.trajectory import Trajectory
+
+
+def helix(n=20):
+    poses = []
+    for i in range(n):
+        rot = se3.rotvec_to_matrix([0, 0, 0.1 * i])
+        poses.append(se3.make_pose(rot, [np.cos(0.1 * i), np.sin(0.1 * i), 0.05 * i]))
+    return Trajectory(np.arange(n) * 0.1 + 100.0, np.array(poses))
+
+
+def test_tum_roundtrip(tmp_path):
+    traj = helix()
+    traj.write_tum(tmp_path / "t.txt")
+    back = Trajectory.read_tum(tmp_path / "t.txt")
+    np.testing.assert_allclose(back.stamps, traj.stamps)
+    np.testing.assert_allclose(back.poses, traj.poses, atol=1e-8)
+    assert Trajectory.read(tmp_path / "t.txt").poses.shape == (20, 4, 4)
+
+
+def test_kitti_roundtrip(tmp_path):
+    traj = helix()
+    traj.write_kitti(tmp_path / "k.txt")
+    back = Trajectory.read_kitti(tmp_path / "k.txt")
+    np.testing.assert_allclose(back.poses, traj.poses, atol=1e-8)
+    np.testing.assert_array_equal(back.stamps, np.arange(20))
+    assert len(Trajectory.read(tmp_path / "k.txt")) == 20
+
+
+def test_malformed_tum_names_the_line(tmp_path):
+    path = tmp_path / "bad.txt"
+    path.write_text("# header\n1 0 0 0 0 0 0 1\n2 0 0 0 0 0 1\n")
+    with pytest.raises(TrajectoryError, match="line 3"):
+        Trajectory.read_tum(path)
+    path.write_text("1 0 0 0 0 0 0 1\n2 0 0 x 0 0 0 1\n")
+    with pytest.raises(TrajectoryError, match="line 2"):
+        Trajectory.read_tum(path)
+
+
+def test_missing_file():
+    with pytest.raises(TrajectoryError, match="no such"):
+        Trajectory.read("does/not/exist.txt")
+
+
+def test_interpolation_exact_at_samples_and_between():
+    traj = helix()
+    at = traj.interpolate(traj.stamps)
+    np.testing.assert_allclose(at.poses, traj.poses, atol=1e-9)
+    mid = traj.interpolate([traj.stamps[3] + 0.05])
+    expected_pos = 0.5 * (traj.positions[3] + traj.positions[4])
+    np.testing.assert_allclose(mid.positions[0], expected_pos, atol=1e-12)
+    yaw = se3.matrix_to_rotvec(mid.poses[0, :3, :3])[2]
+    assert yaw == pytest.approx(0.35)
+    with pytest.raises(TrajectoryError, match="outside"):
+        traj.interpolate([0.0])
+    clamped = traj.interpolate([0.0], extrapolate=True)
+    np.testing.assert_allclose(clamped.poses[0], traj.poses[0])
+
+
+def test_length_mismatch():
+    with pytest.raises(TrajectoryError):
+        Trajectory(np.arange(3), np.tile(np.eye(4), (2, 1, 1)))
+
+
+def test_path_length():
+    traj = Trajectory.from_poses([se3.make_pose(translation=[i, 0, 0]) for i in range(5)])
+    assert traj.path_length() == pytest.approx(4.0)
