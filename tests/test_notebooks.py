@@ -1,0 +1,72 @@
+"""Execute every notebook headless on a short sequence (the CI parameters below).
+
+Each notebook's first code cell is tagged ``parameters``; the harness inserts a cell
+right after it with the overrides from ``CI_PARAMETERS`` (papermill's convention) and
+executes the notebook with nbclient. Executed copies are written to
+``notebooks/_executed/`` (git-ignored) so a failure can be inspected.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+nbformat = pytest.importorskip("nbformat")
+nbclient = pytest.importorskip("nbclient")
+
+ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+
+#: Overrides that keep each notebook short in CI (names must exist in its parameters cell).
+CI_PARAMETERS: dict[str, dict] = {
+    "01_data.ipynb": {"MAX_FRAMES": 120},
+    "02_noise.ipynb": {},
+    "03_localization.ipynb": {"MAX_FRAMES": 120},
+    "04_mapping.ipynb": {"MAX_FRAMES": 60},
+    "05_validation.ipynb": {"MAX_FRAMES": 150},
+    "06_loop_closure.ipynb": {},
+    "07_sweeps.ipynb": {},
+}
+
+
+def inject_parameters(nb, overrides: dict) -> None:
+    """Insert an ``injected-parameters`` cell after the ``parameters`` cell."""
+    cells = nb.cells
+    for i, cell in enumerate(cells):
+        if cell.cell_type == "code" and "parameters" in cell.get("metadata", {}).get("tags", []):
+            break
+    else:
+        raise AssertionError("notebook has no code cell tagged 'parameters'")
+    if overrides:
+        src = "# Parameters injected by tests/test_notebooks.py (CI run)\n" + "\n".join(
+            f"{k} = {v!r}" for k, v in overrides.items())
+        new = nbformat.v4.new_code_cell(src)
+        new.metadata["tags"] = ["injected-parameters"]
+        cells.insert(i + 1, new)
+
+
+@pytest.mark.notebook
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def test_notebook_executes(path: Path):
+    nb = nbformat.read(path, as_version=4)
+    overrides = CI_PARAMETERS.get(path.name, {})
+    inject_parameters(nb, overrides)
+    out_dir = ROOT / "notebooks" / "_executed"
+    out_dir.mkdir(exist_ok=True)
+    env_backup = os.environ.get("MPLBACKEND")
+    os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
+    client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
+                                     resources={"metadata": {"path": str(path.parent)}})
+    try:
+        client.execute()
+    finally:
+        nbformat.write(nb, out_dir / path.name)
+        if env_backup is None:
+            os.environ.pop("MPLBACKEND", None)
+        else:
+            os.environ["MPLBACKEND"] = env_backup
+    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
+              if o.get("output_type") == "error"]
+    assert not errors, errors[0].get("evalue")

@@ -1,0 +1,1 @@
+"""ipywidgets helpers for the notebooks' parameter sliders (kept apart from algorithms)."""
