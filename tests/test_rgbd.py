@@ -121,6 +121,8 @@ def test_sevenscenes_describe(sevenscenes_dir):
     text = describe(sevenscenes_dir)
     assert "7-Scenes" in text and "600" in text and "fx=585" in text
     assert "ground truth: yes" in text and "0.3 .. 5 m" in text
+    stats = SevenScenesDataset(sevenscenes_dir, limit=10).pairing_stats()
+    assert (stats["frames"], stats["paired"], stats["offset_max_s"]) == (10, 10, 0.0)
 
 
 def test_sevenscenes_colors_optional(sevenscenes_dir):
@@ -301,7 +303,10 @@ def test_tum_gt_interpolated_at_depth_stamps(tmp_path):
         np.testing.assert_allclose(pose[:3, 3], expected[:3, 3], atol=1e-6)
         assert se3.rotation_angle_deg(pose[:3, :3].T @ expected[:3, :3]) < 1e-4
         np.testing.assert_array_equal(frame.gt_pose, pose)
-        assert frame.meta["gt_dt"] <= 0.005 + 1e-6
+        assert frame.meta["offset_s"] <= 0.005 + 1e-6
+    stats = data.pairing_stats()
+    assert stats["frames"] == stats["paired"] == 6 and stats["unpaired"] == 0
+    assert 0 < stats["offset_max_s"] <= 0.005 + 1e-6 and stats["poses"] > 100
 
 
 def test_tum_gt_missing_before_start_and_absent_file(tmp_path):
@@ -311,6 +316,7 @@ def test_tum_gt_missing_before_start_and_absent_file(tmp_path):
     assert has == [False, False, True, True, True, True]
     assert data.gt_trajectory() is None
     assert "4 of 6 frames" in data.describe()
+    assert data.pairing_stats()["unpaired"] == 2 and np.isnan(data[0].meta["offset_s"])
     # without groundtruth.txt every gt_pose is None
     data = TumRgbdDataset(_make_tum(tmp_path / "b", with_gt=False), intrinsics=K_TEST)
     assert all(f.gt_pose is None for f in data) and data.gt_trajectory() is None

@@ -44,6 +44,7 @@ sequences). ``intrinsics=`` overrides: a :class:`~voxslam.camera.PinholeIntrinsi
 from __future__ import annotations
 
 import bisect
+import math
 import os
 import re
 import struct
@@ -379,7 +380,8 @@ class SevenScenesDataset(_RgbdFolder):
 
     Frame ``i`` has ``stamp = file_number / 30`` s, ``gt_pose`` from its ``pose.txt``
     (``None`` for all frames if the folder has no pose files) and
-    ``meta = {'file': 'frame-NNNNNN.depth.png', 'file_number': NNNNNN}``.
+    ``meta = {'file': 'frame-NNNNNN.depth.png', 'file_number': NNNNNN, 'offset_s': 0.0}``
+    (``offset_s`` is the pose pairing offset, as for bags; NaN without poses).
     """
 
     layout = "7-Scenes"
@@ -480,7 +482,7 @@ class SevenScenesDataset(_RgbdFolder):
             max_depth=self.max_depth,
             gt_pose=self._pose(i),
             color=color,
-            meta={"file": stem + ".depth.png", "file_number": number},
+            meta={"file": stem + ".depth.png", "file_number": number, "offset_s": 0.0 if self.has_gt else math.nan},
         )
 
     def _check_size(self, raw: np.ndarray, name: str) -> None:
@@ -497,6 +499,19 @@ class SevenScenesDataset(_RgbdFolder):
         if not self.has_gt or not len(self):
             return None
         return Trajectory(self.stamps(), np.array([self._pose(i) for i in range(len(self))]))
+
+    def pairing_stats(self) -> dict:
+        """Pose pairing summary with the keys of ``BagDataset.pairing_stats``.
+
+        7-Scenes stores one pose per depth image, so every frame is paired exactly
+        (offsets 0 s) when the pose files exist.
+        """
+        n = len(self)
+        paired = n if self.has_gt else 0
+        zero = 0.0 if paired else math.nan
+        return {"frames": n, "paired": paired, "unpaired": n - paired, "offset_mean_s": zero,
+                "offset_median_s": zero, "offset_max_s": zero, "pairing": "per-file",
+                "pose_source": "frame-NNNNNN.pose.txt" if self.has_gt else "none", "poses": paired}
 
     def describe(self) -> str:
         k = self.intrinsics
@@ -575,7 +590,8 @@ class TumRgbdDataset(_RgbdFolder):
         with_color: attach the associated (registered) colour image's colours.
 
     Each frame's ``meta`` holds ``file`` (depth file), ``rgb_file`` / ``rgb_dt`` when
-    colour is on, and ``gt_dt`` (s to the nearer bracketing ground-truth sample).
+    colour is on, and ``offset_s`` (s from the depth stamp to the nearer bracketing
+    ground-truth sample; NaN without ground truth).
     """
 
     layout = "TUM RGB-D"
@@ -688,7 +704,8 @@ class TumRgbdDataset(_RgbdFolder):
         if raw.shape != (self.intrinsics.height, self.intrinsics.width):
             raise DatasetError(f"{self.folder / name}: image is {raw.shape[1]} x {raw.shape[0]} but the "
                                f"intrinsics are for {self.intrinsics.width} x {self.intrinsics.height}")
-        meta = {"file": name, "gt_dt": float(self._gt_dt[i])}
+        gt_dt = float(self._gt_dt[i]) if self._gt_poses[i] is not None else math.nan
+        meta = {"file": name, "offset_s": gt_dt}
         color = None
         if self._rgb_files is not None:
             rgb_name = self._rgb_files[i]
@@ -715,6 +732,25 @@ class TumRgbdDataset(_RgbdFolder):
         if not self.has_gt:
             return None
         return Trajectory(self._stamps.copy(), np.array(self._gt_poses))
+
+    def pairing_stats(self) -> dict:
+        """Ground-truth association summary with the keys of ``BagDataset.pairing_stats``.
+
+        ``offset_*_s`` are the time from each frame's depth stamp to the nearer of the two
+        ground-truth samples it was interpolated between.
+        """
+        paired = np.array([p is not None for p in self._gt_poses], dtype=bool)
+        good = self._gt_dt[paired]
+        have = len(good) > 0
+        return {
+            "frames": len(self), "paired": int(paired.sum()), "unpaired": int((~paired).sum()),
+            "offset_mean_s": float(good.mean()) if have else math.nan,
+            "offset_median_s": float(np.median(good)) if have else math.nan,
+            "offset_max_s": float(good.max()) if have else math.nan,
+            "pairing": f"interpolate (both neighbours within {self.max_time_diff:g} s)",
+            "pose_source": "groundtruth.txt" if self.groundtruth is not None else "none",
+            "poses": 0 if self.groundtruth is None else len(self.groundtruth),
+        }
 
     def describe(self) -> str:
         n_gt = sum(p is not None for p in self._gt_poses)
