@@ -49,6 +49,7 @@ def param(default, doc: str, *, lo=None, hi=None, lo_open=False, hi_open=False, 
 class PreprocessConfig:
     """Per-frame preprocessing (thesis 4.1.3): downsample, outliers, normals."""
 
+    downsample: bool = param(True, "voxel-grid downsampling of each frame (thesis: on)")
     voxel_size: float = param(0.05, "voxel-grid downsampling cell (m); centroid per cell", lo=0.001, hi=2.0)
     outlier_removal: bool = param(True, "statistical outlier removal after downsampling")
     outlier_nb_neighbors: int = param(20, "neighbours considered by the outlier filter", lo=1, hi=200)
