@@ -78,7 +78,11 @@ def test_sevenscenes_stride_limit_and_gt_match_pose_files(sevenscenes_dir):
     np.testing.assert_allclose([f.stamp for f in frames], np.array([0, 7, 14, 21, 28]) / 30.0)
     for f in frames:
         expected = np.loadtxt(sevenscenes_dir / f"frame-{f.meta['file_number']:06d}.pose.txt")
-        np.testing.assert_array_equal(f.gt_pose, expected)
+        np.testing.assert_array_equal(f.gt_pose[:3, 3], expected[:3, 3])
+        np.testing.assert_allclose(f.gt_pose, expected, atol=3e-4)  # rotation re-orthonormalised
+        rot = f.gt_pose[:3, :3]
+        np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-12)
+        assert np.linalg.det(rot) == pytest.approx(1.0, abs=1e-12)
     # random access gives the same frame as streaming
     np.testing.assert_array_equal(data[3].points, frames[3].points)
     np.testing.assert_array_equal(data[-1].pixels, frames[4].pixels)
@@ -96,10 +100,19 @@ def test_sevenscenes_len_and_gt_trajectory_read_no_depth(sevenscenes_dir, monkey
     traj = data.gt_trajectory()
     assert len(traj) == 300
     np.testing.assert_allclose(traj.stamps, np.arange(0, 600, 2) / 30.0)
-    np.testing.assert_array_equal(traj.poses[10], np.loadtxt(sevenscenes_dir / "frame-000020.pose.txt"))
+    np.testing.assert_allclose(traj.poses[10], np.loadtxt(sevenscenes_dir / "frame-000020.pose.txt"), atol=3e-4)
     # 7-Scenes moves at most ~3.6 cm per frame (30 Hz)
     steps = np.linalg.norm(np.diff(traj.positions, axis=0), axis=1)
     assert steps.max() < 2 * 0.05
+
+
+def test_sevenscenes_rotation_steps_are_not_biased(sevenscenes_dir):
+    """The stored rotations are scaled by ~0.99993; read as-is, every step would measure ~1 deg."""
+    traj = SevenScenesDataset(sevenscenes_dir, limit=10).gt_trajectory()
+    steps = se3.rotation_angle_deg(se3.relative(traj.poses[:-1], traj.poses[1:]))
+    assert steps.max() < 0.5  # the camera barely turns over the first frames
+    raw = np.array([np.loadtxt(sevenscenes_dir / f"frame-{i:06d}.pose.txt") for i in range(10)])
+    assert se3.rotation_angle_deg(se3.relative(raw[:-1], raw[1:])).min() > 0.9
 
 
 def test_sevenscenes_poses_align_consecutive_frames(sevenscenes_dir):

@@ -14,8 +14,12 @@ span 0.80-3.49 m) and match the simulator's 0.3-5 m range. Pass ``min_depth=None
 
 7-Scenes (``frame-NNNNNN.depth.png`` / ``.color.jpg`` / ``.pose.txt`` and
 ``camera-intrinsics.txt``): depth in millimetres, 0 and 65535 mark no measurement; poses
-are ``world_T_camera`` 4x4 matrices (KinectFusion tracking, used as read, not
-re-orthonormalised: their rotations deviate from orthonormal by up to ~3e-4); the
+are ``world_T_camera`` 4x4 matrices from KinectFusion tracking, whose stored rotations
+are slightly scaled (det ~0.99986, entries off by up to ~1.2e-4): the rotation is
+projected onto the closest rotation matrix (SVD) and the translation kept as read. Without
+this, angles computed from ``trace(R)`` are biased by ~1 deg for every frame-to-frame step
+(0.98 deg instead of 0.1 deg at the start of the sequence), which would trip the
+localizer's 1-deg thresholds and corrupt rotation metrics. The
 sequence was recorded at 30 Hz and has no timestamps, so frame file number ``i`` gets
 stamp ``i / 30`` s. The colour images are *not registered* to the depth images (different
 camera, no extrinsics given), so colours are off by default; ``with_color=True`` samples
@@ -54,6 +58,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
+from .. import se3
 from ..camera import KINECT_V1, PinholeIntrinsics
 from ..errors import DatasetError, InputError
 from ..frame import Frame
@@ -263,7 +268,7 @@ def resolve_intrinsics(value, width: int, height: int, source: str) -> PinholeIn
 
 
 def _read_pose_matrix(path: Path) -> np.ndarray:
-    """A 7-Scenes ``pose.txt``: 16 numbers, a 4x4 rigid ``world_T_camera``."""
+    """A 7-Scenes ``pose.txt``: 16 numbers, a 4x4 ``world_T_camera``; rotation re-orthonormalised."""
     try:
         text = path.read_text(encoding="utf-8", errors="replace")
     except FileNotFoundError:
@@ -281,9 +286,11 @@ def _read_pose_matrix(path: Path) -> np.ndarray:
     if not np.all(np.isfinite(pose)):
         raise DatasetError(f"{path}: pose matrix has non-finite values")
     rot = pose[:3, :3]
-    if np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6 or np.abs(rot.T @ rot - np.eye(3)).max() > 1e-2:
+    if np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6 or np.abs(rot.T @ rot - np.eye(3)).max() > 1e-2 \
+            or np.linalg.det(rot) <= 0:
         raise DatasetError(f"{path}: pose is not a rigid transform (rotation not orthonormal or last row "
                            "not 0 0 0 1)")
+    pose[:3, :3] = se3.orthonormalize(rot)
     return pose
 
 
