@@ -142,8 +142,6 @@ def _iter_messages(reader, connections, display: Path, start=None, stop=None):
         yield from reader.messages(connections=connections, start=start, stop=stop)
     except DatasetError:
         raise
-    except GeneratorExit:
-        raise
     except Exception as exc:
         raise DatasetError(
             f"{display}: error while reading messages ({type(exc).__name__}: {exc}); the bag may "
@@ -389,6 +387,8 @@ class BagDataset(Dataset):
         self._pose_traj: Trajectory | None = None
         self._constant_pose: np.ndarray | None = None
         self._index: tuple[np.ndarray, np.ndarray] | None = None  # (log_time_ns, header stamp)
+        self._reader_stack: contextlib.ExitStack | None = None
+        self._reader = None
 
     # ------------------------------------------------------------ topic choice
     def _choose_cloud_topic(self, topics, requested) -> str:
@@ -549,12 +549,41 @@ class BagDataset(Dataset):
         log_times, _ = self._cloud_index()
         t = int(log_times[message_index])
         ordinal = int(message_index - np.searchsorted(log_times, t, side="left"))
-        with _open_reader(self._reader_path, self.path) as reader:
-            conns = [c for c in reader.connections if c.topic == self.cloud_topic]
-            for k, (conn, _, raw) in enumerate(_iter_messages(reader, conns, self.path, start=t, stop=t + 1)):
-                if k == ordinal:
-                    return self._make_frame(reader, conn, raw, index, message_index)
+        reader = self._random_access_reader()
+        conns = [c for c in reader.connections if c.topic == self.cloud_topic]
+        for k, (conn, _, raw) in enumerate(_iter_messages(reader, conns, self.path, start=t, stop=t + 1)):
+            if k == ordinal:
+                return self._make_frame(reader, conn, raw, index, message_index)
         raise DatasetError(f"{self.path}: cloud message {message_index} vanished while reading; the bag changed?")
+
+    def _random_access_reader(self):
+        """A reader kept open between ``__getitem__`` calls (opening costs ~50 ms)."""
+        if self._reader_stack is None:
+            stack = contextlib.ExitStack()
+            self._reader = stack.enter_context(_open_reader(self._reader_path, self.path))
+            self._reader_stack = stack
+        return self._reader
+
+    def close(self) -> None:
+        """Close the reader kept open for random access (reopened on demand)."""
+        stack, self._reader_stack, self._reader = self._reader_stack, None, None
+        if stack is not None:
+            stack.close()
+
+    def __enter__(self) -> "BagDataset":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):
+            self.close()
+
+    def __getstate__(self) -> dict:  # picklable (e.g. for worker processes): drop the open reader
+        state = self.__dict__.copy()
+        state["_reader_stack"] = state["_reader"] = None
+        return state
 
     # ------------------------------------------------------------ summaries
     def gt_trajectory(self, require_all: bool = True) -> Trajectory | None:

@@ -1,0 +1,358 @@
+"""Bag datasets: ROS1 / sqlite3 / mcap round trips, pairing rules, TF chains, errors, atomic writes."""
+
+from __future__ import annotations
+
+import shutil
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from _bag_helpers import BagBuilder, pose_at, tiny_cloud
+from voxslam import se3
+from voxslam.datasets import describe, open_dataset
+from voxslam.datasets.bag import BagDataset, describe_bag, pair_poses, write_sequence_bag
+from voxslam.errors import DatasetError
+
+STORAGES = ("mcap", "sqlite3", "ros1")
+N_FRAMES = 5
+
+
+def sequence_records():
+    """5 organized 3x4 clouds (one NaN pixel each, moving), colours and poses at 10 Hz."""
+    records = []
+    for i in range(N_FRAMES):
+        pts, cols = tiny_cloud(seed=i, nan_pixel=i)
+        records.append((10.0 + 0.1 * i, pts, cols, pose_at(0.2 * i, yaw=0.1 * i)))
+    return records
+
+
+@pytest.fixture(scope="module")
+def sequence_bags(tmp_path_factory):
+    root = tmp_path_factory.mktemp("seq")
+    return {st: write_sequence_bag(root / f"seq_{st}", iter(sequence_records()), storage=st) for st in STORAGES}
+
+
+# ------------------------------------------------------------------ round trips
+def test_same_sequence_in_three_storages_reads_back_identical_frames(sequence_bags):
+    records = sequence_records()
+    frames = {st: list(BagDataset(path)) for st, path in sequence_bags.items()}
+    for st in STORAGES:
+        assert len(frames[st]) == N_FRAMES
+        for i, (frame, (stamp, pts, cols, pose)) in enumerate(zip(frames[st], records)):
+            flat = pts.reshape(-1, 3)
+            valid = np.flatnonzero(np.isfinite(flat).all(axis=1))
+            assert frame.index == i and frame.stamp == pytest.approx(stamp, abs=1e-9)
+            np.testing.assert_array_equal(frame.pixels, valid)
+            assert frame.image_shape == (3, 4)
+            np.testing.assert_array_equal(frame.points, flat[valid].astype(np.float32))
+            assert np.abs(frame.colors - cols.reshape(-1, 3)[valid]).max() <= 0.5 / 255 + 1e-12
+            np.testing.assert_allclose(frame.gt_pose, pose, atol=1e-12)
+            assert frame.meta["offset_s"] == 0.0 and frame.meta["frame_id"] == "camera_optical_frame"
+    for st in ("sqlite3", "ros1"):
+        for a, b in zip(frames["mcap"], frames[st]):
+            assert a.stamp == b.stamp
+            for attr in ("points", "colors", "pixels", "gt_pose"):
+                np.testing.assert_array_equal(getattr(a, attr), getattr(b, attr))
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+def test_describe_lists_topics_types_counts_and_format(sequence_bags, storage):
+    text = describe_bag(sequence_bags[storage])
+    assert f"{storage} storage" in text
+    assert "duration: 0.400 s" in text
+    cloud_line = next(line for line in text.splitlines() if line.startswith("/cloud_in"))
+    assert "sensor_msgs/msg/PointCloud2" in cloud_line and f" {N_FRAMES} " in cloud_line
+    pose_line = next(line for line in text.splitlines() if line.startswith("/gt_odom"))
+    assert "geometry_msgs/msg/PoseWithCovarianceStamped" in pose_line
+    assert describe(sequence_bags[storage]) == text  # the `voxslam info` entry point
+
+
+def test_cli_info_prints_the_topic_table(sequence_bags, capsys):
+    from voxslam.cli import main
+
+    assert main(["info", str(sequence_bags["mcap"])]) == 0
+    out = capsys.readouterr().out
+    assert "/cloud_in" in out and "/gt_odom" in out and "zstd chunk compression" in out
+
+
+def test_open_dataset_accepts_folder_storage_file_and_metadata(sequence_bags):
+    folder = sequence_bags["mcap"]
+    for path in (folder, folder / f"{folder.name}.mcap", folder / "metadata.yaml"):
+        ds = open_dataset(path)
+        assert isinstance(ds, BagDataset) and len(ds) == N_FRAMES
+    assert isinstance(open_dataset(sequence_bags["ros1"]), BagDataset)
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+def test_len_stride_limit_and_random_access(sequence_bags, storage):
+    path = sequence_bags[storage]
+    ds = BagDataset(path, stride=2)
+    assert len(ds) == 3
+    frames = list(ds)
+    assert [f.index for f in frames] == [0, 1, 2]
+    assert [f.meta["message_index"] for f in frames] == [0, 2, 4]
+    for i in (2, 0, 1, -1):
+        got = ds[i]
+        want = frames[i]
+        assert got.index == want.index and got.stamp == want.stamp
+        np.testing.assert_array_equal(got.points, want.points)
+        np.testing.assert_array_equal(got.gt_pose, want.gt_pose)
+    with pytest.raises(IndexError):
+        ds[3]
+    ds.close()
+    assert len(BagDataset(path, limit=2)) == 2 and len(list(BagDataset(path, limit=2))) == 2
+    assert len(BagDataset(path, stride=2, limit=10)) == 3
+
+
+def test_gt_trajectory_and_pairing_stats_without_decoding(sequence_bags):
+    ds = BagDataset(sequence_bags["sqlite3"])
+    traj = ds.gt_trajectory()
+    records = sequence_records()
+    np.testing.assert_allclose(traj.stamps, [r[0] for r in records])
+    np.testing.assert_allclose(traj.poses, [r[3] for r in records], atol=1e-12)
+    stats = ds.pairing_stats()
+    assert stats["paired"] == N_FRAMES and stats["unpaired"] == 0 and stats["offset_max_s"] == 0.0
+    assert stats["pose_source"] == "topic /gt_odom" and stats["poses"] == N_FRAMES
+
+
+# ------------------------------------------------------------------ pairing
+def test_pair_poses_latest_and_interpolate_by_hand():
+    pose_stamps = np.array([1.0, 2.0, 3.0])
+    poses = np.stack([pose_at(1.0), pose_at(2.0, yaw=0.4), pose_at(3.0)])
+    clouds = np.array([0.5, 1.0, 1.5, 3.5])
+    paired, out, off = pair_poses(clouds, pose_stamps, poses, "latest")
+    assert paired.tolist() == [False, True, True, True]
+    np.testing.assert_array_equal(out[1], poses[0])
+    np.testing.assert_array_equal(out[2], poses[0])
+    np.testing.assert_array_equal(out[3], poses[2])
+    np.testing.assert_allclose(off[1:], [0.0, 0.5, 0.5])
+    assert np.isnan(off[0]) and np.isnan(out[0]).all()
+    paired, out, off = pair_poses(clouds, pose_stamps, poses, "interpolate")
+    assert paired.tolist() == [False, True, True, False]
+    np.testing.assert_allclose(out[1], poses[0], atol=1e-12)
+    mid = out[2]
+    np.testing.assert_allclose(mid[:3, 3], (poses[0][:3, 3] + poses[1][:3, 3]) / 2)
+    assert se3.rotation_angle_deg(mid[:3, :3]) == pytest.approx(np.degrees(0.2))
+    np.testing.assert_allclose(off[1:3], [0.0, 0.5])
+    with pytest.raises(DatasetError, match="pairing must be one of"):
+        pair_poses(clouds, pose_stamps, poses, "nearest")
+
+
+def _pairing_bag(tmp_path, storage, pose_kind):
+    """Clouds at 0.5, 1.0, 1.5, 3.5 s (logged 50 ms late), poses at 1, 2, 3 s."""
+    b = BagBuilder(storage)
+    for i, t in enumerate([0.5, 1.0, 1.5, 3.5]):
+        pts, cols = tiny_cloud(seed=10 + i)
+        b.cloud("/camera/points", t, pts, cols, log_stamp=t + 0.05)
+    for t, pose in [(1.0, pose_at(1.0)), (2.0, pose_at(2.0, yaw=0.4)), (3.0, pose_at(3.0))]:
+        if pose_kind == "odom":
+            b.odometry("/odom", t, pose)
+        else:
+            b.pose_stamped("/pose", t, pose)
+    b.string("/chatter", 0.1, "hello")
+    return b.write(tmp_path / ("pairing.bag" if storage == "ros1" else "pairing"))
+
+
+@pytest.mark.parametrize("storage,pose_kind", [("mcap", "odom"), ("ros1", "pose_stamped"), ("sqlite3", "odom")])
+def test_pairing_rules_on_a_bag_use_header_stamps(tmp_path, storage, pose_kind):
+    path = _pairing_bag(tmp_path, storage, pose_kind)
+    latest = list(BagDataset(path))  # cloud and pose topics chosen automatically
+    assert [f.stamp for f in latest] == pytest.approx([0.5, 1.0, 1.5, 3.5])
+    assert latest[0].gt_pose is None and np.isnan(latest[0].meta["offset_s"])
+    np.testing.assert_allclose(latest[1].gt_pose, pose_at(1.0), atol=1e-12)
+    np.testing.assert_allclose(latest[2].gt_pose, pose_at(1.0), atol=1e-12)
+    np.testing.assert_allclose(latest[3].gt_pose, pose_at(3.0), atol=1e-12)
+    assert [f.meta["offset_s"] for f in latest[1:]] == pytest.approx([0.0, 0.5, 0.5])
+    ds = BagDataset(path, pairing="interpolate")
+    interp = list(ds)
+    assert [f.gt_pose is None for f in interp] == [True, False, False, True]
+    np.testing.assert_allclose(interp[2].gt_pose[:3, 3], (pose_at(1.0)[:3, 3] + pose_at(2.0)[:3, 3]) / 2)
+    stats = ds.pairing_stats()
+    assert (stats["paired"], stats["unpaired"]) == (2, 2)
+    assert stats["offset_mean_s"] == pytest.approx(0.25) and stats["offset_max_s"] == pytest.approx(0.5)
+    stats = BagDataset(path).pairing_stats()
+    assert (stats["paired"], stats["unpaired"]) == (3, 1)
+    assert stats["offset_median_s"] == pytest.approx(0.5)
+    assert BagDataset(path).gt_trajectory() is None  # one frame lacks a pose
+    partial = BagDataset(path).gt_trajectory(require_all=False)
+    np.testing.assert_allclose(partial.stamps, [1.0, 1.5, 3.5])
+
+
+# ------------------------------------------------------------------ TF chain
+@pytest.mark.parametrize("storage", ["mcap", "ros1"])
+def test_tf_chain_composes_static_and_dynamic_transforms(tmp_path, storage):
+    map_T_odom = se3.make_pose(se3.rotvec_to_matrix([0, 0, 0.3]), [1.0, 2.0, 0.0])
+    base_T_cam = se3.make_pose(se3.rotvec_to_matrix([-np.pi / 2, 0, -np.pi / 2]), [0.1, 0.0, 0.5])
+    odom_T_base = {t: se3.make_pose(se3.rotvec_to_matrix([0, 0, 0.1 * t]), [t, 0.0, 0.0]) for t in (1.0, 2.0, 3.0)}
+    b = BagBuilder(storage)
+    b.tf("/tf_static", 0.0, [("map", "odom", map_T_odom), ("/base_link", "camera", base_T_cam)])
+    for t, pose in odom_T_base.items():
+        b.tf("/tf", t, [("odom", "base_link", pose)])
+    for i, t in enumerate([0.5, 1.0, 2.5]):
+        b.cloud("/cloud", t, *tiny_cloud(seed=i))
+    path = b.write(tmp_path / ("tf.bag" if storage == "ros1" else "tf"))
+    frames = list(BagDataset(path, tf_frames=("map", "camera")))
+    assert frames[0].gt_pose is None
+    np.testing.assert_allclose(frames[1].gt_pose, map_T_odom @ odom_T_base[1.0] @ base_T_cam, atol=1e-12)
+    np.testing.assert_allclose(frames[2].gt_pose, map_T_odom @ odom_T_base[2.0] @ base_T_cam, atol=1e-12)
+    inverse = list(BagDataset(path, tf_frames=("camera", "odom")))  # walks the chain the other way
+    np.testing.assert_allclose(inverse[2].gt_pose, se3.inverse(odom_T_base[2.0] @ base_T_cam), atol=1e-12)
+    static_only = BagDataset(path, tf_frames=("base_link", "camera"))
+    np.testing.assert_allclose(static_only[0].gt_pose, base_T_cam, atol=1e-12)
+    assert BagDataset(path, tf_frames=("map", "camera")).pairing_stats()["pose_source"] == "tf map->camera"
+    with pytest.raises(DatasetError, match=r"TF frame 'lidar' not found.*base_link, camera, map, odom"):
+        list(BagDataset(path, tf_frames=("map", "lidar")))
+
+
+def test_tf_frames_without_tf_topic_is_an_error(sequence_bags):
+    with pytest.raises(DatasetError, match="no tf2_msgs/msg/TFMessage topic"):
+        list(BagDataset(sequence_bags["mcap"], tf_frames=("map", "camera")))
+
+
+# ------------------------------------------------------------------ no poses
+@pytest.mark.parametrize("storage", ["mcap", "ros1"])
+def test_bag_without_pose_topic_yields_frames_without_gt(tmp_path, storage):
+    records = [(1.0 + i, *tiny_cloud(seed=i), None) for i in range(3)]
+    path = write_sequence_bag(tmp_path / "nopose", records, storage=storage)
+    assert path.suffix == (".bag" if storage == "ros1" else "")
+    ds = BagDataset(path)
+    frames = list(ds)
+    assert len(frames) == 3 and all(f.gt_pose is None for f in frames)
+    assert ds.gt_trajectory() is None
+    stats = ds.pairing_stats()
+    assert (stats["paired"], stats["unpaired"], stats["pose_source"]) == (0, 3, "none")
+    assert "/gt_odom" not in describe_bag(path)
+    # poses can be switched off explicitly too
+    assert all(f.gt_pose is None for f in BagDataset(_seq(tmp_path), pose_topic=False))
+
+
+def _seq(tmp_path):
+    return write_sequence_bag(tmp_path / "seq_small", sequence_records()[:2], storage="mcap")
+
+
+# ------------------------------------------------------------------ errors
+def test_missing_path_and_non_bags(tmp_path):
+    with pytest.raises(DatasetError, match="no such file"):
+        BagDataset(tmp_path / "nothing.bag")
+    fake = tmp_path / "fake.bag"
+    fake.write_text("this is not a rosbag\n")
+    with pytest.raises(DatasetError, match="cannot read bag"):
+        BagDataset(fake)
+    fake_mcap = tmp_path / "fake.mcap"
+    fake_mcap.write_bytes(b"\x00" * 100)
+    with pytest.raises(DatasetError, match="cannot read bag"):
+        BagDataset(fake_mcap)
+    text = tmp_path / "notes.txt"
+    text.write_text("hi")
+    with pytest.raises(DatasetError, match="not a bag"):
+        BagDataset(text)
+    (tmp_path / "empty_dir").mkdir()
+    with pytest.raises(DatasetError, match="not a ROS2 bag"):
+        BagDataset(tmp_path / "empty_dir")
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+def test_truncated_bag_gives_a_clear_error(sequence_bags, tmp_path, storage):
+    src = sequence_bags[storage]
+    if storage == "ros1":
+        dst = tmp_path / src.name
+        data = src.read_bytes()
+        dst.write_bytes(data[: len(data) // 2])
+    else:
+        dst = tmp_path / src.name
+        shutil.copytree(src, dst)
+        storage_file = next(p for p in dst.iterdir() if p.suffix in (".mcap", ".db3"))
+        data = storage_file.read_bytes()
+        storage_file.write_bytes(data[: len(data) // 2])
+    with pytest.raises(DatasetError, match="truncated|corrupt"):
+        list(BagDataset(dst))
+
+
+def test_unknown_topic_lists_available_ones(sequence_bags):
+    with pytest.raises(DatasetError, match=r"no topic '/points'.*/cloud_in \(sensor_msgs/msg/PointCloud2, 5 msgs\)"):
+        BagDataset(sequence_bags["mcap"], cloud_topic="/points")
+    with pytest.raises(DatasetError, match=r"no topic '/odom'.*/gt_odom"):
+        BagDataset(sequence_bags["ros1"], pose_topic="/odom")
+
+
+def test_wrong_message_type_on_a_topic(sequence_bags):
+    with pytest.raises(DatasetError, match=r"'/gt_odom' has type geometry_msgs/msg/PoseWithCovarianceStamped, "
+                                           r"expected sensor_msgs/msg/PointCloud2"):
+        BagDataset(sequence_bags["sqlite3"], cloud_topic="/gt_odom")
+    with pytest.raises(DatasetError, match=r"'/cloud_in' has type sensor_msgs/msg/PointCloud2; a pose topic"):
+        BagDataset(sequence_bags["sqlite3"], pose_topic="/cloud_in")
+
+
+def test_ambiguous_and_missing_cloud_topics(tmp_path):
+    b = BagBuilder("mcap")
+    b.cloud("/front", 1.0, *tiny_cloud(seed=1))
+    b.cloud("/back", 1.0, *tiny_cloud(seed=2))
+    b.pose_stamped("/pose_a", 1.0, pose_at(0.0))
+    b.pose_stamped("/pose_b", 1.0, pose_at(1.0))
+    path = b.write(tmp_path / "two")
+    with pytest.raises(DatasetError, match=r"several PointCloud2 topics \(/back, /front\)"):
+        BagDataset(path)
+    with pytest.raises(DatasetError, match=r"several pose topics \(/pose_a, /pose_b\)"):
+        BagDataset(path, cloud_topic="/front")
+    frame = BagDataset(path, cloud_topic="/back", pose_topic="/pose_b")[0]
+    np.testing.assert_allclose(frame.gt_pose, pose_at(1.0), atol=1e-12)
+    only_text = BagBuilder("mcap")
+    only_text.string("/chatter", 1.0, "x")
+    with pytest.raises(DatasetError, match=r"no sensor_msgs/msg/PointCloud2 topic.*/chatter"):
+        BagDataset(only_text.write(tmp_path / "text"))
+
+
+def test_empty_cloud_is_an_error_unless_kept(tmp_path):
+    pts, cols = tiny_cloud(seed=0)
+    records = [(1.0, pts, cols, pose_at(0)), (2.0, np.full_like(pts, np.nan), cols, pose_at(1))]
+    path = write_sequence_bag(tmp_path / "empty", records, storage="mcap")
+    ds = BagDataset(path)
+    assert len(ds[0]) == 11
+    with pytest.raises(DatasetError, match="message 1 .* has no finite points"):
+        ds[1]
+    frames = list(BagDataset(path, on_empty="keep"))
+    assert len(frames[1]) == 0 and frames[1].gt_pose is not None
+
+
+# ------------------------------------------------------------------ writing
+def test_write_is_atomic_and_never_destroys_an_existing_bag(tmp_path):
+    path = write_sequence_bag(tmp_path / "seq", sequence_records(), storage="mcap")
+
+    def failing():
+        yield from sequence_records()[:3]
+        raise RuntimeError("simulator crashed")
+
+    with pytest.raises(RuntimeError, match="simulator crashed"):
+        write_sequence_bag(path, failing(), storage="mcap")
+    assert len(BagDataset(path)) == N_FRAMES  # old bag intact
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["seq"]  # no temporary leftovers
+    write_sequence_bag(path, sequence_records()[:2], storage="mcap")  # a completed write replaces it
+    assert len(BagDataset(path)) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["seq"]
+
+
+def test_write_accepts_objects_unorganized_clouds_and_compression_choices(tmp_path):
+    rng = np.random.default_rng(0)
+    smooth = np.repeat(np.linspace(0, 1, 400)[:, None], 3, axis=1)  # compressible
+    records = [SimpleNamespace(stamp=1.0 + i, points=smooth + i, colors=None, pose=None) for i in range(3)]
+    small = write_sequence_bag(tmp_path / "zstd", records, storage="mcap")
+    big = write_sequence_bag(tmp_path / "raw", records, storage="mcap", compression="none")
+    size = lambda p: sum(f.stat().st_size for f in p.iterdir())  # noqa: E731
+    assert size(small) < size(big)
+    for path in (small, big):
+        frame = BagDataset(path)[2]
+        assert frame.pixels is None and frame.image_shape is None
+        np.testing.assert_allclose(frame.points, smooth + 2, rtol=1e-6)
+    lz = write_sequence_bag(tmp_path / "lz", records, storage="ros1", compression="bz2")
+    assert lz.name == "lz.bag" and len(list(BagDataset(lz))) == 3
+    with pytest.raises(DatasetError, match="compression 'lz4' is not available for mcap"):
+        write_sequence_bag(tmp_path / "x", records, storage="mcap", compression="lz4")
+    with pytest.raises(DatasetError, match="storage must be one of"):
+        write_sequence_bag(tmp_path / "x", records, storage="hdf5")
+    with pytest.raises(DatasetError, match="a ROS2 bag is a folder"):
+        write_sequence_bag(tmp_path / "x.mcap", records, storage="mcap")
+    bad_pose = [(1.0, rng.normal(size=(5, 3)), None, np.full((4, 4), np.nan))]
+    with pytest.raises(DatasetError, match="record 0: pose must be a finite 4x4"):
+        write_sequence_bag(tmp_path / "x", bad_pose, storage="sqlite3")
+    assert not (tmp_path / "x").exists()
