@@ -29,6 +29,62 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _open_data(path: str | None, args: argparse.Namespace):
+    from .datasets import default_dataset, open_dataset
+
+    options = {}
+    if getattr(args, "stride", None):
+        options["stride"] = args.stride
+    if path is None:
+        return default_dataset(**options)
+    if getattr(args, "cloud_topic", None):
+        options["cloud_topic"] = args.cloud_topic
+    if getattr(args, "pose_topic", None):
+        options["pose_topic"] = args.pose_topic
+    return open_dataset(path, **options)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from . import pipeline
+    from .config import load_config
+    from .evaluation import summary_table
+    from .results import write_results
+
+    config = load_config(args.config)
+    if args.no_loops and hasattr(config, "loop_closure"):
+        config = config.with_overrides({"loop_closure.enabled": False}, source="--no-loops")
+    dataset = _open_data(args.data, args)
+    variants = {"off": [False], "on": [True], "both": [False, True]}[args.noise]
+    all_metrics, folders = {}, []
+    for noisy in variants:
+        result = pipeline.run(dataset, config, noise=noisy, seed=args.seed, max_frames=args.max_frames,
+                              progress=not args.quiet)
+        metrics = result.metrics()
+        folder = write_results(result, args.out, metrics=metrics, plots=not args.no_plots)
+        all_metrics[result.name] = metrics
+        folders.append(folder)
+    print(summary_table(all_metrics))
+    for folder in folders:
+        print(f"results: {folder}")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from .evaluation import evaluate_files, format_trajectory_metrics
+
+    metrics = evaluate_files(args.estimate, args.reference, align=args.align, max_diff=args.max_diff,
+                             drift_lengths=args.drift_lengths, rpe_delta=args.delta, rpe_unit=args.delta_unit)
+    print(format_trajectory_metrics(metrics))
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from .evaluation import report_folder
+
+    print(report_folder(args.dir, thesis=args.thesis))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="voxslam",
@@ -46,6 +102,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("run", help="localization + mapping + metrics; writes a results folder")
+    p.add_argument("data", nargs="?", default=None,
+                   help="bag file/folder or RGB-D folder (default: the built-in simulated sequence)")
+    p.add_argument("--config", default=None, help="YAML config file or shipped name (thesis, default)")
+    p.add_argument("--noise", nargs="?", const="on", default="off", choices=("off", "on", "both"),
+                   help="apply the configured synthetic noise: --noise (noisy run) or --noise both (clean and noisy)")
+    p.add_argument("--seed", type=int, default=None, help="noise seed (default: the config's seed)")
+    p.add_argument("--out", default="results", help="parent folder of the run folders (default: results/)")
+    p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    p.add_argument("--stride", type=int, default=None, help="use every n-th frame")
+    p.add_argument("--cloud-topic", default=None, help="PointCloud2 topic (bags with several)")
+    p.add_argument("--pose-topic", default=None, help="ground-truth pose topic (bags with several)")
+    p.add_argument("--no-loops", action="store_true", help="turn loop closure off")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("evaluate", help="trajectory metrics of an estimate against a reference")
+    p.add_argument("estimate", help="TUM or KITTI trajectory file, or a results folder")
+    p.add_argument("reference", nargs="?", default=None,
+                   help="reference TUM/KITTI file (default: groundtruth_tum.txt of the results folder)")
+    p.add_argument("--align", default="se3", choices=("se3", "sim3", "none"), help="ATE alignment")
+    p.add_argument("--max-diff", type=float, default=0.01, help="timestamp association tolerance (s)")
+    p.add_argument("--delta", type=float, default=1, help="RPE delta (frames or metres)")
+    p.add_argument("--delta-unit", default="frames", choices=("frames", "m"), help="RPE delta unit")
+    p.add_argument("--drift-lengths", type=float, nargs="+", default=None,
+                   help="drift segment lengths in m (default 1..5 m, or KITTI's 100..800 m for long paths)")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("report", help="print the summary table of the runs in a results folder")
+    p.add_argument("dir", help="a run folder, or a parent folder of runs")
+    p.add_argument("--thesis", action="store_true", help="add the thesis's published numbers")
+    p.set_defaults(func=_cmd_report)
 
     return parser
 

@@ -1,0 +1,249 @@
+"""The full workflow (thesis 4.2): frames -> noise -> localization -> voxel map -> Result.
+
+The thesis wired these stages with ROS topics (``clean_pcl``/``noisy_pcl`` -> localizer
+-> ``new_pose``/``new_pcl`` -> Bonxai -> ``bonxai_point_cloud_centers``); here they are
+plain function calls::
+
+    result = pipeline.run(voxslam.default_dataset(), load_config("thesis"), noise=True)
+    result.trajectory, result.map, result.metrics()
+
+Frames of a sequence are processed in order. Data loading and noise injection are not
+part of the timed loop: ``fps`` counts only localization and map integration.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Iterable
+
+import numpy as np
+
+from . import se3
+from .config import Config
+from .errors import DatasetError
+from .frame import Frame
+from .step import StepResult
+from .trajectory import Trajectory
+
+__all__ = ["Result", "run", "anchor_to_ground_truth"]
+
+
+@dataclass
+class Result:
+    """Everything one run produced.
+
+    Attributes:
+        name: dataset name (plus ``"+noise"`` for noisy runs).
+        config: the resolved configuration used.
+        noise: whether synthetic noise was applied to the input clouds.
+        seed: the seed of the noise.
+        trajectory: estimated ``world_T_sensor`` per processed frame, in the localizer's
+            frame (the first frame at the identity).
+        ground_truth: ground-truth poses of the same frames (``None`` if the dataset has none).
+        keyframes: frame indices that became keyframes.
+        map_updates: frame indices whose clouds were inserted into the map.
+        map: the voxel map built from the map updates (localizer frame).
+        steps: per-frame :class:`~voxslam.step.StepResult` (map-update points dropped).
+        wall_time_s: seconds spent in the timed loop (localization + map integration).
+        reference_points: ground-truth surface / reference map points (world frame) or ``None``.
+        extras: method-specific additions (e.g. loop closures).
+    """
+
+    name: str
+    config: Config
+    noise: bool
+    seed: int
+    trajectory: Trajectory
+    ground_truth: Trajectory | None
+    keyframes: list[int]
+    map_updates: list[int]
+    map: object
+    steps: list[StepResult]
+    wall_time_s: float
+    reference_points: np.ndarray | None = None
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def frames(self) -> int:
+        return len(self.trajectory)
+
+    @property
+    def fps(self) -> float:
+        """Frames per second of the localization + mapping loop."""
+        return self.frames / self.wall_time_s if self.wall_time_s > 0 else float("nan")
+
+    def branch_counts(self) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for s in self.steps:
+            counts[s.branch] = counts.get(s.branch, 0) + 1
+        return counts
+
+    def stage_times(self) -> dict[str, float]:
+        """Total seconds per stage over the run (from the localizers' StepResult timings)."""
+        totals: dict[str, float] = {}
+        for s in self.steps:
+            for key, value in s.timings.items():
+                totals[key] = totals.get(key, 0.0) + value
+        return totals
+
+    def flagged_frames(self) -> list[int]:
+        return [s.index for s in self.steps if s.flagged]
+
+    def anchored_trajectory(self) -> Trajectory:
+        """The estimate expressed in the ground-truth world frame via the first pose."""
+        if self.ground_truth is None:
+            return self.trajectory
+        return self.trajectory.transformed(anchor_to_ground_truth(self.trajectory, self.ground_truth))
+
+    def map_points_world(self) -> np.ndarray:
+        """Occupied voxel centres of the estimated map in the ground-truth world frame."""
+        pts = self.map.occupied_centers()
+        if self.ground_truth is None or len(pts) == 0:
+            return pts
+        return se3.transform_points(anchor_to_ground_truth(self.trajectory, self.ground_truth), pts)
+
+    def metrics(self, **kwargs) -> dict:
+        """The metrics.json dictionary (see :func:`voxslam.evaluation.evaluate_result`)."""
+        from .evaluation import evaluate_result
+
+        return evaluate_result(self, **kwargs)
+
+
+def anchor_to_ground_truth(estimate: Trajectory, ground_truth: Trajectory) -> np.ndarray:
+    """``world_T_est``: the transform that puts the estimate's first pose on the ground truth's.
+
+    The localizer starts at the identity; this is the only ground-truth information used to
+    express its map in the world frame (map metrics). Trajectory metrics use their own
+    alignment (Umeyama, see :mod:`voxslam.metrics`).
+    """
+    return ground_truth.poses[0] @ se3.inverse(estimate.poses[0])
+
+
+def _limited(frames: Iterable[Frame], max_frames: int | None):
+    for i, frame in enumerate(frames):
+        if max_frames is not None and i >= max_frames:
+            return
+        yield frame
+
+
+def _progress(iterable, total: int | None, enabled: bool, desc: str):
+    if not enabled:
+        return iterable
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        return iterable
+    return tqdm(iterable, total=total, desc=desc, unit="frame", leave=False)
+
+
+def _make_map(config: Config):
+    from .voxelmap import VoxelMap
+
+    return VoxelMap.from_config(config.map)
+
+
+def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int | None = None,
+        max_frames: int | None = None, progress: bool = True, with_reference: bool = True,
+        localizer=None) -> Result:
+    """Run localization and mapping over ``dataset`` and return a :class:`Result`.
+
+    Args:
+        dataset: any sized iterable of :class:`~voxslam.frame.Frame` (see ``open_dataset``).
+        config: the configuration (default ``Config()``).
+        noise: apply the configured synthetic noise (``config.noise``) to every cloud.
+        seed: noise seed (default ``config.seed``); frame ``i`` uses ``rng([seed, i])`` so a
+            frame's noise does not depend on which frames ran before it.
+        max_frames: stop after this many frames.
+        progress: show a tqdm progress bar (notebook-aware).
+        with_reference: also compute the reference map points for map metrics.
+        localizer: an already constructed localizer (default ``make_localizer(config)``).
+    """
+    from .localization import make_localizer
+    from .noise import apply_noise
+
+    config = config or Config()
+    seed = config.seed if seed is None else int(seed)
+    localizer = localizer or make_localizer(config)
+    own_map = getattr(localizer, "map", None)
+    vmap = own_map if own_map is not None else _make_map(config)
+    name = getattr(dataset, "name", "dataset") + ("+noise" if noise else "")
+    try:
+        total = len(dataset)
+    except TypeError:
+        total = None
+    if max_frames is not None and total is not None:
+        total = min(total, max_frames)
+
+    steps: list[StepResult] = []
+    stamps, poses, gt_poses = [], [], []
+    keyframes, updates = [], []
+    wall = 0.0
+    for frame in _progress(_limited(dataset, max_frames), total, progress, f"voxslam {name}"):
+        if noise:
+            rng = np.random.default_rng([seed, frame.index])
+            frame = Frame(frame.index, frame.stamp, apply_noise(frame.points, config.noise, rng),
+                          frame.colors, frame.gt_pose, frame.pixels, frame.image_shape, frame.meta)
+        t0 = time.perf_counter()
+        step = localizer.step(frame)
+        if step.map_update is not None and own_map is None:
+            t_map = time.perf_counter()
+            vmap.insert(step.map_update.points_world, step.map_update.origin)
+            step.timings["map_insert"] = step.timings.get("map_insert", 0.0) + time.perf_counter() - t_map
+        wall += time.perf_counter() - t0
+        if not np.all(np.isfinite(step.pose)):  # the localizer contract; never let NaN out
+            raise RuntimeError(f"localizer returned a non-finite pose at frame {frame.index}")
+        if step.keyframe:
+            keyframes.append(frame.index)
+        if step.map_update is not None:
+            updates.append(frame.index)
+        step.map_update = None  # do not keep every inserted cloud in memory
+        steps.append(step)
+        stamps.append(frame.stamp)
+        poses.append(step.pose)
+        gt_poses.append(frame.gt_pose)
+    if not steps:
+        raise DatasetError(f"{name}: the dataset yielded no frames")
+
+    finish = getattr(localizer, "finish", None)
+    extras: dict = {}
+    if callable(finish):  # e.g. a final pose-graph optimisation; may correct poses and the map
+        t0 = time.perf_counter()
+        extras = finish() or {}
+        wall += time.perf_counter() - t0
+        if "poses" in extras:
+            poses = list(extras.pop("poses"))
+        if "map" in extras:
+            vmap = extras.pop("map")
+
+    trajectory = Trajectory(np.array(stamps), np.array(poses))
+    ground_truth = None
+    if all(p is not None for p in gt_poses):
+        ground_truth = Trajectory(np.array(stamps), np.array(gt_poses))
+    result = Result(name=name, config=config, noise=noise, seed=seed, trajectory=trajectory,
+                    ground_truth=ground_truth, keyframes=keyframes, map_updates=updates, map=vmap,
+                    steps=steps, wall_time_s=wall, extras=extras)
+    if with_reference:
+        result.reference_points = reference_points(dataset, config, max_frames=max_frames)
+    return result
+
+
+def reference_points(dataset, config: Config, *, max_frames: int | None = None) -> np.ndarray | None:
+    """The reference for map metrics, in the ground-truth world frame.
+
+    The simulator's ground-truth surface when the dataset has one; otherwise the voxel map
+    built from the ground-truth poses (the thesis's "original map"); ``None`` without
+    ground truth.
+    """
+    surface = getattr(dataset, "reference_surface", lambda: None)()
+    if surface is not None:
+        return np.asarray(surface, dtype=np.float64)
+    from .mapping import build_map
+
+    frames = list(_limited(dataset, max_frames)) if max_frames is not None else dataset
+    try:
+        ref_map = build_map(frames, map_config=config.map)
+    except DatasetError:
+        return None
+    pts = ref_map.occupied_centers()
+    return pts if len(pts) else None

@@ -1,0 +1,187 @@
+"""Figures of the validation chapter (notebook 05 and the run folders' ``plots/``).
+
+Every function takes arrays or metric results and returns a matplotlib Axes/Figure; the
+metrics themselves come from :mod:`voxslam.metrics`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .. import metrics as M
+
+__all__ = [
+    "plot_trajectory_overlay",
+    "plot_ate_over_time",
+    "plot_rpe_histograms",
+    "plot_drift_per_length",
+    "plot_map_error_histograms",
+    "plot_fscore_vs_tau",
+    "run_curves",
+    "save_run_plots",
+]
+
+
+def _axes(ax, figsize=(6, 4)):
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=figsize)
+    return ax
+
+
+def plot_trajectory_overlay(gt_positions, est_positions, ax=None, *, keyframes=None, label="estimate", title=""):
+    """Top view (x-y, m) of the ground truth and the aligned estimate; keyframes as dots."""
+    ax = _axes(ax, (6, 6))
+    ax.plot(gt_positions[:, 0], gt_positions[:, 1], "k-", lw=2, alpha=0.6, label="ground truth")
+    ax.plot(est_positions[:, 0], est_positions[:, 1], "-", lw=1.3, label=label)
+    if keyframes is not None and len(keyframes):
+        ax.scatter(est_positions[keyframes, 0], est_positions[keyframes, 1], s=10, c="tab:red", zorder=3,
+                   label="keyframes")
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3), ax.legend(fontsize=8)
+    ax.set_title(title or "trajectory (SE(3)-aligned)")
+    return ax
+
+
+def plot_ate_over_time(stamps, errors, ax=None, *, label="ATE", title="absolute trajectory error"):
+    """Per-frame position error (m) against time (s)."""
+    ax = _axes(ax)
+    t = np.asarray(stamps) - stamps[0]
+    ax.plot(t, errors, lw=1.2, label=f"{label} (RMSE {np.sqrt(np.mean(np.square(errors))):.3f} m)")
+    ax.set_xlabel("time [s]"), ax.set_ylabel("error [m]")
+    ax.grid(alpha=0.3), ax.legend(fontsize=8)
+    ax.set_title(title)
+    return ax
+
+
+def plot_rpe_histograms(rpe_result, axes=None, *, label=""):
+    """Histograms of RPE translation (m) and rotation (deg) errors."""
+    import matplotlib.pyplot as plt
+
+    if axes is None:
+        _, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    axes[0].hist(rpe_result.translation.errors, bins=40, alpha=0.6, label=label or None)
+    axes[0].set_xlabel(f"RPE translation [m per {rpe_result.delta:g} {rpe_result.unit}]")
+    axes[1].hist(rpe_result.rotation.errors, bins=40, alpha=0.6, label=label or None)
+    axes[1].set_xlabel(f"RPE rotation [deg per {rpe_result.delta:g} {rpe_result.unit}]")
+    for ax in axes:
+        ax.set_ylabel("pairs"), ax.grid(alpha=0.3)
+        if label:
+            ax.legend(fontsize=8)
+    return axes
+
+
+def plot_drift_per_length(drift_result, ax=None, *, label=""):
+    """Translational drift (%) per segment length (m), KITTI devkit style."""
+    ax = _axes(ax)
+    lengths = [d.length for d in drift_result.per_length]
+    values = [d.trans_pct for d in drift_result.per_length]
+    ax.plot(lengths, values, "o-", label=label or f"mean {drift_result.trans_pct:.2f} %")
+    ax.set_xlabel("segment length [m]"), ax.set_ylabel("translational drift [%]")
+    ax.grid(alpha=0.3), ax.legend(fontsize=8)
+    ax.set_title("drift per segment length")
+    return ax
+
+
+def plot_map_error_histograms(chamfer_result, ax=None, *, clip: float = 0.5):
+    """Histograms of nearest-neighbour distances in both Chamfer directions (m)."""
+    ax = _axes(ax)
+    bins = np.linspace(0, clip, 50)
+    ax.hist(np.minimum(chamfer_result.est_to_ref, clip), bins=bins, alpha=0.6,
+            label=f"estimate→reference (accuracy, mean {chamfer_result.accuracy_m:.3f} m)")
+    ax.hist(np.minimum(chamfer_result.ref_to_est, clip), bins=bins, alpha=0.6,
+            label=f"reference→estimate (completeness, mean {chamfer_result.completeness_m:.3f} m)")
+    ax.set_xlabel(f"distance [m] (clipped at {clip} m)"), ax.set_ylabel("points")
+    ax.grid(alpha=0.3), ax.legend(fontsize=8)
+    ax.set_title("map errors (Chamfer directions)")
+    return ax
+
+
+def plot_fscore_vs_tau(chamfer_result, ax=None, *, taus=None, label=""):
+    """Precision, recall and F-score as functions of the tolerance τ (m)."""
+    ax = _axes(ax)
+    taus = np.linspace(0.01, 0.3, 30) if taus is None else np.asarray(taus)
+    scores = M.fscore_from_distances(chamfer_result.est_to_ref, chamfer_result.ref_to_est, list(taus))
+    values = list(scores.values())
+    prefix = f"{label} " if label else ""
+    ax.plot(taus, [s.fscore for s in values], "-", lw=2, label=f"{prefix}F-score")
+    ax.plot(taus, [s.precision for s in values], "--", label=f"{prefix}precision")
+    ax.plot(taus, [s.recall for s in values], ":", label=f"{prefix}recall")
+    ax.set_xlabel("τ [m]"), ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3), ax.legend(fontsize=8)
+    ax.set_title("F-score vs tolerance")
+    return ax
+
+
+def run_curves(result, *, drift_lengths=(1.0, 2.0, 3.0, 4.0, 5.0), drift_step: int = 10) -> dict:
+    """Metric objects behind the plots of one run: ``ate``, ``rpe``, ``drift``, ``chamfer``
+    (each ``None`` when not computable)."""
+    out = {"ate": None, "rpe": None, "drift": None, "chamfer": None}
+    if result.ground_truth is not None and result.frames >= 3:
+        est, gt = result.trajectory.poses, result.ground_truth.poses
+        out["ate"] = M.ate(est, gt, align="se3")
+        out["rpe"] = M.rpe(est, gt, delta=1, unit="frames")
+        path = result.ground_truth.path_length()
+        lengths = [L for L in drift_lengths if L < path]
+        if lengths:
+            try:
+                out["drift"] = M.kitti_drift(est, gt, lengths=lengths, step=drift_step, align="se3")
+            except Exception:  # too few segments on a short run: no drift plot
+                out["drift"] = None
+    pts = result.map_points_world()
+    if result.reference_points is not None and len(pts):
+        out["chamfer"] = M.chamfer(pts, result.reference_points)
+    return out
+
+
+def save_run_plots(result, folder: str | Path) -> list[Path]:
+    """Write the standard plots of one run as PNG files into ``folder``; returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    curves = run_curves(result)
+    written = []
+
+    def save(fig, name):
+        path = folder / name
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+
+    if curves["ate"] is not None:
+        fig, ax = plt.subplots(figsize=(6, 6))
+        plot_trajectory_overlay(result.ground_truth.positions, curves["ate"].aligned_positions, ax,
+                                keyframes=_keyframe_rows(result), title=f"{result.name}: trajectory")
+        save(fig, "trajectory.png")
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        plot_ate_over_time(result.trajectory.stamps, curves["ate"].errors, ax)
+        save(fig, "ate_over_time.png")
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+        plot_rpe_histograms(curves["rpe"], axes)
+        save(fig, "rpe_histograms.png")
+    if curves["drift"] is not None:
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        plot_drift_per_length(curves["drift"], ax)
+        save(fig, "drift.png")
+    if curves["chamfer"] is not None:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        plot_map_error_histograms(curves["chamfer"], ax)
+        save(fig, "map_errors.png")
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        plot_fscore_vs_tau(curves["chamfer"], ax)
+        save(fig, "fscore_vs_tau.png")
+    return written
+
+
+def _keyframe_rows(result) -> np.ndarray:
+    index_to_row = {s.index: i for i, s in enumerate(result.steps)}
+    return np.array([index_to_row[k] for k in result.keyframes if k in index_to_row], dtype=int)
