@@ -29,8 +29,13 @@ def umeyama_alignment(src, dst, with_scale: bool = False) -> tuple[np.ndarray, n
         that ``dst ~ s * src @ R.T + t``.
 
     Raises:
-        MetricsError: fewer than 3 points, shape mismatch, or a degenerate configuration
-        (all points collinear or identical), where the rotation is not determined.
+        MetricsError: fewer than 3 points, shape mismatch, or (with scale) identical source
+        points.
+
+    Unlike evo, which refuses a covariance of rank < 2, collinear or motionless positions
+    are accepted: Umeyama's formula still returns *a* least-squares minimiser (the rotation
+    about the line is then arbitrary, but the residuals, hence the ATE, are the same for
+    every minimiser). On every input evo accepts, the results are the same.
     """
     x = np.asarray(src, dtype=np.float64)
     y = np.asarray(dst, dtype=np.float64)
@@ -47,10 +52,10 @@ def umeyama_alignment(src, dst, with_scale: bool = False) -> tuple[np.ndarray, n
     sigma_x = np.linalg.norm(xc) ** 2 / n  # eq. 36
     cov = yc.T @ xc / n  # eq. 38
     u, d, vt = np.linalg.svd(cov)
-    if np.count_nonzero(d > np.finfo(d.dtype).eps) < 2:
+    if with_scale and not sigma_x > 0.0:
         raise MetricsError(
-            f"alignment is degenerate: the {n} positions are (nearly) collinear or identical, so "
-            "the rotation is not determined; use align='none' or a trajectory that moves in 2-D/3-D"
+            f"Sim(3) alignment is degenerate: all {n} source positions are identical, so the "
+            "scale is not determined; use align='se3' or 'none'"
         )
     sign = np.eye(3)
     if np.linalg.det(u) * np.linalg.det(vt) < 0.0:

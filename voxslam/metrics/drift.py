@@ -16,7 +16,9 @@ The KITTI odometry devkit definition (``evaluate_odometry.cpp``):
 
 Here translational drift is reported in percent (``100 t_err``) and rotational drift in
 deg/m (``r_err * 180 / pi``; the devkit's plots use 57.3) and deg/100 m, as means (the
-devkit's numbers) and medians. The computation is in float64 (the devkit stores distances and
+devkit's numbers) and medians. Like the devkit, the rotation angle comes from
+``acos`` of the trace, which resolves only ~1e-8 rad near zero (an error-free estimate can
+show ~1e-6 deg/m on metre-long segments). The computation is in float64 (the devkit stores distances and
 errors in float32, which can move a segment end by one frame in rare ties).
 
 Lengths longer than the path produce no segments (as in the devkit); their per-length
