@@ -482,6 +482,7 @@ def test_evaluate_trajectory_on_a_rigidly_moved_estimate():
     assert out["path_length_m"] == pytest.approx(ref.path_length())
     assert out["drift_lengths_m"] == pytest.approx(metrics.auto_drift_lengths(ref.path_length()))
     assert out["drift_segments"] > 0 and out["warnings"] == []
+    assert metrics.evaluate_trajectory(est, ref, drift_lengths=None)["drift_lengths_m"] == out["drift_lengths_m"]
 
 
 def test_evaluate_trajectory_numbers_match_the_functions():

@@ -286,3 +286,19 @@ def test_kitti_drift_equals_devkit_on_indoor_lengths(fr1):
     ours, _ = _check_drift(fr1.est_poses, fr1.ref_poses, lengths, step=5)
     counts = {e.length: e.count for e in ours.per_length}
     assert counts[0.1] > counts[1.3] > 0
+
+
+def test_evaluate_trajectory_summary_equals_evo(fr1):
+    out = metrics.evaluate_trajectory(fr1.est, fr1.ref, max_diff=0.01, align="se3", rpe_delta=1)
+    ref, est = fr1.copies()
+    ape = evo_ape(ref, est, evo_metrics.PoseRelation.translation_part, align=True)
+    assert out["frames_associated"] == est.num_poses
+    for key, stat in (("ate_rmse_m", "rmse"), ("ate_median_m", "median"), ("ate_max_m", "max")):
+        assert abs(out[key] - ape.stats[stat]) <= TOL
+    for key, relation in (("rpe_trans_rmse_m", evo_metrics.PoseRelation.translation_part),
+                          ("rpe_rot_rmse_deg", evo_metrics.PoseRelation.rotation_angle_deg)):
+        result = _evo_rpe(fr1, relation, 1, evo_metrics.Unit.frames, align=True)
+        assert abs(out[key] - result.stats["rmse"]) <= TOL
+    assert 8.0 < out["path_length_m"] < 80.0  # fr1/xyz: metres of hand-held motion
+    assert out["drift_lengths_m"] == [float(i) for i in range(1, 9)]  # auto: 1..8 m
+    assert out["drift_segments"] > 100 and out["warnings"] == []

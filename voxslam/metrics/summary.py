@@ -41,7 +41,7 @@ def evaluate_trajectory(
             trajectories must have equal length).
         align: alignment of the estimate for all three metrics (``"se3"``, ``"sim3"``, ``"none"``).
         rpe_delta, rpe_unit: RPE pair spacing (consecutive pairs).
-        drift_lengths: segment lengths (m), or ``"auto"`` for :func:`auto_drift_lengths` of the
+        drift_lengths: segment lengths (m), or ``"auto"`` (or None) for :func:`auto_drift_lengths` of the
             reference path (100..800 m on a KITTI drive, 0.1..0.8 m on a 3 m walk).
         drift_step: drift segments start every ``drift_step`` associated frames.
 
@@ -101,9 +101,9 @@ def evaluate_trajectory(
     nan = float("nan")
     drift_keys = ("drift_trans_pct", "drift_rot_deg_per_m", "drift_rot_deg_per_100m",
                   "drift_trans_median_pct", "drift_rot_median_deg_per_m")
-    lengths = drift_lengths
-    if isinstance(drift_lengths, str):
-        if drift_lengths != "auto":
+    lengths = "auto" if drift_lengths is None else drift_lengths
+    if isinstance(lengths, str):
+        if lengths != "auto":
             raise MetricsError(f"drift_lengths={drift_lengths!r}: use 'auto' or a list of metres")
         lengths = auto_drift_lengths(path_length) if path_length > 0 else ()
     lengths = [float(v) for v in np.atleast_1d(np.asarray(lengths, dtype=np.float64))]
