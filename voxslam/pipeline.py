@@ -231,13 +231,15 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
 def reference_points(dataset, config: Config, *, max_frames: int | None = None) -> np.ndarray | None:
     """The reference for map metrics, in the ground-truth world frame.
 
-    The simulator's ground-truth surface when the dataset has one; otherwise the voxel map
-    built from the ground-truth poses (the thesis's "original map"); ``None`` without
-    ground truth.
+    - With a ground-truth surface (the simulator): the surface samples the camera actually
+      observed in the processed frames, i.e. those within half a voxel diagonal (plus one
+      voxel for sensor noise) of the map built from ground-truth poses. Comparing against
+      the whole scene would count never-seen surfaces (backs of shelves, other rooms on a
+      short run) as missed.
+    - Otherwise: the voxel map built from the ground-truth poses (the thesis's "original
+      map"), as occupied voxel centres.
+    - ``None`` without ground truth.
     """
-    surface = getattr(dataset, "reference_surface", lambda: None)()
-    if surface is not None:
-        return np.asarray(surface, dtype=np.float64)
     from .mapping import build_map
 
     frames = list(_limited(dataset, max_frames)) if max_frames is not None else dataset
@@ -245,5 +247,16 @@ def reference_points(dataset, config: Config, *, max_frames: int | None = None) 
         ref_map = build_map(frames, map_config=config.map)
     except DatasetError:
         return None
-    pts = ref_map.occupied_centers()
-    return pts if len(pts) else None
+    centers = ref_map.occupied_centers()
+    if len(centers) == 0:
+        return None
+    surface = getattr(dataset, "reference_surface", lambda: None)()
+    if surface is None:
+        return centers
+    from scipy.spatial import cKDTree
+
+    surface = np.asarray(surface, dtype=np.float64)
+    radius = config.map.voxel_size * (np.sqrt(3.0) / 2.0 + 1.0)
+    dist, _ = cKDTree(centers).query(surface, k=1, distance_upper_bound=radius, workers=-1)
+    observed = surface[np.isfinite(dist)]
+    return observed if len(observed) else None

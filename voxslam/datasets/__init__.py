@@ -48,6 +48,10 @@ def open_dataset(path: str | Path, **options) -> Dataset:
     ``min_depth``, ``max_depth``; both accept ``stride`` and ``limit``.
     """
     kind = detect_kind(path)
+    if kind == "ros2" and _is_simulated(Path(path)):
+        from ..simulator.dataset import open_simulated
+
+        return open_simulated(Path(path) if Path(path).is_dir() else Path(path).parent, **options)
     if kind in ("ros1", "ros2"):
         from .bag import BagDataset
 
@@ -59,6 +63,12 @@ def open_dataset(path: str | Path, **options) -> Dataset:
     from .rgbd import TumRgbdDataset
 
     return TumRgbdDataset(path, **options)
+
+
+def _is_simulated(path: Path) -> bool:
+    """A bag folder written by voxslam's simulator (it has ``sequence.yaml`` beside it)."""
+    folder = path if path.is_dir() else path.parent
+    return (folder / "sequence.yaml").is_file()
 
 
 def default_dataset(**options) -> Dataset:
