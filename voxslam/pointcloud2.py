@@ -206,59 +206,69 @@ def decode_pointcloud2(msg) -> DecodedCloud:
     order = ">" if bool(msg.is_bigendian) else "<"
     names, formats, offsets = [], [], []
 
-    def want(name: str, fmt: str) -> None:
+    def want(name: str, fmt: str, offset: int) -> None:
         names.append(name)
         formats.append(order + fmt)
-        offsets.append(fields[name][0])
+        offsets.append(offset)
 
     for axis in "xyz":
-        want(axis, POINTFIELD_DTYPES[fields[axis][1]])
+        want(axis, POINTFIELD_DTYPES[fields[axis][1]], fields[axis][0])
     color_key = next((k for k in ("rgb", "rgba") if k in fields and _is_packed_color(fields[k])), None)
+    color_names: tuple[str, str, str] | None = None
     if color_key:
-        want(color_key, "u4")  # reinterpret FLOAT32 bits as the packed 0x(AA)RRGGBB integer
-    separate_rgb = color_key is None and all(k in fields and fields[k][1] == 2 for k in "rgb")
-    if separate_rgb:
-        for k in "rgb":
-            want(k, "u1")
+        # PCL packs colour as the 32-bit word 0x(AA)RRGGBB (stored as FLOAT32 or UINT32):
+        # read its R, G, B bytes directly, wherever the byte order puts them.
+        base = fields[color_key][0]
+        byte_of = {"r": 2, "g": 1, "b": 0} if order == "<" else {"r": 1, "g": 2, "b": 3}
+        color_names = ("\0r", "\0g", "\0b")
+        for channel, name in zip("rgb", color_names):
+            want(name, "u1", base + byte_of[channel])
+    elif all(k in fields and fields[k][1] == 2 for k in "rgb"):  # separate UINT8 r, g, b fields
+        color_names = ("r", "g", "b")
+        for k in color_names:
+            want(k, "u1", fields[k][0])
     if "intensity" in fields:
-        want("intensity", POINTFIELD_DTYPES[fields["intensity"][1]])
+        want("intensity", POINTFIELD_DTYPES[fields["intensity"][1]], fields["intensity"][0])
 
     n = height * width
+    organized = height > 1
     if n == 0:
-        return DecodedCloud(np.empty((0, 3)), np.empty((0, 3)) if (color_key or separate_rgb) else None,
+        return DecodedCloud(np.empty((0, 3)), np.empty((0, 3)) if color_names else None,
                             np.empty(0) if "intensity" in fields else None,
-                            np.empty(0, dtype=np.int64) if height > 1 else None,
-                            (height, width) if height > 1 else None,
+                            np.empty(0, dtype=np.int64) if organized else None,
+                            (height, width) if organized else None,
                             stamp_from_header(msg.header), str(msg.header.frame_id))
 
     dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step})
+    if data.ctypes.data % 8:
+        # rosbags hands out ``data`` as a view into the serialized message, usually 4 bytes
+        # off an 8-byte boundary; numpy's unaligned paths are ~3x slower than one copy.
+        data = data.copy()
     # Zero-copy strided view: rows are row_step bytes apart, points point_step bytes apart.
     cloud = np.ndarray(shape=(height, width), dtype=dtype, buffer=data, strides=(row_step, point_step))
-    x, y, z = (np.asarray(cloud[a]).reshape(-1) for a in "xyz")
-    finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
-    all_finite = bool(finite.all())
-    keep = slice(None) if all_finite else finite
-    points = np.empty((int(finite.sum()) if not all_finite else n, 3), dtype=np.float64)
-    points[:, 0], points[:, 1], points[:, 2] = x[keep], y[keep], z[keep]
+    finite = (np.isfinite(cloud["x"]) & np.isfinite(cloud["y"]) & np.isfinite(cloud["z"])).reshape(-1)
+    if finite.all():
+        keep = np.arange(n, dtype=np.int64)
+        records = cloud.reshape(-1)  # a view when rows are unpadded, else one copy
+    else:
+        keep = np.flatnonzero(finite).astype(np.int64, copy=False)
+        # Gathering whole records by integer index is much faster than boolean masking
+        # each strided field; the gathered records are contiguous.
+        records = cloud.reshape(-1)[keep] if row_step == width * point_step else cloud[keep // width, keep % width]
 
+    points = np.empty((len(keep), 3), dtype=np.float64)
+    points[:, 0], points[:, 1], points[:, 2] = records["x"], records["y"], records["z"]
     colors = None
-    if color_key:
-        colors = unpack_rgb(np.asarray(cloud[color_key]).reshape(-1)[keep])
-    elif separate_rgb:
-        colors = np.stack([np.asarray(cloud[k]).reshape(-1)[keep] for k in "rgb"], axis=1) / 255.0
-    intensity = None
-    if "intensity" in fields:
-        intensity = np.asarray(cloud["intensity"]).reshape(-1)[keep].astype(np.float64)
-
-    organized = height > 1
-    pixels = None
-    if organized:
-        pixels = np.arange(n, dtype=np.int64) if all_finite else np.flatnonzero(finite).astype(np.int64)
+    if color_names:
+        colors = np.empty((len(keep), 3), dtype=np.float64)
+        colors[:, 0], colors[:, 1], colors[:, 2] = (records[k] for k in color_names)
+        colors /= 255.0
+    intensity = records["intensity"].astype(np.float64) if "intensity" in fields else None
     return DecodedCloud(
         points=points,
         colors=colors,
         intensity=intensity,
-        pixels=pixels,
+        pixels=keep if organized else None,
         image_shape=(height, width) if organized else None,
         stamp=stamp_from_header(msg.header),
         frame_id=str(msg.header.frame_id),
