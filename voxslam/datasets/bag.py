@@ -430,24 +430,45 @@ class BagDataset(Dataset):
 
     # ------------------------------------------------------------ poses
     def _load_poses(self) -> None:
-        if self._poses_loaded:
-            return
+        if not self._poses_loaded:
+            self._scan(index=self._index is None)
+
+    def _scan(self, index: bool) -> None:
+        """One pass over the bag reading the poses (if not yet loaded) and, with ``index``,
+        the log time and header stamp of every cloud (headers only, no cloud decoding).
+
+        Clouds and poses share storage chunks, so reading both in one pass halves the
+        decompression work of reading them separately.
+        """
+        ros1 = self.kind == "ros1"
+        want_poses = not self._poses_loaded
         with _open_reader(self._reader_path, self.path) as reader:
-            if self.tf_frames is not None:
+            if want_poses and self.tf_frames is not None:
                 self._pose_traj, self._constant_pose = _tf_trajectory(reader, *self.tf_frames, self.path)
-            elif self.pose_topic is not None:
-                conns = [c for c in reader.connections if c.topic == self.pose_topic]
-                stamps, poses = [], []
-                for conn, _, raw in _iter_messages(reader, conns, self.path):
-                    msg = reader.deserialize(raw, conn.msgtype)
-                    stamps.append(stamp_from_header(msg.header))
-                    poses.append(_pose_from_msg(msg, conn.msgtype))
-                if stamps:
-                    stamps_arr, poses_arr = np.asarray(stamps), np.asarray(poses)
-                    good = np.isfinite(poses_arr).all(axis=(1, 2))
-                    order = np.argsort(stamps_arr[good], kind="stable")
-                    self._pose_traj = Trajectory(stamps_arr[good][order], poses_arr[good][order])
+            topics = set()
+            if want_poses and self.pose_topic is not None:
+                topics.add(self.pose_topic)
+            if index:
+                topics.add(self.cloud_topic)
+            conns = [c for c in reader.connections if c.topic in topics]
+            stamps, poses, log_times, cloud_stamps = [], [], [], []
+            if conns:
+                for conn, log_time, raw in _iter_messages(reader, conns, self.path):
+                    if conn.topic == self.cloud_topic:
+                        log_times.append(log_time)
+                        cloud_stamps.append(_header_stamp_from_raw(raw, ros1))
+                    else:
+                        msg = reader.deserialize(raw, conn.msgtype)
+                        stamps.append(stamp_from_header(msg.header))
+                        poses.append(_pose_from_msg(msg, conn.msgtype))
+        if stamps:
+            stamps_arr, poses_arr = np.asarray(stamps), np.asarray(poses)
+            good = np.isfinite(poses_arr).all(axis=(1, 2))
+            order = np.argsort(stamps_arr[good], kind="stable")
+            self._pose_traj = Trajectory(stamps_arr[good][order], poses_arr[good][order])
         self._poses_loaded = True
+        if index:
+            self._index = (np.asarray(log_times, dtype=np.int64), np.asarray(cloud_stamps, dtype=np.float64))
 
     @property
     def has_poses(self) -> bool:
@@ -482,14 +503,7 @@ class BagDataset(Dataset):
     def _cloud_index(self) -> tuple[np.ndarray, np.ndarray]:
         """(log time ns, header stamp s) of every cloud message, read once (headers only)."""
         if self._index is None:
-            log_times, stamps = [], []
-            ros1 = self.kind == "ros1"
-            with _open_reader(self._reader_path, self.path) as reader:
-                conns = [c for c in reader.connections if c.topic == self.cloud_topic]
-                for _, log_time, raw in _iter_messages(reader, conns, self.path):
-                    log_times.append(log_time)
-                    stamps.append(_header_stamp_from_raw(raw, ros1))
-            self._index = (np.asarray(log_times, dtype=np.int64), np.asarray(stamps, dtype=np.float64))
+            self._scan(index=True)
         return self._index
 
     def frame_stamps(self) -> np.ndarray:
