@@ -80,7 +80,7 @@ def test_open_dataset_accepts_folder_storage_file_and_metadata(sequence_bags):
     folder = sequence_bags["mcap"]
     for path in (folder, folder / f"{folder.name}.mcap", folder / "metadata.yaml"):
         ds = open_dataset(path)
-        assert isinstance(ds, BagDataset) and len(ds) == N_FRAMES
+        assert isinstance(ds, BagDataset) and len(ds) == N_FRAMES and ds.name == folder.name
     assert isinstance(open_dataset(sequence_bags["ros1"]), BagDataset)
 
 

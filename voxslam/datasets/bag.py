@@ -375,7 +375,7 @@ class BagDataset(Dataset):
         self.on_empty = on_empty
         self.tf_frames = tuple(tf_frames) if tf_frames else None
         self.storage = _storage_format(self._reader_path, self.kind)
-        self.name = self.path.stem if self.path.suffix in (".bag", ".db3", ".mcap") else self.path.name
+        self.name = self._reader_path.name if self._reader_path.is_dir() else self._reader_path.stem
 
         with _open_reader(self._reader_path, self.path) as reader:
             topics = _topic_table(reader)
