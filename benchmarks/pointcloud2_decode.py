@@ -1,7 +1,9 @@
 """PointCloud2 decode time: voxslam's vectorized decoder vs a per-point ``struct.unpack`` loop.
 
 The thesis's reader decoded each PointCloud2 point by point with ``struct.unpack``; this
-script times that approach (``struct_decode`` below, a faithful reimplementation) against
+script times that approach (``struct_decode`` below: one precompiled ``Struct.unpack_from``
+per point, the fastest per-point form; ``struct_decode_per_field``: one ``struct.unpack``
+per field, the naive form) against
 :func:`voxslam.pointcloud2.decode_pointcloud2` on the same organized 640x480 cloud (x, y, z
 FLOAT32 + packed rgb, ~10 % invalid NaN pixels), in one process, interleaved, several
 repetitions, after checking both return the same points and colours.
@@ -59,6 +61,29 @@ def struct_decode(msg):
     return np.array(points, dtype=np.float64), (np.array(colors) if colors else None)
 
 
+def struct_decode_per_field(msg):
+    """Naive variant: one ``struct.unpack`` per field of each point (slices the buffer)."""
+    fields = {f.name: f for f in msg.fields}
+    order = ">" if msg.is_bigendian else "<"
+    data = bytes(msg.data)
+    ox, oy, oz = fields["x"].offset, fields["y"].offset, fields["z"].offset
+    orgb = fields["rgb"].offset if "rgb" in fields else None
+    points, colors = [], []
+    for row in range(msg.height):
+        for col in range(msg.width):
+            i = row * msg.row_step + col * msg.point_step
+            x = struct.unpack(order + "f", data[i + ox:i + ox + 4])[0]
+            y = struct.unpack(order + "f", data[i + oy:i + oy + 4])[0]
+            z = struct.unpack(order + "f", data[i + oz:i + oz + 4])[0]
+            if math.isnan(x) or math.isnan(y) or math.isnan(z):
+                continue
+            points.append([x, y, z])
+            if orgb is not None:
+                rgb = struct.unpack(order + "I", data[i + orgb:i + orgb + 4])[0]
+                colors.append([((rgb >> 16) & 0xFF) / 255.0, ((rgb >> 8) & 0xFF) / 255.0, (rgb & 0xFF) / 255.0])
+    return np.array(points, dtype=np.float64), (np.array(colors) if colors else None)
+
+
 def make_cloud(width: int, height: int, seed: int = 0):
     """An organized pinhole cloud of a tilted wall, ~10 % NaN pixels, with colours."""
     rng = np.random.default_rng(seed)
@@ -95,28 +120,34 @@ def main(argv=None) -> None:
     ref_points, ref_colors = struct_decode(msg)
     assert np.array_equal(fast.points, ref_points), "decoders disagree on points"
     assert np.array_equal(fast.colors, ref_colors), "decoders disagree on colours"
+    naive_points, naive_colors = struct_decode_per_field(msg)
+    assert np.array_equal(fast.points, naive_points) and np.array_equal(fast.colors, naive_colors)
 
     def voxslam_from_bytes():
         return decode_pointcloud2(store.deserialize_cdr(raw, "sensor_msgs/msg/PointCloud2"))
 
-    times = {"struct.unpack loop (thesis style)": [], "voxslam decode_pointcloud2": [],
+    times = {"struct.unpack per field (naive)": [],
+             "struct.unpack loop (thesis style)": [], "voxslam decode_pointcloud2": [],
              "voxslam deserialize (rosbags) + decode": []}
     for _ in range(args.reps):  # interleaved so machine load hits all sides alike
+        times["struct.unpack per field (naive)"].append(_time(lambda: struct_decode_per_field(msg), 1))
         times["struct.unpack loop (thesis style)"].append(_time(lambda: struct_decode(msg), 1))
         times["voxslam decode_pointcloud2"].append(_time(lambda: decode_pointcloud2(msg), 10))
         times["voxslam deserialize (rosbags) + decode"].append(_time(voxslam_from_bytes, 10))
 
-    ref_med = statistics.median(times["struct.unpack loop (thesis style)"])
-    ref_min = min(times["struct.unpack loop (thesis style)"])
+    loop_med = statistics.median(times["struct.unpack loop (thesis style)"])
+    naive_med = statistics.median(times["struct.unpack per field (naive)"])
     n_pix = args.width * args.height
     print(f"PointCloud2 decode, {args.width}x{args.height} organized cloud (xyz float32 + rgb, "
           f"{len(fast)} of {n_pix} points finite), {args.reps} interleaved repetitions")
-    print(f"{'decoder':<42} {'median ms':>10} {'min ms':>9} {'max ms':>9} {'speed-up (median)':>18} "
-          f"{'speed-up (min)':>15}")
+    print("speed-up = median time of the reference / median time of the row; 'Struct loop' = one "
+          "precompiled Struct.unpack_from per point (fastest per-point form), 'per field' = one "
+          "struct.unpack per field")
+    print(f"{'decoder':<42} {'median ms':>10} {'min ms':>9} {'max ms':>9} {'vs Struct loop':>15} {'vs per field':>13}")
     for name, values in times.items():
-        med, low = statistics.median(values), min(values)
-        print(f"{name:<42} {med * 1e3:>10.2f} {low * 1e3:>9.2f} {max(values) * 1e3:>9.2f} "
-              f"{ref_med / med:>17.0f}x {ref_min / low:>14.0f}x")
+        med = statistics.median(values)
+        print(f"{name:<42} {med * 1e3:>10.2f} {min(values) * 1e3:>9.2f} {max(values) * 1e3:>9.2f} "
+              f"{loop_med / med:>14.1f}x {naive_med / med:>12.1f}x")
 
 
 if __name__ == "__main__":
