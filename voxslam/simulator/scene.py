@@ -80,14 +80,24 @@ class Box:
         xy = corners @ self._rotation()[:2, :2].T + np.asarray(self.center[:2])
         return (*xy.min(axis=0), *xy.max(axis=0))
 
-    def contains(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
-        """(N,) bool: points strictly inside the box grown by ``margin`` metres."""
+    def _local_offsets(self, points: np.ndarray):
         pts = np.asarray(points, dtype=np.float64)
         dx, dy, dz = (pts[:, i] - self.center[i] for i in range(3))
         if self.yaw_deg != 0.0:
             a = np.radians(self.yaw_deg)
             c, s = np.cos(a), np.sin(a)
             dx, dy = c * dx + s * dy, c * dy - s * dx
+        return dx, dy, dz
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) exact signed distance (m) to the box surface, negative inside."""
+        q = np.stack([np.abs(d) - 0.5 * self.size[i] for i, d in enumerate(self._local_offsets(points))], axis=1)
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+        return outside + np.minimum(q.max(axis=1), 0.0)
+
+    def contains(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """(N,) bool: points strictly inside the box grown by ``margin`` metres."""
+        dx, dy, dz = self._local_offsets(points)
         hx, hy, hz = (0.5 * self.size[i] + margin for i in range(3))
         return (np.abs(dx) < hx) & (np.abs(dy) < hy) & (np.abs(dz) < hz)
 
@@ -112,7 +122,10 @@ class Cylinder:
         import open3d as o3d
 
         height = self.z_max - self.z_min
-        mesh = o3d.geometry.TriangleMesh.create_cylinder(self.radius, height, self.resolution, 1)
+        # side split into <= 0.3 m rings: very slender triangles make Open3D's float32
+        # point-to-mesh distance inaccurate (0.4 mm for one 2.6 m strip)
+        split = max(1, int(np.ceil(height / 0.3)))
+        mesh = o3d.geometry.TriangleMesh.create_cylinder(self.radius, height, self.resolution, split)
         verts = np.asarray(mesh.vertices) + np.array([*self.center_xy, self.z_min + 0.5 * height])
         return verts, np.asarray(mesh.triangles, dtype=np.int32)
 
@@ -120,6 +133,19 @@ class Cylinder:
         """(xmin, ymin, xmax, ymax) of the cylinder's vertical projection (m)."""
         x, y = self.center_xy
         return (x - self.radius, y - self.radius, x + self.radius, y + self.radius)
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) signed distance (m) to the surface of the meshed cylinder (a regular
+        ``resolution``-gon prism, vertices at angles ``2 pi k / resolution`` as Open3D
+        builds it), negative inside: the largest signed distance to its face planes —
+        exact inside and on the surface, a lower bound outside (zero only on it)."""
+        pts = np.asarray(points, dtype=np.float64)
+        ang = 2.0 * np.pi * (np.arange(self.resolution) + 0.5) / self.resolution  # edge normals
+        apothem = self.radius * np.cos(np.pi / self.resolution)
+        dx, dy = pts[:, 0] - self.center_xy[0], pts[:, 1] - self.center_xy[1]
+        side = (dx[:, None] * np.cos(ang) + dy[:, None] * np.sin(ang)).max(axis=1) - apothem
+        cap = np.maximum(self.z_min - pts[:, 2], pts[:, 2] - self.z_max)
+        return np.maximum(side, cap)
 
     def contains(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """(N,) bool: points strictly inside the cylinder grown by ``margin`` metres.
@@ -198,6 +224,15 @@ class Scene:
             inside_region |= np.all((pts >= [xmin, ymin, zmin]) & (pts <= [xmax, ymax, zmax]), axis=1)
         inside_region[inside_region] = ~self.contains(pts[inside_region], margin)
         return inside_region
+
+    def distance_to_surface(self, points: np.ndarray) -> np.ndarray:
+        """(N,) distance (m) from points to the nearest solid surface (exact for boxes;
+        see :meth:`Cylinder.signed_distance`). Brute force over all solids."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        best = np.full(len(pts), np.inf)
+        for solid in self.solids:
+            np.minimum(best, np.abs(solid.signed_distance(pts)), out=best)
+        return best
 
     def mesh_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """All solids as one mesh: vertices (V,3), triangles (T,3) int32, and the solid index
