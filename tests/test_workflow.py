@@ -1,0 +1,142 @@
+"""The full workflow: pipeline.run, metrics.json, results folders and the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+import voxslam
+from voxslam import pipeline
+from voxslam.cli import main
+from voxslam.config import load_config
+from voxslam.errors import TrajectoryError
+from voxslam.evaluation import summary_table
+
+REQUIRED_KEYS = {
+    "frames", "fps", "ate_rmse_m", "ate_median_m", "ate_max_m", "rpe_trans_rmse_m", "rpe_rot_rmse_deg",
+    "drift_trans_pct", "drift_rot_deg_per_m", "chamfer_ref_to_est_m", "chamfer_est_to_ref_m", "fscore",
+    "keyframes", "map_updates",
+}
+
+
+@pytest.fixture(scope="module")
+def tiny_bag(tmp_path_factory):
+    """A short, small simulated sequence (the built-in scene, 160x120, 45 frames)."""
+    from voxslam.simulator import simulate
+
+    return simulate(tmp_path_factory.mktemp("sim") / "bag", seed=3, n_frames=45, resolution=(160, 120))
+
+
+@pytest.fixture(scope="module")
+def thesis_result(tiny_bag):
+    return pipeline.run(voxslam.open_dataset(tiny_bag), load_config("thesis"), progress=False)
+
+
+def test_run_tracks_the_tiny_sequence(thesis_result):
+    r = thesis_result
+    assert r.frames == 45 and len(r.steps) == 45
+    assert np.isfinite(r.trajectory.poses).all()
+    assert r.ground_truth is not None and r.reference_points is not None
+    assert r.keyframes and r.keyframes[0] == 0 and r.map_updates[0] == 0
+    m = r.metrics()
+    assert REQUIRED_KEYS <= set(m)
+    # the thesis method on a clean, short stretch: centimetre-level, and the map overlaps the truth
+    assert m["ate_rmse_m"] < 0.05
+    assert m["fscore"]["0.2"]["fscore"] > 0.5
+    assert m["chamfer_est_to_ref_m"] < 0.1
+
+
+def test_noise_is_seeded(tiny_bag):
+    data = voxslam.open_dataset(tiny_bag)
+    cfg = load_config("thesis")
+    a = pipeline.run(data, cfg, noise=True, seed=5, max_frames=8, progress=False, with_reference=False)
+    b = pipeline.run(data, cfg, noise=True, seed=5, max_frames=8, progress=False, with_reference=False)
+    c = pipeline.run(data, cfg, noise=True, seed=6, max_frames=8, progress=False, with_reference=False)
+    np.testing.assert_array_equal(a.trajectory.poses, b.trajectory.poses)
+    assert not np.array_equal(a.trajectory.poses, c.trajectory.poses)
+    assert a.name.endswith("+noise")
+
+
+def test_results_folder_is_complete_and_never_overwritten(thesis_result, tmp_path):
+    from voxslam.results import write_results
+
+    first = write_results(thesis_result, tmp_path)
+    second = write_results(thesis_result, tmp_path)
+    assert first != second and first.exists() and second.exists()
+    assert os.readlink(tmp_path / "latest") == second.name
+    for name in ("config.yaml", "metrics.json", "summary.txt", "trajectory_tum.txt", "trajectory_kitti.txt",
+                 "groundtruth_tum.txt", "groundtruth_kitti.txt", "steps.csv", "map.ply", "map.vxm",
+                 "results_bag/metadata.yaml", "plots/trajectory.png", "plots/map_errors.png"):
+        assert (first / name).exists(), name
+    metrics = json.loads((first / "metrics.json").read_text())
+    assert REQUIRED_KEYS <= set(metrics)
+    assert load_config(first / "config.yaml") == thesis_result.config
+    est = voxslam.Trajectory.read_tum(first / "trajectory_tum.txt")
+    gt = voxslam.Trajectory.read_tum(first / "groundtruth_tum.txt")
+    assert len(est) == len(gt) == 45
+    # the results bag opens with our own reader: poses and the map cloud
+    from voxslam.datasets.bag import describe_bag
+
+    text = describe_bag(first / "results_bag")
+    assert "/voxslam/pose" in text and "/voxslam/map" in text
+
+
+def test_interrupted_write_leaves_nothing(thesis_result, tmp_path, monkeypatch):
+    from voxslam import results
+    from voxslam.viz import validation
+
+    def boom(*_a, **_k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(validation, "save_run_plots", boom)
+    with pytest.raises(KeyboardInterrupt):
+        results.write_results(thesis_result, tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_summary_table_layout(thesis_result):
+    m = thesis_result.metrics()
+    text = summary_table({"clean": m, "noisy": m}, thesis=True)
+    assert "ATE RMSE [m]" in text and "thesis clean" in text and "0.319" in text
+    assert f"{m['ate_rmse_m']:.3f}" in text
+
+
+def test_cli_run_evaluate_report(tiny_bag, tmp_path, capsys):
+    out = tmp_path / "res"
+    code = main(["run", str(tiny_bag), "--config", "thesis", "--out", str(out), "--max-frames", "15",
+                 "--quiet", "--no-plots"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "ATE RMSE" in printed and "results:" in printed
+    metrics = json.loads((out / "latest" / "metrics.json").read_text())
+    assert metrics["frames"] == 15
+    assert main(["evaluate", str(out / "latest")]) == 0
+    assert "ATE [m]" in capsys.readouterr().out
+    assert main(["report", str(out)]) == 0
+    assert "frames" in capsys.readouterr().out
+
+
+def test_cli_evaluate_matches_metrics_on_real_tum(trajectories_dir, capsys):
+    from voxslam.evaluation import evaluate_files
+
+    est = trajectories_dir / "freiburg1_xyz-rgbdslam.txt"
+    ref = trajectories_dir / "freiburg1_xyz-groundtruth.txt"
+    m = evaluate_files(est, ref)
+    assert m["ate_rmse_m"] == pytest.approx(0.013470089, abs=1e-8)  # evo_ape --align on these files
+    assert main(["evaluate", str(est), str(ref)]) == 0
+    assert "0.0135" in capsys.readouterr().out
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.txt"
+    bad.write_text("0 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n2 0 0 oops 0 0 0 1\n")
+    assert main(["evaluate", str(bad), str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "line 3" in err and "Traceback" not in err
+    assert main(["run", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    with pytest.raises(TrajectoryError):
+        voxslam.Trajectory.read_tum(bad)
