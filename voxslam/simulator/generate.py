@@ -118,6 +118,7 @@ def read_metadata(bag: str | Path) -> dict | None:
 
 def _frame_stream(renderer, trajectory, intrinsics, noise_model, frame_seeds, stats, bar):
     """Yield bag records ``(stamp, points (H,W,3), colors (H,W,3), pose)`` one at a time."""
+    rays = intrinsics.ray_directions()  # (H, W, 3), z = 1: point = ray * depth
     for k, (stamp, pose) in enumerate(zip(trajectory.stamps, trajectory.poses)):
         view = renderer.render(pose, intrinsics)
         depth = apply_depth_noise(view.depth, view.cos_incidence, np.random.default_rng(frame_seeds[k]),
@@ -129,7 +130,7 @@ def _frame_stream(renderer, trajectory, intrinsics, noise_model, frame_seeds, st
                                f"pixels (< {100 * MIN_VALID_FRACTION:.0f}%): the camera path looks at nothing; "
                                "check the waypoints and duration")
         stats.append((fraction, int(valid.sum())))
-        points = intrinsics.backproject(depth).astype(np.float32)
+        points = (rays * depth[..., None]).astype(np.float32)  # NaN where no return
         colors = np.where(valid[..., None], view.colors, 0.0)
         if bar is not None:
             bar.update(1)

@@ -100,7 +100,12 @@ class Renderer:
         cam_rays, ray_len = self._camera_rays(intrinsics)
         rays = np.empty((len(cam_rays), 6), dtype=np.float32)
         rays[:, :3] = pose[:3, 3]
-        np.matmul(cam_rays, pose[:3, :3].T.astype(np.float32), out=rays[:, 3:])
+        # world direction = R @ (u, v, 1), written out elementwise: a BLAS matmul of this
+        # shape is slower (thread start-up) on a busy machine
+        u, v = cam_rays[:, 0], cam_rays[:, 1]
+        rot = pose[:3, :3].astype(np.float32)
+        for i in range(3):
+            rays[:, 3 + i] = u * rot[i, 0] + v * rot[i, 1] + rot[i, 2]
         hit = self._rs.cast_rays(o3d.core.Tensor.from_numpy(rays))
         t_hit = hit["t_hit"].numpy()
         normals = hit["primitive_normals"].numpy()
@@ -108,7 +113,8 @@ class Renderer:
         found = np.isfinite(t_hit)
         solid = self._solid_of_geometry[np.where(found, gids, len(self._solid_of_geometry) - 1)]
         dirs = rays[:, 3:]
-        cos_inc = np.abs(np.einsum("ij,ij->i", dirs, normals)) / ray_len
+        cos_inc = np.abs(dirs[:, 0] * normals[:, 0] + dirs[:, 1] * normals[:, 1] + dirs[:, 2] * normals[:, 2])
+        cos_inc /= ray_len
         cos_inc[~found] = 0.0
         depth = np.where(found, t_hit, np.nan).astype(np.float64)
         colors = self._shade(solid, rays, t_hit, normals)
@@ -119,7 +125,9 @@ class Renderer:
     def _shade(self, solid: np.ndarray, rays: np.ndarray, t_hit: np.ndarray, normals: np.ndarray) -> np.ndarray:
         color = self._base_colors[solid]
         code = self._pattern_codes[solid]
-        factor = (0.65 + 0.35 * np.clip(normals @ _LIGHT.astype(np.float32), 0.0, 1.0)).astype(np.float32)
+        lx, ly, lz = (float(c) for c in _LIGHT)
+        lambert = normals[:, 0] * lx + normals[:, 1] * ly + normals[:, 2] * lz
+        factor = 0.65 + 0.35 * np.clip(lambert, 0.0, 1.0)
         tiles = np.flatnonzero(code == 1)
         if len(tiles):
             p = rays[tiles, :3] + rays[tiles, 3:] * t_hit[tiles, None]

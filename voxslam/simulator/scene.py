@@ -417,12 +417,15 @@ def sample_surface(scene: Scene, spacing: float, rng: np.random.Generator, *,
                    offset: float = 0.005) -> np.ndarray:
     """Ground-truth surface points: uniform area sampling of the scene's *visible* faces.
 
-    Draws ``round(A / spacing**2)`` points uniformly over the total triangle area ``A``
-    (triangles chosen with probability proportional to area, uniform barycentric point),
-    then keeps only points whose face borders free space (the point moved ``offset`` m
-    along the outward face normal lies in the rooms and outside every solid). That drops
-    the outer sides of walls, the underside of the floor slab, faces pressed against a
-    wall or the floor, and the inside of overlaps — surfaces no camera can see.
+    Draws ``round(A / spacing**2)`` points uniformly over the area ``A`` of the
+    triangles that can border free space (triangles chosen with probability proportional
+    to area, uniform barycentric point), then keeps only points whose face borders free
+    space (the point moved ``offset`` m along the outward face normal lies in the rooms
+    and outside every solid). That drops the outer sides of walls, the underside of the
+    floor slab, faces pressed against a wall or the floor, and the inside of overlaps —
+    surfaces no camera can see. (Triangles whose offset bounding box misses every free
+    region are skipped before drawing; that changes which points are drawn, not the
+    density.)
 
     Returns (N, 3) float64 world-frame points (metres); ``N ≈ visible_area / spacing**2``.
     """
@@ -435,6 +438,13 @@ def sample_surface(scene: Scene, spacing: float, rng: np.random.Generator, *,
     keep = double_area > 1e-12
     a, b, c, cross, double_area = a[keep], b[keep], c[keep], cross[keep], double_area[keep]
     normals = cross / double_area[:, None]
+    lo = np.minimum(np.minimum(a, b), c) + offset * normals
+    hi = np.maximum(np.maximum(a, b), c) + offset * normals
+    near_free = np.zeros(len(a), dtype=bool)
+    for region in scene.free_regions:
+        rlo, rhi = np.asarray(region[:3]), np.asarray(region[3:])
+        near_free |= np.all((hi >= rlo) & (lo <= rhi), axis=1)
+    a, b, c, normals, double_area = a[near_free], b[near_free], c[near_free], normals[near_free], double_area[near_free]
     area = 0.5 * double_area
     n = int(round(area.sum() / spacing**2))
     chunks = []
