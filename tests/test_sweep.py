@@ -1,0 +1,285 @@
+"""Sweeps: spec validation and expansion, the tidy table, resume, failures, local pool vs Dask.
+
+Most tests use the cheap real cell function :func:`voxslam.sweeps.noise_cell` (the noise
+stage on a tiny simulated bag); the end-to-end pipeline check on Dask is marked slow.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from voxslam.cli import main as cli_main
+from voxslam.errors import ConfigError, DatasetError
+from voxslam.sweeps import (aggregate, cell_id, comparable, flatten_metrics, load_spec, noise_cell, plan,
+                            read_table, run_cell, spec_from_dict, sweep)
+from voxslam.sweeps.table import make_row
+
+
+# ----------------------------------------------------------------- cell functions
+def probe_cell(cell):
+    """noise_cell plus the worker's OpenMP setting; fails for noise.std == 0.03."""
+    if cell.params.get("noise.std") == 0.03:
+        raise ValueError(f"refusing sigma 0.03 in cell {cell.cell_id}")
+    return {**noise_cell(cell), "omp_threads": os.environ.get("OMP_NUM_THREADS", "unset")}
+
+
+def crash_cell(cell):
+    """Kills its worker process for seed 1 and sigma 0.02 (like a segfault would)."""
+    if cell.seed == 1 and cell.params["noise.std"] == 0.02:
+        os._exit(3)
+    return noise_cell(cell)
+
+
+class _Interrupt:
+    """A picklable cell function that raises KeyboardInterrupt at its n-th call (serial runs)."""
+
+    def __init__(self, at: int):
+        self.at, self.calls = at, 0
+
+    def __call__(self, cell):
+        self.calls += 1
+        if self.calls == self.at:
+            raise KeyboardInterrupt
+        return noise_cell(cell)
+
+
+# ----------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def tiny_bag(tmp_path_factory):
+    from voxslam.simulator import simulate
+
+    return simulate(tmp_path_factory.mktemp("sim") / "tiny", n_frames=6, resolution=(80, 60), surface_spacing=0.1)
+
+
+def _spec(tiny_bag, out, **extra) -> dict:
+    spec = {"name": "t", "base": "thesis", "grid": {"noise.std": [0.0, 0.02]}, "datasets": [str(tiny_bag)],
+            "seeds": [0, 1], "max_frames": 2, "out": str(out), "run_folders": False}
+    spec.update(extra)
+    return spec
+
+
+# ------------------------------------------------------------------ spec and cells
+def test_cells_product_order_and_stable_ids(tiny_bag, tmp_path):
+    spec = spec_from_dict(_spec(tiny_bag, tmp_path, grid={"noise.std": [0.0, 0.02], "keyframe.min_distance": [0.1, 0.2]}))
+    cells = spec.cells()
+    assert len(cells) == 2 * 2 * 2
+    assert [(c.params["noise.std"], c.params["keyframe.min_distance"], c.seed) for c in cells[:3]] == [
+        (0.0, 0.1, 0), (0.0, 0.1, 1), (0.0, 0.2, 0)]
+    assert len({c.cell_id for c in cells}) == len(cells)
+    assert [c.cell_id for c in spec_from_dict(_spec(tiny_bag, tmp_path / "other", grid=spec.grid)).cells()] == \
+        [c.cell_id for c in cells]  # the output folder is not part of the id
+    first = cells[0]
+    assert first.config["noise"]["std"] == 0.0 and first.config["keyframe"]["min_distance"] == 0.1
+    assert first.resolved_config().keyframe.min_distance == 0.1
+    assert first.cell_id == cell_id(first.config, str(tiny_bag), 0, True, 2)
+    assert cell_id(first.config, str(tiny_bag), 0, True, 3) != first.cell_id
+    assert cell_id(first.config, str(tiny_bag), 0, False, 2) != first.cell_id
+
+
+def test_random_samples_are_seeded_and_in_range(tiny_bag, tmp_path):
+    random = {"samples": 6, "seed": 3, "params": {
+        "map.voxel_size": {"uniform": [0.03, 0.08]}, "icp.max_iterations": {"randint": [10, 12]},
+        "keyframe.novelty_threshold": {"loguniform": [0.01, 0.2]},
+        "icp.method": {"choice": ["point_to_plane", "point_to_point"]}}}
+    a = spec_from_dict(_spec(tiny_bag, tmp_path, grid={}, random=random, seeds=[0]))
+    b = spec_from_dict(_spec(tiny_bag, tmp_path, grid={}, random=random, seeds=[0]))
+    c = spec_from_dict(_spec(tiny_bag, tmp_path, grid={}, random={**random, "seed": 4}, seeds=[0]))
+    assert a.overrides() == b.overrides() != c.overrides()
+    draws = a.overrides()
+    assert [d["sample"] for d in draws] == list(range(6))
+    assert all(0.03 <= d["map.voxel_size"] < 0.08 for d in draws)
+    assert all(0.01 <= d["keyframe.novelty_threshold"] <= 0.2 for d in draws)
+    assert {d["icp.max_iterations"] for d in draws} <= {10, 11, 12}
+    assert {d["icp.method"] for d in draws} <= {"point_to_plane", "point_to_point"}
+    cells = a.cells()
+    assert len(cells) == 6 and cells[2].config["map"]["voxel_size"] == draws[2]["map.voxel_size"]
+    assert a.swept_keys == ["sample", *random["params"]]
+
+
+def test_identical_base_configs_run_once(tiny_bag, tmp_path):
+    same = tmp_path / "same.yaml"
+    same.write_text("keyframe:\n  min_distance: 0.1\n")  # the thesis value: same resolved config
+    spec = spec_from_dict(_spec(tiny_bag, tmp_path, base=["thesis", str(same)]))
+    with pytest.warns(UserWarning, match="same resolved config"):
+        cells = spec.cells()
+    assert len(cells) == 4 and {c.base for c in cells} == {"thesis"}
+
+
+@pytest.mark.parametrize("text, key", [
+    ("seed: [0, 1]\n", "seed"),                                   # typo of 'seeds'
+    ("grid:\n  noise.stdd: [0.01]\n", "noise.stdd"),              # unknown config key
+    ("grid:\n  noise.std: [0.01, -0.5]\n", "noise.std"),          # out of range
+    ("grid:\n  noise.std: 0.01\n", "grid.noise.std"),             # not a list
+    ("grid:\n  seed: [1, 2]\n", "grid.seed"),                     # reserved column
+    ("random:\n  samples: 2\n  params:\n    map.voxel_size: {gauss: [0, 1]}\n", "random.params.map.voxel_size"),
+    ("random:\n  samples: 2\n  params:\n    map.voxel_size: {uniform: [0.1, 0.01]}\n", "map.voxel_size.uniform"),
+    ("random:\n  samples: 0\n  params:\n    map.voxel_size: {uniform: [0.01, 0.1]}\n", "random.samples"),
+    ("seeds: [0, -1]\n", "seeds[1]"),
+    ("noise: maybe\n", "noise"),
+    ("table: out.xlsx\n", "table"),
+    ("base: nosuchconfig\n", "base[0]"),
+])
+def test_spec_errors_name_the_key_and_the_file(tmp_path, text, key):
+    path = tmp_path / "bad_spec.yaml"
+    path.write_text("datasets: [default]\n" + text if not text.startswith("datasets") else text)
+    with pytest.raises(ConfigError) as info:
+        load_spec(path).cells(resolve_datasets=False)
+    message = str(info.value)
+    assert str(path) in message and key in message, message
+
+
+def test_missing_dataset_names_the_entry_and_the_file(tmp_path):
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump({"datasets": [str(tmp_path / "nope.bag")]}))
+    with pytest.raises(DatasetError) as info:
+        load_spec(path).cells()
+    assert "datasets[0]" in str(info.value) and "nope.bag" in str(info.value) and str(path) in str(info.value)
+
+
+# ------------------------------------------------------------------------ table
+def test_flatten_metrics_and_row_columns():
+    flat = flatten_metrics({"ate_rmse_m": np.float64(0.5), "frames": np.int64(3), "branches": {"f2f": 2},
+                            "fscore": {"0.2": {"precision": 1.0, "recall": 0.5, "fscore": 2 / 3}},
+                            "warnings": ["a", "b"], "drift_lengths_m": [1.0, 2.0], "dataset": "x+noise"})
+    assert flat["fscore@0.2"] == pytest.approx(2 / 3) and flat["recall@0.2"] == 0.5
+    assert flat["branches.f2f"] == 2 and flat["warnings"] == "a; b" and flat["drift_lengths_m"] == "[1.0, 2.0]"
+    assert type(flat["ate_rmse_m"]) is float and type(flat["frames"]) is int
+    row = make_row({"cell_id": "c", "dataset": "d", "seed": 0},
+                   {"status": "ok", "metrics": flat, "duration_s": 1.5, "run_dir": None}, config={"a": 1})
+    assert row["dataset"] == "d" and row["result.dataset"] == "x+noise" and row["config"] == '{"a": 1}'
+
+
+def test_aggregate_mean_and_t_interval():
+    table = pd.DataFrame({"status": ["ok"] * 4 + ["failed"], "x": [1, 1, 1, 2, 2], "y": [1.0, 2.0, 3.0, 5.0, 99.0],
+                          "base": ["a"] * 5})
+    stats = aggregate(table, "x", "y", by="base")
+    one = stats[stats.x == 1].iloc[0]
+    assert one.n == 3 and one["mean"] == 2.0 and one["std"] == 1.0
+    assert one.hi - one["mean"] == pytest.approx(4.302653 / math.sqrt(3), rel=1e-5)  # t(0.975, 2)
+    two = stats[stats.x == 2].iloc[0]
+    assert two.n == 1 and two["mean"] == two.lo == two.hi == 5.0  # the failed row does not count
+    with pytest.raises(KeyError, match="nosuch"):
+        aggregate(table, "nosuch", "y")
+
+
+# ------------------------------------------------------------ running and resuming
+def test_local_pool_table_resume_and_no_lost_rows(tiny_bag, tmp_path):
+    spec = _spec(tiny_bag, tmp_path / "sw")
+    res = sweep(spec, cell_fn=probe_cell, workers=2, progress=False)
+    table = res.table
+    assert (res.cells, res.ran, res.skipped, res.failed) == (4, 4, 0, 0)
+    assert list(table.columns[:8]) == ["cell_id", "status", "base", "dataset", "noise", "seed", "max_frames",
+                                       "noise.std"]
+    assert list(table.columns[-4:]) == ["error", "duration_s", "run_dir", "config"]
+    assert (table.status == "ok").all() and (table.omp_threads == "1").all()  # capped with 2 workers
+    clean, noisy = table[table["noise.std"] == 0.0], table[table["noise.std"] == 0.02]
+    assert (clean.displacement_rms_m == 0).all()
+    assert noisy.touched_fraction.between(0.25, 0.35).all()  # thesis probability 0.3
+    # mask noise: 3 Gaussian axes of sigma 0.02 -> RMS over touched points = 0.02 * sqrt(3)
+    rms_touched = noisy.displacement_rms_m / np.sqrt(noisy.touched_fraction)
+    assert rms_touched.to_numpy() == pytest.approx(0.02 * np.sqrt(3), rel=0.1)
+    assert len(set(noisy.displacement_rms_m)) == 2  # the seeds differ
+    assert (tmp_path / "sw" / "spec.yaml").is_file()
+
+    again = sweep(spec, cell_fn=probe_cell, workers=2, progress=False)
+    assert (again.ran, again.skipped) == (0, 4)
+    pd.testing.assert_frame_equal(again.table, table)
+
+    # a grown spec runs only its new cells; a shrunk one keeps the earlier rows
+    grown = sweep({**spec, "seeds": [0, 1, 2]}, cell_fn=noise_cell, workers=0, progress=False)
+    assert (grown.cells, grown.ran, grown.skipped) == (6, 2, 4)
+    shrunk = sweep({**spec, "grid": {"noise.std": [0.02]}}, cell_fn=noise_cell, workers=0, progress=False)
+    assert shrunk.ran == 0 and len(shrunk.table) == 6
+    assert list(shrunk.table.cell_id[:2]) == [c.cell_id for c in plan({**spec, "grid": {"noise.std": [0.02]}})[1]]
+
+    # the same cells in this process give the same table (ignoring timings)
+    serial = sweep({**spec, "out": str(tmp_path / "serial")}, cell_fn=probe_cell, workers=0, progress=False).table
+    pd.testing.assert_frame_equal(comparable(serial, drop=["omp_threads"]), comparable(table, drop=["omp_threads"]))
+
+
+def test_failed_cell_is_recorded_and_retried(tiny_bag, tmp_path):
+    spec = _spec(tiny_bag, tmp_path / "sw", grid={"noise.std": [0.0, 0.03]}, table="sweep.csv")
+    res = sweep(spec, cell_fn=probe_cell, workers=2, progress=False)
+    assert res.failed == 2 and res.path.suffix == ".csv"
+    failed = res.table[res.table.status == "failed"]
+    assert set(failed["noise.std"]) == {0.03} and len(failed) == 2
+    assert all(e.startswith("ValueError: refusing sigma 0.03") and "probe_cell" in e for e in failed.error)
+    assert failed.displacement_rms_m.isna().all()
+    ok = res.table[res.table.status == "ok"]
+    assert len(ok) == 2 and ok.error.fillna("").eq("").all()
+    # not retried when asked not to; retried (and fixed) by default
+    assert sweep(spec, cell_fn=noise_cell, workers=0, retry_failed=False, progress=False).ran == 0
+    fixed = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
+    assert (fixed.ran, fixed.failed) == (2, 0) and (fixed.table.status == "ok").all()
+
+
+@pytest.mark.slow  # restarts worker processes three times (~20 s on a loaded machine)
+def test_worker_crash_fails_only_its_cells(tiny_bag, tmp_path):
+    res = sweep(_spec(tiny_bag, tmp_path / "sw", seeds=[0, 1, 2]), cell_fn=crash_cell, workers=2, progress=False)
+    table = res.table
+    crashed = (table.seed == 1) & (table["noise.std"] == 0.02)
+    assert table.status[crashed].eq("failed").all() and table.error[crashed].str.startswith("WorkerDied").all()
+    assert table.status[~crashed].eq("ok").all() and res.failed == 1 and len(table) == 6
+
+
+def test_interrupt_keeps_finished_rows(tiny_bag, tmp_path):
+    spec = _spec(tiny_bag, tmp_path / "sw")
+    with pytest.raises(KeyboardInterrupt):
+        sweep(spec, cell_fn=_Interrupt(at=3), workers=0, progress=False)
+    table = read_table(tmp_path / "sw" / "sweep.parquet")
+    assert len(table) == 2 and (table.status == "ok").all()
+    assert sweep(spec, cell_fn=noise_cell, workers=0, progress=False).ran == 2
+
+
+def test_dask_local_cluster_matches_local_pool(tiny_bag, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    spec = _spec(tiny_bag, tmp_path / "local", base=["thesis"], noise=[False, True])
+    local = sweep(spec, cell_fn=probe_cell, workers=2, progress=False).table
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  host="127.0.0.1") as cluster, distributed.Client(cluster) as client:
+        res = sweep({**spec, "out": str(tmp_path / "dask")}, client=client, cell_fn=probe_cell, progress=False)
+        workers_used = len(client.scheduler_info()["workers"])
+    assert res.ran == 8 and workers_used == 2
+    pd.testing.assert_frame_equal(comparable(res.table), comparable(local))
+    assert (res.table.omp_threads == "1").all()
+
+
+@pytest.mark.slow
+def test_pipeline_cells_on_dask_equal_local(tiny_bag, tmp_path):
+    """End to end: run_cell (pipeline.run + metrics + results folders) locally and on Dask."""
+    distributed = pytest.importorskip("distributed")
+    spec = _spec(tiny_bag, tmp_path / "local", base=["thesis"], grid={"noise.std": [0.0, 0.03]}, seeds=[0, 1],
+                 max_frames=4, run_folders=True)
+    local = sweep(spec, workers=2, progress=False)
+    assert local.failed == 0, local.table.error.tolist()
+    row = local.table.iloc[0]
+    assert (tmp_path / "local" / row.run_dir / "metrics.json").is_file()
+    assert row.frames == 4 and np.isfinite(row.ate_rmse_m) and np.isfinite(row["fscore@0.2"])
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  host="127.0.0.1") as cluster, distributed.Client(cluster) as client:
+        remote = sweep({**spec, "out": str(tmp_path / "dask")}, client=client, progress=False)
+    pd.testing.assert_frame_equal(comparable(remote.table), comparable(local.table))
+
+
+# --------------------------------------------------------------------------- CLI
+def test_cli_sweep(tiny_bag, tmp_path, capsys):
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump(_spec(tiny_bag, tmp_path / "sw")))
+    assert cli_main(["sweep", str(path), "--dry-run", "--quiet"]) == 0
+    assert "4 cells, 0 done, 4 to run" in capsys.readouterr().out
+    assert cli_main(["sweep", str(path), "--cell", "noise", "--workers", "0", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "4 ran, 0 skipped, 0 failed" in out and "sweep.parquet" in out
+    assert len(read_table(tmp_path / "sw" / "sweep.parquet")) == 4
+    assert cli_main(["sweep", str(path), "--cell", "tests_nosuch:fn", "--quiet"]) == 2
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f"datasets: [{tiny_bag}]\ngrid:\n  noise.std: [2.0]\n")
+    assert cli_main(["sweep", str(bad), "--dry-run", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml" in err and "noise.std" in err and "out of range" in err

@@ -1,0 +1,156 @@
+"""``sweep(spec)``: expand, skip what is done, run the rest, keep the table up to date.
+
+Resumable: the table is read first; cells whose id has an ``"ok"`` row are skipped
+(failed ones run again unless ``retry_failed=False``). Rows are kept for every cell ever
+run, including cells no longer in the spec, so a re-run never loses earlier rows. The
+table is rewritten atomically as outcomes arrive (at most every ``flush_every_s``
+seconds, and always at the end, also after an interrupt), so a crash loses at most the
+cells finished since the last write. Rows are ordered by the spec's cell order, then
+earlier rows not in the spec.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import ConfigError
+from ..fileio import atomic_write_text
+from .cells import run_cell
+from .execute import run_dask, run_local, run_serial
+from .spec import Cell, SweepSpec, load_spec
+from .table import make_row, read_table, rows_to_frame, write_table
+
+__all__ = ["sweep", "SweepResult", "plan"]
+
+
+@dataclass
+class SweepResult:
+    """What :func:`sweep` did: the whole table and counts of this invocation."""
+
+    table: object              # pandas.DataFrame, every row of the table file
+    path: Path                 # the table file
+    cells: int                 # cells in the spec
+    ran: int                   # cells run now
+    skipped: int               # cells already finished before
+    failed: int                # cells that failed now
+    elapsed_s: float
+
+    def __repr__(self) -> str:
+        return (f"SweepResult({self.cells} cells: {self.ran} ran, {self.skipped} skipped, {self.failed} failed, "
+                f"{self.elapsed_s:.1f} s; table {self.path})")
+
+
+def _previous_rows(path: Path) -> dict[str, dict]:
+    if not path.is_file():
+        return {}
+    frame = read_table(path)
+    return {row["cell_id"]: row for row in frame.to_dict("records")}
+
+
+def plan(spec, *, retry_failed: bool = True, progress: bool = True) -> tuple[SweepSpec, list[Cell], list[Cell]]:
+    """``(spec, all cells, cells still to run)`` without running anything."""
+    spec = load_spec(spec)
+    cells = spec.cells(progress=progress)
+    previous = _previous_rows(spec.table_path)
+    skip = {"ok"} if retry_failed else {"ok", "failed"}
+    todo = [c for c in cells if previous.get(c.cell_id, {}).get("status") not in skip]
+    return spec, cells, todo
+
+
+def _client_for(client, scheduler):
+    if client is not None and scheduler is not None:
+        raise ConfigError("pass either client or scheduler, not both")
+    if scheduler is None:
+        return client, False
+    from distributed import Client
+
+    return Client(scheduler), True
+
+
+def sweep(spec, *, workers: int | None = None, client=None, scheduler: str | None = None, cell_fn=None,
+          threads: int | None = None, retry_failed: bool = True, progress: bool = True,
+          flush_every_s: float = 2.0) -> SweepResult:
+    """Run a parameter sweep and return its table.
+
+    Args:
+        spec: a YAML path, a mapping (see :mod:`voxslam.sweeps.spec`) or a :class:`SweepSpec`.
+        workers: local processes (default: the spec's ``workers``, else the number of
+            cores); ``0`` runs the cells in this process. Ignored on Dask.
+        client: a ``dask.distributed.Client``: run the cells on its cluster.
+        scheduler: a Dask scheduler address (``tcp://host:8786``): connect, run, disconnect.
+        cell_fn: ``cell_fn(cell) -> dict`` of metrics, picklable (default
+            :func:`~voxslam.sweeps.cells.run_cell`, i.e. ``pipeline.run``).
+        threads: OpenMP/BLAS threads per local worker (default 1 when ``workers > 1``).
+        retry_failed: run cells whose earlier row failed again.
+        progress: tqdm bar over cells (and the simulator's bar if it must generate data).
+        flush_every_s: rewrite the table at most this often while cells finish.
+    """
+    started = time.perf_counter()
+    spec, cells, todo = plan(spec, retry_failed=retry_failed, progress=progress)
+    cell_fn = cell_fn or run_cell
+    out_dir = spec.out_dir
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / "spec.yaml", _spec_yaml(spec))
+    rows = _previous_rows(spec.table_path)
+    order = [c.cell_id for c in cells]
+    param_keys = spec.swept_keys
+    state = {"last_flush": time.monotonic(), "failed": 0, "dirty": False}
+
+    def flush() -> None:
+        in_spec = [rows[cid] for cid in order if cid in rows]
+        rest = [row for cid, row in rows.items() if cid not in set(order)]
+        write_table(rows_to_frame(in_spec + rest, param_keys), spec.table_path)
+        state["last_flush"], state["dirty"] = time.monotonic(), False
+
+    bar = _bar(len(todo), progress, spec.name)
+
+    def on_outcome(cell: Cell, outcome: dict) -> None:
+        rows[cell.cell_id] = make_row(cell.columns(), outcome, config=cell.config, out_dir=out_dir)
+        state["dirty"] = True
+        if outcome["status"] != "ok":
+            state["failed"] += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(f"{state['failed']} failed" if state["failed"] else "")
+        if time.monotonic() - state["last_flush"] >= flush_every_s:
+            flush()
+
+    client, own_client = _client_for(client, scheduler)
+    try:
+        if client is not None:
+            run_dask(todo, cell_fn, on_outcome, client=client)
+        else:
+            n = spec.workers if workers is None else workers
+            n = (os.cpu_count() or 1) if n is None else int(n)
+            if n <= 0:
+                run_serial(todo, cell_fn, on_outcome)
+            elif todo:
+                run_local(todo, cell_fn, on_outcome, workers=min(n, len(todo)), threads=threads)
+    finally:
+        if bar is not None:
+            bar.close()
+        flush()  # always: also re-orders earlier rows by the current spec
+        if own_client:
+            client.close()
+    table = read_table(spec.table_path)
+    return SweepResult(table=table, path=spec.table_path, cells=len(cells), ran=len(todo),
+                       skipped=len(cells) - len(todo), failed=state["failed"], elapsed_s=time.perf_counter() - started)
+
+
+def _bar(total: int, enabled: bool, name: str):
+    if not enabled or total == 0:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=f"sweep {name}", unit="cell")
+
+
+def _spec_yaml(spec: SweepSpec) -> str:
+    import yaml
+
+    header = f"# sweep spec as run (from {spec.source}); relative paths are relative to the working directory\n"
+    return header + yaml.safe_dump(json.loads(json.dumps(spec.to_dict())), sort_keys=False)

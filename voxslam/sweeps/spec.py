@@ -1,0 +1,445 @@
+"""The sweep specification (YAML) and its expansion into cells.
+
+A spec names what varies and what stays fixed::
+
+    name: sigma                      # label; the default output folder is results/sweeps/<name>
+    base: [thesis, default]          # config name(s) or YAML path(s): one axis
+    grid:                            # dotted config keys -> lists of values (cartesian product)
+      noise.std: [0.0, 0.01, 0.02]
+    random:                          # optional: seeded random samples of other keys
+      samples: 4
+      seed: 0
+      params:
+        map.voxel_size: {uniform: [0.03, 0.08]}
+        icp.max_iterations: {randint: [10, 50]}          # inclusive
+        keyframe.novelty_threshold: {loguniform: [0.01, 0.2]}
+        icp.method: {choice: [point_to_plane, point_to_point]}
+    datasets: [default]              # "default" (the built-in sequence) or paths; or {label: path}
+    seeds: [0, 1, 2]                 # noise seeds (pipeline.run(seed=...))
+    noise: true                      # or false, or [false, true] (an axis)
+    max_frames: 150                  # null = every frame
+    out: results/sweeps/sigma        # the table, the spec copy and runs/<cell id>/ live here
+    table: sweep.parquet             # file name in `out`; *.csv writes CSV instead
+    run_folders: true                # write each run's results folder (false: table only)
+    plots: false                     # PNG plots inside each run folder
+    workers: 2                       # local processes (default: the number of cores)
+
+Cells are the product ``base x datasets x noise x grid x random samples x seeds`` in that
+order. Relative paths (``base`` YAML files, datasets, ``out``) are resolved against the
+current working directory (run sweeps from the project root). Every cell's config is
+validated before anything runs; a bad key or value raises :class:`ConfigError` naming the
+key and the spec file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import itertools
+import json
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from ..config import CONFIG_DIR, Config, load_config
+from ..errors import ConfigError, DatasetError
+
+__all__ = ["SweepSpec", "RandomSpec", "Cell", "load_spec", "spec_from_dict", "cell_id", "DISTRIBUTIONS",
+           "DEFAULT_DATASET", "RESERVED_COLUMNS"]
+
+#: The dataset entry that means the built-in simulated sequence.
+DEFAULT_DATASET = "default"
+#: Columns every table row has besides the swept keys and metrics.
+RESERVED_COLUMNS = ("cell_id", "status", "base", "dataset", "noise", "seed", "max_frames", "sample",
+                    "error", "duration_s", "run_dir", "config")
+#: Random-sample distributions: name -> what its two-element (or list) argument means.
+DISTRIBUTIONS = {
+    "uniform": "[low, high]: uniform real in [low, high)",
+    "loguniform": "[low, high]: log-uniform real, 0 < low < high",
+    "randint": "[low, high]: uniform integer, both ends included",
+    "choice": "[a, b, ...]: one of the listed values, equally likely",
+}
+
+
+@dataclass
+class RandomSpec:
+    """Seeded random samples over config keys: ``samples`` points drawn with ``seed``."""
+
+    samples: int
+    seed: int = 0
+    params: dict[str, dict] = field(default_factory=dict)
+
+    def draw(self) -> list[dict[str, Any]]:
+        """The ``samples`` override dicts; same seed, same values (params in spec order)."""
+        rng = np.random.default_rng(self.seed)
+        draws: list[dict[str, Any]] = [{} for _ in range(self.samples)]
+        for key, dist in self.params.items():
+            (kind, arg), = dist.items()
+            for sample in draws:
+                sample[key] = _draw_one(kind, arg, rng)
+        return draws
+
+
+def _draw_one(kind: str, arg, rng: np.random.Generator):
+    if kind == "uniform":
+        return float(rng.uniform(arg[0], arg[1]))
+    if kind == "loguniform":
+        return float(math.exp(rng.uniform(math.log(arg[0]), math.log(arg[1]))))
+    if kind == "randint":
+        return int(rng.integers(arg[0], arg[1], endpoint=True))
+    value = arg[int(rng.integers(len(arg)))]
+    return value.item() if isinstance(value, np.generic) else value
+
+
+@dataclass
+class Cell:
+    """One run of a sweep: a resolved config on one dataset with one noise seed.
+
+    Attributes:
+        cell_id: stable hash of (resolved config, dataset, seed, noise, max_frames).
+        base: the base config entry it came from (name or path, as written in the spec).
+        dataset: the dataset label (as written in the spec; ``"default"`` = built-in).
+        dataset_path: the absolute path the worker opens.
+        dataset_name: name given to the opened dataset (``None``: the reader's own).
+        seed: noise seed passed to ``pipeline.run``.
+        noise: whether synthetic noise is applied.
+        max_frames: frames processed (``None`` = all).
+        params: swept key -> value (the table's parameter columns); ``sample`` holds the
+            random-sample index when the spec has random samples.
+        config: the resolved configuration as a nested dict (``Config.to_dict()``).
+        run_root: parent folder of this cell's results folder (``None``: no folder).
+        plots: write PNG plots in the results folder.
+    """
+
+    cell_id: str
+    base: str
+    dataset: str
+    dataset_path: str
+    dataset_name: str | None
+    seed: int
+    noise: bool
+    max_frames: int | None
+    params: dict[str, Any]
+    config: dict
+    run_root: str | None = None
+    plots: bool = False
+
+    def resolved_config(self) -> Config:
+        """The cell's :class:`~voxslam.config.Config` (validated again from the dict)."""
+        from ..config import config_from_dict
+
+        return config_from_dict(self.config, source=f"sweep cell {self.cell_id}")
+
+    def columns(self) -> dict[str, Any]:
+        """The identifying columns of this cell's table row."""
+        return {"cell_id": self.cell_id, "base": self.base, "dataset": self.dataset, "noise": self.noise,
+                "seed": self.seed, "max_frames": self.max_frames, **self.params}
+
+
+def cell_id(config: dict, dataset: str, seed: int, noise: bool, max_frames: int | None) -> str:
+    """A stable 16-hex-digit id of a run: SHA-256 of its canonical JSON description.
+
+    ``dataset`` is the dataset entry as written in the spec (not the absolute path it
+    resolves to), so the id does not depend on the machine or working directory.
+    """
+    text = json.dumps({"config": config, "dataset": dataset, "seed": int(seed), "noise": bool(noise),
+                       "max_frames": None if max_frames is None else int(max_frames)},
+                      sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+@dataclass
+class SweepSpec:
+    """A validated sweep specification (see the module docstring for the YAML form)."""
+
+    name: str = "sweep"
+    base: list[str] = field(default_factory=lambda: ["default"])
+    grid: dict[str, list] = field(default_factory=dict)
+    random: RandomSpec | None = None
+    datasets: dict[str, str] = field(default_factory=lambda: {DEFAULT_DATASET: DEFAULT_DATASET})
+    seeds: list[int] = field(default_factory=lambda: [0])
+    noise: list[bool] = field(default_factory=lambda: [True])
+    max_frames: int | None = None
+    out: str | None = None
+    table: str = "sweep.parquet"
+    run_folders: bool = True
+    plots: bool = False
+    workers: int | None = None
+    source: str = "<spec>"
+
+    # ------------------------------------------------------------------ paths
+    @property
+    def out_dir(self) -> Path:
+        """The output folder (absolute): ``out`` or ``results/sweeps/<name>``."""
+        return Path(self.out if self.out is not None else Path("results") / "sweeps" / self.name).absolute()
+
+    @property
+    def table_path(self) -> Path:
+        return self.out_dir / self.table
+
+    @property
+    def swept_keys(self) -> list[str]:
+        """The parameter columns: grid keys, then random keys (plus ``sample``)."""
+        keys = list(self.grid)
+        if self.random is not None:
+            keys += ["sample", *self.random.params]
+        return keys
+
+    def to_dict(self) -> dict:
+        """The spec as plain data (what :func:`spec_from_dict` reads back)."""
+        out = {k: v for k, v in dataclasses.asdict(self).items() if k != "source"}
+        if self.random is None:
+            out.pop("random")
+        return out
+
+    # ------------------------------------------------------------------ cells
+    def base_configs(self) -> dict[str, Config]:
+        """Each ``base`` entry loaded (``"default"`` is ``Config()`` unless a default.yaml ships)."""
+        configs = {}
+        for i, entry in enumerate(self.base):
+            if entry == "default" and not (CONFIG_DIR / "default.yaml").is_file():
+                configs[entry] = Config()
+                continue
+            try:
+                configs[entry] = load_config(entry)
+            except ConfigError as exc:
+                raise ConfigError(f"{self.source}: base[{i}] = {entry!r}: {exc}") from None
+        return configs
+
+    def overrides(self) -> list[dict[str, Any]]:
+        """Every parameter combination (grid product x random samples), in order."""
+        keys = list(self.grid)
+        combos = [dict(zip(keys, values)) for values in itertools.product(*(self.grid[k] for k in keys))]
+        if self.random is None:
+            return combos
+        samples = self.random.draw()
+        return [{**combo, "sample": i, **sample} for combo in combos for i, sample in enumerate(samples)]
+
+    def cells(self, *, progress: bool = True, resolve_datasets: bool = True) -> list[Cell]:
+        """All cells, validated, in spec order.
+
+        With ``resolve_datasets`` the ``"default"`` dataset is simulated now if it is not
+        cached yet (once, here, rather than in every worker) and paths must exist.
+        """
+        resolved = []  # validate every config before touching any dataset
+        for base, config in self.base_configs().items():
+            for combo in self.overrides():
+                keys = {k: v for k, v in combo.items() if k != "sample"}
+                source = f"{self.source} (grid/random values, base {base!r})"
+                resolved.append((base, combo, config.with_overrides(keys, source=source).to_dict()))
+        datasets = self._resolved_datasets(progress) if resolve_datasets else {
+            label: (path, None) for label, path in self.datasets.items()}
+        run_root = self.out_dir / "runs" if self.run_folders else None
+        cells: list[Cell] = []
+        seen: dict[str, int] = {}
+        same: set[tuple[str, str]] = set()
+        for base, combo, config_dict in resolved:
+            for label, (path, name) in datasets.items():
+                for noise in self.noise:
+                    for seed in self.seeds:
+                        cid = cell_id(config_dict, self.datasets[label], seed, noise, self.max_frames)
+                        if cid in seen:  # e.g. two base entries resolving to the same config
+                            same.add((cells[seen[cid]].base, base))
+                            continue
+                        seen[cid] = len(cells)
+                        cells.append(Cell(
+                            cell_id=cid, base=base, dataset=label, dataset_path=path, dataset_name=name,
+                            seed=int(seed), noise=bool(noise), max_frames=self.max_frames,
+                            params=dict(combo), config=config_dict,
+                            run_root=None if run_root is None else str(run_root / cid), plots=self.plots))
+        for first, dup in sorted(same):
+            warnings.warn(f"{self.source}: base {dup!r} gives the same resolved config as {first!r} for some "
+                          f"cells; those run once and their rows say base {first!r}", stacklevel=2)
+        return cells
+
+    def _resolved_datasets(self, progress: bool) -> dict[str, tuple[str, str | None]]:
+        out = {}
+        for i, (label, entry) in enumerate(self.datasets.items()):
+            if entry == DEFAULT_DATASET:
+                from ..simulator import simulate_default
+
+                out[label] = (str(Path(simulate_default(progress=progress)).absolute()), "sim_default")
+                continue
+            path = Path(entry).absolute()
+            if not path.exists():
+                raise DatasetError(f"{self.source}: datasets[{i}] = {entry!r}: no such file or folder "
+                                   f"({path}); paths are relative to the working directory")
+            out[label] = (str(path), None)
+        return out
+
+
+# ------------------------------------------------------------------ parsing
+_KEYS = {f.name for f in dataclasses.fields(SweepSpec)} - {"source"}
+
+
+def _fail(source: str, key: str, what: str):
+    raise ConfigError(f"{source}: {key}: {what}")
+
+
+def _as_list(source: str, key: str, value, *, allow_scalar: bool) -> list:
+    if isinstance(value, (list, tuple)):
+        if not value:
+            _fail(source, key, "must not be an empty list")
+        return list(value)
+    if allow_scalar and value is not None and not isinstance(value, dict):
+        return [value]
+    _fail(source, key, f"must be a non-empty list, got {value!r}")
+
+
+def _check_int(source: str, key: str, value, lo: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or (lo is not None and value < lo):
+        _fail(source, key, f"must be an integer{'' if lo is None else f' >= {lo}'}, got {value!r}")
+    return int(value)
+
+
+def _check_key(source: str, where: str, key) -> str:
+    if not isinstance(key, str) or not key:
+        _fail(source, where, f"keys must be dotted config keys like 'noise.std', got {key!r}")
+    if key in RESERVED_COLUMNS:
+        _fail(source, f"{where}.{key}", f"{key!r} is a column of every sweep table ({', '.join(RESERVED_COLUMNS)}) "
+              "and cannot be swept here (noise seeds go in 'seeds', noise on/off in 'noise')")
+    return key
+
+
+def _parse_distribution(source: str, key: str, value) -> dict:
+    where = f"random.params.{key}"
+    if not isinstance(value, dict) or len(value) != 1:
+        _fail(source, where, "must be a mapping with one distribution, e.g. {uniform: [0.01, 0.05]}; "
+              f"known: {', '.join(DISTRIBUTIONS)}")
+    (kind, arg), = value.items()
+    if kind not in DISTRIBUTIONS:
+        hint = difflib.get_close_matches(str(kind), list(DISTRIBUTIONS), n=1)
+        _fail(source, where, f"unknown distribution {kind!r}{f' (did you mean {hint[0]!r}?)' if hint else ''}; "
+              f"known: {', '.join(f'{k} {v}' for k, v in DISTRIBUTIONS.items())}")
+    if kind == "choice":
+        return {kind: _as_list(source, f"{where}.choice", arg, allow_scalar=False)}
+    ok = (isinstance(arg, (list, tuple)) and len(arg) == 2
+          and all(isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in arg)
+          and arg[0] < arg[1])
+    if kind == "randint":
+        ok = ok and all(float(a).is_integer() for a in arg)
+    if kind == "loguniform":
+        ok = ok and arg[0] > 0
+    if not ok:
+        _fail(source, f"{where}.{kind}", f"expected {DISTRIBUTIONS[kind]}, got {arg!r}")
+    return {kind: [int(a) for a in arg] if kind == "randint" else [float(a) for a in arg]}
+
+
+def _parse_random(source: str, value) -> RandomSpec | None:
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        _fail(source, "random", f"must be a mapping with samples, seed and params, got {value!r}")
+    unknown = set(value) - {"samples", "seed", "params"}
+    if unknown:
+        _fail(source, f"random.{sorted(unknown)[0]}", "unknown key; known keys: samples, seed, params")
+    samples = _check_int(source, "random.samples", value.get("samples"), lo=1)
+    seed = _check_int(source, "random.seed", value.get("seed", 0), lo=0)
+    params = value.get("params")
+    if not isinstance(params, dict) or not params:
+        _fail(source, "random.params", "must be a non-empty mapping of dotted config keys to distributions")
+    return RandomSpec(samples, seed, {_check_key(source, "random.params", k): _parse_distribution(source, k, v)
+                                      for k, v in params.items()})
+
+
+def _parse_datasets(source: str, value) -> dict[str, str]:
+    if isinstance(value, dict):
+        items = list(value.items())
+        if not items:
+            _fail(source, "datasets", "must not be empty")
+    else:
+        items = [(v, v) for v in _as_list(source, "datasets", value, allow_scalar=True)]
+    out = {}
+    for i, (label, path) in enumerate(items):
+        if not isinstance(path, str) or not path or not isinstance(label, str):
+            _fail(source, f"datasets[{i}]", f"must be a path string or 'default', got {path!r}")
+        if label in out:
+            _fail(source, f"datasets[{i}]", f"duplicate dataset {label!r}")
+        out[label] = path
+    return out
+
+
+def spec_from_dict(data: dict, source: str = "<dict>") -> SweepSpec:
+    """Validate a spec mapping (e.g. parsed YAML); errors name the key and ``source``."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: a sweep spec must be a mapping of keys to values, got {type(data).__name__}")
+    for key in data:
+        if key not in _KEYS:
+            hint = difflib.get_close_matches(str(key), sorted(_KEYS), n=1)
+            _fail(source, str(key), f"unknown key{f' (did you mean {hint[0]!r}?)' if hint else ''}; "
+                  f"known keys: {', '.join(sorted(_KEYS))}")
+    spec = SweepSpec(source=source)
+    if "name" in data:
+        if not isinstance(data["name"], str) or not data["name"]:
+            _fail(source, "name", f"must be a non-empty string, got {data['name']!r}")
+        spec.name = data["name"]
+    if "base" in data:
+        spec.base = [str(b) if isinstance(b, Path) else b for b in _as_list(source, "base", data["base"], allow_scalar=True)]
+        for i, b in enumerate(spec.base):
+            if not isinstance(b, str) or not b:
+                _fail(source, f"base[{i}]", f"must be a config name (thesis, default) or a YAML path, got {b!r}")
+        if len(set(spec.base)) != len(spec.base):
+            _fail(source, "base", f"lists the same config twice: {spec.base}")
+    grid = data.get("grid") or {}
+    if not isinstance(grid, dict):
+        _fail(source, "grid", f"must be a mapping of dotted config keys to lists of values, got {grid!r}")
+    spec.grid = {_check_key(source, "grid", k): _as_list(source, f"grid.{k}", v, allow_scalar=False)
+                 for k, v in grid.items()}
+    spec.random = _parse_random(source, data.get("random"))
+    if spec.random is not None:
+        both = set(spec.grid) & set(spec.random.params)
+        if both:
+            _fail(source, f"random.params.{sorted(both)[0]}", "is also in grid; sweep each key in one place")
+    if "datasets" in data:
+        spec.datasets = _parse_datasets(source, data["datasets"])
+    if "seeds" in data:
+        seeds = _as_list(source, "seeds", data["seeds"], allow_scalar=True)
+        spec.seeds = [_check_int(source, f"seeds[{i}]", s, lo=0) for i, s in enumerate(seeds)]
+        if len(set(spec.seeds)) != len(spec.seeds):
+            _fail(source, "seeds", f"lists a seed twice: {spec.seeds}")
+    if "noise" in data:
+        noise = _as_list(source, "noise", data["noise"], allow_scalar=True)
+        if not all(isinstance(n, bool) for n in noise) or len(set(noise)) != len(noise):
+            _fail(source, "noise", f"must be true, false or [false, true], got {data['noise']!r}")
+        spec.noise = noise
+    if data.get("max_frames") is not None:
+        spec.max_frames = _check_int(source, "max_frames", data["max_frames"], lo=1)
+    if data.get("out") is not None:
+        if not isinstance(data["out"], (str, Path)):
+            _fail(source, "out", f"must be a folder path, got {data['out']!r}")
+        spec.out = str(data["out"])
+    if "table" in data:
+        table = data["table"]
+        if not isinstance(table, str) or Path(table).name != table or Path(table).suffix not in (".parquet", ".csv"):
+            _fail(source, "table", f"must be a file name ending in .parquet or .csv, got {table!r}")
+        spec.table = table
+    for key in ("run_folders", "plots"):
+        if key in data:
+            if not isinstance(data[key], bool):
+                _fail(source, key, f"must be true or false, got {data[key]!r}")
+            setattr(spec, key, data[key])
+    if data.get("workers") is not None:
+        spec.workers = _check_int(source, "workers", data["workers"], lo=0)
+    return spec
+
+
+def load_spec(spec: str | Path | dict | SweepSpec) -> SweepSpec:
+    """A :class:`SweepSpec` from a YAML file path, a mapping, or a spec (returned as is)."""
+    if isinstance(spec, SweepSpec):
+        return spec
+    if isinstance(spec, dict):
+        return spec_from_dict(spec)
+    path = Path(spec)
+    if not path.is_file():
+        raise ConfigError(f"{path}: sweep spec file not found")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    return spec_from_dict(data or {}, source=str(path))

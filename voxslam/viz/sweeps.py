@@ -1,0 +1,120 @@
+"""Sweep plots: a metric versus a swept key, one line per group, confidence band over seeds.
+
+Takes the table of :func:`voxslam.sweeps.sweep` (a pandas DataFrame); the statistics come
+from :func:`voxslam.sweeps.aggregate` (mean and t-interval of the mean over seeds).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..sweeps.table import aggregate
+
+__all__ = ["plot_metric_vs", "plot_sweep_panels", "metric_label", "numeric_columns"]
+
+_LABELS = {
+    "ate_rmse_m": "ATE RMSE [m]",
+    "ate_median_m": "ATE median [m]",
+    "ate_max_m": "ATE max [m]",
+    "rpe_trans_rmse_m": "RPE trans RMSE [m/frame]",
+    "rpe_rot_rmse_deg": "RPE rot RMSE [deg/frame]",
+    "drift_trans_pct": "drift trans [%]",
+    "drift_rot_deg_per_m": "drift rot [deg/m]",
+    "chamfer_est_to_ref_m": "Chamfer est→ref (accuracy) [m]",
+    "chamfer_ref_to_est_m": "Chamfer ref→est (completeness) [m]",
+    "noise.std": "noise σ [m]",
+    "noise.probability": "noise probability",
+    "map.voxel_size": "map voxel size [m]",
+    "preprocess.voxel_size": "downsampling voxel [m]",
+}
+
+
+def metric_label(column: str) -> str:
+    """A readable axis label for a table column (units in brackets when known)."""
+    if column in _LABELS:
+        return _LABELS[column]
+    if "@" in column:
+        what, tau = column.split("@", 1)
+        return f"{what} @ τ = {tau} m"
+    return column
+
+
+def numeric_columns(table, *, exclude=("seed", "duration_s", "max_frames")) -> list[str]:
+    """Columns with at least one finite number (for axis pickers)."""
+    import pandas as pd
+
+    out = []
+    for col in table.columns:
+        if col in exclude or table[col].dtype == bool:
+            continue
+        values = pd.to_numeric(table[col], errors="coerce")
+        if np.isfinite(values.to_numpy(dtype=float)).any():
+            out.append(col)
+    return out
+
+
+def plot_metric_vs(table, x: str, y: str, hue: str | None = "base", *, ax=None, band: str = "ci",
+                   level: float = 0.95, show_points: bool = True, title: str | None = None):
+    """``y`` (mean over seeds) versus ``x``, one line per value of ``hue``, with a band.
+
+    Args:
+        table: a sweep table (only ``status == "ok"`` rows count).
+        x, y: column names (e.g. ``"noise.std"``, ``"ate_rmse_m"``, ``"fscore@0.2"``).
+        hue: column that splits lines (``None``: one line).
+        band: ``"ci"`` (``level`` confidence interval of the mean), ``"std"`` (± one
+            sample std-dev), ``"minmax"`` or ``None``.
+        show_points: draw each run as a faint dot.
+    Returns:
+        the matplotlib Axes.
+    """
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 4))
+    by = hue if hue is not None and hue in table.columns else None
+    stats = aggregate(table, x, y, by=by, level=level)
+    groups = [(None, stats)] if by is None else list(stats.groupby(by, sort=True))
+    ok = table[table["status"] == "ok"] if "status" in table.columns else table
+    for key, part in groups:
+        label = None if key is None else f"{by} = {key[0] if isinstance(key, tuple) else key}"
+        part = part.sort_values(x)
+        xs = part[x].to_numpy(dtype=float)
+        line, = ax.plot(xs, part["mean"], marker="o", lw=1.8, label=label)
+        if band == "ci":
+            lo, hi = part["lo"], part["hi"]
+        elif band == "std":
+            lo, hi = part["mean"] - part["std"], part["mean"] + part["std"]
+        elif band == "minmax":
+            lo, hi = part["min"], part["max"]
+        else:
+            lo = hi = None
+        if lo is not None:
+            ax.fill_between(xs, lo.to_numpy(dtype=float), hi.to_numpy(dtype=float), color=line.get_color(),
+                            alpha=0.2, lw=0)
+        if show_points:
+            runs = ok if key is None else ok[ok[by] == (key[0] if isinstance(key, tuple) else key)]
+            ax.scatter(runs[x].astype(float), runs[y].astype(float), s=10, color=line.get_color(), alpha=0.35)
+    ax.set_xlabel(metric_label(x))
+    ax.set_ylabel(metric_label(y))
+    n = int(stats["n"].max()) if len(stats) else 0
+    what = {"ci": f"{int(level * 100)}% CI of the mean", "std": "±1 std", "minmax": "min–max"}.get(band, "")
+    ax.set_title(title if title is not None else f"{metric_label(y)} vs {metric_label(x)}"
+                 + (f"  (band: {what}, n ≤ {n})" if what else ""), fontsize=10)
+    ax.grid(True, alpha=0.3)
+    if by is not None:
+        ax.legend(fontsize=8)
+    return ax
+
+
+def plot_sweep_panels(table, x: str, ys, hue: str | None = "base", *, band: str = "ci", level: float = 0.95,
+                      figsize_per_panel=(5.0, 3.6)):
+    """One :func:`plot_metric_vs` panel per column in ``ys``, side by side; returns the Figure."""
+    import matplotlib.pyplot as plt
+
+    ys = [ys] if isinstance(ys, str) else list(ys)
+    fig, axes = plt.subplots(1, len(ys), figsize=(figsize_per_panel[0] * len(ys), figsize_per_panel[1]),
+                             squeeze=False)
+    for ax, y in zip(axes[0], ys):
+        plot_metric_vs(table, x, y, hue, ax=ax, band=band, level=level, title=metric_label(y))
+    fig.tight_layout()
+    return fig
