@@ -85,6 +85,26 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweeps import plan, resolve_cell_function, sweep
+
+    cell_fn = resolve_cell_function(args.cell)
+    if args.dry_run:
+        spec, cells, todo = plan(args.spec, retry_failed=not args.no_retry, progress=not args.quiet)
+        print(f"sweep {spec.name}: {len(cells)} cells, {len(cells) - len(todo)} done, {len(todo)} to run; "
+              f"table {spec.table_path}")
+        return 0
+    result = sweep(args.spec, workers=args.workers, scheduler=args.scheduler, cell_fn=cell_fn,
+                   threads=args.threads, retry_failed=not args.no_retry, progress=not args.quiet)
+    print(f"sweep: {result.cells} cells: {result.ran} ran, {result.skipped} skipped, {result.failed} failed "
+          f"in {result.elapsed_s:.1f} s")
+    print(f"table: {result.path}")
+    failed = result.table[result.table["status"] != "ok"]
+    for _, row in failed.head(5).iterrows():
+        print(f"failed {row['cell_id']}: {str(row['error']).splitlines()[0] if row['error'] else ''}")
+    return 1 if result.failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="voxslam",
@@ -136,6 +156,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dir", help="a run folder, or a parent folder of runs")
     p.add_argument("--thesis", action="store_true", help="add the thesis's published numbers")
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("sweep", help="parameter sweep (config keys x datasets x seeds) into one table; resumable")
+    p.add_argument("spec", help="sweep spec YAML (see configs/sweeps/); relative paths are relative to the working dir")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: the spec's workers, else the number of cores; 0 = in this process)")
+    p.add_argument("--scheduler", default=None, help="run on this Dask scheduler (e.g. tcp://host:8786) instead")
+    p.add_argument("--threads", type=int, default=None, help="OpenMP threads per local worker (default 1 if workers > 1)")
+    p.add_argument("--cell", default="pipeline",
+                   help="what each cell runs: pipeline (default), noise (noise stage only, fast) or package.module:function")
+    p.add_argument("--no-retry", action="store_true", help="do not re-run cells that failed before")
+    p.add_argument("--dry-run", action="store_true", help="only count the cells (done / to run)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sweep)
 
     return parser
 
