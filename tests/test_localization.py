@@ -109,6 +109,8 @@ def check_branch_rules(results, details, check_every):
     for r, d in zip(results, details):
         assert r.branch in BRANCHES
         assert np.isfinite(r.pose).all()
+        rot = r.pose[:3, :3]
+        assert np.abs(rot.T @ rot - np.eye(3)).max() < 1e-12      # stays a rotation
         assert set(STAGES) <= set(r.timings)
         if r.branch == "skipped":
             continue

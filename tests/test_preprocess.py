@@ -197,3 +197,16 @@ def test_prepare_map_cloud_crops_and_has_normals():
     assert np.all(np.abs(p[:, :2] - [2.0, 1.0]) <= 3.0)
     n = target.normals
     assert np.all(n[:, 2] > 0.999)       # floor normals point up, towards the crop centre above it
+
+
+def test_replacing_a_cloud_many_times_does_not_drift():
+    pts = _sphere_cap(3000)
+    # a pose whose rotation is off SO(3) by 1e-9 (as long products of ICP results become)
+    a = se3.make_pose(se3.rotvec_to_matrix([0.2, 0.1, -0.3]) * (1 + 1e-9), [0.3, 0.0, 0.1])
+    b = se3.make_pose(se3.rotvec_to_matrix([-0.1, 0.4, 0.2]), [-0.5, 0.2, 0.0])
+    cloud = pp.preprocess_frame(pts, a, PreprocessConfig())
+    start = cloud.points
+    for _ in range(200):
+        cloud = cloud.at_pose(b).at_pose(a)
+    np.testing.assert_array_equal(cloud.pose, a)
+    np.testing.assert_allclose(cloud.points, start, atol=1e-6)

@@ -126,6 +126,15 @@ def novelty_ratio(points_world: np.ndarray, map_points: np.ndarray, max_samples:
     return float(1.0 - np.count_nonzero(dist <= match_distance) / len(pts))
 
 
+def _rigid(pose: np.ndarray) -> np.ndarray:
+    """``pose`` with its rotation re-projected onto SO(3): products of many ICP results
+    would otherwise drift away from a rotation (and inverses by transpose amplify it)."""
+    out = np.array(pose, dtype=np.float64)
+    out[:3, :3] = se3.orthonormalize(out[:3, :3])
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
+
+
 def _empty_timings() -> dict[str, float]:
     return {stage: 0.0 for stage in STAGES}
 
@@ -145,6 +154,7 @@ class ThesisLocalizer:
         keyframes: list of :class:`Keyframe`, oldest first.
         pose: current 4x4 pose estimate (identity before the first frame).
         last_map_update: index of the frame of the last map insertion (``None`` before init).
+        map_updates: indices of every frame inserted into the map, in order.
         details: diagnostics of the last step: the registration results that ran
             (``"f2f"``, ``"keyframe"``, ``"map"``), the step and keyframe motions and the
             reason a frame-to-frame result was rejected (``"f2f_rejected"``).
@@ -162,6 +172,7 @@ class ThesisLocalizer:
         self.pose = np.eye(4)
         self.previous: PreparedCloud | None = None
         self.last_map_update: int | None = None
+        self.map_updates: list[int] = []
         self.details: dict = {}
         self._rng = np.random.default_rng(self.config.seed)
 
@@ -189,6 +200,7 @@ class ThesisLocalizer:
         max_range = self.config.map.max_range or None
         self.map.insert(points, update.origin, max_range=max_range)
         self.last_map_update = index
+        self.map_updates.append(index)
         timings["map_insert"] += time.perf_counter() - t0
         return update
 
@@ -235,8 +247,8 @@ class ThesisLocalizer:
             self.details.update(f2f=res, step=step)
             rejection = self._f2f_rejection(res, step)
             if not rejection:
-                self.pose = new_pose
-                self.previous = cloud.transformed(res.transformation)
+                self.pose = _rigid(new_pose)
+                self.previous = cloud.at_pose(self.pose)
                 return self._result(frame, "frame_to_frame", timings, fitness=res.fitness, rmse=res.inlier_rmse)
             self.details["f2f_rejected"] = rejection
         return self._keyframe_check(frame, cloud, timings)
@@ -265,8 +277,8 @@ class ThesisLocalizer:
         motion = pose_distance(kf.pose, pose_kf)
         self.details["keyframe_motion"] = motion
         if not (motion[0] > kcfg.min_distance or motion[1] > kcfg.min_angle_deg):
-            self.pose = pose_kf
-            self.previous = at_kf.transformed(res_kf.transformation)
+            self.pose = _rigid(pose_kf)
+            self.previous = cloud.at_pose(self.pose)
             return self._result(frame, "keyframe_check", timings, fitness=res_kf.fitness, rmse=res_kf.inlier_rmse)
 
         # new keyframe: refine against the map around the (old) keyframe pose
@@ -277,14 +289,14 @@ class ThesisLocalizer:
                                    cfg.map.voxel_size * cfg.preprocess.map_normal_radius_factor,
                                    cfg.preprocess.normal_max_nn)
         timings["map_prepare"] = time.perf_counter() - t0
-        source = at_kf.transformed(res_kf.transformation)
+        source = cloud.at_pose(_rigid(pose_kf))
         t0 = time.perf_counter()
         res_map = register(source, target, None, kcfg.map_correspondence_distance, cfg.icp)
         timings["icp_map"] = time.perf_counter() - t0
         self.details["map"] = res_map
         message = ""
         if res_map.valid:
-            aligned, used = source.transformed(res_map.transformation), res_map
+            aligned, used = cloud.at_pose(_rigid(res_map.transformation @ source.pose)), res_map
         else:
             aligned, used = source, res_kf
             message = f"map refinement failed ({res_map.message}); kept the keyframe registration"

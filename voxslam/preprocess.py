@@ -100,9 +100,14 @@ class PreparedCloud:
         return PreparedCloud(cloud, correction @ self.pose, dict(self.counts), self.sensor_points)
 
     def at_pose(self, pose: np.ndarray) -> "PreparedCloud":
-        """A copy of the same filtered cloud placed at another ``world_T_sensor`` pose."""
+        """A copy of the same filtered cloud placed at another ``world_T_sensor`` pose.
+
+        The copy's ``pose`` is ``pose`` itself (not a product that could drift away from
+        SE(3) when clouds are re-placed over and over)."""
         pose = np.asarray(pose, dtype=np.float64)
-        return self.transformed(pose @ se3.inverse(self.pose))
+        cloud = o3d.geometry.PointCloud(self.cloud)
+        cloud.transform(pose @ se3.inverse(self.pose))
+        return PreparedCloud(cloud, pose.copy(), dict(self.counts), self.sensor_points)
 
     def __repr__(self) -> str:
         steps = " -> ".join(f"{k} {v}" for k, v in self.counts.items())
@@ -141,7 +146,8 @@ def as_open3d(cloud) -> o3d.geometry.PointCloud:
 def finite_points(points: np.ndarray) -> np.ndarray:
     """Rows of (N, 3) ``points`` whose three coordinates are finite."""
     pts = _check_points(points)
-    return pts[np.isfinite(pts).all(axis=1)]
+    finite = np.isfinite(pts).all(axis=1)
+    return pts if finite.all() else pts[finite]
 
 
 def range_filter(points: np.ndarray, min_range: float = 0.0, max_range: float = 0.0) -> np.ndarray:
