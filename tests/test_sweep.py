@@ -195,7 +195,7 @@ def test_local_pool_table_resume_and_no_lost_rows(tiny_bag, tmp_path):
     grown = sweep({**spec, "seeds": [0, 1, 2]}, cell_fn=noise_cell, workers=0, progress=False)
     assert (grown.cells, grown.ran, grown.skipped) == (6, 2, 4)
     shrunk = sweep({**spec, "grid": {"noise.std": [0.02]}}, cell_fn=noise_cell, workers=0, progress=False)
-    assert shrunk.ran == 0 and len(shrunk.table) == 6
+    assert shrunk.ran == 0 and len(shrunk.table) == 6 and len(shrunk.spec_table) == 2
     assert list(shrunk.table.cell_id[:2]) == [c.cell_id for c in plan({**spec, "grid": {"noise.std": [0.02]}})[1]]
 
     # the same cells in this process give the same table (ignoring timings)
@@ -283,3 +283,14 @@ def test_cli_sweep(tiny_bag, tmp_path, capsys):
     assert cli_main(["sweep", str(bad), "--dry-run", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "bad.yaml" in err and "noise.std" in err and "out of range" in err
+
+
+@pytest.mark.filterwarnings("ignore:.*same resolved config")  # while default.yaml equals thesis.yaml
+@pytest.mark.parametrize("name", ["noise_sigma", "mapping_random", "smoke"])
+def test_shipped_example_specs_are_valid(name):
+    from voxslam.config import CONFIG_DIR
+
+    spec = load_spec(CONFIG_DIR / "sweeps" / f"{name}.yaml")
+    cells = spec.cells(resolve_datasets=False)
+    assert len(cells) == len({c.cell_id for c in cells}) > 0
+    assert spec.out_dir.name == spec.name

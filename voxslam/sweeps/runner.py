@@ -38,6 +38,12 @@ class SweepResult:
     skipped: int               # cells already finished before
     failed: int                # cells that failed now
     elapsed_s: float
+    cell_ids: tuple = ()       # ids of the spec's cells, in spec order
+
+    @property
+    def spec_table(self):
+        """Only the rows of this spec's cells (the file may hold rows of earlier specs)."""
+        return self.table[self.table["cell_id"].isin(set(self.cell_ids))].reset_index(drop=True)
 
     def __repr__(self) -> str:
         return (f"SweepResult({self.cells} cells: {self.ran} ran, {self.skipped} skipped, {self.failed} failed, "
@@ -138,7 +144,8 @@ def sweep(spec, *, workers: int | None = None, client=None, scheduler: str | Non
             client.close()
     table = read_table(spec.table_path)
     return SweepResult(table=table, path=spec.table_path, cells=len(cells), ran=len(todo),
-                       skipped=len(cells) - len(todo), failed=state["failed"], elapsed_s=time.perf_counter() - started)
+                       skipped=len(cells) - len(todo), failed=state["failed"], elapsed_s=time.perf_counter() - started,
+                       cell_ids=tuple(order))
 
 
 def _bar(total: int, enabled: bool, name: str):
