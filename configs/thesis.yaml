@@ -46,3 +46,5 @@ map:
   ray_casting: true
 localization:
   method: thesis
+loop_closure:
+  enabled: false               # the thesis has no loop closure (its future work)

@@ -130,6 +130,55 @@ class LocalizationConfig:
 
 
 @dataclass
+class LoopClosureConfig:
+    """Loop closure over keyframes and robust pose-graph optimisation (beyond the thesis)."""
+
+    enabled: bool = param(True, "detect loops, optimise the keyframe pose graph and rebuild the map (thesis: off)")
+    optimize: str = param("online", "'online': optimise at every accepted loop; 'end': once after the last frame",
+                          choices=("online", "end"))
+    node_distance: float = param(0.2, "a frame becomes a graph keyframe when it moved this far from the last (m)",
+                                 lo=0.0, lo_open=True, hi=100.0)
+    node_angle_deg: float = param(10.0, "... or rotated more than this (deg)", lo=0.0, lo_open=True, hi=180.0)
+    voxel_size: float = param(0.0, "voxel of the keyframe clouds (m); 0 = the map voxel size", lo=0.0, hi=2.0)
+    min_node_gap: int = param(10, "a loop candidate is at least this many keyframes back", lo=1, hi=100000)
+    search_radius: float = param(0.75, "candidates lie within this distance of the keyframe (m), plus the drift allowance",
+                                 lo=0.0, hi=1000.0)
+    max_view_angle_deg: float = param(45.0, "candidates face within this angle of the keyframe (deg), plus drift",
+                                      lo=0.0, hi=180.0)
+    max_candidates: int = param(2, "verify at most this many candidates per keyframe (nearest first)", lo=1, hi=1000)
+    drift_per_m: float = param(0.05, "largest odometry drift per metre of path (fraction): grows the search radius "
+                               "and bounds a loop's correction", lo=0.0, hi=1.0)
+    drift_angle_deg_per_m: float = param(2.0, "largest rotation drift per metre of path (deg/m)", lo=0.0, hi=180.0)
+    correction_margin: float = param(0.05, "a loop may correct the guess by this much plus the drift allowance (m)",
+                                     lo=0.0, hi=100.0)
+    correction_margin_deg: float = param(2.0, "... and rotate it by this much plus the drift allowance (deg)",
+                                         lo=0.0, hi=180.0)
+    coarse: str = param("auto", "FPFH + RANSAC before ICP: 'auto' (when ICP from the guess fails and the allowance "
+                        "exceeds the ICP basin), 'always' or 'never'", choices=("auto", "always", "never"))
+    coarse_distance_factor: float = param(4.0, "coarse ICP correspondence distance = factor x keyframe voxel (the basin)",
+                                          lo=0.5, hi=100.0)
+    fine_distance_factor: float = param(1.5, "fine ICP / fitness / information distance = factor x keyframe voxel",
+                                        lo=0.5, hi=100.0)
+    icp_basin_angle_deg: float = param(10.0, "ICP from the guess is trusted for rotation errors up to this (deg)",
+                                       lo=0.0, hi=180.0)
+    fpfh_radius_factor: float = param(5.0, "FPFH feature radius = factor x keyframe voxel", lo=1.0, hi=100.0)
+    ransac_max_iterations: int = param(100000, "RANSAC iterations at most (stops at 0.999 confidence)",
+                                       lo=1, hi=100_000_000)
+    min_fitness: float = param(0.6, "accept a loop when this fraction of the keyframe's points is matched",
+                               lo=0.0, lo_open=True, hi=1.0)
+    min_overlap: float = param(0.5, "... and this fraction of the candidate's points is matched back",
+                               lo=0.0, hi=1.0)
+    max_rmse: float = param(0.035, "... and the inlier RMSE is at most this (m)", lo=0.0, lo_open=True, hi=10.0)
+    min_conditioning: float = param(0.02, "... and the matched normals fix a translation: smallest eigenvalue of "
+                                    "mean n n^T at least this (1/3 = isotropic, 0 = one plane)", lo=0.0, hi=0.34)
+    edge_prune_threshold: float = param(0.25, "the optimiser drops loop edges whose line-process confidence falls "
+                                        "below this", lo=0.0, hi=1.0)
+    preference_loop_closure: float = param(1.0, "line-process scale: larger keeps more loop edges", lo=0.0,
+                                           lo_open=True, hi=1000.0)
+    max_iterations: int = param(100, "Levenberg-Marquardt iterations per optimisation pass", lo=1, hi=100000)
+
+
+@dataclass
 class Config:
     """The whole configuration. ``Config()`` is the default method."""
 
@@ -141,6 +190,7 @@ class Config:
     keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
     map: MapConfig = field(default_factory=MapConfig)
     localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
 
     # ---------------------------------------------------------------- helpers
     def to_dict(self) -> dict:

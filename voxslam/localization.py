@@ -67,6 +67,7 @@ __all__ = [
     "Keyframe",
     "ThesisLocalizer",
     "make_localizer",
+    "make_base_localizer",
     "novelty_ratio",
     "BRANCHES",
     "STAGES",
@@ -314,7 +315,19 @@ class ThesisLocalizer:
 
 
 def make_localizer(config: Config | None = None) -> Localizer:
-    """The localizer selected by ``config.localization.method``."""
+    """The localizer selected by ``config.localization.method``, wrapped in loop closure
+    (:class:`voxslam.loops.LoopClosingLocalizer`) when ``config.loop_closure.enabled``."""
+    config = config or Config()
+    base = make_base_localizer(config)
+    if config.loop_closure.enabled:
+        from .loops import LoopClosingLocalizer
+
+        return LoopClosingLocalizer(base, config)
+    return base
+
+
+def make_base_localizer(config: Config | None = None) -> Localizer:
+    """The localizer selected by ``config.localization.method`` (without loop closure)."""
     config = config or Config()
     method = config.localization.method
     if method == "thesis":

@@ -1,0 +1,70 @@
+"""Loop candidates: earlier keyframes the current one may be seeing again.
+
+A keyframe ``j`` is a candidate for the newest keyframe ``i`` when
+
+- it is at least ``min_node_gap`` keyframes back (recent keyframes are already tied by
+  odometry; a "loop" to them adds nothing),
+- its estimated position lies within the search radius of ``i``'s:
+  ``search_radius + drift_per_m x path(j -> i)`` (m), i.e. the distance at which two views
+  still overlap, grown by the drift the odometry may have accumulated along the path
+  between them,
+- and its estimated orientation differs by at most
+  ``max_view_angle_deg + drift_angle_deg_per_m x path(j -> i)`` (views facing different
+  ways do not overlap, whatever their positions).
+
+The same ``path(j -> i)`` gives the *allowance* a verified loop's correction must respect
+(:func:`drift_allowance`). Candidates are returned nearest first. Frame conventions do not
+matter: positions and relative rotation angles only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import se3
+from ..config import LoopClosureConfig
+
+__all__ = ["drift_allowance", "loop_candidates"]
+
+
+def drift_allowance(path_length: float, cfg: LoopClosureConfig) -> tuple[float, float]:
+    """``(m, deg)``: how far drift over ``path_length`` metres may move a relative pose.
+
+    ``correction_margin + drift_per_m x path`` and
+    ``correction_margin_deg + drift_angle_deg_per_m x path``.
+    """
+    path = max(float(path_length), 0.0)
+    return (cfg.correction_margin + cfg.drift_per_m * path,
+            cfg.correction_margin_deg + cfg.drift_angle_deg_per_m * path)
+
+
+def loop_candidates(poses: np.ndarray, path: np.ndarray, query: int, cfg: LoopClosureConfig,
+                    exclude: set[int] | None = None) -> list[int]:
+    """Earlier keyframes worth verifying against keyframe ``query``.
+
+    Args:
+        poses: (N, 4, 4) current ``world_T_node`` estimates of the keyframes.
+        path: (N,) path length travelled up to each keyframe (m), non-decreasing.
+        query: the keyframe looking for a loop (usually the newest, ``N - 1``).
+        cfg: the ``loop_closure`` section (``min_node_gap``, ``search_radius``,
+            ``drift_per_m``, ``max_view_angle_deg``, ``drift_angle_deg_per_m``).
+        exclude: node ids not to return (e.g. already tried).
+    Returns:
+        Candidate node ids, nearest (in position) first; at most ``max_candidates``.
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    path = np.asarray(path, dtype=np.float64)
+    last = query - int(cfg.min_node_gap)
+    if last < 0:
+        return []
+    exclude = exclude or set()
+    earlier = np.arange(last + 1)
+    travelled = path[query] - path[earlier]
+    dist = np.linalg.norm(poses[earlier, :3, 3] - poses[query, :3, 3], axis=1)
+    radius = cfg.search_radius + cfg.drift_per_m * travelled
+    rel = np.einsum("nji,jk->nik", poses[earlier, :3, :3], poses[query, :3, :3])  # R_j^T R_i
+    angle = se3.rotation_angle_deg(rel)
+    max_angle = cfg.max_view_angle_deg + cfg.drift_angle_deg_per_m * travelled
+    ok = (dist <= radius) & (angle <= max_angle)
+    order = earlier[ok][np.argsort(dist[ok], kind="stable")]
+    return [int(j) for j in order if int(j) not in exclude][: int(cfg.max_candidates)]

@@ -1,0 +1,261 @@
+"""Loop verification: is keyframe ``i`` really seeing the place of keyframe ``j``, and where from?
+
+A candidate pair comes with a *guess* of the relative pose ``j_T_i`` from the current
+trajectory estimate and an *allowance*: how far the drift accumulated between the two
+keyframes may have moved that guess (translation m, rotation deg). Verification:
+
+1. **Predicted overlap** (cheap gate): with the guess, the fraction of ``i``'s points that
+   lie within ``allowance + fine distance`` of ``j``'s cloud. Views that cannot overlap are
+   dropped before any registration.
+2. **ICP from the guess**: point-to-plane (:func:`voxslam.registration.register`), first at
+   the coarse correspondence distance, then at the fine one.
+3. **Coarse global registration** (FPFH features + RANSAC, seeded) when ICP from the guess
+   fails and the allowance exceeds the ICP basin (the coarse correspondence distance or
+   ``icp_basin_angle_deg``), or always (``coarse = "always"``); its result is refined by
+   the same two ICP passes and the better passing result (by fitness) is kept.
+4. **Acceptance**, all of:
+   - fitness (fraction of ``i``'s points with a partner within the fine distance) >=
+     ``min_fitness`` and the reverse overlap (fraction of ``j``'s points explained) >=
+     ``min_overlap``: the views share enough surface;
+   - inlier RMSE <= ``max_rmse``;
+   - conditioning >= ``min_conditioning``: the smallest eigenvalue of the mean
+     ``n n^T`` of the matched target normals (1/3 for three orthogonal planes seen
+     equally, ~0 for a single plane or a corridor, which cannot fix a translation);
+   - the correction ``inv(guess) @ result`` within the allowance: a loop that claims more
+     drift than the odometry can have produced is a false match of similar-looking places.
+
+A false loop is worse than a missed one: every test must pass, and the pose graph's line
+process (:mod:`.graph`) is a second, independent layer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from .. import se3
+from ..config import IcpConfig, LoopClosureConfig, PreprocessConfig
+from ..preprocess import preprocess_frame
+from ..registration import pose_distance, register
+from .graph import information_matrix
+
+__all__ = ["NodeCloud", "LoopCheck", "make_node_cloud", "verify_loop", "overlap_fraction", "conditioning"]
+
+_reg = o3d.pipelines.registration
+
+
+class NodeCloud:
+    """A keyframe's downsampled cloud in its own sensor frame, with normals and cached search
+    structures (KD-tree, FPFH features computed on first use).
+
+    Attributes:
+        points: (N, 3) float64 sensor-frame points (m).
+        normals: (N, 3) float64 unit normals (sensor frame), oriented towards the sensor.
+    """
+
+    def __init__(self, points: np.ndarray, normals: np.ndarray, cloud: o3d.geometry.PointCloud | None = None):
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.normals = np.ascontiguousarray(normals, dtype=np.float64)
+        if cloud is None:
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.points))
+            cloud.normals = o3d.utility.Vector3dVector(self.normals)
+        self._cloud = cloud
+        self._tree: cKDTree | None = None
+        self._fpfh = None
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
+        return self._tree
+
+    def fpfh(self, radius: float):
+        """FPFH features (Open3D) at ``radius`` (m); computed once."""
+        if self._fpfh is None:
+            self._fpfh = _reg.compute_fpfh_feature(self._cloud, o3d.geometry.KDTreeSearchParamHybrid(
+                radius=float(radius), max_nn=100))
+        return self._fpfh
+
+    def __repr__(self) -> str:
+        return f"NodeCloud({len(self)} points)"
+
+
+def make_node_cloud(points: np.ndarray, preprocess_cfg: PreprocessConfig, voxel_size: float) -> NodeCloud:
+    """A keyframe's :class:`NodeCloud` from raw sensor-frame points (the ``preprocess`` chain
+    of the config at ``voxel_size``, kept in the sensor frame)."""
+    prepared = preprocess_frame(points, None, preprocess_cfg, voxel_size=voxel_size)
+    cloud = prepared.cloud
+    return NodeCloud(np.asarray(cloud.points), np.asarray(cloud.normals), cloud)
+
+
+@dataclass
+class LoopCheck:
+    """Verdict of :func:`verify_loop` for the pair (source ``i``, target ``j``).
+
+    Attributes:
+        accepted: every acceptance test passed.
+        transformation: 4x4 registered ``j_T_i`` (the guess when no registration ran).
+        guess: 4x4 ``j_T_i`` from the trajectory estimate.
+        fitness: fraction of source points with a target partner within the fine distance.
+        overlap: fraction of target points with a source partner within the fine distance.
+        rmse: inlier RMSE at the fine distance (m).
+        conditioning: smallest eigenvalue of the mean matched-normal scatter (0..1/3).
+        correction: ``(m, deg)`` of ``inv(guess) @ transformation``.
+        allowance: ``(m, deg)`` the correction had to stay within.
+        predicted_overlap: the gate's overlap fraction at the guess.
+        method: ``"icp"`` (from the guess), ``"fpfh_ransac+icp"`` or ``"none"`` (gated out).
+        reason: why it was rejected (empty when accepted).
+        information: 6x6 information matrix of the registered pose (zeros if not computed).
+    """
+
+    accepted: bool
+    transformation: np.ndarray
+    guess: np.ndarray
+    fitness: float = 0.0
+    overlap: float = 0.0
+    rmse: float = float("nan")
+    conditioning: float = 0.0
+    correction: tuple[float, float] = (float("nan"), float("nan"))
+    allowance: tuple[float, float] = (0.0, 0.0)
+    predicted_overlap: float = 0.0
+    method: str = "none"
+    reason: str = ""
+    information: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+
+
+def overlap_fraction(source: NodeCloud, target: NodeCloud, target_T_source: np.ndarray, distance: float) -> float:
+    """Fraction of ``source`` points that, moved by ``target_T_source``, lie within
+    ``distance`` (m) of a ``target`` point."""
+    if len(source) == 0 or len(target) == 0:
+        return 0.0
+    moved = se3.transform_points(target_T_source, source.points)
+    d, _ = target.tree.query(moved, k=1, distance_upper_bound=float(distance))
+    return float(np.count_nonzero(np.isfinite(d)) / len(source))
+
+
+def _match(source: NodeCloud, target: NodeCloud, target_T_source: np.ndarray, distance: float):
+    moved = se3.transform_points(target_T_source, source.points)
+    d, idx = target.tree.query(moved, k=1, distance_upper_bound=float(distance))
+    ok = np.isfinite(d)
+    return d[ok], idx[ok]
+
+
+def conditioning(normals: np.ndarray) -> float:
+    """Smallest eigenvalue of the mean ``n n^T`` of unit normals: how well point-to-plane
+    residuals on these normals fix a translation (1/3 isotropic, 0 for a single plane)."""
+    n = np.asarray(normals, dtype=np.float64)
+    if len(n) < 3:
+        return 0.0
+    scatter = n.T @ n / len(n)
+    return float(max(np.linalg.eigvalsh(scatter)[0], 0.0))
+
+
+def _icp(source: NodeCloud, target: NodeCloud, init: np.ndarray, coarse: float, fine: float,
+         icp_cfg: IcpConfig) -> np.ndarray | None:
+    res = register(source._cloud, target._cloud, init, coarse, icp_cfg)
+    if not res.valid:
+        return None
+    res = register(source._cloud, target._cloud, res.transformation, fine, icp_cfg)
+    return res.transformation if res.valid else None
+
+
+def _fpfh_ransac(source: NodeCloud, target: NodeCloud, voxel: float, cfg: LoopClosureConfig,
+                 seed: int) -> np.ndarray | None:
+    radius = cfg.fpfh_radius_factor * voxel
+    dist = cfg.fine_distance_factor * voxel
+    if len(source) < 10 or len(target) < 10:
+        return None
+    o3d.utility.random.seed(int(seed) % (2 ** 31))
+    result = _reg.registration_ransac_based_on_feature_matching(
+        source._cloud, target._cloud, source.fpfh(radius), target.fpfh(radius), True, dist,
+        _reg.TransformationEstimationPointToPoint(False), 3,
+        [_reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), _reg.CorrespondenceCheckerBasedOnDistance(dist)],
+        _reg.RANSACConvergenceCriteria(int(cfg.ransac_max_iterations), 0.999))
+    t = np.asarray(result.transformation, dtype=np.float64)
+    if not np.isfinite(t).all() or len(result.correspondence_set) < 3:
+        return None
+    return t.copy()
+
+
+def _evaluate(source: NodeCloud, target: NodeCloud, transformation: np.ndarray, guess: np.ndarray,
+              allowance: tuple[float, float], voxel: float, cfg: LoopClosureConfig) -> dict:
+    fine = cfg.fine_distance_factor * voxel
+    d, idx = _match(source, target, transformation, fine)
+    fitness = len(d) / max(len(source), 1)
+    overlap = overlap_fraction(target, source, se3.inverse(transformation), fine)
+    rmse = float(np.sqrt(np.mean(d ** 2))) if len(d) else float("nan")
+    cond = conditioning(target.normals[idx]) if len(idx) else 0.0
+    correction = pose_distance(guess, transformation)
+    reasons = []
+    if not fitness >= cfg.min_fitness:
+        reasons.append(f"fitness {fitness:.2f} < {cfg.min_fitness}")
+    if not overlap >= cfg.min_overlap:
+        reasons.append(f"overlap {overlap:.2f} < {cfg.min_overlap}")
+    if not rmse <= cfg.max_rmse:
+        reasons.append(f"rmse {rmse:.4f} m > {cfg.max_rmse}")
+    if not cond >= cfg.min_conditioning:
+        reasons.append(f"conditioning {cond:.3f} < {cfg.min_conditioning}")
+    if not correction[0] <= allowance[0]:
+        reasons.append(f"correction {correction[0]:.3f} m > allowed {allowance[0]:.3f}")
+    if not correction[1] <= allowance[1]:
+        reasons.append(f"correction {correction[1]:.2f} deg > allowed {allowance[1]:.2f}")
+    return {"fitness": float(fitness), "overlap": float(overlap), "rmse": rmse, "conditioning": cond,
+            "correction": correction, "reason": "; ".join(reasons)}
+
+
+def verify_loop(source: NodeCloud, target: NodeCloud, guess: np.ndarray, allowance: tuple[float, float],
+                cfg: LoopClosureConfig, icp_cfg: IcpConfig, voxel_size: float, *, seed: int = 0) -> LoopCheck:
+    """Verify a loop candidate (see the module docstring for the tests).
+
+    Args:
+        source: keyframe ``i``'s cloud (the newer one), sensor frame.
+        target: keyframe ``j``'s cloud, sensor frame.
+        guess: 4x4 ``j_T_i`` from the current estimate (``inv(P_j) @ P_i``).
+        allowance: ``(m, deg)``: the largest correction of the guess the drift can explain.
+        cfg: the ``loop_closure`` config section.
+        icp_cfg: the ``icp`` section (iterations, convergence).
+        voxel_size: the clouds' voxel size (m); correspondence distances scale with it.
+        seed: seed of the RANSAC stage.
+    Returns:
+        A :class:`LoopCheck` (``accepted`` and the registered ``j_T_i`` with its information).
+    """
+    guess = np.asarray(guess, dtype=np.float64)
+    coarse_d = cfg.coarse_distance_factor * voxel_size
+    fine_d = cfg.fine_distance_factor * voxel_size
+    check = LoopCheck(False, guess.copy(), guess.copy(), allowance=(float(allowance[0]), float(allowance[1])))
+    gate_d = allowance[0] + fine_d
+    check.predicted_overlap = overlap_fraction(source, target, guess, gate_d)
+    if check.predicted_overlap < cfg.min_fitness:
+        check.reason = f"no predicted overlap ({check.predicted_overlap:.2f} within {gate_d:.2f} m at the guess)"
+        return check
+
+    tried: list[tuple[str, np.ndarray, dict]] = []
+    t = _icp(source, target, guess, coarse_d, fine_d, icp_cfg)
+    if t is not None:
+        tried.append(("icp", t, _evaluate(source, target, t, guess, allowance, voxel_size, cfg)))
+    basin_exceeded = allowance[0] > coarse_d or allowance[1] > cfg.icp_basin_angle_deg
+    need_coarse = cfg.coarse == "always" or (cfg.coarse == "auto" and basin_exceeded
+                                             and not any(not ev["reason"] for _, _, ev in tried))
+    if need_coarse:
+        t0 = _fpfh_ransac(source, target, voxel_size, cfg, seed)
+        t = _icp(source, target, t0, coarse_d, fine_d, icp_cfg) if t0 is not None else None
+        if t is not None:
+            tried.append(("fpfh_ransac+icp", t, _evaluate(source, target, t, guess, allowance, voxel_size, cfg)))
+    if not tried:
+        check.reason = "registration failed (no valid ICP result)"
+        return check
+    passing = [x for x in tried if not x[2]["reason"]]
+    method, t, ev = max(passing or tried, key=lambda x: x[2]["fitness"])
+    check.method, check.transformation = method, t.copy()
+    check.fitness, check.overlap, check.rmse = ev["fitness"], ev["overlap"], ev["rmse"]
+    check.conditioning, check.correction, check.reason = ev["conditioning"], ev["correction"], ev["reason"]
+    check.accepted = not ev["reason"]
+    if check.accepted:
+        check.information = information_matrix(source.points, target.points, t, fine_d)
+    return check
