@@ -346,6 +346,8 @@ def test_bad_arguments_raise_input_errors(tmp_path):
         generate.simulate(tmp_path / "x", rate=0)
     with pytest.raises(InputError, match="n_frames"):
         generate.simulate(tmp_path / "x", n_frames=0)
+    with pytest.raises(InputError, match="storage"):
+        generate.simulate(tmp_path / "x", storage="ros1")
     assert not (tmp_path / "x").exists()
 
 
