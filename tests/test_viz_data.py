@@ -1,0 +1,94 @@
+"""The data chapter's helpers: statistics, depth image rebuild, tables and figures."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from voxslam import se3
+from voxslam.camera import PinholeIntrinsics
+from voxslam.datasets.rgbd import depth_image_to_frame
+from voxslam.frame import Frame
+from voxslam.trajectory import Trajectory
+from voxslam.viz import data as vd
+
+K = PinholeIntrinsics(8, 6, 10.0, 10.0, 3.5, 2.5)
+
+
+def _frame(index, depth_value, hole=True, pose=None, offset=0.01):
+    depth = np.full((6, 8), depth_value)
+    if hole:
+        depth[0, :] = np.nan
+    return depth_image_to_frame(depth, K, index=index, stamp=0.1 * index, gt_pose=pose, min_depth=None,
+                                max_depth=None, meta={"offset_s": offset})
+
+
+def test_frame_statistics_counts_and_histogram():
+    frames = [_frame(0, 1.02, pose=np.eye(4)), _frame(1, 2.03, hole=False), _frame(2, 3.0)]
+    stats = vd.frame_statistics(iter(frames), max_frames=2, bins=np.arange(0, 4.01, 0.5))
+    assert len(stats) == 2
+    np.testing.assert_array_equal(stats.counts, [40, 48])
+    np.testing.assert_allclose(stats.depth_median, [1.02, 2.03])
+    np.testing.assert_array_equal(stats.has_gt, [True, False])
+    np.testing.assert_array_equal(stats.image_points, [48, 48])
+    expected = np.zeros(8, int)
+    expected[2], expected[4] = 40, 48
+    np.testing.assert_array_equal(stats.hist_counts, expected)
+    table = vd.frame_stats_table(stats)
+    assert table.loc["frames", "value"] == 2 and table.loc["frame rate [Hz]", "value"] == pytest.approx(10.0)
+
+
+def test_frame_statistics_empty_and_unorganized():
+    empty = Frame(index=0, stamp=0.0, points=np.zeros((0, 3)))
+    stats = vd.frame_statistics([empty])
+    assert stats.counts[0] == 0 and math.isnan(stats.depth_min[0]) and math.isnan(stats.offsets[0])
+    assert stats.hist_counts.sum() == 0
+    assert vd.depth_image(empty) is None
+
+
+def test_depth_image_rebuilds_the_input():
+    depth = np.linspace(0.5, 3.0, 48).reshape(6, 8)
+    depth[2, 3] = np.nan
+    frame = depth_image_to_frame(depth, K, index=0, stamp=0.0, min_depth=None, max_depth=None)
+    np.testing.assert_allclose(vd.depth_image(frame), depth, equal_nan=True)
+
+
+def test_top_view_plane_drops_least_moving_axis():
+    t = np.linspace(0, 1, 20)
+    assert vd.top_view_plane(np.c_[t, 2 * t, 0.01 * t]) == "xy"
+    assert vd.top_view_plane(np.c_[t, 0.01 * t, -t]) == "xz"
+    assert vd.top_view_plane(np.c_[0.0 * t, t, t]) == "yz"
+
+
+def test_pairing_and_topic_tables():
+    table = vd.pairing_table({"frames": 3, "offset_max_s": 0.02, "pairing": "latest"})
+    assert table.loc["offset_max [ms]", "value"] == pytest.approx(20.0)
+    topics = vd.topic_table({"/gt_odom": ("nav_msgs/msg/Odometry", 5), "/cloud_in": ("sensor_msgs/msg/PointCloud2", 4)},
+                            "/cloud_in", "/gt_odom")
+    assert list(topics["topic"]) == ["/cloud_in", "/gt_odom"] and list(topics["used as"]) == ["cloud", "pose"]
+
+
+def test_frustum_lines_follow_the_pose():
+    pose = se3.make_pose(se3.rotvec_to_matrix([0, 0, np.pi / 2]), [1.0, 2.0, 3.0])
+    lines = vd.frustum_lines(pose, depth=0.5)
+    finite = lines[np.isfinite(lines).all(axis=1)]
+    np.testing.assert_allclose(finite[0], [1, 2, 3])  # the camera centre
+    # all corners lie 0.5 m ahead along the camera's z axis (world z here, rotation is about z)
+    assert np.allclose(finite[:, 2][np.abs(finite - [1, 2, 3]).sum(axis=1) > 1e-9], 3.5)
+
+
+def test_figures_build():
+    poses = np.array([se3.make_pose(translation=[0.1 * i, 0, 0]) for i in range(5)])
+    traj = Trajectory(np.arange(5) * 0.1, poses)
+    frames = [_frame(i, 1.5, pose=poses[i]) for i in range(2)]
+    fig = vd.frame_figure(frames[1], trajectory=traj)
+    np.testing.assert_allclose(np.asarray(fig.data[0].x).min(), 0.1 + (0 - 3.5) / 10 * 1.5)  # moved by the pose
+    assert len(vd.trajectory_figure(traj, highlight=2).data) == 4
+    assert len(vd.overlay_figure(frames).data) == 2
+    axes = vd.plot_motion_profile(traj)
+    np.testing.assert_allclose(axes[0].lines[0].get_ydata(), 10.0)  # 10 cm per step
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
