@@ -35,6 +35,8 @@ KEY_FIELD = (1 << KEY_BITS) - 1
 #: cell coordinates must lie in [-CELL_LIMIT, CELL_LIMIT) on every axis
 CELL_LIMIT = KEY_OFFSET << LEAF_BITS
 EMPTY = -1
+#: boundary parameters closer than this are re-decided exactly (see insert_scan)
+TIE_TOL = 1e-9
 
 _FIB = np.uint64(0x9E3779B97F4A7C15)
 
@@ -154,10 +156,13 @@ def insert_scan(origin, ends, hit, n, cast_rays, phase, start, dense, box,
 
     Traversal (Amanatides & Woo, 1987): along ``origin + t * (end - origin)``, ``t_a`` is
     the parameter where the ray leaves the current cell on axis ``a``; step the axis with
-    the smallest ``t_a``. When two or three ``t_a`` are equal (the ray crosses an edge or
-    corner exactly) all those axes step together, so cells the ray only touches in a point
-    or along an edge are not visited. The number of steps per axis is fixed in advance from
-    the end cell, so the walk always ends exactly in the end cell.
+    the smallest ``t_a``. The ``t_a`` are accumulated (``t_a += 1 / |d_a|``); whenever two
+    are within ``TIE_TOL`` they are recomputed by division, ``t_a = (boundary_a - o_a) /
+    d_a``, which is correctly rounded, so crossings that are mathematically equal compare
+    equal. Equal ``t_a`` (the ray crosses an edge or corner exactly) step all those axes
+    together, so cells the ray only touches in a point or along an edge are not visited.
+    The number of steps per axis is fixed in advance from the end cell, so the walk always
+    ends exactly in the end cell whatever the rounding.
     """
     g0, g1, g2, gn0, gn1, gn2 = box[0], box[1], box[2], box[3], box[4], box[5]
     limit = min(values.shape[0] // LEAF_CELLS, tkeys.shape[0] // 2)
@@ -263,18 +268,23 @@ def insert_scan(origin, ends, hit, n, cast_rays, phase, start, dense, box,
                 values[idx] = v if v > l_min else l_min
                 flags[idx] = f | FLAG_KNOWN | FLAG_SCAN
                 misses += 1
-            # step to the next cell
+            # step to the next cell: the axis with the smallest boundary parameter. The
+            # parameters are accumulated (fast); when two of them are within TIE_TOL the
+            # exact-tie path below decides with freshly divided values instead.
             crossed = False
             tie = False
             if tx < ty:
                 if tx < tz:
-                    x += sx
-                    rx -= 1
-                    rem -= 1
-                    idx += ix
-                    tx = tx + dx if rx > 0 else inf
-                    crossed = (x & LEAF_MASK) == bx
-                elif tz < tx:
+                    if ty - tx > TIE_TOL and tz - tx > TIE_TOL:
+                        x += sx
+                        rx -= 1
+                        rem -= 1
+                        idx += ix
+                        tx = tx + dx if rx > 0 else inf
+                        crossed = (x & LEAF_MASK) == bx
+                    else:
+                        tie = True
+                elif tz < tx and tx - tz > TIE_TOL and ty - tz > TIE_TOL:
                     z += sz
                     rz -= 1
                     rem -= 1
@@ -285,13 +295,16 @@ def insert_scan(origin, ends, hit, n, cast_rays, phase, start, dense, box,
                     tie = True
             elif ty < tx:
                 if ty < tz:
-                    y += sy
-                    ry -= 1
-                    rem -= 1
-                    idx += iy
-                    ty = ty + dy if ry > 0 else inf
-                    crossed = (y & LEAF_MASK) == by
-                elif tz < ty:
+                    if tx - ty > TIE_TOL and tz - ty > TIE_TOL:
+                        y += sy
+                        ry -= 1
+                        rem -= 1
+                        idx += iy
+                        ty = ty + dy if ry > 0 else inf
+                        crossed = (y & LEAF_MASK) == by
+                    else:
+                        tie = True
+                elif tz < ty and tx - tz > TIE_TOL and ty - tz > TIE_TOL:
                     z += sz
                     rz -= 1
                     rem -= 1
@@ -300,27 +313,39 @@ def insert_scan(origin, ends, hit, n, cast_rays, phase, start, dense, box,
                     crossed = (z & LEAF_MASK) == bz
                 else:
                     tie = True
+            elif tx == inf:
+                # x and y are done: only z steps remain
+                z += sz
+                rz -= 1
+                rem -= 1
+                idx += iz
+                tz = tz + dz if rz > 0 else inf
+                crossed = (z & LEAF_MASK) == bz
             else:
                 tie = True
             if tie:
-                # an exact edge/corner crossing (or two exhausted axes): step every axis at
-                # the minimum, then recompute block and slot from scratch
+                # (near-)tie: recompute every boundary parameter by division, so equal
+                # crossings (an exact edge or corner) compare equal, and step every axis at
+                # the minimum; then look block and slot up from scratch
+                tx = ((x + (sx > 0)) - o0) / d0 if rx > 0 else inf
+                ty = ((y + (sy > 0)) - o1) / d1 if ry > 0 else inf
+                tz = ((z + (sz > 0)) - o2) / d2 if rz > 0 else inf
                 t = min(tx, min(ty, tz))
                 if tx == t:
                     x += sx
                     rx -= 1
                     rem -= 1
-                    tx = tx + dx if rx > 0 else inf
+                    tx = ((x + (sx > 0)) - o0) / d0 if rx > 0 else inf
                 if ty == t:
                     y += sy
                     ry -= 1
                     rem -= 1
-                    ty = ty + dy if ry > 0 else inf
+                    ty = ((y + (sy > 0)) - o1) / d1 if ry > 0 else inf
                 if tz == t:
                     z += sz
                     rz -= 1
                     rem -= 1
-                    tz = tz + dz if rz > 0 else inf
+                    tz = ((z + (sz > 0)) - o2) / d2 if rz > 0 else inf
                 crossed = True
             if rem == 0:
                 break  # reached the endpoint cell, which is not cleared

@@ -19,7 +19,14 @@ the cells it passes through (exact voxel traversal: the origin cell and every ce
 segment crosses with positive length, up to but excluding the endpoint cell), the endpoint
 cell gets a hit, each cell changes at most once per scan, and a cell that is an endpoint in
 the scan is not cleared by it. Rays longer than ``max_range`` are cut at that range and only
-clear space (the cell of the cut point is left untouched, as in OctoMap).
+clear space (the cell of the cut point is left untouched, as in OctoMap). "Exact" means the
+cell sequence of the true segment between the given float64 points, up to the resolution of
+double precision: two plane crossings closer than about 1e-16 of the ray length are taken as
+one (an edge/corner crossing); see :func:`voxslam.voxelmap._kernels.insert_scan`.
+
+Storage: blocks of 8x8x8 cells (float32 log-odds + a flag byte per cell) in growable numpy
+arrays, found through an open-addressing hash table on packed block coordinates; all work
+happens in numba kernels, with no Python loop over points or rays.
 """
 
 from __future__ import annotations
