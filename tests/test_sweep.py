@@ -294,3 +294,21 @@ def test_shipped_example_specs_are_valid(name):
     cells = spec.cells(resolve_datasets=False)
     assert len(cells) == len({c.cell_id for c in cells}) > 0
     assert spec.out_dir.name == spec.name
+
+
+def test_one_writer_per_table_and_bad_scheduler(tiny_bag, tmp_path, monkeypatch):
+    from voxslam.errors import VoxslamError
+    from voxslam.sweeps import runner
+
+    monkeypatch.setattr(runner, "CONNECT_TIMEOUT", "1s")
+
+    spec = _spec(tiny_bag, tmp_path / "sw")
+    (tmp_path / "sw").mkdir()
+    lock = tmp_path / "sw" / ".sweep.lock"
+    lock.write_text(str(os.getppid()))  # a live process holds it
+    with pytest.raises(VoxslamError, match="another sweep"):
+        sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
+    lock.write_text("999999999")  # stale: no such process
+    assert sweep(spec, cell_fn=noise_cell, workers=0, progress=False).ran == 4 and not lock.exists()
+    with pytest.raises(VoxslamError, match="cannot connect to the Dask scheduler"):
+        sweep(spec, scheduler="tcp://127.0.0.1:9", progress=False)

@@ -11,20 +11,24 @@ earlier rows not in the spec.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import ConfigError, VoxslamError
 from ..fileio import atomic_write_text
 from .cells import run_cell
 from .execute import run_dask, run_local, run_serial
 from .spec import Cell, SweepSpec, load_spec
 from .table import make_row, read_table, rows_to_frame, write_table
 
-__all__ = ["sweep", "SweepResult", "plan"]
+__all__ = ["sweep", "SweepResult", "plan", "CONNECT_TIMEOUT"]
+
+#: How long to try to reach a Dask scheduler given by address.
+CONNECT_TIMEOUT = "20s"
 
 
 @dataclass
@@ -74,7 +78,50 @@ def _client_for(client, scheduler):
         return client, False
     from distributed import Client
 
-    return Client(scheduler), True
+    try:
+        return Client(scheduler, timeout=CONNECT_TIMEOUT), True
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise VoxslamError(f"cannot connect to the Dask scheduler {scheduler!r} ({type(exc).__name__}: {exc}); "
+                           "check the address (tcp://HOST:8786) or start one with `dask scheduler`") from None
+
+
+@contextlib.contextmanager
+def _table_lock(out_dir: Path):
+    """One sweep at a time per output folder (a second writer would drop the other's rows)."""
+    lock = out_dir / ".sweep.lock"
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            break
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and _alive(pid):
+                raise VoxslamError(f"{out_dir}: another sweep (process {pid}) is writing this table; wait for it "
+                                   f"or use another 'out' folder (remove {lock} if that process is gone)") from None
+            lock.unlink(missing_ok=True)  # stale: its process has ended
+    else:  # pragma: no cover - lost a race twice
+        raise VoxslamError(f"{out_dir}: cannot take the sweep lock {lock}")
+    try:
+        os.write(fd, str(os.getpid()).encode())
+        os.close(fd)
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def sweep(spec, *, workers: int | None = None, client=None, scheduler: str | None = None, cell_fn=None,
@@ -96,10 +143,19 @@ def sweep(spec, *, workers: int | None = None, client=None, scheduler: str | Non
         flush_every_s: rewrite the table at most this often while cells finish.
     """
     started = time.perf_counter()
+    spec = load_spec(spec)
+    spec.out_dir.mkdir(parents=True, exist_ok=True)
+    with _table_lock(spec.out_dir):
+        return _sweep_locked(spec, started, workers=workers, client=client, scheduler=scheduler, cell_fn=cell_fn,
+                             threads=threads, retry_failed=retry_failed, progress=progress,
+                             flush_every_s=flush_every_s)
+
+
+def _sweep_locked(spec: SweepSpec, started: float, *, workers, client, scheduler, cell_fn, threads, retry_failed,
+                  progress, flush_every_s) -> SweepResult:
     spec, cells, todo = plan(spec, retry_failed=retry_failed, progress=progress)
     cell_fn = cell_fn or run_cell
     out_dir = spec.out_dir
-    out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "spec.yaml", _spec_yaml(spec))
     rows = _previous_rows(spec.table_path)
     order = [c.cell_id for c in cells]
