@@ -92,3 +92,38 @@ def test_figures_build():
     import matplotlib.pyplot as plt
 
     plt.close("all")
+
+
+def test_frame_browser_redraws_on_slider_move():
+    pytest.importorskip("ipywidgets")
+    from voxslam.datasets.base import Dataset
+    from voxslam.widgets.data import frame_browser
+
+    class Tiny(Dataset):
+        name = "tiny"
+        frames = [_frame(i, 1.0 + i, pose=np.eye(4)) for i in range(3)]
+        reads: list[int] = []
+
+        def __len__(self):
+            return 3
+
+        def __iter__(self):
+            return iter(self.frames)
+
+        def __getitem__(self, i):
+            self.reads.append(i)
+            return self.frames[i]
+
+    data = Tiny()
+    box = frame_browser(data, start=1)
+    slider, out = box.children[0].children[0], box.children[1]
+    assert (slider.min, slider.max, slider.value) == (0, 2, 1)
+
+    def shown():
+        (output,) = out.outputs
+        fig = output["data"]["application/vnd.plotly.v1+json"]
+        return fig["layout"]["title"]["text"]
+
+    assert shown().startswith("frame 1,")
+    slider.value = 2
+    assert shown().startswith("frame 2,") and data.reads == [1, 2]

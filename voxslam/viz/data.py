@@ -224,8 +224,14 @@ def plot_pairing_offsets(stats: FrameStats, ax=None):
     off = stats.offsets[np.isfinite(stats.offsets)] * 1e3
     if len(off) and np.ptp(off) > 0:
         ax.hist(off, bins=min(50, max(10, len(off) // 5)), alpha=0.8)
-    elif len(off):
-        ax.bar([off[0]], [len(off)], width=1.0, alpha=0.8)
+    elif len(off):  # one value: a histogram would be a meaningless block
+        ax.axvline(off[0], lw=3, alpha=0.8)
+        ax.set_xlim(off[0] - 1.0, off[0] + 1.0)
+        ax.set_yticks([])
+        ax.text(0.5, 0.5, f"all {len(off)} offsets = {off[0]:.3g} ms\n(poses stamped with the clouds)",
+                ha="center", va="center", transform=ax.transAxes)
+    else:
+        ax.text(0.5, 0.5, "no frame is paired with a pose", ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("cloud stamp - pose stamp [ms]")
     ax.set_ylabel("frames")
     ax.grid(True, alpha=0.3)

@@ -35,10 +35,24 @@ def frame_browser(dataset: Dataset, *, start: int = 0, stop: int | None = None, 
         # Replace the Output's content through its state instead of capturing a display():
         # headless executors (nbclient) echo captured outputs back to the kernel, which
         # stalls the cell until the execution timeout for figures of more than ~10^4 points.
-        out.outputs = ()
-        out.append_display_data(fig)
+        out.outputs = ({"output_type": "display_data", "data": _figure_bundle(fig), "metadata": {}},)
 
     slider.observe(redraw, names="value")
     in_world.observe(redraw, names="value")
     redraw()
     return widgets.VBox([widgets.HBox([slider, in_world]), out])
+
+
+def _figure_bundle(fig) -> dict:
+    """The MIME bundle of a plotly figure for the active renderer (plotly JSON as fallback).
+
+    Built explicitly because IPython's formatter lets plotly display the figure itself
+    (``_ipython_display_``) and returns an empty bundle.
+    """
+    bundle = dict(fig._repr_mimebundle_() or {})
+    if not bundle:  # a renderer without a bundle (e.g. "browser"): use plotly's JSON MIME type
+        import plotly.io as pio
+
+        bundle = dict(pio.renderers["plotly_mimetype"].to_mimebundle(fig.to_dict()))
+    bundle.setdefault("text/plain", f"<plotly figure: {fig.layout.title.text or 'frame'}>")
+    return bundle
