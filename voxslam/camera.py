@@ -6,6 +6,7 @@ y down, z forward along the viewing direction. Depth ``z`` is in metres.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,9 +49,9 @@ class PinholeIntrinsics:
         )
 
     def ray_directions(self) -> np.ndarray:
-        """(H, W, 3) camera-frame directions with z = 1 for every pixel centre."""
-        u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
-        return np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
+        """(H, W, 3) camera-frame directions with z = 1 for every pixel centre (read-only,
+        cached per intrinsics)."""
+        return _ray_directions(self)
 
     def backproject(self, depth: np.ndarray) -> np.ndarray:
         """(H, W) depth in metres (NaN or 0 = invalid) to (H, W, 3) camera-frame points.
@@ -71,6 +72,14 @@ class PinholeIntrinsics:
         with np.errstate(divide="ignore", invalid="ignore"):
             uv = np.stack([self.fx * pts[:, 0] / z + self.cx, self.fy * pts[:, 1] / z + self.cy], axis=1)
         return uv, z
+
+
+@functools.lru_cache(maxsize=8)
+def _ray_directions(intr: PinholeIntrinsics) -> np.ndarray:
+    u, v = np.meshgrid(np.arange(intr.width, dtype=np.float64), np.arange(intr.height, dtype=np.float64))
+    rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], axis=-1)
+    rays.flags.writeable = False
+    return rays
 
 
 #: Kinect v1 / 7-Scenes intrinsics (640x480, f = 585 px).
