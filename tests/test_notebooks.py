@@ -27,7 +27,7 @@ CI_PARAMETERS: dict[str, dict] = {
     "04_mapping.ipynb": {"MAX_FRAMES": 60},
     "05_validation.ipynb": {"MAX_FRAMES": 150},
     "06_loop_closure.ipynb": {},
-    "07_sweeps.ipynb": {},
+    "07_sweeps.ipynb": {"SIGMAS": [0.0, 0.04], "SEEDS": [0, 1], "MAX_FRAMES": 15, "OUT": "_executed/07_noise_sigma"},
 }
 
 

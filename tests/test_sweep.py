@@ -176,7 +176,8 @@ def test_local_pool_table_resume_and_no_lost_rows(tiny_bag, tmp_path):
     assert (res.cells, res.ran, res.skipped, res.failed) == (4, 4, 0, 0)
     assert list(table.columns[:8]) == ["cell_id", "status", "base", "dataset", "noise", "seed", "max_frames",
                                        "noise.std"]
-    assert list(table.columns[-4:]) == ["error", "duration_s", "run_dir", "config"]
+    assert list(table.columns[-5:]) == ["error", "duration_s", "run_dir", "code_version", "config"]
+    assert table.code_version.str.startswith("0.").all()
     assert (table.status == "ok").all() and (table.omp_threads == "1").all()  # capped with 2 workers
     clean, noisy = table[table["noise.std"] == 0.0], table[table["noise.std"] == 0.02]
     assert (clean.displacement_rms_m == 0).all()
@@ -312,3 +313,24 @@ def test_one_writer_per_table_and_bad_scheduler(tiny_bag, tmp_path, monkeypatch)
     assert sweep(spec, cell_fn=noise_cell, workers=0, progress=False).ran == 4 and not lock.exists()
     with pytest.raises(VoxslamError, match="cannot connect to the Dask scheduler"):
         sweep(spec, scheduler="tcp://127.0.0.1:9", progress=False)
+
+
+def test_plot_metric_vs_draws_means_and_bands():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from voxslam.viz.sweeps import metric_label, numeric_columns, plot_metric_vs, plot_sweep_panels
+
+    table = pd.DataFrame({"status": "ok", "base": ["a", "a", "a", "a", "b", "b"], "seed": [0, 1, 0, 1, 0, 0],
+                          "noise.std": [0.0, 0.0, 0.02, 0.02, 0.0, 0.02], "ate_rmse_m": [1.0, 3.0, 4.0, 6.0, 2.0, 7.0],
+                          "fscore@0.2": [0.9, 0.8, 0.7, 0.6, 0.5, 0.4]})
+    ax = plot_metric_vs(table, "noise.std", "ate_rmse_m", hue="base", band="minmax")
+    means = {line.get_label(): list(line.get_ydata()) for line in ax.lines}
+    assert means == {"base = a": [2.0, 5.0], "base = b": [2.0, 7.0]}
+    band = ax.collections[0].get_paths()[0].vertices[:, 1]
+    assert band.min() == 1.0 and band.max() == 6.0  # min-max over seeds of group a
+    assert ax.get_xlabel() == "noise σ [m]" and metric_label("fscore@0.2") == "F-score @ τ = 0.2 m"
+    assert numeric_columns(table) == ["noise.std", "ate_rmse_m", "fscore@0.2"]
+    fig = plot_sweep_panels(table, "noise.std", ["ate_rmse_m", "fscore@0.2"])
+    assert len(fig.axes) == 2
+    matplotlib.pyplot.close("all")

@@ -6,7 +6,8 @@ run, including cells no longer in the spec, so a re-run never loses earlier rows
 table is rewritten atomically as outcomes arrive (at most every ``flush_every_s``
 seconds, and always at the end, also after an interrupt), so a crash loses at most the
 cells finished since the last write. Rows are ordered by the spec's cell order, then
-earlier rows not in the spec.
+earlier rows not in the spec. Each row also records ``code_version`` (package version and
+git commit): cell ids hash the configuration, not the code.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from .execute import run_dask, run_local, run_serial
 from .spec import Cell, SweepSpec, load_spec
 from .table import make_row, read_table, rows_to_frame, write_table
 
-__all__ = ["sweep", "SweepResult", "plan", "CONNECT_TIMEOUT"]
+__all__ = ["sweep", "SweepResult", "plan", "code_version", "CONNECT_TIMEOUT"]
 
 #: How long to try to reach a Dask scheduler given by address.
 CONNECT_TIMEOUT = "20s"
@@ -170,8 +171,11 @@ def _sweep_locked(spec: SweepSpec, started: float, *, workers, client, scheduler
 
     bar = _bar(len(todo), progress, spec.name)
 
+    code = code_version()
+
     def on_outcome(cell: Cell, outcome: dict) -> None:
-        rows[cell.cell_id] = make_row(cell.columns(), outcome, config=cell.config, out_dir=out_dir)
+        rows[cell.cell_id] = {**make_row(cell.columns(), outcome, config=cell.config, out_dir=out_dir),
+                              "code_version": code}
         state["dirty"] = True
         if outcome["status"] != "ok":
             state["failed"] += 1
@@ -202,6 +206,27 @@ def _sweep_locked(spec: SweepSpec, started: float, *, workers, client, scheduler
     return SweepResult(table=table, path=spec.table_path, cells=len(cells), ran=len(todo),
                        skipped=len(cells) - len(todo), failed=state["failed"], elapsed_s=time.perf_counter() - started,
                        cell_ids=tuple(order))
+
+
+def code_version() -> str:
+    """The voxslam version plus the git commit of its source tree (``+dirty`` with local edits).
+
+    Cell ids hash the configuration, not the code: after changing the method, compare this
+    column or start a new ``out`` folder.
+    """
+    import subprocess
+
+    from .. import __version__
+
+    root = Path(__file__).resolve().parent.parent.parent
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--",
+                                "voxslam"], capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return __version__
+    return f"{__version__}+g{commit}{'.dirty' if dirty else ''}" if commit else __version__
 
 
 def _bar(total: int, enabled: bool, name: str):

@@ -57,7 +57,7 @@ __all__ = ["SweepSpec", "RandomSpec", "Cell", "load_spec", "spec_from_dict", "ce
 DEFAULT_DATASET = "default"
 #: Columns every table row has besides the swept keys and metrics.
 RESERVED_COLUMNS = ("cell_id", "status", "base", "dataset", "noise", "seed", "max_frames", "sample",
-                    "error", "duration_s", "run_dir", "config")
+                    "error", "duration_s", "run_dir", "code_version", "config")
 #: Random-sample distributions: name -> what its two-element (or list) argument means.
 DISTRIBUTIONS = {
     "uniform": "[low, high]: uniform real in [low, high)",

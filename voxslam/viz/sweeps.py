@@ -12,6 +12,9 @@ from ..sweeps.table import aggregate
 
 __all__ = ["plot_metric_vs", "plot_sweep_panels", "metric_label", "numeric_columns"]
 
+_AT_LABELS = {"fscore": "F-score", "precision": "precision", "recall": "recall"}
+_MARKERS = ("o", "s", "^", "D", "v", "P")
+_DASHES = ("-", "--", "-.", ":")
 _LABELS = {
     "ate_rmse_m": "ATE RMSE [m]",
     "ate_median_m": "ATE median [m]",
@@ -35,7 +38,7 @@ def metric_label(column: str) -> str:
         return _LABELS[column]
     if "@" in column:
         what, tau = column.split("@", 1)
-        return f"{what} @ τ = {tau} m"
+        return f"{_AT_LABELS.get(what, what)} @ τ = {tau} m"
     return column
 
 
@@ -75,11 +78,13 @@ def plot_metric_vs(table, x: str, y: str, hue: str | None = "base", *, ax=None, 
     stats = aggregate(table, x, y, by=by, level=level)
     groups = [(None, stats)] if by is None else list(stats.groupby(by, sort=True))
     ok = table[table["status"] == "ok"] if "status" in table.columns else table
-    for key, part in groups:
+    for k, (key, part) in enumerate(groups):
         label = None if key is None else f"{by} = {key[0] if isinstance(key, tuple) else key}"
         part = part.sort_values(x)
         xs = part[x].to_numpy(dtype=float)
-        line, = ax.plot(xs, part["mean"], marker="o", lw=1.8, label=label)
+        # distinct markers and dashes keep coinciding curves visible
+        line, = ax.plot(xs, part["mean"], marker=_MARKERS[k % len(_MARKERS)], ls=_DASHES[k % len(_DASHES)],
+                        lw=1.8, ms=7 - 1.5 * (k % 3), label=label)
         if band == "ci":
             lo, hi = part["lo"], part["hi"]
         elif band == "std":
