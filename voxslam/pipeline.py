@@ -26,7 +26,7 @@ from .frame import Frame
 from .step import StepResult
 from .trajectory import Trajectory
 
-__all__ = ["Result", "run", "anchor_to_ground_truth"]
+__all__ = ["Result", "run", "anchor_to_ground_truth", "add_frame_noise", "reference_points"]
 
 
 @dataclass
@@ -160,7 +160,6 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         localizer: an already constructed localizer (default ``make_localizer(config)``).
     """
     from .localization import make_localizer
-    from .noise import apply_noise
 
     config = config or Config()
     seed = config.seed if seed is None else int(seed)
@@ -181,9 +180,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     wall = 0.0
     for frame in _progress(_limited(dataset, max_frames), total, progress, f"voxslam {name}"):
         if noise:
-            rng = np.random.default_rng([seed, frame.index])
-            frame = Frame(frame.index, frame.stamp, apply_noise(frame.points, config.noise, rng),
-                          frame.colors, frame.gt_pose, frame.pixels, frame.image_shape, frame.meta)
+            frame = add_frame_noise(frame, config, seed)
         t0 = time.perf_counter()
         step = localizer.step(frame)
         if step.map_update is not None and own_map is None:
@@ -226,6 +223,19 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     if with_reference:
         result.reference_points = reference_points(dataset, config, max_frames=max_frames)
     return result
+
+
+def add_frame_noise(frame: Frame, config: Config, seed: int) -> Frame:
+    """The frame with ``config.noise`` applied, drawn from ``rng([seed, frame.index])``.
+
+    Seeding by frame index makes a frame's noise independent of which frames ran before
+    it (a run on a prefix sees the same noisy clouds as the full run).
+    """
+    from .noise import apply_noise
+
+    rng = np.random.default_rng([int(seed), int(frame.index)])
+    return Frame(frame.index, frame.stamp, apply_noise(frame.points, config.noise, rng), frame.colors,
+                 frame.gt_pose, frame.pixels, frame.image_shape, frame.meta)
 
 
 def reference_points(dataset, config: Config, *, max_frames: int | None = None) -> np.ndarray | None:
