@@ -126,7 +126,66 @@ class MapConfig:
 class LocalizationConfig:
     """Which localization method runs."""
 
-    method: str = param("thesis", "'thesis' (frame-to-frame + keyframes, 4.1.3)", choices=("thesis",))
+    method: str = param("thesis", "'thesis' (frame-to-frame + keyframes, 4.1.3) or 'local_map' (robust ICP "
+                        "against a local voxel map, section odometry)", choices=("thesis", "local_map"))
+
+
+@dataclass
+class OdometryConfig:
+    """The 'local_map' localizer (voxslam.odometry): robust point-to-plane ICP against a local
+    voxel map, constant-velocity prior, coarse-to-fine, failure fallback (beyond the thesis).
+    Keyframes and map insertion follow the thesis's test: section keyframe (min_distance,
+    min_angle_deg, novelty_threshold)."""
+
+    voxel_size: float = param(0.05, "frame downsampling cell (m): the fine ICP stage uses these centroids",
+                              lo=0.005, hi=2.0)
+    map_voxel_size: float = param(0.05, "local map cell (m): one averaged point and a normal per cell",
+                                  lo=0.005, hi=2.0)
+    min_range: float = param(0.0, "drop points closer to the sensor than this (m)", lo=0.0, hi=100.0)
+    max_range: float = param(5.0, "drop points farther from the sensor than this (m); 0 = no limit",
+                             lo=0.0, hi=1000.0)
+    min_points: int = param(50, "a frame with fewer downsampled points is flagged (pose = motion prior)",
+                            lo=6, hi=10_000_000)
+    motion_prior: bool = param(True, "constant-velocity initial guess (False: the last pose, as the thesis)")
+    frame_rate: float = param(30.0, "nominal frame rate (Hz), used when stamps are missing or repeat",
+                              lo=0.1, hi=10000.0)
+    local_map: bool = param(True, "register against the local map of keyframes (False: the previous frame only)")
+    map_radius: float = param(10.0, "drop local-map cells farther than this from the sensor (m)",
+                              lo=0.0, lo_open=True, hi=10000.0)
+    map_max_averaged: int = param(20, "a map cell's point averages at most this many views (1 = first view)",
+                                  lo=1, hi=100000)
+    normal_radius_factor: float = param(2.0, "map normals from the map points within factor x map_voxel_size",
+                                        lo=1.0, hi=10.0)
+    novelty_match_factor: float = param(1.0, "novelty: a frame point is known within factor x map_voxel_size",
+                                        lo=0.1, hi=100.0)
+    robust_kernel: str = param("tukey", "IRLS kernel of the point-to-plane residuals",
+                               choices=("tukey", "huber", "cauchy", "none"))
+    kernel_scale_factor: float = param(1.0, "kernel scale = factor x map_voxel_size (fine stage; coarse x "
+                                       "coarse_voxel_factor)", lo=0.01, hi=100.0)
+    correspondence_factor: float = param(1.5, "max correspondence distance = factor x map_voxel_size (fine "
+                                         "stage; coarse x coarse_voxel_factor)", lo=0.1, hi=100.0)
+    coarse_to_fine: bool = param(True, "first align a coarser copy of the frame (fewer points, wider basin)")
+    coarse_voxel_factor: float = param(2.0, "coarse cloud cell = factor x voxel_size", lo=1.0, hi=20.0)
+    max_iterations: int = param(30, "Gauss-Newton iterations per stage at most", lo=1, hi=10000)
+    convergence_translation: float = param(1e-4, "a stage stops when the update moves less than this (m) ...",
+                                           lo=0.0, lo_open=True, hi=1.0)
+    convergence_rotation_deg: float = param(0.005, "... and rotates less than this (deg)", lo=0.0, lo_open=True,
+                                            hi=10.0)
+    depth_weighting: bool = param(True, "weight residuals by the inverse depth-noise variance sigma(z)^-2 "
+                                  "(Kinect v1 model, voxslam.simulator.sensor.axial_sigma)")
+    failure_checks: bool = param(True, "detect failed/degenerate registrations and keep the motion prior")
+    min_fitness: float = param(0.3, "failure: fewer frame points than this fraction matched in the fine stage",
+                               lo=0.0, hi=1.0)
+    max_rmse_factor: float = param(1.0, "failure: inlier RMSE above factor x map_voxel_size", lo=0.0,
+                                   lo_open=True, hi=100.0)
+    max_correction: float = param(0.1, "failure: registration moves the prior by more than this (m) (an "
+                                  "implausible jump at hand-held speed and frame rate)", lo=0.0, lo_open=True,
+                                  hi=100.0)
+    max_correction_deg: float = param(5.0, "failure: ... or rotates it by more than this (deg)", lo=0.0,
+                                      lo_open=True, hi=180.0)
+    min_conditioning: float = param(0.01, "failure: smallest eigenvalue of the mean n n^T of the matched normals "
+                                    "below this (1/3 = isotropic, 0 = one plane: translation unconstrained)",
+                                    lo=0.0, hi=0.34)
 
 
 @dataclass
@@ -190,6 +249,7 @@ class Config:
     keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
     map: MapConfig = field(default_factory=MapConfig)
     localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
     loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
 
     # ---------------------------------------------------------------- helpers

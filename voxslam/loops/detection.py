@@ -13,8 +13,14 @@ A keyframe ``j`` is a candidate for the newest keyframe ``i`` when
   ways do not overlap, whatever their positions).
 
 The same ``path(j -> i)`` gives the *allowance* a verified loop's correction must respect
-(:func:`drift_allowance`). Candidates are returned nearest first. Frame conventions do not
-matter: positions and relative rotation angles only.
+(:func:`drift_allowance`). Frame conventions do not matter: positions and relative rotation
+angles only.
+
+:func:`rank_candidates` then orders them by how much of the keyframe's cloud the
+candidate's cloud would explain at the estimated relative pose (within the coarse
+correspondence distance, the ICP basin), after dropping those that explain less than
+``min_fitness`` even within the whole allowance: the nearest keyframe is not the one that
+sees the same surfaces when the camera looks another way.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ import numpy as np
 from .. import se3
 from ..config import LoopClosureConfig
 
-__all__ = ["drift_allowance", "loop_candidates"]
+__all__ = ["drift_allowance", "loop_candidates", "rank_candidates"]
 
 
 def drift_allowance(path_length: float, cfg: LoopClosureConfig) -> tuple[float, float]:
@@ -39,7 +45,7 @@ def drift_allowance(path_length: float, cfg: LoopClosureConfig) -> tuple[float, 
 
 
 def loop_candidates(poses: np.ndarray, path: np.ndarray, query: int, cfg: LoopClosureConfig,
-                    exclude: set[int] | None = None) -> list[int]:
+                    exclude: set[int] | None = None, limit: int | None = None) -> list[int]:
     """Earlier keyframes worth verifying against keyframe ``query``.
 
     Args:
@@ -49,8 +55,9 @@ def loop_candidates(poses: np.ndarray, path: np.ndarray, query: int, cfg: LoopCl
         cfg: the ``loop_closure`` section (``min_node_gap``, ``search_radius``,
             ``drift_per_m``, ``max_view_angle_deg``, ``drift_angle_deg_per_m``).
         exclude: node ids not to return (e.g. already tried).
+        limit: at most this many (default: all).
     Returns:
-        Candidate node ids, nearest (in position) first; at most ``max_candidates``.
+        Candidate node ids, nearest (in position) first.
     """
     poses = np.asarray(poses, dtype=np.float64)
     path = np.asarray(path, dtype=np.float64)
@@ -67,4 +74,35 @@ def loop_candidates(poses: np.ndarray, path: np.ndarray, query: int, cfg: LoopCl
     max_angle = cfg.max_view_angle_deg + cfg.drift_angle_deg_per_m * travelled
     ok = (dist <= radius) & (angle <= max_angle)
     order = earlier[ok][np.argsort(dist[ok], kind="stable")]
-    return [int(j) for j in order if int(j) not in exclude][: int(cfg.max_candidates)]
+    out = [int(j) for j in order if int(j) not in exclude]
+    return out if limit is None else out[: int(limit)]
+
+
+def rank_candidates(source, targets: dict, guesses: dict, allowances: dict, cfg: LoopClosureConfig,
+                    voxel_size: float) -> list[tuple[int, float, float]]:
+    """Order candidates by predicted overlap; keep at most ``max_candidates``.
+
+    Args:
+        source: the keyframe's :class:`~voxslam.loops.verification.NodeCloud`.
+        targets: candidate id -> its NodeCloud.
+        guesses: candidate id -> 4x4 ``j_T_i`` from the estimate.
+        allowances: candidate id -> ``(m, deg)`` drift allowance.
+        cfg: the ``loop_closure`` section.
+        voxel_size: the keyframe clouds' voxel (m).
+    Returns:
+        ``(id, overlap within the coarse distance, overlap within the allowance)`` for the
+        kept candidates, best first. Candidates whose allowance overlap is below
+        ``min_fitness`` are dropped (they cannot pass verification).
+    """
+    from .verification import overlap_fraction
+
+    fine = cfg.fine_distance_factor * voxel_size
+    coarse = cfg.coarse_distance_factor * voxel_size
+    scored = []
+    for j, target in targets.items():
+        gate = overlap_fraction(source, target, guesses[j], allowances[j][0] + fine)
+        if gate < cfg.min_fitness:
+            continue
+        scored.append((j, overlap_fraction(source, target, guesses[j], coarse), gate))
+    scored.sort(key=lambda x: (-x[1], -x[2]))
+    return scored[: int(cfg.max_candidates)]

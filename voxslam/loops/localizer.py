@@ -11,9 +11,9 @@ leaves it untouched: ``step`` delegates to it, then
    cloud downsampled at ``voxel_size`` (0 = the map's voxel size) in the sensor frame;
    consecutive nodes are joined by an odometry edge (their odometry relative pose, with
    the information matrix of their two clouds);
-2. **loops**: each new node looks for candidates (:mod:`.detection`), verifies at most
-   ``max_candidates`` of them (:mod:`.verification`) and, on the first accepted one, adds
-   a loop edge (uncertain, prunable);
+2. **loops**: each new node looks for candidates (:mod:`.detection`), ranks them by
+   predicted overlap, verifies at most ``max_candidates`` of them (:mod:`.verification`)
+   and, on the first accepted one, adds a loop edge (uncertain, prunable);
 3. **optimisation**: with ``optimize = "online"`` the graph is optimised every time a loop
    is accepted, so later candidates are searched around corrected poses and the returned
    poses are corrected from then on (the base localizer keeps tracking in its own frame;
@@ -27,7 +27,8 @@ leaves it untouched: ``step`` delegates to it, then
 :meth:`finish` returns the dictionary the pipeline copies into ``Result.extras``:
 ``poses`` / ``map`` (replace the trajectory and map), ``poses_before_loops``,
 ``map_before_loops``, ``loops`` (one record per verified candidate), ``loops_accepted``,
-``loops_rejected``, ``loop_nodes`` (frame positions of the keyframes), ``loop_graph``
+``loops_rejected`` (verified and rejected, or pruned by the optimiser),
+``loop_candidates_gated`` (candidates dropped by the predicted-overlap gate), ``loop_nodes`` (frame positions of the keyframes), ``loop_graph``
 (node poses before/after and the edges) and ``loop_closure_time_s`` (seconds this wrapper
 spent, included in the run's wall time; the base localizer's share is the rest).
 
@@ -48,7 +49,7 @@ from ..frame import Frame
 from ..registration import pose_distance
 from ..step import StepResult
 from .correction import propagate_corrections, rebuild_map
-from .detection import drift_allowance, loop_candidates
+from .detection import drift_allowance, loop_candidates, rank_candidates
 from .graph import PoseGraph, information_matrix
 from .verification import LoopCheck, NodeCloud, make_node_cloud, verify_loop
 
@@ -97,6 +98,7 @@ class LoopClosingLocalizer:
         self._updates: list[tuple[int, np.ndarray]] = []
         self._travel = 0.0
         self._time = 0.0
+        self._candidates_seen = 0                   # candidates dropped by the overlap gate
 
     # ----------------------------------------------------------------- delegation
     @property
@@ -176,18 +178,22 @@ class LoopClosingLocalizer:
         t1 = time.perf_counter()
         poses = np.array(self.graph.poses)
         path = np.array([n.path for n in self._nodes])
+        ids = loop_candidates(poses, path, i, self.cfg)
+        guesses = {j: se3.inverse(poses[j]) @ poses[i] for j in ids}
+        allowances = {j: drift_allowance(path[i] - path[j], self.cfg) for j in ids}
+        ranked = rank_candidates(self._nodes[i].cloud, {j: self._nodes[j].cloud for j in ids}, guesses,
+                                 allowances, self.cfg, self.voxel)
         accepted = False
-        for j in loop_candidates(poses, path, i, self.cfg):
-            guess = se3.inverse(poses[j]) @ poses[i]
-            allowance = drift_allowance(path[i] - path[j], self.cfg)
+        for j, _, _ in ranked:
             seed = int(np.random.SeedSequence([self.config.seed, i, j]).generate_state(1)[0])
-            check = verify_loop(self._nodes[i].cloud, self._nodes[j].cloud, guess, allowance, self.cfg,
+            check = verify_loop(self._nodes[i].cloud, self._nodes[j].cloud, guesses[j], allowances[j], self.cfg,
                                 self.config.icp, self.voxel, seed=seed)
             self.loops.append(self._record(i, j, check))
             if check.accepted:
                 self.graph.add_edge(i, j, check.transformation, check.information, loop=True)
                 accepted = True
                 break
+        self._candidates_seen += len(ids) - len(ranked)
         timings["loop_verify"] += time.perf_counter() - t1
         if accepted and self.cfg.optimize == "online":
             t2 = time.perf_counter()
@@ -242,7 +248,7 @@ class LoopClosingLocalizer:
             self._optimize()
         node_after = np.array(self.graph.poses) if node_pos else np.zeros((0, 4, 4))
         frame_nodes = np.array(self._frame_node, dtype=np.int64)
-        if len(odometry) and node_pos and (frame_nodes >= 0).all():
+        if n_loops and len(odometry) and node_pos and (frame_nodes >= 0).all():
             corrected = propagate_corrections(odometry, frame_nodes, graph_before, node_after)
         else:
             corrected = odometry.copy()
@@ -255,6 +261,7 @@ class LoopClosingLocalizer:
             "loops": self.loops,
             "loops_accepted": len(accepted),
             "loops_rejected": len(self.loops) - len(accepted),
+            "loop_candidates_gated": self._candidates_seen,
             "loop_nodes": node_pos,
             "loop_graph": {"poses_before": graph_before, "poses_after": node_after,
                            "edges": [(e.source, e.target, bool(e.loop)) for e in self.graph.edges]},

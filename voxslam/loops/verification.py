@@ -8,7 +8,8 @@ keyframes may have moved that guess (translation m, rotation deg). Verification:
    lie within ``allowance + fine distance`` of ``j``'s cloud. Views that cannot overlap are
    dropped before any registration.
 2. **ICP from the guess**: point-to-plane (:func:`voxslam.registration.register`), first at
-   the coarse correspondence distance, then at the fine one.
+   the coarse correspondence distance, then at the fine one, each run to convergence
+   (relative criteria :data:`LOOP_ICP_RELATIVE_CRITERIA`, at most ``icp.max_iterations``).
 3. **Coarse global registration** (FPFH features + RANSAC, seeded) when ICP from the guess
    fails and the allowance exceeds the ICP basin (the coarse correspondence distance or
    ``icp_basin_angle_deg``), or always (``coarse = "always"``); its result is refined by
@@ -30,6 +31,7 @@ process (:mod:`.graph`) is a second, independent layer.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -156,8 +158,16 @@ def conditioning(normals: np.ndarray) -> float:
     return float(max(np.linalg.eigvalsh(scatter)[0], 0.0))
 
 
+#: Loop registrations run to convergence: a loop is registered once, its accuracy matters
+#: more than its cost (the odometry's relative criteria, e.g. the thesis's 1e-3, stop ICP
+#: centimetres short of the minimum).
+LOOP_ICP_RELATIVE_CRITERIA = 1e-6
+
+
 def _icp(source: NodeCloud, target: NodeCloud, init: np.ndarray, coarse: float, fine: float,
          icp_cfg: IcpConfig) -> np.ndarray | None:
+    icp_cfg = dataclasses.replace(icp_cfg, relative_fitness=LOOP_ICP_RELATIVE_CRITERIA,
+                                  relative_rmse=LOOP_ICP_RELATIVE_CRITERIA)
     res = register(source._cloud, target._cloud, init, coarse, icp_cfg)
     if not res.valid:
         return None

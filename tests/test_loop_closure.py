@@ -1,0 +1,396 @@
+"""Loop closure: the pose graph's robust optimiser, loop verification, the wrapper on a drifted
+synthetic sequence, the false-loop audit, and "off = identical to the base localizer".
+
+The synthetic world is a furnished room sampled densely; frames are the points inside a
+pinhole-like frustum (camera frame: x right, y down, z forward). The "odometry" is ground
+truth with a deterministic drift (a yaw bias and a scale error per step), so the effect of
+loop closure is measured against a known truth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from voxslam import pipeline, se3
+from voxslam.config import Config, load_config
+from voxslam.frame import Frame
+from voxslam.localization import make_localizer
+from voxslam.loops import (
+    LoopClosingLocalizer,
+    PoseGraph,
+    false_loops,
+    loop_candidates,
+    loop_error,
+    make_node_cloud,
+    propagate_corrections,
+    verify_loop,
+)
+from voxslam.metrics import ate
+from voxslam.step import MapUpdate, StepResult
+
+#: world_T_camera rotation of a camera looking along world +x with world z up
+LOOK_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+X0, X1, Y0, Y1, Z0, Z1 = -2.463, 2.538, -2.441, 2.466, 0.012, 2.487
+
+
+def _plane(rng, density, origin, u, v):
+    origin, u, v = map(np.asarray, (origin, u, v))
+    n = int(np.linalg.norm(np.cross(u, v)) * density)
+    a, b = rng.random((2, n))
+    return origin + a[:, None] * u + b[:, None] * v
+
+
+def _box(rng, density, lo, hi):
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    ex, ey, ez = np.diag(hi - lo)
+    faces = [(lo, ex, ey), (lo + ez, ex, ey), (lo, ex, ez), (lo + ey, ex, ez), (lo, ey, ez), (lo + ex, ey, ez)]
+    return np.vstack([_plane(rng, density, o, u, v) for o, u, v in faces])
+
+
+def room() -> np.ndarray:
+    """A 5 x 4.9 x 2.5 m room with boxes along the walls (~100k surface points)."""
+    rng = np.random.default_rng(0)
+    d = 700.0
+    sx, sy, sz = X1 - X0, Y1 - Y0, Z1 - Z0
+    return np.vstack([
+        _plane(rng, d, [X0, Y0, Z0], [sx, 0, 0], [0, sy, 0]),
+        _plane(rng, d, [X0, Y0, Z1], [sx, 0, 0], [0, sy, 0]),
+        _plane(rng, d, [X1, Y0, Z0], [0, sy, 0], [0, 0, sz]),
+        _plane(rng, d, [X0, Y0, Z0], [0, sy, 0], [0, 0, sz]),
+        _plane(rng, d, [X0, Y1, Z0], [sx, 0, 0], [0, 0, sz]),
+        _plane(rng, d, [X0, Y0, Z0], [sx, 0, 0], [0, 0, sz]),
+        _box(rng, d, [1.31, -1.03, Z0], [1.97, -0.28, 0.91]),
+        _box(rng, d, [1.72, 0.79, Z0], [2.33, 1.61, 1.57]),
+        _box(rng, d, [0.52, 1.47, Z0], [1.04, 2.18, 0.53]),
+        _box(rng, d, [0.96, -2.13, 0.71], [1.78, -1.62, 1.13]),
+        _box(rng, d, [-2.0, 1.2, Z0], [-1.4, 1.9, 0.8]),
+        _box(rng, d, [-1.9, -1.8, Z0], [-1.2, -1.3, 1.2]),
+        _box(rng, d, [-0.6, -2.3, 0.4], [0.3, -2.0, 1.6]),
+    ])
+
+
+@pytest.fixture(scope="module")
+def world() -> np.ndarray:
+    return room()
+
+
+def view(world_pts: np.ndarray, pose: np.ndarray, max_range: float = 5.0) -> np.ndarray:
+    p = se3.transform_points(se3.inverse(pose), world_pts)
+    z = p[:, 2]
+    keep = (z > 0.3) & (z < max_range) & (np.abs(p[:, 0]) < 0.55 * z) & (np.abs(p[:, 1]) < 0.42 * z)
+    return p[keep]
+
+
+def circle_path(n: int, radius: float = 0.8, turns: float = 1.0, pitch_deg: float = 30.0) -> np.ndarray:
+    """Camera at 1.2 m height on a circle, looking outwards and ``pitch_deg`` down (walls,
+    floor and furniture in view); ``turns=1`` returns to the start."""
+    pitch = se3.rotvec_to_matrix([-np.radians(pitch_deg), 0, 0])
+    poses = []
+    for k in range(n):
+        phi = 2 * np.pi * turns * k / (n - 1) if turns else 0.0
+        rz = se3.rotvec_to_matrix([0, 0, phi])
+        poses.append(se3.make_pose(rz @ LOOK_X @ pitch, [radius * np.cos(phi), radius * np.sin(phi), 1.2]))
+    return np.array(poses)
+
+
+def there_and_back_path(n: int, length: float = 2.4, pitch_deg: float = 30.0) -> np.ndarray:
+    """Along +x looking at the +y wall, then back along -x looking at the -y wall: the
+    positions revisit, the views never overlap."""
+    pitch = se3.rotvec_to_matrix([-np.radians(pitch_deg), 0, 0])
+    half = n // 2
+    out = []
+    for k in range(n):
+        if k < half:
+            x, yaw = -length / 2 + length * k / (half - 1), np.pi / 2
+        else:
+            x, yaw = length / 2 - length * (k - half) / (n - half - 1), -np.pi / 2
+        out.append(se3.make_pose(se3.rotvec_to_matrix([0, 0, yaw]) @ LOOK_X @ pitch, [x, 0.0, 1.2]))
+    return np.array(out)
+
+
+def make_frames(world_pts, poses):
+    return [Frame(i, i / 30.0, view(world_pts, p), gt_pose=p) for i, p in enumerate(poses)]
+
+
+class DriftingOdometry:
+    """Ground-truth motion with a yaw bias (deg/step) and scale error: a drifting odometry.
+
+    Starts at the identity like every localizer; every ``map_every`` frames it inserts the
+    frame's points, placed at the drifted pose, into its own voxel map.
+    """
+
+    def __init__(self, yaw_bias_deg: float = 0.12, scale: float = 1.03, map_every: int = 5):
+        from voxslam.voxelmap import VoxelMap
+
+        self.yaw, self.scale, self.every = np.radians(yaw_bias_deg), scale, map_every
+        self.pose, self.prev_gt = np.eye(4), None
+        self.map = VoxelMap.from_config(Config().map)
+
+    def step(self, frame: Frame) -> StepResult:
+        if self.prev_gt is not None:
+            rel = se3.inverse(self.prev_gt) @ frame.gt_pose
+            rel[:3, 3] *= self.scale
+            self.pose = self.pose @ rel @ se3.make_pose(se3.rotvec_to_matrix([0, self.yaw, 0]))
+        self.prev_gt = frame.gt_pose
+        update = None
+        if frame.index % self.every == 0:
+            update = MapUpdate(se3.transform_points(self.pose, frame.points), self.pose[:3, 3].copy())
+            self.map.insert(update.points_world, update.origin)
+        return StepResult(frame.index, frame.stamp, self.pose.copy(), "drift", keyframe=update is not None,
+                          map_update=update)
+
+
+def loop_config(**overrides) -> Config:
+    cfg = Config()
+    return dataclasses.replace(cfg, loop_closure=dataclasses.replace(cfg.loop_closure, **overrides))
+
+
+def ate_rmse(poses, gt) -> float:
+    return ate(np.asarray(poses), np.asarray(gt)).rmse
+
+
+# ------------------------------------------------------------------ the pose graph
+def _chain_graph(truth: np.ndarray, odometry: np.ndarray) -> PoseGraph:
+    g = PoseGraph()
+    for p in odometry:
+        g.add_node(p)
+    info = np.diag([400.0, 400.0, 400.0, 1000.0, 1000.0, 1000.0])
+    for k in range(1, len(odometry)):
+        g.add_edge(k, k - 1, se3.inverse(odometry[k - 1]) @ odometry[k], info)
+    return g
+
+
+def _square_loop(n: int = 16):
+    """Truth: a square loop of ``n`` poses; odometry: the same steps with a yaw bias."""
+    truth, odo = [np.eye(4)], [np.eye(4)]
+    step = se3.make_pose(se3.rotvec_to_matrix([0, 0, 2 * np.pi / n]), [0.3, 0, 0])
+    bias = se3.make_pose(se3.rotvec_to_matrix([0, 0, np.radians(1.0)]), [0.01, 0, 0])
+    for _ in range(n - 1):
+        truth.append(truth[-1] @ step)
+        odo.append(odo[-1] @ step @ bias)
+    return np.array(truth), np.array(odo)
+
+
+def test_correct_loop_edge_reduces_graph_error():
+    truth, odo = _square_loop()
+    g = _chain_graph(truth, odo)
+    n = len(truth)
+    info = np.diag([400.0, 400.0, 400.0, 1000.0, 1000.0, 1000.0])
+    g.add_edge(n - 1, 0, se3.inverse(truth[0]) @ truth[n - 1], info, loop=True)
+    res = g.optimize(max_correspondence_distance=0.075)
+    assert res.kept.all()
+    before = np.linalg.norm(odo[:, :3, 3] - truth[:, :3, 3], axis=1).max()
+    after = np.linalg.norm(res.poses[:, :3, 3] - truth[:, :3, 3], axis=1).max()
+    assert after < 0.3 * before
+    np.testing.assert_allclose(res.poses[0], odo[0], atol=1e-9)        # the reference node stays
+
+
+def test_wrong_loop_edge_is_pruned_by_the_robust_optimizer():
+    truth, odo = _square_loop()
+    g = _chain_graph(truth, odo)
+    n = len(truth)
+    info = np.diag([400.0, 400.0, 400.0, 1000.0, 1000.0, 1000.0])
+    g.add_edge(n - 1, 0, se3.inverse(truth[0]) @ truth[n - 1], info, loop=True)          # correct
+    wrong = se3.inverse(truth[0]) @ truth[n // 2] @ se3.make_pose(None, [0.8, -0.5, 0.0])
+    g.add_edge(n // 2, 0, wrong, info, loop=True)                                      # 1 m off
+    res = g.optimize(max_correspondence_distance=0.075, edge_prune_threshold=0.25)
+    assert list(res.kept[-2:]) == [True, False]
+    assert res.confidence[-1] < 0.25 < res.confidence[-2]
+    after = np.linalg.norm(res.poses[:, :3, 3] - truth[:, :3, 3], axis=1).max()
+    before = np.linalg.norm(odo[:, :3, 3] - truth[:, :3, 3], axis=1).max()
+    assert after < 0.3 * before                                # the wrong edge did not bend the graph
+
+
+def test_graph_without_loops_is_unchanged():
+    truth, odo = _square_loop(8)
+    res = _chain_graph(truth, odo).optimize()
+    np.testing.assert_array_equal(res.poses, odo)
+
+
+# ------------------------------------------------------------------ verification
+@pytest.fixture(scope="module")
+def clouds(world):
+    """Node clouds of the same place seen twice, and of a place elsewhere."""
+    cfg = Config()
+    a_pose = circle_path(40)[0]
+    b_pose = a_pose @ se3.make_pose(se3.rotvec_to_matrix([0.0, np.radians(4), 0.0]), [0.08, 0.02, 0.15])
+    far_pose = se3.make_pose(se3.rotvec_to_matrix([0, 0, np.pi]) @ LOOK_X, [0.5, 0.3, 1.2])  # looks the other way
+    mk = lambda p: make_node_cloud(view(world, p), cfg.preprocess, cfg.map.voxel_size)  # noqa: E731
+    return {"a": (a_pose, mk(a_pose)), "b": (b_pose, mk(b_pose)), "far": (far_pose, mk(far_pose))}
+
+
+def _verify(clouds, src, dst, guess, allowance=(0.3, 10.0), **overrides):
+    cfg = loop_config(**overrides)
+    return verify_loop(clouds[src][1], clouds[dst][1], guess, allowance, cfg.loop_closure, cfg.icp,
+                       cfg.map.voxel_size, seed=0)
+
+
+def test_verification_accepts_a_true_loop_and_recovers_the_pose(clouds):
+    (pa, _), (pb, _) = clouds["a"], clouds["b"]
+    truth = se3.inverse(pa) @ pb                                   # a_T_b
+    guess = truth @ se3.make_pose(se3.rotvec_to_matrix([0, np.radians(3), 0]), [0.08, -0.05, 0.04])
+    check = _verify(clouds, "b", "a", guess)
+    assert check.accepted, check.reason
+    err_m, err_deg = se3.pose_distance(se3.inverse(truth) @ check.transformation)
+    assert err_m < 0.02 and err_deg < 1.0
+    assert check.information.shape == (6, 6) and check.information[5, 5] > 100
+
+
+def test_verification_rejects_places_that_do_not_overlap(clouds):
+    (pa, _), (pf, _) = clouds["a"], clouds["far"]
+    check = _verify(clouds, "far", "a", se3.inverse(pa) @ pf)
+    assert not check.accepted and check.reason
+
+
+def test_verification_rejects_a_wrong_loop_beyond_the_drift_allowance(clouds):
+    """ICP finds the true pose from a guess 0.35 m off, but that is more correction than the
+    drift allowance (0.1 m) can explain: rejected."""
+    (pa, _), (pb, _) = clouds["a"], clouds["b"]
+    truth = se3.inverse(pa) @ pb
+    guess = truth @ se3.make_pose(None, [0.0, 0.0, 0.15])
+    accepted = _verify(clouds, "b", "a", guess, allowance=(0.3, 10.0))
+    rejected = _verify(clouds, "b", "a", guess, allowance=(0.1, 10.0))
+    assert accepted.accepted, accepted.reason
+    assert not rejected.accepted and "correction" in rejected.reason
+
+
+def test_verification_rejects_a_single_plane(world):
+    """A wall alone cannot fix the translation along it: conditioning rejects it."""
+    cfg = Config()
+    rng = np.random.default_rng(3)
+    wall = _plane(rng, 3000, [X1, Y0, Z0], [0, Y1 - Y0, 0], [0, 0, Z1 - Z0])
+    pose = se3.make_pose(LOOK_X, [1.3, 0.0, 1.2])
+    cloud = make_node_cloud(view(wall, pose), cfg.preprocess, cfg.map.voxel_size)
+    check = verify_loop(cloud, cloud, np.eye(4), (0.3, 10.0), cfg.loop_closure, cfg.icp, cfg.map.voxel_size)
+    assert not check.accepted and "conditioning" in check.reason
+
+
+def test_coarse_registration_recovers_a_loop_outside_the_icp_basin(clouds):
+    """A guess 0.7 m / 40 deg off: ICP alone fails, FPFH + RANSAC then ICP succeeds."""
+    (pa, _), (pb, _) = clouds["a"], clouds["b"]
+    truth = se3.inverse(pa) @ pb
+    guess = truth @ se3.make_pose(se3.rotvec_to_matrix([0, np.radians(40), 0]), [0.5, 0.0, 0.5])
+    never = _verify(clouds, "b", "a", guess, allowance=(1.0, 50.0), coarse="never")
+    auto = _verify(clouds, "b", "a", guess, allowance=(1.0, 50.0), coarse="auto")
+    assert not never.accepted
+    assert auto.accepted and auto.method == "fpfh_ransac+icp", auto.reason
+    assert se3.pose_distance(se3.inverse(truth) @ auto.transformation)[0] < 0.03
+
+
+# ------------------------------------------------------------------ detection & correction
+def test_candidates_are_far_enough_back_and_near():
+    poses = circle_path(30, radius=1.0)
+    path = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1))])
+    cfg = loop_config(min_node_gap=10, search_radius=0.5, drift_per_m=0.0, max_view_angle_deg=30.0)
+    assert loop_candidates(poses, path, 5, cfg.loop_closure) == []
+    cands = loop_candidates(poses, path, 29, cfg.loop_closure)
+    assert cands and cands[0] == 0 and all(j <= 19 for j in cands)
+
+
+def test_propagate_corrections_keeps_poses_relative_to_their_keyframe():
+    rng = np.random.default_rng(1)
+    frames = np.array([se3.make_pose(se3.rotvec_to_matrix(rng.normal(0, 0.2, 3)), rng.normal(0, 1, 3))
+                       for _ in range(6)])
+    nodes = np.array([0, 0, 0, 1, 1, 1])
+    before = frames[[0, 3]]
+    fix = se3.make_pose(se3.rotvec_to_matrix([0, 0, 0.3]), [0.5, 0, 0])
+    after = np.array([before[0], fix @ before[1]])
+    out = propagate_corrections(frames, nodes, before, after)
+    np.testing.assert_allclose(out[:3], frames[:3], atol=1e-12)
+    np.testing.assert_allclose(out[3:], np.einsum("ij,njk->nik", fix, frames[3:]), atol=1e-12)
+
+
+def test_loop_error_and_false_loops():
+    gi = se3.make_pose(se3.rotvec_to_matrix([0, 0, 0.4]), [1.0, 0.5, 0.0])
+    gj = se3.make_pose(None, [0.9, 0.4, 0.1])
+    truth = se3.inverse(gj) @ gi
+    assert loop_error(truth, gi, gj) == pytest.approx((0.0, 0.0), abs=1e-9)
+    off = truth @ se3.make_pose(None, [0.0, 0.12, 0.0])
+    assert loop_error(off, gi, gj)[0] == pytest.approx(0.12)
+    turned = truth @ se3.make_pose(se3.rotvec_to_matrix([np.radians(6), 0, 0]))
+    gt = np.array([gj, gi])
+    recs = [{"pos_i": 1, "pos_j": 0, "status": "accepted", "transformation": t} for t in (truth, off, turned)]
+    recs.append({"pos_i": 1, "pos_j": 0, "status": "rejected", "transformation": off})
+    bad = false_loops(recs, gt)
+    assert len(bad) == 2 and bad[0]["error_m"] == pytest.approx(0.12) and bad[1]["error_deg"] == pytest.approx(6.0)
+
+
+# ------------------------------------------------------------------ the wrapper
+@pytest.fixture(scope="module")
+def loop_sequence(world):
+    poses = circle_path(64, radius=0.8)
+    return poses, make_frames(world, poses)
+
+
+@pytest.fixture(scope="module")
+def loop_run(loop_sequence):
+    poses, frames = loop_sequence
+    loc = LoopClosingLocalizer(DriftingOdometry(), loop_config())
+    return pipeline.run(frames, loc.config, localizer=loc, progress=False, with_reference=False)
+
+
+def test_a_correct_loop_reduces_the_error_of_a_drifted_sequence(loop_sequence, loop_run):
+    poses, _ = loop_sequence
+    r = loop_run
+    before = ate_rmse(r.extras["poses_before_loops"], poses)
+    after = ate_rmse(r.trajectory.poses, poses)
+    assert r.extras["loops_accepted"] >= 1
+    assert after < 0.5 * before, (before, after)
+    assert false_loops(r.extras["loops"], poses) == []
+    assert len(r.trajectory) == len(poses) == len(r.extras["poses_before_loops"])
+    for rec in r.extras["loops"]:
+        if rec["status"] == "accepted":
+            assert rec["frame_i"] - rec["frame_j"] > 20 and rec["fitness"] >= 0.6
+
+
+def test_the_map_is_rebuilt_from_corrected_poses(loop_sequence, loop_run, world):
+    """The rebuilt map lies closer to the true surface than the drifted odometry's map."""
+    from voxslam.metrics.map_errors import chamfer
+
+    poses, _ = loop_sequence
+    r = loop_run
+    before = se3.transform_points(poses[0], r.extras["map_before_loops"].occupied_centers())
+    after = se3.transform_points(poses[0], r.map.occupied_centers())
+    assert r.map is not r.extras["map_before_loops"]
+    assert chamfer(after, world).accuracy_m < 0.7 * chamfer(before, world).accuracy_m
+
+
+def test_no_loop_when_places_do_not_overlap(world):
+    """The path revisits its positions looking the other way: with every candidate filter
+    open (any view angle), candidates are found, but none is accepted."""
+    poses = there_and_back_path(40)
+    frames = make_frames(world, poses)
+    cfg = loop_config(max_view_angle_deg=180.0, min_node_gap=4)
+    loc = LoopClosingLocalizer(DriftingOdometry(yaw_bias_deg=0.05), cfg)
+    r = pipeline.run(frames, cfg, localizer=loc, progress=False, with_reference=False)
+    assert r.extras["loops"] or r.extras["loop_candidates_gated"] > 0     # candidates were considered
+    assert r.extras["loops_accepted"] == 0
+    np.testing.assert_array_equal(r.trajectory.poses, np.array(r.extras["poses_before_loops"]))
+    assert r.map is r.extras["map_before_loops"]                          # nothing to rebuild
+
+
+def test_loop_closure_off_is_identical_to_the_base_localizer(loop_sequence):
+    _, frames = loop_sequence
+    frames = frames[:25]
+    thesis = load_config("thesis")
+    assert not thesis.loop_closure.enabled and Config().loop_closure.enabled
+    off = dataclasses.replace(Config(), loop_closure=dataclasses.replace(Config().loop_closure, enabled=False))
+    assert not isinstance(make_localizer(off), LoopClosingLocalizer)
+    assert isinstance(make_localizer(Config()), LoopClosingLocalizer)
+    base = pipeline.run(frames, off, localizer=DriftingOdometry(), progress=False, with_reference=False)
+    # the wrapper in "end" mode returns the base's per-frame poses unchanged while running
+    wrapped = LoopClosingLocalizer(DriftingOdometry(), loop_config(optimize="end"))
+    steps = [wrapped.step(f) for f in frames]
+    np.testing.assert_array_equal(np.array([s.pose for s in steps]), base.trajectory.poses)
+    # with the thesis localizer: the pipeline's default localizer is the plain thesis one
+    from voxslam.localization import ThesisLocalizer
+
+    off_thesis = thesis.with_overrides({"loop_closure.enabled": False})
+    a = pipeline.run(frames[:8], off_thesis, progress=False, with_reference=False)
+    b = pipeline.run(frames[:8], off_thesis, localizer=ThesisLocalizer(off_thesis), progress=False,
+                     with_reference=False)
+    np.testing.assert_allclose(a.trajectory.poses, b.trajectory.poses, atol=1e-9)
+    assert "loops_accepted" not in a.extras
