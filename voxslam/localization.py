@@ -332,4 +332,8 @@ def make_base_localizer(config: Config | None = None) -> Localizer:
     method = config.localization.method
     if method == "thesis":
         return ThesisLocalizer(config)
-    raise ConfigError(f"localization.method = {method!r} has no localizer; known: 'thesis'")
+    if method == "local_map":
+        from .odometry import LocalMapOdometry
+
+        return LocalMapOdometry(config)
+    raise ConfigError(f"localization.method = {method!r} has no localizer; known: 'thesis', 'local_map'")
