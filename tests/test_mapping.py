@@ -71,7 +71,10 @@ def test_stride_and_max_frames_select_frames():
     strided = build_map(frames, map_config=cfg, stride=3)           # frames 0, 3, 6
     expected = build_map([frames[0], frames[3], frames[6]], map_config=cfg)
     assert cells_of(strided)[0].tolist() == cells_of(expected)[0].tolist()
-    limited = build_map(frames, map_config=cfg, stride=2, max_frames=2)  # frames 0, 2
+    seen = []
+    limited = build_map(frames, map_config=cfg, stride=2, max_frames=2,  # frames 0, 2
+                        callback=lambda f, pose, stats: seen.append((f.index, pose[0, 3], stats.used)))
+    assert seen == [(0, 0.0, 800), (2, 0.2, 800)]
     assert limited.counts() == build_map([frames[0], frames[2]], map_config=cfg).counts()
     assert len(build_map(frames, map_config=cfg, max_frames=0)) == 0
     # integrating into an existing map accumulates
@@ -106,7 +109,7 @@ def test_world_scans_and_voxel_size_sweep():
     # finer voxels: more cells and more memory
     assert rows[0].occupied > rows[1].occupied > rows[2].occupied
     assert rows[0].free > rows[1].free > rows[2].free
-    assert rows[0].memory_bytes >= rows[2].memory_bytes
+    assert rows[0].memory_bytes >= rows[2].memory_bytes and rows[0].used_bytes > rows[2].used_bytes
     assert rows[1].voxel_map.counts().occupied == rows[1].occupied
 
 

@@ -264,7 +264,7 @@ def test_queries_states_probabilities_centres_and_counts():
     # every endpoint within range is in an occupied cell
     near = np.linalg.norm(pts - origin, axis=1) <= 4.0
     assert np.all(vmap.state(pts[near]) == 1)
-    assert vmap.memory_bytes() > 0 and vmap.n_blocks > 0
+    assert 0 < vmap.memory_bytes(used=True) <= vmap.memory_bytes() and vmap.n_blocks > 0
 
 
 def test_cropped_centres_equal_filtered_full_set():

@@ -67,7 +67,8 @@ def _pose_array(poses):
 
 
 def build_map(frames: Iterable[Frame], poses=None, map_config: MapConfig | None = None, *, stride: int = 1,
-              max_frames: int | None = None, voxel_map: VoxelMap | None = None, progress: bool = False) -> VoxelMap:
+              max_frames: int | None = None, voxel_map: VoxelMap | None = None, progress: bool = False,
+              callback=None) -> VoxelMap:
     """Integrate a sequence of frames into a voxel map.
 
     Args:
@@ -80,6 +81,9 @@ def build_map(frames: Iterable[Frame], poses=None, map_config: MapConfig | None 
         max_frames: integrate at most this many frames.
         voxel_map: integrate into this existing map instead of a new one.
         progress: show a tqdm progress bar.
+        callback: called as ``callback(frame, pose, stats)`` after each inserted frame
+            (``stats`` = :class:`~voxslam.voxelmap.InsertStats`), e.g. to collect the
+            camera path or keep a few frames without reading the sequence twice.
 
     Returns:
         The map. Raises :class:`DatasetError` when a frame has no pose to use and
@@ -114,7 +118,10 @@ def build_map(frames: Iterable[Frame], poses=None, map_config: MapConfig | None 
                 continue
             if pose_arr is not None and position >= len(pose_arr):
                 raise InputError(f"only {len(pose_arr)} poses for more frames; give one pose per frame")
-            integrate_frame(vmap, frame, frame_pose(frame, pose_arr, position))
+            pose = frame_pose(frame, pose_arr, position)
+            stats = integrate_frame(vmap, frame, pose)
+            if callback is not None:
+                callback(frame, pose, stats)
             done += 1
             if bar is not None:
                 bar.update(1)
@@ -126,13 +133,15 @@ def build_map(frames: Iterable[Frame], poses=None, map_config: MapConfig | None 
 
 @dataclass(frozen=True)
 class SweepRow:
-    """One map of :func:`sweep_voxel_sizes`: voxel size (m), cell counts, memory (bytes),
-    total insertion time (s) and the map itself."""
+    """One map of :func:`sweep_voxel_sizes`: voxel size (m), cell counts, memory (bytes,
+    allocated and in use, see :meth:`VoxelMap.memory_bytes`), total insertion time (s) and
+    the map itself."""
 
     voxel_size: float
     occupied: int
     free: int
     memory_bytes: int
+    used_bytes: int
     insert_seconds: float
     voxel_map: VoxelMap
 
@@ -154,6 +163,7 @@ class _ScanCollector:
 
     def insert(self, points, origin, max_range=None):
         self.scans.append((np.asarray(points, dtype=np.float64), np.asarray(origin, dtype=np.float64)))
+        return InsertStats(points=len(points), used=len(points))
 
 
 def sweep_voxel_sizes(scans, voxel_sizes, map_config: MapConfig | None = None) -> list[SweepRow]:
@@ -168,5 +178,6 @@ def sweep_voxel_sizes(scans, voxel_sizes, map_config: MapConfig | None = None) -
             vmap.insert(points, origin)
         elapsed = time.perf_counter() - started
         counts = vmap.counts()
-        rows.append(SweepRow(float(voxel), counts.occupied, counts.free, vmap.memory_bytes(), elapsed, vmap))
+        rows.append(SweepRow(float(voxel), counts.occupied, counts.free, vmap.memory_bytes(),
+                             vmap.memory_bytes(used=True), elapsed, vmap))
     return rows

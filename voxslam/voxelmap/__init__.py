@@ -5,6 +5,6 @@ geometry and update rules, :mod:`.io` for the file format, :mod:`.compare` for c
 against another map (e.g. an OctoMap tree) cell by cell.
 """
 
-from .map import InsertStats, MapCells, MapCounts, MapSlice, VoxelMap, logit
+from .map import InsertStats, MapCells, MapCounts, MapSlice, VoxelMap, logit, slice_from_cells
 
-__all__ = ["VoxelMap", "InsertStats", "MapCounts", "MapCells", "MapSlice", "logit"]
+__all__ = ["VoxelMap", "InsertStats", "MapCounts", "MapCells", "MapSlice", "logit", "slice_from_cells"]

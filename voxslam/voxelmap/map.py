@@ -42,7 +42,7 @@ from ..errors import InputError
 from . import _kernels as K
 from .storage import BlockStorage
 
-__all__ = ["VoxelMap", "InsertStats", "MapCounts", "MapCells", "MapSlice", "logit"]
+__all__ = ["VoxelMap", "InsertStats", "MapCounts", "MapCells", "MapSlice", "logit", "slice_from_cells"]
 
 _AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
 
@@ -127,6 +127,45 @@ class MapSlice:
     def height(self) -> float:
         """Centre of the sliced layer along the slice axis (m)."""
         return (self.layer + 0.5) * self.voxel_size
+
+
+def slice_from_cells(keys, states, voxel_size: float, height: float, axis: str = "z", *, box=None,
+                     like: "MapSlice | None" = None) -> MapSlice:
+    """A :class:`MapSlice` from any cell list (e.g. another map's cells, for comparisons).
+
+    Args:
+        keys: (M, 3) int64 cell keys; states: (M,) int8 (1 / 0 / -1).
+        voxel_size: cell edge (m); height: coordinate (m) along ``axis`` of the layer.
+        box: optional ``(lo, hi)`` inclusive (3,) cell-key bounds of the image.
+        like: give the image the same layer, axes and extent as this slice.
+    Cells outside the layer are ignored; the image spans the layer's cells (or ``box`` /
+    ``like``).
+    """
+    if axis not in _AXES:
+        raise InputError(f"slice axis must be 'x', 'y' or 'z', got {axis!r}")
+    a = _AXES[axis]
+    plane = [i for i in range(3) if i != a]
+    names = ("x", "y", "z")
+    axes = (names[plane[0]], names[plane[1]])
+    layer = int(math.floor(float(height) * (1.0 / voxel_size))) if like is None else like.layer
+    keys = np.asarray(keys, dtype=np.int64).reshape(-1, 3)
+    states = np.asarray(states, dtype=np.int8).reshape(-1)
+    sel = keys[:, a] == layer
+    keys, states = keys[sel], states[sel]
+    if like is not None:
+        lo = like.lo
+        hi = like.lo + np.array(like.states.shape[::-1]) - 1
+    elif box is not None:
+        lo, hi = np.asarray(box[0])[plane], np.asarray(box[1])[plane]
+    elif len(keys):
+        lo, hi = keys[:, plane].min(axis=0), keys[:, plane].max(axis=0)
+    else:
+        return MapSlice(np.empty((0, 0), dtype=np.int8), axes, np.zeros(2, dtype=np.int64), layer, voxel_size)
+    rc = keys[:, plane] - lo
+    inside = np.all((rc >= 0) & (rc <= hi - lo), axis=1)
+    image = np.full((int(hi[1] - lo[1] + 1), int(hi[0] - lo[0] + 1)), -1, dtype=np.int8)
+    image[rc[inside, 1], rc[inside, 0]] = states[inside]
+    return MapSlice(image, axes, np.asarray(lo, dtype=np.int64), layer, float(voxel_size))
 
 
 def _check_probability(name: str, value, lo: float, hi: float) -> float:
@@ -465,9 +504,12 @@ class VoxelMap:
         """Number of observed (known) cells."""
         return self.counts().known
 
-    def memory_bytes(self) -> int:
-        """Bytes allocated by the map's storage (cells in 8^3 blocks, block keys, hash table)."""
-        return self._store.memory_bytes()
+    def memory_bytes(self, used: bool = False) -> int:
+        """Bytes allocated by the map's storage (cells in 8^3 blocks, block keys, hash
+        table, per-scan cache; arrays grow by doubling). With ``used=True``: only what the
+        blocks in use need (5 bytes per cell of every touched 8^3 block, plus keys and a
+        hash table at load 1/2)."""
+        return self._store.memory_bytes(used)
 
     @property
     def n_blocks(self) -> int:
@@ -494,20 +536,11 @@ class VoxelMap:
             raise InputError(f"slice height must be finite, got {height!r}")
         layer = int(math.floor(h * self._inv))
         keys, states, _ = self._collect(2, bbox_min, bbox_max, axis_layer=(a, layer))
-        plane = [i for i in range(3) if i != a]
-        names = ("x", "y", "z")
+        box = None
         if bbox_min is not None and bbox_max is not None:
             _, lo3, hi3 = self._blocks_in(bbox_min, bbox_max)
-            lo, hi = lo3[plane], hi3[plane]
-        elif len(keys):
-            lo, hi = keys[:, plane].min(axis=0), keys[:, plane].max(axis=0)
-        else:
-            return MapSlice(np.empty((0, 0), dtype=np.int8), (names[plane[0]], names[plane[1]]),
-                            np.zeros(2, dtype=np.int64), layer, self._voxel_size)
-        image = np.full((int(hi[1] - lo[1] + 1), int(hi[0] - lo[0] + 1)), -1, dtype=np.int8)
-        rc = keys[:, plane] - lo
-        image[rc[:, 1], rc[:, 0]] = states
-        return MapSlice(image, (names[plane[0]], names[plane[1]]), lo.astype(np.int64), layer, self._voxel_size)
+            box = (lo3, hi3)
+        return slice_from_cells(keys, states, self._voxel_size, h, axis, box=box)
 
     # --------------------------------------------------------------------- export
     def to_ply(self, path, bbox_min=None, bbox_max=None) -> Path:

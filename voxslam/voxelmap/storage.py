@@ -93,9 +93,13 @@ class BlockStorage:
         dense.fill(-1)
         return np.concatenate([lo, size]).astype(np.int64), dense
 
-    def memory_bytes(self) -> int:
-        """Bytes of every allocated array (capacity, not just the blocks in use; includes the
-        per-scan block cache)."""
+    def memory_bytes(self, used: bool = False) -> int:
+        """Bytes of every allocated array (capacity, including the per-scan block cache),
+        or with ``used`` only what the blocks in use need (cells, keys, stamps and a hash
+        table at load 1/2)."""
+        if used:
+            per_block = K.LEAF_CELLS * (self.values.itemsize + self.flags.itemsize) + 8 + 8
+            return int(self.n_blocks * (per_block + 2 * (8 + 4)))
         return int(sum(a.nbytes for a in (self.bkeys, self.values, self.flags, self.stamp,
                                           self.tkeys, self.tvals, self.nb, self._dense)))
 

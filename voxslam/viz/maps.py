@@ -1,0 +1,188 @@
+"""Figures of the mapping chapter (notebook 04): voxel views, slices, sweeps, comparisons.
+
+Every function takes numpy arrays or voxslam results (``MapSlice``, ``SweepRow``,
+``Agreement``) and returns a figure / axes; nothing here changes a map.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .common import add_trajectory_3d, subsample
+
+__all__ = ["STATE_COLORS", "voxels_figure", "plot_slice", "plot_slices_side_by_side", "plot_sweep",
+           "plot_agreement", "plot_single_ray"]
+
+#: colours of unknown / free / occupied cells (index = state + 1)
+STATE_COLORS = ("#c8c8c8", "#ffffff", "#1f2a44")
+_STATE_NAMES = ("unknown", "free", "occupied")
+
+
+def voxels_figure(centers: np.ndarray, voxel_size: float, *, trajectory: np.ndarray | None = None,
+                  max_points: int = 40000, color_by: str = "z", title: str = "", seed: int = 0):
+    """Interactive plotly view of occupied voxel centres (N, 3) (m) as square markers,
+    coloured by a coordinate, optionally with the camera path (K, 3)."""
+    import plotly.graph_objects as go
+
+    pts = subsample(np.asarray(centers, dtype=np.float64), max_points, seed)
+    axis = {"x": 0, "y": 1, "z": 2}[color_by]
+    shown = f"{len(pts)} of {len(centers)}" if len(pts) < len(centers) else f"{len(pts)}"
+    fig = go.Figure(go.Scatter3d(
+        x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="markers", name=f"occupied voxels ({shown})",
+        marker=dict(size=2.2, symbol="square", color=pts[:, axis], colorscale="Viridis",
+                    colorbar=dict(title=f"{color_by} [m]", thickness=12))))
+    if trajectory is not None and len(trajectory):
+        add_trajectory_3d(fig, np.asarray(trajectory), name="camera (ground truth)")
+    fig.update_layout(title=title or f"occupied voxels, {voxel_size * 100:g} cm",
+                      scene=dict(aspectmode="data", xaxis_title="x [m]", yaxis_title="y [m]", zaxis_title="z [m]"),
+                      margin=dict(l=0, r=0, t=40, b=0), height=550, legend=dict(x=0, y=1))
+    return fig
+
+
+def _state_cmap():
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    return ListedColormap(STATE_COLORS), BoundaryNorm([-0.5, 0.5, 1.5, 2.5], 3)
+
+
+def plot_slice(map_slice, ax=None, *, title: str | None = None, path_xy: np.ndarray | None = None,
+               legend: bool = True):
+    """Draw a :class:`~voxslam.voxelmap.MapSlice` (unknown grey, free white, occupied dark),
+    optionally with a path (K, 2) in the slice plane (m)."""
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    if ax is None:
+        rows, cols = map_slice.states.shape if map_slice.states.size else (1, 1)
+        _, ax = plt.subplots(figsize=(min(11.0, 3.0 + 6.0 * cols / max(rows, 1)), 6.5))
+    cmap, norm = _state_cmap()
+    if map_slice.states.size:
+        ax.imshow(map_slice.states + 1, origin="lower", extent=map_slice.extent, cmap=cmap, norm=norm,
+                  interpolation="nearest")
+    else:
+        ax.text(0.5, 0.5, "no observed cells in this layer", ha="center", va="center", transform=ax.transAxes)
+    if path_xy is not None and len(path_xy):
+        p = np.asarray(path_xy)
+        ax.plot(p[:, 0], p[:, 1], color="tab:red", lw=1.2, label="camera")
+    a0, a1 = map_slice.axes
+    ax.set_xlabel(f"{a0} [m]")
+    ax.set_ylabel(f"{a1} [m]")
+    ax.set_aspect("equal")
+    normal = ({"x", "y", "z"} - set(map_slice.axes)).pop()
+    ax.set_title(title if title is not None else f"slice {normal} = {map_slice.height:.2f} m")
+    if legend:
+        handles = [Patch(facecolor=c, edgecolor="0.5", label=n) for c, n in zip(STATE_COLORS, _STATE_NAMES)]
+        if path_xy is not None and len(path_xy):
+            handles.append(plt.Line2D([], [], color="tab:red", label="camera"))
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    return ax
+
+
+def plot_slices_side_by_side(slices: dict, *, difference: bool = True, figsize=None):
+    """Slices of several maps (same layer and extent, e.g. via ``slice_from_cells(like=...)``)
+    next to each other; with two maps and ``difference`` a third panel marks the cells
+    whose state differs (red)."""
+    import matplotlib.pyplot as plt
+
+    names = list(slices)
+    n = len(names) + (1 if difference and len(names) == 2 else 0)
+    fig, axes = plt.subplots(1, n, figsize=figsize or (5 * n, 5), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        plot_slice(slices[name], ax, title=name, legend=False)
+    if n > len(names):
+        a, b = (slices[k] for k in names)
+        if a.states.shape != b.states.shape:
+            raise ValueError("slices must have the same shape for a difference image")
+        differ = a.states != b.states
+        ax = axes[0][-1]
+        cmap, norm = _state_cmap()
+        ax.imshow(a.states + 1, origin="lower", extent=a.extent, cmap=cmap, norm=norm, interpolation="nearest",
+                  alpha=0.3)
+        ax.imshow(np.where(differ, 1.0, np.nan), origin="lower", extent=a.extent, cmap="autumn",
+                  interpolation="nearest")
+        ax.set_aspect("equal")
+        ax.set_title(f"differences: {int(differ.sum())} of {differ.size} cells")
+        ax.set_xlabel(f"{a.axes[0]} [m]")
+    from matplotlib.patches import Patch
+
+    handles = [Patch(facecolor=c, edgecolor="0.5", label=n) for c, n in zip(STATE_COLORS, _STATE_NAMES)]
+    if n > len(names):
+        handles.append(Patch(facecolor="red", label="different state"))
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return fig
+
+
+def plot_sweep(rows, *, octomap: dict | None = None, figsize=(11, 4)):
+    """Cell counts and memory versus voxel size from ``mapping.sweep_voxel_sizes`` rows.
+
+    ``octomap`` optionally maps a voxel size to OctoMap's memory in bytes (drawn dashed).
+    """
+    import matplotlib.pyplot as plt
+
+    v = np.array([r.voxel_size for r in rows]) * 100
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=figsize)
+    ax1.loglog(v, [r.occupied for r in rows], "o-", label="occupied")
+    ax1.loglog(v, [r.free for r in rows], "s-", label="free")
+    ax1.set_xlabel("voxel size [cm]")
+    ax1.set_ylabel("cells")
+    ax1.set_title("cell counts")
+    ax2.loglog(v, [r.memory_bytes / 1e6 for r in rows], "o-", color="tab:purple", label="voxslam, allocated")
+    if all(getattr(r, "used_bytes", None) for r in rows):
+        ax2.loglog(v, [r.used_bytes / 1e6 for r in rows], "o:", color="tab:purple", alpha=0.6,
+                   label="voxslam, blocks in use")
+    if octomap:
+        ov = sorted(octomap)
+        ax2.loglog(np.array(ov) * 100, [octomap[k] / 1e6 for k in ov], "s--", color="tab:gray",
+                   label="OctoMap (memoryUsage)")
+    ax2.set_xlabel("voxel size [cm]")
+    ax2.set_ylabel("memory [MB]")
+    ax2.set_title("memory")
+    for ax in (ax1, ax2):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+        ax.set_xticks(v)
+        ax.set_xticklabels([f"{x:g}" for x in v])
+        ax.minorticks_off()
+    fig.tight_layout()
+    return fig
+
+
+def plot_agreement(agreement, ax=None, *, names=("voxslam", "OctoMap")):
+    """Confusion matrix of a :class:`~voxslam.voxelmap.compare.Agreement` (cell counts)."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(4.2, 3.8))
+    order = ("occupied", "free", "unknown")
+    m = np.asarray(agreement.confusion, dtype=float)
+    ax.imshow(np.log10(m + 1), cmap="Blues")
+    for i in range(3):
+        for j in range(3):
+            ax.text(j, i, f"{int(m[i, j])}", ha="center", va="center", fontsize=9,
+                    color="white" if m[i, j] > m.max() / 10 else "black")
+    ax.set_xticks(range(3), order)
+    ax.set_yticks(range(3), order)
+    ax.set_xlabel(names[1])
+    ax.set_ylabel(names[0])
+    ax.set_title(f"agreement {100 * agreement.agreement:.2f}% of {agreement.cells} cells")
+    return ax
+
+
+def plot_single_ray(map_slice, origin_xy, end_xy, ax=None, *, title: str = "one ray"):
+    """A slice of a map holding one ray, with the ray drawn on top and the cell grid."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5, 5))
+    plot_slice(map_slice, ax, title=title)
+    left, right, bottom, top = map_slice.extent
+    v = map_slice.voxel_size
+    for x in np.arange(left, right + v / 2, v):
+        ax.axvline(x, color="0.75", lw=0.5)
+    for y in np.arange(bottom, top + v / 2, v):
+        ax.axhline(y, color="0.75", lw=0.5)
+    ax.plot([origin_xy[0], end_xy[0]], [origin_xy[1], end_xy[1]], color="tab:red", lw=1.5)
+    ax.plot(*origin_xy, "o", color="tab:red", ms=5)
+    ax.plot(*end_xy, "x", color="tab:red", ms=8, mew=2)
+    return ax
