@@ -394,3 +394,40 @@ def test_loop_closure_off_is_identical_to_the_base_localizer(loop_sequence):
                      with_reference=False)
     np.testing.assert_allclose(a.trajectory.poses, b.trajectory.poses, atol=1e-9)
     assert "loops_accepted" not in a.extras
+
+
+def test_metrics_report_before_and_after(loop_run):
+    m = loop_run.metrics()
+    assert m["loops_accepted"] == loop_run.extras["loops_accepted"] >= 1
+    assert m["loops_false"] == 0
+    assert m["ate_rmse_m"] < 0.5 * m["ate_rmse_before_loops_m"]
+    assert 0 < m["loop_closure_time_s"] <= loop_run.wall_time_s
+
+
+def test_a_wrong_loop_that_passes_verification_is_pruned_in_the_wrapper(world, monkeypatch):
+    """Second layer: on a path that closes its loop several times (1.3 turns), the second
+    accepted loop has its registered pose corrupted by 0.5 m *after* verification passed. It
+    reaches the graph, contradicts the correct loops, and the line process prunes it; the
+    correct loops survive and still fix the drift."""
+    import voxslam.loops.localizer as L
+
+    poses = circle_path(84, radius=0.8, turns=1.3)
+    frames = make_frames(world, poses)
+    real, count = L.verify_loop, {"accepted": 0}
+
+    def corrupt_second(*args, **kwargs):
+        check = real(*args, **kwargs)
+        if check.accepted:
+            count["accepted"] += 1
+            if count["accepted"] == 2:
+                check.transformation = check.transformation @ se3.make_pose(None, [0.4, 0.0, 0.3])
+        return check
+
+    monkeypatch.setattr(L, "verify_loop", corrupt_second)
+    loc = LoopClosingLocalizer(DriftingOdometry(), loop_config())
+    r = pipeline.run(frames, loc.config, localizer=loc, progress=False, with_reference=False)
+    statuses = [rec["status"] for rec in r.extras["loops"] if rec["method"] != "none"]
+    verified = [st for st in statuses if st in ("accepted", "pruned")]
+    assert len(verified) >= 3 and verified[1] == "pruned"
+    assert verified.count("pruned") == 1
+    assert ate_rmse(r.trajectory.poses, poses) < 0.5 * ate_rmse(r.extras["poses_before_loops"], poses)

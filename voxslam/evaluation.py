@@ -96,9 +96,13 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
         out.update(M.evaluate_map(est_points, result.reference_points, taus=taus))
     else:
         warnings.append("no reference map or empty estimated map: map metrics not computed")
-    for key in ("loops_accepted", "loops_rejected", "ate_rmse_before_loops_m"):
+    for key in ("loops_accepted", "loops_rejected", "ate_rmse_before_loops_m", "loop_closure_time_s"):
         if key in result.extras:
             out[key] = result.extras[key]
+    if "poses_before_loops" in result.extras:  # loop closure ran: the odometry-alone numbers too
+        from .loops import loop_metrics
+
+        out.update(loop_metrics(result, taus=taus, align=align))
     out["warnings"] = warnings
     return out
 

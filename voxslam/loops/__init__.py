@@ -14,7 +14,7 @@ robust optimisation, and the correction of every pose and of the map.
 :class:`LoopClosingLocalizer` when ``config.loop_closure.enabled``.
 """
 
-from .audit import FALSE_LOOP_ANGLE_DEG, FALSE_LOOP_DISTANCE, false_loops, loop_error
+from .audit import FALSE_LOOP_ANGLE_DEG, FALSE_LOOP_DISTANCE, false_loops, loop_error, loop_metrics
 from .correction import propagate_corrections, rebuild_map
 from .detection import drift_allowance, loop_candidates
 from .graph import Edge, OptimizationResult, PoseGraph, information_matrix, optimize
@@ -37,6 +37,7 @@ __all__ = [
     "information_matrix",
     "loop_candidates",
     "loop_error",
+    "loop_metrics",
     "make_node_cloud",
     "optimize",
     "overlap_fraction",

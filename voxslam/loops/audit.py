@@ -13,7 +13,7 @@ import numpy as np
 from .. import se3
 from ..errors import InputError
 
-__all__ = ["loop_error", "false_loops", "FALSE_LOOP_DISTANCE", "FALSE_LOOP_ANGLE_DEG"]
+__all__ = ["loop_error", "false_loops", "loop_metrics", "FALSE_LOOP_DISTANCE", "FALSE_LOOP_ANGLE_DEG"]
 
 #: A loop whose relative pose is off by more than this from ground truth is false (m).
 FALSE_LOOP_DISTANCE = 0.10
@@ -64,4 +64,42 @@ def false_loops(loops: list[dict], ground_truth: np.ndarray, *, max_distance: fl
         err_m, err_deg = loop_error(rec["transformation"], gt[rec["pos_i"]], gt[rec["pos_j"]])
         if err_m > max_distance or err_deg > max_angle_deg:
             out.append({**rec, "error_m": err_m, "error_deg": err_deg})
+    return out
+
+
+def loop_metrics(result, *, taus=(0.2, 0.1, 0.05), align: str = "se3") -> dict:
+    """Before/after numbers of a run with loop closure (keys for ``metrics.json``).
+
+    Needs ``result.extras["poses_before_loops"]`` (the odometry alone); returns ``{}``
+    otherwise. Keys: ``ate_rmse_before_loops_m`` (same alignment as ``ate_rmse_m``),
+    ``loops_false`` (accepted loops off by more than 10 cm / 5 deg from ground truth), and
+    with a reference map ``chamfer_est_to_ref_before_loops_m``,
+    ``chamfer_ref_to_est_before_loops_m`` and ``fscore_before_loops`` (the odometry's map,
+    ``extras["map_before_loops"]``, anchored through the odometry's first pose). NaN /
+    absent when ground truth is missing.
+    """
+    from .. import metrics as M
+    from ..pipeline import anchor_to_ground_truth
+    from ..trajectory import Trajectory
+
+    extras = result.extras
+    if "poses_before_loops" not in extras:
+        return {}
+    out: dict = {"ate_rmse_before_loops_m": float("nan")}
+    gt = result.ground_truth
+    if gt is None or len(gt) < 3:
+        return out
+    before = Trajectory(result.trajectory.stamps, np.array(extras["poses_before_loops"]))
+    out["ate_rmse_before_loops_m"] = float(M.ate(before.poses, gt.poses, align=align).rmse)
+    out["loops_false"] = len(false_loops(extras.get("loops", []), gt.poses))
+    vmap = extras.get("map_before_loops")
+    ref = result.reference_points
+    if vmap is not None and ref is not None and len(ref):
+        pts = vmap.occupied_centers()
+        if len(pts):
+            pts = se3.transform_points(anchor_to_ground_truth(before, gt), pts)
+            m = M.evaluate_map(pts, ref, taus=taus)
+            out["chamfer_est_to_ref_before_loops_m"] = m["chamfer_est_to_ref_m"]
+            out["chamfer_ref_to_est_before_loops_m"] = m["chamfer_ref_to_est_m"]
+            out["fscore_before_loops"] = m["fscore"]
     return out
