@@ -56,14 +56,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     dataset = _open_data(args.data, args)
     variants = {"off": [False], "on": [True], "both": [False, True]}[args.noise]
     all_metrics, folders = {}, []
+    reference = None  # the map reference depends on the frames only: compute it once
     for noisy in variants:
         result = pipeline.run(dataset, config, noise=noisy, seed=args.seed, max_frames=args.max_frames,
-                              progress=not args.quiet)
+                              progress=not args.quiet, reference=reference)
+        reference = result.reference_points
         metrics = result.metrics()
         folder = write_results(result, args.out, metrics=metrics, plots=not args.no_plots)
         all_metrics[result.name] = metrics
         folders.append(folder)
-    print(summary_table(all_metrics))
+    print(summary_table(all_metrics, thesis=args.noise == "both"))
     for folder in folders:
         print(f"results: {folder}")
     return 0

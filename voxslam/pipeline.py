@@ -145,7 +145,7 @@ def _make_map(config: Config):
 
 def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int | None = None,
         max_frames: int | None = None, progress: bool = True, with_reference: bool = True,
-        localizer=None) -> Result:
+        localizer=None, reference: np.ndarray | None = None) -> Result:
     """Run localization and mapping over ``dataset`` and return a :class:`Result`.
 
     Args:
@@ -158,6 +158,8 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         progress: show a tqdm progress bar (notebook-aware).
         with_reference: also compute the reference map points for map metrics.
         localizer: an already constructed localizer (default ``make_localizer(config)``).
+        reference: precomputed reference points for map metrics (e.g. from an earlier run
+            on the same frames); skips :func:`reference_points`.
     """
     from .localization import make_localizer
 
@@ -220,7 +222,9 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     result = Result(name=name, config=config, noise=noise, seed=seed, trajectory=trajectory,
                     ground_truth=ground_truth, keyframes=keyframes, map_updates=updates, map=vmap,
                     steps=steps, wall_time_s=wall, extras=extras)
-    if with_reference:
+    if reference is not None:
+        result.reference_points = np.asarray(reference, dtype=np.float64)
+    elif with_reference:
         result.reference_points = reference_points(dataset, config, max_frames=max_frames)
     return result
 
