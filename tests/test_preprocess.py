@@ -210,3 +210,16 @@ def test_replacing_a_cloud_many_times_does_not_drift():
         cloud = cloud.at_pose(b).at_pose(a)
     np.testing.assert_array_equal(cloud.pose, a)
     np.testing.assert_allclose(cloud.points, start, atol=1e-6)
+
+
+def test_preprocess_stages_match_preprocess_frame():
+    rng = np.random.default_rng(8)
+    pts = np.vstack([_sphere_cap(20000), rng.uniform(-3, 3, (30, 3)) + [0, 0, 6]])
+    cfg = PreprocessConfig(voxel_size=0.05)
+    stages = pp.preprocess_stages(pts, cfg)
+    cloud = pp.preprocess_frame(pts, np.eye(4), cfg)
+    assert stages.counts == cloud.counts
+    assert len(stages.removed) == stages.counts["downsampled"] - stages.counts["inliers"] > 0
+    a, b = stages.inliers, cloud.points
+    np.testing.assert_allclose(a[np.lexsort(a.T)], b[np.lexsort(b.T)], atol=1e-12)
+    assert stages.normals.shape == stages.inliers.shape

@@ -35,7 +35,9 @@ from .errors import InputError
 
 __all__ = [
     "PreparedCloud",
+    "PreprocessStages",
     "preprocess_frame",
+    "preprocess_stages",
     "prepare_map_cloud",
     "to_open3d",
     "as_open3d",
@@ -304,6 +306,50 @@ def preprocess_frame(points: np.ndarray, pose: np.ndarray | None, cfg: Preproces
         _estimate_normals_o3d(cloud, voxel * cfg.normal_radius_factor, cfg.normal_max_nn, np.zeros(3))
     cloud.transform(pose)
     return PreparedCloud(cloud, pose.copy(), counts, sensor_points)
+
+
+@dataclass
+class PreprocessStages:
+    """The intermediate clouds of :func:`preprocess_stages` (sensor frame, metres).
+
+    Attributes:
+        valid: (N0, 3) finite points within the range limits.
+        downsampled: (N1, 3) voxel centroids.
+        inliers: (N2, 3) centroids kept by the outlier filter.
+        removed: (N1 - N2, 3) centroids the outlier filter removed.
+        normals: (N2, 3) unit normals of ``inliers`` (oriented towards the sensor) or ``None``.
+        counts: the same keys as :attr:`PreparedCloud.counts`.
+    """
+
+    valid: np.ndarray
+    downsampled: np.ndarray
+    inliers: np.ndarray
+    removed: np.ndarray
+    normals: np.ndarray | None
+    counts: dict[str, int]
+
+
+def preprocess_stages(points: np.ndarray, cfg: PreprocessConfig, *, normals: bool = True) -> PreprocessStages:
+    """The steps of :func:`preprocess_frame` one by one, keeping every intermediate cloud
+    (for teaching and debugging; same filters, same results, no transform)."""
+    pts = _check_points(points, "frame points")
+    counts = {"raw": len(pts)}
+    valid = finite_points(pts)
+    counts["finite"] = len(valid)
+    valid = range_filter(valid, cfg.min_range, cfg.max_range)
+    counts["in_range"] = len(valid)
+    down = downsample(valid, cfg.voxel_size) if cfg.downsample else valid
+    counts["downsampled"] = len(down)
+    if cfg.outlier_removal:
+        inliers, index = remove_statistical_outliers(down, cfg.outlier_nb_neighbors, cfg.outlier_std_ratio)
+        removed = np.delete(down, index, axis=0)
+    else:
+        inliers, removed = down, np.zeros((0, 3))
+    counts["inliers"] = len(inliers)
+    nrm = None
+    if normals:
+        nrm = estimate_normals(inliers, cfg.voxel_size * cfg.normal_radius_factor, cfg.normal_max_nn, np.zeros(3))
+    return PreprocessStages(valid, down, inliers, removed, nrm, counts)
 
 
 def prepare_map_cloud(points_world: np.ndarray, center: np.ndarray, half_extent: float,
