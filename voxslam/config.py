@@ -126,7 +126,7 @@ class MapConfig:
 class LocalizationConfig:
     """Which localization method runs."""
 
-    method: str = param("thesis", "'thesis' (frame-to-frame + keyframes, 4.1.3) or 'local_map' (robust ICP "
+    method: str = param("local_map", "'thesis' (frame-to-frame + keyframes, 4.1.3) or 'local_map' (robust ICP "
                         "against a local voxel map, section odometry)", choices=("thesis", "local_map"))
 
 

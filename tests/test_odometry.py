@@ -1,0 +1,259 @@
+"""Behaviour of the default localizer (voxslam.odometry.LocalMapOdometry, issue 6)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import voxslam
+from voxslam import metrics, se3
+from voxslam.config import Config, load_config
+from voxslam.frame import Frame
+from voxslam.local_map import LocalMap, voxel_centroids
+from voxslam.localization import make_base_localizer
+from voxslam.motion import ConstantVelocity, apply_twist, twist_between
+from voxslam.odometry import BRANCHES, STAGES, LocalMapOdometry
+
+
+# ------------------------------------------------------------------ a synthetic room
+def _room_points(rng: np.random.Generator, spacing: float = 0.03) -> np.ndarray:
+    """Surface samples (world frame) of a 6 x 5 x 3 m room with two boxes."""
+    def plane(origin, u, v, length_u, length_v):
+        a, b = np.meshgrid(np.arange(0, length_u, spacing), np.arange(0, length_v, spacing))
+        pts = np.asarray(origin, dtype=float) + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
+        return pts + rng.normal(0, 0.002, pts.shape)
+
+    ex, ey, ez = np.eye(3)
+    parts = [
+        plane([-3, -2.5, 0.0], ex, ey, 6, 5),       # floor
+        plane([-3, -2.5, 3.0], ex, ey, 6, 5),       # ceiling
+        plane([-3, -2.5, 0.0], ex, ez, 6, 3),       # walls
+        plane([-3, 2.5, 0.0], ex, ez, 6, 3),
+        plane([-3, -2.5, 0.0], ey, ez, 5, 3),
+        plane([3, -2.5, 0.0], ey, ez, 5, 3),
+    ]
+    for corner, (sx, sy, sz) in (([1.0, 0.5, 0.0], (0.6, 0.8, 0.9)), ([-1.5, -1.2, 0.0], (0.5, 0.5, 1.4))):
+        c = np.array(corner)
+        parts += [plane(c, ex, ez, sx, sz), plane(c + sy * ey, ex, ez, sx, sz),
+                  plane(c, ey, ez, sy, sz), plane(c + sx * ex, ey, ez, sy, sz),
+                  plane(c + sz * ez, ex, ey, sx, sy)]
+    return np.vstack(parts)
+
+
+def _look_pose(position, yaw_deg: float) -> np.ndarray:
+    """Optical camera (z forward, y down) at ``position`` looking horizontally at ``yaw``."""
+    yaw = np.radians(yaw_deg)
+    forward = np.array([np.cos(yaw), np.sin(yaw), -0.15])
+    forward /= np.linalg.norm(forward)
+    down = np.array([0.0, 0.0, -1.0])
+    right = np.cross(down, forward)
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    return se3.make_pose(np.stack([right, down, forward], axis=1), position)
+
+
+def _view(world: np.ndarray, pose: np.ndarray, max_range: float = 4.5) -> np.ndarray:
+    """Sensor-frame points of ``world`` in a 60 x 45 deg frustum (no occlusion)."""
+    pts = se3.transform_points(se3.inverse(pose), world)
+    z = pts[:, 2]
+    keep = (z > 0.3) & (np.abs(pts[:, 0]) < 0.58 * z) & (np.abs(pts[:, 1]) < 0.42 * z)
+    keep &= np.linalg.norm(pts, axis=1) < max_range
+    return pts[keep]
+
+
+@pytest.fixture(scope="module")
+def room_sequence():
+    """40 frames at 30 Hz: the camera walks 1.2 cm and turns 0.6 deg per frame."""
+    rng = np.random.default_rng(7)
+    world = _room_points(rng)
+    frames = []
+    for i in range(40):
+        pose = _look_pose(np.array([-1.0 + 0.012 * i, 0.3 * np.sin(i / 12), 1.4]), 20.0 + 0.6 * i)
+        frames.append(Frame(i, i / 30.0, _view(world, pose), gt_pose=pose))
+    return frames
+
+
+def _run(frames, config: Config):
+    odo = LocalMapOdometry(config)
+    results = [odo.step(f) for f in frames]
+    gt = np.array([f.gt_pose for f in frames])
+    est = gt[0] @ np.array([r.pose for r in results])
+    return odo, results, est, gt
+
+
+def _ate(est, gt) -> float:
+    return metrics.ate(voxslam.Trajectory.from_poses(est), voxslam.Trajectory.from_poses(gt), align="se3").rmse
+
+
+# -------------------------------------------------------------------- config tests
+def test_default_yaml_equals_config():
+    assert load_config("default").to_dict() == Config().to_dict()
+
+
+def test_default_method_is_local_map_and_thesis_keeps_its_own():
+    assert Config().localization.method == "local_map"
+    assert load_config("thesis").localization.method == "thesis"
+    assert isinstance(make_base_localizer(Config()), LocalMapOdometry)
+
+
+def test_odometry_fields_are_documented_and_ranged():
+    rows = [r for r in Config.describe() if r["key"].startswith("odometry.")]
+    assert len(rows) > 20
+    for row in rows:
+        assert row["doc"], row["key"]
+    with pytest.raises(voxslam.VoxslamError, match="odometry.voxel_size"):
+        Config().with_overrides({"odometry.voxel_size": 0.0})
+    with pytest.raises(voxslam.VoxslamError, match="robust_kernel"):
+        Config().with_overrides({"odometry.robust_kernel": "welsch"})
+
+
+# ----------------------------------------------------------------- building blocks
+def test_voxel_centroids_match_a_numpy_reference():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-2, 2, (5000, 3))
+    pts[::97] = np.nan
+    cent, counts = voxel_centroids(pts, 0.5, min_range=0.5, max_range=2.5)
+    r = np.linalg.norm(pts, axis=1)
+    keep = np.isfinite(r) & (r >= 0.5) & (r <= 2.5)
+    cells = np.floor(pts[keep] / 0.5).astype(int)
+    uniq, inv = np.unique(cells, axis=0, return_inverse=True)
+    ref = np.stack([np.bincount(inv.ravel(), weights=pts[keep][:, j]) for j in range(3)], 1)
+    ref /= np.bincount(inv.ravel())[:, None]
+    assert len(cent) == len(uniq) and counts.sum() == keep.sum()
+    order_ref = np.lexsort(ref.T)
+    order = np.lexsort(cent.T)
+    np.testing.assert_allclose(cent[order], ref[order_ref], atol=1e-12)
+
+
+def test_local_map_normals_nearest_and_novelty():
+    rng = np.random.default_rng(1)
+    floor = np.column_stack([rng.uniform(0, 2, 4000), rng.uniform(0, 2, 4000), np.zeros(4000)])
+    lmap = LocalMap(0.05, 0.1)
+    assert lmap.insert(floor, np.array([1.0, 1.0, 1.5])) == len(lmap)
+    inner = (lmap.points[:, :2] > 0.1).all(1) & (lmap.points[:, :2] < 1.9).all(1)
+    np.testing.assert_allclose(lmap.normals[inner], np.tile([0, 0, 1.0], (inner.sum(), 1)), atol=1e-6)
+    idx, dist = lmap.nearest(np.array([[1.0, 1.0, 0.03], [1.0, 1.0, 0.5]]), 0.075)
+    assert idx[0] >= 0 and dist[0] < 0.06 and idx[1] == -1 and np.isinf(dist[1])
+    assert lmap.novelty(floor[:500], 0.05) == 0.0
+    assert lmap.novelty(floor[:500] + [0, 0, 1.0], 0.05) == 1.0
+    n = len(lmap)
+    lmap.insert(floor[:100] + [0, 0, 0.01], np.array([1.0, 1.0, 1.5]))  # known cells: averaged
+    assert len(lmap) == n
+    assert lmap.remove_far(np.array([0.0, 0.0, 0.0]), 1.0) > 0 and len(lmap) < n
+
+
+def test_constant_velocity_extrapolates_and_can_be_disabled():
+    a = se3.make_pose(se3.rotvec_to_matrix([0, 0, 0.02]), [0.0, 0.0, 0.0])
+    b = a @ se3.make_pose(se3.rotvec_to_matrix([0, 0.01, 0]), [0.01, 0.0, 0.002])
+    twist = twist_between(a, b, 0.1)
+    np.testing.assert_allclose(apply_twist(a, twist, 0.1), b, atol=1e-12)
+    cv = ConstantVelocity(True, 0.1)
+    cv.update(a, 0.0)
+    cv.update(b, 0.1)
+    np.testing.assert_allclose(cv.predict(0.2), apply_twist(b, twist, 0.1), atol=1e-12)
+    off = ConstantVelocity(False, 0.1)
+    off.update(a, 0.0)
+    off.update(b, 0.1)
+    np.testing.assert_allclose(off.predict(0.2), b)
+
+
+# ------------------------------------------------------------------- the localizer
+def test_tracks_a_synthetic_room(room_sequence):
+    odo, results, est, gt = _run(room_sequence, Config())
+    assert results[0].branch == "init" and results[0].map_update is not None
+    assert all(r.branch in BRANCHES and set(STAGES) <= set(r.timings) for r in results)
+    assert not any(r.flagged for r in results)
+    assert _ate(est, gt) < 0.01
+    err = np.linalg.norm(est[-1, :3, 3] - gt[-1, :3, 3])
+    assert err < 0.02
+    kf = [r.index for r in results if r.keyframe]
+    assert 2 <= len(kf) < len(results) // 2  # the thesis's keyframe test decides, not every frame
+    assert odo.map_updates[0] == 0 and set(odo.map_updates) <= set(kf)
+
+
+@pytest.mark.parametrize("override", [
+    {"odometry.motion_prior": False},
+    {"odometry.local_map": False},
+    {"odometry.coarse_to_fine": False},
+    {"odometry.robust_kernel": "none"},
+    {"odometry.robust_kernel": "huber"},
+    {"odometry.depth_weighting": False},
+    {"odometry.failure_checks": False},
+])
+def test_each_part_can_be_switched_off(room_sequence, override):
+    odo, results, est, gt = _run(room_sequence, Config().with_overrides(override))
+    assert _ate(est, gt) < 0.03
+    if "odometry.local_map" in override:  # frame-to-frame: every frame replaces the map
+        assert len(odo.map_updates) == len(room_sequence)
+        last = voxel_centroids(room_sequence[-1].points, odo.cfg.voxel_size, 0, odo.cfg.max_range)[0]
+        assert len(odo.local_map) <= len(last)
+
+
+def test_motion_prior_is_the_initial_guess(room_sequence):
+    on = LocalMapOdometry(Config())
+    off = LocalMapOdometry(Config().with_overrides({"odometry.motion_prior": False}))
+    for frame in room_sequence[:5]:
+        on.step(frame)
+        off.step(frame)
+    previous = off.pose.copy()
+    on.step(room_sequence[5])
+    off.step(room_sequence[5])
+    np.testing.assert_allclose(off.details["prior"], previous)  # without the prior: the last pose
+    # with it the guess is much closer to the registered pose
+    gap_on = se3.pose_distance(se3.relative(on.details["prior"], on.pose))[0]
+    gap_off = se3.pose_distance(se3.relative(off.details["prior"], off.pose))[0]
+    assert gap_on < 0.5 * gap_off
+
+
+def test_degenerate_and_failed_frames_fall_back_to_the_prior_and_recover(room_sequence):
+    odo = LocalMapOdometry(Config())
+    for frame in room_sequence[:10]:
+        odo.step(frame)
+    velocity = odo.motion.twist.copy()
+
+    rng = np.random.default_rng(3)
+    wall = np.column_stack([rng.uniform(-1, 1, 3000), rng.uniform(-1, 1, 3000), np.full(3000, 2.0)])
+    prior = odo.motion.predict(room_sequence[10].stamp)
+    degenerate = odo.step(Frame(10, room_sequence[10].stamp, wall))  # one plane: translation unconstrained
+    assert degenerate.branch == "fallback" and degenerate.flagged and degenerate.message
+    np.testing.assert_allclose(degenerate.pose, prior)
+    np.testing.assert_allclose(odo.motion.twist, velocity)  # velocity kept
+
+    junk = rng.uniform(-1, 1, (3000, 3)) + [0, 0, 2.5]  # volume noise: no surface matches it
+    bad = odo.step(Frame(11, room_sequence[11].stamp, junk))
+    assert bad.branch == "fallback" and bad.flagged and np.isfinite(bad.pose).all()
+
+    empty = odo.step(Frame(12, room_sequence[12].stamp, np.zeros((0, 3))))
+    assert empty.branch == "skipped" and empty.flagged and np.isfinite(empty.pose).all()
+    nan = odo.step(Frame(13, room_sequence[13].stamp, np.full((500, 3), np.nan)))
+    assert nan.branch == "skipped" and np.isfinite(nan.pose).all()
+
+    n_map = len(odo.local_map)
+    assert all(r.map_update is None for r in (degenerate, bad, empty, nan)) and len(odo.local_map) == n_map
+    rest = [odo.step(f) for f in room_sequence[14:]]  # recovers: tracks the remaining frames
+    assert not any(r.flagged for r in rest)
+    for r, f in zip(rest, room_sequence[14:]):
+        err = np.linalg.norm((room_sequence[0].gt_pose @ r.pose)[:3, 3] - f.gt_pose[:3, 3])
+        assert err < 0.03
+
+
+def test_never_returns_a_non_finite_pose():
+    odo = LocalMapOdometry(Config())
+    rng = np.random.default_rng(5)
+    for i in range(12):
+        pts = rng.normal(0, 1, (rng.integers(0, 400), 3)) * rng.choice([1e-3, 1.0, 1e3])
+        if i % 3 == 0 and len(pts):
+            pts[rng.integers(0, len(pts))] = np.inf
+        res = odo.step(Frame(i, i / 30.0, pts))
+        assert np.isfinite(res.pose).all() and res.pose.shape == (4, 4)
+        np.testing.assert_allclose(res.pose[:3, :3] @ res.pose[:3, :3].T, np.eye(3), atol=1e-9)
+
+
+# ---------------------------------------------------------------------- real data
+def test_accuracy_on_the_first_150_frames_of_7scenes(sevenscenes_dir):
+    frames = list(voxslam.open_dataset(sevenscenes_dir, limit=150))
+    _, results, est, gt = _run(frames, Config())
+    assert not any(r.flagged for r in results)
+    assert _ate(est, gt) < 0.02
+    rpe = metrics.rpe(voxslam.Trajectory.from_poses(est), voxslam.Trajectory.from_poses(gt), delta=1)
+    assert rpe.translation.max < 0.05
