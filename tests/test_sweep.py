@@ -178,7 +178,7 @@ def test_local_pool_table_resume_and_no_lost_rows(tiny_bag, tmp_path):
                                        "noise.std"]
     assert list(table.columns[-5:]) == ["error", "duration_s", "run_dir", "code_version", "config"]
     assert table.code_version.str.startswith("0.").all()
-    assert (table.status == "ok").all() and (table.omp_threads == "1").all()  # capped with 2 workers
+    assert (table.status == "ok").all() and (table.omp_threads == "1").all()  # one OpenMP thread per worker
     clean, noisy = table[table["noise.std"] == 0.0], table[table["noise.std"] == 0.02]
     assert (clean.displacement_rms_m == 0).all()
     assert noisy.touched_fraction.between(0.25, 0.35).all()  # thesis probability 0.3
@@ -206,7 +206,7 @@ def test_local_pool_table_resume_and_no_lost_rows(tiny_bag, tmp_path):
 
 def test_failed_cell_is_recorded_and_retried(tiny_bag, tmp_path):
     spec = _spec(tiny_bag, tmp_path / "sw", grid={"noise.std": [0.0, 0.03]}, table="sweep.csv")
-    res = sweep(spec, cell_fn=probe_cell, workers=2, progress=False)
+    res = sweep(spec, cell_fn=probe_cell, workers=1, progress=False)
     assert res.failed == 2 and res.path.suffix == ".csv"
     failed = res.table[res.table.status == "failed"]
     assert set(failed["noise.std"]) == {0.03} and len(failed) == 2
@@ -214,6 +214,7 @@ def test_failed_cell_is_recorded_and_retried(tiny_bag, tmp_path):
     assert failed.displacement_rms_m.isna().all()
     ok = res.table[res.table.status == "ok"]
     assert len(ok) == 2 and ok.error.fillna("").eq("").all()
+    assert ok.omp_threads.astype(float).eq(1).all()  # one OpenMP thread by default, also for one worker (CSV: 1.0)
     # not retried when asked not to; retried (and fixed) by default
     assert sweep(spec, cell_fn=noise_cell, workers=0, retry_failed=False, progress=False).ran == 0
     fixed = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)

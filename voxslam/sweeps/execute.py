@@ -5,10 +5,14 @@ a cell's outcome (and its table row) does not depend on where it ran. A cell fun
 that raises yields a ``"failed"`` outcome with the error text; it never stops the sweep.
 
 Local pool: ``workers`` *processes* (not threads: Open3D and numpy hold the GIL and are
-not all thread-safe), started with ``spawn`` so no OpenMP state is inherited. With more
-than one worker each process runs one OpenMP/BLAS/numba thread (``OMP_NUM_THREADS=1``
-etc., set in the worker initializer before Open3D is imported), so workers do not
-oversubscribe the cores. At most ``workers`` cells are in flight. A worker that dies
+not all thread-safe), started with ``spawn`` so no OpenMP state is inherited. Each
+process runs one OpenMP/BLAS/numba thread by default (``OMP_NUM_THREADS=1`` etc., set in
+the worker initializer before Open3D is imported): workers do not oversubscribe the
+cores, and — because Open3D's parallel reductions round differently with another thread
+count (measured: ATE up to 1.5 mm and F-score up to 0.006 apart between 1 and 2 threads
+on 30 frames) — a table does not depend on the number of workers, and equals the one a
+Dask cluster gives (its nanny also sets ``OMP_NUM_THREADS=1``). Pass ``threads`` to
+let one worker use more cores. At most ``workers`` cells are in flight. A worker that dies
 (segfault, out of memory) breaks the pool: the pool is restarted for the remaining cells,
 and the cells that were in flight run again at the end, one at a time in a fresh
 process; one that breaks that process too is recorded as failed (``WorkerDied``).
@@ -120,12 +124,11 @@ def run_local(cells: Iterable[Cell], cell_fn, on_outcome: OnOutcome, *, workers:
               threads: int | None = None) -> None:
     """Run cells on a pool of ``workers`` spawned processes, ``on_outcome`` as each ends.
 
-    ``threads`` caps each worker's OpenMP/BLAS threads (default: 1 when ``workers > 1``,
-    otherwise uncapped). At most ``workers`` cells are in flight, so a dying worker
-    affects only those: they are run again one at a time (see the module docstring).
+    ``threads`` caps each worker's OpenMP/BLAS threads (default 1, see the module
+    docstring; ``0`` leaves them uncapped). At most ``workers`` cells are in flight, so a
+    dying worker affects only those: they are run again one at a time.
     """
-    if threads is None and workers > 1:
-        threads = 1
+    threads = 1 if threads is None else (None if threads == 0 else int(threads))
     payload = _shippable(cell_fn)
     queue = deque(cells)
     suspects: list[Cell] = []

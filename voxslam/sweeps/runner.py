@@ -138,7 +138,8 @@ def sweep(spec, *, workers: int | None = None, client=None, scheduler: str | Non
         scheduler: a Dask scheduler address (``tcp://host:8786``): connect, run, disconnect.
         cell_fn: ``cell_fn(cell) -> dict`` of metrics, picklable (default
             :func:`~voxslam.sweeps.cells.run_cell`, i.e. ``pipeline.run``).
-        threads: OpenMP/BLAS threads per local worker (default 1 when ``workers > 1``).
+        threads: OpenMP/BLAS threads per local worker (default 1: tables then do not depend
+            on the worker count; 0 = uncapped).
         retry_failed: run cells whose earlier row failed again.
         progress: tqdm bar over cells (and the simulator's bar if it must generate data).
         flush_every_s: rewrite the table at most this often while cells finish.
@@ -160,12 +161,13 @@ def _sweep_locked(spec: SweepSpec, started: float, *, workers, client, scheduler
     atomic_write_text(out_dir / "spec.yaml", _spec_yaml(spec))
     rows = _previous_rows(spec.table_path)
     order = [c.cell_id for c in cells]
+    in_order = set(order)
     param_keys = spec.swept_keys
     state = {"last_flush": time.monotonic(), "failed": 0, "dirty": False}
 
     def flush() -> None:
         in_spec = [rows[cid] for cid in order if cid in rows]
-        rest = [row for cid, row in rows.items() if cid not in set(order)]
+        rest = [row for cid, row in rows.items() if cid not in in_order]
         write_table(rows_to_frame(in_spec + rest, param_keys), spec.table_path)
         state["last_flush"], state["dirty"] = time.monotonic(), False
 
