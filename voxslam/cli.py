@@ -164,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: the spec's workers, else the number of cores; 0 = in this process)")
     p.add_argument("--scheduler", default=None, help="run on this Dask scheduler (e.g. tcp://host:8786) instead")
-    p.add_argument("--threads", type=int, default=None, help="OpenMP threads per local worker (default 1 if workers > 1)")
+    p.add_argument("--threads", type=int, default=None, help="OpenMP threads per local worker (default 1; 0 = uncapped)")
     p.add_argument("--cell", default="pipeline",
                    help="what each cell runs: pipeline (default), noise (noise stage only, fast) or package.module:function")
     p.add_argument("--no-retry", action="store_true", help="do not re-run cells that failed before")
