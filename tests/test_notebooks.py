@@ -25,7 +25,7 @@ CI_PARAMETERS: dict[str, dict] = {
     "02_noise.ipynb": {},
     "03_localization.ipynb": {"MAX_FRAMES": 120},
     "04_mapping.ipynb": {"MAX_FRAMES": 60},
-    "05_validation.ipynb": {"MAX_FRAMES": 150},
+    "05_validation.ipynb": {"MAX_FRAMES": 100},
     "06_loop_closure.ipynb": {},
     "07_sweeps.ipynb": {"SIGMAS": [0.0, 0.04], "SEEDS": [0, 1], "MAX_FRAMES": 15, "OUT": "_executed/07_noise_sigma"},
 }

@@ -109,7 +109,7 @@ def test_interrupted_write_leaves_nothing(thesis_result, tmp_path, monkeypatch):
 def test_summary_table_layout(thesis_result):
     m = thesis_result.metrics()
     text = summary_table({"clean": m, "noisy": m}, thesis=True)
-    assert "ATE RMSE [m]" in text and "thesis clean" in text and "0.319" in text
+    assert "ATE RMSE [m]" in text and "thesis paper clean" in text and "0.319" in text
     assert f"{m['ate_rmse_m']:.3f}" in text
 
 

@@ -217,7 +217,7 @@ def summary_table(metrics_by_run: dict[str, dict], *, thesis: bool = False) -> s
                     cells.append(_fmt(pub.get(key), digits) if key in pub else "")
         rows.append([label, *cells])
     if thesis:
-        headers += ["thesis clean", "thesis noisy"]
+        headers += ["thesis paper clean", "thesis paper noisy"]
     widths = [max(len(r[i]) for r in rows + [["", *headers]]) for i in range(len(headers) + 1)]
     line = lambda r: "  ".join(c.ljust(widths[i]) if i == 0 else c.rjust(widths[i]) for i, c in enumerate(r))
     text = [line(["", *headers]), "  ".join("-" * w for w in widths)] + [line(r) for r in rows]
