@@ -91,11 +91,11 @@ def plot_map_error_histograms(chamfer_result, ax=None, *, clip: float = 0.5):
     """Histograms of nearest-neighbour distances in both Chamfer directions (m)."""
     ax = _axes(ax)
     bins = np.linspace(0, clip, 50)
-    ax.hist(np.minimum(chamfer_result.est_to_ref, clip), bins=bins, alpha=0.6,
+    ax.hist(np.minimum(chamfer_result.est_to_ref, clip), bins=bins, alpha=0.6, density=True,
             label=f"estimate→reference (accuracy, mean {chamfer_result.accuracy_m:.3f} m)")
-    ax.hist(np.minimum(chamfer_result.ref_to_est, clip), bins=bins, alpha=0.6,
+    ax.hist(np.minimum(chamfer_result.ref_to_est, clip), bins=bins, alpha=0.6, density=True,
             label=f"reference→estimate (completeness, mean {chamfer_result.completeness_m:.3f} m)")
-    ax.set_xlabel(f"distance [m] (clipped at {clip} m)"), ax.set_ylabel("points")
+    ax.set_xlabel(f"distance [m] (clipped at {clip} m)"), ax.set_ylabel("density [1/m]")
     ax.grid(alpha=0.3), ax.legend(fontsize=8)
     ax.set_title("map errors (Chamfer directions)")
     return ax
