@@ -29,8 +29,9 @@ leaves it untouched: ``step`` delegates to it, then
 ``map_before_loops``, ``loops`` (one record per verified candidate), ``loops_accepted``,
 ``loops_rejected`` (verified and rejected, or pruned by the optimiser),
 ``loop_candidates_gated`` (candidates dropped by the predicted-overlap gate), ``loop_nodes`` (frame positions of the keyframes), ``loop_graph``
-(node poses before/after and the edges) and ``loop_closure_time_s`` (seconds this wrapper
-spent, included in the run's wall time; the base localizer's share is the rest).
+(node poses before/after and the edges), ``loop_closure_time_s`` (wall seconds this
+wrapper spent, included in the run's wall time; the base localizer's share is the rest)
+and ``loop_closure_cpu_s`` (the process CPU seconds of the same intervals).
 
 Assumption on the base: a ``StepResult.map_update`` holds the frame's cloud placed at that
 step's returned pose (true of every localizer here).
@@ -98,13 +99,21 @@ class LoopClosingLocalizer:
         self._updates: list[tuple[int, np.ndarray]] = []
         self._travel = 0.0
         self._time = 0.0
+        self._cpu = 0.0
+        self._own_map = None
+        if getattr(base, "map", None) is None:  # keep the odometry's map here (the pipeline would)
+            from ..voxelmap import VoxelMap
+
+            self._own_map = VoxelMap.from_config(self.config.map)
         self._candidates_seen = 0                   # candidates dropped by the overlap gate
 
     # ----------------------------------------------------------------- delegation
     @property
     def map(self):
-        """The base localizer's map (before loop correction), or ``None``."""
-        return getattr(self.base, "map", None)
+        """The odometry's map (before loop correction): the base localizer's own map, or one
+        this wrapper fills with the base's map updates when the base has none."""
+        base_map = getattr(self.base, "map", None)
+        return base_map if base_map is not None else self._own_map
 
     def __getattr__(self, name):  # keyframes, details, ... of the base
         if name == "base":
@@ -115,7 +124,11 @@ class LoopClosingLocalizer:
     def step(self, frame: Frame) -> StepResult:
         """Delegate to the base, then update the graph (see the module docstring)."""
         res = self.base.step(frame)
-        t0 = time.perf_counter()
+        if self._own_map is not None and res.map_update is not None:
+            t_map = time.perf_counter()
+            self._own_map.insert(res.map_update.points_world, res.map_update.origin)
+            res.timings["map_insert"] = res.timings.get("map_insert", 0.0) + time.perf_counter() - t_map
+        t0, c0 = time.perf_counter(), time.process_time()
         timings = {k: 0.0 for k in LOOP_STAGES}
         pos = len(self._odometry)
         odo = np.asarray(res.pose, dtype=np.float64).copy()
@@ -138,6 +151,7 @@ class LoopClosingLocalizer:
             out = dataclasses.replace(res, pose=self._estimate(pos))
         out.timings = {**res.timings, **timings}
         self._time += time.perf_counter() - t0
+        self._cpu += time.process_time() - c0
         return out
 
     def _wants_node(self, odo: np.ndarray) -> bool:
@@ -239,7 +253,7 @@ class LoopClosingLocalizer:
             extras.update(base_finish() or {})
             if "poses" in extras:  # a base that corrects its own poses: use them as the odometry
                 self._odometry = [np.asarray(p, dtype=np.float64) for p in extras.pop("poses")]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         odometry = np.array(self._odometry) if self._odometry else np.zeros((0, 4, 4))
         node_pos = [n.pos for n in self._nodes]
         graph_before = np.array([odometry[p] for p in node_pos]) if node_pos else np.zeros((0, 4, 4))
@@ -253,7 +267,8 @@ class LoopClosingLocalizer:
         else:
             corrected = odometry.copy()
         accepted = [r for r in self.loops if r["status"] == "accepted"]
-        base_map = extras.pop("map", None) or self.map
+        base_map = extras.pop("map", None)
+        base_map = self.map if base_map is None else base_map
         extras.update({
             "poses": list(corrected),
             "poses_before_loops": list(odometry),
@@ -271,5 +286,7 @@ class LoopClosingLocalizer:
         elif base_map is not None:
             extras["map"] = base_map
         self._time += time.perf_counter() - t0
+        self._cpu += time.process_time() - c0
         extras["loop_closure_time_s"] = self._time
+        extras["loop_closure_cpu_s"] = self._cpu
         return extras

@@ -10,7 +10,8 @@ keyframes may have moved that guess (translation m, rotation deg). Verification:
 2. **ICP from the guess**: point-to-plane (:func:`voxslam.registration.register`), first at
    the coarse correspondence distance, then at the fine one, each run to convergence
    (relative criteria :data:`LOOP_ICP_RELATIVE_CRITERIA`, at most ``icp.max_iterations``).
-3. **Coarse global registration** (FPFH features + RANSAC, seeded) when ICP from the guess
+3. **Coarse global registration** (FPFH features + RANSAC, seeded, on 2x coarser copies
+   of the clouds) when ICP from the guess
    fails and the allowance exceeds the ICP basin (the coarse correspondence distance or
    ``icp_basin_angle_deg``), or always (``coarse = "always"``); its result is refined by
    the same two ICP passes and the better passing result (by fitness) is kept.
@@ -40,7 +41,6 @@ from scipy.spatial import cKDTree
 
 from .. import se3
 from ..config import IcpConfig, LoopClosureConfig, PreprocessConfig
-from ..preprocess import preprocess_frame
 from ..registration import pose_distance, register
 from .graph import information_matrix
 
@@ -51,7 +51,7 @@ _reg = o3d.pipelines.registration
 
 class NodeCloud:
     """A keyframe's downsampled cloud in its own sensor frame, with normals and cached search
-    structures (KD-tree, FPFH features computed on first use).
+    structures (KD-tree; FPFH features on a 2x coarser copy, computed on first use).
 
     Attributes:
         points: (N, 3) float64 sensor-frame points (m).
@@ -66,7 +66,7 @@ class NodeCloud:
             cloud.normals = o3d.utility.Vector3dVector(self.normals)
         self._cloud = cloud
         self._tree: cKDTree | None = None
-        self._fpfh = None
+        self._features = None
 
     def __len__(self) -> int:
         return len(self.points)
@@ -77,23 +77,56 @@ class NodeCloud:
             self._tree = cKDTree(self.points)
         return self._tree
 
-    def fpfh(self, radius: float):
-        """FPFH features (Open3D) at ``radius`` (m); computed once."""
-        if self._fpfh is None:
-            self._fpfh = _reg.compute_fpfh_feature(self._cloud, o3d.geometry.KDTreeSearchParamHybrid(
-                radius=float(radius), max_nn=100))
-        return self._fpfh
+    def features(self, voxel_size: float, radius: float):
+        """``(coarse cloud, FPFH features)`` for global registration: the cloud downsampled at
+        ``2 x voxel_size`` (normals kept from the nearest fine point), FPFH at ``radius`` (m).
+        Computed once (~4x fewer points than the node cloud: RANSAC only needs a coarse
+        pose, ICP on the full cloud refines it)."""
+        if self._features is None:
+            from ..local_map import voxel_centroids
+
+            coarse_pts, _ = voxel_centroids(self.points, 2.0 * float(voxel_size))
+            _, nearest = self.tree.query(coarse_pts, k=1)
+            coarse = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(coarse_pts))
+            coarse.normals = o3d.utility.Vector3dVector(self.normals[nearest])
+            fpfh = _reg.compute_fpfh_feature(coarse, o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius),
+                                                                                          max_nn=100))
+            self._features = (coarse, fpfh)
+        return self._features
 
     def __repr__(self) -> str:
         return f"NodeCloud({len(self)} points)"
 
 
 def make_node_cloud(points: np.ndarray, preprocess_cfg: PreprocessConfig, voxel_size: float) -> NodeCloud:
-    """A keyframe's :class:`NodeCloud` from raw sensor-frame points (the ``preprocess`` chain
-    of the config at ``voxel_size``, kept in the sensor frame)."""
-    prepared = preprocess_frame(points, None, preprocess_cfg, voxel_size=voxel_size)
-    cloud = prepared.cloud
-    return NodeCloud(np.asarray(cloud.points), np.asarray(cloud.normals), cloud)
+    """A keyframe's :class:`NodeCloud` from raw sensor-frame points, kept in the sensor frame.
+
+    The ``preprocess`` chain of the config at ``voxel_size``: non-finite points and the range
+    crop dropped, voxel centroids (one fused pass, :func:`voxslam.local_map.voxel_centroids`,
+    cells ``floor(p / voxel_size)``), statistical outlier removal if enabled, normals at
+    ``voxel_size x normal_radius_factor`` (at most ``normal_max_nn`` neighbours) oriented
+    towards the sensor.
+    """
+    from ..local_map import voxel_centroids
+    from ..preprocess import finite_points
+
+    pts = finite_points(points)
+    if preprocess_cfg.downsample and len(pts):
+        pts, _ = voxel_centroids(pts, float(voxel_size), preprocess_cfg.min_range, preprocess_cfg.max_range)
+    else:
+        from ..preprocess import range_filter
+
+        pts = range_filter(pts, preprocess_cfg.min_range, preprocess_cfg.max_range)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(pts, dtype=np.float64)))
+    if preprocess_cfg.outlier_removal and len(cloud.points) > preprocess_cfg.outlier_nb_neighbors:
+        cloud, _ = cloud.remove_statistical_outlier(preprocess_cfg.outlier_nb_neighbors,
+                                                    preprocess_cfg.outlier_std_ratio)
+    if len(cloud.points):
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(
+            radius=float(voxel_size) * preprocess_cfg.normal_radius_factor, max_nn=preprocess_cfg.normal_max_nn))
+        cloud.orient_normals_towards_camera_location(np.zeros(3))
+    normals = np.asarray(cloud.normals) if cloud.has_normals() else np.zeros((0, 3))
+    return NodeCloud(np.asarray(cloud.points), normals, cloud)
 
 
 @dataclass
@@ -178,15 +211,17 @@ def _icp(source: NodeCloud, target: NodeCloud, init: np.ndarray, coarse: float, 
 def _fpfh_ransac(source: NodeCloud, target: NodeCloud, voxel: float, cfg: LoopClosureConfig,
                  seed: int) -> np.ndarray | None:
     radius = cfg.fpfh_radius_factor * voxel
-    dist = cfg.fine_distance_factor * voxel
-    if len(source) < 10 or len(target) < 10:
+    dist = cfg.fine_distance_factor * 2.0 * voxel          # the features' cloud is 2x coarser
+    src, src_f = source.features(voxel, radius)
+    tgt, tgt_f = target.features(voxel, radius)
+    if len(src.points) < 10 or len(tgt.points) < 10:
         return None
     o3d.utility.random.seed(int(seed) % (2 ** 31))
-    result = _reg.registration_ransac_based_on_feature_matching(
-        source._cloud, target._cloud, source.fpfh(radius), target.fpfh(radius), True, dist,
-        _reg.TransformationEstimationPointToPoint(False), 3,
-        [_reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), _reg.CorrespondenceCheckerBasedOnDistance(dist)],
-        _reg.RANSACConvergenceCriteria(int(cfg.ransac_max_iterations), 0.999))
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        result = _reg.registration_ransac_based_on_feature_matching(
+            src, tgt, src_f, tgt_f, True, dist, _reg.TransformationEstimationPointToPoint(False), 3,
+            [_reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), _reg.CorrespondenceCheckerBasedOnDistance(dist)],
+            _reg.RANSACConvergenceCriteria(int(cfg.ransac_max_iterations), 0.999))
     t = np.asarray(result.transformation, dtype=np.float64)
     if not np.isfinite(t).all() or len(result.correspondence_set) < 3:
         return None

@@ -1,0 +1,164 @@
+"""Figures of the loop-closure chapter (notebook 06): trajectories before/after with loop
+edges, ATE over time, loop scores, and the map before/after.
+
+Every function takes numpy arrays / loop records and returns matplotlib axes; the only
+helper that reads a :class:`~voxslam.pipeline.Result` is :func:`before_after`, which
+aligns both trajectories to the ground truth the way ATE does (Umeyama SE(3)).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "before_after",
+    "plot_loop_trajectories",
+    "plot_ate_before_after",
+    "plot_loop_scores",
+    "plot_map_error_top",
+    "plot_fscore_before_after",
+    "STATUS_COLORS",
+]
+
+#: Colour of a loop record by status.
+STATUS_COLORS = {"accepted": "tab:green", "pruned": "tab:red", "rejected": "0.6"}
+
+_PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
+
+
+def before_after(result) -> dict:
+    """Ground truth and both estimates of a loop-closure run, aligned like ATE.
+
+    Returns a dict with ``stamps`` (F,), ``gt`` / ``before`` / ``after`` (F, 3) positions in
+    the ground-truth frame (each estimate aligned by its own Umeyama SE(3) fit, as ATE
+    does), ``ate_before`` / ``ate_after`` (F,) per-frame errors (m) and ``loops`` (records).
+    """
+    from .. import metrics as M
+
+    if result.ground_truth is None:
+        raise ValueError("before_after needs a run with ground truth")
+    gt = result.ground_truth.poses
+    out = {"stamps": np.asarray(result.trajectory.stamps), "gt": gt[:, :3, 3].copy(),
+           "loops": list(result.extras.get("loops", []))}
+    for key, poses in (("before", np.array(result.extras.get("poses_before_loops", result.trajectory.poses))),
+                       ("after", result.trajectory.poses)):
+        a = M.ate(poses, gt)
+        out[key] = np.asarray(a.aligned_positions)
+        out[f"ate_{key}"] = np.asarray(a.errors)
+    return out
+
+
+def _axes(ax, figsize=(6, 6)):
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=figsize)
+    return ax
+
+
+def plot_loop_trajectories(gt: np.ndarray, before: np.ndarray, after: np.ndarray, loops: list[dict], ax=None, *,
+                           plane: str = "xy", show_rejected: bool = False, title: str = "loop closure (top view)"):
+    """Top view of ground truth, odometry alone and the corrected trajectory (m), with each
+    loop edge drawn between the corrected positions of its two frames (green accepted, red
+    pruned by the optimiser, grey rejected by verification if ``show_rejected``)."""
+    ax = _axes(ax)
+    i, j = _PLANES[plane]
+    ax.plot(gt[:, i], gt[:, j], color="k", lw=1.2, label="ground truth")
+    ax.plot(before[:, i], before[:, j], color="tab:orange", lw=1.2, label="odometry alone")
+    ax.plot(after[:, i], after[:, j], color="tab:blue", lw=1.5, label="with loop closure")
+    drawn = set()
+    for rec in loops:
+        status = rec.get("status", "rejected")
+        if status == "rejected" and (not show_rejected or rec.get("transformation") is None):
+            continue
+        a, b = after[rec["pos_i"]], after[rec["pos_j"]]
+        ax.plot([a[i], b[i]], [a[j], b[j]], color=STATUS_COLORS[status], lw=1.0,
+                ls="--" if status != "accepted" else "-",
+                label=f"loop ({status})" if status not in drawn else None, zorder=4)
+        drawn.add(status)
+    ax.scatter(*gt[0, [i, j]], color="k", marker="o", s=30, zorder=5, label="start")
+    ax.set_xlabel(f"{plane[0]} [m]")
+    ax.set_ylabel(f"{plane[1]} [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title)
+    return ax
+
+
+def plot_ate_before_after(stamps: np.ndarray, ate_before: np.ndarray, ate_after: np.ndarray, ax=None, *,
+                          loop_stamps: np.ndarray | None = None, title: str = "ATE over time"):
+    """Per-frame position error (m) of odometry alone and with loop closure; vertical lines
+    at the times accepted loops were found (``loop_stamps``, s)."""
+    ax = _axes(ax, (8, 3.5))
+    t = np.asarray(stamps) - stamps[0]
+    ax.plot(t, ate_before, color="tab:orange", label=f"odometry alone (RMSE {np.sqrt(np.mean(ate_before**2)):.3f} m)")
+    ax.plot(t, ate_after, color="tab:blue", label=f"with loop closure (RMSE {np.sqrt(np.mean(ate_after**2)):.3f} m)")
+    for k, s in enumerate(np.asarray(loop_stamps if loop_stamps is not None else [])):
+        ax.axvline(s - stamps[0], color="tab:green", lw=0.8, alpha=0.6, label="loop found" if k == 0 else None)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("position error [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title)
+    return ax
+
+
+def plot_loop_scores(loops: list[dict], ax=None, *, min_fitness: float | None = None,
+                     max_rmse: float | None = None, title: str = "verified loop candidates"):
+    """Fitness vs inlier RMSE of every registered candidate, coloured by status, with the
+    acceptance thresholds as lines."""
+    ax = _axes(ax, (5, 4))
+    for status, color in STATUS_COLORS.items():
+        recs = [r for r in loops if r.get("status") == status and r.get("transformation") is not None]
+        if recs:
+            ax.scatter([r["fitness"] for r in recs], [r["rmse_m"] for r in recs], color=color, s=18,
+                       label=f"{status} ({len(recs)})")
+    if min_fitness is not None:
+        ax.axvline(min_fitness, color="k", ls=":", lw=0.8)
+    if max_rmse is not None:
+        ax.axhline(max_rmse, color="k", ls=":", lw=0.8)
+    ax.set_xlabel("fitness (matched fraction)")
+    ax.set_ylabel("inlier RMSE [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title)
+    return ax
+
+
+def plot_map_error_top(points: np.ndarray, distances: np.ndarray, ax=None, *, plane: str = "xy", clip: float = 0.2,
+                       max_points: int = 40000, seed: int = 0, title: str = "map error"):
+    """Top view of map points (m) coloured by their distance to the reference (m, clipped)."""
+    from .common import subsample
+
+    ax = _axes(ax)
+    i, j = _PLANES[plane]
+    pts, d = subsample(np.asarray(points), max_points, seed, np.asarray(distances))
+    order = np.argsort(d)                      # large errors drawn last, on top
+    sc = ax.scatter(pts[order, i], pts[order, j], c=np.minimum(d[order], clip), s=0.5, cmap="viridis",
+                    vmin=0, vmax=clip)
+    ax.figure.colorbar(sc, ax=ax, shrink=0.7, label=f"distance to reference [m] (clipped at {clip})")
+    ax.set_xlabel(f"{plane[0]} [m]")
+    ax.set_ylabel(f"{plane[1]} [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title)
+    return ax
+
+
+def plot_fscore_before_after(before, after, ax=None, *, taus=None, title: str = "map F-score vs tolerance"):
+    """F-score vs tolerance of two :class:`~voxslam.metrics.map_errors.ChamferResult` (before, after)."""
+    from ..metrics import fscore_from_distances
+
+    ax = _axes(ax, (5, 4))
+    taus = np.asarray(taus if taus is not None else np.linspace(0.01, 0.2, 20))
+    for label, ch, color in (("odometry alone", before, "tab:orange"), ("with loop closure", after, "tab:blue")):
+        scores = fscore_from_distances(ch.est_to_ref, ch.ref_to_est, list(taus))
+        ax.plot(taus, [scores[t].fscore for t in taus], color=color, label=label)
+    ax.axvline(0.05, color="k", ls=":", lw=0.8)
+    ax.set_xlabel("tolerance tau [m]")
+    ax.set_ylabel("F-score")
+    ax.set_ylim(0, 1)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title)
+    return ax
