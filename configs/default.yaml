@@ -85,6 +85,7 @@ loop_closure:
   node_distance: 0.2
   node_angle_deg: 10.0
   voxel_size: 0.0
+  max_points: 4000
   min_node_gap: 10
   search_radius: 0.75
   max_view_angle_deg: 45.0

@@ -199,6 +199,8 @@ class LoopClosureConfig:
                                  lo=0.0, lo_open=True, hi=100.0)
     node_angle_deg: float = param(10.0, "... or rotated more than this (deg)", lo=0.0, lo_open=True, hi=180.0)
     voxel_size: float = param(0.0, "voxel of the keyframe clouds (m); 0 = the map voxel size", lo=0.0, hi=2.0)
+    max_points: int = param(4000, "keyframe clouds are thinned (seeded) to at most this many points: bounds the "
+                            "cost of every loop registration", lo=100, hi=10_000_000)
     min_node_gap: int = param(10, "a loop candidate is at least this many keyframes back", lo=1, hi=100000)
     search_radius: float = param(0.75, "candidates lie within this distance of the keyframe (m), plus the drift allowance",
                                  lo=0.0, hi=1000.0)

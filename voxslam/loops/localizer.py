@@ -8,7 +8,8 @@ leaves it untouched: ``step`` delegates to it, then
    last node's. The graph keeps its own keyframes, independent of the odometry's (which
    serve its map and tracking); this keeps the graph's density, and so the cost of the
    loop search and of the optimiser, fixed per metre of path. A node stores its frame's
-   cloud downsampled at ``voxel_size`` (0 = the map's voxel size) in the sensor frame;
+   cloud downsampled at ``voxel_size`` (0 = the map's voxel size) and thinned to at most
+   ``max_points`` points, in the sensor frame;
    consecutive nodes are joined by an odometry edge (their odometry relative pose, with
    the information matrix of their two clouds);
 2. **loops**: each new node looks for candidates (:mod:`.detection`), ranks them by
@@ -141,7 +142,8 @@ class LoopClosingLocalizer:
             self._updates.append((pos, se3.transform_points(se3.inverse(odo), pts)))
         if not res.flagged and self._wants_node(odo):
             t1 = time.perf_counter()
-            cloud = make_node_cloud(frame.points, self.config.preprocess, self.voxel)
+            cloud = make_node_cloud(frame.points, self.config.preprocess, self.voxel, self.cfg.max_points,
+                                    seed=int(np.random.SeedSequence([self.config.seed, frame.index]).generate_state(1)[0]))
             timings["loop_node"] = time.perf_counter() - t1
             if len(cloud) >= MIN_NODE_POINTS:
                 self._add_node(pos, int(frame.index), odo, cloud, timings)

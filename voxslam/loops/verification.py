@@ -98,14 +98,16 @@ class NodeCloud:
         return f"NodeCloud({len(self)} points)"
 
 
-def make_node_cloud(points: np.ndarray, preprocess_cfg: PreprocessConfig, voxel_size: float) -> NodeCloud:
+def make_node_cloud(points: np.ndarray, preprocess_cfg: PreprocessConfig, voxel_size: float,
+                    max_points: int | None = None, seed: int = 0) -> NodeCloud:
     """A keyframe's :class:`NodeCloud` from raw sensor-frame points, kept in the sensor frame.
 
     The ``preprocess`` chain of the config at ``voxel_size``: non-finite points and the range
     crop dropped, voxel centroids (one fused pass, :func:`voxslam.local_map.voxel_centroids`,
-    cells ``floor(p / voxel_size)``), statistical outlier removal if enabled, normals at
-    ``voxel_size x normal_radius_factor`` (at most ``normal_max_nn`` neighbours) oriented
-    towards the sensor.
+    cells ``floor(p / voxel_size)``), a seeded random thinning to at most ``max_points``
+    (bounds the cost of every later registration whatever the sensor's resolution),
+    statistical outlier removal if enabled, normals at ``voxel_size x normal_radius_factor``
+    (at most ``normal_max_nn`` neighbours) oriented towards the sensor.
     """
     from ..local_map import voxel_centroids
     from ..preprocess import finite_points
@@ -117,6 +119,9 @@ def make_node_cloud(points: np.ndarray, preprocess_cfg: PreprocessConfig, voxel_
         from ..preprocess import range_filter
 
         pts = range_filter(pts, preprocess_cfg.min_range, preprocess_cfg.max_range)
+    if max_points is not None and len(pts) > max_points:
+        keep = np.random.default_rng(seed).choice(len(pts), size=int(max_points), replace=False)
+        pts = pts[np.sort(keep)]
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(pts, dtype=np.float64)))
     if preprocess_cfg.outlier_removal and len(cloud.points) > preprocess_cfg.outlier_nb_neighbors:
         cloud, _ = cloud.remove_statistical_outlier(preprocess_cfg.outlier_nb_neighbors,

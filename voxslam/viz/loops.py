@@ -121,7 +121,10 @@ def plot_loop_scores(loops: list[dict], ax=None, *, min_fitness: float | None = 
     ax.set_xlabel("fitness (matched fraction)")
     ax.set_ylabel("inlier RMSE [m]")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no candidate was registered", ha="center", va="center", transform=ax.transAxes)
     ax.set_title(title)
     return ax
 
