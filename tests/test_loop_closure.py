@@ -135,6 +135,8 @@ class DriftingOdometry:
             rel[:3, 3] *= self.scale
             self.pose = self.pose @ rel @ se3.make_pose(se3.rotvec_to_matrix([0, self.yaw, 0]))
         self.prev_gt = frame.gt_pose
+        if len(frame.points) == 0:  # like every localizer: flag it, keep the pose
+            return StepResult(frame.index, frame.stamp, self.pose.copy(), "skipped", flagged=True)
         update = None
         if frame.index % self.every == 0:
             update = MapUpdate(se3.transform_points(self.pose, frame.points), self.pose[:3, 3].copy())
@@ -327,7 +329,10 @@ def loop_sequence(world):
 
 @pytest.fixture(scope="module")
 def loop_run(loop_sequence):
+    """The drifted loop; its first frame is empty (flagged, no keyframe): frames before the
+    first graph node must still be corrected consistently."""
     poses, frames = loop_sequence
+    frames = [dataclasses.replace(frames[0], points=np.zeros((0, 3)))] + frames[1:]
     loc = LoopClosingLocalizer(DriftingOdometry(), loop_config())
     return pipeline.run(frames, loc.config, localizer=loc, progress=False, with_reference=False)
 

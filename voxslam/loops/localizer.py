@@ -12,8 +12,8 @@ leaves it untouched: ``step`` delegates to it, then
    ``max_points`` points, in the sensor frame;
    consecutive nodes are joined by an odometry edge (their odometry relative pose, with
    the information matrix of their two clouds);
-2. **loops**: each new node looks for candidates (:mod:`.detection`), ranks them by
-   predicted overlap, verifies at most ``max_candidates`` of them (:mod:`.verification`)
+2. **loops**: each new node looks for candidates (:mod:`.detection`), ranks the nearest
+   :data:`CANDIDATE_POOL` x ``max_candidates`` of them by predicted overlap, verifies at most ``max_candidates`` of them (:mod:`.verification`)
    and, on the first accepted one, adds a loop edge (uncertain, prunable);
 3. **optimisation**: with ``optimize = "online"`` the graph is optimised every time a loop
    is accepted, so later candidates are searched around corrected poses and the returned
@@ -62,6 +62,10 @@ LOOP_STAGES = ("loop_node", "loop_verify", "loop_optimize")
 
 #: A frame with fewer points than this after downsampling does not become a graph node.
 MIN_NODE_POINTS = 50
+
+#: The nearest ``CANDIDATE_POOL x max_candidates`` candidates are ranked by predicted overlap
+#: (bounds the per-keyframe search cost on long sequences that revisit a place many times).
+CANDIDATE_POOL = 5
 
 
 @dataclasses.dataclass
@@ -194,7 +198,7 @@ class LoopClosingLocalizer:
         t1 = time.perf_counter()
         poses = np.array(self.graph.poses)
         path = np.array([n.path for n in self._nodes])
-        ids = loop_candidates(poses, path, i, self.cfg)
+        ids = loop_candidates(poses, path, i, self.cfg, limit=CANDIDATE_POOL * self.cfg.max_candidates)
         guesses = {j: se3.inverse(poses[j]) @ poses[i] for j in ids}
         allowances = {j: drift_allowance(path[i] - path[j], self.cfg) for j in ids}
         ranked = rank_candidates(self._nodes[i].cloud, {j: self._nodes[j].cloud for j in ids}, guesses,
@@ -263,8 +267,9 @@ class LoopClosingLocalizer:
         if n_loops:
             self._optimize()
         node_after = np.array(self.graph.poses) if node_pos else np.zeros((0, 4, 4))
-        frame_nodes = np.array(self._frame_node, dtype=np.int64)
-        if n_loops and len(odometry) and node_pos and (frame_nodes >= 0).all():
+        # frames before the first node (unusable first frames) follow node 0, the fixed reference
+        frame_nodes = np.maximum(np.array(self._frame_node, dtype=np.int64), 0)
+        if n_loops and len(odometry) and node_pos:
             corrected = propagate_corrections(odometry, frame_nodes, graph_before, node_after)
         else:
             corrected = odometry.copy()
