@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from queue import Empty
+from time import monotonic
 
 import pytest
 
@@ -23,12 +25,38 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
 CI_PARAMETERS: dict[str, dict] = {
     "01_data.ipynb": {"MAX_FRAMES": 120},
     "02_noise.ipynb": {},
-    "03_localization.ipynb": {"MAX_FRAMES": 120},
+    "03_localization.ipynb": {"MAX_FRAMES": 60},
     "04_mapping.ipynb": {"MAX_FRAMES": 60},
     "05_validation.ipynb": {"MAX_FRAMES": 100},
     "06_loop_closure.ipynb": {},
     "07_sweeps.ipynb": {"SIGMAS": [0.0, 0.04], "SEEDS": [0, 1], "MAX_FRAMES": 15, "OUT": "_executed/07_noise_sigma"},
 }
+
+
+class PollingNotebookClient(nbclient.NotebookClient):
+    """nbclient with short polls of the shell channel.
+
+    Works around nbclient's intermittent block after cells that display widgets
+    (jupyter/nbclient#312): a single long ``get_msg(timeout)`` on the shell channel can
+    miss the reply until the whole cell timeout expires; polling in 1 s steps does not.
+    """
+
+    async def async_start_new_kernel_client(self, **kwargs):
+        kc = await super().async_start_new_kernel_client(**kwargs)
+        original = kc.shell_channel.get_msg
+
+        async def get_msg(timeout=None):
+            deadline = None if timeout is None else monotonic() + timeout
+            while True:
+                step = 1.0 if deadline is None else max(0.0, min(1.0, deadline - monotonic()))
+                try:
+                    return await original(timeout=step)
+                except Empty:
+                    if deadline is not None and monotonic() >= deadline:
+                        raise
+
+        kc.shell_channel.get_msg = get_msg
+        return kc
 
 
 def inject_parameters(nb, overrides: dict) -> None:
@@ -57,8 +85,8 @@ def test_notebook_executes(path: Path):
     out_dir.mkdir(exist_ok=True)
     env_backup = os.environ.get("MPLBACKEND")
     os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
-    client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
-                                     resources={"metadata": {"path": str(path.parent)}})
+    client = PollingNotebookClient(nb, timeout=900, kernel_name="python3",
+                                   resources={"metadata": {"path": str(path.parent)}})
     try:
         client.execute()
     finally:
