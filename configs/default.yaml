@@ -65,7 +65,8 @@ odometry:
   normal_radius_factor: 2.0
   novelty_match_factor: 1.0
   robust_kernel: tukey
-  kernel_scale_factor: 1.0
+  kernel_scale_factor: 0.3
+  kernel_sigmas: 0.0
   correspondence_factor: 1.5
   coarse_to_fine: true
   coarse_voxel_factor: 2.0
@@ -73,12 +74,14 @@ odometry:
   convergence_translation: 0.0001
   convergence_rotation_deg: 0.005
   depth_weighting: true
+  map_variance: true
   failure_checks: true
   min_fitness: 0.3
   max_rmse_factor: 1.0
   max_correction: 0.1
   max_correction_deg: 5.0
   min_conditioning: 0.01
+  reset_after_s: 0.5
 loop_closure:
   enabled: true
   optimize: online

@@ -178,6 +178,7 @@ def test_tracks_a_synthetic_room(room_sequence):
     {"odometry.robust_kernel": "none"},
     {"odometry.robust_kernel": "huber"},
     {"odometry.depth_weighting": False},
+    {"odometry.map_variance": False},
     {"odometry.failure_checks": False},
 ])
 def test_each_part_can_be_switched_off(room_sequence, override):

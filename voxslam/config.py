@@ -160,8 +160,11 @@ class OdometryConfig:
                                         lo=0.1, hi=100.0)
     robust_kernel: str = param("tukey", "IRLS kernel of the point-to-plane residuals",
                                choices=("tukey", "huber", "cauchy", "none"))
-    kernel_scale_factor: float = param(1.0, "kernel scale = factor x map_voxel_size (fine stage; coarse x "
-                                       "coarse_voxel_factor)", lo=0.01, hi=100.0)
+    kernel_scale_factor: float = param(0.3, "kernel scale = factor x map_voxel_size (fine stage; coarse x "
+                                       "coarse_voxel_factor); 0.3 x 5 cm = 4.7 sigma of Kinect depth noise at 1.5 m",
+                                       lo=0.01, hi=100.0)
+    kernel_sigmas: float = param(0.0, "with depth_weighting: kernel scale = this many standard deviations of "
+                                 "each residual (depth-noise model); 0 = use kernel_scale_factor", lo=0.0, hi=100.0)
     correspondence_factor: float = param(1.5, "max correspondence distance = factor x map_voxel_size (fine "
                                          "stage; coarse x coarse_voxel_factor)", lo=0.1, hi=100.0)
     coarse_to_fine: bool = param(True, "first align a coarser copy of the frame (fewer points, wider basin)")
@@ -173,6 +176,8 @@ class OdometryConfig:
                                             hi=10.0)
     depth_weighting: bool = param(True, "weight residuals by the inverse depth-noise variance sigma(z)^-2 "
                                   "(Kinect v1 model, voxslam.simulator.sensor.axial_sigma)")
+    map_variance: bool = param(True, "with depth_weighting, add the map point's variance (running mean of its "
+                               "views' depth-noise variances) to each residual's variance")
     failure_checks: bool = param(True, "detect failed/degenerate registrations and keep the motion prior")
     min_fitness: float = param(0.3, "failure: fewer frame points than this fraction matched in the fine stage",
                                lo=0.0, hi=1.0)
@@ -183,9 +188,11 @@ class OdometryConfig:
                                   hi=100.0)
     max_correction_deg: float = param(5.0, "failure: ... or rotates it by more than this (deg)", lo=0.0,
                                       lo_open=True, hi=180.0)
-    min_conditioning: float = param(0.01, "failure: smallest eigenvalue of the mean n n^T of the matched normals "
-                                    "below this (1/3 = isotropic, 0 = one plane: translation unconstrained)",
-                                    lo=0.0, hi=0.34)
+    min_conditioning: float = param(0.01, "degeneracy: translation axes whose eigenvalue of the mean n n^T of the "
+                                    "matched normals is below this keep the motion prior (1/3 = isotropic, "
+                                    "0 = unconstrained)", lo=0.0, hi=0.34)
+    reset_after_s: float = param(0.5, "lost: after this long without an accepted registration (s) the local map "
+                                 "restarts at the predicted pose; 0 = never", lo=0.0, hi=3600.0)
 
 
 @dataclass

@@ -213,6 +213,45 @@ def _nearest(query, tkeys, tslot, map_pts, voxel, max_dist):
     return idx, dist2
 
 
+@nb.njit(cache=True)
+def _nearest_octant(query, tkeys, tslot, map_pts, voxel, max_dist):
+    """As :func:`_nearest` over the 8 cells of the query's octant (its cell and the
+    neighbours on the side of the nearer faces): finds every map point within half a
+    cell, 3.4x fewer lookups than the full 27-cell search."""
+    n = query.shape[0]
+    inv = 1.0 / voxel
+    idx = np.full(n, -1, np.int64)
+    dist2 = np.full(n, np.inf)
+    md2 = max_dist * max_dist
+    for i in range(n):
+        x, y, z = query[i, 0], query[i, 1], query[i, 2]
+        fx, fy, fz = x * inv, y * inv, z * inv
+        ix = np.int64(np.floor(fx))
+        iy = np.int64(np.floor(fy))
+        iz = np.int64(np.floor(fz))
+        sx = 1 if fx - ix >= 0.5 else -1
+        sy = 1 if fy - iy >= 0.5 else -1
+        sz = 1 if fz - iz >= 0.5 else -1
+        best = md2
+        bi = -1
+        for a in range(2):
+            for b in range(2):
+                for c in range(2):
+                    s = _lookup(tkeys, tslot, _key(ix + a * sx, iy + b * sy, iz + c * sz))
+                    if s >= 0:
+                        ex = map_pts[s, 0] - x
+                        ey = map_pts[s, 1] - y
+                        ez = map_pts[s, 2] - z
+                        d = ex * ex + ey * ey + ez * ez
+                        if d < best:
+                            best = d
+                            bi = s
+        if bi >= 0:
+            idx[i] = bi
+            dist2[i] = best
+    return idx, dist2
+
+
 @nb.njit(cache=True, inline="always")
 def _smallest_eigen(a00, a01, a02, a11, a12, a22):
     """Eigenvalues (ascending) and the unit eigenvector of the smallest one of a symmetric
@@ -312,7 +351,7 @@ def _normals(which, map_pts, tkeys, tslot, voxel, radius, min_neighbors, viewpoi
 
 
 @nb.njit(cache=True)
-def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, kernel, scale, weights):
+def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kernel, scale, src_var, sigma_scale):
     hess = np.zeros((6, 6))
     grad = np.zeros(6)
     jac = np.empty(6)
@@ -329,6 +368,9 @@ def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, kernel, scale
         nx, ny, nz = map_nrm[s, 0], map_nrm[s, 1], map_nrm[s, 2]
         res = (px - map_pts[s, 0]) * nx + (py - map_pts[s, 1]) * ny + (pz - map_pts[s, 2]) * nz
         a = abs(res)
+        var = src_var[i] + map_var[s]
+        if sigma_scale > 0.0:  # the kernel scale is sigma_scale residual standard deviations
+            scale = sigma_scale * np.sqrt(var)
         if kernel == 1:
             w = 1.0 if a <= scale else scale / a
         elif kernel == 2:
@@ -340,7 +382,7 @@ def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, kernel, scale
             w = 1.0 / (1.0 + (res / scale) ** 2)
         else:
             w = 1.0
-        w *= weights[i]
+        w /= var
         jac[0] = py * nz - pz * ny
         jac[1] = pz * nx - px * nz
         jac[2] = px * ny - py * nx
@@ -392,21 +434,28 @@ def voxel_centroids(points: np.ndarray, voxel_size: float, min_range: float = 0.
 
 
 def point_to_plane_system(points: np.ndarray, pose: np.ndarray, idx: np.ndarray, local_map: "LocalMap",
-                          kernel: str, scale: float, weights: np.ndarray):
+                          kernel: str, scale: float, variances: np.ndarray, map_variance: bool = True,
+                          sigma_scale: float = 0.0):
     """Gauss-Newton normal equations of robust point-to-plane ICP.
 
     Residual of source point ``p`` (sensor frame) matched to map point ``q`` with normal
     ``n``: ``r = n . (R p + t - q)``; the increment ``xi = (omega, v)`` acts on the left,
     ``T <- [exp(omega) | v] T``, so ``J = [(R p + t) x n, n]``. Each residual is weighted
-    by the robust kernel (IRLS weight at ``scale``, metres) times ``weights[i]``.
+    by the robust kernel (IRLS weight at ``scale``, metres) divided by the residual's
+    variance ``variances[i] + var(q)`` (m^2): the source point's (from the depth-noise
+    model) plus, with ``map_variance``, the map point's (see :meth:`LocalMap.insert`);
+    only the ratios of the weights matter. With ``sigma_scale > 0`` the kernel scale of each
+    residual is ``sigma_scale`` times its standard deviation instead of ``scale``.
 
     Returns:
         ``(H, g, cost, sum_sq, n_inliers)``: 6x6 ``sum w J^T J``, 6-vector ``sum w J r``, the
         weighted cost ``sum w r^2``, the unweighted ``sum r^2`` over the used pairs and how
         many pairs were used (the Tukey kernel drops pairs beyond ``scale``).
     """
+    map_var = local_map.variances_view if map_variance else np.zeros(len(local_map.points_view))
     return _point_to_plane_system(points, pose[:3, :3], pose[:3, 3], idx, local_map.points_view,
-                                  local_map.normals_view, KERNELS[kernel], float(scale), weights)
+                                  local_map.normals_view, map_var, KERNELS[kernel], float(scale), variances,
+                                  float(sigma_scale))
 
 
 # ---------------------------------------------------------------------------- the map
@@ -441,9 +490,11 @@ class LocalMap:
         self._nrm = np.zeros((0, 3))
         self._quality = np.zeros(0)
         self._count = np.zeros(0, np.int64)
+        self._var = np.zeros(0)
         self._keys = np.zeros(0, np.int64)
         self._usable = np.zeros((0, 3))  # points of cells with a normal (ICP targets)
         self._usable_nrm = np.zeros((0, 3))
+        self._usable_var = np.zeros(0)
         self._tables = _build_table(self._keys)
         self._usable_tables = _build_table(self._keys)
 
@@ -474,13 +525,24 @@ class LocalMap:
     def normals_view(self) -> np.ndarray:
         return self._usable_nrm
 
+    @property
+    def variances_view(self) -> np.ndarray:
+        return self._usable_var
+
+    @property
+    def variances(self) -> np.ndarray:
+        """(M,) variance (m^2) of each cell's point, from the variances given to :meth:`insert`."""
+        return self._var.copy()
+
     # ---------------------------------------------------------------- update
-    def insert(self, points_world: np.ndarray, origin: np.ndarray) -> int:
+    def insert(self, points_world: np.ndarray, origin: np.ndarray, variances: np.ndarray | None = None) -> int:
         """Add a downsampled cloud (world frame) seen from ``origin`` (3,), metres.
 
         New cells take the point; known cells move their point towards it (running mean
         of at most ``max_averaged`` views). Normals of every touched cell are recomputed
-        from the map around it and oriented towards ``origin``.
+        from the map around it and oriented towards ``origin``. ``variances`` (N,) are the
+        points' variances (m^2, e.g. from the depth-noise model); each cell tracks the
+        variance of its running mean (zeros when not given).
 
         Returns:
             The number of new cells.
@@ -490,22 +552,28 @@ class LocalMap:
         if len(pts) == 0:
             return 0
         inv = 1.0 / self.voxel_size
+        var = np.zeros(len(pts)) if variances is None else np.asarray(variances, dtype=np.float64).reshape(-1)
+        if len(var) != len(pts):
+            raise InputError(f"variances ({len(var)}) and points ({len(pts)}) differ in length")
         keys, inverse = np.unique(_voxel_keys(pts, inv), return_inverse=True)
         counts = np.bincount(inverse, minlength=len(keys)).astype(np.float64)
         pts = np.stack([np.bincount(inverse, weights=pts[:, j], minlength=len(keys)) for j in range(3)], axis=1)
         pts /= counts[:, None]  # mean of the cloud's points per map cell
+        var = np.bincount(inverse, weights=var, minlength=len(keys)) / counts**2
         slots = _table_lookup_many(self._tables[0], self._tables[1], keys)
         known = slots >= 0
         if known.any() and self.max_averaged > 1:
             s = slots[known]
-            c = np.minimum(self._count[s], self.max_averaged - 1)[:, None]
-            self._pts[s] = (self._pts[s] * c + pts[known]) / (c + 1)
+            c = np.minimum(self._count[s], self.max_averaged - 1)
+            self._pts[s] = (self._pts[s] * c[:, None] + pts[known]) / (c[:, None] + 1)
+            self._var[s] = (self._var[s] * c**2 + var[known]) / (c + 1) ** 2
             self._count[s] += 1
         n_new = int((~known).sum())
         start = len(self._pts)
         self._pts = np.vstack([self._pts, pts[~known]])
         self._keys = np.concatenate([self._keys, keys[~known]])
         self._count = np.concatenate([self._count, np.ones(n_new, np.int64)])
+        self._var = np.concatenate([self._var, var[~known]])
         self._nrm = np.vstack([self._nrm, np.zeros((n_new, 3))])
         self._quality = np.concatenate([self._quality, np.zeros(n_new)])
         self._tables = _build_table(self._keys)
@@ -524,6 +592,7 @@ class LocalMap:
         if n_drop:
             self._pts, self._nrm = self._pts[keep], self._nrm[keep]
             self._quality, self._count, self._keys = self._quality[keep], self._count[keep], self._keys[keep]
+            self._var = self._var[keep]
             self._tables = _build_table(self._keys)
             self._refresh_targets()
         return n_drop
@@ -532,22 +601,27 @@ class LocalMap:
         usable = self._quality > 0
         self._usable = np.ascontiguousarray(self._pts[usable])
         self._usable_nrm = np.ascontiguousarray(self._nrm[usable])
+        self._usable_var = np.ascontiguousarray(self._var[usable])
         self._usable_tables = _build_table(self._keys[usable])
 
     # ---------------------------------------------------------------- queries
-    def nearest(self, query_world: np.ndarray, max_distance: float) -> tuple[np.ndarray, np.ndarray]:
+    def nearest(self, query_world: np.ndarray, max_distance: float,
+                octant: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Nearest ICP target (a cell with a normal) of each query point.
 
-        Searches the 27 cells around each point, so matches farther than one cell may be
-        missed; pairs farther than ``max_distance`` (m) are not returned.
+        Searches the 27 cells around each point (``octant=True``: the 8 cells on the side of
+        the nearer cell faces, which holds every target within half a cell), so matches
+        farther than one cell (half a cell) may be missed; pairs farther than
+        ``max_distance`` (m) are not returned.
 
         Returns:
             ``(idx, dist)``: (N,) index into :attr:`points_view` (-1 = none) and (N,)
             distances (m, inf = none).
         """
         q = _points(query_world, "query_world")
-        idx, d2 = _nearest(q, self._usable_tables[0], self._usable_tables[1], self._usable,
-                           self.voxel_size, float(max_distance))
+        search = _nearest_octant if octant else _nearest
+        idx, d2 = search(q, self._usable_tables[0], self._usable_tables[1], self._usable,
+                         self.voxel_size, float(max_distance))
         return idx, np.sqrt(d2)
 
     def novelty(self, points_world: np.ndarray, match_distance: float) -> float:

@@ -16,14 +16,22 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
 4. **Robust, coarse-to-fine ICP**: Gauss-Newton on point-to-plane residuals with an IRLS
    kernel (``robust_kernel``, scale ``kernel_scale_factor x map_voxel_size``), first on the
    coarse cloud with a wider basin (``coarse_to_fine``), then on the full cloud. Residuals
-   are weighted by the inverse depth-noise variance (``depth_weighting``): far points of a
-   structured-light camera are much noisier (sigma grows with depth squared).
+   are weighted by their inverse variance (``depth_weighting``): the source point's from
+   the depth-noise model (far points of a structured-light camera are much noisier, sigma
+   grows with depth squared) plus, with ``map_variance``, the map point's (the variance of
+   its running mean over the views that saw it).
 5. **Failure handling** (``failure_checks``): too few matches (``min_fitness``), a high
    inlier RMSE, an implausible jump away from the prior (``max_correction``,
-   ``max_correction_deg``), an ill-conditioned translation (``min_conditioning``) or a
-   non-finite solve flag the frame (branch ``"fallback"``): the pose is the motion
-   prior's, the map is not touched, the velocity is kept, and the next frame starts its
-   coarse stage with a doubled basin to recover.
+   ``max_correction_deg``) or a failed solve flag the frame (branch ``"fallback"``): the
+   pose is the motion prior's, the map is not touched, the velocity is kept, and the next
+   frame starts its coarse stage with a doubled basin to recover. After ``reset_after_s``
+   seconds without an accepted registration the local map restarts from the current frame
+   at the predicted pose (branch ``"reset"``), so a lost tracker tracks again (with the
+   drift of the gap). An ill-conditioned translation (an eigenvalue of the mean ``n n^T``
+   of the matched normals below ``min_conditioning``: a wall, a corridor) falls back to
+   the prior only along the unconstrained axes (solution remapping): the position along
+   them is the prior's, everything else the registration's (``StepResult.message`` says
+   so; the frame is not flagged).
 6. **Keyframes and map** (the thesis's test): when the pose moved more than
    ``keyframe.min_distance`` or rotated more than ``keyframe.min_angle_deg`` from the
    last keyframe, the frame becomes a keyframe; if its novelty ratio against the local map
@@ -56,13 +64,10 @@ from .step import MapUpdate, StepResult
 __all__ = ["LocalMapOdometry", "BRANCHES", "STAGES", "register_to_map", "MapRegistration"]
 
 #: Branch names of :class:`LocalMapOdometry`.
-BRANCHES = ("init", "tracking", "new_keyframe", "fallback", "skipped")
+BRANCHES = ("init", "tracking", "new_keyframe", "fallback", "reset", "skipped")
 
 #: Timed stages (keys of ``StepResult.timings``, seconds; 0.0 when a stage did not run).
 STAGES = ("preprocess", "icp_coarse", "icp_fine", "checks", "novelty", "map_insert")
-
-#: Depth (m) at which the depth weight is 1 (weights are relative; only their ratios matter).
-_REFERENCE_DEPTH = 2.0
 
 
 @dataclass
@@ -74,10 +79,14 @@ class MapRegistration(RegistrationResult):
         iterations: Gauss-Newton iterations over all stages.
         conditioning: smallest eigenvalue of the weighted mean ``n n^T`` of the matched map
             normals in the last stage (1/3 isotropic, 0 = all normals parallel).
+        translation_eigenvalues, translation_axes: all three eigenvalues (ascending) and
+            the eigenvectors (columns, world frame) of that matrix.
     """
 
     iterations: int = 0
     conditioning: float = float("nan")
+    translation_axes: np.ndarray | None = None
+    translation_eigenvalues: np.ndarray | None = None
 
 
 def _left_update(xi: np.ndarray) -> np.ndarray:
@@ -89,16 +98,21 @@ def _left_update(xi: np.ndarray) -> np.ndarray:
 
 def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: str = "tukey",
                     max_iterations: int = 30, tol_translation: float = 1e-4,
-                    tol_rotation_deg: float = 0.005) -> MapRegistration:
+                    tol_rotation_deg: float = 0.005, map_variance: bool = True,
+                    sigma_scale: float = 0.0) -> MapRegistration:
     """Robust point-to-plane ICP of a sensor-frame cloud onto a :class:`LocalMap`.
 
     Args:
-        stages: sequence of ``(points, weights, max_distance, kernel_scale)``: (N, 3)
-            sensor-frame points, (N,) per-point weights, the correspondence distance (m)
-            and the kernel scale (m) of each stage, coarse first.
+        stages: sequence of ``(points, variances, max_distance, kernel_scale)``: (N, 3)
+            sensor-frame points, (N,) their variances (m^2; residual weights are
+            ``1 / (variance + map variance)``), the correspondence distance (m) and the
+            kernel scale (m) of each stage, coarse first.
         local_map: the target (world frame).
         init: 4x4 initial ``world_T_sensor``.
         kernel: robust kernel name (:data:`voxslam.local_map.KERNELS`).
+        map_variance: add the map points' variances to the residual variances.
+        sigma_scale: > 0 sets each residual's kernel scale to this many of its standard
+            deviations (the stage's kernel scale is then unused).
     Returns:
         A :class:`MapRegistration` whose ``transformation`` is the estimated
         ``world_T_sensor`` (not a correction); fitness and RMSE refer to the last stage.
@@ -110,15 +124,17 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
     fitness = rmse = float("nan")
     n_in = 0
     cond = float("nan")
+    eig_w = eig_v = None
     tol_rot = np.radians(tol_rotation_deg)
-    for points, weights, max_distance, scale in stages:
+    for points, variances, max_distance, scale in stages:
         if len(points) == 0:
             return MapRegistration(np.array(init, dtype=np.float64), 0.0, float("nan"), 0, False,
                                    "empty cloud")
         for _ in range(max_iterations):
             query = points @ pose[:3, :3].T + pose[:3, 3]
-            idx, _ = local_map.nearest(query, max_distance)
-            hess, grad, _, sq, n_in = point_to_plane_system(points, pose, idx, local_map, kernel, scale, weights)
+            idx, _ = local_map.nearest(query, max_distance, octant=True)
+            hess, grad, _, sq, n_in = point_to_plane_system(points, pose, idx, local_map, kernel, scale, variances,
+                                                            map_variance, sigma_scale)
             if n_in < 6:
                 return MapRegistration(np.array(init, dtype=np.float64), n_in / len(points), float("nan"), n_in,
                                        False, f"no overlap: {n_in} correspondences within {max_distance:.3f} m")
@@ -136,9 +152,27 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
         fitness = n_in / len(points)
         rmse = float(np.sqrt(sq / n_in))
         trans_block = hess[3:, 3:] / max(np.trace(hess[3:, 3:]), 1e-300)
-        cond = float(np.linalg.eigvalsh(trans_block)[0])
+        eig_w, eig_v = np.linalg.eigh(trans_block)
+        cond = float(eig_w[0])
     pose[:3, :3] = se3.orthonormalize(pose[:3, :3])
-    return MapRegistration(pose, fitness, rmse, n_in, True, "", iterations, cond)
+    return MapRegistration(pose, fitness, rmse, n_in, True, "", iterations, cond, eig_v, eig_w)
+
+
+def keep_prior_along_degenerate_axes(estimate: np.ndarray, prior: np.ndarray, reg: MapRegistration,
+                                     min_conditioning: float) -> tuple[np.ndarray, int]:
+    """Solution remapping for translation: along every translation axis the matched normals
+    do not constrain (eigenvalue of the mean ``n n^T`` below ``min_conditioning``), the
+    estimate keeps the motion prior's position; the constrained axes and the rotation keep
+    the registration's. Returns the pose and the number of degenerate axes (0..3)."""
+    if reg.translation_axes is None:
+        return estimate, 0
+    weak = reg.translation_axes[:, reg.translation_eigenvalues < min_conditioning]
+    if weak.shape[1] == 0:
+        return estimate, 0
+    out = estimate.copy()
+    delta = estimate[:3, 3] - prior[:3, 3]
+    out[:3, 3] = estimate[:3, 3] - weak @ (weak.T @ delta)
+    return out, int(weak.shape[1])
 
 
 def _empty_timings() -> dict[str, float]:
@@ -178,17 +212,25 @@ class LocalMapOdometry:
         self.map_updates: list[int] = []
         self.details: dict = {}
         self._failed_last = False
+        self._failing_since: float | None = None
 
     @property
     def initialized(self) -> bool:
         return self.keyframe_pose is not None
 
     # ------------------------------------------------------------------ helpers
-    def _weights(self, points: np.ndarray) -> np.ndarray:
+    def _variances(self, points: np.ndarray) -> np.ndarray:
+        """(N,) depth-noise variance (m^2) of sensor-frame points; ones without weighting."""
         if not self.cfg.depth_weighting:
             return np.ones(len(points))
-        depth = np.maximum(points[:, 2], 1e-3)
-        return (axial_sigma(_REFERENCE_DEPTH) / axial_sigma(depth)) ** 2
+        return axial_sigma(np.maximum(points[:, 2], 1e-3)) ** 2
+
+    def _sigma_scale(self, stage_factor: float) -> float:
+        """Kernel scale in residual standard deviations (0 = a fixed scale in metres)."""
+        c = self.cfg
+        if c.kernel_sigmas <= 0 or not c.depth_weighting:
+            return 0.0
+        return c.kernel_sigmas * stage_factor * (2.0 if self._failed_last else 1.0)
 
     def _result(self, frame: Frame, branch: str, timings: dict, **kw) -> StepResult:
         return StepResult(index=frame.index, stamp=frame.stamp, pose=self.pose.copy(), branch=branch,
@@ -200,7 +242,8 @@ class LocalMapOdometry:
         origin = self.pose[:3, 3].copy()
         if not self.cfg.local_map:
             self.local_map.clear()
-        self.local_map.insert(world, origin)
+        variances = self._variances(points) if self.cfg.depth_weighting else None
+        self.local_map.insert(world, origin, variances)
         self.local_map.remove_far(origin, self.cfg.map_radius)
         self.map_updates.append(index)
         timings["map_insert"] = time.perf_counter() - t0
@@ -209,12 +252,12 @@ class LocalMapOdometry:
     def _stages(self, points: np.ndarray):
         c = self.cfg
         v = c.map_voxel_size
-        fine = (points, self._weights(points), c.correspondence_factor * v, c.kernel_scale_factor * v)
+        fine = (points, self._variances(points), c.correspondence_factor * v, c.kernel_scale_factor * v)
         if not c.coarse_to_fine:
             return [fine]
         coarse_pts, _ = voxel_centroids(points, c.coarse_voxel_factor * c.voxel_size)
         widen = 2.0 if self._failed_last else 1.0
-        coarse = (coarse_pts, self._weights(coarse_pts), widen * c.coarse_voxel_factor * fine[2],
+        coarse = (coarse_pts, self._variances(coarse_pts), widen * c.coarse_voxel_factor * fine[2],
                   widen * c.coarse_voxel_factor * fine[3])
         return [coarse, fine]
 
@@ -234,8 +277,6 @@ class LocalMapOdometry:
         if dist > c.max_correction or angle > c.max_correction_deg:
             return (f"implausible jump from the motion prior: {dist:.3f} m / {angle:.2f} deg "
                     f"(max {c.max_correction} m / {c.max_correction_deg} deg)")
-        if reg.conditioning < c.min_conditioning:
-            return f"degenerate geometry: conditioning {reg.conditioning:.4f} < {c.min_conditioning}"
         return ""
 
     # --------------------------------------------------------------------- step
@@ -268,7 +309,9 @@ class LocalMapOdometry:
         if len(stages) == 2:
             coarse = register_to_map(stages[:1], self.local_map, prior, kernel=c.robust_kernel,
                                      max_iterations=c.max_iterations, tol_translation=c.convergence_translation,
-                                     tol_rotation_deg=c.convergence_rotation_deg)
+                                     tol_rotation_deg=c.convergence_rotation_deg,
+                                     map_variance=c.map_variance and c.depth_weighting,
+                                     sigma_scale=self._sigma_scale(c.coarse_voxel_factor))
             timings["icp_coarse"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             start = coarse.transformation if coarse.valid else prior
@@ -276,7 +319,9 @@ class LocalMapOdometry:
             coarse, start = None, prior
         reg = register_to_map(stages[-1:], self.local_map, start, kernel=c.robust_kernel,
                               max_iterations=c.max_iterations, tol_translation=c.convergence_translation,
-                              tol_rotation_deg=c.convergence_rotation_deg)
+                              tol_rotation_deg=c.convergence_rotation_deg,
+                              map_variance=c.map_variance and c.depth_weighting,
+                              sigma_scale=self._sigma_scale(1.0))
         if coarse is not None:
             reg.iterations += coarse.iterations
         timings["icp_fine"] = time.perf_counter() - t0
@@ -289,16 +334,39 @@ class LocalMapOdometry:
             self._failed_last = True
             self.pose = prior
             self.motion.update(self.pose, frame.stamp, measured=False)
+            if self._failing_since is None:
+                self._failing_since = frame.stamp
+            if c.reset_after_s > 0 and frame.stamp - self._failing_since >= c.reset_after_s:
+                # lost: restart the local map from this frame at the predicted pose
+                self.local_map.clear()
+                self.keyframe_pose = self.pose.copy()
+                self.keyframes.append(frame.index)
+                update = self._insert(points, frame.index, timings)
+                self._failing_since = None
+                return self._result(frame, "reset", timings, keyframe=True, map_update=update, flagged=True,
+                                    message=f"{rejection}; tracking lost for {c.reset_after_s} s: local map "
+                                            "restarted at the predicted pose", fitness=reg.fitness,
+                                    rmse=reg.inlier_rmse)
             return self._result(frame, "fallback", timings, flagged=True, message=rejection,
                                 fitness=reg.fitness, rmse=reg.inlier_rmse)
         self._failed_last = False
-        self.pose = reg.transformation
+        self._failing_since = None
+        message = ""
+        estimate = reg.transformation
+        if c.failure_checks:
+            estimate, n_weak = keep_prior_along_degenerate_axes(estimate, prior, reg, c.min_conditioning)
+            if n_weak:
+                message = (f"degenerate geometry: {n_weak} translation axis/axes unconstrained "
+                           f"(conditioning {reg.conditioning:.4f} < {c.min_conditioning}), kept from the motion prior")
+        self.details["degenerate_axes"] = message
+        self.pose = estimate
         self.motion.update(self.pose, frame.stamp)
 
         kcfg = self.config.keyframe
         dist, angle = pose_distance(self.keyframe_pose, self.pose)
         if c.local_map and dist <= kcfg.min_distance and angle <= kcfg.min_angle_deg:
-            return self._result(frame, "tracking", timings, fitness=reg.fitness, rmse=reg.inlier_rmse)
+            return self._result(frame, "tracking", timings, fitness=reg.fitness, rmse=reg.inlier_rmse,
+                                message=message)
 
         self.keyframe_pose = self.pose.copy()
         self.keyframes.append(frame.index)
@@ -310,4 +378,4 @@ class LocalMapOdometry:
         if novelty > kcfg.novelty_threshold or not c.local_map:
             update = self._insert(points, frame.index, timings)
         return self._result(frame, "new_keyframe", timings, keyframe=True, map_update=update,
-                            fitness=reg.fitness, rmse=reg.inlier_rmse, novelty=novelty)
+                            fitness=reg.fitness, rmse=reg.inlier_rmse, novelty=novelty, message=message)
