@@ -28,6 +28,7 @@ Usage (from the project root)::
     python benchmarks/odometry_vs_kiss_icp.py --only 7scenes --max-frames 200
     python benchmarks/odometry_vs_kiss_icp.py --methods default,kiss@0.05 --stages
     python benchmarks/odometry_vs_kiss_icp.py --set odometry.voxel_size=0.04   # a variant
+    python benchmarks/odometry_vs_kiss_icp.py --only 7scenes --ablation       # each part off
 """
 
 from __future__ import annotations
@@ -49,6 +50,16 @@ ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
 SEQUENCES = ("7scenes", "sim", "sim+mask")
 METHODS = ("default", "odometry", "thesis", "kiss@0.05", "kiss@0.1")
+#: ``--ablation``: the odometry (no loop closure) with one part switched off.
+ABLATION = {
+    "no_motion_prior": {"odometry.motion_prior": False},
+    "no_local_map": {"odometry.local_map": False},
+    "no_coarse_to_fine": {"odometry.coarse_to_fine": False},
+    "no_robust_kernel": {"odometry.robust_kernel": "none"},
+    "no_depth_weights": {"odometry.depth_weighting": False},
+    "no_map_variance": {"odometry.map_variance": False},
+    "no_failure_checks": {"odometry.failure_checks": False},
+}
 DRIFT_LENGTHS = (1.0, 2.0, 3.0, 4.0, 5.0)
 
 
@@ -108,7 +119,9 @@ def make_runner(name: str, config: Config):
         return VoxslamRunner(make_localizer(load_config("thesis")))
     if name.startswith("kiss@"):
         return KissRunner(float(name.split("@", 1)[1]))
-    raise SystemExit(f"unknown method {name!r}; known: {', '.join(METHODS)}")
+    if name in ABLATION:
+        return VoxslamRunner(make_base_localizer(config.with_overrides(ABLATION[name], source=name)))
+    raise SystemExit(f"unknown method {name!r}; known: {', '.join(METHODS + tuple(ABLATION))}")
 
 
 def open_sequence(name: str, max_frames: int | None):
@@ -178,17 +191,17 @@ def run_sequence(seq: str, methods: list[str], config: Config, max_frames: int |
 
 
 def format_rows(rows: list[dict], stages: bool) -> str:
-    head = (f"{'sequence':<9} {'method':<10} {'frames':>6} {'ATE m':>7} {'RPE1 rmse':>9} {'RPE1 max':>8} "
+    head = (f"{'sequence':<9} {'method':<17} {'frames':>6} {'ATE m':>7} {'RPE1 rmse':>9} {'RPE1 max':>8} "
             f"{'drift %':>7} {'fps':>6} {'cpu ms':>7} {'x kiss':>6} {'x kiss cpu':>10} {'flagged':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r['sequence']:<9} {r['method']:<10} {r['frames']:>6d} {r['ate']:>7.4f} {r['rpe_rmse']:>9.4f} "
+        lines.append(f"{r['sequence']:<9} {r['method']:<17} {r['frames']:>6d} {r['ate']:>7.4f} {r['rpe_rmse']:>9.4f} "
                      f"{r['rpe_max']:>8.4f} {r['drift_pct']:>7.2f} {r['fps']:>6.1f} {r['cpu_ms']:>7.1f} "
                      f"{r.get('speed_vs_kiss', float('nan')):>6.2f} {r.get('cpu_vs_kiss', float('nan')):>10.2f} "
                      f"{r['flagged']:>7}")
         if stages and "stages_ms" in r:
             parts = ", ".join(f"{k} {v:.2f}" for k, v in r["stages_ms"].items() if v > 0)
-            lines.append(f"{'':<21}stages ms/frame: {parts}")
+            lines.append(f"{'':<28}stages ms/frame: {parts}")
     return "\n".join(lines)
 
 
@@ -209,11 +222,15 @@ def main(argv=None) -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a key of that config, e.g. odometry.voxel_size=0.04 (repeatable)")
     ap.add_argument("--stages", action="store_true", help="print the per-stage time breakdown")
+    ap.add_argument("--ablation", action="store_true",
+                    help="run the odometry and one variant per part switched off: " + ", ".join(ABLATION))
     args = ap.parse_args(argv)
     config = load_config(args.config)
     if args.set:
         config = config.with_overrides(parse_overrides(args.set), source="--set")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if args.ablation:
+        methods = ["odometry", *ABLATION]
     rows = []
     for seq in args.only or SEQUENCES:
         seq_rows = run_sequence(seq, methods, config, args.max_frames)
