@@ -104,7 +104,9 @@ def test_random_samples_are_seeded_and_in_range(tiny_bag, tmp_path):
 
 def test_identical_base_configs_run_once(tiny_bag, tmp_path):
     same = tmp_path / "same.yaml"
-    same.write_text("keyframe:\n  min_distance: 0.1\n")  # the thesis value: same resolved config
+    from voxslam.config import CONFIG_DIR
+
+    same.write_text((CONFIG_DIR / "thesis.yaml").read_text())  # a copy of thesis.yaml: same resolved config
     spec = spec_from_dict(_spec(tiny_bag, tmp_path, base=["thesis", str(same)]))
     with pytest.warns(UserWarning, match="same resolved config"):
         cells = spec.cells()
