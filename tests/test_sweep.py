@@ -29,6 +29,13 @@ def probe_cell(cell):
     return {**noise_cell(cell), "omp_threads": os.environ.get("OMP_NUM_THREADS", "unset")}
 
 
+def open3d_probe_cell(cell):
+    """noise_cell plus Open3D's thread limit in the worker."""
+    import open3d
+
+    return {**noise_cell(cell), "open3d_threads": open3d.utility.get_max_threads()}
+
+
 def crash_cell(cell):
     """Kills its worker process for seed 1 and sigma 0.02 (like a segfault would)."""
     if cell.seed == 1 and cell.params["noise.std"] == 0.02:
@@ -268,7 +275,13 @@ def test_pipeline_cells_on_dask_equal_local(tiny_bag, tmp_path):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                   host="127.0.0.1") as cluster, distributed.Client(cluster) as client:
         remote = sweep({**spec, "out": str(tmp_path / "dask")}, client=client, progress=False)
+        capped = sweep({**spec, "out": str(tmp_path / "o3d"), "seeds": [0]}, client=client,
+                       cell_fn=open3d_probe_cell, progress=False).table
     pd.testing.assert_frame_equal(comparable(remote.table), comparable(local.table))
+    assert (capped.open3d_threads == 1).all()  # Open3D's TBB pool capped in Dask workers too
+    pool = sweep({**spec, "out": str(tmp_path / "o3d_local"), "seeds": [0]}, cell_fn=open3d_probe_cell,
+                 workers=2, progress=False).table
+    assert (pool.open3d_threads == 1).all()
 
 
 # --------------------------------------------------------------------------- CLI
@@ -337,3 +350,14 @@ def test_plot_metric_vs_draws_means_and_bands():
     fig = plot_sweep_panels(table, "noise.std", ["ate_rmse_m", "fscore@0.2"])
     assert len(fig.axes) == 2
     matplotlib.pyplot.close("all")
+
+
+def test_open3d_thread_limit_applies_on_later_import():
+    import subprocess
+    import sys
+
+    code = ("import sys; from voxslam.sweeps.execute import limit_open3d_threads; limit_open3d_threads(1); "
+            "assert 'open3d' not in sys.modules; import open3d; print(open3d.utility.get_max_threads())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "1"

@@ -5,17 +5,16 @@ a cell's outcome (and its table row) does not depend on where it ran. A cell fun
 that raises yields a ``"failed"`` outcome with the error text; it never stops the sweep.
 
 Local pool: ``workers`` *processes* (not threads: Open3D and numpy hold the GIL and are
-not all thread-safe), started with ``spawn`` so no OpenMP state is inherited. Each
-process runs one OpenMP/BLAS/numba thread by default (``OMP_NUM_THREADS=1`` etc., set in
-the worker initializer before Open3D is imported): workers do not oversubscribe the
-cores, and — because Open3D's parallel reductions round differently with another thread
-count (measured: ATE up to 1.5 mm and F-score up to 0.006 apart between 1 and 2 threads
-on 30 frames) — a table does not depend on the number of workers, and equals the one a
-Dask cluster gives (its nanny also sets ``OMP_NUM_THREADS=1``). Pass ``threads`` to
-let one worker use more cores. At most ``workers`` cells are in flight. A worker that dies
-(segfault, out of memory) breaks the pool: the pool is restarted for the remaining cells,
-and the cells that were in flight run again at the end, one at a time in a fresh
-process; one that breaks that process too is recorded as failed (``WorkerDied``).
+not all thread-safe), started with ``spawn`` so no thread-pool state is inherited.
+
+Threads: each worker runs one thread by default (``threads=1``): ``OMP_NUM_THREADS=1``
+etc. for OpenMP/BLAS/numba (set in the pool initializer, before those libraries load)
+and ``open3d.utility.set_max_threads(1)`` — Open3D 0.20 parallelises with oneTBB, which
+ignores ``OMP_NUM_THREADS``. Besides not oversubscribing the cores, this makes runs
+reproducible: with several TBB threads Open3D's parallel reductions round differently
+from run to run (measured on the thesis config, 30 frames: two identical runs in one
+process differ by up to 0.6 mm in ATE; 20 frames with one thread: bit-identical poses).
+So with one thread a table does not depend on the worker count or the backend.
 
 Dask: ``client.map`` + ``as_completed``; outcomes come back to the client. Workers must
 see the datasets (and, with results folders, the output folder) at the same absolute
@@ -27,7 +26,10 @@ failed (``KilledWorker``).
 
 from __future__ import annotations
 
+import importlib.abc
+import importlib.util
 import os
+import sys
 import time
 import traceback
 from collections import deque
@@ -38,7 +40,8 @@ from typing import Callable, Iterable
 from .spec import Cell
 from .table import flatten_metrics
 
-__all__ = ["execute_cell", "run_serial", "run_local", "run_dask", "init_worker", "THREAD_VARIABLES",
+__all__ = ["execute_cell", "run_serial", "run_local", "run_dask", "init_worker", "limit_open3d_threads",
+           "THREAD_VARIABLES",
            "WORKER_DIED"]
 
 #: Environment variables that cap the threads of OpenMP (Open3D), BLAS and numba.
@@ -64,16 +67,19 @@ def failed_outcome(cell: Cell, error: str, duration_s: float = float("nan")) -> 
             "metrics": {}, "run_dir": None}
 
 
-def execute_cell(cell_fn, cell: Cell) -> dict:
+def execute_cell(cell_fn, cell: Cell, threads: int | None = None) -> dict:
     """Run ``cell_fn(cell)`` and return its outcome; exceptions become a failed outcome.
 
     ``cell_fn`` may be a callable or its cloudpickle bytes (how the pool ships functions
-    defined in a notebook). The outcome: ``cell_id``, ``status`` (``"ok"``/``"failed"``),
+    defined in a notebook). ``threads`` (if given) caps Open3D's TBB threads in this
+    process first. The outcome: ``cell_id``, ``status`` (``"ok"``/``"failed"``),
     ``error`` (text, ``""`` when ok), ``duration_s`` (wall time), ``metrics`` (flattened)
     and ``run_dir`` (the ``run_dir`` the cell function reported, or ``None``).
     """
     started = time.perf_counter()
     try:
+        if threads is not None:
+            limit_open3d_threads(threads)
         if isinstance(cell_fn, bytes):
             import cloudpickle
 
@@ -92,10 +98,51 @@ def execute_cell(cell_fn, cell: Cell) -> dict:
 
 
 def init_worker(threads: int | None) -> None:
-    """Process-pool initializer: cap OpenMP/BLAS/numba threads (before Open3D loads)."""
+    """Process-pool initializer: cap OpenMP/BLAS/numba threads (before those libraries load)."""
     if threads is not None:
         for name in THREAD_VARIABLES:
             os.environ[name] = str(int(threads))
+
+
+_OPEN3D_THREADS: list[int] = []
+
+
+def limit_open3d_threads(threads: int) -> None:
+    """``open3d.utility.set_max_threads(threads)`` in this process (Open3D uses oneTBB).
+
+    If Open3D is not imported yet, the limit is applied right after its import (an
+    import hook), so cell functions that never use Open3D do not pay for importing it.
+    """
+    threads = int(threads)
+    if _OPEN3D_THREADS == [threads]:
+        return
+    _OPEN3D_THREADS[:] = [threads]
+    if "open3d" in sys.modules:
+        sys.modules["open3d"].utility.set_max_threads(threads)
+        return
+    sys.meta_path[:] = [f for f in sys.meta_path if not isinstance(f, _Open3dThreadsHook)]
+    sys.meta_path.insert(0, _Open3dThreadsHook())
+
+
+class _Open3dThreadsHook(importlib.abc.MetaPathFinder):
+    """Applies the thread limit as soon as ``open3d`` has been imported."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "open3d":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.loader is None:
+            return spec
+        exec_module = spec.loader.exec_module
+
+        def exec_and_limit(module):
+            exec_module(module)
+            if _OPEN3D_THREADS:
+                module.utility.set_max_threads(_OPEN3D_THREADS[0])
+
+        spec.loader.exec_module = exec_and_limit
+        return spec
 
 
 def _shippable(cell_fn):
@@ -141,7 +188,7 @@ def run_local(cells: Iterable[Cell], cell_fn, on_outcome: OnOutcome, *, workers:
                 while queue and len(running) < workers:
                     cell = queue.popleft()
                     try:
-                        running[pool.submit(execute_cell, payload, cell)] = cell
+                        running[pool.submit(execute_cell, payload, cell, threads)] = cell
                     except BrokenProcessPool:
                         queue.appendleft(cell)
                         broken = True
@@ -163,7 +210,7 @@ def run_local(cells: Iterable[Cell], cell_fn, on_outcome: OnOutcome, *, workers:
     for cell in suspects:  # each alone: a break now is this cell's own
         pool = pool or _pool(1, threads)
         try:
-            outcome = pool.submit(execute_cell, payload, cell).result()
+            outcome = pool.submit(execute_cell, payload, cell, threads).result()
         except BrokenProcessPool:
             outcome = failed_outcome(cell, WORKER_DIED)
             pool.shutdown(wait=False, cancel_futures=True)
@@ -188,15 +235,21 @@ def _collect(future, cell: Cell, on_outcome: OnOutcome, suspects: list[Cell]) ->
     return False
 
 
-def run_dask(cells: Iterable[Cell], cell_fn, on_outcome: OnOutcome, *, client) -> None:
-    """Run cells on a Dask cluster through ``client``; outcomes return to this process."""
+def run_dask(cells: Iterable[Cell], cell_fn, on_outcome: OnOutcome, *, client, threads: int | None = 1) -> None:
+    """Run cells on a Dask cluster through ``client``; outcomes return to this process.
+
+    ``threads`` caps Open3D's threads in each worker process (default 1; ``0``/``None``:
+    uncapped). Start workers with one thread each (``--nthreads 1``): the cap is per
+    process.
+    """
+    threads = None if not threads else int(threads)
     from distributed import as_completed as dask_completed
 
     cells = list(cells)
     if not cells:
         return
     by_key = {}
-    futures = client.map(execute_cell, [cell_fn] * len(cells), cells,
+    futures = client.map(execute_cell, [cell_fn] * len(cells), cells, [threads] * len(cells),
                          key=[f"voxslam-cell-{c.cell_id}-{time.time_ns()}" for c in cells], pure=False)
     for future, cell in zip(futures, cells):
         by_key[future.key] = cell

@@ -138,8 +138,9 @@ def sweep(spec, *, workers: int | None = None, client=None, scheduler: str | Non
         scheduler: a Dask scheduler address (``tcp://host:8786``): connect, run, disconnect.
         cell_fn: ``cell_fn(cell) -> dict`` of metrics, picklable (default
             :func:`~voxslam.sweeps.cells.run_cell`, i.e. ``pipeline.run``).
-        threads: OpenMP/BLAS threads per local worker (default 1: tables then do not depend
-            on the worker count; 0 = uncapped).
+        threads: threads per worker process for Open3D (TBB) and, locally, OpenMP/BLAS
+            (default 1: runs are then reproducible and a table does not depend on the
+            worker count or the backend; 0 = uncapped).
         retry_failed: run cells whose earlier row failed again.
         progress: tqdm bar over cells (and the simulator's bar if it must generate data).
         flush_every_s: rewrite the table at most this often while cells finish.
@@ -190,7 +191,7 @@ def _sweep_locked(spec: SweepSpec, started: float, *, workers, client, scheduler
     client, own_client = _client_for(client, scheduler)
     try:
         if client is not None:
-            run_dask(todo, cell_fn, on_outcome, client=client)
+            run_dask(todo, cell_fn, on_outcome, client=client, threads=1 if threads is None else threads)
         else:
             n = spec.workers if workers is None else workers
             n = (os.cpu_count() or 1) if n is None else int(n)
