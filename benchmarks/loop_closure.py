@@ -112,6 +112,10 @@ def compare(name: str, dataset, config, *, noise: bool, max_frames: int | None, 
         "nodes": len(on.extras["loop_nodes"]),
         "before_equals_odometry": bool(same),
         "stage_ms": {k: 1000 * v / on.frames for k, v in on.stage_times().items() if k.startswith("loop")},
+        "loops": [{"frame_i": r["frame_i"], "frame_j": r["frame_j"], "status": r["status"], "method": r["method"],
+                   "fitness": r["fitness"], "overlap": r["overlap"], "rmse_m": r["rmse_m"], "reason": r["reason"],
+                   "gt_error": (loop_error(r["transformation"], gt[r["pos_i"]], gt[r["pos_j"]])
+                                if r["transformation"] is not None else None)} for r in on.extras["loops"]],
     }
 
 

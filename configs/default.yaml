@@ -102,10 +102,10 @@ loop_closure:
   fine_distance_factor: 1.5
   icp_basin_angle_deg: 10.0
   fpfh_radius_factor: 5.0
-  ransac_max_iterations: 100000
+  ransac_max_iterations: 20000
   min_fitness: 0.6
   min_overlap: 0.5
-  max_rmse: 0.035
+  max_rmse_factor: 0.6
   min_conditioning: 0.02
   edge_prune_threshold: 0.25
   preference_loop_closure: 1.0

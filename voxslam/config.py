@@ -230,13 +230,14 @@ class LoopClosureConfig:
     icp_basin_angle_deg: float = param(10.0, "ICP from the guess is trusted for rotation errors up to this (deg)",
                                        lo=0.0, hi=180.0)
     fpfh_radius_factor: float = param(5.0, "FPFH feature radius = factor x keyframe voxel", lo=1.0, hi=100.0)
-    ransac_max_iterations: int = param(100000, "RANSAC iterations at most (stops at 0.999 confidence)",
+    ransac_max_iterations: int = param(20000, "RANSAC iterations at most (stops at 0.999 confidence)",
                                        lo=1, hi=100_000_000)
     min_fitness: float = param(0.6, "accept a loop when this fraction of the keyframe's points is matched",
                                lo=0.0, lo_open=True, hi=1.0)
     min_overlap: float = param(0.5, "... and this fraction of the candidate's points is matched back",
                                lo=0.0, hi=1.0)
-    max_rmse: float = param(0.035, "... and the inlier RMSE is at most this (m)", lo=0.0, lo_open=True, hi=10.0)
+    max_rmse_factor: float = param(0.6, "... and the inlier RMSE is at most this x the fine distance (random pairs: "
+                                   "~0.77)", lo=0.0, lo_open=True, hi=1.0)
     min_conditioning: float = param(0.02, "... and the matched normals fix a translation: smallest eigenvalue of "
                                     "mean n n^T at least this (1/3 = isotropic, 0 = one plane)", lo=0.0, hi=0.34)
     edge_prune_threshold: float = param(0.25, "the optimiser drops loop edges whose line-process confidence falls "

@@ -19,7 +19,9 @@ keyframes may have moved that guess (translation m, rotation deg). Verification:
    - fitness (fraction of ``i``'s points with a partner within the fine distance) >=
      ``min_fitness`` and the reverse overlap (fraction of ``j``'s points explained) >=
      ``min_overlap``: the views share enough surface;
-   - inlier RMSE <= ``max_rmse``;
+   - inlier RMSE <= ``max_rmse_factor x`` the fine distance (random pairs within a
+     distance ``d`` have an RMSE near ``0.77 d``; aligned views ``0.35..0.55 d`` depending on
+     the sensor noise);
    - conditioning >= ``min_conditioning``: the smallest eigenvalue of the mean
      ``n n^T`` of the matched target normals (1/3 for three orthogonal planes seen
      equally, ~0 for a single plane or a corridor, which cannot fix a translation);
@@ -247,8 +249,9 @@ def _evaluate(source: NodeCloud, target: NodeCloud, transformation: np.ndarray, 
         reasons.append(f"fitness {fitness:.2f} < {cfg.min_fitness}")
     if not overlap >= cfg.min_overlap:
         reasons.append(f"overlap {overlap:.2f} < {cfg.min_overlap}")
-    if not rmse <= cfg.max_rmse:
-        reasons.append(f"rmse {rmse:.4f} m > {cfg.max_rmse}")
+    max_rmse = cfg.max_rmse_factor * fine
+    if not rmse <= max_rmse:
+        reasons.append(f"rmse {rmse:.4f} m > {max_rmse:.4f}")
     if not cond >= cfg.min_conditioning:
         reasons.append(f"conditioning {cond:.3f} < {cfg.min_conditioning}")
     if not correction[0] <= allowance[0]:
