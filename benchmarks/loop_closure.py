@@ -161,7 +161,10 @@ def table(columns: list[dict]) -> str:
             cells = [fmt.format(c[key]) for c in columns]
         lines.append([label, *cells])
     widths = [max(len(str(r[i])) for r in [head, *lines]) for i in range(len(head))]
-    fmt_row = lambda r: "  ".join(str(x).ljust(w) if i == 0 else str(x).rjust(w) for i, (x, w) in enumerate(zip(r, widths)))  # noqa: E731
+
+    def fmt_row(r):
+        return "  ".join(str(x).ljust(w) if i == 0 else str(x).rjust(w) for i, (x, w) in enumerate(zip(r, widths)))
+
     return "\n".join([fmt_row(head), *map(fmt_row, lines)])
 
 

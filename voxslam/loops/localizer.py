@@ -13,8 +13,9 @@ leaves it untouched: ``step`` delegates to it, then
    consecutive nodes are joined by an odometry edge (their odometry relative pose, with
    the information matrix of their two clouds);
 2. **loops**: each new node looks for candidates (:mod:`.detection`), ranks the nearest
-   :data:`CANDIDATE_POOL` x ``max_candidates`` of them by predicted overlap, verifies at most ``max_candidates`` of them (:mod:`.verification`)
-   and, on the first accepted one, adds a loop edge (uncertain, prunable);
+   :data:`CANDIDATE_POOL` x ``max_candidates`` of them by predicted overlap, verifies at
+   most ``max_candidates`` of them (:mod:`.verification`) and, on the first accepted one,
+   adds a loop edge (uncertain, prunable);
 3. **optimisation**: with ``optimize = "online"`` the graph is optimised every time a loop
    is accepted, so later candidates are searched around corrected poses and the returned
    poses are corrected from then on (the base localizer keeps tracking in its own frame;
@@ -29,10 +30,11 @@ leaves it untouched: ``step`` delegates to it, then
 ``poses`` / ``map`` (replace the trajectory and map), ``poses_before_loops``,
 ``map_before_loops``, ``loops`` (one record per verified candidate), ``loops_accepted``,
 ``loops_rejected`` (verified and rejected, or pruned by the optimiser),
-``loop_candidates_gated`` (candidates dropped by the predicted-overlap gate), ``loop_nodes`` (frame positions of the keyframes), ``loop_graph``
-(node poses before/after and the edges), ``loop_closure_time_s`` (wall seconds this
-wrapper spent, included in the run's wall time; the base localizer's share is the rest)
-and ``loop_closure_cpu_s`` (the process CPU seconds of the same intervals).
+``loop_candidates_gated`` (candidates dropped by the predicted-overlap gate),
+``loop_nodes`` (frame positions of the keyframes), ``loop_graph`` (node poses
+before/after and the edges), ``loop_closure_time_s`` (wall seconds this wrapper spent,
+included in the run's wall time; the base localizer's share is the rest) and
+``loop_closure_cpu_s`` (the process CPU seconds of the same intervals).
 
 Assumption on the base: a ``StepResult.map_update`` holds the frame's cloud placed at that
 step's returned pose (true of every localizer here).
@@ -146,8 +148,8 @@ class LoopClosingLocalizer:
             self._updates.append((pos, se3.transform_points(se3.inverse(odo), pts)))
         if not res.flagged and self._wants_node(odo):
             t1 = time.perf_counter()
-            cloud = make_node_cloud(frame.points, self.config.preprocess, self.voxel, self.cfg.max_points,
-                                    seed=int(np.random.SeedSequence([self.config.seed, frame.index]).generate_state(1)[0]))
+            seed = int(np.random.SeedSequence([self.config.seed, frame.index]).generate_state(1)[0])
+            cloud = make_node_cloud(frame.points, self.config.preprocess, self.voxel, self.cfg.max_points, seed=seed)
             timings["loop_node"] = time.perf_counter() - t1
             if len(cloud) >= MIN_NODE_POINTS:
                 self._add_node(pos, int(frame.index), odo, cloud, timings)
