@@ -3,8 +3,8 @@ synthetic sequence, the false-loop audit, and "off = identical to the base local
 
 The synthetic world is a furnished room sampled densely; frames are the points inside a
 pinhole-like frustum (camera frame: x right, y down, z forward). The "odometry" is ground
-truth with a deterministic drift (a yaw bias and a scale error per step), so the effect of
-loop closure is measured against a known truth.
+truth with a deterministic drift (:class:`voxslam.loops.DriftingGroundTruth`: a heading
+bias and a scale error), so the effect of loop closure is measured against a known truth.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from voxslam.config import Config, load_config
 from voxslam.frame import Frame
 from voxslam.localization import make_localizer
 from voxslam.loops import (
+    DriftingGroundTruth,
     LoopClosingLocalizer,
     PoseGraph,
     false_loops,
@@ -29,7 +30,6 @@ from voxslam.loops import (
     verify_loop,
 )
 from voxslam.metrics import ate
-from voxslam.step import MapUpdate, StepResult
 
 #: world_T_camera rotation of a camera looking along world +x with world z up
 LOOK_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -115,34 +115,11 @@ def make_frames(world_pts, poses):
     return [Frame(i, i / 30.0, view(world_pts, p), gt_pose=p) for i, p in enumerate(poses)]
 
 
-class DriftingOdometry:
-    """Ground-truth motion with a yaw bias (deg/step) and scale error: a drifting odometry.
-
-    Starts at the identity like every localizer; every ``map_every`` frames it inserts the
-    frame's points, placed at the drifted pose, into its own voxel map.
-    """
-
-    def __init__(self, yaw_bias_deg: float = 0.12, scale: float = 1.03, map_every: int = 5):
-        from voxslam.voxelmap import VoxelMap
-
-        self.yaw, self.scale, self.every = np.radians(yaw_bias_deg), scale, map_every
-        self.pose, self.prev_gt = np.eye(4), None
-        self.map = VoxelMap.from_config(Config().map)
-
-    def step(self, frame: Frame) -> StepResult:
-        if self.prev_gt is not None:
-            rel = se3.inverse(self.prev_gt) @ frame.gt_pose
-            rel[:3, 3] *= self.scale
-            self.pose = self.pose @ rel @ se3.make_pose(se3.rotvec_to_matrix([0, self.yaw, 0]))
-        self.prev_gt = frame.gt_pose
-        if len(frame.points) == 0:  # like every localizer: flag it, keep the pose
-            return StepResult(frame.index, frame.stamp, self.pose.copy(), "skipped", flagged=True)
-        update = None
-        if frame.index % self.every == 0:
-            update = MapUpdate(se3.transform_points(self.pose, frame.points), self.pose[:3, 3].copy())
-            self.map.insert(update.points_world, update.origin)
-        return StepResult(frame.index, frame.stamp, self.pose.copy(), "drift", keyframe=update is not None,
-                          map_update=update)
+def DriftingOdometry(yaw_deg_per_m: float = 1.5, scale_error: float = 0.01) -> DriftingGroundTruth:
+    """The test's drifting odometry: ground-truth motion, 1.5 deg/m heading bias about the
+    scene 2 m ahead, 1 % scale error."""
+    return DriftingGroundTruth(yaw_deg_per_m=yaw_deg_per_m, scale_error=scale_error, up=(0, 0, 1), pivot_depth=2.0,
+                               map_every=5, voxel_size=0.0)
 
 
 def loop_config(**overrides) -> Config:
@@ -369,7 +346,7 @@ def test_no_loop_when_places_do_not_overlap(world):
     poses = there_and_back_path(40)
     frames = make_frames(world, poses)
     cfg = loop_config(max_view_angle_deg=180.0, min_node_gap=4)
-    loc = LoopClosingLocalizer(DriftingOdometry(yaw_bias_deg=0.05), cfg)
+    loc = LoopClosingLocalizer(DriftingOdometry(yaw_deg_per_m=0.4), cfg)
     r = pipeline.run(frames, cfg, localizer=loc, progress=False, with_reference=False)
     assert r.extras["loops"] or r.extras["loop_candidates_gated"] > 0     # candidates were considered
     assert r.extras["loops_accepted"] == 0

@@ -8,7 +8,9 @@ robust optimisation, and the correction of every pose and of the map.
   when the drift may exceed the ICP basin) and the acceptance tests.
 - :mod:`.correction` — per-frame pose correction and the map rebuild.
 - :mod:`.localizer` — :class:`LoopClosingLocalizer`, the wrapper around any localizer.
-- :mod:`.audit` — false loops against ground truth (> 10 cm or 5 deg off).
+- :mod:`.audit` — false loops against ground truth (> 10 cm or 5 deg off), before/after metrics.
+- :mod:`.standin` — :class:`DriftingGroundTruth`, ground truth with a known drift, to
+  evaluate loop closure independently of an odometry's failures.
 
 ``voxslam.localization.make_localizer`` wraps the configured localizer in
 :class:`LoopClosingLocalizer` when ``config.loop_closure.enabled``.
@@ -19,12 +21,14 @@ from .correction import propagate_corrections, rebuild_map
 from .detection import drift_allowance, loop_candidates
 from .graph import Edge, OptimizationResult, PoseGraph, information_matrix, optimize
 from .localizer import LOOP_STAGES, LoopClosingLocalizer
+from .standin import DriftingGroundTruth
 from .verification import LoopCheck, NodeCloud, conditioning, make_node_cloud, overlap_fraction, verify_loop
 
 __all__ = [
     "FALSE_LOOP_ANGLE_DEG",
     "FALSE_LOOP_DISTANCE",
     "LOOP_STAGES",
+    "DriftingGroundTruth",
     "Edge",
     "LoopCheck",
     "LoopClosingLocalizer",
