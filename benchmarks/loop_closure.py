@@ -27,6 +27,7 @@ Usage (from the project root)::
     python benchmarks/loop_closure.py                       # default config, all sequences
     python benchmarks/loop_closure.py --config thesis      # the thesis odometry, with/without loops
     python benchmarks/loop_closure.py --only 7scenes --max-frames 300
+    python benchmarks/loop_closure.py --odometry standin --only sim sim+noise   # loop closure alone
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ import voxslam
 from voxslam import pipeline
 from voxslam.config import load_config
 from voxslam.localization import make_localizer
-from voxslam.loops import false_loops, loop_error
+from voxslam.loops import DriftingGroundTruth, LoopClosingLocalizer, false_loops, loop_error
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
@@ -73,19 +74,33 @@ class CpuMeter:
         return out
 
 
-def _timed_run(dataset, config, noise: bool, max_frames: int | None):
-    meter = CpuMeter(make_localizer(config))
+#: The stand-in odometry of ``--odometry standin`` (ground truth with a smooth, known drift:
+#: 0.5 deg/m heading bias about the scene 2 m ahead, 0.5 % scale error, seeded per-step noise).
+STANDIN = dict(yaw_deg_per_m=0.5, scale_error=0.005, noise_deg=0.02, noise_m=0.001, up=(0.0, 0.0, 1.0),
+               pivot_depth=2.0, map_every=5, voxel_size=0.05, seed=0)
+
+
+def _localizer(config, odometry: str):
+    if odometry == "config":
+        return make_localizer(config)
+    base = DriftingGroundTruth(**STANDIN)
+    return LoopClosingLocalizer(base, config) if config.loop_closure.enabled else base
+
+
+def _timed_run(dataset, config, noise: bool, max_frames: int | None, odometry: str = "config"):
+    meter = CpuMeter(_localizer(config, odometry))
     result = pipeline.run(dataset, config, noise=noise, max_frames=max_frames, progress=False, localizer=meter)
     return result, meter.cpu
 
 
-def compare(name: str, dataset, config, *, noise: bool, max_frames: int | None, loops_first: bool) -> dict:
+def compare(name: str, dataset, config, *, noise: bool, max_frames: int | None, loops_first: bool,
+            odometry: str = "config") -> dict:
     """Odometry alone vs with loop closure on one sequence; returns one table column."""
     off_cfg = config.with_overrides({"loop_closure.enabled": False})
     on_cfg = config.with_overrides({"loop_closure.enabled": True})
     runs = {}
     for which in (("on", "off") if loops_first else ("off", "on")):
-        runs[which] = _timed_run(dataset, on_cfg if which == "on" else off_cfg, noise, max_frames)
+        runs[which] = _timed_run(dataset, on_cfg if which == "on" else off_cfg, noise, max_frames, odometry)
     (off, cpu_off), (on, cpu_on) = runs["off"], runs["on"]
     m_off, m_on = off.metrics(), on.metrics()
     same = np.allclose(np.array(on.extras["poses_before_loops"]), off.trajectory.poses, atol=1e-6)
@@ -174,6 +189,9 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", choices=("sim", "sim+noise", "7scenes"), default=None)
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--json", type=Path, default=None, help="also write the columns as JSON")
+    ap.add_argument("--odometry", choices=("config", "standin"), default="config",
+                    help="'config': the configured localizer; 'standin': ground truth with a known smooth drift "
+                         "(voxslam.loops.DriftingGroundTruth, see STANDIN), to measure loop closure alone")
     args = ap.parse_args(argv)
     config = load_config(args.config)
     wanted = args.only or ["sim", "sim+noise", "7scenes"]
@@ -186,7 +204,8 @@ def main(argv=None) -> int:
             dataset, noise = voxslam.open_dataset(SEVEN_SCENES), False
         else:
             dataset, noise = voxslam.default_dataset(), name == "sim+noise"
-        col = compare(name, dataset, config, noise=noise, max_frames=args.max_frames, loops_first=bool(k % 2))
+        col = compare(name, dataset, config, noise=noise, max_frames=args.max_frames, loops_first=bool(k % 2),
+                      odometry=args.odometry)
         columns.append(col)
         print(f"{name}: done ({col['frames']} frames)", flush=True)
     print(table(columns))
