@@ -81,6 +81,10 @@ odometry:
   max_correction: 0.1
   max_correction_deg: 5.0
   min_conditioning: 0.01
+  photometric: true
+  photometric_keyframes: 3
+  photometric_voxel_factor: 0.5
+  photometric_max_std_factor: 0.1
   reset_after_s: 0.5
 loop_closure:
   enabled: true

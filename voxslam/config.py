@@ -191,6 +191,16 @@ class OdometryConfig:
     min_conditioning: float = param(0.01, "degeneracy: translation axes whose eigenvalue of the mean n n^T of the "
                                     "matched normals is below this keep the motion prior (1/3 = isotropic, "
                                     "0 = unconstrained)", lo=0.0, hi=0.34)
+    photometric: bool = param(True, "with failure_checks: along degenerate translation axes, use coloured ICP "
+                              "(Park et al. 2017) against the last keyframes instead of the motion prior, when "
+                              "the frames have colour")
+    photometric_keyframes: int = param(3, "photometric target: the last this many keyframes' coloured clouds",
+                                       lo=1, hi=1000)
+    photometric_voxel_factor: float = param(0.5, "photometric clouds are downsampled to factor x voxel_size "
+                                            "(finer than the geometry: colour edges are thin)", lo=0.05, hi=10.0)
+    photometric_max_std_factor: float = param(0.1, "photometric: a weak direction takes the colour's shift only "
+                                              "if its standard deviation is below factor x voxel_size",
+                                              lo=0.0, lo_open=True, hi=10.0)
     reset_after_s: float = param(0.5, "lost: after this long without an accepted registration (s) the local map "
                                  "restarts at the predicted pose; 0 = never", lo=0.0, hi=3600.0)
 

@@ -57,6 +57,7 @@ from .config import Config
 from .frame import Frame
 from .local_map import LocalMap, point_to_plane_system, voxel_centroids
 from .motion import ConstantVelocity
+from .photometric import ColorKeyframes, align_weak_axes, downsample_colored
 from .registration import RegistrationResult, pose_distance
 from .simulator.sensor import axial_sigma
 from .step import MapUpdate, StepResult
@@ -67,7 +68,7 @@ __all__ = ["LocalMapOdometry", "BRANCHES", "STAGES", "register_to_map", "MapRegi
 BRANCHES = ("init", "tracking", "new_keyframe", "fallback", "reset", "skipped")
 
 #: Timed stages (keys of ``StepResult.timings``, seconds; 0.0 when a stage did not run).
-STAGES = ("preprocess", "icp_coarse", "icp_fine", "checks", "novelty", "map_insert")
+STAGES = ("preprocess", "icp_coarse", "icp_fine", "checks", "photometric", "novelty", "map_insert")
 
 
 @dataclass
@@ -158,15 +159,22 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
     return MapRegistration(pose, fitness, rmse, n_in, True, "", iterations, cond, eig_v, eig_w)
 
 
+def weak_translation_axes(reg: MapRegistration, min_conditioning: float) -> np.ndarray:
+    """(3, K) world-frame translation axes the matched normals do not constrain: the
+    eigenvectors of their weighted mean ``n n^T`` with an eigenvalue below
+    ``min_conditioning`` (K = 0..3; (3, 0) when the registration has no diagnostics)."""
+    if reg.translation_axes is None:
+        return np.zeros((3, 0))
+    return reg.translation_axes[:, reg.translation_eigenvalues < min_conditioning]
+
+
 def keep_prior_along_degenerate_axes(estimate: np.ndarray, prior: np.ndarray, reg: MapRegistration,
                                      min_conditioning: float) -> tuple[np.ndarray, int]:
     """Solution remapping for translation: along every translation axis the matched normals
-    do not constrain (eigenvalue of the mean ``n n^T`` below ``min_conditioning``), the
-    estimate keeps the motion prior's position; the constrained axes and the rotation keep
-    the registration's. Returns the pose and the number of degenerate axes (0..3)."""
-    if reg.translation_axes is None:
-        return estimate, 0
-    weak = reg.translation_axes[:, reg.translation_eigenvalues < min_conditioning]
+    do not constrain (:func:`weak_translation_axes`), the estimate keeps the motion prior's
+    position; the constrained axes and the rotation keep the registration's. Returns the
+    pose and the number of degenerate axes (0..3)."""
+    weak = weak_translation_axes(reg, min_conditioning)
     if weak.shape[1] == 0:
         return estimate, 0
     out = estimate.copy()
@@ -213,6 +221,8 @@ class LocalMapOdometry:
         self.details: dict = {}
         self._failed_last = False
         self._failing_since: float | None = None
+        self.color_keyframes = ColorKeyframes(c.photometric_keyframes, c.photometric_voxel_factor * c.voxel_size,
+                                              c.normal_radius_factor * c.map_voxel_size)
 
     @property
     def initialized(self) -> bool:
@@ -249,6 +259,29 @@ class LocalMapOdometry:
         timings["map_insert"] = time.perf_counter() - t0
         return MapUpdate(points_world=world, origin=origin)
 
+    def _remember_colors(self, frame: Frame) -> None:
+        """Keep the keyframe's coloured cloud for the photometric refinement (if any)."""
+        if self.cfg.photometric and self.cfg.failure_checks and frame.colors is not None:
+            self.color_keyframes.add(frame.points, frame.colors, self.pose)
+
+    def _photometric(self, frame: Frame, estimate: np.ndarray, weak: np.ndarray, timings: dict):
+        """Align ``estimate`` along the weak axes by colour; returns (pose, message)."""
+        c = self.cfg
+        t0 = time.perf_counter()
+        if len(self.color_keyframes) == 0:
+            return estimate, "no coloured keyframe yet"
+        points, colors = downsample_colored(frame.points, frame.colors, self.color_keyframes.voxel_size)
+        out = align_weak_axes(points, colors, estimate, weak, self.color_keyframes.target(),
+                              max_distance=c.correspondence_factor * c.map_voxel_size,
+                              plane_distance=c.kernel_scale_factor * c.map_voxel_size,
+                              max_std=c.photometric_max_std_factor * c.voxel_size, max_shift=c.max_correction)
+        timings["photometric"] = time.perf_counter() - t0
+        self.details["photometric"] = out
+        if out.applied:
+            return out.pose, (f"colour moved {out.applied} of them by {100 * np.linalg.norm(out.shift):.1f} cm "
+                              f"(std {100 * out.std.min():.2f} cm)")
+        return estimate, f"colour not used: {out.message}"
+
     def _stages(self, points: np.ndarray):
         c = self.cfg
         v = c.map_voxel_size
@@ -273,7 +306,10 @@ class LocalMapOdometry:
             return f"low fitness {reg.fitness:.2f} < {c.min_fitness}"
         if reg.inlier_rmse > c.max_rmse_factor * c.map_voxel_size:
             return f"high RMSE {reg.inlier_rmse:.3f} m > {c.max_rmse_factor * c.map_voxel_size:.3f} m"
-        dist, angle = pose_distance(prior, reg.transformation)
+        # the jump test ignores the unconstrained axes: there the registration slides freely
+        # and the estimate keeps the motion prior anyway
+        remapped, _ = keep_prior_along_degenerate_axes(reg.transformation, prior, reg, c.min_conditioning)
+        dist, angle = pose_distance(prior, remapped)
         if dist > c.max_correction or angle > c.max_correction_deg:
             return (f"implausible jump from the motion prior: {dist:.3f} m / {angle:.2f} deg "
                     f"(max {c.max_correction} m / {c.max_correction_deg} deg)")
@@ -300,6 +336,7 @@ class LocalMapOdometry:
             self.motion.update(self.pose, frame.stamp)
             self.keyframe_pose = self.pose.copy()
             self.keyframes.append(frame.index)
+            self._remember_colors(frame)
             update = self._insert(points, frame.index, timings)
             return self._result(frame, "init", timings, keyframe=True, map_update=update, novelty=1.0)
 
@@ -339,8 +376,10 @@ class LocalMapOdometry:
             if c.reset_after_s > 0 and frame.stamp - self._failing_since >= c.reset_after_s:
                 # lost: restart the local map from this frame at the predicted pose
                 self.local_map.clear()
+                self.color_keyframes.clear()
                 self.keyframe_pose = self.pose.copy()
                 self.keyframes.append(frame.index)
+                self._remember_colors(frame)
                 update = self._insert(points, frame.index, timings)
                 self._failing_since = None
                 return self._result(frame, "reset", timings, keyframe=True, map_update=update, flagged=True,
@@ -358,6 +397,10 @@ class LocalMapOdometry:
             if n_weak:
                 message = (f"degenerate geometry: {n_weak} translation axis/axes unconstrained "
                            f"(conditioning {reg.conditioning:.4f} < {c.min_conditioning}), kept from the motion prior")
+                if c.photometric and frame.colors is not None:
+                    estimate, note = self._photometric(frame, estimate, weak_translation_axes(reg, c.min_conditioning),
+                                                       timings)
+                    message += f"; {note}"
         self.details["degenerate_axes"] = message
         self.pose = estimate
         self.motion.update(self.pose, frame.stamp)
@@ -370,6 +413,7 @@ class LocalMapOdometry:
 
         self.keyframe_pose = self.pose.copy()
         self.keyframes.append(frame.index)
+        self._remember_colors(frame)
         t0 = time.perf_counter()
         world = points @ self.pose[:3, :3].T + self.pose[:3, 3]
         novelty = self.local_map.novelty(world, c.novelty_match_factor * c.map_voxel_size)

@@ -74,7 +74,7 @@ __all__ = [
 ]
 
 #: Bumped whenever the scene, path, noise model or encoding changes the output bytes.
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 DEFAULT_RESOLUTION = (320, 240)
 DEFAULT_RATE = 15.0
 DEFAULT_DURATION = 60.0

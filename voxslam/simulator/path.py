@@ -72,8 +72,8 @@ DEFAULT_WAYPOINTS: tuple[Waypoint, ...] = (
     Waypoint(6.08, 2.50, 1.50, 360, -5),    # in the doorway
     # room B (store)
     Waypoint(7.00, 2.30, 1.50, 330, -10),
-    Waypoint(7.40, 1.75, 1.50, 270, -8),    # the bare south wall: two planes only
-    Waypoint(8.20, 1.65, 1.50, 290, -12),
+    Waypoint(7.40, 1.75, 1.50, 270, -26),   # the bare south wall: two planes only (wall + floor)
+    Waypoint(8.20, 1.65, 1.50, 290, -24),
     Waypoint(8.80, 1.95, 1.50, 330, -22),   # crates in the south-east corner
     Waypoint(9.25, 2.85, 1.50, 360, -12),   # east: shelving unit 1
     Waypoint(9.00, 3.20, 1.55, 420, -12),   # north-east: shelving unit 2, barrel
