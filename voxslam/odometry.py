@@ -31,7 +31,11 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    of the matched normals below ``min_conditioning``: a wall, a corridor) falls back to
    the prior only along the unconstrained axes (solution remapping): the position along
    them is the prior's, everything else the registration's (``StepResult.message`` says
-   so; the frame is not flagged).
+   so; the frame is not flagged). The jump test above ignores those axes (the
+   registration slides freely along them). With ``photometric`` and a coloured frame, the
+   weak axes then get the shift that aligns the frame's colours with the last keyframes'
+   (:mod:`voxslam.photometric`: floor tiles, a skirting board), when the colour has a
+   clear minimum there; otherwise the prior stays.
 6. **Keyframes and map** (the thesis's test): when the pose moved more than
    ``keyframe.min_distance`` or rotated more than ``keyframe.min_angle_deg`` from the
    last keyframe, the frame becomes a keyframe; if its novelty ratio against the local map
