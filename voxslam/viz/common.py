@@ -67,6 +67,11 @@ def plot_trajectories_top(trajectories: dict[str, np.ndarray], ax=None, *, plane
     for label, pos in (markers or {}).items():
         pos = np.asarray(pos)
         ax.scatter(pos[:, axes[0]], pos[:, axes[1]], s=12, label=label, zorder=3)
+    return finish_top_view(ax, plane, title)
+
+
+def finish_top_view(ax, plane: str, title: str):
+    """Axis labels (m) of ``plane``, equal aspect, grid, legend and title of a top view."""
     ax.set_xlabel(f"{plane[0]} [m]")
     ax.set_ylabel(f"{plane[1]} [m]")
     ax.set_aspect("equal", adjustable="datalim")

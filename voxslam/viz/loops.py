@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .common import finish_top_view
+
 __all__ = [
     "before_after",
     "plot_loop_trajectories",
@@ -77,13 +79,7 @@ def plot_loop_trajectories(gt: np.ndarray, before: np.ndarray, after: np.ndarray
                 label=f"loop ({status})" if status not in drawn else None, zorder=4)
         drawn.add(status)
     ax.scatter(*gt[0, [i, j]], color="k", marker="o", s=30, zorder=5, label="start")
-    ax.set_xlabel(f"{plane[0]} [m]")
-    ax.set_ylabel(f"{plane[1]} [m]")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    ax.set_title(title)
-    return ax
+    return finish_top_view(ax, plane, title)
 
 
 def plot_ate_before_after(stamps: np.ndarray, ate_before: np.ndarray, ate_after: np.ndarray, ax=None, *,
