@@ -191,9 +191,10 @@ class OdometryConfig:
     min_conditioning: float = param(0.01, "degeneracy: translation axes whose eigenvalue of the mean n n^T of the "
                                     "matched normals is below this keep the motion prior (1/3 = isotropic, "
                                     "0 = unconstrained)", lo=0.0, hi=0.34)
-    photometric: bool = param(True, "with failure_checks: along degenerate translation axes, use coloured ICP "
-                              "(Park et al. 2017) against the last keyframes instead of the motion prior, when "
-                              "the frames have colour")
+    photometric: bool = param(True, "with failure_checks: along degenerate translation axes, take the shift that "
+                              "aligns the frame's colours with the last keyframes' (Park et al. 2017 residual, "
+                              "voxslam.photometric) instead of the motion prior, when the frames have colour and "
+                              "it has a clear minimum")
     photometric_keyframes: int = param(3, "photometric target: the last this many keyframes' coloured clouds",
                                        lo=1, hi=1000)
     photometric_voxel_factor: float = param(0.5, "photometric clouds are downsampled to factor x voxel_size "

@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .preprocess import estimate_normals, to_open3d
+
 __all__ = ["ColorKeyframes", "PhotometricTarget", "PhotometricResult", "align_weak_axes", "luma",
            "downsample_colored"]
 
@@ -49,10 +51,11 @@ def luma(colors: np.ndarray) -> np.ndarray:
 
 
 def downsample_colored(points: np.ndarray, colors: np.ndarray, voxel_size: float):
-    """Voxel-grid means of points (m) and their colours: ``(points (M, 3), colors (M, 3))``."""
+    """Voxel-grid means of points (m) and their colours: ``(points (M, 3), colors (M, 3))``
+    (the cells of :func:`voxslam.preprocess.downsample`)."""
     import open3d as o3d
 
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    cloud = to_open3d(points)
     cloud.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64))
     down = cloud.voxel_down_sample(float(voxel_size))
     return np.asarray(down.points), np.asarray(down.colors)
@@ -77,14 +80,12 @@ class PhotometricTarget:
     @classmethod
     def build(cls, points: np.ndarray, colors: np.ndarray, normal_radius: float,
               neighbors: int = 10) -> "PhotometricTarget":
-        """Normals (Open3D, ``normal_radius``) and tangent-plane gradients (least squares
-        over the ``neighbors`` nearest points, Park et al. eq. 10) of a coloured cloud."""
-        import open3d as o3d
+        """Normals (:func:`voxslam.preprocess.estimate_normals`, ``normal_radius``) and
+        tangent-plane gradients (least squares over the ``neighbors`` nearest points, Park et
+        al. eq. 10) of a coloured cloud."""
         from scipy.spatial import cKDTree
 
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(float(normal_radius), 30))
-        normals = np.asarray(cloud.normals)
+        normals = estimate_normals(points, normal_radius)
         intensity = luma(colors)
         tree = cKDTree(points)
         k = int(min(neighbors, len(points)))
