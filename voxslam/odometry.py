@@ -173,18 +173,18 @@ def weak_translation_axes(reg: MapRegistration, min_conditioning: float) -> np.n
 
 
 def keep_prior_along_degenerate_axes(estimate: np.ndarray, prior: np.ndarray, reg: MapRegistration,
-                                     min_conditioning: float) -> tuple[np.ndarray, int]:
+                                     min_conditioning: float) -> tuple[np.ndarray, np.ndarray]:
     """Solution remapping for translation: along every translation axis the matched normals
     do not constrain (:func:`weak_translation_axes`), the estimate keeps the motion prior's
     position; the constrained axes and the rotation keep the registration's. Returns the
-    pose and the number of degenerate axes (0..3)."""
+    pose and the (3, K) degenerate axes (K = 0..3)."""
     weak = weak_translation_axes(reg, min_conditioning)
     if weak.shape[1] == 0:
-        return estimate, 0
+        return estimate, weak
     out = estimate.copy()
     delta = estimate[:3, 3] - prior[:3, 3]
     out[:3, 3] = estimate[:3, 3] - weak @ (weak.T @ delta)
-    return out, int(weak.shape[1])
+    return out, weak
 
 
 def _empty_timings() -> dict[str, float]:
@@ -397,13 +397,12 @@ class LocalMapOdometry:
         message = ""
         estimate = reg.transformation
         if c.failure_checks:
-            estimate, n_weak = keep_prior_along_degenerate_axes(estimate, prior, reg, c.min_conditioning)
-            if n_weak:
-                message = (f"degenerate geometry: {n_weak} translation axis/axes unconstrained "
+            estimate, weak = keep_prior_along_degenerate_axes(estimate, prior, reg, c.min_conditioning)
+            if weak.shape[1]:
+                message = (f"degenerate geometry: {weak.shape[1]} translation axis/axes unconstrained "
                            f"(conditioning {reg.conditioning:.4f} < {c.min_conditioning}), kept from the motion prior")
                 if c.photometric and frame.colors is not None:
-                    estimate, note = self._photometric(frame, estimate, weak_translation_axes(reg, c.min_conditioning),
-                                                       timings)
+                    estimate, note = self._photometric(frame, estimate, weak, timings)
                     message += f"; {note}"
         self.details["degenerate_axes"] = message
         self.pose = estimate
