@@ -181,6 +181,21 @@ def _voxel_centroids(points, voxel, min_range, max_range):
     return out, cnt[:m].copy()
 
 
+@nb.njit(cache=True, inline="always")
+def _closer(tkeys, tslot, map_pts, k, x, y, z, best, bi):
+    """The map point of cell key ``k`` if it is closer to (x, y, z) than the current best
+    (squared distance ``best``, slot ``bi``): returns the updated ``(best, bi)``."""
+    s = _lookup(tkeys, tslot, k)
+    if s >= 0:
+        ex = map_pts[s, 0] - x
+        ey = map_pts[s, 1] - y
+        ez = map_pts[s, 2] - z
+        d = ex * ex + ey * ey + ez * ez
+        if d < best:
+            return d, s
+    return best, bi
+
+
 @nb.njit(cache=True)
 def _nearest(query, tkeys, tslot, map_pts, voxel, max_dist):
     n = query.shape[0]
@@ -198,15 +213,8 @@ def _nearest(query, tkeys, tslot, map_pts, voxel, max_dist):
         for dx in range(-1, 2):
             for dy in range(-1, 2):
                 for dz in range(-1, 2):
-                    s = _lookup(tkeys, tslot, _key(ix + dx, iy + dy, iz + dz))
-                    if s >= 0:
-                        ex = map_pts[s, 0] - x
-                        ey = map_pts[s, 1] - y
-                        ez = map_pts[s, 2] - z
-                        d = ex * ex + ey * ey + ez * ez
-                        if d < best:
-                            best = d
-                            bi = s
+                    best, bi = _closer(tkeys, tslot, map_pts, _key(ix + dx, iy + dy, iz + dz), x, y, z,
+                                       best, bi)
         if bi >= 0:
             idx[i] = bi
             dist2[i] = best
@@ -237,15 +245,8 @@ def _nearest_octant(query, tkeys, tslot, map_pts, voxel, max_dist):
         for a in range(2):
             for b in range(2):
                 for c in range(2):
-                    s = _lookup(tkeys, tslot, _key(ix + a * sx, iy + b * sy, iz + c * sz))
-                    if s >= 0:
-                        ex = map_pts[s, 0] - x
-                        ey = map_pts[s, 1] - y
-                        ez = map_pts[s, 2] - z
-                        d = ex * ex + ey * ey + ez * ez
-                        if d < best:
-                            best = d
-                            bi = s
+                    best, bi = _closer(tkeys, tslot, map_pts, _key(ix + a * sx, iy + b * sy, iz + c * sz),
+                                       x, y, z, best, bi)
         if bi >= 0:
             idx[i] = bi
             dist2[i] = best
