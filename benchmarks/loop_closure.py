@@ -41,9 +41,10 @@ import numpy as np
 
 import voxslam
 from voxslam import pipeline
-from voxslam.config import load_config
-from voxslam.localization import make_localizer
-from voxslam.loops import DriftingGroundTruth, LoopClosingLocalizer, false_loops, loop_error
+from voxslam.core.config import load_config
+from voxslam.loops import DriftingGroundTruth, LoopClosingLocalizer
+from voxslam.pipeline import make_localizer
+from voxslam.validation.loop_audit import false_loops, loop_error
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"

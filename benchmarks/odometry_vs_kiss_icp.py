@@ -15,7 +15,7 @@ Sequences: ``7scenes`` (``../shared/data/7scenes``, 600 real Kinect frames, skip
 absent), ``sim`` (the built-in sequence) and ``sim+mask`` (the thesis's noise mask, frame
 ``i`` seeded with ``[seed, i]`` like ``voxslam.pipeline.run``).
 
-Per method it prints ATE RMSE (Umeyama SE(3) alignment, ``voxslam.metrics``), the RPE at
+Per method it prints ATE RMSE (Umeyama SE(3) alignment, ``voxslam.validation.metrics``), the RPE at
 1 frame (RMSE and max, m), the mean KITTI-style translational drift over 1..5 m segments
 (%), frames/s from wall-clock time of the step alone, CPU ms per frame
 (``time.process_time``: steadier than wall time when the cores are shared, but it adds the
@@ -41,9 +41,10 @@ import numpy as np
 import yaml
 
 import voxslam
-from voxslam import metrics
-from voxslam.config import Config, load_config
-from voxslam.localization import make_base_localizer, make_localizer
+from voxslam.validation import metrics
+from voxslam.core.config import Config, load_config
+from voxslam.localization import make_base_localizer
+from voxslam.pipeline import make_localizer
 from voxslam.pipeline import add_frame_noise
 
 ROOT = Path(__file__).resolve().parent.parent

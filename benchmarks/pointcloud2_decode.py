@@ -4,7 +4,7 @@ The thesis's reader decoded each PointCloud2 point by point with ``struct.unpack
 script times that approach (``struct_decode`` below: one precompiled ``Struct.unpack_from``
 per point, the fastest per-point form; ``struct_decode_per_field``: one ``struct.unpack``
 per field, the naive form) against
-:func:`voxslam.pointcloud2.decode_pointcloud2` on the same organized 640x480 cloud (x, y, z
+:func:`voxslam.data.pointcloud2.decode_pointcloud2` on the same organized 640x480 cloud (x, y, z
 FLOAT32 + packed rgb, ~10 % invalid NaN pixels), in one process, interleaved, several
 repetitions, after checking both return the same points and colours.
 
@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from voxslam.pointcloud2 import decode_pointcloud2, encode_pointcloud2
+from voxslam.data.pointcloud2 import decode_pointcloud2, encode_pointcloud2
 
 _STRUCT_TYPES = {1: "b", 2: "B", 3: "h", 4: "H", 5: "i", 6: "I", 7: "f", 8: "d"}
 

@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 import voxslam
-from voxslam import metrics
-from voxslam.frame import Frame
+from voxslam.validation import metrics
+from voxslam.core.frame import Frame
 from voxslam.localization import STAGES, ThesisLocalizer
 from voxslam.noise import apply_noise
 

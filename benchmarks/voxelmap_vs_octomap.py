@@ -34,10 +34,10 @@ SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
 def simulated_scan(seed: int = 0, stamp: float = 20.0) -> tuple[np.ndarray, np.ndarray, str]:
     """One 640x480 frame of the built-in scene along the default camera path, with the
     simulator's Kinect noise model; world points (N, 3) and the camera origin."""
-    from voxslam.simulator import DepthNoiseModel, apply_depth_noise, intrinsics_for
-    from voxslam.simulator.path import hand_held_path
-    from voxslam.simulator.render import Renderer
-    from voxslam.simulator.scene import build_default_scene
+    from voxslam.data.simulator import DepthNoiseModel, apply_depth_noise, intrinsics_for
+    from voxslam.data.simulator.path import hand_held_path
+    from voxslam.data.simulator.render import Renderer
+    from voxslam.data.simulator.scene import build_default_scene
 
     intr = intrinsics_for((640, 480))
     pose = hand_held_path(np.array([stamp]), np.random.default_rng(seed)).poses[0]
@@ -84,8 +84,8 @@ def make_octree(pyoctomap, res: float):
 
 def run_case(pyoctomap, scans, res, max_range, reps):
     """Time and compare both maps integrating ``scans`` = [(points (N, 3), origin (3,)), ...]."""
-    from voxslam.voxelmap import VoxelMap
-    from voxslam.voxelmap.compare import classification_agreement, map_cells, octree_cells
+    from voxslam.mapping.voxelmap import VoxelMap
+    from voxslam.mapping.voxelmap.compare import classification_agreement, map_cells, octree_cells
 
     def ours():
         m = VoxelMap(res)

@@ -1,6 +1,6 @@
 """Test helpers: write small bags with arbitrary topics/types/stamps (ROS1, sqlite3, mcap).
 
-Independent of :func:`voxslam.datasets.bag.write_sequence_bag` so reader tests can use
+Independent of :func:`voxslam.data.bag.write_sequence_bag` so reader tests can use
 stamps, types and topics that writer never produces (different cloud and pose stamps,
 Odometry/PoseStamped, TF trees, several cloud topics).
 """
@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from voxslam import se3
-from voxslam.pointcloud2 import encode_pointcloud2, stamp_to_sec_nanosec
+from voxslam.core import se3
+from voxslam.data.pointcloud2 import encode_pointcloud2, stamp_to_sec_nanosec
 
 
 class BagBuilder:

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from _bag_helpers import BagBuilder, pose_at, tiny_cloud
-from voxslam import se3
-from voxslam.datasets import describe, open_dataset
-from voxslam.datasets.bag import BagDataset, describe_bag, pair_poses, write_sequence_bag
-from voxslam.errors import DatasetError
+from voxslam.core import se3
+from voxslam.data import describe, open_dataset
+from voxslam.data.bag import BagDataset, describe_bag, pair_poses, write_sequence_bag
+from voxslam.core.errors import DatasetError
 
 STORAGES = ("mcap", "sqlite3", "ros1")
 N_FRAMES = 5

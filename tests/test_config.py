@@ -1,7 +1,7 @@
 import pytest
 
-from voxslam.config import CONFIG_DIR, Config, config_from_dict, load_config
-from voxslam.errors import ConfigError
+from voxslam.core.config import CONFIG_DIR, Config, config_from_dict, load_config
+from voxslam.core.errors import ConfigError
 
 
 def test_thesis_values_exactly():

@@ -10,12 +10,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from voxslam import se3
-from voxslam.config import Config, load_config
-from voxslam.errors import ConfigError
-from voxslam.frame import Frame
-from voxslam.localization import BRANCHES, STAGES, ThesisLocalizer, make_localizer, novelty_ratio
-from voxslam.registration import pose_distance
+from voxslam.core import se3
+from voxslam.core.config import Config, load_config
+from voxslam.core.errors import ConfigError
+from voxslam.core.frame import Frame
+from voxslam.localization import BRANCHES, STAGES, ThesisLocalizer, novelty_ratio
+from voxslam.pipeline import make_localizer
+from voxslam.localization.registration import pose_distance
 
 #: world_T_camera rotation of a camera looking along world +x with world z up
 LOOK_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])

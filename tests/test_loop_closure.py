@@ -14,22 +14,23 @@ import dataclasses
 import numpy as np
 import pytest
 
-from voxslam import pipeline, se3
-from voxslam.config import Config, load_config
-from voxslam.frame import Frame
-from voxslam.localization import make_localizer
+from voxslam import pipeline
+
+from voxslam.core import se3
+from voxslam.core.config import Config, load_config
+from voxslam.core.frame import Frame
+from voxslam.pipeline import make_localizer
 from voxslam.loops import (
     DriftingGroundTruth,
     LoopClosingLocalizer,
     PoseGraph,
-    false_loops,
     loop_candidates,
-    loop_error,
     make_node_cloud,
     propagate_corrections,
     verify_loop,
 )
-from voxslam.metrics import ate
+from voxslam.validation.loop_audit import false_loops, loop_error
+from voxslam.validation.metrics import ate
 
 #: world_T_camera rotation of a camera looking along world +x with world z up
 LOOK_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -330,7 +331,7 @@ def test_a_correct_loop_reduces_the_error_of_a_drifted_sequence(loop_sequence, l
 
 def test_the_map_is_rebuilt_from_corrected_poses(loop_sequence, loop_run, world):
     """The rebuilt map lies closer to the true surface than the drifted odometry's map."""
-    from voxslam.metrics.map_errors import chamfer
+    from voxslam.validation.metrics.map_errors import chamfer
 
     poses, _ = loop_sequence
     r = loop_run

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from voxslam.config import MapConfig
-from voxslam.errors import DatasetError, InputError
-from voxslam.frame import Frame
+from voxslam.core.config import MapConfig
+from voxslam.core.errors import DatasetError, InputError
+from voxslam.core.frame import Frame
 from voxslam.mapping import build_map, integrate_frame, sweep_voxel_sizes, world_scans
-from voxslam.se3 import make_pose, rotvec_to_matrix, transform_points
-from voxslam.trajectory import Trajectory
-from voxslam.voxelmap import VoxelMap
+from voxslam.core.se3 import make_pose, rotvec_to_matrix, transform_points
+from voxslam.core.trajectory import Trajectory
+from voxslam.mapping.voxelmap import VoxelMap
 
 
 def make_frames(n: int = 6, seed: int = 0) -> list[Frame]:

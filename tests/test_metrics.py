@@ -1,4 +1,4 @@
-"""Unit tests of voxslam.metrics on synthetic trajectories and point sets with known answers."""
+"""Unit tests of voxslam.validation.metrics on synthetic trajectories and point sets with known answers."""
 
 from __future__ import annotations
 
@@ -7,9 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from voxslam import metrics, se3
-from voxslam.errors import MetricsError
-from voxslam.trajectory import Trajectory
+from voxslam.validation import metrics
+
+from voxslam.core import se3
+from voxslam.core.errors import MetricsError
+from voxslam.core.trajectory import Trajectory
 
 
 def rot_z(deg: float) -> np.ndarray:

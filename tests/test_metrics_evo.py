@@ -1,4 +1,4 @@
-"""Cross-checks of voxslam.metrics against evo and the KITTI odometry devkit on real data.
+"""Cross-checks of voxslam.validation.metrics against evo and the KITTI odometry devkit on real data.
 
 Reference values come from evo's own API (the functions behind ``evo_ape``/``evo_rpe``) and
 from a loop-for-loop Python transcription of the devkit's ``evaluate_odometry.cpp`` written
@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from voxslam import metrics
-from voxslam.trajectory import Trajectory
+from voxslam.validation import metrics
+from voxslam.core.trajectory import Trajectory
 
 evo = pytest.importorskip("evo")
 from evo.core import metrics as evo_metrics  # noqa: E402

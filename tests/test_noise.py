@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from voxslam.config import NoiseConfig
-from voxslam.errors import InputError
-from voxslam.frame import Frame
+from voxslam.core.config import NoiseConfig
+from voxslam.core.errors import InputError
+from voxslam.core.frame import Frame
 from voxslam.noise import apply_noise, as_generator, mask_noise, noisy_frame, sensor_noise
 
 
@@ -72,7 +72,7 @@ def test_input_is_not_modified():
 
 
 def test_sensor_noise_moves_points_along_their_rays_with_axial_sigma():
-    from voxslam.simulator.sensor import axial_sigma
+    from voxslam.core.sensor import axial_sigma
 
     rng = np.random.default_rng(0)
     n = 50_000

@@ -1,4 +1,4 @@
-"""Behaviour of the default localizer (voxslam.odometry.LocalMapOdometry, issue 6)."""
+"""Behaviour of the default localizer (voxslam.localization.odometry.LocalMapOdometry, issue 6)."""
 
 from __future__ import annotations
 
@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 
 import voxslam
-from voxslam import metrics, se3
-from voxslam.config import Config, load_config
-from voxslam.frame import Frame
-from voxslam.local_map import LocalMap, voxel_centroids
+from voxslam.validation import metrics
+from voxslam.core import se3
+from voxslam.core.config import Config, load_config
+from voxslam.core.frame import Frame
+from voxslam.localization.odometry.local_map import LocalMap, voxel_centroids
 from voxslam.localization import make_base_localizer
-from voxslam.motion import ConstantVelocity, apply_twist, twist_between
-from voxslam.odometry import BRANCHES, STAGES, LocalMapOdometry
+from voxslam.localization.odometry.motion import ConstantVelocity, apply_twist, twist_between
+from voxslam.localization.odometry import BRANCHES, STAGES, LocalMapOdometry
 
 
 # ------------------------------------------------------------------ a synthetic room

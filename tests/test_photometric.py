@@ -1,4 +1,4 @@
-"""Colour along degenerate axes (voxslam.photometric, and its use in the default odometry)."""
+"""Colour along degenerate axes (voxslam.localization.odometry.photometric, and its use in the default odometry)."""
 
 from __future__ import annotations
 
@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 import voxslam
-from voxslam import metrics, se3
-from voxslam.config import Config
-from voxslam.frame import Frame
-from voxslam.odometry import LocalMapOdometry
-from voxslam.photometric import ColorKeyframes, align_weak_axes, downsample_colored
+from voxslam.validation import metrics
+from voxslam.core import se3
+from voxslam.core.config import Config
+from voxslam.core.frame import Frame
+from voxslam.localization.odometry import LocalMapOdometry
+from voxslam.localization.odometry.photometric import ColorKeyframes, align_weak_axes, downsample_colored
 
 
 def _camera(position, yaw_deg: float = -90.0, pitch_deg: float = -30.0) -> np.ndarray:

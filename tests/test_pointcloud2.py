@@ -12,8 +12,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from voxslam.errors import DatasetError, PointCloud2Error
-from voxslam.pointcloud2 import (
+from voxslam.core.errors import DatasetError, PointCloud2Error
+from voxslam.data.pointcloud2 import (
     DecodedCloud,
     decode_pointcloud2,
     encode_pointcloud2,

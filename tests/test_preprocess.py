@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from voxslam import se3
-from voxslam.config import PreprocessConfig
-from voxslam.errors import InputError
-from voxslam import preprocess as pp
+from voxslam.core import se3
+from voxslam.core.config import PreprocessConfig
+from voxslam.core.errors import InputError
+from voxslam.localization import preprocess as pp
 
 
 def _sphere_cap(n=3000, radius=1.0, seed=0):

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from voxslam import se3
-from voxslam.config import IcpConfig, PreprocessConfig
-from voxslam.errors import InputError
-from voxslam import preprocess as pp
-from voxslam.registration import MIN_CORRESPONDENCES, pose_distance, register
+from voxslam.core import se3
+from voxslam.core.config import IcpConfig, PreprocessConfig
+from voxslam.core.errors import InputError
+from voxslam.localization import preprocess as pp
+from voxslam.localization.registration import MIN_CORRESPONDENCES, pose_distance, register
 
 
 def room(n=30000, seed=0):

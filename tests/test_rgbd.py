@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from voxslam import se3
-from voxslam.camera import PinholeIntrinsics
-from voxslam.datasets import describe, open_dataset
-from voxslam.datasets import rgbd
-from voxslam.datasets.rgbd import (
+from voxslam.core import se3
+from voxslam.core.camera import PinholeIntrinsics
+from voxslam.data import describe, open_dataset
+from voxslam.data import rgbd
+from voxslam.data.rgbd import (
     ROS_DEFAULT_INTRINSICS,
     TUM_INTRINSICS,
     SevenScenesDataset,
@@ -21,7 +21,7 @@ from voxslam.datasets.rgbd import (
     depth_image_to_frame,
     read_depth_png,
 )
-from voxslam.errors import DatasetError
+from voxslam.core.errors import DatasetError
 
 
 def _write_png16(path, raw):

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from voxslam import se3
-from voxslam.errors import InputError
+from voxslam.core import se3
+from voxslam.core.errors import InputError
 
 
 def random_pose(rng):

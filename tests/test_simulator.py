@@ -5,19 +5,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from voxslam import se3
-from voxslam.errors import InputError
-from voxslam.simulator import generate, sensor
-from voxslam.simulator.path import (
+from voxslam.core import se3
+from voxslam.core.errors import InputError
+from voxslam.core import sensor
+from voxslam.data.simulator import generate
+from voxslam.data.simulator.path import (
     DEFAULT_WAYPOINTS,
     HandheldJitter,
     camera_rotation,
     hand_held_path,
     motion_statistics,
 )
-from voxslam.simulator.render import Renderer
-from voxslam.simulator.scene import build_default_scene, sample_surface
-from voxslam.simulator.sensor import DepthNoiseModel, apply_depth_noise, axial_sigma
+from voxslam.data.simulator.render import Renderer
+from voxslam.data.simulator.scene import build_default_scene, sample_surface
+from voxslam.core.sensor import DepthNoiseModel, apply_depth_noise, axial_sigma
 
 TINY = {"resolution": (80, 60), "surface_spacing": 0.05}
 
@@ -55,7 +56,7 @@ def tiny_bags(tmp_path_factory):
 
 
 def _frames(bag):
-    from voxslam.simulator import open_simulated
+    from voxslam.data.simulator import open_simulated
 
     with open_simulated(bag) as data:
         return list(data)
@@ -305,7 +306,7 @@ def test_different_seed_gives_different_noise(tiny_bags):
 
 
 def test_frames_are_organized_coloured_and_non_empty(tiny_bags):
-    from voxslam.simulator import open_simulated
+    from voxslam.data.simulator import open_simulated
 
     with open_simulated(tiny_bags["a"]) as data:
         assert len(data) == 4
@@ -328,7 +329,7 @@ def test_frames_are_organized_coloured_and_non_empty(tiny_bags):
 
 def test_gt_pose_maps_noise_free_clouds_onto_the_scene(tiny_bags, scene):
     """End to end: bag encoding, pose topic and frame conventions agree with the geometry."""
-    from voxslam.simulator import open_simulated
+    from voxslam.data.simulator import open_simulated
 
     with open_simulated(tiny_bags["clean"]) as data:
         surface = data.reference_surface()

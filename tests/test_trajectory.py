@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from voxslam import se3
-from voxslam.errors import TrajectoryError
-from voxslam.trajectory import Trajectory
+from voxslam.core import se3
+from voxslam.core.errors import TrajectoryError
+from voxslam.core.trajectory import Trajectory
 
 
 def helix(n=20):

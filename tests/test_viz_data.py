@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from voxslam import se3
-from voxslam.camera import PinholeIntrinsics
-from voxslam.datasets.rgbd import depth_image_to_frame
-from voxslam.frame import Frame
-from voxslam.trajectory import Trajectory
+from voxslam.core import se3
+from voxslam.core.camera import PinholeIntrinsics
+from voxslam.data.rgbd import depth_image_to_frame
+from voxslam.core.frame import Frame
+from voxslam.core.trajectory import Trajectory
 from voxslam.viz import data as vd
 
 K = PinholeIntrinsics(8, 6, 10.0, 10.0, 3.5, 2.5)
@@ -96,7 +96,7 @@ def test_figures_build():
 
 def test_frame_browser_redraws_on_slider_move():
     pytest.importorskip("ipywidgets")
-    from voxslam.datasets.base import Dataset
+    from voxslam.data.base import Dataset
     from voxslam.widgets.data import frame_browser
 
     class Tiny(Dataset):

@@ -8,10 +8,10 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from voxslam.config import MapConfig
-from voxslam.errors import InputError, MapError
-from voxslam.voxelmap import VoxelMap, logit
-from voxslam.voxelmap.compare import classification_agreement, map_cells, octree_cells
+from voxslam.core.config import MapConfig
+from voxslam.core.errors import InputError, MapError
+from voxslam.mapping.voxelmap import VoxelMap, logit
+from voxslam.mapping.voxelmap.compare import classification_agreement, map_cells, octree_cells
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -300,7 +300,7 @@ def test_slice_image_matches_state_queries():
 
 # --------------------------------------------------------------------------- export
 def test_ply_and_pointcloud2_export(tmp_path):
-    from voxslam.pointcloud2 import decode_pointcloud2
+    from voxslam.data.pointcloud2 import decode_pointcloud2
 
     pts, origin = room_scan(40, 30)
     vmap = VoxelMap(0.1)

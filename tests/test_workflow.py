@@ -11,9 +11,9 @@ import pytest
 import voxslam
 from voxslam import pipeline
 from voxslam.cli import main
-from voxslam.config import load_config
-from voxslam.errors import TrajectoryError
-from voxslam.evaluation import summary_table
+from voxslam.core.config import load_config
+from voxslam.core.errors import TrajectoryError
+from voxslam.validation.tables import summary_table
 
 REQUIRED_KEYS = {
     "frames", "fps", "ate_rmse_m", "ate_median_m", "ate_max_m", "rpe_trans_rmse_m", "rpe_rot_rmse_deg",
@@ -25,7 +25,7 @@ REQUIRED_KEYS = {
 @pytest.fixture(scope="module")
 def tiny_bag(tmp_path_factory):
     """A short, small simulated sequence (the built-in scene, 160x120, 45 frames)."""
-    from voxslam.simulator import simulate
+    from voxslam.data.simulator import simulate
 
     return simulate(tmp_path_factory.mktemp("sim") / "bag", seed=3, n_frames=45, resolution=(160, 120))
 
@@ -70,10 +70,11 @@ def test_noise_is_seeded_per_frame(tiny_bag):
 
 
 def test_results_folder_is_complete_and_never_overwritten(thesis_result, tmp_path):
-    from voxslam.results import write_results
+    from voxslam.validation.results import write_results
+    from voxslam.viz.validation import save_run_plots
 
-    first = write_results(thesis_result, tmp_path)
-    second = write_results(thesis_result, tmp_path)
+    first = write_results(thesis_result, tmp_path, plots=save_run_plots)
+    second = write_results(thesis_result, tmp_path, plots=save_run_plots)
     assert first != second and first.exists() and second.exists()
     assert os.readlink(tmp_path / "latest") == second.name
     for name in ("config.yaml", "metrics.json", "summary.txt", "trajectory_tum.txt", "trajectory_kitti.txt",
@@ -87,22 +88,20 @@ def test_results_folder_is_complete_and_never_overwritten(thesis_result, tmp_pat
     gt = voxslam.Trajectory.read_tum(first / "groundtruth_tum.txt")
     assert len(est) == len(gt) == 45
     # the results bag opens with our own reader: poses and the map cloud
-    from voxslam.datasets.bag import describe_bag
+    from voxslam.data.bag import describe_bag
 
     text = describe_bag(first / "results_bag")
     assert "/voxslam/pose" in text and "/voxslam/map" in text
 
 
 def test_interrupted_write_leaves_nothing(thesis_result, tmp_path, monkeypatch):
-    from voxslam import results
-    from voxslam.viz import validation
+    from voxslam.validation import results
 
     def boom(*_a, **_k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(validation, "save_run_plots", boom)
     with pytest.raises(KeyboardInterrupt):
-        results.write_results(thesis_result, tmp_path)
+        results.write_results(thesis_result, tmp_path, plots=boom)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -129,7 +128,7 @@ def test_cli_run_evaluate_report(tiny_bag, tmp_path, capsys):
 
 
 def test_cli_evaluate_matches_metrics_on_real_tum(trajectories_dir, capsys):
-    from voxslam.evaluation import evaluate_files
+    from voxslam.validation.evaluation import evaluate_files
 
     est = trajectories_dir / "freiburg1_xyz-rgbdslam.txt"
     ref = trajectories_dir / "freiburg1_xyz-groundtruth.txt"

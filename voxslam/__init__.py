@@ -8,11 +8,11 @@ Quick start::
     cfg = voxslam.load_config("thesis")       # the thesis's values exactly
 """
 
-from .config import Config, load_config
-from .datasets import default_dataset, open_dataset
-from .errors import VoxslamError
-from .frame import Frame
-from .trajectory import Trajectory
+from .core.config import Config, load_config
+from .core.errors import VoxslamError
+from .core.frame import Frame
+from .core.trajectory import Trajectory
+from .data import default_dataset, open_dataset
 
 __version__ = "0.1.0"
 

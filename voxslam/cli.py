@@ -1,7 +1,7 @@
 """The ``voxslam`` command line.
 
 Each sub-command is a thin wrapper around a package function; errors a user can cause
-(:class:`~voxslam.errors.VoxslamError`) print one line and exit with status 2.
+(:class:`~voxslam.core.errors.VoxslamError`) print one line and exit with status 2.
 """
 
 from __future__ import annotations
@@ -9,29 +9,32 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .errors import VoxslamError
+from . import pipeline
+from .core.config import load_config
+from .core.errors import VoxslamError
+from .data import default_dataset, describe, open_dataset
+from .data.simulator import simulate_default
+from .sweeps import plan, resolve_cell_function, sweep
+from .validation.evaluation import evaluate_files
+from .validation.results import report_folder, write_results
+from .validation.tables import format_trajectory_metrics, summary_table
+from .viz.validation import save_run_plots
 
 __all__ = ["main", "build_parser"]
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from .datasets import describe
-
     print(describe(args.path))
     return 0
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .simulator import simulate_default
-
     out = simulate_default(out=args.out, seed=args.seed, force=True, progress=not args.quiet)
     print(f"wrote simulated sequence to {out}")
     return 0
 
 
 def _open_data(path: str | None, args: argparse.Namespace):
-    from .datasets import default_dataset, open_dataset
-
     options = {}
     if getattr(args, "stride", None):
         options["stride"] = args.stride
@@ -45,11 +48,6 @@ def _open_data(path: str | None, args: argparse.Namespace):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from . import pipeline
-    from .config import load_config
-    from .evaluation import summary_table
-    from .results import write_results
-
     config = load_config(args.config)
     if args.no_loops and hasattr(config, "loop_closure"):
         config = config.with_overrides({"loop_closure.enabled": False}, source="--no-loops")
@@ -62,7 +60,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                               progress=not args.quiet, reference=reference)
         reference = result.reference_points
         metrics = result.metrics()
-        folder = write_results(result, args.out, metrics=metrics, plots=not args.no_plots)
+        folder = write_results(result, args.out, metrics=metrics, plots=None if args.no_plots else save_run_plots)
         all_metrics[result.name] = metrics
         folders.append(folder)
     print(summary_table(all_metrics, thesis=args.noise == "both"))
@@ -72,8 +70,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from .evaluation import evaluate_files, format_trajectory_metrics
-
     metrics = evaluate_files(args.estimate, args.reference, align=args.align, max_diff=args.max_diff,
                              drift_lengths=args.drift_lengths, rpe_delta=args.delta, rpe_unit=args.delta_unit)
     print(format_trajectory_metrics(metrics))
@@ -81,15 +77,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .evaluation import report_folder
-
     print(report_folder(args.dir, thesis=args.thesis))
     return 0
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from .sweeps import plan, resolve_cell_function, sweep
-
     cell_fn = resolve_cell_function(args.cell)
     if args.dry_run:
         spec, cells, todo = plan(args.spec, retry_failed=not args.no_retry, progress=not args.quiet)

@@ -6,7 +6,7 @@ Two models, selected by ``NoiseConfig.model``:
   ``u < p`` (``probability``) get independent ``N(mean, std^2)`` offsets on x, y and z
   (metres); the others are left exactly as they were.
 - ``"sensor"`` — a depth-dependent sensor model along the viewing ray, the one the
-  simulator uses (:func:`voxslam.simulator.sensor.axial_sigma`): every point with positive
+  simulator uses (:func:`voxslam.core.sensor.axial_sigma`): every point with positive
   depth ``z`` moves along its ray so that its depth changes by ``N(0, axial_sigma(z)^2)``
   (its pixel stays the same). Works on real sensor-frame clouds too.
 - ``"both"`` — the sensor model first, then the thesis mask.
@@ -22,9 +22,10 @@ import dataclasses
 
 import numpy as np
 
-from .config import NoiseConfig
-from .errors import InputError
-from .frame import Frame
+from .core.config import NoiseConfig
+from .core.errors import InputError
+from .core.frame import Frame
+from .core.sensor import axial_sigma
 
 __all__ = ["NoiseResult", "mask_noise", "sensor_noise", "apply_noise", "noisy_frame", "as_generator"]
 
@@ -93,12 +94,12 @@ def sensor_noise(points: np.ndarray, rng: int | np.random.Generator | None = Non
     Args:
         points: (N, 3) sensor-frame points (m).
         rng: seed or Generator.
-        sigma: callable depth (m) -> axial std-dev (m); default the simulator's
-            :func:`voxslam.simulator.sensor.axial_sigma`.
+        sigma: callable depth (m) -> axial std-dev (m); default the Kinect v1 model
+            :func:`voxslam.core.sensor.axial_sigma`.
     """
     pts = _check(points)
     if sigma is None:
-        from .simulator.sensor import axial_sigma as sigma
+        sigma = axial_sigma
     gen = as_generator(rng)
     z = pts[:, 2]
     touched = np.isfinite(pts).all(axis=1) & (z > 0)

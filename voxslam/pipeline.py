@@ -18,15 +18,23 @@ from dataclasses import dataclass, field
 from typing import Iterable
 
 import numpy as np
+from scipy.spatial import cKDTree
+from tqdm.auto import tqdm
 
-from . import se3
-from .config import Config
-from .errors import DatasetError
-from .frame import Frame
-from .step import StepResult
-from .trajectory import Trajectory
+from .core import se3
+from .core.config import Config
+from .core.errors import DatasetError
+from .core.frame import Frame
+from .core.trajectory import Trajectory, anchor_to_ground_truth
+from .localization import Localizer, make_base_localizer
+from .localization.base import StepResult
+from .loops import LoopClosingLocalizer
+from .mapping.known_poses import build_map
+from .mapping.voxelmap import VoxelMap
+from .noise import apply_noise
+from .validation.evaluation import evaluate_result
 
-__all__ = ["Result", "run", "anchor_to_ground_truth", "add_frame_noise", "reference_points"]
+__all__ = ["Result", "run", "make_localizer", "anchor_to_ground_truth", "add_frame_noise", "reference_points"]
 
 
 @dataclass
@@ -44,7 +52,7 @@ class Result:
         keyframes: frame indices that became keyframes.
         map_updates: frame indices whose clouds were inserted into the map.
         map: the voxel map built from the map updates (localizer frame).
-        steps: per-frame :class:`~voxslam.step.StepResult` (map-update points dropped).
+        steps: per-frame :class:`~voxslam.localization.base.StepResult` (map-update points dropped).
         wall_time_s: seconds spent in the timed loop (localization + map integration).
         reference_points: ground-truth surface / reference map points (world frame) or ``None``.
         extras: method-specific additions (e.g. loop closures).
@@ -104,20 +112,18 @@ class Result:
         return se3.transform_points(anchor_to_ground_truth(self.trajectory, self.ground_truth), pts)
 
     def metrics(self, **kwargs) -> dict:
-        """The metrics.json dictionary (see :func:`voxslam.evaluation.evaluate_result`)."""
-        from .evaluation import evaluate_result
-
+        """The metrics.json dictionary (see :func:`voxslam.validation.evaluation.evaluate_result`)."""
         return evaluate_result(self, **kwargs)
 
 
-def anchor_to_ground_truth(estimate: Trajectory, ground_truth: Trajectory) -> np.ndarray:
-    """``world_T_est``: the transform that puts the estimate's first pose on the ground truth's.
-
-    The localizer starts at the identity; this is the only ground-truth information used to
-    express its map in the world frame (map metrics). Trajectory metrics use their own
-    alignment (Umeyama, see :mod:`voxslam.metrics`).
-    """
-    return ground_truth.poses[0] @ se3.inverse(estimate.poses[0])
+def make_localizer(config: Config | None = None) -> Localizer:
+    """The localizer selected by ``config.localization.method``, wrapped in loop closure
+    (:class:`voxslam.loops.LoopClosingLocalizer`) when ``config.loop_closure.enabled``."""
+    config = config or Config()
+    base = make_base_localizer(config)
+    if config.loop_closure.enabled:
+        return LoopClosingLocalizer(base, config)
+    return base
 
 
 def _limited(frames: Iterable[Frame], max_frames: int | None):
@@ -130,16 +136,10 @@ def _limited(frames: Iterable[Frame], max_frames: int | None):
 def _progress(iterable, total: int | None, enabled: bool, desc: str):
     if not enabled:
         return iterable
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # pragma: no cover - tqdm is a dependency
-        return iterable
     return tqdm(iterable, total=total, desc=desc, unit="frame", leave=False)
 
 
 def _make_map(config: Config):
-    from .voxelmap import VoxelMap
-
     return VoxelMap.from_config(config.map)
 
 
@@ -149,7 +149,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     """Run localization and mapping over ``dataset`` and return a :class:`Result`.
 
     Args:
-        dataset: any sized iterable of :class:`~voxslam.frame.Frame` (see ``open_dataset``).
+        dataset: any sized iterable of :class:`~voxslam.core.frame.Frame` (see ``open_dataset``).
         config: the configuration (default ``Config()``).
         noise: apply the configured synthetic noise (``config.noise``) to every cloud.
         seed: noise seed (default ``config.seed``); frame ``i`` uses ``rng([seed, i])`` so a
@@ -161,8 +161,6 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         reference: precomputed reference points for map metrics (e.g. from an earlier run
             on the same frames); skips :func:`reference_points`.
     """
-    from .localization import make_localizer
-
     config = config or Config()
     seed = config.seed if seed is None else int(seed)
     localizer = localizer or make_localizer(config)
@@ -235,8 +233,6 @@ def add_frame_noise(frame: Frame, config: Config, seed: int) -> Frame:
     Seeding by frame index makes a frame's noise independent of which frames ran before
     it (a run on a prefix sees the same noisy clouds as the full run).
     """
-    from .noise import apply_noise
-
     rng = np.random.default_rng([int(seed), int(frame.index)])
     return Frame(frame.index, frame.stamp, apply_noise(frame.points, config.noise, rng), frame.colors,
                  frame.gt_pose, frame.pixels, frame.image_shape, frame.meta)
@@ -254,8 +250,6 @@ def reference_points(dataset, config: Config, *, max_frames: int | None = None) 
       map"), as occupied voxel centres.
     - ``None`` without ground truth.
     """
-    from .mapping import build_map
-
     frames = list(_limited(dataset, max_frames)) if max_frames is not None else dataset
     try:
         ref_map = build_map(frames, map_config=config.map)
@@ -267,7 +261,6 @@ def reference_points(dataset, config: Config, *, max_frames: int | None = None) 
     surface = getattr(dataset, "reference_surface", lambda: None)()
     if surface is None:
         return centers
-    from scipy.spatial import cKDTree
 
     surface = np.asarray(surface, dtype=np.float64)
     radius = config.map.voxel_size * (np.sqrt(3.0) / 2.0 + 1.0)

@@ -8,15 +8,16 @@ robust optimisation, and the correction of every pose and of the map.
   when the drift may exceed the ICP basin) and the acceptance tests.
 - :mod:`.correction` — per-frame pose correction and the map rebuild.
 - :mod:`.localizer` — :class:`LoopClosingLocalizer`, the wrapper around any localizer.
-- :mod:`.audit` — false loops against ground truth (> 10 cm or 5 deg off), before/after metrics.
 - :mod:`.standin` — :class:`DriftingGroundTruth`, ground truth with a known drift, to
   evaluate loop closure independently of an odometry's failures.
 
-``voxslam.localization.make_localizer`` wraps the configured localizer in
+Checking loops against ground truth (false loops, before/after metrics) is validation:
+:mod:`voxslam.validation.loop_audit`.
+
+``voxslam.pipeline.make_localizer`` wraps the configured localizer in
 :class:`LoopClosingLocalizer` when ``config.loop_closure.enabled``.
 """
 
-from .audit import FALSE_LOOP_ANGLE_DEG, FALSE_LOOP_DISTANCE, false_loops, loop_error, loop_metrics
 from .correction import propagate_corrections, rebuild_map
 from .detection import drift_allowance, loop_candidates
 from .graph import Edge, OptimizationResult, PoseGraph, information_matrix, optimize
@@ -25,8 +26,6 @@ from .standin import DriftingGroundTruth
 from .verification import LoopCheck, NodeCloud, conditioning, make_node_cloud, overlap_fraction, verify_loop
 
 __all__ = [
-    "FALSE_LOOP_ANGLE_DEG",
-    "FALSE_LOOP_DISTANCE",
     "LOOP_STAGES",
     "DriftingGroundTruth",
     "Edge",
@@ -37,11 +36,8 @@ __all__ = [
     "PoseGraph",
     "conditioning",
     "drift_allowance",
-    "false_loops",
     "information_matrix",
     "loop_candidates",
-    "loop_error",
-    "loop_metrics",
     "make_node_cloud",
     "optimize",
     "overlap_fraction",

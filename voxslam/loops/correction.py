@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import se3
+from ..core import se3
+from ..mapping.voxelmap import VoxelMap
 
 __all__ = ["propagate_corrections", "rebuild_map"]
 
@@ -41,7 +42,7 @@ def propagate_corrections(frame_poses: np.ndarray, frame_nodes: np.ndarray, node
 
 
 def rebuild_map(updates: list[tuple[int, np.ndarray]], poses: np.ndarray, map_config):
-    """A new :class:`~voxslam.voxelmap.VoxelMap` from sensor-frame clouds at new poses.
+    """A new :class:`~voxslam.mapping.voxelmap.VoxelMap` from sensor-frame clouds at new poses.
 
     Args:
         updates: ``(position, sensor_points)`` per map update, in insertion order:
@@ -49,8 +50,6 @@ def rebuild_map(updates: list[tuple[int, np.ndarray]], poses: np.ndarray, map_co
         poses: (F, 4, 4) ``world_T_sensor`` per position (the corrected trajectory).
         map_config: the ``map`` config section.
     """
-    from ..voxelmap import VoxelMap
-
     vmap = VoxelMap.from_config(map_config)
     for pos, pts in updates:
         pose = poses[pos]

@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import se3
-from ..config import LoopClosureConfig
+from ..core import se3
+from ..core.config import LoopClosureConfig
+from .verification import overlap_fraction
 
 __all__ = ["drift_allowance", "loop_candidates", "rank_candidates"]
 
@@ -94,8 +95,6 @@ def rank_candidates(source, targets: dict, guesses: dict, allowances: dict, cfg:
         kept candidates, best first. Candidates whose allowance overlap is below
         ``min_fitness`` are dropped (they cannot pass verification).
     """
-    from .verification import overlap_fraction
-
     fine = cfg.fine_distance_factor * voxel_size
     coarse = cfg.coarse_distance_factor * voxel_size
     scored = []

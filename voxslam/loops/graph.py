@@ -24,7 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 
-from ..errors import InputError
+from ..core.errors import InputError
+from ..localization.preprocess import to_open3d
 
 __all__ = ["PoseGraph", "Edge", "OptimizationResult", "information_matrix", "optimize"]
 
@@ -44,8 +45,6 @@ def information_matrix(source_points: np.ndarray, target_points: np.ndarray, tar
         (6, 6) float64 information matrix (Open3D order: rotation, translation); zeros when
         the clouds do not overlap.
     """
-    from ..preprocess import to_open3d
-
     src, tgt = to_open3d(source_points), to_open3d(target_points)
     info = _reg.get_information_matrix_from_point_clouds(src, tgt, float(max_distance),
                                                          np.asarray(target_T_source, dtype=np.float64))

@@ -47,11 +47,12 @@ import time
 
 import numpy as np
 
-from .. import se3
-from ..config import Config
-from ..frame import Frame
-from ..registration import pose_distance
-from ..step import StepResult
+from ..core import se3
+from ..core.config import Config
+from ..core.frame import Frame
+from ..localization.base import StepResult
+from ..localization.registration import pose_distance
+from ..mapping.voxelmap import VoxelMap
 from .correction import propagate_corrections, rebuild_map
 from .detection import drift_allowance, loop_candidates, rank_candidates
 from .graph import PoseGraph, information_matrix
@@ -109,7 +110,6 @@ class LoopClosingLocalizer:
         self._cpu = 0.0
         self._own_map = None
         if getattr(base, "map", None) is None:  # keep the odometry's map here (the pipeline would)
-            from ..voxelmap import VoxelMap
 
             self._own_map = VoxelMap.from_config(self.config.map)
         self._candidates_seen = 0                   # candidates dropped by the overlap gate

@@ -23,10 +23,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import se3
-from ..errors import InputError
-from ..frame import Frame
-from ..step import MapUpdate, StepResult
+from ..core import se3
+from ..core.errors import InputError
+from ..core.frame import Frame
+from ..localization.base import MapUpdate, StepResult
+from ..localization.odometry.local_map import voxel_centroids
 
 __all__ = ["DriftingGroundTruth"]
 
@@ -96,8 +97,6 @@ class DriftingGroundTruth:
         if frame.index % self.every == 0:
             pts = frame.points
             if self.voxel > 0:
-                from ..local_map import voxel_centroids
-
                 pts, _ = voxel_centroids(pts, self.voxel)
             update = MapUpdate(se3.transform_points(self.pose, pts), self.pose[:3, 3].copy())
         return StepResult(frame.index, frame.stamp, self.pose.copy(), "drift", keyframe=update is not None,

@@ -7,7 +7,7 @@ keyframes may have moved that guess (translation m, rotation deg). Verification:
 1. **Predicted overlap** (cheap gate): with the guess, the fraction of ``i``'s points that
    lie within ``allowance + fine distance`` of ``j``'s cloud. Views that cannot overlap are
    dropped before any registration.
-2. **ICP from the guess**: point-to-plane (:func:`voxslam.registration.register`), first at
+2. **ICP from the guess**: point-to-plane (:func:`voxslam.localization.registration.register`), first at
    the coarse correspondence distance, then at the fine one, each run to convergence
    (relative criteria :data:`LOOP_ICP_RELATIVE_CRITERIA`, at most ``icp.max_iterations``).
 3. **Coarse global registration** (FPFH features + RANSAC, seeded, on 2x coarser copies
@@ -41,9 +41,11 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
-from .. import se3
-from ..config import IcpConfig, LoopClosureConfig, PreprocessConfig
-from ..registration import pose_distance, register
+from ..core import se3
+from ..core.config import IcpConfig, LoopClosureConfig, PreprocessConfig
+from ..localization.odometry.local_map import voxel_centroids
+from ..localization.preprocess import finite_points, range_filter
+from ..localization.registration import pose_distance, register
 from .graph import information_matrix
 
 __all__ = ["NodeCloud", "LoopCheck", "make_node_cloud", "verify_loop", "overlap_fraction", "conditioning"]
@@ -85,8 +87,6 @@ class NodeCloud:
         Computed once (~4x fewer points than the node cloud: RANSAC only needs a coarse
         pose, ICP on the full cloud refines it)."""
         if self._features is None:
-            from ..local_map import voxel_centroids
-
             coarse_pts, _ = voxel_centroids(self.points, 2.0 * float(voxel_size))
             _, nearest = self.tree.query(coarse_pts, k=1)
             coarse = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(coarse_pts))
@@ -105,21 +105,16 @@ def make_node_cloud(points: np.ndarray, preprocess_cfg: PreprocessConfig, voxel_
     """A keyframe's :class:`NodeCloud` from raw sensor-frame points, kept in the sensor frame.
 
     The ``preprocess`` chain of the config at ``voxel_size``: non-finite points and the range
-    crop dropped, voxel centroids (one fused pass, :func:`voxslam.local_map.voxel_centroids`,
+    crop dropped, voxel centroids (one fused pass, :func:`voxslam.localization.odometry.local_map.voxel_centroids`,
     cells ``floor(p / voxel_size)``), a seeded random thinning to at most ``max_points``
     (bounds the cost of every later registration whatever the sensor's resolution),
     statistical outlier removal if enabled, normals at ``voxel_size x normal_radius_factor``
     (at most ``normal_max_nn`` neighbours) oriented towards the sensor.
     """
-    from ..local_map import voxel_centroids
-    from ..preprocess import finite_points
-
     pts = finite_points(points)
     if preprocess_cfg.downsample and len(pts):
         pts, _ = voxel_centroids(pts, float(voxel_size), preprocess_cfg.min_range, preprocess_cfg.max_range)
     else:
-        from ..preprocess import range_filter
-
         pts = range_filter(pts, preprocess_cfg.min_range, preprocess_cfg.max_range)
     if max_points is not None and len(pts) > max_points:
         keep = np.random.default_rng(seed).choice(len(pts), size=int(max_points), replace=False)

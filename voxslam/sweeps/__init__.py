@@ -21,11 +21,12 @@ Quick start::
 Command line: ``voxslam sweep SPEC.yaml [--workers N] [--scheduler ADDRESS]``.
 """
 
+from ..validation.statistics import aggregate
 from .cells import CELL_FUNCTIONS, noise_cell, open_cell_dataset, resolve_cell_function, run_cell
 from .execute import execute_cell
 from .runner import SweepResult, plan, sweep
 from .spec import Cell, RandomSpec, SweepSpec, cell_id, load_spec, spec_from_dict
-from .table import TIMING_COLUMNS, aggregate, comparable, flatten_metrics, read_table, write_table
+from .table import TIMING_COLUMNS, comparable, flatten_metrics, read_table, write_table
 
 __all__ = [
     "CELL_FUNCTIONS",

@@ -15,11 +15,19 @@ text in the cell's row and goes on.
 
 from __future__ import annotations
 
+import importlib
 from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
 
+from .. import pipeline
+from ..core.errors import ConfigError
+from ..data import open_dataset
+from ..data.simulator import open_simulated, read_metadata
+from ..noise import apply_noise
+from ..validation.results import write_results
+from ..viz.validation import save_run_plots
 from .spec import Cell
 
 __all__ = ["run_cell", "noise_cell", "open_cell_dataset", "CELL_FUNCTIONS", "resolve_cell_function"]
@@ -32,15 +40,13 @@ def open_cell_dataset(cell: Cell):
     """The cell's dataset, opened once per worker process and reused by later cells.
 
     A folder written by the simulator (with its ``sequence.yaml``) opens as a
-    :class:`~voxslam.simulator.SimulatedDataset` (it knows its ground-truth surface);
+    :class:`~voxslam.data.simulator.SimulatedDataset` (it knows its ground-truth surface);
     anything else through :func:`voxslam.open_dataset`.
     """
     key = (cell.dataset_path, cell.dataset_name)
     if key in _DATASETS:
         _DATASETS.move_to_end(key)
         return _DATASETS[key]
-    from ..datasets import open_dataset
-    from ..simulator import open_simulated, read_metadata
 
     path = Path(cell.dataset_path)
     options = {} if cell.dataset_name is None else {"name": cell.dataset_name}
@@ -62,8 +68,6 @@ def run_cell(cell: Cell) -> dict:
     Writes the run's results folder under ``cell.run_root`` (plots only if ``cell.plots``)
     unless ``run_root`` is ``None``.
     """
-    from .. import pipeline
-
     config = cell.resolved_config()
     data = open_cell_dataset(cell)
     result = pipeline.run(data, config, noise=cell.noise, seed=cell.seed, max_frames=cell.max_frames,
@@ -71,9 +75,8 @@ def run_cell(cell: Cell) -> dict:
     metrics = result.metrics()
     out = dict(metrics)
     if cell.run_root is not None:
-        from ..results import write_results
-
-        out["run_dir"] = str(write_results(result, cell.run_root, metrics=metrics, plots=cell.plots))
+        plots = save_run_plots if cell.plots else None
+        out["run_dir"] = str(write_results(result, cell.run_root, metrics=metrics, plots=plots))
     return out
 
 
@@ -85,8 +88,6 @@ def noise_cell(cell: Cell) -> dict:
     have. Returns ``frames``, ``points``, ``touched_fraction`` (share of points moved) and
     the RMS / mean / max displacement in metres (all zero with ``noise`` off).
     """
-    from ..noise import apply_noise
-
     config = cell.resolved_config()
     data = open_cell_dataset(cell)
     limit = cell.max_frames or 3
@@ -118,14 +119,11 @@ CELL_FUNCTIONS = {"pipeline": run_cell, "noise": noise_cell}
 
 def resolve_cell_function(name: str):
     """A cell function from a short name (``pipeline``, ``noise``) or ``package.module:function``."""
-    from ..errors import ConfigError
-
     if name in CELL_FUNCTIONS:
         return CELL_FUNCTIONS[name]
     module_name, _, func_name = name.partition(":")
     if not module_name or not func_name:
         raise ConfigError(f"cell function {name!r}: use one of {', '.join(CELL_FUNCTIONS)} or 'package.module:function'")
-    import importlib
 
     try:
         func = getattr(importlib.import_module(module_name), func_name)

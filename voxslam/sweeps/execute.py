@@ -26,8 +26,6 @@ failed (``KilledWorker``).
 
 from __future__ import annotations
 
-import importlib.abc
-import importlib.util
 import os
 import sys
 import time
@@ -36,6 +34,8 @@ from collections import deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterable
+
+import open3d
 
 from .spec import Cell
 from .table import flatten_metrics
@@ -104,45 +104,10 @@ def init_worker(threads: int | None) -> None:
             os.environ[name] = str(int(threads))
 
 
-_OPEN3D_THREADS: list[int] = []
-
-
 def limit_open3d_threads(threads: int) -> None:
-    """``open3d.utility.set_max_threads(threads)`` in this process (Open3D uses oneTBB).
-
-    If Open3D is not imported yet, the limit is applied right after its import (an
-    import hook), so cell functions that never use Open3D do not pay for importing it.
-    """
-    threads = int(threads)
-    if _OPEN3D_THREADS == [threads]:
-        return
-    _OPEN3D_THREADS[:] = [threads]
-    if "open3d" in sys.modules:
-        sys.modules["open3d"].utility.set_max_threads(threads)
-        return
-    sys.meta_path[:] = [f for f in sys.meta_path if not isinstance(f, _Open3dThreadsHook)]
-    sys.meta_path.insert(0, _Open3dThreadsHook())
-
-
-class _Open3dThreadsHook(importlib.abc.MetaPathFinder):
-    """Applies the thread limit as soon as ``open3d`` has been imported."""
-
-    def find_spec(self, name, path=None, target=None):
-        if name != "open3d":
-            return None
-        sys.meta_path.remove(self)
-        spec = importlib.util.find_spec(name)
-        if spec is None or spec.loader is None:
-            return spec
-        exec_module = spec.loader.exec_module
-
-        def exec_and_limit(module):
-            exec_module(module)
-            if _OPEN3D_THREADS:
-                module.utility.set_max_threads(_OPEN3D_THREADS[0])
-
-        spec.loader.exec_module = exec_and_limit
-        return spec
+    """``open3d.utility.set_max_threads(threads)`` in this process (Open3D uses oneTBB, which
+    ignores OMP_NUM_THREADS)."""
+    open3d.utility.set_max_threads(int(threads))
 
 
 def _shippable(cell_fn):

@@ -15,12 +15,17 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import ConfigError, VoxslamError
-from ..fileio import atomic_write_text
+import yaml
+from tqdm.auto import tqdm
+
+from .. import __version__
+from ..core.errors import ConfigError, VoxslamError
+from ..core.fileio import atomic_write_text
 from .cells import run_cell
 from .execute import run_dask, run_local, run_serial
 from .spec import Cell, SweepSpec, load_spec
@@ -217,9 +222,6 @@ def code_version() -> str:
     Cell ids hash the configuration, not the code: after changing the method, compare this
     column or start a new ``out`` folder.
     """
-    import subprocess
-
-    from .. import __version__
 
     root = Path(__file__).resolve().parent.parent.parent
     try:
@@ -235,13 +237,10 @@ def code_version() -> str:
 def _bar(total: int, enabled: bool, name: str):
     if not enabled or total == 0:
         return None
-    from tqdm.auto import tqdm
 
     return tqdm(total=total, desc=f"sweep {name}", unit="cell")
 
 
 def _spec_yaml(spec: SweepSpec) -> str:
-    import yaml
-
     header = f"# sweep spec as run (from {spec.source}); relative paths are relative to the working directory\n"
     return header + yaml.safe_dump(json.loads(json.dumps(spec.to_dict())), sort_keys=False)

@@ -47,8 +47,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..config import CONFIG_DIR, Config, load_config
-from ..errors import ConfigError, DatasetError
+from ..core.config import CONFIG_DIR, Config, config_from_dict, load_config
+from ..core.errors import ConfigError, DatasetError
+from ..data.simulator import simulate_default
 
 __all__ = ["SweepSpec", "RandomSpec", "Cell", "load_spec", "spec_from_dict", "cell_id", "DISTRIBUTIONS",
            "DEFAULT_DATASET", "RESERVED_COLUMNS"]
@@ -131,9 +132,7 @@ class Cell:
     plots: bool = False
 
     def resolved_config(self) -> Config:
-        """The cell's :class:`~voxslam.config.Config` (validated again from the dict)."""
-        from ..config import config_from_dict
-
+        """The cell's :class:`~voxslam.core.config.Config` (validated again from the dict)."""
         return config_from_dict(self.config, source=f"sweep cell {self.cell_id}")
 
     def columns(self) -> dict[str, Any]:
@@ -262,8 +261,6 @@ class SweepSpec:
         out = {}
         for i, (label, entry) in enumerate(self.datasets.items()):
             if entry == DEFAULT_DATASET:
-                from ..simulator import simulate_default
-
                 out[label] = (str(Path(simulate_default(progress=progress)).absolute()), "sim_default")
                 continue
             path = Path(entry).absolute()

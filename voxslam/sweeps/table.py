@@ -26,13 +26,14 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
+import pandas as pd
 
-from ..errors import DatasetError
-from ..fileio import atomic_write
+from ..core.errors import DatasetError
+from ..core.fileio import atomic_write, jsonable
 from .spec import RESERVED_COLUMNS
 
 __all__ = ["flatten_metrics", "make_row", "rows_to_frame", "read_table", "write_table", "comparable",
-           "aggregate", "TIMING_COLUMNS", "LEADING_COLUMNS", "TRAILING_COLUMNS"]
+           "TIMING_COLUMNS", "LEADING_COLUMNS", "TRAILING_COLUMNS"]
 
 LEADING_COLUMNS = ("cell_id", "status", "base", "dataset", "noise", "seed", "max_frames")
 TRAILING_COLUMNS = ("error", "duration_s", "run_dir", "code_version", "config")
@@ -47,20 +48,8 @@ def _scalar(value):
     if value is None or isinstance(value, (bool, int, float, str)):
         return value
     if isinstance(value, (list, tuple, np.ndarray)):
-        return json.dumps(_jsonable(value))
+        return json.dumps(jsonable(value))
     return str(value)
-
-
-def _jsonable(value):
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def flatten_metrics(metrics: dict, prefix: str = "") -> dict[str, Any]:
@@ -106,8 +95,6 @@ def make_row(cell_columns: dict, outcome: dict, *, config: dict | None = None,
 
 def rows_to_frame(rows: Iterable[dict], param_keys: Iterable[str] = ()):
     """A pandas DataFrame with the column order of the module docstring."""
-    import pandas as pd
-
     rows = list(rows)
     frame = pd.DataFrame(rows)
     if frame.empty:
@@ -122,8 +109,6 @@ def rows_to_frame(rows: Iterable[dict], param_keys: Iterable[str] = ()):
 
 def read_table(path: str | Path):
     """Read a sweep table (``.parquet`` or ``.csv``) as a DataFrame."""
-    import pandas as pd
-
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: no sweep table here (run `voxslam sweep SPEC.yaml` first)")
@@ -153,33 +138,3 @@ def comparable(frame, *, drop: Iterable[str] = ()):
     cols = [c for c in frame.columns
             if c not in TIMING_COLUMNS and not c.startswith(TIMING_PREFIXES) and c not in set(drop)]
     return frame[cols].sort_values("cell_id", kind="stable").reset_index(drop=True)
-
-
-def aggregate(frame, x: str, y: str, by: str | Iterable[str] | None = None, *, level: float = 0.95):
-    """Mean of ``y`` over seeds (and anything else not in ``x``/``by``), with a t-interval.
-
-    Only rows with ``status == "ok"`` and a finite ``y`` count. Returns one row per
-    ``(by..., x)`` with ``n``, ``mean``, ``std`` (sample std-dev), ``lo``/``hi`` (the
-    ``level`` confidence interval of the mean: mean ± t·std/√n; equal to the mean when
-    ``n == 1``), ``min`` and ``max``.
-    """
-    import pandas as pd
-    from scipy import stats
-
-    groups = [by] if isinstance(by, str) else list(by or [])
-    for col in (x, y, *groups):
-        if col not in frame.columns:
-            raise KeyError(f"sweep table has no column {col!r}; columns: {', '.join(map(str, frame.columns))}")
-    ok = frame[frame["status"] == "ok"] if "status" in frame.columns else frame
-    ok = ok[np.isfinite(pd.to_numeric(ok[y], errors="coerce"))]
-    rows = []
-    for key, part in ok.groupby([*groups, x], sort=True, dropna=False):
-        values = part[y].to_numpy(dtype=float)
-        n = len(values)
-        mean = float(values.mean())
-        std = float(values.std(ddof=1)) if n > 1 else 0.0
-        half = float(stats.t.ppf(0.5 + level / 2, n - 1) * std / math.sqrt(n)) if n > 1 else 0.0
-        key = key if isinstance(key, tuple) else (key,)
-        rows.append({**dict(zip([*groups, x], key)), "n": n, "mean": mean, "std": std, "lo": mean - half,
-                     "hi": mean + half, "min": float(values.min()), "max": float(values.max())})
-    return pd.DataFrame(rows, columns=[*groups, x, "n", "mean", "std", "lo", "hi", "min", "max"])

@@ -13,10 +13,11 @@ from dataclasses import dataclass
 from typing import Iterable
 
 import numpy as np
+import pandas as pd
 
-from .. import se3
-from ..frame import Frame
-from ..trajectory import Trajectory
+from ..core import se3
+from ..core.frame import Frame
+from ..core.trajectory import Trajectory
 from .common import add_trajectory_3d, plot_trajectories_top, points_figure, subsample
 
 __all__ = [
@@ -114,8 +115,6 @@ def frame_statistics(frames: Iterable[Frame], *, max_frames: int | None = None,
 
 def frame_stats_table(stats: FrameStats):
     """One-row-per-quantity summary (pandas) of :class:`FrameStats`."""
-    import pandas as pd
-
     valid = stats.counts > 0
     rate = (len(stats) - 1) / (stats.stamps[-1] - stats.stamps[0]) if len(stats) > 1 and \
         stats.stamps[-1] > stats.stamps[0] else math.nan
@@ -137,8 +136,6 @@ def frame_stats_table(stats: FrameStats):
 
 def pairing_table(pairing: dict):
     """The dict of ``dataset.pairing_stats()`` as a readable table (offsets in ms)."""
-    import pandas as pd
-
     rows = {}
     for key, value in pairing.items():
         if key.endswith("_s") and isinstance(value, float):
@@ -150,8 +147,6 @@ def pairing_table(pairing: dict):
 
 def topic_table(topics: dict, cloud_topic: str | None = None, pose_topic: str | None = None):
     """A bag's ``{topic: (type, count)}`` as a table, marking the cloud and pose topics."""
-    import pandas as pd
-
     rows = []
     for topic, (msgtype, count) in sorted(topics.items()):
         role = "cloud" if topic == cloud_topic else "pose" if topic == pose_topic else ""

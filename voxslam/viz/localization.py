@@ -29,7 +29,7 @@ BRANCH_COLORS = {
 
 
 def plot_preprocess_counts(counts: dict[str, int], ax=None, *, title: str = "points after each step"):
-    """Bar chart of a :class:`~voxslam.preprocess.PreparedCloud`'s ``counts`` (points per step)."""
+    """Bar chart of a :class:`~voxslam.localization.preprocess.PreparedCloud`'s ``counts`` (points per step)."""
     import matplotlib.pyplot as plt
 
     if ax is None:

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .common import finish_top_view
+from ..validation import metrics as M
+from ..validation.metrics import fscore_from_distances
+from .common import finish_top_view, subsample
 
 __all__ = [
     "before_after",
@@ -35,8 +37,6 @@ def before_after(result) -> dict:
     the ground-truth frame (each estimate aligned by its own Umeyama SE(3) fit, as ATE
     does), ``ate_before`` / ``ate_after`` (F,) per-frame errors (m) and ``loops`` (records).
     """
-    from .. import metrics as M
-
     if result.ground_truth is None:
         raise ValueError("before_after needs a run with ground truth")
     gt = result.ground_truth.poses
@@ -128,8 +128,6 @@ def plot_loop_scores(loops: list[dict], ax=None, *, min_fitness: float | None = 
 def plot_map_error_top(points: np.ndarray, distances: np.ndarray, ax=None, *, plane: str = "xy", clip: float = 0.2,
                        max_points: int = 40000, seed: int = 0, title: str = "map error"):
     """Top view of map points (m) coloured by their distance to the reference (m, clipped)."""
-    from .common import subsample
-
     ax = _axes(ax)
     i, j = _PLANES[plane]
     pts, d = subsample(np.asarray(points), max_points, seed, np.asarray(distances))
@@ -145,9 +143,7 @@ def plot_map_error_top(points: np.ndarray, distances: np.ndarray, ax=None, *, pl
 
 
 def plot_fscore_before_after(before, after, ax=None, *, taus=None, title: str = "map F-score vs tolerance"):
-    """F-score vs tolerance of two :class:`~voxslam.metrics.map_errors.ChamferResult` (before, after)."""
-    from ..metrics import fscore_from_distances
-
+    """F-score vs tolerance of two :class:`~voxslam.validation.metrics.map_errors.ChamferResult` (before, after)."""
     ax = _axes(ax, (5, 4))
     taus = np.asarray(taus if taus is not None else np.linspace(0.01, 0.2, 20))
     for label, ch, color in (("odometry alone", before, "tab:orange"), ("with loop closure", after, "tab:blue")):

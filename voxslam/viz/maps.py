@@ -47,7 +47,7 @@ def _state_cmap():
 
 def plot_slice(map_slice, ax=None, *, title: str | None = None, path_xy: np.ndarray | None = None,
                legend: bool = True):
-    """Draw a :class:`~voxslam.voxelmap.MapSlice` (unknown grey, free white, occupied dark),
+    """Draw a :class:`~voxslam.mapping.voxelmap.MapSlice` (unknown grey, free white, occupied dark),
     optionally with a path (K, 2) in the slice plane (m)."""
     import matplotlib.pyplot as plt
     from matplotlib.patches import Patch
@@ -149,7 +149,7 @@ def plot_sweep(rows, *, octomap: dict | None = None, figsize=(11, 4)):
 
 
 def plot_agreement(agreement, ax=None, *, names=("voxslam", "OctoMap")):
-    """Confusion matrix of a :class:`~voxslam.voxelmap.compare.Agreement` (cell counts)."""
+    """Confusion matrix of a :class:`~voxslam.mapping.voxelmap.compare.Agreement` (cell counts)."""
     import matplotlib.pyplot as plt
 
     if ax is None:

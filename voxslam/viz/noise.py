@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .common import points_figure, subsample
+from .common import subsample
 
 __all__ = [
     "before_after_figure",

@@ -1,14 +1,15 @@
 """Sweep plots: a metric versus a swept key, one line per group, confidence band over seeds.
 
 Takes the table of :func:`voxslam.sweeps.sweep` (a pandas DataFrame); the statistics come
-from :func:`voxslam.sweeps.aggregate` (mean and t-interval of the mean over seeds).
+from :func:`voxslam.validation.statistics.aggregate` (mean and t-interval of the mean over seeds).
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
-from ..sweeps.table import aggregate
+from ..validation.statistics import aggregate
 
 __all__ = ["plot_metric_vs", "plot_sweep_panels", "metric_label", "numeric_columns"]
 
@@ -44,8 +45,6 @@ def metric_label(column: str) -> str:
 
 def numeric_columns(table, *, exclude=("seed", "duration_s", "max_frames")) -> list[str]:
     """Columns with at least one finite number (for axis pickers)."""
-    import pandas as pd
-
     out = []
     for col in table.columns:
         if col in exclude or table[col].dtype == bool:

@@ -1,7 +1,7 @@
 """Figures of the validation chapter (notebook 05 and the run folders' ``plots/``).
 
 Every function takes arrays or metric results and returns a matplotlib Axes/Figure; the
-metrics themselves come from :mod:`voxslam.metrics`.
+metrics themselves come from :mod:`voxslam.validation.metrics`.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import metrics as M
+from ..validation import metrics as M
 
 __all__ = [
     "plot_trajectory_overlay",

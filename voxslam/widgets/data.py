@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..datasets.base import Dataset
-from ..trajectory import Trajectory
+from ..core.trajectory import Trajectory
+from ..data.base import Dataset
 from ..viz.data import frame_figure
 
 __all__ = ["frame_browser"]

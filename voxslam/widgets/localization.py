@@ -7,16 +7,17 @@ import dataclasses
 
 import numpy as np
 
-from .. import se3
-from ..config import Config, PreprocessConfig
-from ..preprocess import preprocess_frame, preprocess_stages
-from ..registration import pose_distance, register
+from .. import pipeline
+from ..core import se3
+from ..core.config import Config, PreprocessConfig
+from ..localization.preprocess import preprocess_frame, preprocess_stages
+from ..localization.registration import pose_distance, register
 from ..viz.localization import (
     plot_branches,
+    plot_pair_top,
     plot_preprocess_counts,
     plot_run_top,
     preprocess_figure,
-    plot_pair_top,
 )
 
 __all__ = ["preprocess_explorer", "icp_pair_explorer", "keyframe_explorer"]
@@ -138,8 +139,6 @@ def keyframe_explorer(frames, config: Config | None = None, *, run=None):
     ``run(frames, config, progress=False, with_reference=False)``."""
     import ipywidgets as widgets
     import matplotlib.pyplot as plt
-
-    from .. import pipeline
 
     config = config or Config()
     run = run or pipeline.run

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from ..config import NoiseConfig
+from ..core.config import NoiseConfig
 from ..noise import apply_noise
 from ..viz.noise import before_after_figure, plot_displacement_histograms
 

@@ -1,0 +1,70 @@
+"""Small file helpers: atomic writes so a crash never leaves a half-written result."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["atomic_write", "atomic_write_text", "jsonable", "write_ply"]
+
+
+@contextlib.contextmanager
+def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs):
+    """Open a temporary file beside ``path``; rename it onto ``path`` only on success.
+
+    An exception inside the ``with`` block removes the temporary file and leaves any
+    existing ``path`` untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    os.close(fd)
+    try:
+        with open(tmp, mode, **kwargs) as handle:
+            yield handle
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (UTF-8)."""
+    with atomic_write(path, "w", encoding="utf-8") as handle:
+        handle.write(text)
+
+
+def jsonable(obj):
+    """``obj`` with numpy scalars and arrays turned into Python values, tuples into lists,
+    dict keys into strings and non-finite floats into ``None`` (JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_ply(path: str | os.PathLike, points: np.ndarray, comment: str = "points (m)") -> Path:
+    """Write (N, 3) points as a binary little-endian PLY with double x, y, z (atomically)."""
+    path = Path(path)
+    pts = np.ascontiguousarray(points, dtype="<f8").reshape(-1, 3)
+    header = (f"ply\nformat binary_little_endian 1.0\ncomment voxslam {comment}\n"
+              f"element vertex {len(pts)}\nproperty double x\nproperty double y\nproperty double z\nend_header\n")
+    with atomic_write(path, "wb") as handle:
+        handle.write(header.encode("ascii"))
+        handle.write(pts.tobytes())
+    return path

@@ -1,0 +1,881 @@
+"""Rosbag datasets (ROS1 ``.bag``, ROS2 ``.db3`` / ``.mcap``) through ``rosbags``, no ROS needed.
+
+Reading (thesis section 4.1.1): clouds come from one ``sensor_msgs/PointCloud2`` topic; each
+cloud is paired with a ground-truth pose from a pose topic (``nav_msgs/Odometry``,
+``geometry_msgs/PoseStamped``, ``geometry_msgs/PoseWithCovarianceStamped``) or from a TF
+chain between two named frames (``/tf`` + ``/tf_static``). All stamps are message header
+stamps in seconds. Two pairing rules:
+
+- ``"latest"`` (the thesis's rule): the latest pose at or before the cloud stamp; clouds
+  before the first pose get ``gt_pose = None``.
+- ``"interpolate"``: linear/slerp interpolation between the two poses bracketing the cloud
+  stamp; clouds outside the pose time range get ``gt_pose = None``.
+
+:class:`BagDataset` streams frames (one cloud decoded at a time); poses, being small, are
+read once on first use. Random access decodes only the requested message.
+
+Writing: :func:`write_sequence_bag` streams ``(stamp, points, colors, pose)`` records into a
+new bag (mcap / sqlite3 / ros1) atomically, so an interrupted write never leaves a bag that
+looks complete and never destroys an existing one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import shutil
+import struct
+import uuid
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+from rosbags import rosbag1, rosbag2
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.typesys import Stores, get_typestore
+
+from ..core import se3
+from ..core.errors import DatasetError, PointCloud2Error
+from ..core.frame import Frame
+from ..core.trajectory import Trajectory
+from .base import Dataset
+from .pointcloud2 import decode_pointcloud2, encode_pointcloud2, stamp_from_header, stamp_to_sec_nanosec
+
+__all__ = [
+    "BagDataset",
+    "describe_bag",
+    "write_sequence_bag",
+    "pair_poses",
+    "resolve_bag_path",
+    "CLOUD_TYPE",
+    "POSE_TYPES",
+    "TF_TYPE",
+]
+
+CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
+POSE_TYPES = (
+    "nav_msgs/msg/Odometry",
+    "geometry_msgs/msg/PoseStamped",
+    "geometry_msgs/msg/PoseWithCovarianceStamped",
+)
+#: accepted when named explicitly as ``pose_topic`` (not auto-chosen)
+EXTRA_POSE_TYPES = ("geometry_msgs/msg/TransformStamped",)
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+PAIRING_MODES = ("latest", "interpolate")
+
+
+# =========================================================================== opening
+def resolve_bag_path(path: str | Path) -> tuple[Path, str]:
+    """What to hand to rosbags for ``path`` and the bag flavour (``'ros1'`` or ``'ros2'``).
+
+    Accepts a ROS1 ``.bag`` file, a ROS2 bag folder (``metadata.yaml``), a ``.db3``/``.mcap``
+    file (its folder is used when it holds the ``metadata.yaml``), or ``metadata.yaml``.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"{path}: no such file or folder (expected a ROS1 .bag file or a ROS2 bag "
+                           "folder / .db3 / .mcap file)")
+    if path.is_file():
+        if path.suffix == ".bag":
+            return path, "ros1"
+        if path.name == "metadata.yaml":
+            return path.parent, "ros2"
+        if path.suffix in (".db3", ".mcap"):
+            if (path.parent / "metadata.yaml").is_file():
+                return path.parent, "ros2"
+            return path, "ros2"
+        raise DatasetError(f"{path}: not a bag (expected a ROS1 .bag file or a ROS2 .db3/.mcap file or "
+                           "bag folder)")
+    if (path / "metadata.yaml").is_file():
+        return path, "ros2"
+    storages = sorted(path.glob("*.db3")) + sorted(path.glob("*.mcap"))
+    if len(storages) == 1:
+        return storages[0], "ros2"
+    if storages:
+        raise DatasetError(f"{path}: folder has no metadata.yaml and several storage files "
+                           f"({', '.join(p.name for p in storages)}); open one of them directly")
+    raise DatasetError(f"{path}: folder is not a ROS2 bag (no metadata.yaml, .db3 or .mcap inside)")
+
+
+def _storage_format(reader_path: Path, kind: str) -> str:
+    """Human name of the storage: ``ros1``, ``sqlite3`` or ``mcap``."""
+    if kind == "ros1":
+        return "ros1"
+    if reader_path.is_file():
+        return "mcap" if reader_path.suffix == ".mcap" else "sqlite3"
+    meta = reader_path / "metadata.yaml"
+    with contextlib.suppress(OSError):
+        for line in meta.read_text(encoding="utf-8", errors="replace").splitlines():
+            if "storage_identifier" in line:
+                return line.split(":", 1)[1].strip().strip("'\"")
+    return "mcap" if any(reader_path.glob("*.mcap")) else "sqlite3"
+
+
+def _default_typestore():
+    return get_typestore(Stores.LATEST)
+
+
+@contextlib.contextmanager
+def _open_reader(reader_path: Path, display: Path):
+    """An open rosbags ``AnyReader``; any failure to open becomes a :class:`DatasetError`."""
+    try:
+        reader = AnyReader([reader_path], default_typestore=_default_typestore())
+        reader.open()
+    except Exception as exc:  # rosbags raises many types for broken files (ReaderError, sqlite, zstd)
+        raise DatasetError(
+            f"{display}: cannot read bag ({type(exc).__name__}: {exc}); the file may be truncated, "
+            "corrupt or not a bag"
+        ) from None
+    try:
+        yield reader
+    finally:
+        with contextlib.suppress(Exception):
+            reader.close()
+
+
+def _iter_messages(reader, connections, display: Path, start=None, stop=None):
+    """``reader.messages`` with read errors (truncated chunk, bad checksum) as DatasetError."""
+    try:
+        yield from reader.messages(connections=connections, start=start, stop=stop)
+    except DatasetError:
+        raise
+    except Exception as exc:
+        raise DatasetError(
+            f"{display}: error while reading messages ({type(exc).__name__}: {exc}); the bag may "
+            "be truncated or corrupt"
+        ) from None
+
+
+def _topic_table(reader) -> dict[str, tuple[str, int]]:
+    """``{topic: (msgtype, message count)}`` from the bag's index (no message is read)."""
+    out: dict[str, tuple[str, int]] = {}
+    for conn in reader.connections:
+        msgtype, count = out.get(conn.topic, (conn.msgtype, 0))
+        out[conn.topic] = (msgtype, count + int(max(conn.msgcount, 0)))
+    return out
+
+
+def _list_topics(topics: dict[str, tuple[str, int]]) -> str:
+    return ", ".join(f"{name} ({typ}, {count} msgs)" for name, (typ, count) in sorted(topics.items())) or "none"
+
+
+def _header_stamp_from_raw(raw: bytes, ros1: bool) -> float:
+    """Header stamp (s) read from the first bytes of a serialized header-first message.
+
+    CDR (ROS2): 4-byte encapsulation header, then ``int32 sec, uint32 nanosec``.
+    ROS1: ``uint32 seq, uint32 secs, uint32 nsecs`` (little-endian).
+    """
+    if ros1:
+        _, sec, nsec = struct.unpack_from("<III", raw, 0)
+    else:
+        order = "<" if raw[1] & 1 else ">"
+        sec, nsec = struct.unpack_from(order + "iI", raw, 4)
+    return sec + nsec * 1e-9
+
+
+# =========================================================================== pairing
+def pair_poses(cloud_stamps, pose_stamps, poses, pairing: str = "latest"):
+    """Pair cloud stamps with poses.
+
+    Args:
+        cloud_stamps: (M,) seconds.
+        pose_stamps: (K,) seconds, sorted non-decreasing.
+        poses: (K, 4, 4) ``world_T_sensor``.
+        pairing: ``"latest"`` (latest pose at or before the cloud) or ``"interpolate"``
+            (between the bracketing poses).
+
+    Returns:
+        ``(paired, out_poses, offsets)``: (M,) bool, (M, 4, 4) poses (NaN where unpaired),
+        (M,) seconds (NaN where unpaired). For ``"latest"`` the offset is cloud stamp minus
+        pose stamp (>= 0); for ``"interpolate"`` it is the distance to the nearer of the two
+        bracketing poses.
+    """
+    if pairing not in PAIRING_MODES:
+        raise DatasetError(f"pairing must be one of {PAIRING_MODES}, got {pairing!r}")
+    cs = np.asarray(cloud_stamps, dtype=np.float64).reshape(-1)
+    ps = np.asarray(pose_stamps, dtype=np.float64).reshape(-1)
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    m = len(cs)
+    out = np.full((m, 4, 4), np.nan)
+    offsets = np.full(m, np.nan)
+    if len(ps) == 0 or m == 0:
+        return np.zeros(m, dtype=bool), out, offsets
+    if pairing == "latest":
+        idx = np.searchsorted(ps, cs, side="right") - 1
+        paired = idx >= 0
+        out[paired] = poses[idx[paired]]
+        offsets[paired] = cs[paired] - ps[idx[paired]]
+        return paired, out, offsets
+    paired = (cs >= ps[0]) & (cs <= ps[-1])
+    if paired.any():
+        traj = Trajectory(ps, poses)
+        out[paired] = traj.interpolate(cs[paired]).poses
+        hi = np.clip(np.searchsorted(ps, cs[paired], side="left"), 0, len(ps) - 1)
+        lo = np.clip(np.searchsorted(ps, cs[paired], side="right") - 1, 0, len(ps) - 1)
+        offsets[paired] = np.minimum(np.abs(cs[paired] - ps[lo]), np.abs(ps[hi] - cs[paired]))
+    return paired, out, offsets
+
+
+# =========================================================================== pose sources
+def _pose_from_msg(msg, msgtype: str) -> np.ndarray:
+    """4x4 ``world_T_sensor`` from an Odometry / PoseStamped / PoseWithCovarianceStamped /
+    TransformStamped message."""
+    if msgtype == "geometry_msgs/msg/TransformStamped":
+        t, q = msg.transform.translation, msg.transform.rotation
+    else:
+        pose = msg.pose.pose if msgtype in ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseWithCovarianceStamped") else msg.pose
+        t, q = pose.position, pose.orientation
+    return _pose_matrix((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+
+
+def _pose_matrix(translation, quat_xyzw) -> np.ndarray:
+    pose = np.eye(4)
+    q = np.asarray(quat_xyzw, dtype=np.float64)
+    if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-12:
+        pose[:3, :3] = np.nan
+    else:
+        pose[:3, :3] = se3.quat_to_matrix(q)
+    pose[:3, 3] = translation
+    return pose
+
+
+def _strip(frame: str) -> str:
+    return str(frame).lstrip("/")
+
+
+def _tf_trajectory(reader, world: str, sensor: str, display: Path) -> tuple[Trajectory | None, np.ndarray | None]:
+    """``world_T_sensor`` from the TF tree: ``(trajectory, None)`` if the chain has moving
+    edges, ``(None, constant_pose)`` if every edge is static.
+
+    Each frame has one parent (first one seen). The chain goes from both frames up to their
+    lowest common ancestor ``root``: ``world_T_sensor = inv(root_T_world) @ root_T_sensor``.
+    Moving edges are sampled at the union of their stamps, each edge taking its latest
+    transform at or before that stamp (exact when a single edge moves, the usual case).
+    """
+    world, sensor = _strip(world), _strip(sensor)
+    tf_conns = [c for c in reader.connections if c.msgtype == TF_TYPE]
+    if not tf_conns:
+        raise DatasetError(f"{display}: tf_frames={world, sensor!r} given but the bag has no "
+                           f"{TF_TYPE} topic (/tf, /tf_static); topics: {_list_topics(_topic_table(reader))}")
+    parent: dict[str, str] = {}
+    static: dict[str, np.ndarray] = {}
+    dynamic: dict[str, tuple[list[float], list[np.ndarray]]] = {}
+    for conn, _, raw in _iter_messages(reader, tf_conns, display):
+        is_static = "static" in conn.topic
+        msg = reader.deserialize(raw, conn.msgtype)
+        for tr in msg.transforms:
+            child, par = _strip(tr.child_frame_id), _strip(tr.header.frame_id)
+            if parent.setdefault(child, par) != par:
+                continue
+            t, q = tr.transform.translation, tr.transform.rotation
+            mat = _pose_matrix((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+            if is_static:
+                static[child] = mat
+            else:
+                stamps, mats = dynamic.setdefault(child, ([], []))
+                stamps.append(stamp_from_header(tr.header))
+                mats.append(mat)
+
+    def ancestors(frame: str) -> list[str]:
+        chain, seen = [frame], {frame}
+        while chain[-1] in parent and parent[chain[-1]] not in seen:
+            chain.append(parent[chain[-1]])
+            seen.add(chain[-1])
+        return chain
+
+    known = sorted(set(parent) | set(parent.values()))
+    for frame in (world, sensor):
+        if frame not in known:
+            raise DatasetError(f"{display}: TF frame {frame!r} not found; frames in /tf and /tf_static: "
+                               f"{', '.join(known) or 'none'}")
+    up_sensor, up_world = ancestors(sensor), ancestors(world)
+    common = next((f for f in up_sensor if f in set(up_world)), None)
+    if common is None:
+        raise DatasetError(f"{display}: TF frames {world!r} and {sensor!r} are not connected in the TF tree "
+                           f"(frames: {', '.join(known)})")
+    edges_sensor = up_sensor[: up_sensor.index(common)]  # children whose edge lies on the path
+    edges_world = up_world[: up_world.index(common)]
+    moving = [c for c in edges_sensor + edges_world if c in dynamic and c not in static]
+    samples = {}
+    for child in moving:
+        stamps, mats = dynamic[child]
+        order = np.argsort(stamps, kind="stable")
+        samples[child] = (np.asarray(stamps)[order], np.asarray(mats)[order])
+    if moving:
+        times = np.unique(np.concatenate([samples[c][0] for c in moving]))
+        times = times[times >= max(samples[c][0][0] for c in moving)]
+    else:
+        times = np.zeros(1)
+
+    def edge_at(child: str) -> np.ndarray:
+        if child in samples:
+            st, mats = samples[child]
+            return mats[np.searchsorted(st, times, side="right") - 1]
+        if child in static:
+            return np.broadcast_to(static[child], (len(times), 4, 4))
+        st, mats = dynamic[child]  # pragma: no cover - moving covers it
+        return np.broadcast_to(mats[-1], (len(times), 4, 4))
+
+    def root_T(edges: list[str]) -> np.ndarray:
+        out = np.broadcast_to(np.eye(4), (len(times), 4, 4)).copy()
+        for child in reversed(edges):  # root_T_a @ a_T_b @ ... @ y_T_frame
+            out = out @ edge_at(child)
+        return out
+
+    world_T_sensor = se3.inverse(root_T(edges_world)) @ root_T(edges_sensor)
+    if not moving:
+        return None, world_T_sensor[0]
+    return Trajectory(times, world_T_sensor), None
+
+
+# =========================================================================== dataset
+class BagDataset(Dataset):
+    """Frames from a rosbag: one PointCloud2 topic paired with ground-truth poses.
+
+    Args:
+        path: ROS1 ``.bag`` file, ROS2 bag folder (``metadata.yaml`` with ``.db3`` or
+            ``.mcap`` storage), or a ``.db3``/``.mcap`` file.
+        cloud_topic: PointCloud2 topic; automatic when the bag has exactly one.
+        pose_topic: pose topic (Odometry, PoseStamped, PoseWithCovarianceStamped, or
+            TransformStamped); automatic when exactly one of the first three exists.
+            ``False`` disables poses.
+        tf_frames: ``(world_frame, sensor_frame)`` to take ``world_T_sensor`` from the TF
+            tree (/tf and /tf_static) instead of a pose topic.
+        pairing: ``"latest"`` (thesis rule) or ``"interpolate"``.
+        stride: keep every ``stride``-th cloud.
+        limit: at most this many frames (after the stride).
+        on_empty: ``"error"`` (default) raises :class:`DatasetError` on a cloud without
+            finite points; ``"keep"`` yields it as a frame with zero points.
+
+    Frames carry ``meta = {"offset_s": pose offset in s (NaN if unpaired), "message_index":
+    position in the cloud topic, "frame_id": header frame}`` (plus ``"intensity"`` when
+    the cloud has that field).
+    """
+
+    def __init__(self, path, cloud_topic: str | None = None, pose_topic: str | bool | None = None,
+                 tf_frames: tuple[str, str] | None = None, pairing: str = "latest", stride: int = 1,
+                 limit: int | None = None, on_empty: str = "error") -> None:
+        self.path = Path(path)
+        self._reader_path, self.kind = resolve_bag_path(self.path)
+        if pairing not in PAIRING_MODES:
+            raise DatasetError(f"pairing must be one of {PAIRING_MODES}, got {pairing!r}")
+        if int(stride) < 1:
+            raise DatasetError(f"stride must be >= 1, got {stride}")
+        if limit is not None and int(limit) < 0:
+            raise DatasetError(f"limit must be >= 0 or None, got {limit}")
+        if on_empty not in ("error", "keep"):
+            raise DatasetError(f"on_empty must be 'error' or 'keep', got {on_empty!r}")
+        if tf_frames is not None and (len(tf_frames) != 2 or not all(isinstance(f, str) for f in tf_frames)):
+            raise DatasetError(f"tf_frames must be (world_frame, sensor_frame), got {tf_frames!r}")
+        self.pairing, self.stride = pairing, int(stride)
+        self.limit = None if limit is None else int(limit)
+        self.on_empty = on_empty
+        self.tf_frames = tuple(tf_frames) if tf_frames else None
+        self.storage = _storage_format(self._reader_path, self.kind)
+        self.name = self._reader_path.name if self._reader_path.is_dir() else self._reader_path.stem
+
+        with _open_reader(self._reader_path, self.path) as reader:
+            topics = _topic_table(reader)
+        self.topics = topics
+        self.cloud_topic = self._choose_cloud_topic(topics, cloud_topic)
+        self.pose_topic = self._choose_pose_topic(topics, pose_topic)
+        self._cloud_total = topics[self.cloud_topic][1]
+        self._poses_loaded = False
+        self._pose_traj: Trajectory | None = None
+        self._constant_pose: np.ndarray | None = None
+        self._index: tuple[np.ndarray, np.ndarray] | None = None  # (log_time_ns, header stamp)
+        self._reader_stack: contextlib.ExitStack | None = None
+        self._reader = None
+
+    # ------------------------------------------------------------ topic choice
+    def _choose_cloud_topic(self, topics, requested) -> str:
+        clouds = sorted(t for t, (typ, _) in topics.items() if typ == CLOUD_TYPE)
+        if requested is not None:
+            if requested not in topics:
+                raise DatasetError(f"{self.path}: no topic {requested!r}; available topics: {_list_topics(topics)}")
+            if topics[requested][0] != CLOUD_TYPE:
+                raise DatasetError(f"{self.path}: topic {requested!r} has type {topics[requested][0]}, expected "
+                                   f"{CLOUD_TYPE}; PointCloud2 topics: {', '.join(clouds) or 'none'}")
+            return requested
+        if len(clouds) == 1:
+            return clouds[0]
+        if not clouds:
+            raise DatasetError(f"{self.path}: no {CLOUD_TYPE} topic in the bag; topics: {_list_topics(topics)}")
+        raise DatasetError(f"{self.path}: several PointCloud2 topics ({', '.join(clouds)}); choose one with "
+                           "cloud_topic=...")
+
+    def _choose_pose_topic(self, topics, requested) -> str | None:
+        if self.tf_frames is not None:
+            if requested:
+                raise DatasetError("give either pose_topic or tf_frames, not both")
+            return None
+        if requested is False or requested == "":
+            return None
+        allowed = POSE_TYPES + EXTRA_POSE_TYPES
+        if requested is not None:
+            if requested not in topics:
+                raise DatasetError(f"{self.path}: no topic {requested!r}; available topics: {_list_topics(topics)}")
+            if topics[requested][0] not in allowed:
+                raise DatasetError(f"{self.path}: topic {requested!r} has type {topics[requested][0]}; a pose topic "
+                                   f"must be one of {', '.join(allowed)} (or use tf_frames=(world, sensor))")
+            return requested
+        candidates = sorted(t for t, (typ, _) in topics.items() if typ in POSE_TYPES)
+        if len(candidates) > 1:
+            raise DatasetError(f"{self.path}: several pose topics ({', '.join(candidates)}); choose one with "
+                               "pose_topic=... (or pose_topic=False for none)")
+        return candidates[0] if candidates else None
+
+    # ------------------------------------------------------------ poses
+    def _load_poses(self) -> None:
+        if not self._poses_loaded:
+            self._scan(index=self._index is None)
+
+    def _scan(self, index: bool) -> None:
+        """One pass over the bag reading the poses (if not yet loaded) and, with ``index``,
+        the log time and header stamp of every cloud (headers only, no cloud decoding).
+
+        Clouds and poses share storage chunks, so reading both in one pass halves the
+        decompression work of reading them separately.
+        """
+        ros1 = self.kind == "ros1"
+        want_poses = not self._poses_loaded
+        with _open_reader(self._reader_path, self.path) as reader:
+            if want_poses and self.tf_frames is not None:
+                self._pose_traj, self._constant_pose = _tf_trajectory(reader, *self.tf_frames, self.path)
+            topics = set()
+            if want_poses and self.pose_topic is not None:
+                topics.add(self.pose_topic)
+            if index:
+                topics.add(self.cloud_topic)
+            conns = [c for c in reader.connections if c.topic in topics]
+            stamps, poses, log_times, cloud_stamps = [], [], [], []
+            if conns:
+                for conn, log_time, raw in _iter_messages(reader, conns, self.path):
+                    if conn.topic == self.cloud_topic:
+                        log_times.append(log_time)
+                        cloud_stamps.append(_header_stamp_from_raw(raw, ros1))
+                    else:
+                        msg = reader.deserialize(raw, conn.msgtype)
+                        stamps.append(stamp_from_header(msg.header))
+                        poses.append(_pose_from_msg(msg, conn.msgtype))
+        if stamps:
+            stamps_arr, poses_arr = np.asarray(stamps), np.asarray(poses)
+            good = np.isfinite(poses_arr).all(axis=(1, 2))
+            order = np.argsort(stamps_arr[good], kind="stable")
+            self._pose_traj = Trajectory(stamps_arr[good][order], poses_arr[good][order])
+        self._poses_loaded = True
+        if index:
+            self._index = (np.asarray(log_times, dtype=np.int64), np.asarray(cloud_stamps, dtype=np.float64))
+
+    @property
+    def has_poses(self) -> bool:
+        """Whether a pose source (topic or TF chain) exists."""
+        return self.pose_topic is not None or self.tf_frames is not None
+
+    def pose_trajectory(self) -> Trajectory | None:
+        """All poses of the pose source, sorted by header stamp (``None`` without a source)."""
+        self._load_poses()
+        if self._constant_pose is not None:
+            return Trajectory(np.zeros(1), self._constant_pose[None])
+        return self._pose_traj
+
+    def _pair(self, stamps: np.ndarray):
+        self._load_poses()
+        stamps = np.asarray(stamps, dtype=np.float64).reshape(-1)
+        if self._constant_pose is not None:
+            return (np.ones(len(stamps), bool), np.broadcast_to(self._constant_pose, (len(stamps), 4, 4)),
+                    np.zeros(len(stamps)))
+        if self._pose_traj is None:
+            return np.zeros(len(stamps), bool), np.full((len(stamps), 4, 4), np.nan), np.full(len(stamps), np.nan)
+        return pair_poses(stamps, self._pose_traj.stamps, self._pose_traj.poses, self.pairing)
+
+    # ------------------------------------------------------------ selection
+    def _selected(self) -> range:
+        sel = range(0, self._cloud_total, self.stride)
+        return sel if self.limit is None else sel[: self.limit]
+
+    def __len__(self) -> int:
+        return len(self._selected())
+
+    def _cloud_index(self) -> tuple[np.ndarray, np.ndarray]:
+        """(log time ns, header stamp s) of every cloud message, read once (headers only)."""
+        if self._index is None:
+            self._scan(index=True)
+        return self._index
+
+    def frame_stamps(self) -> np.ndarray:
+        """(len,) header stamps in seconds of the selected clouds (no cloud decoding)."""
+        return self._cloud_index()[1][np.asarray(self._selected(), dtype=np.int64)]
+
+    # ------------------------------------------------------------ frames
+    def _make_frame(self, reader, conn, raw, index: int, message_index: int) -> Frame:
+        try:
+            msg = reader.deserialize(raw, conn.msgtype)
+            cloud = decode_pointcloud2(msg)
+        except PointCloud2Error as exc:
+            raise PointCloud2Error(f"{self.path}: topic {self.cloud_topic} message {message_index}: {exc}") from None
+        except Exception as exc:
+            raise DatasetError(f"{self.path}: topic {self.cloud_topic} message {message_index} cannot be "
+                               f"deserialized ({type(exc).__name__}: {exc}); the bag may be corrupt") from None
+        if len(cloud) == 0 and self.on_empty == "error":
+            raise DatasetError(
+                f"{self.path}: topic {self.cloud_topic} message {message_index} (stamp {cloud.stamp:.6f} s) has no "
+                f"finite points ({cloud.image_shape or (1, len(cloud.points))} cloud, all NaN/inf or empty); "
+                "pass on_empty='keep' to yield such clouds as empty frames"
+            )
+        paired, poses, offsets = self._pair(np.array([cloud.stamp]))
+        meta = {"offset_s": float(offsets[0]), "message_index": message_index, "frame_id": cloud.frame_id}
+        if cloud.intensity is not None:
+            meta["intensity"] = cloud.intensity
+        return Frame(index=index, stamp=cloud.stamp, points=cloud.points, colors=cloud.colors,
+                     gt_pose=np.array(poses[0]) if paired[0] else None, pixels=cloud.pixels,
+                     image_shape=cloud.image_shape, meta=meta)
+
+    def __iter__(self) -> Iterator[Frame]:
+        selected = self._selected()
+        if not selected:
+            return
+        wanted = set(selected)
+        last = selected[-1]
+        self._load_poses()
+        with _open_reader(self._reader_path, self.path) as reader:
+            conns = [c for c in reader.connections if c.topic == self.cloud_topic]
+            index = 0
+            for message_index, (conn, _, raw) in enumerate(_iter_messages(reader, conns, self.path)):
+                if message_index in wanted:
+                    yield self._make_frame(reader, conn, raw, index, message_index)
+                    index += 1
+                if message_index >= last:
+                    break
+
+    def __getitem__(self, index: int) -> Frame:
+        """Frame ``index`` (negative counts from the end), decoding only that message."""
+        n = len(self)
+        index = int(index)
+        if index < 0:
+            index += n
+        if not 0 <= index < n:
+            raise IndexError(f"{self.name}: frame {index} out of range (dataset has {n} frames)")
+        message_index = self._selected()[index]
+        log_times, _ = self._cloud_index()
+        t = int(log_times[message_index])
+        ordinal = int(message_index - np.searchsorted(log_times, t, side="left"))
+        reader = self._random_access_reader()
+        conns = [c for c in reader.connections if c.topic == self.cloud_topic]
+        for k, (conn, _, raw) in enumerate(_iter_messages(reader, conns, self.path, start=t, stop=t + 1)):
+            if k == ordinal:
+                return self._make_frame(reader, conn, raw, index, message_index)
+        raise DatasetError(f"{self.path}: cloud message {message_index} vanished while reading; the bag changed?")
+
+    def _random_access_reader(self):
+        """A reader kept open between ``__getitem__`` calls (opening costs ~50 ms)."""
+        if self._reader_stack is None:
+            stack = contextlib.ExitStack()
+            self._reader = stack.enter_context(_open_reader(self._reader_path, self.path))
+            self._reader_stack = stack
+        return self._reader
+
+    def close(self) -> None:
+        """Close the reader kept open for random access (reopened on demand)."""
+        stack, self._reader_stack, self._reader = self._reader_stack, None, None
+        if stack is not None:
+            stack.close()
+
+    def __enter__(self) -> "BagDataset":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):
+            self.close()
+
+    def __getstate__(self) -> dict:  # picklable (e.g. for worker processes): drop the open reader
+        state = self.__dict__.copy()
+        state["_reader_stack"] = state["_reader"] = None
+        return state
+
+    # ------------------------------------------------------------ summaries
+    def gt_trajectory(self, require_all: bool = True) -> Trajectory | None:
+        """Ground-truth poses of the selected frames, from headers and poses only.
+
+        ``None`` without a pose source, or (with ``require_all``) when any frame is
+        unpaired; with ``require_all=False`` the paired frames only.
+        """
+        if not self.has_poses or len(self) == 0:
+            return None
+        stamps = self.frame_stamps()
+        paired, poses, _ = self._pair(stamps)
+        if require_all and not paired.all():
+            return None
+        if not paired.any():
+            return None
+        return Trajectory(stamps[paired], np.array(poses[paired]))
+
+    def pairing_stats(self) -> dict:
+        """How well clouds pair with poses over the selected frames.
+
+        Keys: ``frames``, ``paired``, ``unpaired``, ``offset_mean_s``, ``offset_median_s``,
+        ``offset_max_s`` (NaN when nothing is paired), ``pairing``, ``pose_source``,
+        ``poses`` (number of pose samples).
+        """
+        stamps = self.frame_stamps() if len(self) else np.empty(0)
+        paired, _, offsets = self._pair(stamps)
+        good = offsets[paired]
+        traj = self.pose_trajectory()
+        return {
+            "frames": int(len(stamps)),
+            "paired": int(paired.sum()),
+            "unpaired": int((~paired).sum()),
+            "offset_mean_s": float(good.mean()) if len(good) else math.nan,
+            "offset_median_s": float(np.median(good)) if len(good) else math.nan,
+            "offset_max_s": float(good.max()) if len(good) else math.nan,
+            "pairing": self.pairing,
+            "pose_source": self.pose_source,
+            "poses": 0 if traj is None else len(traj),
+        }
+
+    @property
+    def pose_source(self) -> str:
+        """Where poses come from, e.g. ``"topic /gt_odom"``, ``"tf map->camera"`` or ``"none"``."""
+        if self.tf_frames is not None:
+            return f"tf {self.tf_frames[0]}->{self.tf_frames[1]}"
+        return f"topic {self.pose_topic}" if self.pose_topic else "none"
+
+    def describe(self) -> str:
+        return describe_bag(self.path)
+
+    def __repr__(self) -> str:
+        return (f"<BagDataset {self.name!r} ({self.storage}): {len(self)} frames from {self.cloud_topic}, "
+                f"poses: {self.pose_source}, pairing {self.pairing}>")
+
+
+# =========================================================================== describe
+def _fmt_time(ns: int) -> str:
+    sec = ns * 1e-9
+    try:
+        iso = datetime.fromtimestamp(sec, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    except (OverflowError, OSError, ValueError):
+        iso = "?"
+    return f"{sec:.3f} s ({iso} UTC)"
+
+
+def _mcap_chunk_compression(reader2) -> str:
+    """Chunk compression names of an open rosbags MCAP reader ('' if none or unknown)."""
+    with contextlib.suppress(Exception):
+        storage = reader2.storage
+        subs = getattr(storage, "storages", None) or [storage]
+        names = {c.compression for sub in subs for c in getattr(sub, "chunks", [])}
+        names.discard("")
+        return "/".join(sorted(names))
+    return ""
+
+
+def describe_bag(path: str | Path) -> str:
+    """Text summary of a bag: storage format, duration, start/end, topics with types and counts."""
+    display = Path(path)
+    reader_path, kind = resolve_bag_path(display)
+    storage = _storage_format(reader_path, kind)
+    with _open_reader(reader_path, display) as reader:
+        topics = _topic_table(reader)
+        count = sum(c for _, c in topics.values())
+        if count:
+            start, end = reader.start_time, reader.end_time
+            duration = max(0, end - start) * 1e-9
+        compression = ""
+        if kind == "ros2":
+            sub = reader.readers[0]
+            mode = getattr(sub, "compression_mode", None)
+            fmt = getattr(sub, "compression_format", None)
+            if mode:
+                compression = f", {fmt} {mode} compression"
+            elif storage == "mcap":
+                comp = _mcap_chunk_compression(sub)
+                if comp:
+                    compression = f", {comp} chunk compression"
+    lines = [f"bag: {display}", f"format: {'ROS1 bag' if kind == 'ros1' else 'ROS2 bag'} ({storage} storage{compression})"]
+    if count:
+        lines += [f"messages: {count}", f"duration: {duration:.3f} s",
+                  f"start: {_fmt_time(start)}", f"end: {_fmt_time(end)}"]
+    else:
+        lines += ["messages: 0 (empty bag)"]
+    width = max([len("topic")] + [len(t) for t in topics])
+    twidth = max([len("type")] + [len(v[0]) for v in topics.values()])
+    lines.append("")
+    lines.append(f"{'topic':<{width}}  {'type':<{twidth}}  {'count':>7}  {'rate Hz':>8}")
+    for name, (typ, n) in sorted(topics.items()):
+        rate = (n - 1) / duration if count and duration > 0 and n > 1 else math.nan
+        lines.append(f"{name:<{width}}  {typ:<{twidth}}  {n:>7d}  {rate:>8.2f}")
+    return "\n".join(lines)
+
+
+# =========================================================================== writing
+_STORAGES = ("mcap", "sqlite3", "ros1")
+_DEFAULT_COMPRESSION = {"mcap": "zstd", "sqlite3": "zstd", "ros1": "lz4"}
+_ALLOWED_COMPRESSION = {"mcap": ("zstd", "none"), "sqlite3": ("zstd", "none"), "ros1": ("lz4", "bz2", "none")}
+
+
+def _unpack_record(record, number: int):
+    """``(stamp, points, colors, pose)`` from a tuple or an object with those attributes."""
+    if hasattr(record, "points") and hasattr(record, "stamp"):
+        return (record.stamp, record.points, getattr(record, "colors", None),
+                getattr(record, "pose", getattr(record, "gt_pose", None)))
+    try:
+        items = tuple(record)
+    except TypeError:
+        raise DatasetError(f"record {number}: expected (stamp, points, colors, pose) or an object with "
+                           f"stamp/points/colors/pose attributes, got {type(record).__name__}") from None
+    if not 2 <= len(items) <= 4:
+        raise DatasetError(f"record {number}: expected (stamp, points, colors, pose), got {len(items)} items")
+    items = items + (None,) * (4 - len(items))
+    return items
+
+
+def _pose_message(types, pose: np.ndarray, stamp: float, world_frame: str, ros1: bool, number: int):
+    """geometry_msgs/PoseWithCovarianceStamped for a 4x4 ``world_T_sensor``."""
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        raise DatasetError(f"record {number}: pose must be a finite 4x4 world_T_sensor matrix, got shape "
+                           f"{pose.shape}{'' if pose.shape != (4, 4) else ' with non-finite values'}")
+    q = se3.matrix_to_quat(se3.orthonormalize(pose[:3, :3]))
+    sec, nanosec = stamp_to_sec_nanosec(stamp)
+    header_kwargs = {"stamp": types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), "frame_id": world_frame}
+    if ros1:
+        header_kwargs["seq"] = number
+    return types["geometry_msgs/msg/PoseWithCovarianceStamped"](
+        header=types["std_msgs/msg/Header"](**header_kwargs),
+        pose=types["geometry_msgs/msg/PoseWithCovariance"](
+            pose=types["geometry_msgs/msg/Pose"](
+                position=types["geometry_msgs/msg/Point"](x=float(pose[0, 3]), y=float(pose[1, 3]), z=float(pose[2, 3])),
+                orientation=types["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+            ),
+            covariance=np.zeros(36, dtype=np.float64),
+        ),
+    )
+
+
+def _install(tmp_item: Path, target: Path) -> None:
+    """Move the finished ``tmp_item`` onto ``target``; an existing target is replaced only now."""
+    if not target.exists() and not target.is_symlink():
+        os.rename(tmp_item, target)
+        return
+    backup = target.with_name(f".{target.name}.old-{uuid.uuid4().hex[:8]}")
+    os.rename(target, backup)
+    try:
+        os.rename(tmp_item, target)
+    except BaseException:
+        os.rename(backup, target)
+        raise
+    if backup.is_dir() and not backup.is_symlink():
+        shutil.rmtree(backup, ignore_errors=True)
+    else:
+        backup.unlink(missing_ok=True)
+
+
+def write_sequence_bag(path, records: Iterable, *, storage: str = "mcap", cloud_topic: str = "/cloud_in",
+                       pose_topic: str = "/gt_odom", frame_id: str = "camera_optical_frame",
+                       world_frame: str = "map", compression: str | None = None) -> Path:
+    """Stream a sequence of clouds (and poses) into a new bag, atomically.
+
+    Args:
+        path: output bag: a folder for ROS2 storages (``"mcap"``, ``"sqlite3"``), a file for
+            ``"ros1"`` (``.bag`` is appended when missing). An existing bag at ``path`` is
+            replaced only once the new one is complete.
+        records: iterable (may be a generator) of ``(stamp, points, colors, pose)`` tuples
+            or objects with those attributes: stamp in s; points (H, W, 3) organized or
+            (N, 3), metres in the sensor frame, NaN = invalid pixel; colors same shape in
+            [0, 1] or None; pose 4x4 ``world_T_sensor`` or None.
+        storage: ``"mcap"`` (default), ``"sqlite3"`` or ``"ros1"``.
+        cloud_topic: topic of the sensor_msgs/PointCloud2 clouds (header frame ``frame_id``).
+        pose_topic: topic of the geometry_msgs/PoseWithCovarianceStamped poses (header
+            frame ``world_frame``, same stamp as the cloud).
+        compression: ``None`` = the storage's recommended compression (mcap: zstd chunk
+            compression; sqlite3: zstd per-message compression; ros1: lz4 chunks),
+            ``"none"`` = uncompressed, or an explicit ``"zstd"`` / ``"lz4"`` / ``"bz2"``.
+
+    Returns:
+        The path of the written bag. Message log times equal the header stamps.
+    """
+    if storage not in _STORAGES:
+        raise DatasetError(f"storage must be one of {_STORAGES}, got {storage!r}")
+    comp = _DEFAULT_COMPRESSION[storage] if compression is None else str(compression).lower()
+    if comp not in _ALLOWED_COMPRESSION[storage]:
+        raise DatasetError(f"compression {compression!r} is not available for {storage} storage; choose one of "
+                           f"{_ALLOWED_COMPRESSION[storage]} or None")
+    target = Path(path)
+    if storage == "ros1" and target.suffix != ".bag":
+        target = target.with_name(target.name + ".bag")
+    if storage != "ros1" and target.suffix in (".db3", ".mcap", ".bag"):
+        raise DatasetError(f"{target}: a ROS2 bag is a folder; give a folder path without the {target.suffix} suffix")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp_dir = target.parent / f".{target.name}.writing-{uuid.uuid4().hex[:8]}"
+    tmp_dir.mkdir()
+    tmp_item = tmp_dir / target.name
+    try:
+        if storage == "ros1":
+            _write_ros1(tmp_item, records, cloud_topic, pose_topic, frame_id, world_frame, comp)
+        else:
+            _write_ros2(tmp_item, records, storage, cloud_topic, pose_topic, frame_id, world_frame, comp)
+        _install(tmp_item, target)
+    finally:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+    return target
+
+
+def _write_ros2(out: Path, records, storage, cloud_topic, pose_topic, frame_id, world_frame, comp) -> None:
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    writer = rosbag2.Writer(out, version=rosbag2.Writer.VERSION_LATEST, storage_plugin=plugin)
+    if comp == "zstd":
+        mode = CompressionMode.STORAGE if storage == "mcap" else CompressionMode.MESSAGE
+        writer.set_compression(mode, CompressionFormat.ZSTD)
+    with writer:
+        cloud_conn = writer.add_connection(cloud_topic, CLOUD_TYPE, typestore=store)
+        pose_conn = None
+        for number, record in enumerate(records):
+            stamp, points, colors, pose = _unpack_record(record, number)
+            log_time = _log_time_ns(stamp, number)
+            msg = encode_pointcloud2(points, colors, stamp=stamp, frame_id=frame_id, typestore=store)
+            writer.write(cloud_conn, log_time, store.serialize_cdr(msg, CLOUD_TYPE))
+            if pose is not None:
+                if pose_conn is None:
+                    pose_conn = writer.add_connection(pose_topic, POSE_TYPES[2], typestore=store)
+                pmsg = _pose_message(store.types, pose, stamp, world_frame, False, number)
+                writer.write(pose_conn, log_time, store.serialize_cdr(pmsg, POSE_TYPES[2]))
+
+
+def _write_ros1(out: Path, records, cloud_topic, pose_topic, frame_id, world_frame, comp) -> None:
+    store = get_typestore(Stores.ROS1_NOETIC)
+    writer = rosbag1.Writer(out)
+    if comp != "none":
+        fmt = rosbag1.Writer.CompressionFormat
+        writer.set_compression(fmt.LZ4 if comp == "lz4" else fmt.BZ2)
+    with writer:
+        cloud_conn = writer.add_connection(cloud_topic, CLOUD_TYPE, typestore=store)
+        pose_conn = None
+        for number, record in enumerate(records):
+            stamp, points, colors, pose = _unpack_record(record, number)
+            log_time = _log_time_ns(stamp, number)
+            if log_time < 0:
+                raise DatasetError(f"record {number}: ROS1 bags cannot store negative stamps ({stamp} s)")
+            msg = encode_pointcloud2(points, colors, stamp=stamp, frame_id=frame_id, typestore=store)
+            msg.header.seq = number
+            writer.write(cloud_conn, log_time, store.serialize_ros1(msg, CLOUD_TYPE))
+            if pose is not None:
+                if pose_conn is None:
+                    pose_conn = writer.add_connection(pose_topic, POSE_TYPES[2], typestore=store)
+                pmsg = _pose_message(store.types, pose, stamp, world_frame, True, number)
+                writer.write(pose_conn, log_time, store.serialize_ros1(pmsg, POSE_TYPES[2]))
+
+
+def _log_time_ns(stamp, number: int) -> int:
+    try:
+        sec, nanosec = stamp_to_sec_nanosec(float(stamp))
+    except (TypeError, ValueError, PointCloud2Error):
+        raise DatasetError(f"record {number}: stamp must be a finite number of seconds, got {stamp!r}") from None
+    return sec * 1_000_000_000 + nanosec

@@ -1,0 +1,640 @@
+"""The local map the odometry registers against: a voxel-hashed point map with normals.
+
+KISS-ICP's idea (a hash map of voxels around the sensor, queried by the 27 neighbouring
+cells) with what point-to-plane ICP needs: every occupied cell of edge ``voxel_size`` keeps
+one point (the running mean of the points that fell into it, so repeated views average the
+depth noise) and a unit normal from the covariance of the map points around it.
+
+Voxel convention: Bonxai's, cell ``floor(p / voxel_size)`` (integer coordinates), the same
+as :class:`voxslam.mapping.voxelmap.VoxelMap`. All points are in the world frame, metres.
+
+The hashing kernels are compiled with numba (open addressing, linear probing, a
+splitmix64 finaliser as hash). They are exported for the odometry:
+
+- :func:`voxel_centroids` — voxel-grid downsampling (centroid per cell) fused with the
+  range crop, one pass over the raw frame;
+- :meth:`LocalMap.nearest` — nearest map point within the 27 neighbouring cells;
+- :func:`point_to_plane_system` — the Gauss-Newton normal equations of robust
+  point-to-plane ICP against the map.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from ...core.errors import InputError
+
+__all__ = [
+    "LocalMap",
+    "voxel_centroids",
+    "point_to_plane_system",
+    "KERNELS",
+]
+
+#: Robust kernels understood by :func:`point_to_plane_system` (name -> kernel id).
+KERNELS = {"none": 0, "huber": 1, "tukey": 2, "cauchy": 3}
+
+_EMPTY = np.int64(-9223372036854775807)
+_OFFSET = 1 << 20  # cell coordinates in [-2^20, 2^20) are packed into 21 bits each
+
+
+# ---------------------------------------------------------------------- hashing kernels
+@nb.njit(cache=True, inline="always")
+def _key(ix, iy, iz):
+    return ((ix + _OFFSET) << 42) | ((iy + _OFFSET) << 21) | (iz + _OFFSET)
+
+
+@nb.njit(cache=True, inline="always")
+def _hash(k, mask):
+    h = np.uint64(k)
+    h ^= h >> np.uint64(33)
+    h *= np.uint64(0xFF51AFD7ED558CCD)
+    h ^= h >> np.uint64(33)
+    h *= np.uint64(0xC4CEB9FE1A85EC53)
+    h ^= h >> np.uint64(33)
+    return np.int64(h & np.uint64(mask))
+
+
+@nb.njit(cache=True, inline="always")
+def _lookup(tkeys, tslot, k):
+    mask = tkeys.shape[0] - 1
+    h = _hash(k, mask)
+    while True:
+        kk = tkeys[h]
+        if kk == k:
+            return tslot[h]
+        if kk == _EMPTY:
+            return -1
+        h = (h + 1) & mask
+
+
+@nb.njit(cache=True)
+def _voxel_keys(points, inv):
+    out = np.empty(points.shape[0], np.int64)
+    for i in range(points.shape[0]):
+        out[i] = _key(np.int64(np.floor(points[i, 0] * inv)), np.int64(np.floor(points[i, 1] * inv)),
+                      np.int64(np.floor(points[i, 2] * inv)))
+    return out
+
+
+@nb.njit(cache=True)
+def _build_table(keys):
+    cap = 16
+    while cap < 2 * keys.shape[0] + 2:
+        cap <<= 1
+    mask = cap - 1
+    tkeys = np.full(cap, _EMPTY, np.int64)
+    tslot = np.full(cap, -1, np.int64)
+    for i in range(keys.shape[0]):
+        k = keys[i]
+        h = _hash(k, mask)
+        while tkeys[h] != _EMPTY and tkeys[h] != k:
+            h = (h + 1) & mask
+        tkeys[h] = k
+        tslot[h] = i
+    return tkeys, tslot
+
+
+@nb.njit(cache=True)
+def _table_lookup_many(tkeys, tslot, keys):
+    out = np.empty(keys.shape[0], np.int64)
+    for i in range(keys.shape[0]):
+        out[i] = _lookup(tkeys, tslot, keys[i])
+    return out
+
+
+@nb.njit(cache=True)
+def _voxel_centroids(points, voxel, min_range, max_range):
+    n = points.shape[0]
+    inv = 1.0 / voxel
+    lo2 = min_range * min_range
+    hi2 = max_range * max_range if max_range > 0.0 else 1e300
+    keys = np.empty(n, np.int64)
+    last = _EMPTY
+    changes = 0
+    for i in range(n):  # pass 1: cell keys, range crop; key changes bound the cell count
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        r2 = x * x + y * y + z * z
+        if r2 >= lo2 and r2 <= hi2:  # False for NaN / inf
+            k = _key(np.int64(np.floor(x * inv)), np.int64(np.floor(y * inv)), np.int64(np.floor(z * inv)))
+            if k != last:
+                changes += 1
+                last = k
+            keys[i] = k
+        else:
+            keys[i] = _EMPTY
+    cap = 16
+    while cap < 2 * changes + 2:
+        cap <<= 1
+    mask = cap - 1
+    tkeys = np.full(cap, _EMPTY, np.int64)
+    tslot = np.empty(cap, np.int64)
+    sums = np.zeros((changes, 3))
+    cnt = np.zeros(changes, np.int64)
+    m = 0
+    last = _EMPTY
+    s = -1
+    ax = ay = az = 0.0
+    ac = 0
+    for i in range(n):  # pass 2: accumulate runs of equal keys (consecutive pixels), then hash
+        k = keys[i]
+        if k == _EMPTY:
+            continue
+        if k != last:
+            if s >= 0:
+                sums[s, 0] += ax
+                sums[s, 1] += ay
+                sums[s, 2] += az
+                cnt[s] += ac
+            ax = ay = az = 0.0
+            ac = 0
+            h = _hash(k, mask)
+            while True:
+                kk = tkeys[h]
+                if kk == k:
+                    s = tslot[h]
+                    break
+                if kk == _EMPTY:
+                    tkeys[h] = k
+                    tslot[h] = m
+                    s = m
+                    m += 1
+                    break
+                h = (h + 1) & mask
+            last = k
+        ax += points[i, 0]
+        ay += points[i, 1]
+        az += points[i, 2]
+        ac += 1
+    if s >= 0:
+        sums[s, 0] += ax
+        sums[s, 1] += ay
+        sums[s, 2] += az
+        cnt[s] += ac
+    out = np.empty((m, 3))
+    for j in range(m):
+        c = cnt[j]
+        out[j, 0] = sums[j, 0] / c
+        out[j, 1] = sums[j, 1] / c
+        out[j, 2] = sums[j, 2] / c
+    return out, cnt[:m].copy()
+
+
+@nb.njit(cache=True, inline="always")
+def _closer(tkeys, tslot, map_pts, k, x, y, z, best, bi):
+    """The map point of cell key ``k`` if it is closer to (x, y, z) than the current best
+    (squared distance ``best``, slot ``bi``): returns the updated ``(best, bi)``."""
+    s = _lookup(tkeys, tslot, k)
+    if s >= 0:
+        ex = map_pts[s, 0] - x
+        ey = map_pts[s, 1] - y
+        ez = map_pts[s, 2] - z
+        d = ex * ex + ey * ey + ez * ez
+        if d < best:
+            return d, s
+    return best, bi
+
+
+@nb.njit(cache=True)
+def _nearest(query, tkeys, tslot, map_pts, voxel, max_dist):
+    n = query.shape[0]
+    inv = 1.0 / voxel
+    idx = np.full(n, -1, np.int64)
+    dist2 = np.full(n, np.inf)
+    md2 = max_dist * max_dist
+    for i in range(n):
+        x, y, z = query[i, 0], query[i, 1], query[i, 2]
+        ix = np.int64(np.floor(x * inv))
+        iy = np.int64(np.floor(y * inv))
+        iz = np.int64(np.floor(z * inv))
+        best = md2
+        bi = -1
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                for dz in range(-1, 2):
+                    best, bi = _closer(tkeys, tslot, map_pts, _key(ix + dx, iy + dy, iz + dz), x, y, z,
+                                       best, bi)
+        if bi >= 0:
+            idx[i] = bi
+            dist2[i] = best
+    return idx, dist2
+
+
+@nb.njit(cache=True)
+def _nearest_octant(query, tkeys, tslot, map_pts, voxel, max_dist):
+    """As :func:`_nearest` over the 8 cells of the query's octant (its cell and the
+    neighbours on the side of the nearer faces): finds every map point within half a
+    cell, 3.4x fewer lookups than the full 27-cell search."""
+    n = query.shape[0]
+    inv = 1.0 / voxel
+    idx = np.full(n, -1, np.int64)
+    dist2 = np.full(n, np.inf)
+    md2 = max_dist * max_dist
+    for i in range(n):
+        x, y, z = query[i, 0], query[i, 1], query[i, 2]
+        fx, fy, fz = x * inv, y * inv, z * inv
+        ix = np.int64(np.floor(fx))
+        iy = np.int64(np.floor(fy))
+        iz = np.int64(np.floor(fz))
+        sx = 1 if fx - ix >= 0.5 else -1
+        sy = 1 if fy - iy >= 0.5 else -1
+        sz = 1 if fz - iz >= 0.5 else -1
+        best = md2
+        bi = -1
+        for a in range(2):
+            for b in range(2):
+                for c in range(2):
+                    best, bi = _closer(tkeys, tslot, map_pts, _key(ix + a * sx, iy + b * sy, iz + c * sz),
+                                       x, y, z, best, bi)
+        if bi >= 0:
+            idx[i] = bi
+            dist2[i] = best
+    return idx, dist2
+
+
+@nb.njit(cache=True, inline="always")
+def _smallest_eigen(a00, a01, a02, a11, a12, a22):
+    """Eigenvalues (ascending) and the unit eigenvector of the smallest one of a symmetric
+    3x3 matrix, in closed form (trigonometric solution + cross products of rows)."""
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    q = (a00 + a11 + a22) / 3.0
+    b00 = a00 - q
+    b11 = a11 - q
+    b22 = a22 - q
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1) / 6.0)
+    if p < 1e-30:
+        return q, q, q, 0.0, 0.0, 1.0
+    inv = 1.0 / p
+    c00 = b00 * inv
+    c11 = b11 * inv
+    c22 = b22 * inv
+    c01 = a01 * inv
+    c02 = a02 * inv
+    c12 = a12 * inv
+    r = 0.5 * (c00 * (c11 * c22 - c12 * c12) - c01 * (c01 * c22 - c12 * c02) + c02 * (c01 * c12 - c11 * c02))
+    if r <= -1.0:
+        phi = np.pi / 3.0
+    elif r >= 1.0:
+        phi = 0.0
+    else:
+        phi = np.arccos(r) / 3.0
+    e2 = q + 2.0 * p * np.cos(phi)
+    e0 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    e1 = 3.0 * q - e2 - e0
+    r0x, r0y, r0z = a00 - e0, a01, a02
+    r1x, r1y, r1z = a01, a11 - e0, a12
+    r2x, r2y, r2z = a02, a12, a22 - e0
+    v0x, v0y, v0z = r0y * r1z - r0z * r1y, r0z * r1x - r0x * r1z, r0x * r1y - r0y * r1x
+    v1x, v1y, v1z = r0y * r2z - r0z * r2y, r0z * r2x - r0x * r2z, r0x * r2y - r0y * r2x
+    v2x, v2y, v2z = r1y * r2z - r1z * r2y, r1z * r2x - r1x * r2z, r1x * r2y - r1y * r2x
+    d0 = v0x * v0x + v0y * v0y + v0z * v0z
+    d1 = v1x * v1x + v1y * v1y + v1z * v1z
+    d2 = v2x * v2x + v2y * v2y + v2z * v2z
+    if d0 >= d1 and d0 >= d2 and d0 > 0.0:
+        s = 1.0 / np.sqrt(d0)
+        return e0, e1, e2, v0x * s, v0y * s, v0z * s
+    if d1 >= d2 and d1 > 0.0:
+        s = 1.0 / np.sqrt(d1)
+        return e0, e1, e2, v1x * s, v1y * s, v1z * s
+    if d2 > 0.0:
+        s = 1.0 / np.sqrt(d2)
+        return e0, e1, e2, v2x * s, v2y * s, v2z * s
+    return e0, e1, e2, 0.0, 0.0, 1.0
+
+
+@nb.njit(cache=True)
+def _normals(which, map_pts, tkeys, tslot, voxel, radius, min_neighbors, viewpoint, normals, quality):
+    """Recompute the normals of map points ``which`` from map points within ``radius``."""
+    inv = 1.0 / voxel
+    r = int(np.ceil(radius * inv))
+    rad2 = radius * radius
+    for w in range(which.shape[0]):
+        i = which[w]
+        x, y, z = map_pts[i, 0], map_pts[i, 1], map_pts[i, 2]
+        ix = np.int64(np.floor(x * inv))
+        iy = np.int64(np.floor(y * inv))
+        iz = np.int64(np.floor(z * inv))
+        c = 0
+        sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
+        for dx in range(-r, r + 1):
+            for dy in range(-r, r + 1):
+                for dz in range(-r, r + 1):
+                    s = _lookup(tkeys, tslot, _key(ix + dx, iy + dy, iz + dz))
+                    if s < 0:
+                        continue
+                    ex = map_pts[s, 0] - x
+                    ey = map_pts[s, 1] - y
+                    ez = map_pts[s, 2] - z
+                    if ex * ex + ey * ey + ez * ez <= rad2:
+                        c += 1
+                        sx += ex
+                        sy += ey
+                        sz += ez
+                        sxx += ex * ex
+                        sxy += ex * ey
+                        sxz += ex * ez
+                        syy += ey * ey
+                        syz += ey * ez
+                        szz += ez * ez
+        if c < min_neighbors:
+            quality[i] = 0.0
+            continue
+        mx, my, mz = sx / c, sy / c, sz / c
+        e0, e1, e2, nx, ny, nz = _smallest_eigen(sxx / c - mx * mx, sxy / c - mx * my, sxz / c - mx * mz,
+                                                 syy / c - my * my, syz / c - my * mz, szz / c - mz * mz)
+        if nx * (viewpoint[0] - x) + ny * (viewpoint[1] - y) + nz * (viewpoint[2] - z) < 0.0:
+            nx, ny, nz = -nx, -ny, -nz
+        normals[i, 0] = nx
+        normals[i, 1] = ny
+        normals[i, 2] = nz
+        quality[i] = (e1 - e0) / max(e2, 1e-30)  # planarity in [0, 1]
+
+
+@nb.njit(cache=True)
+def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kernel, scale, src_var, sigma_scale):
+    hess = np.zeros((6, 6))
+    grad = np.zeros(6)
+    jac = np.empty(6)
+    cost = 0.0
+    sq = 0.0
+    n_in = 0
+    for i in range(src.shape[0]):
+        s = idx[i]
+        if s < 0:
+            continue
+        px = rot[0, 0] * src[i, 0] + rot[0, 1] * src[i, 1] + rot[0, 2] * src[i, 2] + trans[0]
+        py = rot[1, 0] * src[i, 0] + rot[1, 1] * src[i, 1] + rot[1, 2] * src[i, 2] + trans[1]
+        pz = rot[2, 0] * src[i, 0] + rot[2, 1] * src[i, 1] + rot[2, 2] * src[i, 2] + trans[2]
+        nx, ny, nz = map_nrm[s, 0], map_nrm[s, 1], map_nrm[s, 2]
+        res = (px - map_pts[s, 0]) * nx + (py - map_pts[s, 1]) * ny + (pz - map_pts[s, 2]) * nz
+        a = abs(res)
+        var = src_var[i] + map_var[s]
+        if sigma_scale > 0.0:  # the kernel scale is sigma_scale residual standard deviations
+            scale = sigma_scale * np.sqrt(var)
+        if kernel == 1:
+            w = 1.0 if a <= scale else scale / a
+        elif kernel == 2:
+            if a >= scale:
+                continue
+            u = 1.0 - (res / scale) ** 2
+            w = u * u
+        elif kernel == 3:
+            w = 1.0 / (1.0 + (res / scale) ** 2)
+        else:
+            w = 1.0
+        w /= var
+        jac[0] = py * nz - pz * ny
+        jac[1] = pz * nx - px * nz
+        jac[2] = px * ny - py * nx
+        jac[3] = nx
+        jac[4] = ny
+        jac[5] = nz
+        for a_ in range(6):
+            grad[a_] += w * jac[a_] * res
+            for b_ in range(a_, 6):
+                hess[a_, b_] += w * jac[a_] * jac[b_]
+        cost += w * res * res
+        sq += res * res
+        n_in += 1
+    for a_ in range(6):
+        for b_ in range(a_):
+            hess[a_, b_] = hess[b_, a_]
+    return hess, grad, cost, sq, n_in
+
+
+# ----------------------------------------------------------------------- public wrappers
+def _points(points: np.ndarray, what: str = "points") -> np.ndarray:
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"{what} must have shape (N, 3), got {pts.shape}")
+    return pts
+
+
+def voxel_centroids(points: np.ndarray, voxel_size: float, min_range: float = 0.0,
+                    max_range: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel-grid downsampling fused with a range crop, in one pass.
+
+    Args:
+        points: (N, 3) points in the sensor frame (m); non-finite rows are dropped.
+        voxel_size: cell edge (m), > 0; cells are ``floor(p / voxel_size)``.
+        min_range, max_range: keep points whose distance to the origin lies in
+            ``[min_range, max_range]`` (m); ``max_range <= 0`` disables the upper bound.
+    Returns:
+        ``(centroids, counts)``: (M, 3) mean of the points of each occupied cell, in the
+        order the cells are first met, and (M,) points per cell.
+
+    Same operation as :func:`voxslam.localization.preprocess.downsample` (Open3D) with Bonxai's cell
+    anchoring; about three times faster on a 640x480 depth frame because consecutive
+    pixels mostly share a cell and are summed before the hash lookup.
+    """
+    if not voxel_size > 0:
+        raise InputError(f"voxel_size must be > 0 m, got {voxel_size}")
+    pts = _points(points)
+    return _voxel_centroids(pts, float(voxel_size), float(min_range), float(max_range))
+
+
+def point_to_plane_system(points: np.ndarray, pose: np.ndarray, idx: np.ndarray, local_map: "LocalMap",
+                          kernel: str, scale: float, variances: np.ndarray, map_variance: bool = True,
+                          sigma_scale: float = 0.0):
+    """Gauss-Newton normal equations of robust point-to-plane ICP.
+
+    Residual of source point ``p`` (sensor frame) matched to map point ``q`` with normal
+    ``n``: ``r = n . (R p + t - q)``; the increment ``xi = (omega, v)`` acts on the left,
+    ``T <- [exp(omega) | v] T``, so ``J = [(R p + t) x n, n]``. Each residual is weighted
+    by the robust kernel (IRLS weight at ``scale``, metres) divided by the residual's
+    variance ``variances[i] + var(q)`` (m^2): the source point's (from the depth-noise
+    model) plus, with ``map_variance``, the map point's (see :meth:`LocalMap.insert`);
+    only the ratios of the weights matter. With ``sigma_scale > 0`` the kernel scale of each
+    residual is ``sigma_scale`` times its standard deviation instead of ``scale``.
+
+    Returns:
+        ``(H, g, cost, sum_sq, n_inliers)``: 6x6 ``sum w J^T J``, 6-vector ``sum w J r``, the
+        weighted cost ``sum w r^2``, the unweighted ``sum r^2`` over the used pairs and how
+        many pairs were used (the Tukey kernel drops pairs beyond ``scale``).
+    """
+    map_var = local_map.variances_view if map_variance else np.zeros(len(local_map.points_view))
+    return _point_to_plane_system(points, pose[:3, :3], pose[:3, 3], idx, local_map.points_view,
+                                  local_map.normals_view, map_var, KERNELS[kernel], float(scale), variances,
+                                  float(sigma_scale))
+
+
+# ---------------------------------------------------------------------------- the map
+class LocalMap:
+    """Voxel-hashed point map with normals around the sensor (world frame).
+
+    Args:
+        voxel_size: cell edge (m); one point per occupied cell.
+        normal_radius: normals use the map points within this radius (m).
+        min_normal_neighbors: cells with fewer map points in the radius get no normal
+            (planarity 0) and are not used by point-to-plane ICP.
+        max_averaged: a cell's point is the running mean of at most this many
+            observations (later views refine it at weight ``1/max_averaged``); 1 keeps the
+            first observation only.
+    """
+
+    def __init__(self, voxel_size: float, normal_radius: float, min_normal_neighbors: int = 5,
+                 max_averaged: int = 20) -> None:
+        if not voxel_size > 0 or not normal_radius > 0:
+            raise InputError(f"local map needs voxel_size > 0 and normal_radius > 0 m, got "
+                             f"{voxel_size} / {normal_radius}")
+        self.voxel_size = float(voxel_size)
+        self.normal_radius = float(normal_radius)
+        self.min_normal_neighbors = int(min_normal_neighbors)
+        self.max_averaged = max(1, int(max_averaged))
+        self.clear()
+
+    # ----------------------------------------------------------------- state
+    def clear(self) -> None:
+        """Forget every cell."""
+        self._pts = np.zeros((0, 3))
+        self._nrm = np.zeros((0, 3))
+        self._quality = np.zeros(0)
+        self._count = np.zeros(0, np.int64)
+        self._var = np.zeros(0)
+        self._keys = np.zeros(0, np.int64)
+        self._usable = np.zeros((0, 3))  # points of cells with a normal (ICP targets)
+        self._usable_nrm = np.zeros((0, 3))
+        self._usable_var = np.zeros(0)
+        self._tables = _build_table(self._keys)
+        self._usable_tables = _build_table(self._keys)
+
+    def __len__(self) -> int:
+        return len(self._pts)
+
+    @property
+    def points(self) -> np.ndarray:
+        """(M, 3) map points (m), one per occupied cell; a copy."""
+        return self._pts.copy()
+
+    @property
+    def normals(self) -> np.ndarray:
+        """(M, 3) unit normals (zero where a cell has too few neighbours); a copy."""
+        return self._nrm.copy()
+
+    @property
+    def planarity(self) -> np.ndarray:
+        """(M,) planarity ``(l1 - l0) / l2`` of each cell's neighbourhood, 0 without a normal."""
+        return self._quality.copy()
+
+    @property
+    def points_view(self) -> np.ndarray:
+        """The ICP targets (cells with a normal), read-only view for the kernels."""
+        return self._usable
+
+    @property
+    def normals_view(self) -> np.ndarray:
+        return self._usable_nrm
+
+    @property
+    def variances_view(self) -> np.ndarray:
+        return self._usable_var
+
+    @property
+    def variances(self) -> np.ndarray:
+        """(M,) variance (m^2) of each cell's point, from the variances given to :meth:`insert`."""
+        return self._var.copy()
+
+    # ---------------------------------------------------------------- update
+    def insert(self, points_world: np.ndarray, origin: np.ndarray, variances: np.ndarray | None = None) -> int:
+        """Add a downsampled cloud (world frame) seen from ``origin`` (3,), metres.
+
+        New cells take the point; known cells move their point towards it (running mean
+        of at most ``max_averaged`` views). Normals of every touched cell are recomputed
+        from the map around it and oriented towards ``origin``. ``variances`` (N,) are the
+        points' variances (m^2, e.g. from the depth-noise model); each cell tracks the
+        variance of its running mean (zeros when not given).
+
+        Returns:
+            The number of new cells.
+        """
+        pts = _points(points_world, "points_world")
+        origin = np.asarray(origin, dtype=np.float64).reshape(3)
+        if len(pts) == 0:
+            return 0
+        inv = 1.0 / self.voxel_size
+        var = np.zeros(len(pts)) if variances is None else np.asarray(variances, dtype=np.float64).reshape(-1)
+        if len(var) != len(pts):
+            raise InputError(f"variances ({len(var)}) and points ({len(pts)}) differ in length")
+        keys, inverse = np.unique(_voxel_keys(pts, inv), return_inverse=True)
+        counts = np.bincount(inverse, minlength=len(keys)).astype(np.float64)
+        pts = np.stack([np.bincount(inverse, weights=pts[:, j], minlength=len(keys)) for j in range(3)], axis=1)
+        pts /= counts[:, None]  # mean of the cloud's points per map cell
+        var = np.bincount(inverse, weights=var, minlength=len(keys)) / counts**2
+        slots = _table_lookup_many(self._tables[0], self._tables[1], keys)
+        known = slots >= 0
+        if known.any() and self.max_averaged > 1:
+            s = slots[known]
+            c = np.minimum(self._count[s], self.max_averaged - 1)
+            self._pts[s] = (self._pts[s] * c[:, None] + pts[known]) / (c[:, None] + 1)
+            self._var[s] = (self._var[s] * c**2 + var[known]) / (c + 1) ** 2
+            self._count[s] += 1
+        n_new = int((~known).sum())
+        start = len(self._pts)
+        self._pts = np.vstack([self._pts, pts[~known]])
+        self._keys = np.concatenate([self._keys, keys[~known]])
+        self._count = np.concatenate([self._count, np.ones(n_new, np.int64)])
+        self._var = np.concatenate([self._var, var[~known]])
+        self._nrm = np.vstack([self._nrm, np.zeros((n_new, 3))])
+        self._quality = np.concatenate([self._quality, np.zeros(n_new)])
+        self._tables = _build_table(self._keys)
+        touched = np.concatenate([slots[known], np.arange(start, start + n_new)])
+        _normals(touched, self._pts, self._tables[0], self._tables[1], self.voxel_size, self.normal_radius,
+                 self.min_normal_neighbors, origin, self._nrm, self._quality)
+        self._refresh_targets()
+        return n_new
+
+    def remove_far(self, center: np.ndarray, radius: float) -> int:
+        """Drop cells farther than ``radius`` (m) from ``center`` (3,); returns how many."""
+        if len(self._pts) == 0 or not radius > 0:
+            return 0
+        keep = np.sum((self._pts - np.asarray(center, dtype=np.float64).reshape(3)) ** 2, axis=1) <= radius**2
+        n_drop = int((~keep).sum())
+        if n_drop:
+            self._pts, self._nrm = self._pts[keep], self._nrm[keep]
+            self._quality, self._count, self._keys = self._quality[keep], self._count[keep], self._keys[keep]
+            self._var = self._var[keep]
+            self._tables = _build_table(self._keys)
+            self._refresh_targets()
+        return n_drop
+
+    def _refresh_targets(self) -> None:
+        usable = self._quality > 0
+        self._usable = np.ascontiguousarray(self._pts[usable])
+        self._usable_nrm = np.ascontiguousarray(self._nrm[usable])
+        self._usable_var = np.ascontiguousarray(self._var[usable])
+        self._usable_tables = _build_table(self._keys[usable])
+
+    # ---------------------------------------------------------------- queries
+    def nearest(self, query_world: np.ndarray, max_distance: float,
+                octant: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest ICP target (a cell with a normal) of each query point.
+
+        Searches the 27 cells around each point (``octant=True``: the 8 cells on the side of
+        the nearer cell faces, which holds every target within half a cell), so matches
+        farther than one cell (half a cell) may be missed; pairs farther than
+        ``max_distance`` (m) are not returned.
+
+        Returns:
+            ``(idx, dist)``: (N,) index into :attr:`points_view` (-1 = none) and (N,)
+            distances (m, inf = none).
+        """
+        q = _points(query_world, "query_world")
+        search = _nearest_octant if octant else _nearest
+        idx, d2 = search(q, self._usable_tables[0], self._usable_tables[1], self._usable,
+                         self.voxel_size, float(max_distance))
+        return idx, np.sqrt(d2)
+
+    def novelty(self, points_world: np.ndarray, match_distance: float) -> float:
+        """Fraction of ``points_world`` with no map point within ``match_distance`` (m).
+
+        1.0 for an empty map, NaN for an empty cloud (the thesis's novelty ratio, over all
+        points of the downsampled cloud instead of a random sample).
+        """
+        pts = _points(points_world, "points_world")
+        if len(pts) == 0:
+            return float("nan")
+        if len(self._pts) == 0:
+            return 1.0
+        idx, _ = _nearest(pts, self._tables[0], self._tables[1], self._pts, self.voxel_size, float(match_distance))
+        return float(np.count_nonzero(idx < 0) / len(pts))

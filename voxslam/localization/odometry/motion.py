@@ -1,0 +1,92 @@
+"""Motion prior for the odometry: where the sensor should be at the next frame.
+
+:class:`ConstantVelocity` keeps the last estimated body-frame motion per second (a twist)
+and extrapolates it over the time to the next frame: the prediction is
+``pose @ exp(dt * twist)``. With ``enabled=False`` it predicts the last pose (the
+identity motion the thesis's frame-to-frame ICP starts from).
+
+Poses are 4x4 ``world_T_sensor``; twists are ``(omega, v)`` in rad/s and m/s, expressed in
+the sensor frame of the previous pose.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...core import se3
+
+__all__ = ["ConstantVelocity", "twist_between", "apply_twist"]
+
+
+def twist_between(pose_a: np.ndarray, pose_b: np.ndarray, dt: float) -> np.ndarray:
+    """Body-frame twist (6,) that moves ``pose_a`` to ``pose_b`` in ``dt`` seconds.
+
+    Rotation as an axis-angle rate (rad/s), translation as the relative translation per
+    second (m/s), both in the frame of ``pose_a``.
+    """
+    rel = se3.relative(pose_a, pose_b)
+    return np.concatenate([se3.matrix_to_rotvec(rel[:3, :3]), rel[:3, 3]]) / float(dt)
+
+
+def apply_twist(pose: np.ndarray, twist: np.ndarray, dt: float) -> np.ndarray:
+    """``pose`` moved by ``dt`` seconds of the body-frame ``twist`` (inverse of
+    :func:`twist_between`)."""
+    step = np.eye(4)
+    step[:3, :3] = se3.rotvec_to_matrix(np.asarray(twist[:3]) * dt)
+    step[:3, 3] = np.asarray(twist[3:]) * dt
+    return np.asarray(pose, dtype=np.float64) @ step
+
+
+class ConstantVelocity:
+    """Constant-velocity prediction from the last two accepted poses.
+
+    Args:
+        enabled: ``False`` predicts no motion (the last pose).
+        nominal_dt: frame period (s) used when a stamp is missing or not increasing.
+        max_gap: a time gap larger than this many nominal periods resets the velocity
+            (the sensor may have stopped or been carried elsewhere).
+    """
+
+    def __init__(self, enabled: bool = True, nominal_dt: float = 1.0 / 30.0, max_gap: float = 10.0) -> None:
+        self.enabled = bool(enabled)
+        self.nominal_dt = float(nominal_dt)
+        self.max_gap = float(max_gap)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the pose and velocity."""
+        self.pose: np.ndarray | None = None
+        self.stamp: float | None = None
+        self.twist = np.zeros(6)
+
+    def _dt(self, stamp: float) -> float:
+        if self.stamp is None or not np.isfinite(stamp) or stamp <= self.stamp:
+            return self.nominal_dt
+        return float(stamp - self.stamp)
+
+    def predict(self, stamp: float) -> np.ndarray:
+        """Predicted pose at ``stamp`` (s); identity before the first update."""
+        if self.pose is None:
+            return np.eye(4)
+        if not self.enabled:
+            return self.pose.copy()
+        dt = self._dt(stamp)
+        if dt > self.max_gap * self.nominal_dt:
+            return self.pose.copy()
+        return apply_twist(self.pose, self.twist, dt)
+
+    def update(self, pose: np.ndarray, stamp: float, *, measured: bool = True) -> None:
+        """Record the pose estimated at ``stamp``.
+
+        ``measured=False`` (the pose is itself the prediction, e.g. a rejected
+        registration) keeps the velocity unchanged.
+        """
+        pose = np.asarray(pose, dtype=np.float64)
+        if self.pose is not None and measured:
+            dt = self._dt(stamp)
+            self.twist = np.zeros(6) if dt > self.max_gap * self.nominal_dt else twist_between(self.pose, pose, dt)
+        self.pose = pose.copy()
+        if np.isfinite(stamp) and (self.stamp is None or stamp > self.stamp):
+            self.stamp = float(stamp)
+        elif self.stamp is not None:
+            self.stamp += self.nominal_dt

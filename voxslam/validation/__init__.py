@@ -1,0 +1,7 @@
+"""Validation (thesis chapter 5): metrics and results.
+
+- :mod:`.metrics` — ATE, RPE, KITTI drift, Chamfer, F-score (pure functions of arrays).
+- :mod:`.evaluation` — a run's metrics.json, summary tables, evaluating trajectory files.
+- :mod:`.loop_audit` — loop closures checked against ground truth.
+- :mod:`.results` — results folders (written atomically).
+"""

@@ -1,0 +1,133 @@
+"""Validation of a run (thesis chapter 5): the ``metrics.json`` dictionary.
+
+This module glues :mod:`voxslam.validation.metrics` (pure metric functions) to pipeline
+results and files; text tables are in :mod:`.tables`, plots in :mod:`voxslam.viz.validation`.
+
+Conventions of the numbers:
+
+- Trajectory metrics compare each processed frame's estimate with its ground truth
+  (association by frame), after an SE(3) Umeyama alignment (evo's ``--align``).
+- Drift follows the KITTI devkit with indoor segment lengths (default 1..5 m, a segment
+  starting every 10 frames); KITTI's 100..800 m only suit long outdoor drives.
+- Map metrics compare the occupied voxel centres of the estimated map, put in the
+  ground-truth frame through the first pose (:func:`voxslam.core.trajectory.anchor_to_ground_truth`),
+  with the reference points (the simulator's ground-truth surface, or the map built from
+  ground-truth poses). ``chamfer_est_to_ref_m`` is the accuracy direction (mean distance
+  of estimated points to the reference), ``chamfer_ref_to_est_m`` the completeness one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..core.errors import DatasetError, TrajectoryError
+from ..core.trajectory import Trajectory
+from . import metrics as M
+from .loop_audit import loop_metrics
+from .results import resolve_run_dir
+
+__all__ = [
+    "INDOOR_DRIFT_LENGTHS",
+    "FSCORE_TAUS",
+    "evaluate_result",
+    "evaluate_files",
+]
+
+INDOOR_DRIFT_LENGTHS = (1.0, 2.0, 3.0, 4.0, 5.0)
+FSCORE_TAUS = (0.2, 0.1, 0.05)
+
+_NAN = float("nan")
+
+
+def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: int = 10,
+                    taus=FSCORE_TAUS, rpe_delta: float = 1, align: str = "se3") -> dict:
+    """The ``metrics.json`` dictionary of a :class:`voxslam.pipeline.Result`.
+
+    Always present (NaN when not computable, e.g. without ground truth): ``frames``,
+    ``fps``, ``ate_rmse_m``, ``ate_median_m``, ``ate_max_m``, ``rpe_trans_rmse_m``,
+    ``rpe_rot_rmse_deg``, ``drift_trans_pct``, ``drift_rot_deg_per_m``,
+    ``chamfer_ref_to_est_m``, ``chamfer_est_to_ref_m``, ``fscore`` (keyed by τ),
+    ``keyframes``, ``map_updates``; plus branch counts, per-stage times and map sizes.
+    """
+    out: dict = {
+        "dataset": result.name,
+        "method": result.config.localization.method,
+        "noise": bool(result.noise),
+        "seed": int(result.seed),
+        "frames": int(result.frames),
+        "fps": float(result.fps),
+        "wall_time_s": float(result.wall_time_s),
+        "keyframes": len(result.keyframes),
+        "map_updates": len(result.map_updates),
+        "flagged_frames": len(result.flagged_frames()),
+        "branches": result.branch_counts(),
+        "stage_ms_per_frame": {k: 1000.0 * v / max(result.frames, 1) for k, v in result.stage_times().items()},
+        "map_occupied_voxels": int(len(result.map.occupied_centers())),
+        "map_memory_bytes": int(result.map.memory_bytes()),
+    }
+    for key in ("ate_rmse_m", "ate_median_m", "ate_max_m", "rpe_trans_rmse_m", "rpe_rot_rmse_deg",
+                "drift_trans_pct", "drift_rot_deg_per_m", "chamfer_ref_to_est_m", "chamfer_est_to_ref_m"):
+        out[key] = _NAN
+    out["fscore"] = {M.tau_key(t): {"precision": _NAN, "recall": _NAN, "fscore": _NAN} for t in taus}
+    warnings: list[str] = []
+    if result.ground_truth is not None and result.frames >= 3:
+        traj = M.evaluate_trajectory(result.trajectory, result.ground_truth, association="index", align=align,
+                                     rpe_delta=rpe_delta, drift_lengths=drift_lengths, drift_step=drift_step)
+        warnings += traj.pop("warnings", [])
+        out.update(traj)
+    else:
+        warnings.append("no ground truth (or fewer than 3 frames): trajectory metrics not computed")
+    est_points = result.map_points_world()
+    if result.reference_points is not None and len(est_points) and len(result.reference_points):
+        out.update(M.evaluate_map(est_points, result.reference_points, taus=taus))
+    else:
+        warnings.append("no reference map or empty estimated map: map metrics not computed")
+    for key in ("loops_accepted", "loops_rejected", "ate_rmse_before_loops_m", "loop_closure_time_s"):
+        if key in result.extras:
+            out[key] = result.extras[key]
+    if "poses_before_loops" in result.extras:  # loop closure ran: the odometry-alone numbers too
+        out.update(loop_metrics(result, taus=taus, align=align))
+    out["warnings"] = warnings
+    return out
+
+
+# ----------------------------------------------------------------------- files
+def _read_any(path: Path) -> Trajectory:
+    return Trajectory.read(path)
+
+
+def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *, align: str = "se3",
+                   max_diff: float = 0.01, drift_lengths=None, rpe_delta: float = 1,
+                   rpe_unit: str = "frames") -> dict:
+    """Trajectory metrics of two TUM/KITTI files, or of a results folder's estimate vs its
+    ground truth. KITTI files (no stamps) are associated by line; TUM files by stamp."""
+    est_path = Path(estimate)
+    if est_path.is_dir():
+        run_dir = resolve_run_dir(est_path)
+        est_path = run_dir / "trajectory_tum.txt"
+        if reference is None:
+            reference = run_dir / "groundtruth_tum.txt"
+            if not Path(reference).is_file():
+                raise DatasetError(f"{run_dir}: the run has no ground truth (groundtruth_tum.txt); "
+                                   "pass a reference file")
+    if reference is None:
+        raise TrajectoryError("evaluate needs a reference trajectory file (or a results folder)")
+    est, ref = _read_any(est_path), _read_any(Path(reference))
+    kitti = _is_kitti(est_path) or _is_kitti(Path(reference))
+    lengths = drift_lengths
+    if lengths is None:
+        path_length = ref.path_length()
+        lengths = M.KITTI_LENGTHS if path_length > 1000 else INDOOR_DRIFT_LENGTHS
+    out = M.evaluate_trajectory(est, ref, association="index" if kitti else "stamps", max_diff=max_diff,
+                                align=align, rpe_delta=rpe_delta, rpe_unit=rpe_unit, drift_lengths=lengths)
+    out["estimate"], out["reference"] = str(est_path), str(reference)
+    return out
+
+
+def _is_kitti(path: Path) -> bool:
+    with open(path, encoding="utf-8", errors="replace") as handle:
+        for line in handle:
+            parts = line.split()
+            if parts and not line.lstrip().startswith("#"):
+                return len(parts) == 12
+    return False
