@@ -49,6 +49,7 @@ __all__ = [
     "BagDataset",
     "describe_bag",
     "write_sequence_bag",
+    "write_trajectory_bag",
     "pair_poses",
     "resolve_bag_path",
     "CLOUD_TYPE",
@@ -736,8 +737,10 @@ def _unpack_record(record, number: int):
     return items
 
 
-def _pose_message(types, pose: np.ndarray, stamp: float, world_frame: str, ros1: bool, number: int):
-    """geometry_msgs/PoseWithCovarianceStamped for a 4x4 ``world_T_sensor``."""
+def _pose_message(types, pose: np.ndarray, stamp: float, world_frame: str, number: int, *, ros1: bool = False,
+                  covariance: bool = True):
+    """geometry_msgs/PoseWithCovarianceStamped (or PoseStamped with ``covariance=False``)
+    for a 4x4 ``world_T_sensor``; ``number`` names the record in errors (and is the ROS1 seq)."""
     pose = np.asarray(pose, dtype=np.float64)
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         raise DatasetError(f"record {number}: pose must be a finite 4x4 world_T_sensor matrix, got shape "
@@ -747,15 +750,16 @@ def _pose_message(types, pose: np.ndarray, stamp: float, world_frame: str, ros1:
     header_kwargs = {"stamp": types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), "frame_id": world_frame}
     if ros1:
         header_kwargs["seq"] = number
+    header = types["std_msgs/msg/Header"](**header_kwargs)
+    body = types["geometry_msgs/msg/Pose"](
+        position=types["geometry_msgs/msg/Point"](x=float(pose[0, 3]), y=float(pose[1, 3]), z=float(pose[2, 3])),
+        orientation=types["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+    )
+    if not covariance:
+        return types["geometry_msgs/msg/PoseStamped"](header=header, pose=body)
     return types["geometry_msgs/msg/PoseWithCovarianceStamped"](
-        header=types["std_msgs/msg/Header"](**header_kwargs),
-        pose=types["geometry_msgs/msg/PoseWithCovariance"](
-            pose=types["geometry_msgs/msg/Pose"](
-                position=types["geometry_msgs/msg/Point"](x=float(pose[0, 3]), y=float(pose[1, 3]), z=float(pose[2, 3])),
-                orientation=types["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
-            ),
-            covariance=np.zeros(36, dtype=np.float64),
-        ),
+        header=header,
+        pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=body, covariance=np.zeros(36, dtype=np.float64)),
     )
 
 
@@ -835,18 +839,8 @@ def _write_ros2(out: Path, records, storage, cloud_topic, pose_topic, frame_id, 
         mode = CompressionMode.STORAGE if storage == "mcap" else CompressionMode.MESSAGE
         writer.set_compression(mode, CompressionFormat.ZSTD)
     with writer:
-        cloud_conn = writer.add_connection(cloud_topic, CLOUD_TYPE, typestore=store)
-        pose_conn = None
-        for number, record in enumerate(records):
-            stamp, points, colors, pose = _unpack_record(record, number)
-            log_time = _log_time_ns(stamp, number)
-            msg = encode_pointcloud2(points, colors, stamp=stamp, frame_id=frame_id, typestore=store)
-            writer.write(cloud_conn, log_time, store.serialize_cdr(msg, CLOUD_TYPE))
-            if pose is not None:
-                if pose_conn is None:
-                    pose_conn = writer.add_connection(pose_topic, POSE_TYPES[2], typestore=store)
-                pmsg = _pose_message(store.types, pose, stamp, world_frame, False, number)
-                writer.write(pose_conn, log_time, store.serialize_cdr(pmsg, POSE_TYPES[2]))
+        _write_records(writer, store, store.serialize_cdr, records, cloud_topic, pose_topic, frame_id, world_frame,
+                       ros1=False)
 
 
 def _write_ros1(out: Path, records, cloud_topic, pose_topic, frame_id, world_frame, comp) -> None:
@@ -856,21 +850,56 @@ def _write_ros1(out: Path, records, cloud_topic, pose_topic, frame_id, world_fra
         fmt = rosbag1.Writer.CompressionFormat
         writer.set_compression(fmt.LZ4 if comp == "lz4" else fmt.BZ2)
     with writer:
-        cloud_conn = writer.add_connection(cloud_topic, CLOUD_TYPE, typestore=store)
-        pose_conn = None
-        for number, record in enumerate(records):
-            stamp, points, colors, pose = _unpack_record(record, number)
-            log_time = _log_time_ns(stamp, number)
-            if log_time < 0:
-                raise DatasetError(f"record {number}: ROS1 bags cannot store negative stamps ({stamp} s)")
-            msg = encode_pointcloud2(points, colors, stamp=stamp, frame_id=frame_id, typestore=store)
+        _write_records(writer, store, store.serialize_ros1, records, cloud_topic, pose_topic, frame_id, world_frame,
+                       ros1=True)
+
+
+def _write_records(writer, store, serialize, records, cloud_topic, pose_topic, frame_id, world_frame, *,
+                   ros1: bool) -> None:
+    """The message loop shared by the ROS1 and ROS2 writers: one PointCloud2 per record and,
+    when it has one, its pose (PoseWithCovarianceStamped) at the same log time."""
+    cloud_conn = writer.add_connection(cloud_topic, CLOUD_TYPE, typestore=store)
+    pose_conn = None
+    for number, record in enumerate(records):
+        stamp, points, colors, pose = _unpack_record(record, number)
+        log_time = _log_time_ns(stamp, number)
+        if ros1 and log_time < 0:
+            raise DatasetError(f"record {number}: ROS1 bags cannot store negative stamps ({stamp} s)")
+        msg = encode_pointcloud2(points, colors, stamp=stamp, frame_id=frame_id, typestore=store)
+        if ros1:
             msg.header.seq = number
-            writer.write(cloud_conn, log_time, store.serialize_ros1(msg, CLOUD_TYPE))
-            if pose is not None:
-                if pose_conn is None:
-                    pose_conn = writer.add_connection(pose_topic, POSE_TYPES[2], typestore=store)
-                pmsg = _pose_message(store.types, pose, stamp, world_frame, True, number)
-                writer.write(pose_conn, log_time, store.serialize_ros1(pmsg, POSE_TYPES[2]))
+        writer.write(cloud_conn, log_time, serialize(msg, CLOUD_TYPE))
+        if pose is not None:
+            if pose_conn is None:
+                pose_conn = writer.add_connection(pose_topic, POSE_TYPES[2], typestore=store)
+            pmsg = _pose_message(store.types, pose, stamp, world_frame, number, ros1=ros1)
+            writer.write(pose_conn, log_time, serialize(pmsg, POSE_TYPES[2]))
+
+
+def write_trajectory_bag(path: str | Path, stamps, poses, map_points: np.ndarray, *, world_frame: str = "map",
+                         pose_topic: str = "/voxslam/pose", map_topic: str = "/voxslam/map") -> Path:
+    """A ROS2 (mcap) bag of an estimated trajectory and its map, for RViz / ``ros2 bag play``.
+
+    Args:
+        path: the bag folder to create (must not exist).
+        stamps: (N,) pose times (s).
+        poses: (N, 4, 4) ``world_T_sensor`` in ``world_frame``, written as
+            ``geometry_msgs/msg/PoseStamped`` on ``pose_topic``.
+        map_points: (M, 3) map points in ``world_frame`` (m), one ``sensor_msgs/msg/PointCloud2``
+            on ``map_topic`` at the last pose's time.
+    """
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    stamps = np.asarray(stamps, dtype=np.float64)
+    with rosbag2.Writer(Path(path), version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+        pose_conn = writer.add_connection(pose_topic, POSE_TYPES[1], typestore=store)
+        map_conn = writer.add_connection(map_topic, CLOUD_TYPE, typestore=store)
+        for number, (stamp, pose) in enumerate(zip(stamps, poses)):
+            msg = _pose_message(store.types, pose, float(stamp), world_frame, number, covariance=False)
+            writer.write(pose_conn, _log_time_ns(stamp, number), store.serialize_cdr(msg, POSE_TYPES[1]))
+        end = float(stamps[-1])
+        cloud = encode_pointcloud2(map_points, stamp=end, frame_id=world_frame, typestore=store)
+        writer.write(map_conn, _log_time_ns(end, len(stamps)), store.serialize_cdr(cloud, CLOUD_TYPE))
+    return Path(path)
 
 
 def _log_time_ns(stamp, number: int) -> int:

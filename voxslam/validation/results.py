@@ -31,13 +31,10 @@ import time
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
 
 from ..core.errors import DatasetError, MetricsError
 from ..core.fileio import atomic_write, atomic_write_text, jsonable, write_ply
-from ..data.pointcloud2 import encode_pointcloud2
+from ..data.bag import write_trajectory_bag
 from .tables import summary_table
 
 __all__ = ["write_results", "run_folder_name", "resolve_run_dir", "update_latest_link", "report_folder"]
@@ -90,36 +87,6 @@ def _write_steps_csv(path: Path, result) -> None:
                              *[f"{s.timings.get(k, 0.0):.6f}" for k in stage_keys], s.message])
 
 
-def _write_results_bag(path: Path, result, map_points_world: np.ndarray, world_frame: str = "map") -> None:
-
-    store = get_typestore(Stores.ROS2_HUMBLE)
-    pose_stamped = store.types["geometry_msgs/msg/PoseStamped"]
-    header_t = store.types["std_msgs/msg/Header"]
-    time_t = store.types["builtin_interfaces/msg/Time"]
-    pose_t = store.types["geometry_msgs/msg/Pose"]
-    point_t = store.types["geometry_msgs/msg/Point"]
-    quat_t = store.types["geometry_msgs/msg/Quaternion"]
-
-    def stamp_msg(t: float):
-        sec = int(np.floor(t))
-        return time_t(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
-
-    traj = result.anchored_trajectory()
-    with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
-        pose_conn = writer.add_connection("/voxslam/pose", pose_stamped.__msgtype__, typestore=store)
-        map_conn = writer.add_connection("/voxslam/map", "sensor_msgs/msg/PointCloud2", typestore=store)
-        for t, pose, q in zip(traj.stamps, traj.poses, traj.quaternions):
-            msg = pose_stamped(
-                header=header_t(stamp=stamp_msg(t), frame_id=world_frame),
-                pose=pose_t(position=point_t(x=float(pose[0, 3]), y=float(pose[1, 3]), z=float(pose[2, 3])),
-                            orientation=quat_t(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))),
-            )
-            writer.write(pose_conn, int(round(t * 1e9)), store.serialize_cdr(msg, pose_stamped.__msgtype__))
-        end = float(traj.stamps[-1])
-        cloud = encode_pointcloud2(map_points_world, stamp=end, frame_id=world_frame, typestore=store)
-        writer.write(map_conn, int(round(end * 1e9)), store.serialize_cdr(cloud, "sensor_msgs/msg/PointCloud2"))
-
-
 def write_results(result, out_root: str | Path, *, metrics: dict | None = None, summary: str | None = None,
                   plots: Callable[[object, Path], None] | None = None) -> Path:
     """Write a complete run folder under ``out_root`` and return its path.
@@ -155,7 +122,7 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         map_world = result.map_points_world()
         write_ply(tmp / "map.ply", map_world, "voxel map occupied cell centres, world frame (m)")
         result.map.save(tmp / "map.vxm")
-        _write_results_bag(tmp / "results_bag", result, map_world)
+        write_trajectory_bag(tmp / "results_bag", anchored.stamps, anchored.poses, map_world)
         if plots is not None:
             plots(result, tmp / "plots")
         os.rename(tmp, final)

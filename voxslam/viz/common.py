@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 __all__ = ["subsample", "points_figure", "add_trajectory_3d", "plot_trajectories_top"]
@@ -56,8 +57,6 @@ def plot_trajectories_top(trajectories: dict[str, np.ndarray], ax=None, *, plane
 
     ``markers`` maps a label to (K, 3) positions drawn as dots (e.g. keyframes).
     """
-    import matplotlib.pyplot as plt
-
     axes = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}[plane]
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 6))

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Iterable
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
@@ -169,8 +170,6 @@ def top_view_plane(positions: np.ndarray) -> str:
 
 # ----------------------------------------------------------------------------- matplotlib
 def _axes(ax, figsize=(7, 3.5)):
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=figsize)
     return ax
@@ -242,8 +241,6 @@ def plot_gt_top_view(traj: Trajectory, ax=None, *, plane: str | None = None,
     The path is coloured by time; start (circle) and end (square) are marked, and
     ``highlight`` (K, 3) positions (e.g. the frame shown in 3D) are drawn as stars.
     """
-    import matplotlib.pyplot as plt
-
     pos = traj.positions
     plane = plane or top_view_plane(pos)
     if ax is None:
@@ -268,8 +265,6 @@ def plot_motion_profile(traj: Trajectory, axes=None):
     These are the quantities the thesis's frame-to-frame thresholds act on (step < 6 cm,
     < 1 deg), so fast stretches stand out.
     """
-    import matplotlib.pyplot as plt
-
     if axes is None:
         _, axes = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True)
     rel = se3.relative(traj.poses[:-1], traj.poses[1:])

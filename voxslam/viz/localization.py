@@ -3,6 +3,7 @@ the branch taken per frame, trajectories against ground truth and stage timings.
 
 from __future__ import annotations
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from .common import plot_trajectories_top, subsample
@@ -30,8 +31,6 @@ BRANCH_COLORS = {
 
 def plot_preprocess_counts(counts: dict[str, int], ax=None, *, title: str = "points after each step"):
     """Bar chart of a :class:`~voxslam.localization.preprocess.PreparedCloud`'s ``counts`` (points per step)."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 3))
     names, values = list(counts), [counts[k] for k in counts]
@@ -78,8 +77,6 @@ def preprocess_figure(raw_points: np.ndarray, prepared_points: np.ndarray, remov
 def plot_pair_top(target: np.ndarray, before: np.ndarray, after: np.ndarray, axes=None, *, plane: str = "xz",
                   max_points: int = 8000, seed: int = 0, labels=("before ICP", "after ICP"), info=("", "")):
     """Two panels of a registration: target (grey) with the source before and after (m)."""
-    import matplotlib.pyplot as plt
-
     i, j = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}[plane]
     if axes is None:
         _, axes = plt.subplots(1, 2, figsize=(12, 5))
@@ -106,8 +103,6 @@ def plot_branches(steps, ax=None, *, map_updates=None, title: str = "branch take
     """Per-frame branch of a run (``StepResult`` list) as coloured marks on one row per
     branch; keyframes get a ring and map updates a triangle (``map_updates``: frame indices,
     default the steps whose ``map_update`` is set)."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=(12, 2.6))
     names = [b for b in BRANCH_COLORS if any(s.branch == b for s in steps)]
@@ -147,8 +142,6 @@ def plot_run_top(gt_positions: np.ndarray, estimates: dict[str, np.ndarray], ax=
 def plot_position_errors(errors: dict[str, np.ndarray], ax=None, *, index: np.ndarray | None = None,
                          title: str = "position error (first pose aligned)"):
     """Position error (m) per frame for several runs."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=(8, 3))
     for label, e in errors.items():
@@ -165,8 +158,6 @@ def plot_position_errors(errors: dict[str, np.ndarray], ax=None, *, index: np.nd
 
 def plot_stage_times(stage_ms: dict[str, dict[str, float]], ax=None, *, title: str = "time per frame by stage"):
     """Stacked horizontal bars: for each run label, milliseconds per frame of each stage."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=(8, 1.2 + 0.6 * len(stage_ms)))
     labels = list(stage_ms)

@@ -8,6 +8,7 @@ aligns both trajectories to the ground truth the way ATE does (Umeyama SE(3)).
 
 from __future__ import annotations
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from ..validation import metrics as M
@@ -51,8 +52,6 @@ def before_after(result) -> dict:
 
 
 def _axes(ax, figsize=(6, 6)):
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=figsize)
     return ax

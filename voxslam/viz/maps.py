@@ -6,7 +6,10 @@ Every function takes numpy arrays or voxslam results (``MapSlice``, ``SweepRow``
 
 from __future__ import annotations
 
+import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.colors import BoundaryNorm, ListedColormap
+from matplotlib.patches import Patch
 
 from .common import add_trajectory_3d, subsample
 
@@ -40,8 +43,6 @@ def voxels_figure(centers: np.ndarray, voxel_size: float, *, trajectory: np.ndar
 
 
 def _state_cmap():
-    from matplotlib.colors import BoundaryNorm, ListedColormap
-
     return ListedColormap(STATE_COLORS), BoundaryNorm([-0.5, 0.5, 1.5, 2.5], 3)
 
 
@@ -49,9 +50,6 @@ def plot_slice(map_slice, ax=None, *, title: str | None = None, path_xy: np.ndar
                legend: bool = True):
     """Draw a :class:`~voxslam.mapping.voxelmap.MapSlice` (unknown grey, free white, occupied dark),
     optionally with a path (K, 2) in the slice plane (m)."""
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Patch
-
     if ax is None:
         rows, cols = map_slice.states.shape if map_slice.states.size else (1, 1)
         _, ax = plt.subplots(figsize=(min(11.0, 3.0 + 6.0 * cols / max(rows, 1)), 6.5))
@@ -82,8 +80,6 @@ def plot_slices_side_by_side(slices: dict, *, difference: bool = True, figsize=N
     """Slices of several maps (same layer and extent, e.g. via ``slice_from_cells(like=...)``)
     next to each other; with two maps and ``difference`` a third panel marks the cells
     whose state differs (red)."""
-    import matplotlib.pyplot as plt
-
     names = list(slices)
     n = len(names) + (1 if difference and len(names) == 2 else 0)
     fig, axes = plt.subplots(1, n, figsize=figsize or (5 * n, 5), squeeze=False)
@@ -103,7 +99,6 @@ def plot_slices_side_by_side(slices: dict, *, difference: bool = True, figsize=N
         ax.set_aspect("equal")
         ax.set_title(f"differences: {int(differ.sum())} of {differ.size} cells")
         ax.set_xlabel(f"{a.axes[0]} [m]")
-    from matplotlib.patches import Patch
 
     handles = [Patch(facecolor=c, edgecolor="0.5", label=n) for c, n in zip(STATE_COLORS, _STATE_NAMES)]
     if n > len(names):
@@ -118,8 +113,6 @@ def plot_sweep(rows, *, octomap: dict | None = None, figsize=(11, 4)):
 
     ``octomap`` optionally maps a voxel size to OctoMap's memory in bytes (drawn dashed).
     """
-    import matplotlib.pyplot as plt
-
     v = np.array([r.voxel_size for r in rows]) * 100
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=figsize)
     ax1.loglog(v, [r.occupied for r in rows], "o-", label="occupied")
@@ -150,8 +143,6 @@ def plot_sweep(rows, *, octomap: dict | None = None, figsize=(11, 4)):
 
 def plot_agreement(agreement, ax=None, *, names=("voxslam", "OctoMap")):
     """Confusion matrix of a :class:`~voxslam.mapping.voxelmap.compare.Agreement` (cell counts)."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=(4.2, 3.8))
     order = ("occupied", "free", "unknown")
@@ -171,8 +162,6 @@ def plot_agreement(agreement, ax=None, *, names=("voxslam", "OctoMap")):
 
 def plot_single_ray(map_slice, origin_xy, end_xy, ax=None, *, title: str = "one ray"):
     """A slice of a map holding one ray, with the ray drawn on top and the cell grid."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=(5, 5))
     plot_slice(map_slice, ax, title=title)

@@ -3,6 +3,7 @@ fraction of points touched, and the depth-dependent sensor model."""
 
 from __future__ import annotations
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from .common import subsample
@@ -42,8 +43,6 @@ def plot_displacement_histograms(displacement: np.ndarray, mean: float | None = 
                                  axes=None, bins: int = 60, title: str = "per-axis displacement"):
     """Matplotlib histograms of (K, 3) displacements (m) per axis, with the N(mean, std^2)
     density overlaid when given. Returns the three axes."""
-    import matplotlib.pyplot as plt
-
     d = np.asarray(displacement, dtype=np.float64).reshape(-1, 3)
     if axes is None:
         _, axes = plt.subplots(1, 3, figsize=(12, 3.2), sharey=True)
@@ -72,8 +71,6 @@ def plot_fraction_touched(probabilities: np.ndarray, fractions: np.ndarray, ax=N
 
     ``per_frame`` (optional) adds the fractions measured on several frames at ``p_chosen``.
     """
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=(4.5, 4))
     p = np.asarray(probabilities)
@@ -95,8 +92,6 @@ def plot_sensor_model(depth: np.ndarray, depth_change: np.ndarray, sigma, ax=Non
                       seed: int = 0):
     """Sensor-model noise: depth change (m) of each point versus its depth (m), with the
     model's +-sigma(z) and +-3 sigma(z) envelopes (``sigma``: callable depth -> std)."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 4))
     z, dz = subsample(np.asarray(depth), max_points, seed, np.asarray(depth_change))

@@ -6,6 +6,7 @@ from :func:`voxslam.validation.statistics.aggregate` (mean and t-interval of the
 
 from __future__ import annotations
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
@@ -69,8 +70,6 @@ def plot_metric_vs(table, x: str, y: str, hue: str | None = "base", *, ax=None, 
     Returns:
         the matplotlib Axes.
     """
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 4))
     by = hue if hue is not None and hue in table.columns else None
@@ -113,8 +112,6 @@ def plot_metric_vs(table, x: str, y: str, hue: str | None = "base", *, ax=None, 
 def plot_sweep_panels(table, x: str, ys, hue: str | None = "base", *, band: str = "ci", level: float = 0.95,
                       figsize_per_panel=(5.0, 3.6)):
     """One :func:`plot_metric_vs` panel per column in ``ys``, side by side; returns the Figure."""
-    import matplotlib.pyplot as plt
-
     ys = [ys] if isinstance(ys, str) else list(ys)
     fig, axes = plt.subplots(1, len(ys), figsize=(figsize_per_panel[0] * len(ys), figsize_per_panel[1]),
                              squeeze=False)

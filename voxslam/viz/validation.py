@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 
 from ..validation import metrics as M
@@ -25,8 +27,6 @@ __all__ = [
 
 
 def _axes(ax, figsize=(6, 4)):
-    import matplotlib.pyplot as plt
-
     if ax is None:
         _, ax = plt.subplots(figsize=figsize)
     return ax
@@ -60,8 +60,6 @@ def plot_ate_over_time(stamps, errors, ax=None, *, label="ATE", title="absolute 
 
 def plot_rpe_histograms(rpe_result, axes=None, *, label=""):
     """Histograms of RPE translation (m) and rotation (deg) errors."""
-    import matplotlib.pyplot as plt
-
     if axes is None:
         _, axes = plt.subplots(1, 2, figsize=(9, 3.5))
     axes[0].hist(rpe_result.translation.errors, bins=40, alpha=0.6, label=label or None)
@@ -140,10 +138,7 @@ def run_curves(result, *, drift_lengths=(1.0, 2.0, 3.0, 4.0, 5.0), drift_step: i
 
 def save_run_plots(result, folder: str | Path) -> list[Path]:
     """Write the standard plots of one run as PNG files into ``folder``; returns the paths."""
-    import matplotlib
-
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from .. import pipeline
@@ -40,7 +41,6 @@ def preprocess_explorer(points: np.ndarray, cfg: PreprocessConfig | None = None,
     (neighbours, std ratio) and normals (radius factor, max neighbours). Shows the point
     count after every step and a 3D view with the removed outliers and sampled normals."""
     import ipywidgets as widgets
-    import matplotlib.pyplot as plt
     from IPython.display import display
 
     cfg = cfg or PreprocessConfig()
@@ -83,7 +83,6 @@ def icp_pair_explorer(source_points: np.ndarray, target_points: np.ndarray, conf
     method. Both clouds are sensor-frame points placed at the identity; ``true_motion``
     (4x4 ``target_T_source``, e.g. from ground truth) lets the widget report the error."""
     import ipywidgets as widgets
-    import matplotlib.pyplot as plt
 
     config = config or Config()
     offset = _slider(float, 5.0, -30.0, 30.0, 1.0, "extra offset x [cm]")
@@ -138,7 +137,6 @@ def keyframe_explorer(frames, config: Config | None = None, *, run=None):
     ground truth. ``run`` (default :func:`voxslam.pipeline.run`) is called as
     ``run(frames, config, progress=False, with_reference=False)``."""
     import ipywidgets as widgets
-    import matplotlib.pyplot as plt
 
     config = config or Config()
     run = run or pipeline.run

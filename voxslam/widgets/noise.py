@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from ..core.config import NoiseConfig
@@ -22,7 +23,6 @@ def noise_explorer(points: np.ndarray, cfg: NoiseConfig | None = None, *, seed: 
     Returns the widget (display it as the cell's last expression).
     """
     import ipywidgets as widgets
-    import matplotlib.pyplot as plt
     from IPython.display import display
 
     cfg = cfg or NoiseConfig()
