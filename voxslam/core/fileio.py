@@ -9,8 +9,11 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import yaml
 
-__all__ = ["atomic_write", "atomic_write_text", "jsonable", "write_ply"]
+from .errors import ConfigError
+
+__all__ = ["atomic_write", "atomic_write_text", "jsonable", "read_yaml", "write_ply"]
 
 
 @contextlib.contextmanager
@@ -68,3 +71,20 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, comment: str = "point
         handle.write(header.encode("ascii"))
         handle.write(pts.tobytes())
     return path
+
+
+def read_yaml(path: str | os.PathLike, what: str = "config file"):
+    """The parsed contents of a YAML file (``None`` when empty); a :class:`ConfigError` that
+    names the file when it is missing, unreadable, not UTF-8 text or not valid YAML."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: {what} not found")
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start}); "
+                          f"save the {what} as UTF-8 YAML") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the {what}: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None

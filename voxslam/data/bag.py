@@ -555,12 +555,7 @@ class BagDataset(Dataset):
 
     def __getitem__(self, index: int) -> Frame:
         """Frame ``index`` (negative counts from the end), decoding only that message."""
-        n = len(self)
-        index = int(index)
-        if index < 0:
-            index += n
-        if not 0 <= index < n:
-            raise IndexError(f"{self.name}: frame {index} out of range (dataset has {n} frames)")
+        index = self.position(index)
         message_index = self._selected()[index]
         log_times, _ = self._cloud_index()
         t = int(log_times[message_index])

@@ -29,13 +29,20 @@ class Dataset:
     def __iter__(self) -> Iterator[Frame]:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def __getitem__(self, index: int) -> Frame:
-        """Frame ``index`` (negative counts from the end); default streams up to it."""
+    def position(self, index: int) -> int:
+        """``index`` as a position in ``0..len-1`` (negative counts from the end); an
+        IndexError naming the dataset when out of range."""
         n = len(self)
+        index = int(index)
         if index < 0:
             index += n
         if not 0 <= index < n:
             raise IndexError(f"{self.name}: frame {index} out of range (dataset has {n} frames)")
+        return index
+
+    def __getitem__(self, index: int) -> Frame:
+        """Frame ``index`` (negative counts from the end); default streams up to it."""
+        index = self.position(index)
         for frame in self:
             if frame.index == index:
                 return frame

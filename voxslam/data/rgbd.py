@@ -347,13 +347,7 @@ class _RgbdFolder(Dataset):
             yield self._load(i)
 
     def __getitem__(self, index: int) -> Frame:
-        n = len(self)
-        index = int(index)
-        if index < 0:
-            index += n
-        if not 0 <= index < n:
-            raise IndexError(f"{self.name}: frame {index} out of range (dataset has {n} frames)")
-        return self._load(index)
+        return self._load(self.position(index))
 
     def _load(self, i: int) -> Frame:  # pragma: no cover - abstract
         raise NotImplementedError

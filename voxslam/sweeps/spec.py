@@ -11,9 +11,9 @@ A spec names what varies and what stays fixed::
       seed: 0
       params:
         map.voxel_size: {uniform: [0.03, 0.08]}
-        icp.max_iterations: {randint: [10, 50]}          # inclusive
+        thesis.check_every: {randint: [1, 6]}            # inclusive
         keyframe.novelty_threshold: {loguniform: [0.01, 0.2]}
-        icp.method: {choice: [point_to_plane, point_to_point]}
+        thesis.icp_method: {choice: [point_to_plane, point_to_point]}
     datasets: [default]              # "default" (the built-in sequence) or paths; or {label: path}
     seeds: [0, 1, 2]                 # noise seeds (pipeline.run(seed=...))
     noise: true                      # or false, or [false, true] (an axis)
@@ -45,10 +45,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from ..core.config import CONFIG_DIR, Config, config_from_dict, load_config
 from ..core.errors import ConfigError, DatasetError
+from ..core.fileio import read_yaml
 from ..data.simulator import simulate_default
 
 __all__ = ["SweepSpec", "RandomSpec", "Cell", "load_spec", "spec_from_dict", "cell_id", "DISTRIBUTIONS",
@@ -433,10 +433,4 @@ def load_spec(spec: str | Path | dict | SweepSpec) -> SweepSpec:
     if isinstance(spec, dict):
         return spec_from_dict(spec)
     path = Path(spec)
-    if not path.is_file():
-        raise ConfigError(f"{path}: sweep spec file not found")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
-    return spec_from_dict(data or {}, source=str(path))
+    return spec_from_dict(read_yaml(path, "sweep spec file") or {}, source=str(path))
