@@ -54,3 +54,19 @@ def test_jsonable_makes_numpy_and_nan_json_safe():
     out = jsonable(value)
     assert out == {"1": 0.5, "a": [3, [1.0, None]], "b": True, "c": None}
     json.dumps(out, allow_nan=False)
+
+
+def test_atomic_writes_honour_the_umask(tmp_path):
+    import os
+
+    from voxslam.core.fileio import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_text(tmp_path / "a.txt", "x")
+        os.umask(0o077)
+        atomic_write_text(tmp_path / "b.txt", "y")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "b.txt").stat().st_mode & 0o777 == 0o600

@@ -211,7 +211,6 @@ def simulate(out, *, seed: int = 0, n_frames: int | None = None, duration: float
         surface = sample_surface(scene, surface_spacing, np.random.default_rng(surface_seq)).astype(np.float32)
         with atomic_write(out / SURFACE_FILE, "wb") as handle:
             np.save(handle, surface)
-        os.chmod(out / SURFACE_FILE, 0o644)  # mkstemp creates 0600; match the bag's files
     finally:
         if bar is not None:
             bar.close()
@@ -243,7 +242,6 @@ def simulate(out, *, seed: int = 0, n_frames: int | None = None, duration: float
         "generation_time_s": round(time.perf_counter() - started, 2),
     }
     atomic_write_text(out / METADATA_FILE, yaml.safe_dump(meta, sort_keys=False))
-    os.chmod(out / METADATA_FILE, 0o644)
     return out
 
 
