@@ -70,3 +70,42 @@ def test_length_mismatch():
 def test_path_length():
     traj = Trajectory.from_poses([se3.make_pose(translation=[i, 0, 0]) for i in range(5)])
     assert traj.path_length() == pytest.approx(4.0)
+
+
+def test_unsorted_tum_file_is_sorted_with_a_warning(tmp_path):
+    from voxslam.core.trajectory import TrajectoryOrderWarning
+
+    traj = Trajectory(np.arange(5) * 0.1, np.tile(np.eye(4), (5, 1, 1)))
+    traj.poses[:, 0, 3] = np.arange(5) * 1.0
+    lines = traj.to_tum_string().splitlines()
+    (tmp_path / "shuffled.txt").write_text("\n".join([lines[i] for i in (3, 0, 4, 1, 2)]) + "\n")
+    with pytest.warns(TrajectoryOrderWarning, match="shuffled.txt: lines are not in time order"):
+        read = Trajectory.read_tum(tmp_path / "shuffled.txt")
+    np.testing.assert_allclose(read.stamps, traj.stamps)
+    assert read.path_length() == pytest.approx(4.0)
+
+
+def test_duplicated_tum_stamp_is_refused(tmp_path):
+    (tmp_path / "dup.txt").write_text("0.0 0 0 0 0 0 0 1\n0.1 1 0 0 0 0 0 1\n0.1 2 0 0 0 0 0 1\n")
+    with pytest.raises(TrajectoryError, match=r"dup.txt: 1 timestamp\(s\) appear on more than one line"):
+        Trajectory.read_tum(tmp_path / "dup.txt")
+
+
+def test_evaluate_shuffled_real_estimate_gives_the_sorted_numbers(tmp_path):
+    """A shuffled copy of a real RGBD-SLAM estimate evaluates like the original (path length,
+    RPE), with a note that it was sorted (it used to report 184.9 m instead of 8.0 m)."""
+    from conftest import shared_path
+
+    from voxslam.validation.evaluation import evaluate_files
+
+    est = shared_path("trajectories", "freiburg1_xyz-rgbdslam.txt")
+    ref = shared_path("trajectories", "freiburg1_xyz-groundtruth.txt")
+    lines = [ln for ln in est.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    order = np.random.default_rng(0).permutation(len(lines))
+    shuffled = tmp_path / "shuffled.txt"
+    shuffled.write_text("\n".join(lines[i] for i in order) + "\n")
+    plain = evaluate_files(est, ref)
+    mixed = evaluate_files(shuffled, ref)
+    for key in ("ate_rmse_m", "rpe_trans_rmse_m", "path_length_m", "drift_trans_pct"):
+        assert mixed[key] == pytest.approx(plain[key], rel=1e-9, nan_ok=True), key
+    assert any("not in time order" in w for w in mixed["warnings"])

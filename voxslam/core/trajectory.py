@@ -10,6 +10,7 @@ File formats (so evo and the KITTI devkit read our output):
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +20,11 @@ from . import se3
 from .errors import TrajectoryError
 from .fileio import atomic_write_text
 
-__all__ = ["Trajectory", "anchor_to_ground_truth"]
+
+class TrajectoryOrderWarning(UserWarning):
+    """A trajectory file's poses were not in time order and were sorted."""
+
+__all__ = ["Trajectory", "TrajectoryOrderWarning", "anchor_to_ground_truth"]
 
 
 @dataclass
@@ -117,11 +122,26 @@ class Trajectory:
     # ------------------------------------------------------------------ TUM I/O
     @classmethod
     def read_tum(cls, path: str | Path) -> "Trajectory":
-        """Read a TUM file; a malformed line raises :class:`TrajectoryError` naming it."""
+        """Read a TUM file; a malformed line raises :class:`TrajectoryError` naming it.
+
+        Lines out of time order are sorted by timestamp (a :class:`TrajectoryOrderWarning`
+        says so: path length, RPE and drift follow the time order); a timestamp on more than
+        one line is an error (which of the poses is the trajectory's is not knowable).
+        """
         rows = _read_numeric_rows(path, expected=(8,), fmt="TUM (timestamp tx ty tz qx qy qz qw)")
         if not rows:
             raise TrajectoryError(f"{path}: no poses found (expected TUM lines 'timestamp tx ty tz qx qy qz qw')")
         data = np.array(rows)
+        stamps, counts = np.unique(data[:, 0], return_counts=True)
+        if np.any(counts > 1):
+            dup = stamps[counts > 1]
+            raise TrajectoryError(f"{path}: {len(dup)} timestamp(s) appear on more than one line (first: "
+                                  f"{dup[0]:.9f} s, {int(counts[counts > 1][0])} lines); keep one pose per "
+                                  "timestamp")
+        if np.any(np.diff(data[:, 0]) < 0):
+            warnings.warn(f"{path}: lines are not in time order; sorted them by timestamp", TrajectoryOrderWarning,
+                          stacklevel=2)
+            data = data[np.argsort(data[:, 0], kind="stable")]
         poses = np.tile(np.eye(4), (len(data), 1, 1))
         poses[:, :3, 3] = data[:, 1:4]
         try:
