@@ -221,12 +221,12 @@ def test_insert_points_marks_endpoints_only():
 
 
 def test_ray_casting_off_in_config_inserts_endpoints_only():
-    vmap = VoxelMap.from_config(MapConfig(voxel_size=0.1, ray_casting=False, max_range=2.0))
+    vmap = VoxelMap.from_config(MapConfig(voxel_size=0.1, ray_casting=False), max_range=2.0)
     assert vmap.voxel_size == 0.1 and vmap.max_range == 2.0 and not vmap.ray_casting
     stats = vmap.insert(np.array([[1.05, 0.05, 0.05], [5.0, 0.0, 0.0]]), [0.05, 0.05, 0.05])
     assert vmap.counts() .free == 0 and vmap.counts().occupied == 1
     assert stats.cut == 1
-    cfg_map = VoxelMap.from_config(MapConfig(max_range=0.0))
+    cfg_map = VoxelMap.from_config(MapConfig(), max_range=0.0)
     assert cfg_map.max_range is None and cfg_map.ray_casting
 
 
@@ -367,12 +367,14 @@ def test_corrupt_or_wrong_version_files_fail_and_leave_the_map_untouched(tmp_pat
     _write_npz(tmp_path / "shape.vxm", **{**arrays, "log_odds": arrays["log_odds"][:, :100]})
     _write_npz(tmp_path / "values.vxm", **{**arrays, "log_odds": arrays["log_odds"] + np.float32(50)})
     _write_npz(tmp_path / "params.vxm", **{**arrays, "params": arrays["params"] * np.r_[-1.0, np.ones(7)]})
+    _write_npz(tmp_path / "nan_flag.vxm", **{**arrays, "params": np.r_[arrays["params"][:7], np.nan]})
+    _write_npz(tmp_path / "nan_range.vxm", **{**arrays, "params": np.r_[arrays["params"][:6], np.nan, 1.0]})
     np.save(tmp_path / "plain.npy", np.zeros(3))
 
     target = VoxelMap(0.07)
     target.insert(pts[::5], origin)
     before = target.cells()
-    names = [*bad_files, "version", "format", "missing", "shape", "values", "params"]
+    names = [*bad_files, "version", "format", "missing", "shape", "values", "params", "nan_flag", "nan_range"]
     for name in names:
         with pytest.raises(MapError):
             VoxelMap.load(tmp_path / f"{name}.vxm")

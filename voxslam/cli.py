@@ -16,7 +16,7 @@ from .data import default_dataset, describe, open_dataset
 from .data.simulator import simulate_default
 from .sweeps import plan, resolve_cell_function, sweep
 from .validation.evaluation import evaluate_files
-from .validation.results import report_folder, write_results
+from .validation.results import check_output_root, report_folder, write_results
 from .validation.tables import format_trajectory_metrics, summary_table
 from .viz.validation import save_run_plots
 
@@ -48,6 +48,7 @@ def _open_data(path: str | None, args: argparse.Namespace):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    check_output_root(args.out)  # a bad --out fails now, not after the whole run
     config = load_config(args.config)
     if args.no_loops and hasattr(config, "loop_closure"):
         config = config.with_overrides({"loop_closure.enabled": False}, source="--no-loops")
@@ -99,6 +100,20 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 1 if result.failed else 0
 
 
+def _counted(minimum: int):
+    """argparse type: an integer >= ``minimum`` (the message names the flag)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        return value
+    parse.__name__ = f"integer >= {minimum}"
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="voxslam",
@@ -125,8 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="apply the configured synthetic noise: --noise (noisy run) or --noise both (clean and noisy)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the config's seed)")
     p.add_argument("--out", default="results", help="parent folder of the run folders (default: results/)")
-    p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
-    p.add_argument("--stride", type=int, default=None, help="use every n-th frame")
+    p.add_argument("--max-frames", type=_counted(1), default=None, help="stop after this many frames")
+    p.add_argument("--stride", type=_counted(1), default=None, help="use every n-th frame")
     p.add_argument("--cloud-topic", default=None, help="PointCloud2 topic (bags with several)")
     p.add_argument("--pose-topic", default=None, help="ground-truth pose topic (bags with several)")
     p.add_argument("--no-loops", action="store_true", help="turn loop closure off")
@@ -153,10 +168,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sweep", help="parameter sweep (config keys x datasets x seeds) into one table; resumable")
     p.add_argument("spec", help="sweep spec YAML (see configs/sweeps/); relative paths are relative to the working dir")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--workers", type=_counted(0), default=None,
                    help="local worker processes (default: the spec's workers, else the number of cores; 0 = in this process)")
     p.add_argument("--scheduler", default=None, help="run on this Dask scheduler (e.g. tcp://host:8786) instead")
-    p.add_argument("--threads", type=int, default=None, help="OpenMP threads per local worker (default 1; 0 = uncapped)")
+    p.add_argument("--threads", type=_counted(0), default=None, help="OpenMP threads per local worker (default 1; 0 = uncapped)")
     p.add_argument("--cell", default="pipeline",
                    help="what each cell runs: pipeline (default), noise (noise stage only, fast) or package.module:function")
     p.add_argument("--no-retry", action="store_true", help="do not re-run cells that failed before")

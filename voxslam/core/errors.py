@@ -36,3 +36,7 @@ class MapError(VoxslamError):
 
 class MetricsError(VoxslamError, ValueError):
     """Metric inputs are inconsistent (length mismatch, too few poses, empty sets)."""
+
+
+class ResultsError(VoxslamError):
+    """Results cannot be written where asked (a file in the way, no permission, ...)."""

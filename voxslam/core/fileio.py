@@ -13,7 +13,7 @@ import yaml
 
 from .errors import ConfigError
 
-__all__ = ["atomic_write", "atomic_write_text", "jsonable", "read_yaml", "write_ply"]
+__all__ = ["atomic_write", "atomic_write_text", "current_umask", "jsonable", "read_yaml", "write_ply"]
 
 
 @contextlib.contextmanager
@@ -28,7 +28,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs):
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
     os.close(fd)
-    os.chmod(tmp, 0o666 & ~_umask())
+    os.chmod(tmp, 0o666 & ~current_umask())
     try:
         with open(tmp, mode, **kwargs) as handle:
             yield handle
@@ -41,7 +41,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs):
         raise
 
 
-def _umask() -> int:
+def current_umask() -> int:
     """The process umask (read by setting and restoring it)."""
     mask = os.umask(0o022)
     os.umask(mask)

@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 from .. import __version__
 from ..core.errors import ConfigError, VoxslamError
 from ..core.fileio import atomic_write_text
+from ..validation.results import check_output_root
 from .cells import run_cell
 from .execute import run_dask, run_local, run_serial
 from .spec import Cell, SweepSpec, load_spec
@@ -152,7 +153,7 @@ def sweep(spec, *, workers: int | None = None, client=None, scheduler: str | Non
     """
     started = time.perf_counter()
     spec = load_spec(spec)
-    spec.out_dir.mkdir(parents=True, exist_ok=True)
+    check_output_root(spec.out_dir, option="the sweep spec's 'out'")
     with _table_lock(spec.out_dir):
         return _sweep_locked(spec, started, workers=workers, client=client, scheduler=scheduler, cell_fn=cell_fn,
                              threads=threads, retry_failed=retry_failed, progress=progress,

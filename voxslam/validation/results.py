@@ -27,42 +27,93 @@ import csv
 import json
 import os
 import shutil
+import tempfile
 import time
 from pathlib import Path
 from typing import Callable
 
-
-from ..core.errors import DatasetError, MetricsError
-from ..core.fileio import atomic_write, atomic_write_text, jsonable, write_ply
+from ..core.errors import DatasetError, MetricsError, ResultsError
+from ..core.fileio import (
+    atomic_write,
+    atomic_write_text,
+    current_umask,
+    jsonable,
+    write_ply,
+)
 from ..data.bag import write_trajectory_bag
 from .tables import summary_table
 
-__all__ = ["write_results", "run_folder_name", "resolve_run_dir", "update_latest_link", "report_folder"]
+__all__ = ["write_results", "run_folder_name", "check_output_root", "resolve_run_dir", "update_latest_link",
+           "report_folder"]
+
+LATEST = "latest"
 
 
 def run_folder_name(name: str, now: float | None = None) -> str:
-    """``YYYYmmdd-HHMMSS_<name>`` with characters unsafe in paths replaced."""
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    """``YYYYmmdd-HHMMSS.mmm_<name>`` (local time, milliseconds; sorts by time) with
+    characters unsafe in paths replaced."""
+    now = time.time() if now is None else float(now)
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now)) + f".{int(now * 1000) % 1000:03d}"
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name.replace("+", "_"))
     return f"{stamp}_{safe}"
 
 
-def _unique_dir(parent: Path, name: str) -> Path:
-    candidate, k = parent / name, 1
-    while candidate.exists():
-        k += 1
-        candidate = parent / f"{name}-{k}"
-    return candidate
+def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
+    """Make sure run folders can be written under ``out_root`` *before* any work is done.
+
+    Creates ``out_root`` if missing. Raises :class:`~voxslam.core.errors.ResultsError`
+    naming the path when it (or a parent) is a file, is not writable, or when
+    ``out_root/latest`` exists and is not a symlink (it would have to be replaced).
+    ``option`` is what the user sets to choose another folder (named in the message).
+    """
+    out_root = Path(out_root)
+    for parent in [out_root, *out_root.parents]:
+        if parent.exists() and not parent.is_dir():
+            raise ResultsError(f"{out_root}: cannot write results there: {parent} is a file, not a folder; "
+                               f"set {option} to a folder path")
+    try:
+        out_root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ResultsError(f"{out_root}: cannot create the results folder: {exc.strerror or exc}") from None
+    if not os.access(out_root, os.W_OK | os.X_OK):
+        raise ResultsError(f"{out_root}: the results folder is not writable; set {option} to a writable folder")
+    latest = out_root / LATEST
+    if os.path.lexists(latest) and not latest.is_symlink():
+        raise ResultsError(f"{latest} exists and is not the symlink voxslam keeps there; move it away or set "
+                           f"{option} to another folder")
+    return out_root
+
+
+def _claim_name(out_root: Path, name: str, tmp: Path) -> Path:
+    """Rename the finished ``tmp`` folder to ``out_root/name`` (or ``name-2``, ``name-3``, ...
+    when taken): a name is claimed by creating it (atomic), so concurrent runs never
+    overwrite or lose each other's folders."""
+    k = 1
+    while True:
+        final = out_root / (name if k == 1 else f"{name}-{k}")
+        try:
+            final.mkdir()
+        except FileExistsError:
+            k += 1
+            continue
+        os.rename(tmp, final)  # onto our own empty placeholder: atomic replace
+        return final
 
 
 def update_latest_link(out_root: Path, run_dir: Path) -> None:
-    """Point ``out_root/latest`` at ``run_dir`` (atomic replace of the symlink)."""
-    link = out_root / "latest"
-    tmp = out_root / f".latest.{os.getpid()}"
-    if tmp.is_symlink() or tmp.exists():
-        tmp.unlink()
+    """Point ``out_root/latest`` at ``run_dir`` (atomic replace of the symlink). Refuses to
+    replace a ``latest`` that is a file or a folder."""
+    link = out_root / LATEST
+    if os.path.lexists(link) and not link.is_symlink():
+        raise ResultsError(f"{link} exists and is not the symlink voxslam keeps there; the run is complete in "
+                           f"{run_dir}, but {link} was left as it is")
+    tmp = out_root / f".{LATEST}.{os.getpid()}.{time.monotonic_ns()}"
     os.symlink(run_dir.name, tmp)
-    os.replace(tmp, link)
+    try:
+        os.replace(tmp, link)
+    except OSError:
+        os.unlink(tmp)
+        raise
 
 
 def resolve_run_dir(path: str | Path) -> Path:
@@ -100,13 +151,10 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
             :func:`voxslam.viz.validation.save_run_plots`), called with ``<run>/plots``;
             ``None`` writes none. Passed in so that results stay free of plotting code.
     """
-    out_root = Path(out_root)
-    out_root.mkdir(parents=True, exist_ok=True)
-    final = _unique_dir(out_root, run_folder_name(result.name))
-    tmp = out_root / f".partial-{final.name}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
+    out_root = check_output_root(out_root)
+    name = run_folder_name(result.name)
+    tmp = Path(tempfile.mkdtemp(prefix=f".partial-{name}-", dir=out_root))
+    os.chmod(tmp, 0o777 & ~current_umask())
     try:
         metrics = result.metrics() if metrics is None else metrics
         result.config.save(tmp / "config.yaml")
@@ -125,7 +173,7 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         write_trajectory_bag(tmp / "results_bag", anchored.stamps, anchored.poses, map_world)
         if plots is not None:
             plots(result, tmp / "plots")
-        os.rename(tmp, final)
+        final = _claim_name(out_root, name, tmp)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -146,7 +194,11 @@ def report_folder(path: str | Path, *, thesis: bool = False) -> str:
     table = {}
     for run in runs:
         try:
-            table[run.name] = json.loads((run / "metrics.json").read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
+            metrics = json.loads((run / "metrics.json").read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise MetricsError(f"{run / 'metrics.json'}: not valid JSON ({exc})") from None
+        if not isinstance(metrics, dict):
+            raise MetricsError(f"{run / 'metrics.json'}: expected a JSON object of metrics, got a JSON "
+                               f"{type(metrics).__name__}; is this a voxslam results folder?")
+        table[run.name] = metrics
     return summary_table(table, thesis=thesis)

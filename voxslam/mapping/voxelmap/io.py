@@ -89,6 +89,9 @@ def load_map(path, map_type):
             or values.shape != (nb, K.LEAF_CELLS) or values.dtype != np.float32
             or known_bits.shape != (nb, K.LEAF_CELLS // 8) or known_bits.dtype != np.uint8):
         raise MapError(f"{path}: corrupted voxel map file: inconsistent array shapes or types")
+    if not np.isfinite(params).all() or params[7] not in (0.0, 1.0):
+        raise MapError(f"{path}: corrupted voxel map file: parameters must be finite and the ray-casting flag "
+                       f"0 or 1, got {params.tolist()}")
     try:
         vmap = map_type(*params[:6], max_range=float(params[6]) or None, ray_casting=bool(params[7]))
     except VoxslamError as exc:

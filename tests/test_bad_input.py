@@ -1,0 +1,136 @@
+"""Bad input and concurrency: a clear error before any work, and no run ever lost.
+
+Each test reproduces one defect found by trying unusual input (issue "Nothing lost,
+nothing silently wrong"); the comment says what happened before.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+
+import pytest
+
+import voxslam
+from voxslam import pipeline
+from voxslam.cli import main
+from voxslam.core.config import load_config
+from voxslam.core.errors import ResultsError
+from voxslam.validation import results
+
+
+@pytest.fixture(scope="module")
+def small_result(tmp_path_factory):
+    from voxslam.data.simulator import simulate
+
+    bag = simulate(tmp_path_factory.mktemp("sim") / "bag", seed=5, n_frames=12, resolution=(80, 60))
+    config = load_config("thesis")
+    return pipeline.run(voxslam.open_dataset(bag), config, progress=False)
+
+
+def test_two_runs_finishing_in_the_same_instant_both_survive(small_result, tmp_path, monkeypatch):
+    """Before: run folders were named to the second; the second rename failed with
+    'Directory not empty' and deleted that run's results."""
+    monkeypatch.setattr(results, "run_folder_name", lambda name, now=None: "20260101-000000.000_same")
+    folders, errors = [], []
+
+    def write():
+        try:
+            folders.append(results.write_results(small_result, tmp_path))
+        except Exception as exc:  # pragma: no cover - the failure this test guards against
+            errors.append(exc)
+
+    threads = [threading.Thread(target=write) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert len(set(folders)) == 3
+    for folder in folders:
+        assert json.loads((folder / "metrics.json").read_text())["frames"] == small_result.frames
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no partial folder or stray link left
+
+
+def test_run_folder_names_are_unique_within_a_second_and_sort_by_time():
+    a = results.run_folder_name("x", now=1_700_000_000.001)
+    b = results.run_folder_name("x", now=1_700_000_000.002)
+    c = results.run_folder_name("x", now=1_700_000_001.0)
+    assert a != b and sorted([c, b, a]) == [a, b, c]
+
+
+def test_out_that_is_a_file_fails_before_any_work(tmp_path, capsys):
+    """Before: the run computed everything, then a traceback (NotADirectoryError)."""
+    target = tmp_path / "notafolder"
+    target.write_text("keep me")
+    assert main(["run", "--out", str(target), "--quiet"]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+    assert target.read_text() == "keep me"
+    assert main(["run", "--out", str(target / "sub"), "--quiet"]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_out_fails_before_any_work(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        assert main(["run", "--out", str(ro), "--quiet"]) == 2
+        assert "not writable" in capsys.readouterr().err
+    finally:
+        ro.chmod(0o755)
+
+
+@pytest.mark.parametrize("kind", ["folder", "file"])
+def test_latest_that_is_not_our_symlink_is_never_replaced(tmp_path, kind, capsys, small_result):
+    """Before: OUT/latest as a folder gave a traceback after the run (and a stray
+    .latest.<pid> link); as a regular file it was silently replaced."""
+    latest = tmp_path / "latest"
+    if kind == "folder":
+        latest.mkdir()
+        (latest / "mine.txt").write_text("mine")
+    else:
+        latest.write_text("mine")
+    assert main(["run", "--out", str(tmp_path), "--quiet"]) == 2
+    assert "is not the symlink voxslam keeps there" in capsys.readouterr().err
+    with pytest.raises(ResultsError):
+        results.write_results(small_result, tmp_path)
+    assert (latest / "mine.txt" if kind == "folder" else latest).read_text() == "mine"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["latest"]  # nothing half-written left
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["run", "--stride", "0"], "--stride"),
+    (["run", "--max-frames", "0"], "--max-frames"),
+    (["sweep", "spec.yaml", "--workers", "-2"], "--workers"),
+    (["sweep", "spec.yaml", "--threads", "-1"], "--threads"),
+])
+def test_loose_numbers_are_refused_naming_the_flag(argv, flag, capsys):
+    """Before: --stride 0 meant 1, --max-frames 0 said 'the dataset yielded no frames',
+    --workers -2 was accepted."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert flag in capsys.readouterr().err
+
+
+def test_report_of_a_metrics_file_that_is_not_an_object(tmp_path, capsys):
+    """Before: a traceback (AttributeError: 'list' object has no attribute 'get')."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.json").write_text("[1, 2, 3]\n")
+    assert main(["report", str(run)]) == 2
+    assert "expected a JSON object of metrics" in capsys.readouterr().err
+
+
+def test_sweep_whose_out_is_a_file(tmp_path, capsys):
+    """Before: a traceback (FileExistsError) from mkdir."""
+    (tmp_path / "out").write_text("not a folder")
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(f"name: t\nbase: thesis\ndatasets: [default]\nseeds: [0]\nmax_frames: 1\nout: {tmp_path / 'out'}\n"
+                    "run_folders: false\n", encoding="utf-8")
+    assert main(["sweep", str(spec), "--cell", "noise", "--workers", "0", "--quiet"]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+    assert (tmp_path / "out").read_text() == "not a folder"
