@@ -58,8 +58,11 @@ class CpuMeter:
         self.inner, self.cpu = localizer, 0.0
 
     @property
-    def map(self):
-        return getattr(self.inner, "map", None)
+    def corrects_poses(self) -> bool:
+        return self.inner.corrects_poses
+
+    def attach_map(self, voxel_map) -> None:
+        self.inner.attach_map(voxel_map)
 
     def step(self, frame):
         c0 = time.process_time()
@@ -68,9 +71,8 @@ class CpuMeter:
         return out
 
     def finish(self):
-        finish = getattr(self.inner, "finish", None)
         c0 = time.process_time()
-        out = finish() if callable(finish) else {}
+        out = self.inner.finish()
         self.cpu += time.process_time() - c0
         return out
 
@@ -104,11 +106,11 @@ def compare(name: str, dataset, config, *, noise: bool, max_frames: int | None, 
         runs[which] = _timed_run(dataset, on_cfg if which == "on" else off_cfg, noise, max_frames, odometry)
     (off, cpu_off), (on, cpu_on) = runs["off"], runs["on"]
     m_off, m_on = off.metrics(), on.metrics()
-    same = np.allclose(np.array(on.extras["poses_before_loops"]), off.trajectory.poses, atol=1e-6)
+    report = on.loops
+    same = np.allclose(np.array(report.poses_before_loops), off.trajectory.poses, atol=1e-6)
     gt = on.ground_truth.poses
-    bad = false_loops(on.extras["loops"], gt)
-    accepted = [r for r in on.extras["loops"] if r["status"] == "accepted"]
-    errors = [loop_error(r["transformation"], gt[r["pos_i"]], gt[r["pos_j"]]) for r in accepted]
+    bad = false_loops(report.loops, gt)
+    errors = [loop_error(r.transformation, gt[r.pos_i], gt[r.pos_j]) for r in report.accepted_loops()]
     return {
         "sequence": name,
         "frames": on.frames,
@@ -116,22 +118,22 @@ def compare(name: str, dataset, config, *, noise: bool, max_frames: int | None, 
         "f05_before": m_on.get("fscore_before_loops", {}).get("0.05", {}).get("fscore", float("nan")),
         "f05_off": m_off["fscore"]["0.05"]["fscore"], "f05_on": m_on["fscore"]["0.05"]["fscore"],
         "acc_off": m_off["chamfer_est_to_ref_m"], "acc_on": m_on["chamfer_est_to_ref_m"],
-        "accepted": on.extras["loops_accepted"], "rejected": on.extras["loops_rejected"],
-        "gated": on.extras.get("loop_candidates_gated", 0), "false": len(bad),
+        "accepted": report.accepted, "rejected": report.rejected,
+        "gated": report.candidates_gated, "false": len(bad),
         "max_loop_err_m": max((e[0] for e in errors), default=float("nan")),
         "max_loop_err_deg": max((e[1] for e in errors), default=float("nan")),
         "fps_off": off.fps, "fps_on": on.fps, "fps_ratio": on.fps / off.fps,
         "cpu_off_s": cpu_off, "cpu_on_s": cpu_on, "cpu_ratio": cpu_off / cpu_on,
         "cpu_fps_off": off.frames / cpu_off, "cpu_fps_on": on.frames / cpu_on,
-        "loop_share": on.extras["loop_closure_time_s"] / on.wall_time_s,
-        "loop_cpu_share": on.extras["loop_closure_cpu_s"] / cpu_on,
-        "nodes": len(on.extras["loop_nodes"]),
+        "loop_share": report.time_s / on.wall_time_s,
+        "loop_cpu_share": report.cpu_s / cpu_on,
+        "nodes": len(report.nodes),
         "before_equals_odometry": bool(same),
         "stage_ms": {k: 1000 * v / on.frames for k, v in on.stage_times().items() if k.startswith("loop")},
-        "loops": [{"frame_i": r["frame_i"], "frame_j": r["frame_j"], "status": r["status"], "method": r["method"],
-                   "fitness": r["fitness"], "overlap": r["overlap"], "rmse_m": r["rmse_m"], "reason": r["reason"],
-                   "gt_error": (loop_error(r["transformation"], gt[r["pos_i"]], gt[r["pos_j"]])
-                                if r["transformation"] is not None else None)} for r in on.extras["loops"]],
+        "loops": [{"frame_i": r.frame_i, "frame_j": r.frame_j, "status": str(r.status), "method": r.method,
+                   "fitness": r.fitness, "overlap": r.overlap, "rmse_m": r.rmse_m, "reason": r.reason,
+                   "gt_error": (loop_error(r.transformation, gt[r.pos_i], gt[r.pos_j])
+                                if r.transformation is not None else None)} for r in report.loops],
     }
 
 

@@ -27,7 +27,7 @@ Usage (from the project root)::
     python benchmarks/odometry_vs_kiss_icp.py                       # everything
     python benchmarks/odometry_vs_kiss_icp.py --only 7scenes --max-frames 200
     python benchmarks/odometry_vs_kiss_icp.py --methods default,kiss@0.05 --stages
-    python benchmarks/odometry_vs_kiss_icp.py --set odometry.voxel_size=0.04   # a variant
+    python benchmarks/odometry_vs_kiss_icp.py --set odometry.voxel_factor=0.8   # a variant (4 cm cells)
     python benchmarks/odometry_vs_kiss_icp.py --only 7scenes --ablation       # each part off
 """
 
@@ -44,8 +44,7 @@ import voxslam
 from voxslam.validation import metrics
 from voxslam.core.config import Config, load_config
 from voxslam.localization import make_base_localizer
-from voxslam.pipeline import make_localizer
-from voxslam.pipeline import add_frame_noise
+from voxslam.pipeline import Session, add_frame_noise, make_localizer
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
@@ -84,14 +83,18 @@ class KissRunner:
 
 
 class VoxslamRunner:
-    def __init__(self, localizer) -> None:
-        self.loc = localizer
+    """A voxslam localizer stepped through a pipeline :class:`~voxslam.pipeline.Session`
+    (localization + voxel-map integration, as ``voxslam run`` times it)."""
+
+    def __init__(self, localizer, config: Config) -> None:
+        self.session = Session(localizer, config)
         self.stages: dict[str, float] = {}
         self.flagged = 0
         self.results = []
 
     def step(self, frame) -> np.ndarray:
-        res = self.loc.step(frame)
+        res = self.session.step(frame)
+        res.map_update = None  # do not keep every inserted cloud
         for k, v in res.timings.items():
             self.stages[k] = self.stages.get(k, 0.0) + v
         self.flagged += bool(res.flagged)
@@ -100,28 +103,23 @@ class VoxslamRunner:
     def final_poses(self, poses: list[np.ndarray]) -> np.ndarray:
         """The trajectory after ``finish()`` (loop closure corrects past poses), else the
         per-step poses."""
-        finish = getattr(type(self.loc), "finish", None)
-        if finish is None:
-            return np.asarray(poses)
-        extras = self.loc.finish() or {}
-        out = extras.get("poses")
-        if out is None:
-            return np.asarray(poses)
-        out = np.asarray(getattr(out, "poses", out))
-        return out if out.shape == (len(poses), 4, 4) else np.asarray(poses)
+        out = self.session.finish().poses
+        return np.asarray(poses) if out is None else np.asarray(out)
 
 
 def make_runner(name: str, config: Config):
     if name == "default":
-        return VoxslamRunner(make_localizer(config))
+        return VoxslamRunner(make_localizer(config), config)
     if name == "odometry":
-        return VoxslamRunner(make_base_localizer(config))
+        return VoxslamRunner(make_base_localizer(config), config)
     if name == "thesis":
-        return VoxslamRunner(make_localizer(load_config("thesis")))
+        thesis = load_config("thesis")
+        return VoxslamRunner(make_localizer(thesis), thesis)
     if name.startswith("kiss@"):
         return KissRunner(float(name.split("@", 1)[1]))
     if name in ABLATION:
-        return VoxslamRunner(make_base_localizer(config.with_overrides(ABLATION[name], source=name)))
+        variant = config.with_overrides(ABLATION[name], source=name)
+        return VoxslamRunner(make_base_localizer(variant), variant)
     raise SystemExit(f"unknown method {name!r}; known: {', '.join(METHODS + tuple(ABLATION))}")
 
 
@@ -221,7 +219,7 @@ def main(argv=None) -> None:
     ap.add_argument("--max-frames", type=int, default=None, help="at most this many frames per sequence")
     ap.add_argument("--config", default=None, help="config for default/odometry (default: Config())")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a key of that config, e.g. odometry.voxel_size=0.04 (repeatable)")
+                    help="override a key of that config, e.g. odometry.voxel_factor=0.8 (repeatable)")
     ap.add_argument("--stages", action="store_true", help="print the per-stage time breakdown")
     ap.add_argument("--ablation", action="store_true",
                     help="run the odometry and one variant per part switched off: " + ", ".join(ABLATION))

@@ -33,6 +33,7 @@ from voxslam.validation import metrics
 from voxslam.core.frame import Frame
 from voxslam.localization import STAGES, ThesisLocalizer
 from voxslam.noise import apply_noise
+from voxslam.pipeline import Session
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
@@ -41,6 +42,7 @@ SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
 def run_sequence(name: str, dataset, config, *, noise: bool, max_frames: int | None) -> dict:
     """Run the localizer over ``dataset``; returns the numbers of one table row."""
     loc = ThesisLocalizer(config)
+    session = Session(loc, config)  # the pipeline's map owner: inserts each map update after step()
     stage_totals = dict.fromkeys(STAGES, 0.0)
     branches: Counter = Counter()
     est, gt, flagged = [], [], 0
@@ -53,7 +55,7 @@ def run_sequence(name: str, dataset, config, *, noise: bool, max_frames: int | N
             frame = Frame(frame.index, frame.stamp, apply_noise(frame.points, config.noise, rng),
                           frame.colors, frame.gt_pose)
         t0 = time.perf_counter()
-        res = loc.step(frame)
+        res = session.step(frame)
         step_time += time.perf_counter() - t0
         for k, v in res.timings.items():
             stage_totals[k] = stage_totals.get(k, 0.0) + v
@@ -80,7 +82,7 @@ def run_sequence(name: str, dataset, config, *, noise: bool, max_frames: int | N
         "ate_anchored_m": float(np.sqrt(np.mean(pos_err**2))),
         "ate_se3_m": float(metrics.ate(est, gt, align="se3").rmse),
         "path_m": float(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1).sum()),
-        "map_occupied": len(loc.map.occupied_centers()),
+        "map_occupied": len(session.map.occupied_centers()),
     }
     return row
 

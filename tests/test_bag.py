@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import shutil
+import struct
+import warnings
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -12,7 +15,7 @@ from _bag_helpers import BagBuilder, pose_at, tiny_cloud
 from voxslam.core import se3
 from voxslam.data import describe, open_dataset
 from voxslam.data.bag import BagDataset, describe_bag, pair_poses, write_sequence_bag
-from voxslam.core.errors import DatasetError
+from voxslam.core.errors import DatasetError, DatasetWarning, EmptyFramesWarning, VoxslamWarning
 
 STORAGES = ("mcap", "sqlite3", "ros1")
 N_FRAMES = 5
@@ -303,16 +306,144 @@ def test_ambiguous_and_missing_cloud_topics(tmp_path):
         BagDataset(only_text.write(tmp_path / "text"))
 
 
-def test_empty_cloud_is_an_error_unless_kept(tmp_path):
+def test_empty_cloud_is_kept_counted_and_warned_by_default_or_refused(tmp_path):
+    # Before: one all-NaN cloud raised DatasetError by default ("pass on_empty='keep'", no CLI flag).
     pts, cols = tiny_cloud(seed=0)
-    records = [(1.0, pts, cols, pose_at(0)), (2.0, np.full_like(pts, np.nan), cols, pose_at(1))]
+    nan = np.full_like(pts, np.nan)
+    records = [(1.0, pts, cols, pose_at(0)), (2.0, nan, cols, pose_at(1)), (3.0, pts, cols, pose_at(2)),
+               (4.0, nan, cols, pose_at(3))]
     path = write_sequence_bag(tmp_path / "empty", records, storage="mcap")
     ds = BagDataset(path)
     assert len(ds[0]) == 11
-    with pytest.raises(DatasetError, match="message 1 .* has no finite points"):
-        ds[1]
-    frames = list(BagDataset(path, on_empty="keep"))
-    assert len(frames[1]) == 0 and frames[1].gt_pose is not None
+    with pytest.warns(EmptyFramesWarning, match=r"2 of 4 frames had no valid points.*frame 1 \(topic /cloud_in "
+                                                 r"message 1, stamp 2\.000000 s\), 3 .*--on-empty error"):
+        frames = list(ds)
+    assert [f.index for f in frames] == [0, 1, 2, 3] and len(ds) == 4
+    assert [len(f) for f in frames] == [11, 0, 11, 0] and frames[1].gt_pose is not None
+    assert sorted(ds.empty_frames) == [1, 3]
+    with pytest.warns(EmptyFramesWarning, match="1 of 4 frames"):
+        assert len(ds[1]) == 0
+    strict = BagDataset(path, on_empty="error")
+    with pytest.raises(DatasetError, match=r"frame 1 \(topic /cloud_in message 1.*no valid points.*"
+                                           r"--on-empty keep \(Python: on_empty='keep'"):
+        list(strict)
+    with pytest.raises(DatasetError, match="on_empty must be 'keep' or 'error'.*--on-empty"):
+        BagDataset(path, on_empty="skip")
+
+
+def test_good_bags_give_no_warning(sequence_bags):
+    # Before: (guard for the new checks) good data must stay silent and unchanged.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", VoxslamWarning)
+        for path in sequence_bags.values():
+            ds = BagDataset(path)
+            assert len(list(ds)) == N_FRAMES and not ds.empty_frames
+            assert ds.gt_trajectory() is not None
+
+
+def test_all_zero_header_stamps_warn_once_and_say_what_happens(tmp_path):
+    # Before: a bag whose header stamps were never set (all 0) was read without a word.
+    b = BagBuilder("mcap")
+    for i in range(4):
+        b.cloud("/cloud", 0.0, *tiny_cloud(seed=i), log_stamp=1.0 + i)
+        b.odometry("/odom", 0.0, pose_at(0.1 * i))
+    path = b.write(tmp_path / "zero")
+    ds = BagDataset(path)
+    with pytest.warns(DatasetWarning) as record:
+        frames = list(ds)
+    texts = [str(w.message) for w in record if issubclass(w.category, DatasetWarning)]
+    assert any("all 4 clouds on /cloud have the same header stamp (0.000000 s -- header stamps never set)" in t
+               and "pairing clouds with poses by time is meaningless" in t for t in texts)
+    assert any("all 4 poses (topic /odom) have the same header stamp" in t for t in texts)
+    assert [f.index for f in frames] == [0, 1, 2, 3]  # the frames themselves are unchanged
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DatasetWarning)
+        list(ds)  # warned once per dataset, not per pass
+
+
+def test_poses_on_another_clock_warn_with_both_time_ranges(tmp_path):
+    # Before: every frame silently got gt_pose=None and all metrics came out blank.
+    b = BagBuilder("sqlite3")
+    for i in range(3):
+        b.cloud("/cloud", 1000.0 + 0.1 * i, *tiny_cloud(seed=i))  # wall clock
+        b.odometry("/odom", 5.0 + 0.1 * i, pose_at(0.1 * i))  # sim time
+    path = b.write(tmp_path / "clocks")
+    ranges = (r"do not overlap in time: clouds on /cloud span 1000\.000 \.\. 1000\.200 s but the poses \(topic "
+              r"/odom\) span 5\.000 \.\. 5\.200 s -- the poses are on another clock, ")
+    with pytest.warns(DatasetWarning, match=ranges + r"so no cloud pairs.*every metric will be blank.*"
+                                                     r"--pose-topic TOPIC or --tf-frames WORLD SENSOR"):
+        stats = BagDataset(path, pairing="interpolate").pairing_stats()
+    assert stats["paired"] == 0
+    with pytest.warns(DatasetWarning, match=ranges + r"with latest pairing every cloud gets the last pose"):
+        frames = list(BagDataset(path))  # the thesis rule pairs them all with the stale last pose
+    assert all(f.meta["offset_s"] > 990 for f in frames)
+
+
+def _mcap_chunks(mcap_file):
+    """``(number, record offset, crc, compression, data length)`` of each MCAP Chunk record
+    (opcode 0x06: start u64, end u64, uncompressed_size u64, uncompressed_crc u32, compression
+    string, compressed_size u64, records), read independently of voxslam."""
+    blob = Path(mcap_file).read_bytes()
+    pos, out = 8, []
+    while pos + 9 <= len(blob) and blob[pos] not in (0x02, 0x0F):
+        opcode, length = blob[pos], struct.unpack_from("<Q", blob, pos + 1)[0]
+        if opcode == 0x06:
+            crc, name_len = struct.unpack_from("<II", blob, pos + 9 + 24)
+            compression = blob[pos + 9 + 32: pos + 9 + 32 + name_len].decode()
+            (data_len,) = struct.unpack_from("<Q", blob, pos + 9 + 32 + name_len)
+            out.append((len(out), pos, crc, compression, data_len))
+        pos += 9 + length
+    return out
+
+
+def _corrupt_middle_of_chunk(mcap_file, n_bytes=4096, seed=0):
+    number, offset, crc, compression, data_len = max(_mcap_chunks(mcap_file), key=lambda c: c[4])
+    assert compression == "" and data_len > 3 * n_bytes
+    start = offset + 1 + 8 + 32 + 8 + data_len // 2  # inside the chunk's records
+    with open(mcap_file, "r+b") as handle:
+        handle.seek(start)
+        handle.write(np.random.default_rng(seed).bytes(n_bytes))
+    return number, crc
+
+
+def test_mcap_chunk_crcs_are_written_and_a_corrupt_chunk_is_named(tmp_path):
+    # Before: 4 KB of random bytes inside an uncompressed mcap chunk decoded without complaint
+    # (the writer left every chunk CRC at 0, so nothing could be checked).
+    rng = np.random.default_rng(1)
+    records = [(1.0 + i, rng.normal(size=(2000, 3)) + [0, 0, 3], None, pose_at(0.1 * i)) for i in range(4)]
+    path = write_sequence_bag(tmp_path / "raw", records, storage="mcap", compression="none")
+    mcap_file = next(path.glob("*.mcap"))
+    good = [f.points.copy() for f in BagDataset(path)]
+    number, crc = _corrupt_middle_of_chunk(mcap_file)
+    assert crc != 0  # the writer records the CRC of each chunk
+    with pytest.raises(DatasetError, match=rf"{mcap_file.name}: MCAP chunk {number} \(record at byte \d+, "
+                                           r"uncompressed, \d+ bytes\) fails its CRC check"):
+        list(BagDataset(path))
+    zstd = write_sequence_bag(tmp_path / "zstd", records, storage="mcap")  # compressed chunks get a CRC too
+    assert all(c[2] != 0 and c[3] == "zstd" for c in _mcap_chunks(next(zstd.glob("*.mcap"))))
+    for frame, points in zip(BagDataset(zstd), good):
+        np.testing.assert_array_equal(frame.points, points)
+
+
+def test_bag_messages_say_what_to_type_on_the_cli_and_in_python(tmp_path, sequence_bags):
+    # Before: messages named only Python keywords (cloud_topic=..., pose_topic=False, tf_frames=(world, sensor)).
+    b = BagBuilder("mcap")
+    b.cloud("/front", 1.0, *tiny_cloud(seed=1))
+    b.cloud("/back", 1.0, *tiny_cloud(seed=2))
+    b.pose_stamped("/pose_a", 1.0, pose_at(0.0))
+    b.pose_stamped("/pose_b", 1.0, pose_at(1.0))
+    path = b.write(tmp_path / "two")
+    with pytest.raises(DatasetError, match=r"choose one with --cloud-topic TOPIC \(Python: cloud_topic='/back'\)"):
+        BagDataset(path)
+    with pytest.raises(DatasetError, match=r"--pose-topic TOPIC, or --pose-topic none .*pose_topic=False"):
+        BagDataset(path, cloud_topic="/front")
+    assert BagDataset(path, cloud_topic="/front", pose_topic="none").pose_topic is None  # what --pose-topic none gives
+    with pytest.raises(DatasetError, match=r"--tf-frames WORLD SENSOR \(Python: tf_frames=\('map', 'camera'\)\)"):
+        BagDataset(path, cloud_topic="/front", pose_topic="/front")
+    with pytest.raises(DatasetError, match=r"--tf-frames / tf_frames=.*no tf2_msgs/msg/TFMessage.*--pose-topic"):
+        list(BagDataset(sequence_bags["mcap"], tf_frames=("map", "camera")))
+    with pytest.raises(DatasetError, match=r"--pairing latest\|interpolate"):
+        BagDataset(path, cloud_topic="/front", pairing="nearest")
 
 
 # ------------------------------------------------------------------ writing

@@ -1,30 +1,49 @@
 import pytest
 
-from voxslam.core.config import CONFIG_DIR, Config, config_from_dict, load_config
+from voxslam.core.config import CONFIG_DIR, MOVED_KEYS, Config, config_from_dict, load_config
 from voxslam.core.errors import ConfigError
 
 
 def test_thesis_values_exactly():
     cfg = load_config("thesis")
-    assert cfg.preprocess.voxel_size == 0.05
-    assert cfg.preprocess.normal_radius_factor == 15 and cfg.preprocess.normal_max_nn == 30
-    assert cfg.preprocess.map_normal_radius_factor == 15
+    t = cfg.thesis
+    assert cfg.map.voxel_size == 0.05                       # frames are downsampled to it
+    assert t.normal_radius_factor == 15 and (t.outlier_nb_neighbors, t.outlier_std_ratio) == (20, 2.0)
     assert (cfg.noise.mean, cfg.noise.std, cfg.noise.probability) == (0.0, 0.01, 0.3)
-    f2f = cfg.frame_to_frame
-    assert (f2f.check_every, f2f.min_fitness, f2f.max_rmse) == (3, 0.98, 0.02)
-    assert (f2f.max_step_distance, f2f.max_step_angle_deg, f2f.correspondence_distance) == (0.06, 1.0, 0.2)
+    assert (t.check_every, t.min_fitness, t.max_rmse) == (3, 0.98, 0.02)
+    assert (t.max_step_distance, t.max_step_angle_deg, t.correspondence_distance) == (0.06, 1.0, 0.2)
+    assert t.icp_method == "point_to_plane"
     kf = cfg.keyframe
-    assert (kf.min_distance, kf.min_angle_deg) == (0.10, 3.0)
-    assert (kf.correspondence_distance, kf.map_correspondence_distance, kf.map_crop_half_extent) == (0.2, 0.2, 5.0)
-    assert (kf.novelty_threshold, kf.novelty_max_samples, kf.novelty_match_distance) == (0.05, 2000, 0.2)
-    assert (cfg.icp.max_iterations, cfg.icp.relative_fitness, cfg.icp.relative_rmse) == (50, 1e-3, 1e-3)
-    assert (cfg.preprocess.outlier_nb_neighbors, cfg.preprocess.outlier_std_ratio) == (20, 2.0)
-    assert cfg.localization.method == "thesis"
+    assert (kf.min_distance, kf.min_angle_deg, kf.novelty_threshold) == (0.10, 3.0, 0.05)
+    assert cfg.localization.method == "thesis" and not cfg.loop_closure.enabled
+
+
+def test_thesis_constants_are_the_thesis_values():
+    from voxslam.core.config import IcpConfig
+    from voxslam.localization import thesis as T
+
+    assert (T.FRAME_MIN_RANGE, T.FRAME_MAX_RANGE) == (0.0, 0.0)       # the thesis crops no frame
+    assert (T.MAP_CROP_HALF_EXTENT, T.NOVELTY_MAX_SAMPLES, T.NORMAL_MAX_NN) == (5.0, 2000, 30)
+    icp = IcpConfig()
+    assert (icp.max_iterations, icp.relative_fitness, icp.relative_rmse) == (50, 1e-3, 1e-3)
+    prep = T.frame_preprocessing(load_config("thesis"))
+    assert (prep.voxel_size, prep.normal_radius_factor, prep.max_range) == (0.05, 15.0, 0.0)
+
+
+def test_default_yaml_is_config():
+    assert load_config("default") == Config()
 
 
 def test_every_shipped_config_loads():
     for path in CONFIG_DIR.glob("*.yaml"):
         load_config(path)
+
+
+def test_few_fields():
+    rows = Config.describe()
+    assert len(rows) <= 52
+    assert {r["key"].split(".")[0] for r in rows} == {
+        "seed", "localization", "sensor", "noise", "map", "keyframe", "thesis", "odometry", "loop_closure"}
 
 
 def test_unknown_key_names_key_and_file(tmp_path):
@@ -34,6 +53,49 @@ def test_unknown_key_names_key_and_file(tmp_path):
         load_config(path)
     msg = str(err.value)
     assert "keyframe.min_distnce" in msg and str(path) in msg and "min_distance" in msg
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("preprocess:\n  voxel_size: 0.1\n", "preprocess.voxel_size was merged into map.voxel_size"),
+    ("frame_to_frame:\n  check_every: 2\n", "frame_to_frame.check_every was renamed: use thesis.check_every"),
+    ("icp:\n  method: point_to_point\n", "icp.method was renamed: use thesis.icp_method"),
+    ("map:\n  max_range: 4.0\n", "map.max_range was renamed: use sensor.max_range"),
+    ("odometry:\n  max_iterations: 10\n", ("odometry.max_iterations is now the constant MAX_ITERATIONS = 30 in "
+                                           "module voxslam.localization.odometry.localizer")),
+    ("loop_closure:\n  voxel_size: 0.0\n", "loop_closure.voxel_size was merged into map.voxel_size"),
+    ("icp:\n  nonsense: 1\n", "section 'icp' was removed"),
+])
+def test_old_keys_name_their_new_key(tmp_path, text, expected):
+    path = tmp_path / "old.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert expected in str(err.value) and str(path) in str(err.value)
+
+
+def test_old_keys_in_overrides():
+    with pytest.raises(ConfigError, match="use thesis.min_fitness"):
+        Config().with_overrides({"frame_to_frame.min_fitness": 0.9})
+    with pytest.raises(ConfigError, match="no longer configurable"):
+        Config().with_overrides({"loop_closure.ransac_max_iterations": 10})
+
+
+def test_moved_constants_have_the_stated_values():
+    """Every 'is now the constant X = v in module M' message is true."""
+    import importlib
+    import re
+
+    for key, text in MOVED_KEYS.items():
+        m = re.match(r"is now the constant (\w+) = (.+) in module ([\w.]+);", text)
+        if not m:
+            continue
+        name, value, module = m.groups()
+        if module == "voxslam.core.config.IcpConfig":
+            from voxslam.core.config import IcpConfig
+            actual = getattr(IcpConfig(), name)
+        else:
+            actual = getattr(importlib.import_module(module), name)
+        assert repr(actual) == value, key
 
 
 def test_out_of_range_names_allowed_range(tmp_path):
@@ -46,11 +108,13 @@ def test_out_of_range_names_allowed_range(tmp_path):
 @pytest.mark.parametrize(
     "data",
     [
-        {"preprocess": {"voxel_size": "big"}},
-        {"preprocess": {"outlier_removal": 1}},
-        {"frame_to_frame": {"check_every": 2.5}},
-        {"icp": {"method": "magic"}},
+        {"map": {"voxel_size": "big"}},
+        {"map": {"ray_casting": 1}},
+        {"thesis": {"check_every": 2.5}},
+        {"thesis": {"icp_method": "magic"}},
         {"map": {"clamp_min": 0.6}},
+        {"sensor": {"min_range": 6.0, "max_range": 5.0}},
+        {"odometry": {"voxel_factor": 0.0}},
         {"noise": 3},
         {"seed": -1},
     ],

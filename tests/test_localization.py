@@ -12,10 +12,11 @@ import pytest
 
 from voxslam.core import se3
 from voxslam.core.config import Config, load_config
-from voxslam.core.errors import ConfigError
+from voxslam.core.errors import ConfigError, InputError
 from voxslam.core.frame import Frame
 from voxslam.localization import BRANCHES, STAGES, ThesisLocalizer, novelty_ratio
-from voxslam.pipeline import make_localizer
+from voxslam.mapping.voxelmap import MapView, VoxelMap
+from voxslam.pipeline import Session, make_localizer
 from voxslam.localization.registration import pose_distance
 
 #: world_T_camera rotation of a camera looking along world +x with world z up
@@ -91,9 +92,11 @@ def thesis(**overrides) -> Config:
 
 
 def run(localizer, frame_list):
+    """Step ``localizer`` over the frames through a pipeline :class:`Session` (the map's owner)."""
+    session = Session(localizer, localizer.config)
     results, details = [], []
     for f in frame_list:
-        results.append(localizer.step(f))
+        results.append(session.step(f))
         details.append(dict(localizer.details))
     return results, details
 
@@ -158,7 +161,7 @@ def test_tracks_ground_truth_and_follows_the_rules(thesis_run):
 def test_forced_check_every_third_frame(world):
     poses = trajectory(13)
     # lenient f2f acceptance, no new keyframes: only the forced checks leave f2f
-    cfg = thesis(**{"frame_to_frame.min_fitness": 0.0, "frame_to_frame.max_rmse": 1.0,
+    cfg = thesis(**{"thesis.min_fitness": 0.0, "thesis.max_rmse": 1.0,
                     "keyframe.min_distance": 50.0, "keyframe.min_angle_deg": 180.0})
     results, details = run(ThesisLocalizer(cfg), frames(world, poses))
     branches = [r.branch for r in results]
@@ -170,13 +173,13 @@ def test_forced_check_every_third_frame(world):
 
 def test_check_every_one_checks_every_frame(world):
     poses = trajectory(5)
-    results, _ = run(ThesisLocalizer(thesis(**{"frame_to_frame.check_every": 1})), frames(world, poses))
+    results, _ = run(ThesisLocalizer(thesis(**{"thesis.check_every": 1})), frames(world, poses))
     assert all(r.branch in ("keyframe_check", "new_keyframe") for r in results[1:])
 
 
 def test_rejected_frame_to_frame_goes_to_the_keyframe_branch(world):
     poses = trajectory(7)
-    cfg = thesis(**{"frame_to_frame.max_rmse": 1e-6})          # no real match is that good
+    cfg = thesis(**{"thesis.max_rmse": 1e-6})          # no real match is that good
     results, details = run(ThesisLocalizer(cfg), frames(world, poses))
     check_branch_rules(results, details, 3)
     for r, d in zip(results[1:], details[1:]):
@@ -197,7 +200,7 @@ def test_new_keyframes_when_motion_exceeds_the_threshold(world):
     # pure translation 2 cm/frame, checks every 3rd frame, lenient f2f: motion from the
     # keyframe at the checks is 6 cm, 12 cm, ... so a new keyframe every 6 frames
     poses = trajectory(13, step=0.02, yaw_deg=0.0)
-    cfg = thesis(**{"frame_to_frame.min_fitness": 0.0, "frame_to_frame.max_rmse": 1.0})
+    cfg = thesis(**{"thesis.min_fitness": 0.0, "thesis.max_rmse": 1.0})
     loc = ThesisLocalizer(cfg)
     results, details = run(loc, frames(world, poses))
     check_branch_rules(results, details, 3)
@@ -215,7 +218,7 @@ def test_angle_threshold_triggers_keyframes(world):
     # rotation only: 1.5 deg per frame -> 4.5 deg at the first check > 3 deg
     poses = trajectory(7, step=0.0, yaw_deg=1.5) @ np.eye(4)
     poses[:, :3, 3] = [-1.5, 0.0, 1.2]
-    cfg = thesis(**{"frame_to_frame.max_step_angle_deg": 2.0})
+    cfg = thesis(**{"thesis.max_step_angle_deg": 2.0})
     results, details = run(ThesisLocalizer(cfg), frames(world, poses))
     assert results[3].branch == "new_keyframe"
     assert details[3]["keyframe_motion"][1] > 3.0
@@ -223,8 +226,8 @@ def test_angle_threshold_triggers_keyframes(world):
 
 def test_novelty_threshold_decides_map_insertion(world):
     poses = trajectory(13, step=0.03, yaw_deg=1.0)
-    base = {"frame_to_frame.min_fitness": 0.0, "frame_to_frame.max_rmse": 1.0,
-            "frame_to_frame.max_step_angle_deg": 5.0}
+    base = {"thesis.min_fitness": 0.0, "thesis.max_rmse": 1.0,
+            "thesis.max_step_angle_deg": 5.0}
     never = ThesisLocalizer(thesis(**base, **{"keyframe.novelty_threshold": 1.0}))
     always = ThesisLocalizer(thesis(**base, **{"keyframe.novelty_threshold": 0.0}))
     res_never, _ = run(never, frames(world, poses))
@@ -270,7 +273,8 @@ def test_bad_frames_are_flagged_and_do_not_corrupt_state(world):
     poses = trajectory(12)
     good = frames(world, poses)
     loc = ThesisLocalizer(thesis())
-    out = [loc.step(f) for f in good[:4]]
+    session = Session(loc, loc.config)
+    out = [session.step(f) for f in good[:4]]
     rng = np.random.default_rng(0)
     bad = [
         Frame(4, 4 / 30, np.zeros((0, 3))),                                  # empty
@@ -281,12 +285,12 @@ def test_bad_frames_are_flagged_and_do_not_corrupt_state(world):
     ]
     for frame in bad:
         before = _state(loc)
-        r = loc.step(frame)
+        r = session.step(frame)
         assert r.flagged and r.branch == "skipped" and r.message
         assert np.isfinite(r.pose).all()
         np.testing.assert_array_equal(r.pose, before[0])
         _same_state(before, _state(loc))
-    out += [loc.step(f) for f in good[4:]]
+    out += [session.step(f) for f in good[4:]]
     assert not any(r.flagged for r in out)
     assert aligned_errors(out, poses).max() < 0.05
 
@@ -328,3 +332,29 @@ def test_step_sizes_match_ground_truth(thesis_run):
             gt_step = pose_distance(poses[i - 1], poses[i])
             assert d["step"][0] == pytest.approx(gt_step[0], abs=0.005)
             assert d["step"][1] == pytest.approx(gt_step[1], abs=0.2)
+
+
+def test_the_pipeline_is_the_only_writer_of_the_map(world):
+    """The localizer holds a read-only view of the session's map, never a map it writes."""
+    poses = trajectory(10, step=0.03, yaw_deg=1.0)
+    loc = ThesisLocalizer(thesis())
+    assert loc.map is None and loc.corrects_poses is False
+    session = Session(loc, loc.config)
+    assert isinstance(loc.map, MapView) and not hasattr(loc.map, "insert")
+    assert not any(isinstance(v, VoxelMap) for v in vars(loc).values())
+    seen = 0
+    for f in frames(world, poses):
+        r = session.step(f)
+        if r.map_update is not None:  # inserted by the session right after step: the view sees it
+            assert len(loc.map) > seen
+        seen = len(loc.map)
+        assert len(loc.map.occupied_centers()) == len(session.map.occupied_centers())
+    assert loc.finish().poses is None
+
+
+def test_keyframe_refinement_needs_an_attached_map(world):
+    loc = ThesisLocalizer(thesis(**{"thesis.check_every": 1}))
+    fs = frames(world, trajectory(6, step=0.05, yaw_deg=0.0))
+    with pytest.raises(InputError, match="no map attached"):
+        for f in fs:
+            loc.step(f)

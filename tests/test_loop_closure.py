@@ -23,6 +23,8 @@ from voxslam.pipeline import make_localizer
 from voxslam.loops import (
     DriftingGroundTruth,
     LoopClosingLocalizer,
+    LoopRecord,
+    LoopStatus,
     PoseGraph,
     loop_candidates,
     make_node_cloud,
@@ -198,13 +200,13 @@ def clouds(world):
     a_pose = circle_path(40)[0]
     b_pose = a_pose @ se3.make_pose(se3.rotvec_to_matrix([0.0, np.radians(4), 0.0]), [0.08, 0.02, 0.15])
     far_pose = se3.make_pose(se3.rotvec_to_matrix([0, 0, np.pi]) @ LOOK_X, [0.5, 0.3, 1.2])  # looks the other way
-    mk = lambda p: make_node_cloud(view(world, p), cfg.preprocess, cfg.map.voxel_size)  # noqa: E731
+    mk = lambda p: make_node_cloud(view(world, p), cfg.map.voxel_size)  # noqa: E731
     return {"a": (a_pose, mk(a_pose)), "b": (b_pose, mk(b_pose)), "far": (far_pose, mk(far_pose))}
 
 
 def _verify(clouds, src, dst, guess, allowance=(0.3, 10.0), **overrides):
     cfg = loop_config(**overrides)
-    return verify_loop(clouds[src][1], clouds[dst][1], guess, allowance, cfg.loop_closure, cfg.icp,
+    return verify_loop(clouds[src][1], clouds[dst][1], guess, allowance, cfg.loop_closure,
                        cfg.map.voxel_size, seed=0)
 
 
@@ -243,8 +245,8 @@ def test_verification_rejects_a_single_plane(world):
     rng = np.random.default_rng(3)
     wall = _plane(rng, 3000, [X1, Y0, Z0], [0, Y1 - Y0, 0], [0, 0, Z1 - Z0])
     pose = se3.make_pose(LOOK_X, [1.3, 0.0, 1.2])
-    cloud = make_node_cloud(view(wall, pose), cfg.preprocess, cfg.map.voxel_size)
-    check = verify_loop(cloud, cloud, np.eye(4), (0.3, 10.0), cfg.loop_closure, cfg.icp, cfg.map.voxel_size)
+    cloud = make_node_cloud(view(wall, pose), cfg.map.voxel_size)
+    check = verify_loop(cloud, cloud, np.eye(4), (0.3, 10.0), cfg.loop_closure, cfg.map.voxel_size)
     assert not check.accepted and "conditioning" in check.reason
 
 
@@ -292,10 +294,11 @@ def test_loop_error_and_false_loops():
     assert loop_error(off, gi, gj)[0] == pytest.approx(0.12)
     turned = truth @ se3.make_pose(se3.rotvec_to_matrix([np.radians(6), 0, 0]))
     gt = np.array([gj, gi])
-    recs = [{"pos_i": 1, "pos_j": 0, "status": "accepted", "transformation": t} for t in (truth, off, turned)]
-    recs.append({"pos_i": 1, "pos_j": 0, "status": "rejected", "transformation": off})
+    recs = [LoopRecord(pos_i=1, pos_j=0, status=LoopStatus.ACCEPTED, transformation=t) for t in (truth, off, turned)]
+    recs.append(LoopRecord(pos_i=1, pos_j=0, status=LoopStatus.REJECTED, transformation=off))
     bad = false_loops(recs, gt)
-    assert len(bad) == 2 and bad[0]["error_m"] == pytest.approx(0.12) and bad[1]["error_deg"] == pytest.approx(6.0)
+    assert len(bad) == 2 and bad[0].error_m == pytest.approx(0.12) and bad[1].error_deg == pytest.approx(6.0)
+    assert bad[0].record is recs[1] and len(false_loops(recs, gt, accepted_only=False)) == 3
 
 
 # ------------------------------------------------------------------ the wrapper
@@ -318,15 +321,17 @@ def loop_run(loop_sequence):
 def test_a_correct_loop_reduces_the_error_of_a_drifted_sequence(loop_sequence, loop_run):
     poses, _ = loop_sequence
     r = loop_run
-    before = ate_rmse(r.extras["poses_before_loops"], poses)
+    before = ate_rmse(r.loops.poses_before_loops, poses)
     after = ate_rmse(r.trajectory.poses, poses)
-    assert r.extras["loops_accepted"] >= 1
+    assert r.loops.accepted >= 1 and r.loops.accepted == len(r.loops.accepted_loops())
+    assert r.loops.accepted + r.loops.rejected == len(r.loops.loops)
     assert after < 0.5 * before, (before, after)
-    assert false_loops(r.extras["loops"], poses) == []
-    assert len(r.trajectory) == len(poses) == len(r.extras["poses_before_loops"])
-    for rec in r.extras["loops"]:
-        if rec["status"] == "accepted":
-            assert rec["frame_i"] - rec["frame_j"] > 20 and rec["fitness"] >= 0.6
+    assert false_loops(r.loops.loops, poses) == []
+    assert len(r.trajectory) == len(poses) == len(r.loops.poses_before_loops)
+    for rec in r.loops.loops:
+        assert isinstance(rec, LoopRecord) and isinstance(rec.status, LoopStatus)
+        if rec.status == LoopStatus.ACCEPTED:
+            assert rec.frame_i - rec.frame_j > 20 and rec.fitness >= 0.6
 
 
 def test_the_map_is_rebuilt_from_corrected_poses(loop_sequence, loop_run, world):
@@ -335,9 +340,9 @@ def test_the_map_is_rebuilt_from_corrected_poses(loop_sequence, loop_run, world)
 
     poses, _ = loop_sequence
     r = loop_run
-    before = se3.transform_points(poses[0], r.extras["map_before_loops"].occupied_centers())
+    before = se3.transform_points(poses[0], r.loops.map_before_loops.occupied_centers())
     after = se3.transform_points(poses[0], r.map.occupied_centers())
-    assert r.map is not r.extras["map_before_loops"]
+    assert r.map is not r.loops.map_before_loops
     assert chamfer(after, world).accuracy_m < 0.7 * chamfer(before, world).accuracy_m
 
 
@@ -349,10 +354,10 @@ def test_no_loop_when_places_do_not_overlap(world):
     cfg = loop_config(max_view_angle_deg=180.0, min_node_gap=4)
     loc = LoopClosingLocalizer(DriftingOdometry(yaw_deg_per_m=0.4), cfg)
     r = pipeline.run(frames, cfg, localizer=loc, progress=False, with_reference=False)
-    assert r.extras["loops"] or r.extras["loop_candidates_gated"] > 0     # candidates were considered
-    assert r.extras["loops_accepted"] == 0
-    np.testing.assert_array_equal(r.trajectory.poses, np.array(r.extras["poses_before_loops"]))
-    assert r.map is r.extras["map_before_loops"]                          # nothing to rebuild
+    assert r.loops.loops or r.loops.candidates_gated > 0     # candidates were considered
+    assert r.loops.accepted == 0
+    np.testing.assert_array_equal(r.trajectory.poses, np.array(r.loops.poses_before_loops))
+    assert r.map is r.loops.map_before_loops                 # nothing to rebuild
 
 
 def test_loop_closure_off_is_identical_to_the_base_localizer(loop_sequence):
@@ -376,12 +381,13 @@ def test_loop_closure_off_is_identical_to_the_base_localizer(loop_sequence):
     b = pipeline.run(frames[:8], off_thesis, localizer=ThesisLocalizer(off_thesis), progress=False,
                      with_reference=False)
     np.testing.assert_allclose(a.trajectory.poses, b.trajectory.poses, atol=1e-9)
-    assert "loops_accepted" not in a.extras
+    assert a.loops is None and "loops_accepted" not in a.metrics()
 
 
 def test_metrics_report_before_and_after(loop_run):
     m = loop_run.metrics()
-    assert m["loops_accepted"] == loop_run.extras["loops_accepted"] >= 1
+    assert m["loops_accepted"] == loop_run.loops.accepted >= 1
+    assert m["loops_rejected"] == loop_run.loops.rejected
     assert m["loops_false"] == 0
     assert m["ate_rmse_m"] < 0.5 * m["ate_rmse_before_loops_m"]
     assert 0 < m["loop_closure_time_s"] <= loop_run.wall_time_s
@@ -409,8 +415,27 @@ def test_a_wrong_loop_that_passes_verification_is_pruned_in_the_wrapper(world, m
     monkeypatch.setattr(L, "verify_loop", corrupt_second)
     loc = LoopClosingLocalizer(DriftingOdometry(), loop_config())
     r = pipeline.run(frames, loc.config, localizer=loc, progress=False, with_reference=False)
-    statuses = [rec["status"] for rec in r.extras["loops"] if rec["method"] != "none"]
+    statuses = [rec.status for rec in r.loops.loops if rec.method != "none"]
     verified = [st for st in statuses if st in ("accepted", "pruned")]
     assert len(verified) >= 3 and verified[1] == "pruned"
     assert verified.count("pruned") == 1
-    assert ate_rmse(r.trajectory.poses, poses) < 0.5 * ate_rmse(r.extras["poses_before_loops"], poses)
+    assert ate_rmse(r.trajectory.poses, poses) < 0.5 * ate_rmse(r.loops.poses_before_loops, poses)
+
+
+def test_the_pipeline_rebuilds_the_map_from_the_updates_it_kept(loop_sequence):
+    """finish() only reports corrections; the session, which kept every map update because
+    the wrapper corrects poses, rebuilds the map with rebuild_map at the corrected poses."""
+    from voxslam.loops.correction import rebuild_map
+
+    poses, frames = loop_sequence
+    frames = [dataclasses.replace(frames[0], points=np.zeros((0, 3)))] + frames[1:]
+    loc = LoopClosingLocalizer(DriftingOdometry(), loop_config())
+    session = pipeline.Session(loc, loc.config)
+    steps = [session.step(f) for f in frames]
+    before = session.map
+    fin = session.finish()
+    assert fin.rebuild_map and fin.loops.accepted >= 1 and fin.poses.shape == (len(frames), 4, 4)
+    assert fin.loops.map_before_loops is before and session.map is not before
+    updates = [(k, s.map_update.points_sensor()) for k, s in enumerate(steps) if s.map_update is not None]
+    again = rebuild_map(updates, fin.poses, loc.config.map)
+    np.testing.assert_array_equal(again.occupied_centers(), session.map.occupied_centers())

@@ -35,9 +35,9 @@ def cells_of(vmap: VoxelMap):
 
 def test_build_map_equals_inserting_each_frame_by_hand():
     frames = make_frames()
-    cfg = MapConfig(voxel_size=0.1, max_range=3.0)
-    vmap = build_map(frames, map_config=cfg)
-    manual = VoxelMap.from_config(cfg)
+    cfg = MapConfig(voxel_size=0.1)
+    vmap = build_map(frames, map_config=cfg, max_range=3.0)
+    manual = VoxelMap.from_config(cfg, max_range=3.0)
     for f in frames:
         manual.insert(transform_points(f.gt_pose, f.points), f.gt_pose[:3, 3])
     for a, b in zip(cells_of(vmap), cells_of(manual)):
@@ -104,7 +104,7 @@ def test_world_scans_and_voxel_size_sweep():
     frames = make_frames(4)
     scans = world_scans(frames, stride=2)
     assert len(scans) == 2 and np.allclose(scans[1][1], frames[2].gt_pose[:3, 3])
-    rows = sweep_voxel_sizes(scans, [0.05, 0.1, 0.2], MapConfig(max_range=4.0))
+    rows = sweep_voxel_sizes(scans, [0.05, 0.1, 0.2], MapConfig(), max_range=4.0)
     assert [r.voxel_size for r in rows] == [0.05, 0.1, 0.2]
     # finer voxels: more cells and more memory
     assert rows[0].occupied > rows[1].occupied > rows[2].occupied
@@ -117,7 +117,7 @@ def test_build_map_from_real_7scenes_frames(sevenscenes_dir):
     import voxslam
 
     data = voxslam.open_dataset(sevenscenes_dir, stride=50, limit=3)
-    vmap = build_map(data, map_config=MapConfig(voxel_size=0.05, max_range=4.0))
+    vmap = build_map(data, map_config=MapConfig(voxel_size=0.05), max_range=4.0)
     counts = vmap.counts()
     assert counts.occupied > 1000 and counts.free > 2 * counts.occupied
     # the surface seen in each frame lies in occupied cells

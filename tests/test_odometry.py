@@ -11,7 +11,8 @@ from voxslam.core import se3
 from voxslam.core.config import Config, load_config
 from voxslam.core.frame import Frame
 from voxslam.localization.odometry.local_map import LocalMap, voxel_centroids
-from voxslam.localization import make_base_localizer
+from voxslam.localization import Branch, make_base_localizer
+from voxslam.mapping.voxelmap import MapView, VoxelMap
 from voxslam.localization.odometry.motion import ConstantVelocity, apply_twist, twist_between
 from voxslam.localization.odometry import BRANCHES, STAGES, LocalMapOdometry
 
@@ -99,11 +100,11 @@ def test_default_method_is_local_map_and_thesis_keeps_its_own():
 
 def test_odometry_fields_are_documented_and_ranged():
     rows = [r for r in Config.describe() if r["key"].startswith("odometry.")]
-    assert len(rows) > 20
+    assert len(rows) >= 10
     for row in rows:
         assert row["doc"], row["key"]
-    with pytest.raises(voxslam.VoxslamError, match="odometry.voxel_size"):
-        Config().with_overrides({"odometry.voxel_size": 0.0})
+    with pytest.raises(voxslam.VoxslamError, match="odometry.voxel_factor"):
+        Config().with_overrides({"odometry.voxel_factor": 0.0})
     with pytest.raises(voxslam.VoxslamError, match="robust_kernel"):
         Config().with_overrides({"odometry.robust_kernel": "welsch"})
 
@@ -187,7 +188,7 @@ def test_each_part_can_be_switched_off(room_sequence, override):
     assert _ate(est, gt) < 0.03
     if "odometry.local_map" in override:  # frame-to-frame: every frame replaces the map
         assert len(odo.map_updates) == len(room_sequence)
-        last = voxel_centroids(room_sequence[-1].points, odo.cfg.voxel_size, 0, odo.cfg.max_range)[0]
+        last = voxel_centroids(room_sequence[-1].points, odo.voxel_size, 0, odo.max_range)[0]
         assert len(odo.local_map) <= len(last)
 
 
@@ -217,7 +218,7 @@ def test_degenerate_and_failed_frames_fall_back_to_the_prior_and_recover(room_se
     wall = np.column_stack([rng.uniform(-1, 1, 3000), rng.uniform(-1, 1, 3000), np.full(3000, 2.0)])
     prior = odo.motion.predict(room_sequence[10].stamp)
     degenerate = odo.step(Frame(10, room_sequence[10].stamp, wall))  # one plane: translation unconstrained
-    assert degenerate.branch == "fallback" and degenerate.flagged and degenerate.message
+    assert degenerate.branch == Branch.FALLBACK and degenerate.flagged and degenerate.rejection
     np.testing.assert_allclose(degenerate.pose, prior)
     np.testing.assert_allclose(odo.motion.twist, velocity)  # velocity kept
 
@@ -262,3 +263,19 @@ def test_accuracy_on_the_first_150_frames_of_7scenes(sevenscenes_dir):
     assert _ate(est, gt) < 0.02
     rpe = metrics.rpe(voxslam.Trajectory.from_poses(est), voxslam.Trajectory.from_poses(gt), delta=1)
     assert rpe.translation.max < 0.05
+
+
+def test_step_diagnostics_are_typed_fields(room_sequence):
+    """Branch enum, degenerate axes, colour use and the rejection reason are fields (the
+    message is prose for display); the odometry holds no voxel map."""
+    odo, results, _, _ = _run(room_sequence[:15], Config())
+    assert not any(isinstance(v, (VoxelMap, MapView)) for v in vars(odo).values())
+    assert odo.corrects_poses is False and odo.finish().poses is None
+    for r in results:
+        assert isinstance(r.branch, Branch) and r.branch in BRANCHES
+        assert 0 <= r.degenerate_axes <= 3 and (not r.color_moved or r.degenerate_axes > 0)
+        assert bool(r.rejection) == (r.branch in (Branch.FALLBACK, Branch.RESET))
+        if r.map_update is not None:
+            np.testing.assert_allclose(r.map_update.pose, r.pose)
+            np.testing.assert_allclose(se3.transform_points(r.pose, r.map_update.points_sensor()),
+                                       r.map_update.points_world, atol=1e-9)

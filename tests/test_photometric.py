@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 
 import voxslam
-from voxslam.validation import metrics
 from voxslam.core import se3
 from voxslam.core.config import Config
 from voxslam.core.frame import Frame
 from voxslam.localization.odometry import LocalMapOdometry
-from voxslam.localization.odometry.photometric import ColorKeyframes, align_weak_axes, downsample_colored
+from voxslam.localization.odometry.photometric import ColorKeyframes, align_weak_axes
+from voxslam.localization.preprocess import downsample
+from voxslam.validation import metrics
 
 
 def _camera(position, yaw_deg: float = -90.0, pitch_deg: float = -30.0) -> np.ndarray:
@@ -58,7 +59,8 @@ def _weak_x_case(tiles: bool, error: float):
     frame_pose = _camera([0.05, 1.6, 1.4])
     keyframes = ColorKeyframes(3, 0.025, 0.1)
     keyframes.add(*_render(key_pose, tiles, rng), key_pose)
-    points, colors = downsample_colored(*_render(frame_pose, tiles, rng), 0.025)
+    raw_points, raw_colors = _render(frame_pose, tiles, rng)
+    points, colors = downsample(raw_points, 0.025, colors=raw_colors)
     estimate = frame_pose.copy()
     estimate[0, 3] += error
     out = align_weak_axes(points, colors, estimate, np.array([[1.0], [0.0], [0.0]]), keyframes.target(),

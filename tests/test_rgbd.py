@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import warnings
 
 import numpy as np
 import pytest
@@ -21,7 +22,7 @@ from voxslam.data.rgbd import (
     depth_image_to_frame,
     read_depth_png,
 )
-from voxslam.core.errors import DatasetError
+from voxslam.core.errors import DatasetError, EmptyFramesWarning, VoxslamWarning
 
 
 def _write_png16(path, raw):
@@ -430,3 +431,56 @@ def test_depth_image_to_frame_limits_and_colors():
     np.testing.assert_allclose(frame.colors, color.reshape(-1, 3)[[2, 5, 6, 7]] / 255.0)
     unlimited = depth_image_to_frame(depth, k, index=0, stamp=0.0, min_depth=None, max_depth=None)
     assert len(unlimited) == 6
+
+
+# ------------------------------------------------------------------- empty frames (as bags)
+def test_all_zero_depth_frame_is_kept_counted_and_warned_like_bags(tmp_path):
+    # Before: an all-zero depth image was yielded silently as an empty frame (no count, no
+    # warning) and on_empty= was not accepted, while a bag refused the same empty frame.
+    folder = _mini_sevenscenes(tmp_path / "seq", n=4)
+    _write_png16(folder / "frame-000002.depth.png", np.zeros((6, 8), np.uint16))
+    data = SevenScenesDataset(folder)
+    with pytest.warns(EmptyFramesWarning, match=r"1 of 4 frames had no valid points \(no depth in 0\.3 \.\. 5 m\).*"
+                                                 r"frame 2 \(frame-000002\.depth\.png\).*--on-empty error"):
+        frames = list(data)
+    assert [f.index for f in frames] == [0, 1, 2, 3] and len(data) == 4
+    assert [len(f) for f in frames] == [46, 46, 0, 46] and frames[2].gt_pose is not None
+    assert data.empty_frames == {2: "frame-000002.depth.png"}
+    with pytest.raises(DatasetError, match=r"frame 2 \(frame-000002\.depth\.png\) has no valid points.*"
+                                           r"--on-empty keep"):
+        list(open_dataset(folder, on_empty="error"))
+    with pytest.raises(DatasetError, match="on_empty must be 'keep' or 'error'"):
+        SevenScenesDataset(folder, on_empty="drop")
+
+    tum = _make_tum(tmp_path / "tum")
+    first = sorted((tum / "depth").iterdir())[0]
+    _write_png16(first, np.zeros((H, W), np.uint16))
+    data = TumRgbdDataset(tum, intrinsics=K_TEST)
+    with pytest.warns(EmptyFramesWarning, match=r"1 of 6 frames.*frame 0 \(depth/"):
+        assert len(data[0]) == 0
+    with pytest.raises(DatasetError, match=r"frame 0 \(depth/.*no valid points"):
+        TumRgbdDataset(tum, intrinsics=K_TEST, on_empty="error")[0]
+    with warnings.catch_warnings():  # describe() says "0 valid points" itself
+        warnings.simplefilter("error", EmptyFramesWarning)
+        assert "frame 0: 0 valid points" in data.describe()
+
+
+def test_rgbd_intrinsics_messages_say_what_to_type(tmp_path):
+    # Before: "pass intrinsics= explicitly ... (intrinsics='kinect')" named only the Python keyword.
+    folder = _mini_sevenscenes(tmp_path / "seq", with_intrinsics=False)
+    with pytest.raises(DatasetError, match=r"--intrinsics kinect \(or --intrinsics fx,fy,cx,cy; Python: "
+                                           r"intrinsics='kinect'"):
+        SevenScenesDataset(folder)
+    with pytest.raises(DatasetError, match=r"unknown intrinsics name 'fr9'.*--intrinsics 585,585,320,240"):
+        SevenScenesDataset(folder, intrinsics="fr9")
+    with pytest.raises(DatasetError, match=r"--intrinsics NAME or --intrinsics fx,fy,cx,cy"):
+        SevenScenesDataset(folder, intrinsics=(1.0, 2.0))
+
+
+def test_real_sevenscenes_frames_are_unchanged_and_silent(sevenscenes_dir):
+    # Before: (guard) the new empty-frame handling must not change or flag real frames.
+    data = SevenScenesDataset(sevenscenes_dir, stride=100)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", VoxslamWarning)
+        frames = list(data)
+    assert len(frames) == 6 and not data.empty_frames and min(len(f) for f in frames) > 100_000

@@ -91,9 +91,9 @@ def test_cells_product_order_and_stable_ids(tiny_bag, tmp_path):
 
 def test_random_samples_are_seeded_and_in_range(tiny_bag, tmp_path):
     random = {"samples": 6, "seed": 3, "params": {
-        "map.voxel_size": {"uniform": [0.03, 0.08]}, "icp.max_iterations": {"randint": [10, 12]},
+        "map.voxel_size": {"uniform": [0.03, 0.08]}, "thesis.check_every": {"randint": [10, 12]},
         "keyframe.novelty_threshold": {"loguniform": [0.01, 0.2]},
-        "icp.method": {"choice": ["point_to_plane", "point_to_point"]}}}
+        "thesis.icp_method": {"choice": ["point_to_plane", "point_to_point"]}}}
     a = spec_from_dict(_spec(tiny_bag, tmp_path, grid={}, random=random, seeds=[0]))
     b = spec_from_dict(_spec(tiny_bag, tmp_path, grid={}, random=random, seeds=[0]))
     c = spec_from_dict(_spec(tiny_bag, tmp_path, grid={}, random={**random, "seed": 4}, seeds=[0]))
@@ -102,8 +102,8 @@ def test_random_samples_are_seeded_and_in_range(tiny_bag, tmp_path):
     assert [d["sample"] for d in draws] == list(range(6))
     assert all(0.03 <= d["map.voxel_size"] < 0.08 for d in draws)
     assert all(0.01 <= d["keyframe.novelty_threshold"] <= 0.2 for d in draws)
-    assert {d["icp.max_iterations"] for d in draws} <= {10, 11, 12}
-    assert {d["icp.method"] for d in draws} <= {"point_to_plane", "point_to_point"}
+    assert {d["thesis.check_every"] for d in draws} <= {10, 11, 12}
+    assert {d["thesis.icp_method"] for d in draws} <= {"point_to_plane", "point_to_point"}
     cells = a.cells()
     assert len(cells) == 6 and cells[2].config["map"]["voxel_size"] == draws[2]["map.voxel_size"]
     assert a.swept_keys == ["sample", *random["params"]]

@@ -1,18 +1,22 @@
 """The ``voxslam`` command line.
 
 Each sub-command is a thin wrapper around a package function; errors a user can cause
-(:class:`~voxslam.core.errors.VoxslamError`) print one line and exit with status 2.
+(:class:`~voxslam.core.errors.VoxslamError`) print one line and exit with status 2, and
+warnings about the input (:class:`~voxslam.core.errors.VoxslamWarning`: empty frames,
+identical stamps, poses on another clock) print one line each, ``voxslam CMD: warning: ...``.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 
 from . import pipeline
 from .core.config import load_config
-from .core.errors import VoxslamError
+from .core.errors import DatasetError, VoxslamError, VoxslamWarning
 from .data import default_dataset, describe, open_dataset
+from .data.checks import ON_EMPTY
 from .data.simulator import simulate_default
 from .sweeps import plan, resolve_cell_function, sweep
 from .validation.evaluation import evaluate_files
@@ -24,7 +28,7 @@ __all__ = ["main", "build_parser"]
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    print(describe(args.path))
+    print(describe(args.path, **_data_options(args)))
     return 0
 
 
@@ -34,16 +38,28 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _open_data(path: str | None, args: argparse.Namespace):
+#: reader option -> argparse destination; only the options given on the command line are passed
+_DATA_OPTIONS = {"stride": "stride", "cloud_topic": "cloud_topic", "pose_topic": "pose_topic",
+                 "tf_frames": "tf_frames", "pairing": "pairing", "intrinsics": "intrinsics", "on_empty": "on_empty"}
+
+
+def _data_options(args: argparse.Namespace) -> dict:
     options = {}
-    if getattr(args, "stride", None):
-        options["stride"] = args.stride
+    for option, dest in _DATA_OPTIONS.items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            options[option] = tuple(value) if option == "tf_frames" else value
+    if isinstance(options.get("pose_topic"), str) and options["pose_topic"].lower() == "none":
+        options["pose_topic"] = False
+    return options
+
+
+def _open_data(path: str | None, args: argparse.Namespace):
+    options = _data_options(args)
     if path is None:
+        if "intrinsics" in options:
+            raise DatasetError("--intrinsics applies to RGB-D folders; the built-in simulated sequence is a bag")
         return default_dataset(**options)
-    if getattr(args, "cloud_topic", None):
-        options["cloud_topic"] = args.cloud_topic
-    if getattr(args, "pose_topic", None):
-        options["pose_topic"] = args.pose_topic
     return open_dataset(path, **options)
 
 
@@ -72,7 +88,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     metrics = evaluate_files(args.estimate, args.reference, align=args.align, max_diff=args.max_diff,
-                             drift_lengths=args.drift_lengths, rpe_delta=args.delta, rpe_unit=args.delta_unit)
+                             drift_lengths=args.drift_lengths, rpe_delta=args.delta, rpe_unit=args.delta_unit,
+                             offset=args.t_offset, association=args.association)
     print(format_trajectory_metrics(metrics))
     return 0
 
@@ -114,6 +131,41 @@ def _counted(minimum: int):
     return parse
 
 
+def _intrinsics(text: str):
+    """argparse type of --intrinsics: a name (kinect, ros, fr1..fr3) or fx,fy,cx,cy."""
+    if "," not in text:
+        return text.strip()
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(f"expected a name (kinect, ros, fr1, fr2, fr3) or four numbers "
+                                         f"fx,fy,cx,cy, got {text!r}")
+    return values
+
+
+def _add_data_options(p: argparse.ArgumentParser) -> None:
+    """The reader options shared by ``run`` and ``info`` (each names its Python keyword)."""
+    g = p.add_argument_group("input options (bags / RGB-D folders)")
+    g.add_argument("--cloud-topic", default=None, metavar="TOPIC",
+                   help="PointCloud2 topic, for bags with several (Python: cloud_topic=)")
+    g.add_argument("--pose-topic", default=None, metavar="TOPIC",
+                   help="ground-truth pose topic, for bags with several; 'none' = no ground truth "
+                        "(Python: pose_topic=, pose_topic=False)")
+    g.add_argument("--tf-frames", nargs=2, default=None, metavar=("WORLD", "SENSOR"),
+                   help="take ground truth world_T_sensor from /tf + /tf_static (Python: tf_frames=(WORLD, SENSOR))")
+    g.add_argument("--pairing", default=None, choices=("latest", "interpolate"),
+                   help="how clouds get a bag pose: latest at or before the cloud (default) or interpolated "
+                        "(Python: pairing=)")
+    g.add_argument("--intrinsics", type=_intrinsics, default=None, metavar="NAME|fx,fy,cx,cy",
+                   help="camera of an RGB-D folder: kinect, ros, fr1, fr2, fr3 or fx,fy,cx,cy in pixels "
+                        "(Python: intrinsics=)")
+    g.add_argument("--on-empty", default=None, choices=ON_EMPTY,
+                   help="frames without valid points: keep them as empty frames that the localizer skips, with "
+                        "one warning (default), or stop with an error (Python: on_empty=)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="voxslam",
@@ -124,6 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("info", help="describe a bag (topics, types, counts, duration) or an RGB-D folder")
     p.add_argument("path", help="ROS1 .bag, ROS2 bag folder / .db3 / .mcap, or RGB-D folder")
+    _add_data_options(p)
     p.set_defaults(func=_cmd_info)
 
     p = sub.add_parser("simulate", help="(re)generate the built-in simulated sequence")
@@ -142,8 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results", help="parent folder of the run folders (default: results/)")
     p.add_argument("--max-frames", type=_counted(1), default=None, help="stop after this many frames")
     p.add_argument("--stride", type=_counted(1), default=None, help="use every n-th frame")
-    p.add_argument("--cloud-topic", default=None, help="PointCloud2 topic (bags with several)")
-    p.add_argument("--pose-topic", default=None, help="ground-truth pose topic (bags with several)")
+    _add_data_options(p)
     p.add_argument("--no-loops", action="store_true", help="turn loop closure off")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -155,6 +207,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="reference TUM/KITTI file (default: groundtruth_tum.txt of the results folder)")
     p.add_argument("--align", default="se3", choices=("se3", "sim3", "none"), help="ATE alignment")
     p.add_argument("--max-diff", type=float, default=0.01, help="timestamp association tolerance (s)")
+    p.add_argument("--t-offset", type=float, default=0.0, metavar="S",
+                   help="seconds added to the estimate's stamps before association, as evo's --t_offset "
+                        "(Python: offset=)")
+    p.add_argument("--association", default="auto", choices=("auto", "stamps", "index"),
+                   help="pair poses by nearest stamp or by line number; auto (default) = by line for KITTI "
+                        "files, by stamp otherwise (Python: association=)")
     p.add_argument("--delta", type=float, default=1, help="RPE delta (frames or metres)")
     p.add_argument("--delta-unit", default="frames", choices=("frames", "m"), help="RPE delta unit")
     p.add_argument("--drift-lengths", type=float, nargs="+", default=None,
@@ -182,11 +240,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _warning_printer(command: str):
+    """``warnings.showwarning`` that prints voxslam's warnings as one line on stderr, each
+    distinct text once (the pipeline reads a dataset more than once)."""
+    default = warnings.showwarning
+    seen: set[str] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, VoxslamWarning):
+            text = " ".join(str(message).split())
+            if text not in seen:
+                seen.add(text)
+                print(f"voxslam {command}: warning: {text}", file=sys.stderr if file is None else file)
+        else:
+            default(message, category, filename, lineno, file, line)
+    return show
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("default", VoxslamWarning)  # each distinct message once
+            warnings.showwarning = _warning_printer(args.command)
+            return int(args.func(args) or 0)
     except VoxslamError as exc:
         print(f"voxslam {args.command}: error: {exc}", file=sys.stderr)
         return 2

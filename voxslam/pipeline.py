@@ -9,12 +9,18 @@ plain function calls::
 
 Frames of a sequence are processed in order. Data loading and noise injection are not
 part of the timed loop: ``fps`` counts only localization and map integration.
+
+The pipeline owns the voxel map: a :class:`Session` creates it, gives the localizer a
+read-only view (``Localizer.attach_map``), inserts every ``StepResult.map_update`` right
+after ``step`` returns, and applies the corrections ``Localizer.finish`` reports (for loop
+closure: corrected poses and a map rebuilt from the kept map updates). Use a
+:class:`Session` to drive a localizer frame by frame outside :func:`run`.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterable
 
 import numpy as np
@@ -27,14 +33,15 @@ from .core.errors import DatasetError
 from .core.frame import Frame
 from .core.trajectory import Trajectory, anchor_to_ground_truth
 from .localization import Localizer, make_base_localizer
-from .localization.base import StepResult
-from .loops import LoopClosingLocalizer
+from .localization.base import FinishResult, StepResult
+from .loops import LoopClosingLocalizer, LoopClosureReport
+from .loops.correction import rebuild_map
 from .mapping.known_poses import build_map
-from .mapping.voxelmap import VoxelMap
+from .mapping.voxelmap import MapView, VoxelMap
 from .noise import apply_noise
 from .validation.evaluation import evaluate_result
 
-__all__ = ["Result", "run", "make_localizer", "anchor_to_ground_truth", "add_frame_noise", "reference_points"]
+__all__ = ["Result", "Session", "run", "make_localizer", "anchor_to_ground_truth", "add_frame_noise", "reference_points"]
 
 
 @dataclass
@@ -51,11 +58,13 @@ class Result:
         ground_truth: ground-truth poses of the same frames (``None`` if the dataset has none).
         keyframes: frame indices that became keyframes.
         map_updates: frame indices whose clouds were inserted into the map.
-        map: the voxel map built from the map updates (localizer frame).
+        map: the :class:`~voxslam.mapping.voxelmap.VoxelMap` built from the map updates
+            (localizer frame; rebuilt at the corrected poses when loop closure accepted loops).
         steps: per-frame :class:`~voxslam.localization.base.StepResult` (map-update points dropped).
         wall_time_s: seconds spent in the timed loop (localization + map integration).
         reference_points: ground-truth surface / reference map points (world frame) or ``None``.
-        extras: method-specific additions (e.g. loop closures).
+        loops: the :class:`~voxslam.loops.report.LoopClosureReport` of a run with loop
+            closure (odometry poses and map before the loops, loop records, counts), else ``None``.
     """
 
     name: str
@@ -66,11 +75,11 @@ class Result:
     ground_truth: Trajectory | None
     keyframes: list[int]
     map_updates: list[int]
-    map: object
+    map: VoxelMap
     steps: list[StepResult]
     wall_time_s: float
     reference_points: np.ndarray | None = None
-    extras: dict = field(default_factory=dict)
+    loops: LoopClosureReport | None = None
 
     @property
     def frames(self) -> int:
@@ -84,7 +93,7 @@ class Result:
     def branch_counts(self) -> dict[str, int]:
         counts: dict[str, int] = {}
         for s in self.steps:
-            counts[s.branch] = counts.get(s.branch, 0) + 1
+            counts[str(s.branch)] = counts.get(str(s.branch), 0) + 1
         return counts
 
     def stage_times(self) -> dict[str, float]:
@@ -139,8 +148,69 @@ def _progress(iterable, total: int | None, enabled: bool, desc: str):
     return tqdm(iterable, total=total, desc=desc, unit="frame", leave=False)
 
 
-def _make_map(config: Config):
-    return VoxelMap.from_config(config.map)
+class Session:
+    """A localizer and the voxel map it feeds; the only writer of that map.
+
+    Creates the map (``VoxelMap.from_config(config.map, config.sensor.max_range)``),
+    attaches a read-only :class:`~voxslam.mapping.voxelmap.MapView` of it to the localizer, inserts each step's
+    map update right after ``step`` (rays cut at the map's ``max_range``; the insertion time
+    is added to ``StepResult.timings["map_insert"]``) and, when the localizer
+    ``corrects_poses``, keeps every update in its sensor frame so :meth:`finish` can rebuild
+    the map at corrected poses.
+
+    Args:
+        localizer: a :class:`~voxslam.localization.base.Localizer`.
+        config: the configuration (its ``map`` section sets the map).
+
+    Attributes:
+        map: the current map (after :meth:`finish`: the corrected one).
+        frames: frames stepped so far.
+    """
+
+    def __init__(self, localizer: Localizer, config: Config | None = None):
+        self.localizer = localizer
+        self.config = config or Config()
+        self.map = VoxelMap.from_config(self.config.map, self.config.sensor.max_range)
+        self.frames = 0
+        self._keep_updates = bool(localizer.corrects_poses)
+        self._updates: list[tuple[int, np.ndarray]] = []   # (frame position, sensor-frame points)
+        localizer.attach_map(MapView(self.map))
+
+    def step(self, frame: Frame) -> StepResult:
+        """Localize ``frame`` and integrate its map update (the next step sees it)."""
+        step = self.localizer.step(frame)
+        update = step.map_update
+        if update is not None:
+            t0 = time.perf_counter()
+            self.map.insert(update.points_world, update.origin)
+            step.timings["map_insert"] = step.timings.get("map_insert", 0.0) + time.perf_counter() - t0
+            if self._keep_updates:
+                self._updates.append((self.frames, update.points_sensor()))
+        self.frames += 1
+        return step
+
+    def finish(self) -> FinishResult:
+        """``localizer.finish()``, with its corrections applied to the map: when it asks for
+        ``rebuild_map``, :attr:`map` becomes the map rebuilt from the kept updates at the
+        corrected poses. A loop report gets the map before correction
+        (``map_before_loops``) and the rebuild's time."""
+        out = self.localizer.finish()
+        if out.poses is not None and len(out.poses) != self.frames:
+            raise RuntimeError(f"localizer finish() returned {len(out.poses)} poses for {self.frames} frames")
+        before = self.map
+        if out.rebuild_map:
+            if not self._keep_updates or out.poses is None:
+                raise RuntimeError("localizer finish() asked for a map rebuild without corrects_poses / poses")
+            t0, c0 = time.perf_counter(), time.process_time()
+            if self._updates:
+                self.map = rebuild_map(self._updates, np.asarray(out.poses), self.config.map,
+                                       self.config.sensor.max_range)
+            if out.loops is not None:
+                out.loops.time_s += time.perf_counter() - t0
+                out.loops.cpu_s += time.process_time() - c0
+        if out.loops is not None:
+            out.loops.map_before_loops = before
+        return out
 
 
 def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int | None = None,
@@ -163,9 +233,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     """
     config = config or Config()
     seed = config.seed if seed is None else int(seed)
-    localizer = localizer or make_localizer(config)
-    own_map = getattr(localizer, "map", None)
-    vmap = own_map if own_map is not None else _make_map(config)
+    session = Session(localizer or make_localizer(config), config)
     name = getattr(dataset, "name", "dataset") + ("+noise" if noise else "")
     try:
         total = len(dataset)
@@ -182,11 +250,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         if noise:
             frame = add_frame_noise(frame, config, seed)
         t0 = time.perf_counter()
-        step = localizer.step(frame)
-        if step.map_update is not None and own_map is None:
-            t_map = time.perf_counter()
-            vmap.insert(step.map_update.points_world, step.map_update.origin)
-            step.timings["map_insert"] = step.timings.get("map_insert", 0.0) + time.perf_counter() - t_map
+        step = session.step(frame)
         wall += time.perf_counter() - t0
         if not np.all(np.isfinite(step.pose)):  # the localizer contract; never let NaN out
             raise RuntimeError(f"localizer returned a non-finite pose at frame {frame.index}")
@@ -202,24 +266,19 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     if not steps:
         raise DatasetError(f"{name}: the dataset yielded no frames")
 
-    finish = getattr(localizer, "finish", None)
-    extras: dict = {}
-    if callable(finish):  # e.g. a final pose-graph optimisation; may correct poses and the map
-        t0 = time.perf_counter()
-        extras = finish() or {}
-        wall += time.perf_counter() - t0
-        if "poses" in extras:
-            poses = list(extras.pop("poses"))
-        if "map" in extras:
-            vmap = extras.pop("map")
+    t0 = time.perf_counter()
+    finished = session.finish()  # e.g. a final pose-graph optimisation; may correct poses and the map
+    wall += time.perf_counter() - t0
+    if finished.poses is not None:
+        poses = list(finished.poses)
 
     trajectory = Trajectory(np.array(stamps), np.array(poses))
     ground_truth = None
     if all(p is not None for p in gt_poses):
         ground_truth = Trajectory(np.array(stamps), np.array(gt_poses))
     result = Result(name=name, config=config, noise=noise, seed=seed, trajectory=trajectory,
-                    ground_truth=ground_truth, keyframes=keyframes, map_updates=updates, map=vmap,
-                    steps=steps, wall_time_s=wall, extras=extras)
+                    ground_truth=ground_truth, keyframes=keyframes, map_updates=updates, map=session.map,
+                    steps=steps, wall_time_s=wall, loops=finished.loops)
     if reference is not None:
         result.reference_points = np.asarray(reference, dtype=np.float64)
     elif with_reference:
@@ -252,7 +311,7 @@ def reference_points(dataset, config: Config, *, max_frames: int | None = None) 
     """
     frames = list(_limited(dataset, max_frames)) if max_frames is not None else dataset
     try:
-        ref_map = build_map(frames, map_config=config.map)
+        ref_map = build_map(frames, map_config=config.map, max_range=config.sensor.max_range)
     except DatasetError:
         return None
     centers = ref_map.occupied_centers()

@@ -10,8 +10,8 @@ random:
     map.voxel_size: {uniform: [0.03, 0.10]}                 # m
     keyframe.min_distance: {uniform: [0.05, 0.30]}          # m
     keyframe.novelty_threshold: {loguniform: [0.01, 0.20]}
-    frame_to_frame.check_every: {randint: [1, 6]}           # inclusive
-    icp.method: {choice: [point_to_plane, point_to_point]}
+    thesis.check_every: {randint: [1, 6]}                   # inclusive; thesis method only
+    thesis.icp_method: {choice: [point_to_plane, point_to_point]}   # thesis method only
 datasets: [default]
 seeds: [0, 1]
 noise: [false, true]

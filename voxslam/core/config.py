@@ -1,10 +1,16 @@
 """One typed, validated configuration for the whole method.
 
-Sections mirror the stages of the flow (``preprocess``, ``noise``, ``icp``,
-``frame_to_frame``, ``keyframe``, ``map``, ...). Every field has a documented unit and an
-allowed range; YAML files may set any subset of fields, and anything unknown or out of
-range is a :class:`~voxslam.core.errors.ConfigError` naming the key, the file and what is
-allowed.
+Few sections, one per concern: ``seed``; ``localization.method`` (which localizer runs);
+``sensor`` (the depth range every stage shares); ``noise`` (synthetic noise); ``map`` (the
+voxel map, whose ``voxel_size`` is the one base resolution); ``keyframe`` (the keyframe test
+both localizers share); one section per method: ``thesis`` (the thesis's localizer),
+``odometry`` (the default local-map localizer) and ``loop_closure``. Values nobody tunes
+(solver convergence, iteration caps, internal factors) are documented constants of the
+module that uses them. Every field has a documented unit and an allowed range; YAML files
+may set any subset of fields, and anything unknown or out of range is a
+:class:`~voxslam.core.errors.ConfigError` naming the key, the file and what is allowed. A
+key of an earlier layout (``preprocess.voxel_size``, ``odometry.max_iterations``, ...) is an
+error that names its new key or constant (:data:`MOVED_KEYS`).
 
 Shipped files (in ``configs/``):
 
@@ -27,10 +33,11 @@ from typing import Any
 import yaml
 
 from .errors import ConfigError
-from .fileio import atomic_write_text
+from .fileio import atomic_write_text, read_yaml
 
 __all__ = [
     "Config",
+    "MOVED_KEYS",
     "load_config",
     "config_from_dict",
     "CONFIG_DIR",
@@ -46,20 +53,28 @@ def param(default, doc: str, *, lo=None, hi=None, lo_open=False, hi_open=False, 
 
 
 # --------------------------------------------------------------------------- sections
-@dataclass
-class PreprocessConfig:
-    """Per-frame preprocessing (thesis 4.1.3): downsample, outliers, normals."""
+#: Default far limit of the sensor (m): the odometry's crop and the voxel map's ray cut.
+SENSOR_MAX_RANGE = 5.0
 
-    downsample: bool = param(True, "voxel-grid downsampling of each frame (thesis: on)")
-    voxel_size: float = param(0.05, "voxel-grid downsampling cell (m); centroid per cell", lo=0.001, hi=2.0)
-    outlier_removal: bool = param(True, "statistical outlier removal after downsampling")
-    outlier_nb_neighbors: int = param(20, "neighbours considered by the outlier filter", lo=1, hi=200)
-    outlier_std_ratio: float = param(2.0, "std-dev multiplier of the outlier filter", lo=0.0, lo_open=True, hi=20.0)
-    normal_radius_factor: float = param(15.0, "frame normal radius = factor x voxel_size", lo=0.5, hi=100.0)
-    normal_max_nn: int = param(30, "at most this many neighbours for a normal", lo=3, hi=500)
-    map_normal_radius_factor: float = param(15.0, "map-cloud normal radius = factor x map voxel size", lo=0.5, hi=100.0)
-    min_range: float = param(0.0, "drop points closer than this to the sensor (m)", lo=0.0, hi=100.0)
-    max_range: float = param(0.0, "drop points farther than this (m); 0 disables", lo=0.0, hi=1000.0)
+
+@dataclass
+class SensorConfig:
+    """The depth sensor's usable range, shared by every stage that crops by range.
+
+    ``max_range`` cuts the voxel map's rays (every method) and crops the frames of the
+    ``local_map`` odometry; ``min_range`` is the odometry's near limit. Two stages keep the
+    thesis's behaviour and crop nothing (constants, see their modules): the thesis
+    localizer's frames (:data:`voxslam.localization.thesis.FRAME_MIN_RANGE` /
+    ``FRAME_MAX_RANGE``) and the loop-closure keyframe clouds
+    (:data:`voxslam.loops.verification.NODE_MIN_RANGE` / ``NODE_MAX_RANGE``). Making them
+    follow this section would change their results (points beyond 5 m would no longer be
+    registered). The depth-noise model of the residual weights (Kinect v1,
+    :func:`voxslam.core.sensor.axial_sigma`) is fixed, not configured."""
+
+    min_range: float = param(0.0, "drop points closer than this to the sensor (m) (local_map odometry)",
+                             lo=0.0, hi=100.0)
+    max_range: float = param(SENSOR_MAX_RANGE, "farthest usable depth (m): odometry crop and map ray cut; "
+                             "0 = unlimited", lo=0.0, hi=1000.0)
 
 
 @dataclass
@@ -74,52 +89,18 @@ class NoiseConfig:
 
 
 @dataclass
-class IcpConfig:
-    """ICP solver settings shared by every registration."""
-
-    method: str = param("point_to_plane", "ICP error metric", choices=("point_to_plane", "point_to_point"))
-    max_iterations: int = param(50, "maximum ICP iterations", lo=1, hi=10000)
-    relative_fitness: float = param(1e-3, "stop when fitness changes less than this", lo=0.0, hi=1.0)
-    relative_rmse: float = param(1e-3, "stop when inlier RMSE changes less than this", lo=0.0, hi=1.0)
-
-
-@dataclass
-class FrameToFrameConfig:
-    """Frame-to-frame tracking and its acceptance test."""
-
-    check_every: int = param(3, "every n-th frame since the last map update forces a keyframe check", lo=1, hi=10000)
-    min_fitness: float = param(0.98, "accept f2f ICP only above this fitness", lo=0.0, hi=1.0)
-    max_rmse: float = param(0.02, "accept f2f ICP only below this inlier RMSE (m)", lo=0.0, lo_open=True, hi=10.0)
-    max_step_distance: float = param(0.06, "accept f2f ICP only if the step is shorter (m)", lo=0.0, lo_open=True, hi=100.0)
-    max_step_angle_deg: float = param(1.0, "accept f2f ICP only if the step rotates less (deg)", lo=0.0, lo_open=True, hi=180.0)
-    correspondence_distance: float = param(0.2, "f2f ICP max correspondence distance (m)", lo=0.0, lo_open=True, hi=100.0)
-
-
-@dataclass
-class KeyframeConfig:
-    """Keyframe selection, map refinement and the novelty test."""
-
-    min_distance: float = param(0.10, "new keyframe when motion from the keyframe exceeds this (m)", lo=0.0, hi=100.0)
-    min_angle_deg: float = param(3.0, "... or when it rotates more than this (deg)", lo=0.0, hi=180.0)
-    correspondence_distance: float = param(0.2, "frame-to-keyframe ICP correspondence distance (m)", lo=0.0, lo_open=True, hi=100.0)
-    map_correspondence_distance: float = param(0.2, "frame-to-map ICP correspondence distance (m)", lo=0.0, lo_open=True, hi=100.0)
-    map_crop_half_extent: float = param(5.0, "map crop box half side around the keyframe pose (m)", lo=0.0, lo_open=True, hi=1000.0)
-    novelty_threshold: float = param(0.05, "insert into the map when novelty ratio exceeds this", lo=0.0, hi=1.0)
-    novelty_max_samples: int = param(2000, "at most this many sampled points for the novelty ratio", lo=1, hi=10_000_000)
-    novelty_match_distance: float = param(0.2, "a sampled point is 'known' within this distance of the map (m)", lo=0.0, lo_open=True, hi=100.0)
-
-
-@dataclass
 class MapConfig:
-    """The probabilistic voxel map (Bonxai/OctoMap semantics)."""
+    """The probabilistic voxel map (Bonxai/OctoMap semantics). ``voxel_size`` is the one base
+    resolution: the thesis downsamples frames to it, loop-closure keyframe clouds use it and
+    the odometry's cells are ``odometry.voxel_factor`` times it. Rays are cut at
+    ``sensor.max_range``."""
 
-    voxel_size: float = param(0.05, "map voxel edge length (m)", lo=0.001, hi=10.0)
+    voxel_size: float = param(0.05, "map voxel edge length (m); the base size of every cloud", lo=0.001, hi=10.0)
     prob_hit: float = param(0.7, "occupancy probability of a ray endpoint", lo=0.5, lo_open=True, hi=1.0, hi_open=True)
     prob_miss: float = param(0.4, "occupancy probability of a traversed cell", lo=0.0, lo_open=True, hi=0.5, hi_open=True)
     clamp_min: float = param(0.12, "lower probability clamp", lo=0.0, lo_open=True, hi=0.5)
     clamp_max: float = param(0.97, "upper probability clamp", lo=0.5, hi=1.0, hi_open=True)
     occupancy_threshold: float = param(0.5, "a cell is occupied above this probability", lo=0.0, lo_open=True, hi=1.0, hi_open=True)
-    max_range: float = param(5.0, "rays are cut at this range (m); 0 = unlimited", lo=0.0, hi=1000.0)
     ray_casting: bool = param(True, "clear free space along rays (False: endpoints only)")
 
 
@@ -127,54 +108,63 @@ class MapConfig:
 class LocalizationConfig:
     """Which localization method runs."""
 
-    method: str = param("local_map", "'thesis' (frame-to-frame + keyframes, 4.1.3) or 'local_map' (robust ICP "
-                        "against a local voxel map, section odometry)", choices=("thesis", "local_map"))
+    method: str = param("local_map", "'thesis' (frame-to-frame + keyframes, 4.1.3; section thesis) or "
+                        "'local_map' (robust ICP against a local voxel map; section odometry)",
+                        choices=("thesis", "local_map"))
+
+
+@dataclass
+class KeyframeConfig:
+    """The keyframe test both methods share (thesis 4.1.3): a new keyframe when the motion
+    from the last one exceeds a distance or an angle; it is inserted into the map when its
+    novelty ratio exceeds a threshold."""
+
+    min_distance: float = param(0.10, "new keyframe when motion from the keyframe exceeds this (m)", lo=0.0, hi=100.0)
+    min_angle_deg: float = param(3.0, "... or when it rotates more than this (deg)", lo=0.0, hi=180.0)
+    novelty_threshold: float = param(0.05, "insert into the map when the novelty ratio exceeds this", lo=0.0, hi=1.0)
+
+
+@dataclass
+class ThesisConfig:
+    """The thesis's localizer (method 'thesis', 4.1.3): per-frame preprocessing, frame-to-frame
+    ICP and its acceptance test. Frames are downsampled to ``map.voxel_size``; the fixed
+    values (no range crop, map crop box, novelty sampling, ICP convergence) are constants of
+    :mod:`voxslam.localization.thesis` and :class:`IcpConfig`."""
+
+    icp_method: str = param("point_to_plane", "ICP error metric of every registration",
+                            choices=("point_to_plane", "point_to_point"))
+    correspondence_distance: float = param(0.2, "max correspondence distance (m) of the frame-to-frame, "
+                                           "frame-to-keyframe and frame-to-map ICP and of the novelty match",
+                                           lo=0.0, lo_open=True, hi=100.0)
+    check_every: int = param(3, "every n-th frame since the last map update forces a keyframe check", lo=1, hi=10000)
+    min_fitness: float = param(0.98, "accept frame-to-frame ICP only above this fitness", lo=0.0, hi=1.0)
+    max_rmse: float = param(0.02, "accept frame-to-frame ICP only below this inlier RMSE (m)",
+                            lo=0.0, lo_open=True, hi=10.0)
+    max_step_distance: float = param(0.06, "accept frame-to-frame ICP only if the step is shorter (m)",
+                                     lo=0.0, lo_open=True, hi=100.0)
+    max_step_angle_deg: float = param(1.0, "accept frame-to-frame ICP only if the step rotates less (deg)",
+                                      lo=0.0, lo_open=True, hi=180.0)
+    outlier_nb_neighbors: int = param(20, "neighbours considered by the statistical outlier filter", lo=1, hi=200)
+    outlier_std_ratio: float = param(2.0, "std-dev multiplier of the outlier filter", lo=0.0, lo_open=True, hi=20.0)
+    normal_radius_factor: float = param(15.0, "normal radius = factor x map.voxel_size (frames and map cloud)",
+                                        lo=0.5, hi=100.0)
 
 
 @dataclass
 class OdometryConfig:
     """The 'local_map' localizer (voxslam.localization.odometry): robust point-to-plane ICP against a local
     voxel map, constant-velocity prior, coarse-to-fine, failure fallback (beyond the thesis).
-    Keyframes and map insertion follow the thesis's test: section keyframe (min_distance,
-    min_angle_deg, novelty_threshold)."""
+    Frames are cropped to the ``sensor`` range; keyframes and map insertion follow section
+    ``keyframe``. Solver and internal factors are constants of
+    :mod:`voxslam.localization.odometry.localizer`."""
 
-    voxel_size: float = param(0.05, "frame downsampling cell (m): the fine ICP stage uses these centroids",
-                              lo=0.005, hi=2.0)
-    map_voxel_size: float = param(0.05, "local map cell (m): one averaged point and a normal per cell",
-                                  lo=0.005, hi=2.0)
-    min_range: float = param(0.0, "drop points closer to the sensor than this (m)", lo=0.0, hi=100.0)
-    max_range: float = param(5.0, "drop points farther from the sensor than this (m); 0 = no limit",
-                             lo=0.0, hi=1000.0)
-    min_points: int = param(50, "a frame with fewer downsampled points is flagged (pose = motion prior)",
-                            lo=6, hi=10_000_000)
+    voxel_factor: float = param(1.0, "frame downsampling cell and local-map cell = factor x map.voxel_size",
+                                lo=0.1, hi=40.0)
     motion_prior: bool = param(True, "constant-velocity initial guess (False: the last pose, as the thesis)")
-    frame_rate: float = param(30.0, "nominal frame rate (Hz), used when stamps are missing or repeat",
-                              lo=0.1, hi=10000.0)
     local_map: bool = param(True, "register against the local map of keyframes (False: the previous frame only)")
-    map_radius: float = param(10.0, "drop local-map cells farther than this from the sensor (m)",
-                              lo=0.0, lo_open=True, hi=10000.0)
-    map_max_averaged: int = param(20, "a map cell's point averages at most this many views (1 = first view)",
-                                  lo=1, hi=100000)
-    normal_radius_factor: float = param(2.0, "map normals from the map points within factor x map_voxel_size",
-                                        lo=1.0, hi=10.0)
-    novelty_match_factor: float = param(1.0, "novelty: a frame point is known within factor x map_voxel_size",
-                                        lo=0.1, hi=100.0)
+    coarse_to_fine: bool = param(True, "first align a coarser copy of the frame (fewer points, wider basin)")
     robust_kernel: str = param("tukey", "IRLS kernel of the point-to-plane residuals",
                                choices=("tukey", "huber", "cauchy", "none"))
-    kernel_scale_factor: float = param(0.3, "kernel scale = factor x map_voxel_size (fine stage; coarse x "
-                                       "coarse_voxel_factor); 0.3 x 5 cm = 4.7 sigma of Kinect depth noise at 1.5 m",
-                                       lo=0.01, hi=100.0)
-    kernel_sigmas: float = param(0.0, "with depth_weighting: kernel scale = this many standard deviations of "
-                                 "each residual (depth-noise model); 0 = use kernel_scale_factor", lo=0.0, hi=100.0)
-    correspondence_factor: float = param(1.5, "max correspondence distance = factor x map_voxel_size (fine "
-                                         "stage; coarse x coarse_voxel_factor)", lo=0.1, hi=100.0)
-    coarse_to_fine: bool = param(True, "first align a coarser copy of the frame (fewer points, wider basin)")
-    coarse_voxel_factor: float = param(2.0, "coarse cloud cell = factor x voxel_size", lo=1.0, hi=20.0)
-    max_iterations: int = param(30, "Gauss-Newton iterations per stage at most", lo=1, hi=10000)
-    convergence_translation: float = param(1e-4, "a stage stops when the update moves less than this (m) ...",
-                                           lo=0.0, lo_open=True, hi=1.0)
-    convergence_rotation_deg: float = param(0.005, "... and rotates less than this (deg)", lo=0.0, lo_open=True,
-                                            hi=10.0)
     depth_weighting: bool = param(True, "weight residuals by the inverse depth-noise variance sigma(z)^-2 "
                                   "(Kinect v1 model, voxslam.core.sensor.axial_sigma)")
     map_variance: bool = param(True, "with depth_weighting, add the map point's variance (running mean of its "
@@ -182,81 +172,76 @@ class OdometryConfig:
     failure_checks: bool = param(True, "detect failed/degenerate registrations and keep the motion prior")
     min_fitness: float = param(0.3, "failure: fewer frame points than this fraction matched in the fine stage",
                                lo=0.0, hi=1.0)
-    max_rmse_factor: float = param(1.0, "failure: inlier RMSE above factor x map_voxel_size", lo=0.0,
-                                   lo_open=True, hi=100.0)
     max_correction: float = param(0.1, "failure: registration moves the prior by more than this (m) (an "
                                   "implausible jump at hand-held speed and frame rate)", lo=0.0, lo_open=True,
                                   hi=100.0)
     max_correction_deg: float = param(5.0, "failure: ... or rotates it by more than this (deg)", lo=0.0,
                                       lo_open=True, hi=180.0)
-    min_conditioning: float = param(0.01, "degeneracy: translation axes whose eigenvalue of the mean n n^T of the "
-                                    "matched normals is below this keep the motion prior (1/3 = isotropic, "
-                                    "0 = unconstrained)", lo=0.0, hi=0.34)
     photometric: bool = param(True, "with failure_checks: along degenerate translation axes, take the shift that "
                               "aligns the frame's colours with the last keyframes' (Park et al. 2017 residual, "
-                              "voxslam.localization.odometry.photometric) instead of the motion prior, when the frames have colour and "
-                              "it has a clear minimum")
-    photometric_keyframes: int = param(3, "photometric target: the last this many keyframes' coloured clouds",
-                                       lo=1, hi=1000)
-    photometric_voxel_factor: float = param(0.5, "photometric clouds are downsampled to factor x voxel_size "
-                                            "(finer than the geometry: colour edges are thin)", lo=0.05, hi=10.0)
-    photometric_max_std_factor: float = param(0.1, "photometric: a weak direction takes the colour's shift only "
-                                              "if its standard deviation is below factor x voxel_size",
-                                              lo=0.0, lo_open=True, hi=10.0)
+                              "voxslam.localization.odometry.photometric) instead of the motion prior, when the "
+                              "frames have colour and it has a clear minimum")
     reset_after_s: float = param(0.5, "lost: after this long without an accepted registration (s) the local map "
                                  "restarts at the predicted pose; 0 = never", lo=0.0, hi=3600.0)
 
 
 @dataclass
 class LoopClosureConfig:
-    """Loop closure over keyframes and robust pose-graph optimisation (beyond the thesis)."""
+    """Loop closure over keyframes and robust pose-graph optimisation (beyond the thesis).
+    Keyframe clouds are at ``map.voxel_size``; their preprocessing, ICP, the drift margins, the
+    FPFH/RANSAC and optimiser settings are constants of :mod:`voxslam.loops.verification`,
+    :mod:`voxslam.loops.detection` and :mod:`voxslam.loops.localizer` (it reads no other
+    section's fields)."""
 
     enabled: bool = param(True, "detect loops, optimise the keyframe pose graph and rebuild the map (thesis: off)")
     optimize: str = param("online", "'online': optimise at every accepted loop; 'end': once after the last frame",
                           choices=("online", "end"))
     node_distance: float = param(0.2, "a frame becomes a graph keyframe when it moved this far from the last (m)",
                                  lo=0.0, lo_open=True, hi=100.0)
-    node_angle_deg: float = param(10.0, "... or rotated more than this (deg)", lo=0.0, lo_open=True, hi=180.0)
-    voxel_size: float = param(0.0, "voxel of the keyframe clouds (m); 0 = the map voxel size", lo=0.0, hi=2.0)
-    max_points: int = param(4000, "keyframe clouds are thinned (seeded) to at most this many points: bounds the "
-                            "cost of every loop registration", lo=100, hi=10_000_000)
     min_node_gap: int = param(10, "a loop candidate is at least this many keyframes back", lo=1, hi=100000)
     search_radius: float = param(0.75, "candidates lie within this distance of the keyframe (m), plus the drift allowance",
                                  lo=0.0, hi=1000.0)
     max_view_angle_deg: float = param(45.0, "candidates face within this angle of the keyframe (deg), plus drift",
                                       lo=0.0, hi=180.0)
-    max_candidates: int = param(2, "verify at most this many candidates per keyframe (nearest first)", lo=1, hi=1000)
     drift_per_m: float = param(0.05, "largest odometry drift per metre of path (fraction): grows the search radius "
                                "and bounds a loop's correction", lo=0.0, hi=1.0)
-    drift_angle_deg_per_m: float = param(2.0, "largest rotation drift per metre of path (deg/m)", lo=0.0, hi=180.0)
-    correction_margin: float = param(0.05, "a loop may correct the guess by this much plus the drift allowance (m)",
-                                     lo=0.0, hi=100.0)
-    correction_margin_deg: float = param(2.0, "... and rotate it by this much plus the drift allowance (deg)",
-                                         lo=0.0, hi=180.0)
     coarse: str = param("auto", "FPFH + RANSAC before ICP: 'auto' (when ICP from the guess fails and the allowance "
                         "exceeds the ICP basin), 'always' or 'never'", choices=("auto", "always", "never"))
-    coarse_distance_factor: float = param(4.0, "coarse ICP correspondence distance = factor x keyframe voxel (the basin)",
-                                          lo=0.5, hi=100.0)
-    fine_distance_factor: float = param(1.5, "fine ICP / fitness / information distance = factor x keyframe voxel",
-                                        lo=0.5, hi=100.0)
-    icp_basin_angle_deg: float = param(10.0, "ICP from the guess is trusted for rotation errors up to this (deg)",
-                                       lo=0.0, hi=180.0)
-    fpfh_radius_factor: float = param(5.0, "FPFH feature radius = factor x keyframe voxel", lo=1.0, hi=100.0)
-    ransac_max_iterations: int = param(20000, "RANSAC iterations at most (stops at 0.999 confidence)",
-                                       lo=1, hi=100_000_000)
     min_fitness: float = param(0.6, "accept a loop when this fraction of the keyframe's points is matched",
                                lo=0.0, lo_open=True, hi=1.0)
     min_overlap: float = param(0.5, "... and this fraction of the candidate's points is matched back",
                                lo=0.0, hi=1.0)
-    max_rmse_factor: float = param(0.6, "... and the inlier RMSE is at most this x the fine distance (random pairs: "
-                                   "~0.77)", lo=0.0, lo_open=True, hi=1.0)
-    min_conditioning: float = param(0.02, "... and the matched normals fix a translation: smallest eigenvalue of "
-                                    "mean n n^T at least this (1/3 = isotropic, 0 = one plane)", lo=0.0, hi=0.34)
-    edge_prune_threshold: float = param(0.25, "the optimiser drops loop edges whose line-process confidence falls "
-                                        "below this", lo=0.0, hi=1.0)
-    preference_loop_closure: float = param(1.0, "line-process scale: larger keeps more loop edges", lo=0.0,
-                                           lo_open=True, hi=1000.0)
-    max_iterations: int = param(100, "Levenberg-Marquardt iterations per optimisation pass", lo=1, hi=100000)
+
+
+# ------------------------------------------------------- solver parameter bundles
+# Not config sections: the parameters of one preprocessing / ICP call. The localizers build
+# them from their section and their module's constants; tests and widgets may vary them.
+@dataclass
+class PreprocessConfig:
+    """Parameters of :func:`voxslam.localization.preprocess.preprocess_frame` (thesis 4.1.3):
+    range crop, voxel downsampling, statistical outliers, normals. Defaults = the thesis's."""
+
+    voxel_size: float = 0.05            # voxel-grid cell (m); centroid per cell
+    downsample: bool = True             # voxel-grid downsampling of each frame
+    outlier_removal: bool = True        # statistical outlier removal after downsampling
+    outlier_nb_neighbors: int = 20      # neighbours considered by the outlier filter
+    outlier_std_ratio: float = 2.0      # std-dev multiplier of the outlier filter
+    normal_radius_factor: float = 15.0  # normal radius = factor x voxel_size
+    normal_max_nn: int = 30             # at most this many neighbours for a normal
+    min_range: float = 0.0              # drop points closer than this (m)
+    max_range: float = 0.0              # drop points farther than this (m); 0 disables
+
+
+@dataclass
+class IcpConfig:
+    """Settings of one Open3D ICP call (:func:`voxslam.localization.registration.register`).
+    Defaults = the thesis's: at most 50 iterations, stop when fitness and inlier RMSE change
+    by less than 1e-3 (relative)."""
+
+    method: str = "point_to_plane"      # 'point_to_plane' or 'point_to_point'
+    max_iterations: int = 50
+    relative_fitness: float = 1e-3
+    relative_rmse: float = 1e-3
 
 
 @dataclass
@@ -264,13 +249,12 @@ class Config:
     """The whole configuration. ``Config()`` is the default method."""
 
     seed: int = param(0, "seed of every random step (noise, sampling)", lo=0, hi=2**32 - 1)
-    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
-    noise: NoiseConfig = field(default_factory=NoiseConfig)
-    icp: IcpConfig = field(default_factory=IcpConfig)
-    frame_to_frame: FrameToFrameConfig = field(default_factory=FrameToFrameConfig)
-    keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
-    map: MapConfig = field(default_factory=MapConfig)
     localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
+    thesis: ThesisConfig = field(default_factory=ThesisConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
 
@@ -289,6 +273,8 @@ class Config:
         """A validated copy with dotted-key overrides, e.g. ``{"keyframe.min_distance": 0.2}``."""
         nested: dict = self.to_dict()
         for dotted, value in overrides.items():
+            if dotted in MOVED_KEYS:
+                raise _moved_error(source, dotted)
             node = nested
             parts = dotted.split(".")
             for part in parts[:-1]:
@@ -307,6 +293,110 @@ class Config:
             rows.append({"key": key, "default": default, "doc": f.metadata.get("doc", ""),
                          "allowed": _allowed_text(f)})
         return rows
+
+
+# ------------------------------------------------------------------ moved keys
+_TH = "voxslam.localization.thesis"
+_OD = "voxslam.localization.odometry.localizer"
+_LV = "voxslam.loops.verification"
+_LD = "voxslam.loops.detection"
+_LL = "voxslam.loops.localizer"
+
+
+def _renamed(new: str) -> str:
+    return f"was renamed: use {new}"
+
+
+def _merged(new: str, why: str) -> str:
+    return f"was merged into {new} ({why})"
+
+
+def _constant(name: str, module: str, value) -> str:
+    return f"is now the constant {name} = {value!r} in module {module}; it is no longer configurable"
+
+
+_ICP = "voxslam.core.config.IcpConfig"
+
+#: Keys of earlier layouts (before the sections sensor / thesis) and where they went.
+#: Loading one is a ConfigError with this text, so an old file fails loudly, never silently.
+MOVED_KEYS: dict[str, str] = {
+    "preprocess.downsample": _constant("FRAME_DOWNSAMPLE", _TH, True),
+    "preprocess.voxel_size": _merged("map.voxel_size", "the thesis downsamples frames to the map resolution"),
+    "preprocess.outlier_removal": _constant("OUTLIER_REMOVAL", _TH, True),
+    "preprocess.outlier_nb_neighbors": _renamed("thesis.outlier_nb_neighbors"),
+    "preprocess.outlier_std_ratio": _renamed("thesis.outlier_std_ratio"),
+    "preprocess.normal_radius_factor": _renamed("thesis.normal_radius_factor"),
+    "preprocess.normal_max_nn": _constant("NORMAL_MAX_NN", _TH, 30),
+    "preprocess.map_normal_radius_factor": _merged("thesis.normal_radius_factor",
+                                                   "frames and the map cloud use the same factor of map.voxel_size"),
+    "preprocess.min_range": _constant("FRAME_MIN_RANGE", _TH, 0.0) + " (the thesis crops no frame; the odometry's "
+                            "range is sensor.min_range)",
+    "preprocess.max_range": _constant("FRAME_MAX_RANGE", _TH, 0.0) + " (the thesis crops no frame; the odometry's "
+                            "and the map's range is sensor.max_range)",
+    "icp.method": _renamed("thesis.icp_method"),
+    "icp.max_iterations": _constant("max_iterations", _ICP, 50),
+    "icp.relative_fitness": _constant("relative_fitness", _ICP, 1e-3),
+    "icp.relative_rmse": _constant("relative_rmse", _ICP, 1e-3),
+    **{f"frame_to_frame.{k}": _renamed(f"thesis.{k}")
+       for k in ("check_every", "min_fitness", "max_rmse", "max_step_distance", "max_step_angle_deg",
+                 "correspondence_distance")},
+    "keyframe.correspondence_distance": _merged("thesis.correspondence_distance", "one ICP distance of the thesis"),
+    "keyframe.map_correspondence_distance": _merged("thesis.correspondence_distance", "one ICP distance of the thesis"),
+    "keyframe.novelty_match_distance": _merged("thesis.correspondence_distance", "one ICP distance of the thesis"),
+    "keyframe.map_crop_half_extent": _constant("MAP_CROP_HALF_EXTENT", _TH, 5.0),
+    "keyframe.novelty_max_samples": _constant("NOVELTY_MAX_SAMPLES", _TH, 2000),
+    "map.max_range": _renamed("sensor.max_range"),
+    "odometry.voxel_size": _merged("odometry.voxel_factor", "cell = odometry.voxel_factor x map.voxel_size"),
+    "odometry.map_voxel_size": _merged("odometry.voxel_factor", "cell = odometry.voxel_factor x map.voxel_size"),
+    "odometry.min_range": _renamed("sensor.min_range"),
+    "odometry.max_range": _renamed("sensor.max_range"),
+    "odometry.min_points": _constant("MIN_POINTS", _OD, 50),
+    "odometry.frame_rate": _constant("FRAME_RATE", _OD, 30.0),
+    "odometry.map_radius": _constant("MAP_RADIUS", _OD, 10.0),
+    "odometry.map_max_averaged": _constant("MAP_MAX_AVERAGED", _OD, 20),
+    "odometry.normal_radius_factor": _constant("NORMAL_RADIUS_FACTOR", _OD, 2.0),
+    "odometry.novelty_match_factor": _constant("NOVELTY_MATCH_FACTOR", _OD, 1.0),
+    "odometry.kernel_scale_factor": _constant("KERNEL_SCALE_FACTOR", _OD, 0.3),
+    "odometry.kernel_sigmas": _constant("KERNEL_SIGMAS", _OD, 0.0),
+    "odometry.correspondence_factor": _constant("CORRESPONDENCE_FACTOR", _OD, 1.5),
+    "odometry.coarse_voxel_factor": _constant("COARSE_VOXEL_FACTOR", _OD, 2.0),
+    "odometry.max_iterations": _constant("MAX_ITERATIONS", _OD, 30),
+    "odometry.convergence_translation": _constant("CONVERGENCE_TRANSLATION", _OD, 1e-4),
+    "odometry.convergence_rotation_deg": _constant("CONVERGENCE_ROTATION_DEG", _OD, 0.005),
+    "odometry.max_rmse_factor": _constant("MAX_RMSE_FACTOR", _OD, 1.0),
+    "odometry.min_conditioning": _constant("MIN_CONDITIONING", _OD, 0.01),
+    "odometry.photometric_keyframes": _constant("PHOTOMETRIC_KEYFRAMES", _OD, 3),
+    "odometry.photometric_voxel_factor": _constant("PHOTOMETRIC_VOXEL_FACTOR", _OD, 0.5),
+    "odometry.photometric_max_std_factor": _constant("PHOTOMETRIC_MAX_STD_FACTOR", _OD, 0.1),
+    "loop_closure.node_angle_deg": _constant("NODE_ANGLE_DEG", _LL, 10.0),
+    "loop_closure.voxel_size": _merged("map.voxel_size", "keyframe clouds use the map voxel size, as 0 did"),
+    "loop_closure.max_points": _constant("MAX_NODE_POINTS", _LL, 4000),
+    "loop_closure.max_candidates": _constant("MAX_CANDIDATES", _LD, 2),
+    "loop_closure.drift_angle_deg_per_m": _constant("DRIFT_ANGLE_DEG_PER_M", _LD, 2.0),
+    "loop_closure.correction_margin": _constant("CORRECTION_MARGIN", _LD, 0.05),
+    "loop_closure.correction_margin_deg": _constant("CORRECTION_MARGIN_DEG", _LD, 2.0),
+    "loop_closure.coarse_distance_factor": _constant("COARSE_DISTANCE_FACTOR", _LV, 4.0),
+    "loop_closure.fine_distance_factor": _constant("FINE_DISTANCE_FACTOR", _LV, 1.5),
+    "loop_closure.icp_basin_angle_deg": _constant("ICP_BASIN_ANGLE_DEG", _LV, 10.0),
+    "loop_closure.fpfh_radius_factor": _constant("FPFH_RADIUS_FACTOR", _LV, 5.0),
+    "loop_closure.ransac_max_iterations": _constant("RANSAC_MAX_ITERATIONS", _LV, 20000),
+    "loop_closure.max_rmse_factor": _constant("MAX_RMSE_FACTOR", _LV, 0.6),
+    "loop_closure.min_conditioning": _constant("MIN_CONDITIONING", _LV, 0.02),
+    "loop_closure.edge_prune_threshold": _constant("EDGE_PRUNE_THRESHOLD", _LL, 0.25),
+    "loop_closure.preference_loop_closure": _constant("PREFERENCE_LOOP_CLOSURE", _LL, 1.0),
+    "loop_closure.max_iterations": _constant("OPTIMIZER_MAX_ITERATIONS", _LL, 100),
+}
+
+#: Sections of earlier layouts that no longer exist, and where their keys went.
+REMOVED_SECTIONS: dict[str, str] = {
+    "preprocess": "its keys moved to section thesis, map.voxel_size or constants of " + _TH,
+    "icp": "thesis.icp_method; the convergence settings are the defaults of " + _ICP,
+    "frame_to_frame": "its keys moved to section thesis (thesis.check_every, thesis.min_fitness, ...)",
+}
+
+
+def _moved_error(source: str, key: str) -> ConfigError:
+    return ConfigError(f"{source}: {key} {MOVED_KEYS[key]}")
 
 
 # ------------------------------------------------------------------ validation
@@ -389,6 +479,15 @@ def _build(cls, data: Any, source: str, prefix: str):
                           f"got {type(data).__name__}")
     known = {f.name: f for f in dataclasses.fields(cls)}
     unknown = [k for k in data if k not in known]
+    for key in unknown:
+        if f"{prefix}{key}" in MOVED_KEYS:
+            raise _moved_error(source, f"{prefix}{key}")
+        if not prefix and key in REMOVED_SECTIONS:
+            sub = data[key]
+            for name in sub if isinstance(sub, dict) else ():
+                if f"{key}.{name}" in MOVED_KEYS:
+                    raise _moved_error(source, f"{key}.{name}")
+            raise ConfigError(f"{source}: section {key!r} was removed: {REMOVED_SECTIONS[key]}")
     if unknown:
         key = unknown[0]
         hint = difflib.get_close_matches(str(key), list(known), n=1)
@@ -413,6 +512,9 @@ def _check_cross_field(obj, source: str, prefix: str) -> None:
     if isinstance(obj, MapConfig) and not obj.clamp_min < obj.occupancy_threshold < obj.clamp_max:
         raise ConfigError(f"{source}: {prefix}clamp_min < {prefix}occupancy_threshold < {prefix}clamp_max must hold, "
                           f"got {obj.clamp_min} / {obj.occupancy_threshold} / {obj.clamp_max}")
+    if isinstance(obj, SensorConfig) and obj.max_range and not obj.min_range < obj.max_range:
+        raise ConfigError(f"{source}: {prefix}min_range < {prefix}max_range must hold (or {prefix}max_range = 0, "
+                          f"unlimited), got {obj.min_range} / {obj.max_range}")
 
 
 def config_from_dict(data: dict, source: str = "<dict>") -> Config:
@@ -435,13 +537,7 @@ def load_config(path_or_name: str | Path | None = None) -> Config:
             raise ConfigError(f"no config file {path} and no shipped config named {path_or_name!r}; "
                               f"shipped: {', '.join(names)}")
         path = shipped
-    if not path.is_file():
-        raise ConfigError(f"{path}: config file not found")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
-    return config_from_dict(data or {}, source=str(path))
+    return config_from_dict(read_yaml(path) or {}, source=str(path))
 
 
 def _index_field_types(cls, out: dict) -> dict:

@@ -40,3 +40,16 @@ class MetricsError(VoxslamError, ValueError):
 
 class ResultsError(VoxslamError):
     """Results cannot be written where asked (a file in the way, no permission, ...)."""
+
+
+class VoxslamWarning(UserWarning):
+    """Base class of every warning voxslam issues on purpose (the CLI prints each as one line)."""
+
+
+class DatasetWarning(VoxslamWarning):
+    """Input that can be read but will give empty or meaningless results (identical stamps,
+    poses on another clock, frames without points)."""
+
+
+class EmptyFramesWarning(DatasetWarning):
+    """Some frames of a dataset had no valid points; they were yielded as empty frames."""

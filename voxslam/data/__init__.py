@@ -6,6 +6,7 @@ simulated sequence (generated on first use and cached under ``data/``).
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
 
 from ..core.errors import DatasetError
@@ -48,10 +49,13 @@ def open_dataset(path: str | Path, **options) -> Dataset:
     """Open a bag or RGB-D folder as a :class:`Dataset`.
 
     Options are passed to the reader: for bags ``cloud_topic``, ``pose_topic``,
-    ``tf_frames``, ``pairing``; for RGB-D folders ``stride``, ``limit``,
-    ``min_depth``, ``max_depth``; both accept ``stride`` and ``limit``.
+    ``tf_frames``, ``pairing``; for RGB-D folders ``intrinsics``, ``min_depth``,
+    ``max_depth``; all accept ``stride``, ``limit`` and ``on_empty`` (``"keep"``, the
+    default, or ``"error"``; see :mod:`voxslam.data.checks`). An option the reader does not
+    take raises :class:`DatasetError` naming the ones it does.
     """
     kind = detect_kind(path)
+    _check_options(kind, path, options)
     if kind == "ros2" and _is_simulated(Path(path)):
         return open_simulated(Path(path) if Path(path).is_dir() else Path(path).parent, **options)
     if kind in ("ros1", "ros2"):
@@ -60,6 +64,21 @@ def open_dataset(path: str | Path, **options) -> Dataset:
         return SevenScenesDataset(path, **options)
 
     return TumRgbdDataset(path, **options)
+
+
+_READERS = {"ros1": BagDataset, "ros2": BagDataset, "7scenes": SevenScenesDataset, "tum": TumRgbdDataset}
+#: the command-line flag of each option, for messages
+_FLAGS = {"cloud_topic": "--cloud-topic", "pose_topic": "--pose-topic", "tf_frames": "--tf-frames",
+          "pairing": "--pairing", "intrinsics": "--intrinsics", "stride": "--stride", "on_empty": "--on-empty"}
+
+
+def _check_options(kind: str, path, options: dict) -> None:
+    accepted = [name for name in inspect.signature(_READERS[kind]).parameters if name != "path"]
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        what = {"ros1": "a ROS1 bag", "ros2": "a ROS2 bag", "7scenes": "a 7-Scenes folder", "tum": "a TUM RGB-D folder"}
+        given = ", ".join(f"{_FLAGS[n]} ({n}=)" if n in _FLAGS else f"{n}=" for n in unknown)
+        raise DatasetError(f"{path}: {given} does not apply to {what[kind]}; it takes {', '.join(accepted)}")
 
 
 def _is_simulated(path: Path) -> bool:
@@ -73,9 +92,14 @@ def default_dataset(**options) -> Dataset:
     return default_sequence_dataset(**options)
 
 
-def describe(path: str | Path) -> str:
-    """Text for ``voxslam info PATH``: topics/types/counts/duration or RGB-D layout."""
+def describe(path: str | Path, **options) -> str:
+    """Text for ``voxslam info PATH``: topics/types/counts/duration or RGB-D layout.
+
+    ``options`` as for :func:`open_dataset`; a bag's description comes from its index
+    (no cloud is decoded), so for bags they are only checked, not used.
+    """
     kind = detect_kind(path)
     if kind in ("ros1", "ros2"):
+        _check_options(kind, path, options)
         return describe_bag(path)
-    return open_dataset(path).describe()
+    return open_dataset(path, **options).describe()

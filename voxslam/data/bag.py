@@ -27,6 +27,8 @@ import os
 import shutil
 import struct
 import uuid
+import warnings
+import zlib
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -36,13 +38,15 @@ from rosbags import rosbag1, rosbag2
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.rosbag2.storage_mcap import DECOMPRESSORS as _MCAP_DECOMPRESSORS
 from rosbags.typesys import Stores, get_typestore
 
 from ..core import se3
-from ..core.errors import DatasetError, PointCloud2Error
+from ..core.errors import DatasetError, DatasetWarning, PointCloud2Error
 from ..core.frame import Frame
 from ..core.trajectory import Trajectory
 from .base import Dataset
+from .checks import ON_EMPTY, check_on_empty, refuse_empty, warn_empty
 from .pointcloud2 import decode_pointcloud2, encode_pointcloud2, stamp_from_header, stamp_to_sec_nanosec
 
 __all__ = [
@@ -145,10 +149,103 @@ def _iter_messages(reader, connections, display: Path, start=None, stop=None):
     except DatasetError:
         raise
     except Exception as exc:
+        bad = _bad_mcap_chunk(display) if "checksum" in str(exc).lower() else None
+        if bad:
+            raise DatasetError(bad) from None
         raise DatasetError(
             f"{display}: error while reading messages ({type(exc).__name__}: {exc}); the bag may "
             "be truncated or corrupt"
         ) from None
+
+
+# =========================================================================== MCAP chunk CRCs
+# An MCAP Chunk record (opcode 0x06) holds ``message_start_time u64, message_end_time u64,
+# uncompressed_size u64, uncompressed_crc u32`` (CRC-32 of the uncompressed records, 0 = not
+# set), ``compression`` (u32-length string), ``compressed_size u64`` and the records. rosbags
+# (0.11) checks a non-zero CRC while it decompresses a chunk (the only pass over it, so
+# reading costs nothing extra) but its writer leaves the CRC at 0; :func:`write_sequence_bag`
+# fills it in, and when rosbags reports a mismatch :func:`_bad_mcap_chunk` finds the chunk to
+# name it. A file whose chunks carry no CRC (0) cannot be checked.
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_MCAP_CHUNK, _MCAP_FOOTER, _MCAP_DATA_END = 0x06, 0x02, 0x0F
+_MCAP_CRC_AT = 1 + 8 + 24  # offset of uncompressed_crc from the start of a Chunk record
+
+
+def _mcap_chunks(handle):
+    """``(number, record offset, uncompressed_size, crc, compression, data)`` of every Chunk
+    record of an open MCAP file (stops quietly at the end of the data section or at garbage)."""
+    handle.seek(0)
+    if handle.read(8) != _MCAP_MAGIC:
+        return
+    number = 0
+    while True:
+        head = handle.read(9)
+        if len(head) < 9:
+            return
+        opcode, length = head[0], struct.unpack("<Q", head[1:])[0]
+        start = handle.tell()
+        if opcode in (_MCAP_FOOTER, _MCAP_DATA_END):
+            return
+        if opcode == _MCAP_CHUNK:
+            fixed = handle.read(32)
+            if len(fixed) < 32:
+                return
+            _, _, size, crc, name_len = struct.unpack("<QQQII", fixed)
+            compression = handle.read(name_len).decode("utf-8", errors="replace")
+            (data_len,) = struct.unpack("<Q", handle.read(8) or bytes(8))
+            yield number, start - 9, size, crc, compression, handle.read(data_len)
+            number += 1
+        handle.seek(start + length)
+
+
+def _chunk_crc(data: bytes, compression: str, size: int) -> int | None:
+    """CRC-32 of a chunk's uncompressed records (``None`` if it cannot be decompressed)."""
+    decompress = _MCAP_DECOMPRESSORS.get(compression)
+    if decompress is None:
+        return None
+    try:
+        raw = decompress(data, size)
+    except Exception:  # corrupt compressed data: zstd/lz4 raise their own types
+        return None
+    return zlib.crc32(raw) if len(raw) == size else None
+
+
+def _mcap_files(display: Path) -> list[Path]:
+    with contextlib.suppress(DatasetError):
+        reader_path, kind = resolve_bag_path(display)
+        if kind == "ros2":
+            return [reader_path] if reader_path.suffix == ".mcap" else sorted(reader_path.glob("*.mcap"))
+    return []
+
+
+def _bad_mcap_chunk(display: Path) -> str | None:
+    """A message naming the first MCAP chunk of ``display`` whose CRC does not match, else None."""
+    for path in _mcap_files(display):
+        try:
+            with open(path, "rb") as handle:
+                for number, offset, size, crc, compression, data in _mcap_chunks(handle):
+                    if not crc:
+                        continue
+                    got = _chunk_crc(data, compression, size)
+                    if got != crc:
+                        computed = "cannot be decompressed" if got is None else f"computed 0x{got:08x}"
+                        return (f"{path}: MCAP chunk {number} (record at byte {offset}, "
+                                f"{compression or 'uncompressed'}, {size} bytes) fails its CRC check (stored "
+                                f"0x{crc:08x}, {computed}); the file is corrupt -- copy or record it again")
+        except OSError:
+            continue
+    return None
+
+
+def _fill_mcap_crcs(path: Path) -> None:
+    """Write the uncompressed_crc of every chunk of a freshly written MCAP file (rosbags leaves 0)."""
+    with open(path, "r+b") as handle:
+        patches = [(offset, _chunk_crc(data, compression, size))
+                   for _, offset, size, crc, compression, data in _mcap_chunks(handle) if not crc]
+        for offset, crc in patches:
+            if crc:
+                handle.seek(offset + _MCAP_CRC_AT)
+                handle.write(struct.pack("<I", crc))
 
 
 def _topic_table(reader) -> dict[str, tuple[str, int]]:
@@ -260,8 +357,10 @@ def _tf_trajectory(reader, world: str, sensor: str, display: Path) -> tuple[Traj
     world, sensor = _strip(world), _strip(sensor)
     tf_conns = [c for c in reader.connections if c.msgtype == TF_TYPE]
     if not tf_conns:
-        raise DatasetError(f"{display}: tf_frames={world, sensor!r} given but the bag has no "
-                           f"{TF_TYPE} topic (/tf, /tf_static); topics: {_list_topics(_topic_table(reader))}")
+        raise DatasetError(f"{display}: TF frames {world!r} -> {sensor!r} asked for (--tf-frames / tf_frames=) "
+                           f"but the bag has no {TF_TYPE} topic (/tf, /tf_static); topics: "
+                           f"{_list_topics(_topic_table(reader))}; use a pose topic instead (--pose-topic TOPIC; "
+                           "Python: pose_topic=...)")
     parent: dict[str, str] = {}
     static: dict[str, np.ndarray] = {}
     dynamic: dict[str, tuple[list[float], list[np.ndarray]]] = {}
@@ -343,14 +442,21 @@ class BagDataset(Dataset):
         cloud_topic: PointCloud2 topic; automatic when the bag has exactly one.
         pose_topic: pose topic (Odometry, PoseStamped, PoseWithCovarianceStamped, or
             TransformStamped); automatic when exactly one of the first three exists.
-            ``False`` disables poses.
+            ``False`` (or ``"none"``; CLI ``--pose-topic none``) disables poses.
         tf_frames: ``(world_frame, sensor_frame)`` to take ``world_T_sensor`` from the TF
-            tree (/tf and /tf_static) instead of a pose topic.
-        pairing: ``"latest"`` (thesis rule) or ``"interpolate"``.
+            tree (/tf and /tf_static) instead of a pose topic (CLI ``--tf-frames WORLD SENSOR``).
+        pairing: ``"latest"`` (thesis rule) or ``"interpolate"`` (CLI ``--pairing``).
         stride: keep every ``stride``-th cloud.
         limit: at most this many frames (after the stride).
-        on_empty: ``"error"`` (default) raises :class:`DatasetError` on a cloud without
-            finite points; ``"keep"`` yields it as a frame with zero points.
+        on_empty: ``"keep"`` (default) yields a cloud without finite points as a frame with
+            zero points (recorded in :attr:`empty_frames`, one
+            :class:`~voxslam.core.errors.EmptyFramesWarning` per pass); ``"error"`` raises
+            :class:`DatasetError` on it (CLI ``--on-empty``; see :mod:`voxslam.data.checks`).
+
+    Input checks (a :class:`~voxslam.core.errors.DatasetWarning` each, once, when the poses
+    and cloud headers are first read): all cloud header stamps equal (e.g. never set), all
+    pose stamps equal, and a pose source that pairs with no cloud (another clock). MCAP
+    chunks carrying a CRC are verified while they are read (see :func:`_bad_mcap_chunk`).
 
     Frames carry ``meta = {"offset_s": pose offset in s (NaN if unpaired), "message_index":
     position in the cloud topic, "frame_id": header frame}`` (plus ``"intensity"`` when
@@ -359,22 +465,29 @@ class BagDataset(Dataset):
 
     def __init__(self, path, cloud_topic: str | None = None, pose_topic: str | bool | None = None,
                  tf_frames: tuple[str, str] | None = None, pairing: str = "latest", stride: int = 1,
-                 limit: int | None = None, on_empty: str = "error") -> None:
+                 limit: int | None = None, on_empty: str = ON_EMPTY[0]) -> None:
         self.path = Path(path)
         self._reader_path, self.kind = resolve_bag_path(self.path)
         if pairing not in PAIRING_MODES:
-            raise DatasetError(f"pairing must be one of {PAIRING_MODES}, got {pairing!r}")
+            raise DatasetError(f"pairing must be one of {PAIRING_MODES}, got {pairing!r} "
+                               "(CLI: --pairing latest|interpolate)")
         if int(stride) < 1:
             raise DatasetError(f"stride must be >= 1, got {stride}")
         if limit is not None and int(limit) < 0:
             raise DatasetError(f"limit must be >= 0 or None, got {limit}")
-        if on_empty not in ("error", "keep"):
-            raise DatasetError(f"on_empty must be 'error' or 'keep', got {on_empty!r}")
-        if tf_frames is not None and (len(tf_frames) != 2 or not all(isinstance(f, str) for f in tf_frames)):
-            raise DatasetError(f"tf_frames must be (world_frame, sensor_frame), got {tf_frames!r}")
+        check_on_empty(on_empty, self.path)
+        if tf_frames is not None and (isinstance(tf_frames, str) or len(tf_frames) != 2
+                                      or not all(isinstance(f, str) for f in tf_frames)):
+            raise DatasetError(f"tf_frames must be two frame names, world then sensor (CLI: --tf-frames WORLD "
+                               f"SENSOR; Python: tf_frames=('map', 'camera')), got {tf_frames!r}")
+        if isinstance(pose_topic, str) and pose_topic.lower() == "none":
+            pose_topic = False
         self.pairing, self.stride = pairing, int(stride)
         self.limit = None if limit is None else int(limit)
         self.on_empty = on_empty
+        #: frame index -> what it was, for every empty frame read so far (``on_empty="keep"``)
+        self.empty_frames: dict[int, str] = {}
+        self._checked = False
         self.tf_frames = tuple(tf_frames) if tf_frames else None
         self.storage = _storage_format(self._reader_path, self.kind)
         self.name = self._reader_path.name if self._reader_path.is_dir() else self._reader_path.stem
@@ -407,12 +520,13 @@ class BagDataset(Dataset):
         if not clouds:
             raise DatasetError(f"{self.path}: no {CLOUD_TYPE} topic in the bag; topics: {_list_topics(topics)}")
         raise DatasetError(f"{self.path}: several PointCloud2 topics ({', '.join(clouds)}); choose one with "
-                           "cloud_topic=...")
+                           f"--cloud-topic TOPIC (Python: cloud_topic={clouds[0]!r})")
 
     def _choose_pose_topic(self, topics, requested) -> str | None:
         if self.tf_frames is not None:
             if requested:
-                raise DatasetError("give either pose_topic or tf_frames, not both")
+                raise DatasetError("give either a pose topic (--pose-topic; Python: pose_topic=) or TF frames "
+                                   "(--tf-frames; Python: tf_frames=), not both")
             return None
         if requested is False or requested == "":
             return None
@@ -422,12 +536,15 @@ class BagDataset(Dataset):
                 raise DatasetError(f"{self.path}: no topic {requested!r}; available topics: {_list_topics(topics)}")
             if topics[requested][0] not in allowed:
                 raise DatasetError(f"{self.path}: topic {requested!r} has type {topics[requested][0]}; a pose topic "
-                                   f"must be one of {', '.join(allowed)} (or use tf_frames=(world, sensor))")
+                                   f"must be one of {', '.join(allowed)}; or take poses from TF with --tf-frames "
+                                   "WORLD SENSOR (Python: tf_frames=('map', 'camera')), or none with --pose-topic "
+                                   "none (Python: pose_topic=False)")
             return requested
         candidates = sorted(t for t, (typ, _) in topics.items() if typ in POSE_TYPES)
         if len(candidates) > 1:
             raise DatasetError(f"{self.path}: several pose topics ({', '.join(candidates)}); choose one with "
-                               "pose_topic=... (or pose_topic=False for none)")
+                               f"--pose-topic TOPIC, or --pose-topic none for no ground truth (Python: "
+                               f"pose_topic={candidates[0]!r} or pose_topic=False)")
         return candidates[0] if candidates else None
 
     # ------------------------------------------------------------ poses
@@ -471,6 +588,49 @@ class BagDataset(Dataset):
         self._poses_loaded = True
         if index:
             self._index = (np.asarray(log_times, dtype=np.int64), np.asarray(cloud_stamps, dtype=np.float64))
+        if self._index is not None and not self._checked:
+            self._checked = True
+            self._check_stamps()
+
+    def _check_stamps(self) -> None:
+        """Warn (:class:`DatasetWarning`, once) about input that gives meaningless results:
+        identical cloud or pose stamps, and a pose source on another clock than the clouds."""
+        cloud_stamps = self._index[1]
+        n = len(cloud_stamps)
+        if n > 1 and np.all(cloud_stamps == cloud_stamps[0]):
+            unset = " -- header stamps never set" if cloud_stamps[0] == 0 else ""
+            warnings.warn(
+                f"{self.path}: all {n} clouds on {self.cloud_topic} have the same header stamp "
+                f"({cloud_stamps[0]:.6f} s{unset}). voxslam keeps these stamps, so pairing clouds with poses by time "
+                "is meaningless (every cloud gets the same pose, or none), and the run's trajectory has identical "
+                "stamps, so evaluating it by timestamp (voxslam evaluate, evo) is meaningless; the metrics of "
+                "voxslam run pair frames by index. Fix the stamps in the recording",
+                DatasetWarning, stacklevel=4)
+        traj = self._pose_traj
+        if traj is None or self._constant_pose is not None or not len(traj) or not n:
+            return
+        if len(traj) > 1 and np.all(traj.stamps == traj.stamps[0]):
+            warnings.warn(
+                f"{self.path}: all {len(traj)} poses ({self.pose_source}) have the same header stamp "
+                f"({traj.stamps[0]:.6f} s): pairing them with clouds by time is meaningless (every cloud gets the "
+                "last pose, or none); fix the stamps in the recording or choose another pose source "
+                "(--pose-topic TOPIC / --tf-frames WORLD SENSOR; Python: pose_topic=, tf_frames=)",
+                DatasetWarning, stacklevel=4)
+        first, last = cloud_stamps.min(), cloud_stamps.max()
+        if last < traj.stamps[0] or first > traj.stamps[-1]:  # no overlap in time: another clock
+            paired, _, _ = self._pair(cloud_stamps)
+            if paired.any():  # "latest" pairing after the last pose
+                what = (f"with {self.pairing} pairing every cloud gets the last pose, so the ground truth is one "
+                        "stale pose and every metric is meaningless")
+            else:
+                what = "so no cloud pairs with a pose, no frame has ground truth and every metric will be blank"
+            warnings.warn(
+                f"{self.path}: the clouds and the poses do not overlap in time: clouds on {self.cloud_topic} span "
+                f"{first:.3f} .. {last:.3f} s but the poses ({self.pose_source}) span {traj.stamps[0]:.3f} .. "
+                f"{traj.stamps[-1]:.3f} s -- the poses are on another clock, {what}. Choose the right pose source "
+                "(--pose-topic TOPIC or --tf-frames WORLD SENSOR; Python: pose_topic=, tf_frames=) or run without "
+                "ground truth (--pose-topic none; Python: pose_topic=False)",
+                DatasetWarning, stacklevel=4)
 
     @property
     def has_poses(self) -> bool:
@@ -522,12 +682,12 @@ class BagDataset(Dataset):
         except Exception as exc:
             raise DatasetError(f"{self.path}: topic {self.cloud_topic} message {message_index} cannot be "
                                f"deserialized ({type(exc).__name__}: {exc}); the bag may be corrupt") from None
-        if len(cloud) == 0 and self.on_empty == "error":
-            raise DatasetError(
-                f"{self.path}: topic {self.cloud_topic} message {message_index} (stamp {cloud.stamp:.6f} s) has no "
-                f"finite points ({cloud.image_shape or (1, len(cloud.points))} cloud, all NaN/inf or empty); "
-                "pass on_empty='keep' to yield such clouds as empty frames"
-            )
+        if len(cloud) == 0:
+            label = f"topic {self.cloud_topic} message {message_index}, stamp {cloud.stamp:.6f} s"
+            if self.on_empty == "error":
+                shape = cloud.image_shape or (1, len(cloud.points))
+                raise refuse_empty(self.path, index, label, f"{shape[0]} x {shape[1]} cloud, all NaN/inf or empty")
+            self.empty_frames[index] = label
         paired, poses, offsets = self._pair(np.array([cloud.stamp]))
         meta = {"offset_s": float(offsets[0]), "message_index": message_index, "frame_id": cloud.frame_id}
         if cloud.intensity is not None:
@@ -543,15 +703,22 @@ class BagDataset(Dataset):
         wanted = set(selected)
         last = selected[-1]
         self._load_poses()
-        with _open_reader(self._reader_path, self.path) as reader:
-            conns = [c for c in reader.connections if c.topic == self.cloud_topic]
-            index = 0
-            for message_index, (conn, _, raw) in enumerate(_iter_messages(reader, conns, self.path)):
-                if message_index in wanted:
-                    yield self._make_frame(reader, conn, raw, index, message_index)
-                    index += 1
-                if message_index >= last:
-                    break
+        empties: dict[int, str] = {}
+        try:
+            with _open_reader(self._reader_path, self.path) as reader:
+                conns = [c for c in reader.connections if c.topic == self.cloud_topic]
+                index = 0
+                for message_index, (conn, _, raw) in enumerate(_iter_messages(reader, conns, self.path)):
+                    if message_index in wanted:
+                        frame = self._make_frame(reader, conn, raw, index, message_index)
+                        if not len(frame):
+                            empties[index] = self.empty_frames[index]
+                        yield frame
+                        index += 1
+                    if message_index >= last:
+                        break
+        finally:  # also when the consumer stops early: the frames read so far
+            warn_empty(self.path, empties, len(selected), "cloud all NaN/inf or empty")
 
     def __getitem__(self, index: int) -> Frame:
         """Frame ``index`` (negative counts from the end), decoding only that message."""
@@ -564,7 +731,10 @@ class BagDataset(Dataset):
         conns = [c for c in reader.connections if c.topic == self.cloud_topic]
         for k, (conn, _, raw) in enumerate(_iter_messages(reader, conns, self.path, start=t, stop=t + 1)):
             if k == ordinal:
-                return self._make_frame(reader, conn, raw, index, message_index)
+                frame = self._make_frame(reader, conn, raw, index, message_index)
+                if not len(frame):
+                    warn_empty(self.path, {index: self.empty_frames[index]}, len(self), "cloud all NaN/inf or empty")
+                return frame
         raise DatasetError(f"{self.path}: cloud message {message_index} vanished while reading; the bag changed?")
 
     def _random_access_reader(self):
@@ -836,6 +1006,9 @@ def _write_ros2(out: Path, records, storage, cloud_topic, pose_topic, frame_id, 
     with writer:
         _write_records(writer, store, store.serialize_cdr, records, cloud_topic, pose_topic, frame_id, world_frame,
                        ros1=False)
+    if storage == "mcap":
+        for mcap in sorted(out.glob("*.mcap")):
+            _fill_mcap_crcs(mcap)
 
 
 def _write_ros1(out: Path, records, cloud_topic, pose_topic, frame_id, world_frame, comp) -> None:
@@ -894,6 +1067,8 @@ def write_trajectory_bag(path: str | Path, stamps, poses, map_points: np.ndarray
         end = float(stamps[-1])
         cloud = encode_pointcloud2(map_points, stamp=end, frame_id=world_frame, typestore=store)
         writer.write(map_conn, _log_time_ns(end, len(stamps)), store.serialize_cdr(cloud, CLOUD_TYPE))
+    for mcap in sorted(Path(path).glob("*.mcap")):
+        _fill_mcap_crcs(mcap)
     return Path(path)
 
 

@@ -42,7 +42,14 @@ Intrinsics of TUM folders: the calibrated colour-camera values of freiburg 1/2/3
 the ROS default ``fx = fy = 525, cx = 319.5, cy = 239.5`` (which TUM itself uses for all
 sequences). ``intrinsics=`` overrides: a :class:`~voxslam.core.camera.PinholeIntrinsics`, a
 3x3 matrix K, a tuple ``(fx, fy, cx, cy)`` or one of the names ``'fr1'``, ``'fr2'``,
-``'fr3'``, ``'ros'``, ``'kinect'`` (585/585/320/240).
+``'fr3'``, ``'ros'``, ``'kinect'`` (585/585/320/240); on the command line
+``--intrinsics NAME`` or ``--intrinsics fx,fy,cx,cy`` (also for 7-Scenes).
+
+Empty frames (both layouts, as for bags, see :mod:`voxslam.data.checks`): a depth image
+with no valid pixel in the depth range (all 0 / 65535, or all outside it) is yielded as an
+empty frame by default (``on_empty="keep"``: recorded in ``dataset.empty_frames``, one
+:class:`~voxslam.core.errors.EmptyFramesWarning` per pass; the localizers skip it);
+``on_empty="error"`` (CLI ``--on-empty error``) raises :class:`DatasetError` naming the file.
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ import math
 import os
 import re
 import struct
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -61,10 +69,11 @@ from PIL import Image
 
 from ..core import se3
 from ..core.camera import KINECT_V1, PinholeIntrinsics
-from ..core.errors import DatasetError, InputError
+from ..core.errors import DatasetError, EmptyFramesWarning, InputError
 from ..core.frame import Frame
 from ..core.trajectory import Trajectory
 from .base import Dataset
+from .checks import ON_EMPTY, check_on_empty, refuse_empty, warn_empty
 
 __all__ = [
     "SevenScenesDataset",
@@ -245,7 +254,9 @@ def resolve_intrinsics(value, width: int, height: int, source: str) -> PinholeIn
         key = value.lower()
         if key not in _NAMED_INTRINSICS:
             raise DatasetError(f"{source}: unknown intrinsics name {value!r}; use one of "
-                               f"{sorted(_NAMED_INTRINSICS)}, a 3x3 matrix or (fx, fy, cx, cy)")
+                               f"{', '.join(sorted(_NAMED_INTRINSICS))} or fx,fy,cx,cy (CLI: --intrinsics kinect or "
+                               "--intrinsics 585,585,320,240; Python: intrinsics='kinect', (fx, fy, cx, cy) or a "
+                               "3x3 matrix)")
         value = _NAMED_INTRINSICS[key]
     if isinstance(value, PinholeIntrinsics):
         if (value.width, value.height) != (width, height):
@@ -262,8 +273,9 @@ def resolve_intrinsics(value, width: int, height: int, source: str) -> PinholeIn
         return PinholeIntrinsics.from_matrix(arr, width, height)
     if arr.shape == (4,):
         return PinholeIntrinsics(width, height, *map(float, arr))
-    raise DatasetError(f"{source}: intrinsics must be PinholeIntrinsics, a 3x3 matrix, (fx, fy, cx, cy) "
-                       f"or a name, got {value!r}")
+    raise DatasetError(f"{source}: intrinsics must be a name ({', '.join(sorted(_NAMED_INTRINSICS))}), four "
+                       "numbers fx, fy, cx, cy, a 3x3 matrix or PinholeIntrinsics (CLI: --intrinsics NAME or "
+                       f"--intrinsics fx,fy,cx,cy), got {value!r}")
 
 
 def _read_pose_matrix(path: Path) -> np.ndarray:
@@ -339,15 +351,42 @@ class _RgbdFolder(Dataset):
     min_depth: float | None
     max_depth: float | None
 
+    on_empty: str = ON_EMPTY[0]
+    empty_frames: dict[int, str]
+
     def __len__(self) -> int:
         return len(self._selected)
 
     def __iter__(self) -> Iterator[Frame]:
-        for i in range(len(self)):
-            yield self._load(i)
+        empties: dict[int, str] = {}
+        try:
+            for i in range(len(self)):
+                frame = self._checked_load(i)
+                if not len(frame):
+                    empties[i] = self.empty_frames[i]
+                yield frame
+        finally:  # also when the consumer stops early: the frames read so far
+            warn_empty(self.folder, empties, len(self), self._empty_reason())
 
     def __getitem__(self, index: int) -> Frame:
-        return self._load(self.position(index))
+        i = self.position(index)
+        frame = self._checked_load(i)
+        if not len(frame):
+            warn_empty(self.folder, {i: self.empty_frames[i]}, len(self), self._empty_reason())
+        return frame
+
+    def _empty_reason(self) -> str:
+        return f"no depth in {_range_text(self.min_depth, self.max_depth)}"
+
+    def _checked_load(self, i: int) -> Frame:
+        """Frame ``i``; an empty one is recorded (``on_empty="keep"``) or refused (``"error"``)."""
+        frame = self._load(i)
+        if not len(frame):
+            label = frame.meta.get("file", f"frame {i}")
+            if self.on_empty == "error":
+                raise refuse_empty(self.folder, i, label, self._empty_reason() + ", e.g. an all-zero depth image")
+            self.empty_frames[i] = label
+        return frame
 
     def _load(self, i: int) -> Frame:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -355,7 +394,9 @@ class _RgbdFolder(Dataset):
     def _first_frame_text(self) -> str:
         if not len(self):
             return "no frames selected"
-        frame = self[0]
+        with warnings.catch_warnings():  # the text says it; no warning from a description
+            warnings.simplefilter("ignore", EmptyFramesWarning)
+            frame = self[0]
         if not len(frame):
             return f"frame 0: 0 valid points in {_range_text(self.min_depth, self.max_depth)}"
         z = frame.points[:, 2]
@@ -375,6 +416,8 @@ class SevenScenesDataset(_RgbdFolder):
             required when that file is missing.
         with_color: sample ``frame-NNNNNN.color.jpg`` at the depth pixels. 7-Scenes colour
             is *not registered* to depth, so these colours are misaligned; off by default.
+        on_empty: ``"keep"`` (default) or ``"error"`` for frames without valid depth (see
+            the module docstring).
 
     Frame ``i`` has ``stamp = file_number / 30`` s, ``gt_pose`` from its ``pose.txt``
     (``None`` for all frames if the folder has no pose files) and
@@ -393,6 +436,7 @@ class SevenScenesDataset(_RgbdFolder):
         max_depth: float | None = DEFAULT_MAX_DEPTH,
         intrinsics=None,
         with_color: bool = False,
+        on_empty: str = ON_EMPTY[0],
     ) -> None:
         self.folder = Path(path)
         self.name = self.folder.name or str(self.folder)
@@ -400,6 +444,8 @@ class SevenScenesDataset(_RgbdFolder):
             raise DatasetError(f"{self.folder}: no such folder (expected a 7-Scenes sequence folder with "
                                "frame-NNNNNN.depth.png files)")
         _check_depth_limits(min_depth, max_depth, str(self.folder))
+        self.on_empty = check_on_empty(on_empty, self.folder)
+        self.empty_frames = {}
         self.min_depth, self.max_depth = min_depth, max_depth
         self.with_color = bool(with_color)
 
@@ -438,8 +484,9 @@ class SevenScenesDataset(_RgbdFolder):
         path = self.folder / "camera-intrinsics.txt"
         if not path.is_file():
             raise DatasetError(
-                f"{path}: camera intrinsics file missing. Restore it or pass intrinsics= explicitly; "
-                "the 7-Scenes Kinect uses fx=fy=585, cx=320, cy=240 (intrinsics='kinect')"
+                f"{path}: camera intrinsics file missing. Restore it or give the intrinsics: the 7-Scenes "
+                "Kinect uses fx=fy=585, cx=320, cy=240, i.e. --intrinsics kinect (or --intrinsics "
+                "fx,fy,cx,cy; Python: intrinsics='kinect' or (fx, fy, cx, cy))"
             )
         try:
             values = np.array([float(v) for v in path.read_text(encoding="utf-8", errors="replace").split()])
@@ -586,6 +633,8 @@ class TumRgbdDataset(_RgbdFolder):
         intrinsics: overrides the camera picked from the folder name.
         max_time_diff: association tolerance in seconds for colour and ground truth.
         with_color: attach the associated (registered) colour image's colours.
+        on_empty: ``"keep"`` (default) or ``"error"`` for frames without valid depth (see
+            the module docstring).
 
     Each frame's ``meta`` holds ``file`` (depth file), ``rgb_file`` / ``rgb_dt`` when
     colour is on, and ``offset_s`` (s from the depth stamp to the nearer bracketing
@@ -604,6 +653,7 @@ class TumRgbdDataset(_RgbdFolder):
         intrinsics=None,
         max_time_diff: float = 0.02,
         with_color: bool = False,
+        on_empty: str = ON_EMPTY[0],
     ) -> None:
         self.folder = Path(path)
         self.name = self.folder.name or str(self.folder)
@@ -611,6 +661,8 @@ class TumRgbdDataset(_RgbdFolder):
             raise DatasetError(f"{self.folder}: no such folder (expected a TUM RGB-D folder with rgb.txt, "
                                "depth.txt and optionally groundtruth.txt)")
         _check_depth_limits(min_depth, max_depth, str(self.folder))
+        self.on_empty = check_on_empty(on_empty, self.folder)
+        self.empty_frames = {}
         if not (np.isfinite(max_time_diff) and max_time_diff >= 0):
             raise DatasetError(f"{self.folder}: max_time_diff must be a finite number >= 0 (s), "
                                f"got {max_time_diff!r}")
@@ -632,7 +684,8 @@ class TumRgbdDataset(_RgbdFolder):
             usable = rgb_dt <= self.max_time_diff
             if not usable.any():
                 raise DatasetError(f"{self.folder}: no depth image has a colour image within "
-                                   f"{self.max_time_diff} s; raise max_time_diff or use with_color=False")
+                                   f"{self.max_time_diff} s; raise it (Python: max_time_diff=...) or leave "
+                                   "colour off (with_color=False, the default and what the CLI uses)")
         self.n_rgb_images = len(rgb_files)
         self.rgb_dt = rgb_dt  # per depth image, for reports
         kept = np.flatnonzero(usable)

@@ -1,7 +1,7 @@
 """Localization (thesis 4.1.3): preprocessing, ICP, keyframes, and the improved odometry.
 
-- :mod:`.base` — the contract every method follows: :class:`Localizer`, :class:`StepResult`,
-  :class:`MapUpdate`.
+- :mod:`.base` — the contract every method follows: :class:`Localizer`, :class:`StepResult`
+  (with its :class:`Branch`), :class:`MapUpdate`, :class:`FinishResult`.
 - :mod:`.preprocess` — range crop, voxel downsampling, outlier removal, normals.
 - :mod:`.registration` — ICP (Open3D) and pose distances.
 - :mod:`.thesis` — :class:`ThesisLocalizer`, the thesis's frame-to-frame + keyframe scheme
@@ -11,13 +11,15 @@
 - :mod:`.factory` — :func:`make_base_localizer`, the method ``localization.method`` names.
 """
 
-from .base import Localizer, MapUpdate, StepResult
+from .base import Branch, FinishResult, Localizer, MapUpdate, StepResult
 from .factory import make_base_localizer
 from .odometry import LocalMapOdometry
 from .thesis import BRANCHES, STAGES, Keyframe, ThesisLocalizer, novelty_ratio
 
 __all__ = [
     "BRANCHES",
+    "Branch",
+    "FinishResult",
     "STAGES",
     "Keyframe",
     "LocalMapOdometry",

@@ -169,21 +169,33 @@ def range_filter(points: np.ndarray, min_range: float = 0.0, max_range: float = 
     return pts[keep]
 
 
-def downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
+def downsample(points: np.ndarray, voxel_size: float, colors: np.ndarray | None = None):
     """Voxel-grid downsampling: one point per occupied cell, the centroid of its points.
 
     Args:
         points: (N, 3) points (any frame), metres.
         voxel_size: cell edge (m), > 0. Cells follow Open3D's anchoring (see module doc).
+        colors: optional (N, 3) RGB in [0, 1]; each cell then also gets the mean colour.
     Returns:
-        (M, 3) float64 centroids, M <= N (order unspecified).
+        (M, 3) float64 centroids, M <= N (order unspecified); with ``colors``, the pair
+        ``(centroids, mean colours (M, 3))``.
+
+    The odometry's fused crop + downsampling (:func:`voxslam.localization.odometry.local_map.voxel_centroids`)
+    is a different computation on purpose: Bonxai's cell anchoring and a single numba pass; this
+    one is Open3D's, as the thesis used it.
     """
     pts = _check_points(points)
     if voxel_size <= 0:
         raise InputError(f"voxel_size must be > 0 m, got {voxel_size}")
+    cloud = to_open3d(pts)
+    if colors is not None:
+        cloud.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64))
     if len(pts) == 0:
-        return pts.copy()
-    return np.asarray(to_open3d(pts).voxel_down_sample(float(voxel_size)).points).copy()
+        return (pts.copy(), np.empty((0, 3))) if colors is not None else pts.copy()
+    down = cloud.voxel_down_sample(float(voxel_size))
+    if colors is not None:
+        return np.asarray(down.points).copy(), np.asarray(down.colors).copy()
+    return np.asarray(down.points).copy()
 
 
 def remove_statistical_outliers(points: np.ndarray, nb_neighbors: int = 20,
@@ -361,7 +373,7 @@ def prepare_map_cloud(points_world: np.ndarray, center: np.ndarray, half_extent:
         center: 4x4 pose (or 3-vector) the crop box is centred on (the keyframe pose).
         half_extent: half side of the axis-aligned crop cube (m).
         normal_radius: normal neighbourhood radius (m), the thesis uses map voxel size x
-            ``map_normal_radius_factor``.
+            ``thesis.normal_radius_factor``.
         max_nn: at most this many neighbours per normal.
     Returns:
         A :class:`PreparedCloud` with ``pose`` = identity (points are already in the world).

@@ -91,7 +91,7 @@ def _estimation(method: str):
         return _o3d_reg.TransformationEstimationPointToPlane()
     if method == "point_to_point":
         return _o3d_reg.TransformationEstimationPointToPoint()
-    raise InputError(f"unknown ICP method {method!r}; allowed: {', '.join(METHODS)} (config key icp.method)")
+    raise InputError(f"unknown ICP method {method!r}; allowed: {', '.join(METHODS)} (config key thesis.icp_method)")
 
 
 def _is_rigid(t: np.ndarray) -> bool:
@@ -112,8 +112,8 @@ def register(source, target, init: np.ndarray | None = None, max_distance: float
             :func:`voxslam.localization.preprocess.preprocess_frame` or ``estimate_normals``).
         init: 4x4 initial guess of the correction (default identity).
         max_distance: correspondence distance (m): pairs farther apart are ignored.
-        icp_cfg: the ``icp`` config section (iterations and relative criteria); default
-            ``IcpConfig()``.
+        icp_cfg: the solver settings (iterations and relative criteria, not a config
+            section); default ``IcpConfig()``, the thesis's (50 iterations, 1e-3).
         method: ``"point_to_plane"`` or ``"point_to_point"``; default ``icp_cfg.method``.
     Returns:
         A :class:`RegistrationResult`; empty inputs or a failed solve give ``valid=False``

@@ -8,6 +8,8 @@ robust optimisation, and the correction of every pose and of the map.
   when the drift may exceed the ICP basin) and the acceptance tests.
 - :mod:`.correction` — per-frame pose correction and the map rebuild.
 - :mod:`.localizer` — :class:`LoopClosingLocalizer`, the wrapper around any localizer.
+- :mod:`.report` — :class:`LoopRecord` (one verified candidate, :class:`LoopStatus`) and
+  :class:`LoopClosureReport` (``Result.loops``).
 - :mod:`.standin` — :class:`DriftingGroundTruth`, ground truth with a known drift, to
   evaluate loop closure independently of an odometry's failures.
 
@@ -22,6 +24,7 @@ from .correction import propagate_corrections, rebuild_map
 from .detection import drift_allowance, loop_candidates
 from .graph import Edge, OptimizationResult, PoseGraph, information_matrix, optimize
 from .localizer import LOOP_STAGES, LoopClosingLocalizer
+from .report import LoopClosureReport, LoopGraphSummary, LoopRecord, LoopStatus
 from .standin import DriftingGroundTruth
 from .verification import LoopCheck, NodeCloud, conditioning, make_node_cloud, overlap_fraction, verify_loop
 
@@ -31,6 +34,10 @@ __all__ = [
     "Edge",
     "LoopCheck",
     "LoopClosingLocalizer",
+    "LoopClosureReport",
+    "LoopGraphSummary",
+    "LoopRecord",
+    "LoopStatus",
     "NodeCloud",
     "OptimizationResult",
     "PoseGraph",

@@ -41,7 +41,8 @@ def propagate_corrections(frame_poses: np.ndarray, frame_nodes: np.ndarray, node
     return np.einsum("fij,fjk->fik", corrections[nodes], frame_poses)
 
 
-def rebuild_map(updates: list[tuple[int, np.ndarray]], poses: np.ndarray, map_config):
+def rebuild_map(updates: list[tuple[int, np.ndarray]], poses: np.ndarray, map_config,
+                max_range: float | None = None):
     """A new :class:`~voxslam.mapping.voxelmap.VoxelMap` from sensor-frame clouds at new poses.
 
     Args:
@@ -49,8 +50,10 @@ def rebuild_map(updates: list[tuple[int, np.ndarray]], poses: np.ndarray, map_co
             the frame's position in the run and its (N, 3) points in its sensor frame (m).
         poses: (F, 4, 4) ``world_T_sensor`` per position (the corrected trajectory).
         map_config: the ``map`` config section.
+        max_range: the rays' cut (m): the config's ``sensor.max_range`` (see
+            :meth:`~voxslam.mapping.voxelmap.VoxelMap.from_config`).
     """
-    vmap = VoxelMap.from_config(map_config)
+    vmap = VoxelMap.from_config(map_config, max_range)
     for pos, pts in updates:
         pose = poses[pos]
         vmap.insert(se3.transform_points(pose, np.asarray(pts, dtype=np.float64)), pose[:3, 3].copy())

@@ -29,7 +29,14 @@ import numpy as np
 
 from ..core import se3
 from ..core.config import LoopClosureConfig
-from .verification import overlap_fraction
+from .verification import COARSE_DISTANCE_FACTOR, FINE_DISTANCE_FACTOR, overlap_fraction
+
+#: Fixed settings of loop detection (formerly ``loop_closure.*`` config keys, with the values
+#: of the shipped configs).
+MAX_CANDIDATES = 2               #: verify at most this many candidates per keyframe (nearest first)
+DRIFT_ANGLE_DEG_PER_M = 2.0      #: largest rotation drift per metre of path (deg/m)
+CORRECTION_MARGIN = 0.05         #: a loop may correct the guess by this much plus the drift allowance (m) ...
+CORRECTION_MARGIN_DEG = 2.0      #: ... and rotate it by this much plus the drift allowance (deg)
 
 __all__ = ["drift_allowance", "loop_candidates", "rank_candidates"]
 
@@ -41,8 +48,8 @@ def drift_allowance(path_length: float, cfg: LoopClosureConfig) -> tuple[float, 
     ``correction_margin_deg + drift_angle_deg_per_m x path``.
     """
     path = max(float(path_length), 0.0)
-    return (cfg.correction_margin + cfg.drift_per_m * path,
-            cfg.correction_margin_deg + cfg.drift_angle_deg_per_m * path)
+    return (CORRECTION_MARGIN + cfg.drift_per_m * path,
+            CORRECTION_MARGIN_DEG + DRIFT_ANGLE_DEG_PER_M * path)
 
 
 def loop_candidates(poses: np.ndarray, path: np.ndarray, query: int, cfg: LoopClosureConfig,
@@ -72,7 +79,7 @@ def loop_candidates(poses: np.ndarray, path: np.ndarray, query: int, cfg: LoopCl
     radius = cfg.search_radius + cfg.drift_per_m * travelled
     rel = np.einsum("nji,jk->nik", poses[earlier, :3, :3], poses[query, :3, :3])  # R_j^T R_i
     angle = se3.rotation_angle_deg(rel)
-    max_angle = cfg.max_view_angle_deg + cfg.drift_angle_deg_per_m * travelled
+    max_angle = cfg.max_view_angle_deg + DRIFT_ANGLE_DEG_PER_M * travelled
     ok = (dist <= radius) & (angle <= max_angle)
     order = earlier[ok][np.argsort(dist[ok], kind="stable")]
     out = [int(j) for j in order if int(j) not in exclude]
@@ -95,8 +102,8 @@ def rank_candidates(source, targets: dict, guesses: dict, allowances: dict, cfg:
         kept candidates, best first. Candidates whose allowance overlap is below
         ``min_fitness`` are dropped (they cannot pass verification).
     """
-    fine = cfg.fine_distance_factor * voxel_size
-    coarse = cfg.coarse_distance_factor * voxel_size
+    fine = FINE_DISTANCE_FACTOR * voxel_size
+    coarse = COARSE_DISTANCE_FACTOR * voxel_size
     scored = []
     for j, target in targets.items():
         gate = overlap_fraction(source, target, guesses[j], allowances[j][0] + fine)
@@ -104,4 +111,4 @@ def rank_candidates(source, targets: dict, guesses: dict, allowances: dict, cfg:
             continue
         scored.append((j, overlap_fraction(source, target, guesses[j], coarse), gate))
     scored.sort(key=lambda x: (-x[1], -x[2]))
-    return scored[: int(cfg.max_candidates)]
+    return scored[:MAX_CANDIDATES]

@@ -26,7 +26,7 @@ import numpy as np
 from ..core import se3
 from ..core.errors import InputError
 from ..core.frame import Frame
-from ..localization.base import MapUpdate, StepResult
+from ..localization.base import Branch, FinishResult, MapUpdate, StepResult
 from ..localization.odometry.local_map import voxel_centroids
 
 __all__ = ["DriftingGroundTruth"]
@@ -48,7 +48,7 @@ class DriftingGroundTruth:
         seed: seed of the noise.
     """
 
-    map = None
+    corrects_poses = False
 
     def __init__(self, yaw_deg_per_m: float = 0.5, scale_error: float = 0.01, noise_deg: float = 0.0,
                  noise_m: float = 0.0, up=(0.0, 0.0, 1.0), pivot_depth: float = 2.0, map_every: int = 5,
@@ -67,7 +67,15 @@ class DriftingGroundTruth:
         self._prev_gt: np.ndarray | None = None
         self._gt0: np.ndarray | None = None
 
+    def attach_map(self, voxel_map) -> None:
+        """The map is not used (poses come from ground truth): ignored."""
+
+    def finish(self) -> FinishResult:
+        """Nothing to correct at the end of a run."""
+        return FinishResult()
+
     def step(self, frame: Frame) -> StepResult:
+        """The drifted pose of ``frame`` (branch ``"drift"``; ``"skipped"`` when it is empty)."""
         if frame.gt_pose is None:
             raise InputError(f"frame {frame.index}: DriftingGroundTruth needs ground-truth poses")
         gt = np.asarray(frame.gt_pose, dtype=np.float64)
@@ -91,13 +99,13 @@ class DriftingGroundTruth:
             self.pose = se3.make_pose(se3.orthonormalize(pose[:3, :3]), pose[:3, 3])
         self._prev_gt = gt
         if len(frame.points) == 0:
-            return StepResult(frame.index, frame.stamp, self.pose.copy(), "skipped", flagged=True,
+            return StepResult(frame.index, frame.stamp, self.pose.copy(), Branch.SKIPPED, flagged=True,
                               message="empty frame")
         update = None
         if frame.index % self.every == 0:
             pts = frame.points
             if self.voxel > 0:
                 pts, _ = voxel_centroids(pts, self.voxel)
-            update = MapUpdate(se3.transform_points(self.pose, pts), self.pose[:3, 3].copy())
-        return StepResult(frame.index, frame.stamp, self.pose.copy(), "drift", keyframe=update is not None,
+            update = MapUpdate(se3.transform_points(self.pose, pts), self.pose[:3, 3].copy(), self.pose.copy())
+        return StepResult(frame.index, frame.stamp, self.pose.copy(), Branch.DRIFT, keyframe=update is not None,
                           map_update=update)

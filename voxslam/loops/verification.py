@@ -9,20 +9,20 @@ keyframes may have moved that guess (translation m, rotation deg). Verification:
    dropped before any registration.
 2. **ICP from the guess**: point-to-plane (:func:`voxslam.localization.registration.register`), first at
    the coarse correspondence distance, then at the fine one, each run to convergence
-   (relative criteria :data:`LOOP_ICP_RELATIVE_CRITERIA`, at most ``icp.max_iterations``).
+   (relative criteria :data:`LOOP_ICP_RELATIVE_CRITERIA`, at most :data:`LOOP_ICP`'s iterations).
 3. **Coarse global registration** (FPFH features + RANSAC, seeded, on 2x coarser copies
    of the clouds) when ICP from the guess
    fails and the allowance exceeds the ICP basin (the coarse correspondence distance or
-   ``icp_basin_angle_deg``), or always (``coarse = "always"``); its result is refined by
+   :data:`ICP_BASIN_ANGLE_DEG`), or always (``coarse = "always"``); its result is refined by
    the same two ICP passes and the better passing result (by fitness) is kept.
 4. **Acceptance**, all of:
    - fitness (fraction of ``i``'s points with a partner within the fine distance) >=
      ``min_fitness`` and the reverse overlap (fraction of ``j``'s points explained) >=
      ``min_overlap``: the views share enough surface;
-   - inlier RMSE <= ``max_rmse_factor x`` the fine distance (random pairs within a
+   - inlier RMSE <= :data:`MAX_RMSE_FACTOR` x the fine distance (random pairs within a
      distance ``d`` have an RMSE near ``0.77 d``; aligned views ``0.35..0.55 d`` depending on
      the sensor noise);
-   - conditioning >= ``min_conditioning``: the smallest eigenvalue of the mean
+   - conditioning >= :data:`MIN_CONDITIONING`: the smallest eigenvalue of the mean
      ``n n^T`` of the matched target normals (1/3 for three orthogonal planes seen
      equally, ~0 for a single plane or a corridor, which cannot fix a translation);
    - the correction ``inv(guess) @ result`` within the allowance: a loop that claims more
@@ -42,7 +42,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from ..core import se3
-from ..core.config import IcpConfig, LoopClosureConfig, PreprocessConfig
+from ..core.config import IcpConfig, LoopClosureConfig
 from ..localization.odometry.local_map import voxel_centroids
 from ..localization.preprocess import finite_points, range_filter
 from ..localization.registration import pose_distance, register
@@ -51,6 +51,33 @@ from .graph import information_matrix
 __all__ = ["NodeCloud", "LoopCheck", "make_node_cloud", "verify_loop", "overlap_fraction", "conditioning"]
 
 _reg = o3d.pipelines.registration
+
+#: Fixed settings of loop verification (formerly ``loop_closure.*`` config keys, with the
+#: values of the shipped configs). Distances are factors of the keyframe clouds' voxel
+#: (``map.voxel_size``).
+COARSE_DISTANCE_FACTOR = 4.0     #: coarse ICP correspondence distance = factor x voxel (the ICP basin)
+FINE_DISTANCE_FACTOR = 1.5       #: fine ICP / fitness / information distance = factor x voxel
+ICP_BASIN_ANGLE_DEG = 10.0       #: ICP from the guess is trusted for rotation errors up to this (deg)
+FPFH_RADIUS_FACTOR = 5.0         #: FPFH feature radius = factor x voxel
+RANSAC_MAX_ITERATIONS = 20000    #: RANSAC iterations at most (stops at 0.999 confidence)
+MAX_RMSE_FACTOR = 0.6            #: accept: inlier RMSE <= factor x the fine distance (random pairs: ~0.77)
+MIN_CONDITIONING = 0.02          #: accept: smallest eigenvalue of the mean n n^T of the matched normals (1/3 = isotropic)
+
+#: The keyframe clouds' preprocessing: the values the loop closure read from the thesis's
+#: ``preprocess`` section before it had its own (they are the thesis's per-frame values).
+#: Range crop: none (``NODE_MAX_RANGE`` 0 = no far limit), as before; the odometry crops its
+#: frames at ``sensor.max_range`` (5 m). Making the keyframe clouds follow ``sensor`` would
+#: change which loops are found and accepted -- left for a later, behaviour-changing change.
+NODE_MIN_RANGE = 0.0
+NODE_MAX_RANGE = 0.0
+NODE_OUTLIER_NB_NEIGHBORS = 20   #: statistical outlier filter: neighbours
+NODE_OUTLIER_STD_RATIO = 2.0     #: ... and std-dev multiplier
+NODE_NORMAL_RADIUS_FACTOR = 15.0  #: normals within factor x voxel ...
+NODE_NORMAL_MAX_NN = 30          #: ... and at most this many neighbours
+
+#: The loop registrations' ICP: point-to-plane, at most 50 iterations (its relative criteria
+#: are replaced by :data:`LOOP_ICP_RELATIVE_CRITERIA`).
+LOOP_ICP = IcpConfig(method="point_to_plane", max_iterations=50)
 
 
 class NodeCloud:
@@ -100,32 +127,31 @@ class NodeCloud:
         return f"NodeCloud({len(self)} points)"
 
 
-def make_node_cloud(points: np.ndarray, preprocess_cfg: PreprocessConfig, voxel_size: float,
-                    max_points: int | None = None, seed: int = 0) -> NodeCloud:
+def make_node_cloud(points: np.ndarray, voxel_size: float, max_points: int | None = None,
+                    seed: int = 0) -> NodeCloud:
     """A keyframe's :class:`NodeCloud` from raw sensor-frame points, kept in the sensor frame.
 
-    The ``preprocess`` chain of the config at ``voxel_size``: non-finite points and the range
-    crop dropped, voxel centroids (one fused pass, :func:`voxslam.localization.odometry.local_map.voxel_centroids`,
+    The thesis's preprocessing chain at ``voxel_size`` (this module's ``NODE_*`` constants):
+    non-finite points and the range crop (none) dropped, voxel centroids (one fused pass, :func:`voxslam.localization.odometry.local_map.voxel_centroids`,
     cells ``floor(p / voxel_size)``), a seeded random thinning to at most ``max_points``
     (bounds the cost of every later registration whatever the sensor's resolution),
-    statistical outlier removal if enabled, normals at ``voxel_size x normal_radius_factor``
-    (at most ``normal_max_nn`` neighbours) oriented towards the sensor.
+    statistical outlier removal, normals at ``voxel_size x NODE_NORMAL_RADIUS_FACTOR`` (at
+    most ``NODE_NORMAL_MAX_NN`` neighbours) oriented towards the sensor.
     """
     pts = finite_points(points)
-    if preprocess_cfg.downsample and len(pts):
-        pts, _ = voxel_centroids(pts, float(voxel_size), preprocess_cfg.min_range, preprocess_cfg.max_range)
+    if len(pts):
+        pts, _ = voxel_centroids(pts, float(voxel_size), NODE_MIN_RANGE, NODE_MAX_RANGE)
     else:
-        pts = range_filter(pts, preprocess_cfg.min_range, preprocess_cfg.max_range)
+        pts = range_filter(pts, NODE_MIN_RANGE, NODE_MAX_RANGE)
     if max_points is not None and len(pts) > max_points:
         keep = np.random.default_rng(seed).choice(len(pts), size=int(max_points), replace=False)
         pts = pts[np.sort(keep)]
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(pts, dtype=np.float64)))
-    if preprocess_cfg.outlier_removal and len(cloud.points) > preprocess_cfg.outlier_nb_neighbors:
-        cloud, _ = cloud.remove_statistical_outlier(preprocess_cfg.outlier_nb_neighbors,
-                                                    preprocess_cfg.outlier_std_ratio)
+    if len(cloud.points) > NODE_OUTLIER_NB_NEIGHBORS:
+        cloud, _ = cloud.remove_statistical_outlier(NODE_OUTLIER_NB_NEIGHBORS, NODE_OUTLIER_STD_RATIO)
     if len(cloud.points):
         cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(
-            radius=float(voxel_size) * preprocess_cfg.normal_radius_factor, max_nn=preprocess_cfg.normal_max_nn))
+            radius=float(voxel_size) * NODE_NORMAL_RADIUS_FACTOR, max_nn=NODE_NORMAL_MAX_NN))
         cloud.orient_normals_towards_camera_location(np.zeros(3))
     normals = np.asarray(cloud.normals) if cloud.has_normals() else np.zeros((0, 3))
     return NodeCloud(np.asarray(cloud.points), normals, cloud)
@@ -199,9 +225,8 @@ def conditioning(normals: np.ndarray) -> float:
 LOOP_ICP_RELATIVE_CRITERIA = 1e-6
 
 
-def _icp(source: NodeCloud, target: NodeCloud, init: np.ndarray, coarse: float, fine: float,
-         icp_cfg: IcpConfig) -> np.ndarray | None:
-    icp_cfg = dataclasses.replace(icp_cfg, relative_fitness=LOOP_ICP_RELATIVE_CRITERIA,
+def _icp(source: NodeCloud, target: NodeCloud, init: np.ndarray, coarse: float, fine: float) -> np.ndarray | None:
+    icp_cfg = dataclasses.replace(LOOP_ICP, relative_fitness=LOOP_ICP_RELATIVE_CRITERIA,
                                   relative_rmse=LOOP_ICP_RELATIVE_CRITERIA)
     res = register(source._cloud, target._cloud, init, coarse, icp_cfg)
     if not res.valid:
@@ -212,8 +237,8 @@ def _icp(source: NodeCloud, target: NodeCloud, init: np.ndarray, coarse: float, 
 
 def _fpfh_ransac(source: NodeCloud, target: NodeCloud, voxel: float, cfg: LoopClosureConfig,
                  seed: int) -> np.ndarray | None:
-    radius = cfg.fpfh_radius_factor * voxel
-    dist = cfg.fine_distance_factor * 2.0 * voxel          # the features' cloud is 2x coarser
+    radius = FPFH_RADIUS_FACTOR * voxel
+    dist = FINE_DISTANCE_FACTOR * 2.0 * voxel          # the features' cloud is 2x coarser
     src, src_f = source.features(voxel, radius)
     tgt, tgt_f = target.features(voxel, radius)
     if len(src.points) < 10 or len(tgt.points) < 10:
@@ -223,7 +248,7 @@ def _fpfh_ransac(source: NodeCloud, target: NodeCloud, voxel: float, cfg: LoopCl
         result = _reg.registration_ransac_based_on_feature_matching(
             src, tgt, src_f, tgt_f, True, dist, _reg.TransformationEstimationPointToPoint(False), 3,
             [_reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), _reg.CorrespondenceCheckerBasedOnDistance(dist)],
-            _reg.RANSACConvergenceCriteria(int(cfg.ransac_max_iterations), 0.999))
+            _reg.RANSACConvergenceCriteria(RANSAC_MAX_ITERATIONS, 0.999))
     t = np.asarray(result.transformation, dtype=np.float64)
     if not np.isfinite(t).all() or len(result.correspondence_set) < 3:
         return None
@@ -232,7 +257,7 @@ def _fpfh_ransac(source: NodeCloud, target: NodeCloud, voxel: float, cfg: LoopCl
 
 def _evaluate(source: NodeCloud, target: NodeCloud, transformation: np.ndarray, guess: np.ndarray,
               allowance: tuple[float, float], voxel: float, cfg: LoopClosureConfig) -> dict:
-    fine = cfg.fine_distance_factor * voxel
+    fine = FINE_DISTANCE_FACTOR * voxel
     d, idx = _match(source, target, transformation, fine)
     fitness = len(d) / max(len(source), 1)
     overlap = overlap_fraction(target, source, se3.inverse(transformation), fine)
@@ -244,11 +269,11 @@ def _evaluate(source: NodeCloud, target: NodeCloud, transformation: np.ndarray, 
         reasons.append(f"fitness {fitness:.2f} < {cfg.min_fitness}")
     if not overlap >= cfg.min_overlap:
         reasons.append(f"overlap {overlap:.2f} < {cfg.min_overlap}")
-    max_rmse = cfg.max_rmse_factor * fine
+    max_rmse = MAX_RMSE_FACTOR * fine
     if not rmse <= max_rmse:
         reasons.append(f"rmse {rmse:.4f} m > {max_rmse:.4f}")
-    if not cond >= cfg.min_conditioning:
-        reasons.append(f"conditioning {cond:.3f} < {cfg.min_conditioning}")
+    if not cond >= MIN_CONDITIONING:
+        reasons.append(f"conditioning {cond:.3f} < {MIN_CONDITIONING}")
     if not correction[0] <= allowance[0]:
         reasons.append(f"correction {correction[0]:.3f} m > allowed {allowance[0]:.3f}")
     if not correction[1] <= allowance[1]:
@@ -258,7 +283,7 @@ def _evaluate(source: NodeCloud, target: NodeCloud, transformation: np.ndarray, 
 
 
 def verify_loop(source: NodeCloud, target: NodeCloud, guess: np.ndarray, allowance: tuple[float, float],
-                cfg: LoopClosureConfig, icp_cfg: IcpConfig, voxel_size: float, *, seed: int = 0) -> LoopCheck:
+                cfg: LoopClosureConfig, voxel_size: float, *, seed: int = 0) -> LoopCheck:
     """Verify a loop candidate (see the module docstring for the tests).
 
     Args:
@@ -267,15 +292,14 @@ def verify_loop(source: NodeCloud, target: NodeCloud, guess: np.ndarray, allowan
         guess: 4x4 ``j_T_i`` from the current estimate (``inv(P_j) @ P_i``).
         allowance: ``(m, deg)``: the largest correction of the guess the drift can explain.
         cfg: the ``loop_closure`` config section.
-        icp_cfg: the ``icp`` section (iterations, convergence).
         voxel_size: the clouds' voxel size (m); correspondence distances scale with it.
         seed: seed of the RANSAC stage.
     Returns:
         A :class:`LoopCheck` (``accepted`` and the registered ``j_T_i`` with its information).
     """
     guess = np.asarray(guess, dtype=np.float64)
-    coarse_d = cfg.coarse_distance_factor * voxel_size
-    fine_d = cfg.fine_distance_factor * voxel_size
+    coarse_d = COARSE_DISTANCE_FACTOR * voxel_size
+    fine_d = FINE_DISTANCE_FACTOR * voxel_size
     check = LoopCheck(False, guess.copy(), guess.copy(), allowance=(float(allowance[0]), float(allowance[1])))
     gate_d = allowance[0] + fine_d
     check.predicted_overlap = overlap_fraction(source, target, guess, gate_d)
@@ -284,15 +308,15 @@ def verify_loop(source: NodeCloud, target: NodeCloud, guess: np.ndarray, allowan
         return check
 
     tried: list[tuple[str, np.ndarray, dict]] = []
-    t = _icp(source, target, guess, coarse_d, fine_d, icp_cfg)
+    t = _icp(source, target, guess, coarse_d, fine_d)
     if t is not None:
         tried.append(("icp", t, _evaluate(source, target, t, guess, allowance, voxel_size, cfg)))
-    basin_exceeded = allowance[0] > coarse_d or allowance[1] > cfg.icp_basin_angle_deg
+    basin_exceeded = allowance[0] > coarse_d or allowance[1] > ICP_BASIN_ANGLE_DEG
     need_coarse = cfg.coarse == "always" or (cfg.coarse == "auto" and basin_exceeded
                                              and not any(not ev["reason"] for _, _, ev in tried))
     if need_coarse:
         t0 = _fpfh_ransac(source, target, voxel_size, cfg, seed)
-        t = _icp(source, target, t0, coarse_d, fine_d, icp_cfg) if t0 is not None else None
+        t = _icp(source, target, t0, coarse_d, fine_d) if t0 is not None else None
         if t is not None:
             tried.append(("fpfh_ransac+icp", t, _evaluate(source, target, t, guess, allowance, voxel_size, cfg)))
     if not tried:

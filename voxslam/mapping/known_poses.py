@@ -3,12 +3,14 @@
 With the ground-truth poses this builds the thesis's "original map", the reference the
 localizer's map is compared against. Each frame's points (sensor frame) are moved into
 the world by their ``world_T_sensor`` pose and inserted with ray casting from the pose's
-origin (the sensor position), under the map's ``max_range`` / ``ray_casting`` settings.
+origin (the sensor position), under the map's ``max_range`` (the config's ``sensor.max_range``) /
+``ray_casting`` settings.
 
 Example::
 
     from voxslam.mapping import build_map
-    vmap = build_map(voxslam.default_dataset(limit=100), map_config=cfg.map, stride=5)
+    vmap = build_map(voxslam.default_dataset(limit=100), map_config=cfg.map, max_range=cfg.sensor.max_range,
+                     stride=5)
     centres = vmap.occupied_centers()
 """
 
@@ -67,7 +69,8 @@ def _pose_array(poses):
     return arr
 
 
-def build_map(frames: Iterable[Frame], poses=None, map_config: MapConfig | None = None, *, stride: int = 1,
+def build_map(frames: Iterable[Frame], poses=None, map_config: MapConfig | None = None, *,
+              max_range: float | None = None, stride: int = 1,
               max_frames: int | None = None, voxel_map: VoxelMap | None = None, progress: bool = False,
               callback=None) -> VoxelMap:
     """Integrate a sequence of frames into a voxel map.
@@ -78,6 +81,8 @@ def build_map(frames: Iterable[Frame], poses=None, map_config: MapConfig | None 
             :class:`~voxslam.core.trajectory.Trajectory` / (N, 4, 4) array of ``world_T_sensor``
             poses, the k-th pose belonging to the k-th frame of ``frames``.
         map_config: settings of a new map (default ``MapConfig()``); ignored with ``voxel_map``.
+        max_range: ray cut of a new map (m; the config's ``sensor.max_range``, 0 = unlimited;
+            default :data:`voxslam.core.config.SENSOR_MAX_RANGE`); ignored with ``voxel_map``.
         stride: integrate every ``stride``-th frame (positions 0, stride, 2*stride, ...).
         max_frames: integrate at most this many frames.
         voxel_map: integrate into this existing map instead of a new one.
@@ -94,7 +99,7 @@ def build_map(frames: Iterable[Frame], poses=None, map_config: MapConfig | None 
         raise InputError(f"stride must be an integer >= 1, got {stride!r}")
     if max_frames is not None and (int(max_frames) != max_frames or max_frames < 0):
         raise InputError(f"max_frames must be an integer >= 0 or None, got {max_frames!r}")
-    vmap = voxel_map if voxel_map is not None else VoxelMap.from_config(map_config or MapConfig())
+    vmap = voxel_map if voxel_map is not None else VoxelMap.from_config(map_config or MapConfig(), max_range)
     pose_arr = _pose_array(poses)
     try:
         total = len(frames)  # type: ignore[arg-type]
@@ -165,13 +170,15 @@ class _ScanCollector:
         return InsertStats(points=len(points), used=len(points))
 
 
-def sweep_voxel_sizes(scans, voxel_sizes, map_config: MapConfig | None = None) -> list[SweepRow]:
+def sweep_voxel_sizes(scans, voxel_sizes, map_config: MapConfig | None = None,
+                      max_range: float | None = None) -> list[SweepRow]:
     """Build one map per voxel size from the same world scans (see :func:`world_scans`)
-    and report cell counts, memory and insertion time."""
+    and report cell counts, memory and insertion time (rays cut at ``max_range``, as in
+    :func:`build_map`)."""
     base = map_config or MapConfig()
     rows = []
     for voxel in voxel_sizes:
-        vmap = VoxelMap.from_config(dataclasses.replace(base, voxel_size=float(voxel)))
+        vmap = VoxelMap.from_config(dataclasses.replace(base, voxel_size=float(voxel)), max_range)
         started = time.perf_counter()
         for points, origin in scans:
             vmap.insert(points, origin)

@@ -18,10 +18,11 @@ Conventions of the numbers:
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 from ..core.errors import DatasetError, TrajectoryError
-from ..core.trajectory import Trajectory
+from ..core.trajectory import Trajectory, TrajectoryOrderWarning
 from . import metrics as M
 from .loop_audit import loop_metrics
 from .results import resolve_run_dir
@@ -47,7 +48,9 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
     ``fps``, ``ate_rmse_m``, ``ate_median_m``, ``ate_max_m``, ``rpe_trans_rmse_m``,
     ``rpe_rot_rmse_deg``, ``drift_trans_pct``, ``drift_rot_deg_per_m``,
     ``chamfer_ref_to_est_m``, ``chamfer_est_to_ref_m``, ``fscore`` (keyed by τ),
-    ``keyframes``, ``map_updates``; plus branch counts, per-stage times and map sizes.
+    ``keyframes``, ``map_updates``; plus branch counts, per-stage times and map sizes; with
+    loop closure (``result.loops``) also ``loops_accepted``, ``loops_rejected``,
+    ``loop_closure_time_s`` and :func:`~voxslam.validation.loop_audit.loop_metrics`.
     """
     out: dict = {
         "dataset": result.name,
@@ -82,10 +85,10 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
         out.update(M.evaluate_map(est_points, result.reference_points, taus=taus))
     else:
         warnings.append("no reference map or empty estimated map: map metrics not computed")
-    for key in ("loops_accepted", "loops_rejected", "ate_rmse_before_loops_m", "loop_closure_time_s"):
-        if key in result.extras:
-            out[key] = result.extras[key]
-    if "poses_before_loops" in result.extras:  # loop closure ran: the odometry-alone numbers too
+    if result.loops is not None:  # loop closure ran: its counts and the odometry-alone numbers too
+        out["loops_accepted"] = result.loops.accepted
+        out["loops_rejected"] = result.loops.rejected
+        out["loop_closure_time_s"] = result.loops.time_s
         out.update(loop_metrics(result, taus=taus, align=align))
     out["warnings"] = warnings
     return out
@@ -98,9 +101,14 @@ def _read_any(path: Path) -> Trajectory:
 
 def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *, align: str = "se3",
                    max_diff: float = 0.01, drift_lengths=None, rpe_delta: float = 1,
-                   rpe_unit: str = "frames") -> dict:
+                   rpe_unit: str = "frames", offset: float = 0.0, association: str = "auto") -> dict:
     """Trajectory metrics of two TUM/KITTI files, or of a results folder's estimate vs its
-    ground truth. KITTI files (no stamps) are associated by line; TUM files by stamp."""
+    ground truth. ``association="auto"``: KITTI files (no stamps) are associated by line, TUM
+    files by stamp (after adding ``offset`` s to the estimate's stamps); ``"stamps"`` or
+    ``"index"`` force one (CLI ``voxslam evaluate --association``, ``--t-offset``)."""
+    if association not in ("auto", "stamps", "index"):
+        raise TrajectoryError(f"association={association!r}: use 'auto', 'stamps' or 'index' "
+                              "(CLI: --association auto|stamps|index)")
     est_path = Path(estimate)
     if est_path.is_dir():
         run_dir = resolve_run_dir(est_path)
@@ -112,15 +120,21 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
                                    "pass a reference file")
     if reference is None:
         raise TrajectoryError("evaluate needs a reference trajectory file (or a results folder)")
-    est, ref = _read_any(est_path), _read_any(Path(reference))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TrajectoryOrderWarning)
+        est, ref = _read_any(est_path), _read_any(Path(reference))
     kitti = _is_kitti(est_path) or _is_kitti(Path(reference))
     lengths = drift_lengths
     if lengths is None:
         path_length = ref.path_length()
         lengths = M.KITTI_LENGTHS if path_length > 1000 else INDOOR_DRIFT_LENGTHS
-    out = M.evaluate_trajectory(est, ref, association="index" if kitti else "stamps", max_diff=max_diff,
+    if association == "auto":
+        association = "index" if kitti else "stamps"
+    out = M.evaluate_trajectory(est, ref, association=association, max_diff=max_diff, offset=offset,
                                 align=align, rpe_delta=rpe_delta, rpe_unit=rpe_unit, drift_lengths=lengths)
     out["estimate"], out["reference"] = str(est_path), str(reference)
+    out["warnings"] = [str(w.message) for w in caught if issubclass(w.category, TrajectoryOrderWarning)] + \
+        list(out.get("warnings", []))
     return out
 
 

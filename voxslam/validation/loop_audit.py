@@ -8,14 +8,17 @@ loop is *false* when the two disagree by more than ``max_distance`` (default 10 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..core import se3
 from ..core.errors import InputError
 from ..core.trajectory import Trajectory, anchor_to_ground_truth
+from ..loops.report import LoopRecord, LoopStatus
 from . import metrics as M
 
-__all__ = ["loop_error", "false_loops", "loop_metrics", "FALSE_LOOP_DISTANCE", "FALSE_LOOP_ANGLE_DEG"]
+__all__ = ["FalseLoop", "loop_error", "false_loops", "loop_metrics", "FALSE_LOOP_DISTANCE", "FALSE_LOOP_ANGLE_DEG"]
 
 #: A loop whose relative pose is off by more than this from ground truth is false (m).
 FALSE_LOOP_DISTANCE = 0.10
@@ -39,58 +42,67 @@ def loop_error(claimed_j_T_i: np.ndarray, gt_pose_i: np.ndarray, gt_pose_j: np.n
     return se3.pose_distance(se3.inverse(gt_rel) @ claimed)
 
 
-def false_loops(loops: list[dict], ground_truth: np.ndarray, *, max_distance: float = FALSE_LOOP_DISTANCE,
-                max_angle_deg: float = FALSE_LOOP_ANGLE_DEG, accepted_only: bool = True) -> list[dict]:
+@dataclass
+class FalseLoop:
+    """A loop record that disagrees with ground truth by ``error_m`` (m) / ``error_deg`` (deg)."""
+
+    record: LoopRecord
+    error_m: float
+    error_deg: float
+
+
+def false_loops(loops: list[LoopRecord], ground_truth: np.ndarray, *, max_distance: float = FALSE_LOOP_DISTANCE,
+                max_angle_deg: float = FALSE_LOOP_ANGLE_DEG, accepted_only: bool = True) -> list[FalseLoop]:
     """The loops whose relative pose disagrees with ground truth beyond the thresholds.
 
     Args:
-        loops: loop records as in ``Result.extras["loops"]`` (keys ``frame_i``, ``frame_j``
-            (frame indices), ``transformation`` (``j_T_i``), ``status``).
+        loops: :class:`~voxslam.loops.report.LoopRecord` list (``Result.loops.loops``); a
+            record's ``transformation`` is its ``j_T_i``.
         ground_truth: (F, 4, 4) ground-truth poses indexed by *position in the run*
             (``Result.ground_truth.poses``); a record's frames are looked up through its
-            ``pos_i`` / ``pos_j`` keys (the positions of its frames in the run).
+            ``pos_i`` / ``pos_j`` (the positions of its frames in the run).
         max_distance, max_angle_deg: the false-loop thresholds (10 cm, 5 deg).
-        accepted_only: only audit loops whose ``status`` is ``"accepted"`` (those that
-            survived verification and the optimiser); otherwise every record that has a
-            registered transformation.
+        accepted_only: only audit loops whose ``status`` is ``LoopStatus.ACCEPTED`` (those
+            that survived verification and the optimiser); otherwise every record that has
+            a registered transformation.
     Returns:
-        Copies of the false loop records with ``error_m`` / ``error_deg`` added.
+        One :class:`FalseLoop` per false record, in input order.
     """
     gt = np.asarray(ground_truth, dtype=np.float64)
     out = []
     for rec in loops:
-        if accepted_only and rec.get("status") != "accepted":
+        if accepted_only and rec.status != LoopStatus.ACCEPTED:
             continue
-        if rec.get("transformation") is None:
+        if rec.transformation is None:
             continue
-        err_m, err_deg = loop_error(rec["transformation"], gt[rec["pos_i"]], gt[rec["pos_j"]])
+        err_m, err_deg = loop_error(rec.transformation, gt[rec.pos_i], gt[rec.pos_j])
         if err_m > max_distance or err_deg > max_angle_deg:
-            out.append({**rec, "error_m": err_m, "error_deg": err_deg})
+            out.append(FalseLoop(rec, err_m, err_deg))
     return out
 
 
 def loop_metrics(result, *, taus=(0.2, 0.1, 0.05), align: str = "se3") -> dict:
     """Before/after numbers of a run with loop closure (keys for ``metrics.json``).
 
-    Needs ``result.extras["poses_before_loops"]`` (the odometry alone); returns ``{}``
-    otherwise. Keys: ``ate_rmse_before_loops_m`` (same alignment as ``ate_rmse_m``),
+    Needs ``result.loops`` (a :class:`~voxslam.loops.report.LoopClosureReport`: the
+    odometry alone in ``poses_before_loops``); returns ``{}`` otherwise. Keys: ``ate_rmse_before_loops_m`` (same alignment as ``ate_rmse_m``),
     ``loops_false`` (accepted loops off by more than 10 cm / 5 deg from ground truth), and
     with a reference map ``chamfer_est_to_ref_before_loops_m``,
     ``chamfer_ref_to_est_before_loops_m`` and ``fscore_before_loops`` (the odometry's map,
-    ``extras["map_before_loops"]``, anchored through the odometry's first pose). NaN /
+    ``result.loops.map_before_loops``, anchored through the odometry's first pose). NaN /
     absent when ground truth is missing.
     """
-    extras = result.extras
-    if "poses_before_loops" not in extras:
+    report = result.loops
+    if report is None:
         return {}
     out: dict = {"ate_rmse_before_loops_m": float("nan")}
     gt = result.ground_truth
     if gt is None or len(gt) < 3:
         return out
-    before = Trajectory(result.trajectory.stamps, np.array(extras["poses_before_loops"]))
+    before = Trajectory(result.trajectory.stamps, np.array(report.poses_before_loops))
     out["ate_rmse_before_loops_m"] = float(M.ate(before.poses, gt.poses, align=align).rmse)
-    out["loops_false"] = len(false_loops(extras.get("loops", []), gt.poses))
-    vmap = extras.get("map_before_loops")
+    out["loops_false"] = len(false_loops(report.loops, gt.poses))
+    vmap = report.map_before_loops
     ref = result.reference_points
     if vmap is not None and ref is not None and len(ref):
         pts = vmap.occupied_centers()

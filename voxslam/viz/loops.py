@@ -36,15 +36,18 @@ def before_after(result) -> dict:
 
     Returns a dict with ``stamps`` (F,), ``gt`` / ``before`` / ``after`` (F, 3) positions in
     the ground-truth frame (each estimate aligned by its own Umeyama SE(3) fit, as ATE
-    does), ``ate_before`` / ``ate_after`` (F,) per-frame errors (m) and ``loops`` (records).
+    does), ``ate_before`` / ``ate_after`` (F,) per-frame errors (m) and ``loops``
+    (:class:`~voxslam.loops.report.LoopRecord` list; empty without loop closure, when
+    ``before`` is the trajectory itself).
     """
     if result.ground_truth is None:
         raise ValueError("before_after needs a run with ground truth")
     gt = result.ground_truth.poses
+    report = result.loops
     out = {"stamps": np.asarray(result.trajectory.stamps), "gt": gt[:, :3, 3].copy(),
-           "loops": list(result.extras.get("loops", []))}
-    for key, poses in (("before", np.array(result.extras.get("poses_before_loops", result.trajectory.poses))),
-                       ("after", result.trajectory.poses)):
+           "loops": list(report.loops) if report is not None else []}
+    before = report.poses_before_loops if report is not None else result.trajectory.poses
+    for key, poses in (("before", np.array(before)), ("after", result.trajectory.poses)):
         a = M.ate(poses, gt)
         out[key] = np.asarray(a.aligned_positions)
         out[f"ate_{key}"] = np.asarray(a.errors)
@@ -57,11 +60,12 @@ def _axes(ax, figsize=(6, 6)):
     return ax
 
 
-def plot_loop_trajectories(gt: np.ndarray, before: np.ndarray, after: np.ndarray, loops: list[dict], ax=None, *,
+def plot_loop_trajectories(gt: np.ndarray, before: np.ndarray, after: np.ndarray, loops: list, ax=None, *,
                            plane: str = "xy", show_rejected: bool = False, title: str = "loop closure (top view)"):
     """Top view of ground truth, odometry alone and the corrected trajectory (m), with each
     loop edge drawn between the corrected positions of its two frames (green accepted, red
-    pruned by the optimiser, grey rejected by verification if ``show_rejected``)."""
+    pruned by the optimiser, grey rejected by verification if ``show_rejected``); ``loops``
+    are :class:`~voxslam.loops.report.LoopRecord` (``Result.loops.loops``)."""
     ax = _axes(ax)
     i, j = _PLANES[plane]
     ax.plot(gt[:, i], gt[:, j], color="k", lw=1.2, label="ground truth")
@@ -69,10 +73,10 @@ def plot_loop_trajectories(gt: np.ndarray, before: np.ndarray, after: np.ndarray
     ax.plot(after[:, i], after[:, j], color="tab:blue", lw=1.5, label="with loop closure")
     drawn = set()
     for rec in loops:
-        status = rec.get("status", "rejected")
-        if status == "rejected" and (not show_rejected or rec.get("transformation") is None):
+        status = str(rec.status)
+        if status == "rejected" and (not show_rejected or rec.transformation is None):
             continue
-        a, b = after[rec["pos_i"]], after[rec["pos_j"]]
+        a, b = after[rec.pos_i], after[rec.pos_j]
         ax.plot([a[i], b[i]], [a[j], b[j]], color=STATUS_COLORS[status], lw=1.0,
                 ls="--" if status != "accepted" else "-",
                 label=f"loop ({status})" if status not in drawn else None, zorder=4)
@@ -99,15 +103,15 @@ def plot_ate_before_after(stamps: np.ndarray, ate_before: np.ndarray, ate_after:
     return ax
 
 
-def plot_loop_scores(loops: list[dict], ax=None, *, min_fitness: float | None = None,
+def plot_loop_scores(loops: list, ax=None, *, min_fitness: float | None = None,
                      max_rmse: float | None = None, title: str = "verified loop candidates"):
     """Fitness vs inlier RMSE of every registered candidate, coloured by status, with the
     acceptance thresholds as lines."""
     ax = _axes(ax, (5, 4))
     for status, color in STATUS_COLORS.items():
-        recs = [r for r in loops if r.get("status") == status and r.get("transformation") is not None]
+        recs = [r for r in loops if r.status == status and r.transformation is not None]
         if recs:
-            ax.scatter([r["fitness"] for r in recs], [r["rmse_m"] for r in recs], color=color, s=18,
+            ax.scatter([r.fitness for r in recs], [r.rmse_m for r in recs], color=color, s=18,
                        label=f"{status} ({len(recs)})")
     if min_fitness is not None:
         ax.axvline(min_fitness, color="k", ls=":", lw=0.8)

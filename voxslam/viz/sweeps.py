@@ -30,7 +30,7 @@ _LABELS = {
     "noise.std": "noise σ [m]",
     "noise.probability": "noise probability",
     "map.voxel_size": "map voxel size [m]",
-    "preprocess.voxel_size": "downsampling voxel [m]",
+    "odometry.voxel_factor": "odometry cell / map voxel",
 }
 
 

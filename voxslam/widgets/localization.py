@@ -13,6 +13,7 @@ from ..core import se3
 from ..core.config import Config, PreprocessConfig
 from ..localization.preprocess import preprocess_frame, preprocess_stages
 from ..localization.registration import pose_distance, register
+from ..localization.thesis import frame_preprocessing
 from ..viz.localization import (
     plot_branches,
     plot_pair_top,
@@ -87,19 +88,20 @@ def icp_pair_explorer(source_points: np.ndarray, target_points: np.ndarray, conf
     config = config or Config()
     offset = _slider(float, 5.0, -30.0, 30.0, 1.0, "extra offset x [cm]")
     yaw = _slider(float, 3.0, -20.0, 20.0, 0.5, "extra yaw [deg]")
-    dist = _slider(float, config.frame_to_frame.correspondence_distance, 0.02, 0.5, 0.01, "corr. distance [m]")
-    method = widgets.Dropdown(options=["point_to_plane", "point_to_point"], value=config.icp.method,
+    dist = _slider(float, config.thesis.correspondence_distance, 0.02, 0.5, 0.01, "corr. distance [m]")
+    method = widgets.Dropdown(options=["point_to_plane", "point_to_point"], value=config.thesis.icp_method,
                               description="method", style=_STYLE)
     out = widgets.Output()
-    target = preprocess_frame(target_points, np.eye(4), config.preprocess)
-    source0 = preprocess_frame(source_points, np.eye(4), config.preprocess)
+    prep = frame_preprocessing(config)   # the thesis's per-frame preprocessing
+    target = preprocess_frame(target_points, np.eye(4), prep)
+    source0 = preprocess_frame(source_points, np.eye(4), prep)
     base = np.eye(4) if true_motion is None else np.asarray(true_motion, dtype=np.float64)
 
     def redraw(*_):
         extra = se3.make_pose(se3.rotvec_to_matrix([0.0, np.radians(yaw.value), 0.0]), [offset.value / 100, 0, 0])
         start = base @ extra               # where the source starts (target frame)
         source = source0.at_pose(start)
-        res = register(source, target, None, dist.value, config.icp, method=method.value)
+        res = register(source, target, None, dist.value, method=method.value)
         after = source.transformed(res.transformation)
         with out:
             out.clear_output(wait=True)
@@ -120,11 +122,11 @@ def icp_pair_explorer(source_points: np.ndarray, target_points: np.ndarray, conf
 
 #: (config key, kind, low, high, step, label) of the keyframe explorer's sliders.
 _KEYFRAME_SLIDERS = [
-    ("frame_to_frame.check_every", int, 1, 20, 1, "check every n frames"),
-    ("frame_to_frame.min_fitness", float, 0.5, 1.0, 0.01, "f2f min fitness"),
-    ("frame_to_frame.max_rmse", float, 0.005, 0.1, 0.005, "f2f max RMSE [m]"),
-    ("frame_to_frame.max_step_distance", float, 0.01, 0.3, 0.01, "f2f max step [m]"),
-    ("frame_to_frame.max_step_angle_deg", float, 0.2, 10.0, 0.1, "f2f max step [deg]"),
+    ("thesis.check_every", int, 1, 20, 1, "check every n frames"),
+    ("thesis.min_fitness", float, 0.5, 1.0, 0.01, "f2f min fitness"),
+    ("thesis.max_rmse", float, 0.005, 0.1, 0.005, "f2f max RMSE [m]"),
+    ("thesis.max_step_distance", float, 0.01, 0.3, 0.01, "f2f max step [m]"),
+    ("thesis.max_step_angle_deg", float, 0.2, 10.0, 0.1, "f2f max step [deg]"),
     ("keyframe.min_distance", float, 0.02, 1.0, 0.01, "keyframe distance [m]"),
     ("keyframe.min_angle_deg", float, 0.5, 30.0, 0.5, "keyframe angle [deg]"),
     ("keyframe.novelty_threshold", float, 0.0, 0.5, 0.01, "novelty threshold"),

@@ -8,6 +8,12 @@ local voxel map of keyframes.
 - :mod:`.photometric` — colour alignment along the axes geometry leaves unconstrained.
 """
 
-from .localizer import BRANCHES, STAGES, LocalMapOdometry, MapRegistration, register_to_map
+from .localizer import (
+    BRANCHES,
+    STAGES,
+    LocalMapOdometry,
+    MapRegistration,
+    register_to_map,
+)
 
 __all__ = ["BRANCHES", "STAGES", "LocalMapOdometry", "MapRegistration", "register_to_map"]

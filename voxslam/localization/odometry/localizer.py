@@ -5,7 +5,8 @@ the thesis's structure — keyframes decided by motion from the last keyframe, a
 ratio deciding what enters the map — and replaces its registration by what real-time
 RGB-D odometry needs (KISS-ICP, KinectFusion):
 
-1. **Preprocess once** (``preprocess`` timing): range crop + voxel centroids in one pass
+1. **Preprocess once** (``preprocess`` timing): range crop (``sensor.min_range`` /
+   ``sensor.max_range``) + voxel centroids (cell ``odometry.voxel_factor x map.voxel_size``) in one pass
    over the raw frame (:func:`voxslam.localization.odometry.local_map.voxel_centroids`); the coarse cloud is
    downsampled from those centroids, not from the raw frame.
 2. **Motion prior** (``odometry.motion_prior``): the constant-velocity prediction
@@ -14,7 +15,7 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    a normal per map cell, built from the keyframes; with ``local_map: false`` the map holds
    only the previous frame (frame-to-frame, for the ablation).
 4. **Robust, coarse-to-fine ICP**: Gauss-Newton on point-to-plane residuals with an IRLS
-   kernel (``robust_kernel``, scale ``kernel_scale_factor x map_voxel_size``), first on the
+   kernel (``robust_kernel``, scale :data:`KERNEL_SCALE_FACTOR` x the map cell), first on the
    coarse cloud with a wider basin (``coarse_to_fine``), then on the full cloud. Residuals
    are weighted by their inverse variance (``depth_weighting``): the source point's from
    the depth-noise model (far points of a structured-light camera are much noisier, sigma
@@ -28,24 +29,26 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    seconds without an accepted registration the local map restarts from the current frame
    at the predicted pose (branch ``"reset"``), so a lost tracker tracks again (with the
    drift of the gap). An ill-conditioned translation (an eigenvalue of the mean ``n n^T``
-   of the matched normals below ``min_conditioning``: a wall, a corridor) falls back to
+   of the matched normals below :data:`MIN_CONDITIONING`: a wall, a corridor) falls back to
    the prior only along the unconstrained axes (solution remapping): the position along
-   them is the prior's, everything else the registration's (``StepResult.message`` says
-   so; the frame is not flagged). The jump test above ignores those axes (the
+   them is the prior's, everything else the registration's (``StepResult.degenerate_axes``
+   counts them; the frame is not flagged). The jump test above ignores those axes (the
    registration slides freely along them). With ``photometric`` and a coloured frame, the
    weak axes then get the shift that aligns the frame's colours with the last keyframes'
    (:mod:`voxslam.localization.odometry.photometric`: floor tiles, a skirting board), when the colour has a
-   clear minimum there; otherwise the prior stays.
+   clear minimum there (``StepResult.color_moved``); otherwise the prior stays.
 6. **Keyframes and map** (the thesis's test): when the pose moved more than
    ``keyframe.min_distance`` or rotated more than ``keyframe.min_angle_deg`` from the
    last keyframe, the frame becomes a keyframe; if its novelty ratio against the local map
-   (points with no map point within ``novelty_match_factor x map_voxel_size``) exceeds
+   (points with no map point within :data:`NOVELTY_MATCH_FACTOR` x the map cell) exceeds
    ``keyframe.novelty_threshold``, it is inserted into the local map and returned as a
-   :class:`~voxslam.localization.base.MapUpdate` for the voxel map.
+   :class:`~voxslam.localization.base.MapUpdate` for the voxel map (which the pipeline owns
+   and fills; this localizer never reads it).
 
 Branches (``StepResult.branch``): ``"init"``, ``"tracking"`` (registered, no keyframe),
-``"new_keyframe"``, ``"fallback"`` (registration rejected, prior pose), ``"skipped"`` (too
-few points, prior pose). Timings: see :data:`STAGES`. Poses start at the identity (the
+``"new_keyframe"``, ``"fallback"`` (registration rejected, prior pose; ``StepResult.rejection``
+says why), ``"reset"`` (tracking lost: local map restarted), ``"skipped"`` (too few points,
+prior pose); see :class:`~voxslam.localization.base.Branch`. Timings: see :data:`STAGES`. Poses start at the identity (the
 first frame defines the world), as for :class:`~voxslam.localization.ThesisLocalizer`.
 """
 
@@ -60,16 +63,39 @@ from ...core import se3
 from ...core.config import Config
 from ...core.frame import Frame
 from ...core.sensor import axial_sigma
-from ..base import MapUpdate, StepResult
+from ..base import Branch, FinishResult, MapUpdate, StepResult
+from ..preprocess import downsample
 from ..registration import RegistrationResult, pose_distance
 from .local_map import LocalMap, point_to_plane_system, voxel_centroids
 from .motion import ConstantVelocity
-from .photometric import ColorKeyframes, align_weak_axes, downsample_colored
+from .photometric import ColorKeyframes, align_weak_axes
 
 __all__ = ["LocalMapOdometry", "BRANCHES", "STAGES", "register_to_map", "MapRegistration"]
 
+#: Fixed settings of :class:`LocalMapOdometry` (formerly ``odometry.*`` config keys, with the
+#: values of the shipped configs). The frame cell and the map cell are both
+#: ``odometry.voxel_factor x map.voxel_size``.
+MIN_POINTS = 50  #: a frame with fewer downsampled points is flagged (pose = motion prior)
+FRAME_RATE = 30.0  #: nominal frame rate (Hz) of the motion prior when stamps are missing or repeat
+MAP_RADIUS = 10.0  #: local-map cells farther than this from the sensor are dropped (m)
+MAP_MAX_AVERAGED = 20  #: a local-map cell's point averages at most this many views
+NORMAL_RADIUS_FACTOR = 2.0  #: local-map normals from the map points within factor x map cell
+NOVELTY_MATCH_FACTOR = 1.0  #: novelty: a frame point is known within factor x map cell of the local map
+KERNEL_SCALE_FACTOR = 0.3  #: robust kernel scale = factor x map cell (fine stage; coarse x COARSE_VOXEL_FACTOR); 0.3 x 5 cm = 4.7 sigma of Kinect depth noise at 1.5 m
+KERNEL_SIGMAS = 0.0  #: with depth weighting: kernel scale in standard deviations of each residual; 0 = use KERNEL_SCALE_FACTOR
+CORRESPONDENCE_FACTOR = 1.5  #: max correspondence distance = factor x map cell (fine stage; coarse x COARSE_VOXEL_FACTOR)
+COARSE_VOXEL_FACTOR = 2.0  #: coarse cloud cell = factor x the frame cell
+MAX_ITERATIONS = 30  #: Gauss-Newton iterations per stage at most
+CONVERGENCE_TRANSLATION = 0.0001  #: a stage stops when the update moves less than this (m) ...
+CONVERGENCE_ROTATION_DEG = 0.005  #: ... and rotates less than this (deg)
+MAX_RMSE_FACTOR = 1.0  #: failure: inlier RMSE above factor x map cell
+MIN_CONDITIONING = 0.01  #: degeneracy: translation axes whose eigenvalue of the mean n n^T of the matched normals is below this keep the motion prior (1/3 = isotropic, 0 = unconstrained)
+PHOTOMETRIC_KEYFRAMES = 3  #: photometric target: the last this many keyframes' coloured clouds
+PHOTOMETRIC_VOXEL_FACTOR = 0.5  #: photometric clouds are downsampled to factor x the frame cell (colour edges are thin)
+PHOTOMETRIC_MAX_STD_FACTOR = 0.1  #: photometric: a weak axis takes the colour's shift only if its standard deviation is below factor x the frame cell
+
 #: Branch names of :class:`LocalMapOdometry`.
-BRANCHES = ("init", "tracking", "new_keyframe", "fallback", "reset", "skipped")
+BRANCHES = (Branch.INIT, Branch.TRACKING, Branch.NEW_KEYFRAME, Branch.FALLBACK, Branch.RESET, Branch.SKIPPED)
 
 #: Timed stages (keys of ``StepResult.timings``, seconds; 0.0 when a stage did not run).
 STAGES = ("preprocess", "icp_coarse", "icp_fine", "checks", "photometric", "novelty", "map_insert")
@@ -195,14 +221,11 @@ class LocalMapOdometry:
     """The default localizer (see the module docstring for the scheme and branches).
 
     Args:
-        config: the configuration (default ``Config()``); reads sections ``odometry`` and
-            ``keyframe``.
-        voxel_map: unused by the registration (the local map is the target); kept as
-            :attr:`map` for callers that insert the returned map updates.
+        config: the configuration (default ``Config()``); reads sections ``odometry``,
+            ``keyframe``, ``sensor`` and ``map.voxel_size``.
 
     Attributes:
-        map: the long-term :class:`~voxslam.mapping.voxelmap.VoxelMap` the pipeline fills with the
-            returned :class:`~voxslam.localization.base.MapUpdate` (``None`` unless given).
+        corrects_poses: ``False`` (:meth:`finish` changes nothing).
         local_map: the :class:`~voxslam.localization.odometry.local_map.LocalMap` registration target.
         pose: current 4x4 ``world_T_sensor`` estimate.
         keyframe_pose: pose of the last keyframe (``None`` before the first frame).
@@ -210,14 +233,20 @@ class LocalMapOdometry:
         details: diagnostics of the last step (registration result, prior, correction).
     """
 
-    def __init__(self, config: Config | None = None, voxel_map=None) -> None:
+    corrects_poses = False
+
+    def __init__(self, config: Config | None = None) -> None:
         self.config = config or Config()
         self.cfg = self.config.odometry
-        self.map = voxel_map
         c = self.cfg
-        self.local_map = LocalMap(c.map_voxel_size, c.normal_radius_factor * c.map_voxel_size,
-                                  max_averaged=c.map_max_averaged)
-        self.motion = ConstantVelocity(c.motion_prior, 1.0 / c.frame_rate)
+        #: frame downsampling cell and local-map cell (m): odometry.voxel_factor x map.voxel_size
+        self.voxel_size = c.voxel_factor * self.config.map.voxel_size
+        self.map_voxel_size = c.voxel_factor * self.config.map.voxel_size
+        #: range crop of every frame (m): the sensor section
+        self.min_range, self.max_range = self.config.sensor.min_range, self.config.sensor.max_range
+        self.local_map = LocalMap(self.map_voxel_size, NORMAL_RADIUS_FACTOR * self.map_voxel_size,
+                                  max_averaged=MAP_MAX_AVERAGED)
+        self.motion = ConstantVelocity(c.motion_prior, 1.0 / FRAME_RATE)
         self.pose = np.eye(4)
         self.keyframe_pose: np.ndarray | None = None
         self.keyframes: list[int] = []
@@ -225,12 +254,19 @@ class LocalMapOdometry:
         self.details: dict = {}
         self._failed_last = False
         self._failing_since: float | None = None
-        self.color_keyframes = ColorKeyframes(c.photometric_keyframes, c.photometric_voxel_factor * c.voxel_size,
-                                              c.normal_radius_factor * c.map_voxel_size)
+        self.color_keyframes = ColorKeyframes(PHOTOMETRIC_KEYFRAMES, PHOTOMETRIC_VOXEL_FACTOR * self.voxel_size,
+                                              NORMAL_RADIUS_FACTOR * self.map_voxel_size)
 
     @property
     def initialized(self) -> bool:
         return self.keyframe_pose is not None
+
+    def attach_map(self, voxel_map) -> None:
+        """The voxel map is not a registration target here (the local map is): ignored."""
+
+    def finish(self) -> FinishResult:
+        """Nothing to correct at the end of a run."""
+        return FinishResult()
 
     # ------------------------------------------------------------------ helpers
     def _variances(self, points: np.ndarray) -> np.ndarray:
@@ -242,11 +278,11 @@ class LocalMapOdometry:
     def _sigma_scale(self, stage_factor: float) -> float:
         """Kernel scale in residual standard deviations (0 = a fixed scale in metres)."""
         c = self.cfg
-        if c.kernel_sigmas <= 0 or not c.depth_weighting:
+        if KERNEL_SIGMAS <= 0 or not c.depth_weighting:
             return 0.0
-        return c.kernel_sigmas * stage_factor * (2.0 if self._failed_last else 1.0)
+        return KERNEL_SIGMAS * stage_factor * (2.0 if self._failed_last else 1.0)
 
-    def _result(self, frame: Frame, branch: str, timings: dict, **kw) -> StepResult:
+    def _result(self, frame: Frame, branch: Branch, timings: dict, **kw) -> StepResult:
         return StepResult(index=frame.index, stamp=frame.stamp, pose=self.pose.copy(), branch=branch,
                           timings=timings, **kw)
 
@@ -258,10 +294,10 @@ class LocalMapOdometry:
             self.local_map.clear()
         variances = self._variances(points) if self.cfg.depth_weighting else None
         self.local_map.insert(world, origin, variances)
-        self.local_map.remove_far(origin, self.cfg.map_radius)
+        self.local_map.remove_far(origin, MAP_RADIUS)
         self.map_updates.append(index)
         timings["map_insert"] = time.perf_counter() - t0
-        return MapUpdate(points_world=world, origin=origin)
+        return MapUpdate(points_world=world, origin=origin, pose=self.pose.copy())
 
     def _remember_colors(self, frame: Frame) -> None:
         """Keep the keyframe's coloured cloud for the photometric refinement (if any)."""
@@ -269,33 +305,33 @@ class LocalMapOdometry:
             self.color_keyframes.add(frame.points, frame.colors, self.pose)
 
     def _photometric(self, frame: Frame, estimate: np.ndarray, weak: np.ndarray, timings: dict):
-        """Align ``estimate`` along the weak axes by colour; returns (pose, message)."""
+        """Align ``estimate`` along the weak axes by colour; returns (pose, moved, message)."""
         c = self.cfg
         t0 = time.perf_counter()
         if len(self.color_keyframes) == 0:
-            return estimate, "no coloured keyframe yet"
-        points, colors = downsample_colored(frame.points, frame.colors, self.color_keyframes.voxel_size)
+            return estimate, False, "no coloured keyframe yet"
+        points, colors = downsample(frame.points, self.color_keyframes.voxel_size, colors=frame.colors)
         out = align_weak_axes(points, colors, estimate, weak, self.color_keyframes.target(),
-                              max_distance=c.correspondence_factor * c.map_voxel_size,
-                              plane_distance=c.kernel_scale_factor * c.map_voxel_size,
-                              max_std=c.photometric_max_std_factor * c.voxel_size, max_shift=c.max_correction)
+                              max_distance=CORRESPONDENCE_FACTOR * self.map_voxel_size,
+                              plane_distance=KERNEL_SCALE_FACTOR * self.map_voxel_size,
+                              max_std=PHOTOMETRIC_MAX_STD_FACTOR * self.voxel_size, max_shift=c.max_correction)
         timings["photometric"] = time.perf_counter() - t0
         self.details["photometric"] = out
         if out.applied:
-            return out.pose, (f"colour moved {out.applied} of them by {100 * np.linalg.norm(out.shift):.1f} cm "
+            return out.pose, True, (f"colour moved {out.applied} of them by {100 * np.linalg.norm(out.shift):.1f} cm "
                               f"(std {100 * out.std.min():.2f} cm)")
-        return estimate, f"colour not used: {out.message}"
+        return estimate, False, f"colour not used: {out.message}"
 
     def _stages(self, points: np.ndarray):
         c = self.cfg
-        v = c.map_voxel_size
-        fine = (points, self._variances(points), c.correspondence_factor * v, c.kernel_scale_factor * v)
+        v = self.map_voxel_size
+        fine = (points, self._variances(points), CORRESPONDENCE_FACTOR * v, KERNEL_SCALE_FACTOR * v)
         if not c.coarse_to_fine:
             return [fine]
-        coarse_pts, _ = voxel_centroids(points, c.coarse_voxel_factor * c.voxel_size)
+        coarse_pts, _ = voxel_centroids(points, COARSE_VOXEL_FACTOR * self.voxel_size)
         widen = 2.0 if self._failed_last else 1.0
-        coarse = (coarse_pts, self._variances(coarse_pts), widen * c.coarse_voxel_factor * fine[2],
-                  widen * c.coarse_voxel_factor * fine[3])
+        coarse = (coarse_pts, self._variances(coarse_pts), widen * COARSE_VOXEL_FACTOR * fine[2],
+                  widen * COARSE_VOXEL_FACTOR * fine[3])
         return [coarse, fine]
 
     def _rejection(self, reg: MapRegistration, prior: np.ndarray) -> str:
@@ -308,11 +344,11 @@ class LocalMapOdometry:
             return ""
         if reg.fitness < c.min_fitness:
             return f"low fitness {reg.fitness:.2f} < {c.min_fitness}"
-        if reg.inlier_rmse > c.max_rmse_factor * c.map_voxel_size:
-            return f"high RMSE {reg.inlier_rmse:.3f} m > {c.max_rmse_factor * c.map_voxel_size:.3f} m"
+        if reg.inlier_rmse > MAX_RMSE_FACTOR * self.map_voxel_size:
+            return f"high RMSE {reg.inlier_rmse:.3f} m > {MAX_RMSE_FACTOR * self.map_voxel_size:.3f} m"
         # the jump test ignores the unconstrained axes: there the registration slides freely
         # and the estimate keeps the motion prior anyway
-        remapped, _ = keep_prior_along_degenerate_axes(reg.transformation, prior, reg, c.min_conditioning)
+        remapped, _ = keep_prior_along_degenerate_axes(reg.transformation, prior, reg, MIN_CONDITIONING)
         dist, angle = pose_distance(prior, remapped)
         if dist > c.max_correction or angle > c.max_correction_deg:
             return (f"implausible jump from the motion prior: {dist:.3f} m / {angle:.2f} deg "
@@ -325,15 +361,15 @@ class LocalMapOdometry:
         timings = _empty_timings()
         c = self.cfg
         t0 = time.perf_counter()
-        points, _ = voxel_centroids(frame.points, c.voxel_size, c.min_range, c.max_range)
+        points, _ = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range)
         timings["preprocess"] = time.perf_counter() - t0
         self.details = {"points": len(points)}
 
-        if len(points) < c.min_points:
+        if len(points) < MIN_POINTS:
             self.pose = self.motion.predict(frame.stamp) if self.initialized else self.pose
             self.motion.update(self.pose, frame.stamp, measured=False)
-            return self._result(frame, "skipped", timings, flagged=True,
-                                message=f"{len(points)} points after preprocessing (need {c.min_points})")
+            return self._result(frame, Branch.SKIPPED, timings, flagged=True,
+                                message=f"{len(points)} points after preprocessing (need {MIN_POINTS})")
 
         if not self.initialized:
             self.pose = np.eye(4)
@@ -342,25 +378,25 @@ class LocalMapOdometry:
             self.keyframes.append(frame.index)
             self._remember_colors(frame)
             update = self._insert(points, frame.index, timings)
-            return self._result(frame, "init", timings, keyframe=True, map_update=update, novelty=1.0)
+            return self._result(frame, Branch.INIT, timings, keyframe=True, map_update=update, novelty=1.0)
 
         prior = self.motion.predict(frame.stamp)
         stages = self._stages(points)
         t0 = time.perf_counter()
         if len(stages) == 2:
             coarse = register_to_map(stages[:1], self.local_map, prior, kernel=c.robust_kernel,
-                                     max_iterations=c.max_iterations, tol_translation=c.convergence_translation,
-                                     tol_rotation_deg=c.convergence_rotation_deg,
+                                     max_iterations=MAX_ITERATIONS, tol_translation=CONVERGENCE_TRANSLATION,
+                                     tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
                                      map_variance=c.map_variance and c.depth_weighting,
-                                     sigma_scale=self._sigma_scale(c.coarse_voxel_factor))
+                                     sigma_scale=self._sigma_scale(COARSE_VOXEL_FACTOR))
             timings["icp_coarse"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             start = coarse.transformation if coarse.valid else prior
         else:
             coarse, start = None, prior
         reg = register_to_map(stages[-1:], self.local_map, start, kernel=c.robust_kernel,
-                              max_iterations=c.max_iterations, tol_translation=c.convergence_translation,
-                              tol_rotation_deg=c.convergence_rotation_deg,
+                              max_iterations=MAX_ITERATIONS, tol_translation=CONVERGENCE_TRANSLATION,
+                              tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
                               map_variance=c.map_variance and c.depth_weighting,
                               sigma_scale=self._sigma_scale(1.0))
         if coarse is not None:
@@ -386,43 +422,46 @@ class LocalMapOdometry:
                 self._remember_colors(frame)
                 update = self._insert(points, frame.index, timings)
                 self._failing_since = None
-                return self._result(frame, "reset", timings, keyframe=True, map_update=update, flagged=True,
-                                    message=f"{rejection}; tracking lost for {c.reset_after_s} s: local map "
+                return self._result(frame, Branch.RESET, timings, keyframe=True, map_update=update, flagged=True,
+                                    rejection=rejection, message=f"{rejection}; tracking lost for {c.reset_after_s} s: local map "
                                             "restarted at the predicted pose", fitness=reg.fitness,
                                     rmse=reg.inlier_rmse)
-            return self._result(frame, "fallback", timings, flagged=True, message=rejection,
+            return self._result(frame, Branch.FALLBACK, timings, flagged=True, rejection=rejection, message=rejection,
                                 fitness=reg.fitness, rmse=reg.inlier_rmse)
         self._failed_last = False
         self._failing_since = None
         message = ""
         estimate = reg.transformation
+        n_weak, moved = 0, False
         if c.failure_checks:
-            estimate, weak = keep_prior_along_degenerate_axes(estimate, prior, reg, c.min_conditioning)
-            if weak.shape[1]:
-                message = (f"degenerate geometry: {weak.shape[1]} translation axis/axes unconstrained "
-                           f"(conditioning {reg.conditioning:.4f} < {c.min_conditioning}), kept from the motion prior")
+            estimate, weak = keep_prior_along_degenerate_axes(estimate, prior, reg, MIN_CONDITIONING)
+            n_weak = int(weak.shape[1])
+            if n_weak:
+                message = (f"degenerate geometry: {n_weak} translation axis/axes unconstrained "
+                           f"(conditioning {reg.conditioning:.4f} < {MIN_CONDITIONING}), kept from the motion prior")
                 if c.photometric and frame.colors is not None:
-                    estimate, note = self._photometric(frame, estimate, weak, timings)
+                    estimate, moved, note = self._photometric(frame, estimate, weak, timings)
                     message += f"; {note}"
         self.details["degenerate_axes"] = message
+        diagnostics = dict(degenerate_axes=n_weak, color_moved=moved, message=message)
         self.pose = estimate
         self.motion.update(self.pose, frame.stamp)
 
         kcfg = self.config.keyframe
         dist, angle = pose_distance(self.keyframe_pose, self.pose)
         if c.local_map and dist <= kcfg.min_distance and angle <= kcfg.min_angle_deg:
-            return self._result(frame, "tracking", timings, fitness=reg.fitness, rmse=reg.inlier_rmse,
-                                message=message)
+            return self._result(frame, Branch.TRACKING, timings, fitness=reg.fitness, rmse=reg.inlier_rmse,
+                                **diagnostics)
 
         self.keyframe_pose = self.pose.copy()
         self.keyframes.append(frame.index)
         self._remember_colors(frame)
         t0 = time.perf_counter()
         world = points @ self.pose[:3, :3].T + self.pose[:3, 3]
-        novelty = self.local_map.novelty(world, c.novelty_match_factor * c.map_voxel_size)
+        novelty = self.local_map.novelty(world, NOVELTY_MATCH_FACTOR * self.map_voxel_size)
         timings["novelty"] = time.perf_counter() - t0
         update = None
         if novelty > kcfg.novelty_threshold or not c.local_map:
             update = self._insert(points, frame.index, timings)
-        return self._result(frame, "new_keyframe", timings, keyframe=True, map_update=update,
-                            fitness=reg.fitness, rmse=reg.inlier_rmse, novelty=novelty, message=message)
+        return self._result(frame, Branch.NEW_KEYFRAME, timings, keyframe=True, map_update=update,
+                            fitness=reg.fitness, rmse=reg.inlier_rmse, novelty=novelty, **diagnostics)

@@ -35,13 +35,11 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 from scipy.spatial import cKDTree
 
-from ..preprocess import estimate_normals, to_open3d
+from ..preprocess import downsample, estimate_normals
 
-__all__ = ["ColorKeyframes", "PhotometricTarget", "PhotometricResult", "align_weak_axes", "luma",
-           "downsample_colored"]
+__all__ = ["ColorKeyframes", "PhotometricTarget", "PhotometricResult", "align_weak_axes", "luma"]
 
 #: Rec. 601 luma weights of R, G, B.
 LUMA = np.array([0.299, 0.587, 0.114])
@@ -50,15 +48,6 @@ LUMA = np.array([0.299, 0.587, 0.114])
 def luma(colors: np.ndarray) -> np.ndarray:
     """(N,) intensity in [0, 1] of (N, 3) RGB colours in [0, 1]."""
     return np.asarray(colors, dtype=np.float64) @ LUMA
-
-
-def downsample_colored(points: np.ndarray, colors: np.ndarray, voxel_size: float):
-    """Voxel-grid means of points (m) and their colours: ``(points (M, 3), colors (M, 3))``
-    (the cells of :func:`voxslam.localization.preprocess.downsample`)."""
-    cloud = to_open3d(points)
-    cloud.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64))
-    down = cloud.voxel_down_sample(float(voxel_size))
-    return np.asarray(down.points), np.asarray(down.colors)
 
 
 @dataclass
@@ -143,12 +132,12 @@ class ColorKeyframes:
             pts, cols = [], []
             for entry in self._frames:
                 if not entry[3]:
-                    entry[0], entry[1] = downsample_colored(entry[0], entry[1], self.voxel_size)
+                    entry[0], entry[1] = downsample(entry[0], self.voxel_size, colors=entry[1])
                     entry[3] = True
                 points, colors, pose, _ = entry
                 pts.append(points @ pose[:3, :3].T + pose[:3, 3])
                 cols.append(colors)
-            p, c = downsample_colored(np.vstack(pts), np.vstack(cols), self.voxel_size)
+            p, c = downsample(np.vstack(pts), self.voxel_size, colors=np.vstack(cols))
             self._target = PhotometricTarget.build(p, c, self.normal_radius)
         return self._target
 

@@ -6,5 +6,6 @@ against another map (e.g. an OctoMap tree) cell by cell.
 """
 
 from .map import InsertStats, MapCells, MapCounts, MapSlice, VoxelMap, logit, slice_from_cells
+from .view import MapView
 
-__all__ = ["VoxelMap", "InsertStats", "MapCounts", "MapCells", "MapSlice", "logit", "slice_from_cells"]
+__all__ = ["VoxelMap", "MapView", "InsertStats", "MapCounts", "MapCells", "MapSlice", "logit", "slice_from_cells"]

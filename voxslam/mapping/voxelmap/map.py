@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...core.config import SENSOR_MAX_RANGE
 from ...core.errors import InputError
 from ...core.fileio import write_ply
 from ...data.pointcloud2 import encode_pointcloud2
@@ -247,11 +248,14 @@ class VoxelMap:
         self._store = BlockStorage()
 
     @classmethod
-    def from_config(cls, map_config) -> "VoxelMap":
-        """A map from a :class:`voxslam.core.config.MapConfig` (``max_range`` 0 = unlimited)."""
+    def from_config(cls, map_config, max_range: float | None = None) -> "VoxelMap":
+        """A map from a :class:`voxslam.core.config.MapConfig` and the ray cut ``max_range``
+        (m; the config's ``sensor.max_range``; 0 = unlimited; ``None`` = the default sensor
+        range :data:`voxslam.core.config.SENSOR_MAX_RANGE`)."""
         c = map_config
+        max_range = SENSOR_MAX_RANGE if max_range is None else max_range
         return cls(c.voxel_size, c.prob_hit, c.prob_miss, c.clamp_min, c.clamp_max, c.occupancy_threshold,
-                   max_range=c.max_range or None, ray_casting=c.ray_casting)
+                   max_range=max_range or None, ray_casting=c.ray_casting)
 
     # ---------------------------------------------------------------- parameters
     @property

@@ -88,7 +88,9 @@ def associate(stamps_est, stamps_ref, max_diff: float = 0.01, offset: float = 0.
             f"no matching timestamps between the estimate ({len(est)} stamps, "
             f"{est[0]:.6f}..{est[-1]:.6f} s) and the reference ({len(ref)} stamps, "
             f"{ref[0]:.6f}..{ref[-1]:.6f} s) with max_diff={max_diff} s and offset={offset} s; "
-            "check that both use the same clock or pass an offset"
+            "check that both use the same clock, or shift the estimate's stamps with --t-offset S "
+            "(Python: offset=S) or widen the tolerance with --max-diff S (Python: max_diff=S), or pair "
+            "poses by line with --association index (Python: association='index')"
         )
     return idx_est.astype(np.intp), idx_ref.astype(np.intp)
 

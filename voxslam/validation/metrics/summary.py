@@ -65,11 +65,13 @@ def evaluate_trajectory(
         if len(est) != len(ref):
             raise MetricsError(
                 f"association='index' pairs pose i with pose i, but the estimate has {len(est)} "
-                f"poses and the reference {len(ref)}; use association='stamps'"
+                f"poses and the reference {len(ref)}; pair them by stamp with --association stamps "
+                f"(Python: association='stamps')"
             )
         idx_est = idx_ref = np.arange(len(est))
     else:
-        raise MetricsError(f"association={association!r}: use 'stamps' or 'index'")
+        raise MetricsError(f"association={association!r}: use 'stamps' or 'index' "
+                           "(CLI: --association stamps|index)")
     est_poses, ref_poses = est.poses[idx_est], ref.poses[idx_ref]
 
     ate_res = ate(est_poses, ref_poses, align=align)
