@@ -85,10 +85,14 @@ def test_unsorted_tum_file_is_sorted_with_a_warning(tmp_path):
     assert read.path_length() == pytest.approx(4.0)
 
 
-def test_duplicated_tum_stamp_is_refused(tmp_path):
+def test_duplicated_tum_stamp_is_kept_with_a_warning(tmp_path):
+    """Real ground truth has them (fr2_desk: 1311868229.5760 twice); evo keeps both lines."""
+    from voxslam.core.trajectory import TrajectoryOrderWarning
+
     (tmp_path / "dup.txt").write_text("0.0 0 0 0 0 0 0 1\n0.1 1 0 0 0 0 0 1\n0.1 2 0 0 0 0 0 1\n")
-    with pytest.raises(TrajectoryError, match=r"dup.txt: 1 timestamp\(s\) appear on more than one line"):
-        Trajectory.read_tum(tmp_path / "dup.txt")
+    with pytest.warns(TrajectoryOrderWarning, match=r"dup.txt: 1 timestamp\(s\) appear on more than one line"):
+        read = Trajectory.read_tum(tmp_path / "dup.txt")
+    assert len(read) == 3 and read.positions[1, 0] == 1.0 and read.positions[2, 0] == 2.0
 
 
 def test_evaluate_shuffled_real_estimate_gives_the_sorted_numbers(tmp_path):

@@ -22,7 +22,8 @@ from .fileio import atomic_write_text
 
 
 class TrajectoryOrderWarning(UserWarning):
-    """A trajectory file's poses were not in time order and were sorted."""
+    """A trajectory file's poses were not in time order (and were sorted), or a timestamp
+    appears on several lines."""
 
 __all__ = ["Trajectory", "TrajectoryOrderWarning", "anchor_to_ground_truth"]
 
@@ -124,9 +125,9 @@ class Trajectory:
     def read_tum(cls, path: str | Path) -> "Trajectory":
         """Read a TUM file; a malformed line raises :class:`TrajectoryError` naming it.
 
-        Lines out of time order are sorted by timestamp (a :class:`TrajectoryOrderWarning`
-        says so: path length, RPE and drift follow the time order); a timestamp on more than
-        one line is an error (which of the poses is the trajectory's is not knowable).
+        Lines out of time order are sorted by timestamp (stable; a :class:`TrajectoryOrderWarning`
+        says so: path length, RPE and drift follow the time order). A timestamp on more than
+        one line (real ground truth has them) is kept, with the same warning.
         """
         rows = _read_numeric_rows(path, expected=(8,), fmt="TUM (timestamp tx ty tz qx qy qz qw)")
         if not rows:
@@ -135,9 +136,9 @@ class Trajectory:
         stamps, counts = np.unique(data[:, 0], return_counts=True)
         if np.any(counts > 1):
             dup = stamps[counts > 1]
-            raise TrajectoryError(f"{path}: {len(dup)} timestamp(s) appear on more than one line (first: "
-                                  f"{dup[0]:.9f} s, {int(counts[counts > 1][0])} lines); keep one pose per "
-                                  "timestamp")
+            warnings.warn(f"{path}: {len(dup)} timestamp(s) appear on more than one line (first: {dup[0]:.9f} s); "
+                          "kept every line, as evo does (association by time picks one of them)",
+                          TrajectoryOrderWarning, stacklevel=2)
         if np.any(np.diff(data[:, 0]) < 0):
             warnings.warn(f"{path}: lines are not in time order; sorted them by timestamp", TrajectoryOrderWarning,
                           stacklevel=2)
