@@ -134,3 +134,43 @@ def test_sweep_whose_out_is_a_file(tmp_path, capsys):
     assert main(["sweep", str(spec), "--cell", "noise", "--workers", "0", "--quiet"]) == 2
     assert "is a file, not a folder" in capsys.readouterr().err
     assert (tmp_path / "out").read_text() == "not a folder"
+
+
+@pytest.fixture(scope="module")
+def partly_paired_bag(tmp_path_factory):
+    """12 simulated clouds whose ground-truth poses start 1 ms after the first cloud (so,
+    with the thesis's 'latest pose at or before' pairing, the first cloud has none)."""
+    from _bag_helpers import BagBuilder
+
+    from voxslam.data.simulator import simulate
+
+    sim = simulate(tmp_path_factory.mktemp("sim12") / "bag", seed=7, n_frames=12, resolution=(80, 60))
+    builder = BagBuilder("mcap")
+    for frame in voxslam.open_dataset(sim):
+        builder.cloud("/cloud", frame.stamp, frame.points)
+        builder.pose_stamped("/pose", frame.stamp + (1e-3 if frame.index == 0 else 0.0), frame.gt_pose)
+    return builder.write(tmp_path_factory.mktemp("partial") / "bag")
+
+
+def test_one_unpaired_frame_keeps_every_metric(partly_paired_bag, tmp_path, capsys):
+    """Before: 11 of 12 clouds paired, yet ATE, RPE and the map metrics were all blank, no
+    groundtruth files were written, and the only warning was inside metrics.json."""
+    data = voxslam.open_dataset(partly_paired_bag)
+    result = pipeline.run(data, load_config("thesis"), progress=False)
+    assert result.frames == 12 and result.frames_without_ground_truth == 1
+    m = result.metrics()
+    assert m["frames_without_ground_truth"] == 1
+    for key in ("ate_rmse_m", "rpe_trans_rmse_m", "chamfer_est_to_ref_m"):
+        assert m[key] == m[key], key  # not NaN
+    assert any("1 of 12 frames have no ground-truth pose" in w for w in m["warnings"])
+
+    assert main(["run", str(partly_paired_bag), "--config", "thesis", "--out", str(tmp_path), "--quiet",
+                 "--no-plots"]) == 0
+    err = capsys.readouterr().err
+    assert "1 of 12 frames have no ground-truth pose" in err
+    run = tmp_path / "latest"
+    gt_lines = (run / "groundtruth_tum.txt").read_text().splitlines()
+    assert len(gt_lines) == 11 and len((run / "trajectory_tum.txt").read_text().splitlines()) == 12
+    assert not (run / "groundtruth_kitti.txt").exists()  # KITTI pairs by line: not written when frames lack one
+    saved = json.loads((run / "metrics.json").read_text())
+    assert saved["ate_rmse_m"] is not None and saved["frames_without_ground_truth"] == 1

@@ -2,15 +2,23 @@
 
 Each notebook's first code cell is tagged ``parameters``; the harness inserts a cell
 right after it with the overrides from ``CI_PARAMETERS`` (papermill's convention) and
-executes the notebook with nbclient. Executed copies are written to
+executes the notebook with stock nbclient (what ``jupyter nbconvert --execute`` and
+papermill run), with a finite cell timeout. Executed copies are written to
 ``notebooks/_executed/`` (git-ignored) so a failure can be inspected.
+
+A notebook whose client waited much longer than its kernel worked fails: that is the
+signature of the lost execute_reply wake-up (jupyter/nbclient#312), which nbclient only
+recovers from when the cell timeout expires. voxslam's widgets avoid it by filling their
+``Output`` from the kernel (``voxslam.widgets.output``) instead of ``with out:`` /
+``ipywidgets.interact``, whose headless capture makes nbclient send comm messages to the
+kernel on the shell channel while it awaits the reply there.
 """
 
 from __future__ import annotations
 
 import os
+from datetime import datetime
 from pathlib import Path
-from queue import Empty
 from time import monotonic
 
 import pytest
@@ -33,30 +41,24 @@ CI_PARAMETERS: dict[str, dict] = {
 }
 
 
-class PollingNotebookClient(nbclient.NotebookClient):
-    """nbclient with short polls of the shell channel.
+#: Per-cell execution timeout (s), as ``--ExecutePreprocessor.timeout``; finite so a hung
+#: cell fails instead of hanging CI.
+CELL_TIMEOUT = int(os.environ.get("VOXSLAM_NOTEBOOK_TIMEOUT", "600"))
+#: Largest allowed gap (s) between the client's wall time and the kernel's busy time plus
+#: start-up: a stalled reply shows up here even when nbclient carries on after the timeout.
+MAX_CLIENT_WAIT = 60.0
 
-    Works around nbclient's intermittent block after cells that display widgets
-    (jupyter/nbclient#312): a single long ``get_msg(timeout)`` on the shell channel can
-    miss the reply until the whole cell timeout expires; polling in 1 s steps does not.
-    """
 
-    async def async_start_new_kernel_client(self, **kwargs):
-        kc = await super().async_start_new_kernel_client(**kwargs)
-        original = kc.shell_channel.get_msg
-
-        async def get_msg(timeout=None):
-            deadline = None if timeout is None else monotonic() + timeout
-            while True:
-                step = 1.0 if deadline is None else max(0.0, min(1.0, deadline - monotonic()))
-                try:
-                    return await original(timeout=step)
-                except Empty:
-                    if deadline is not None and monotonic() >= deadline:
-                        raise
-
-        kc.shell_channel.get_msg = get_msg
-        return kc
+def kernel_busy_seconds(nb) -> float:
+    """Sum over code cells of execute_input -> execute_reply (kernel timestamps)."""
+    total = 0.0
+    for cell in nb.cells:
+        ex = cell.get("metadata", {}).get("execution", {})
+        if "iopub.execute_input" in ex and "shell.execute_reply" in ex:
+            t0, t1 = (datetime.fromisoformat(ex[k].replace("Z", "+00:00"))
+                      for k in ("iopub.execute_input", "shell.execute_reply"))
+            total += (t1 - t0).total_seconds()
+    return total
 
 
 def inject_parameters(nb, overrides: dict) -> None:
@@ -85,10 +87,12 @@ def test_notebook_executes(path: Path):
     out_dir.mkdir(exist_ok=True)
     env_backup = os.environ.get("MPLBACKEND")
     os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
-    client = PollingNotebookClient(nb, timeout=900, kernel_name="python3",
-                                   resources={"metadata": {"path": str(path.parent)}})
+    client = nbclient.NotebookClient(nb, timeout=CELL_TIMEOUT, kernel_name="python3", record_timing=True,
+                                     resources={"metadata": {"path": str(path.parent)}})
+    started = monotonic()
     try:
         client.execute()
+        wall = monotonic() - started
     finally:
         nbformat.write(nb, out_dir / path.name)
         if env_backup is None:
@@ -98,3 +102,8 @@ def test_notebook_executes(path: Path):
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if o.get("output_type") == "error"]
     assert not errors, errors[0].get("evalue")
+    busy = kernel_busy_seconds(nb)
+    # kernel start-up and shutdown take a few seconds; a stalled execute_reply takes the timeout
+    assert wall - busy < MAX_CLIENT_WAIT, (
+        f"client waited {wall - busy:.0f} s longer than the kernel worked ({busy:.0f} s of {wall:.0f} s): "
+        "a stalled execute_reply (jupyter/nbclient#312)?")

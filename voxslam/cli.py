@@ -77,6 +77,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                               progress=not args.quiet, reference=reference)
         reference = result.reference_points
         metrics = result.metrics()
+        for text in metrics.get("warnings", []):  # e.g. frames without ground truth: say so on the console
+            print(f"voxslam run: warning: {result.name}: {text}", file=sys.stderr)
         folder = write_results(result, args.out, metrics=metrics, plots=None if args.no_plots else save_run_plots)
         all_metrics[result.name] = metrics
         folders.append(folder)

@@ -55,7 +55,10 @@ class Result:
         seed: the seed of the noise.
         trajectory: estimated ``world_T_sensor`` per processed frame, in the localizer's
             frame (the first frame at the identity).
-        ground_truth: ground-truth poses of the same frames (``None`` if the dataset has none).
+        ground_truth: ground-truth poses of the frames that have one (``None`` if none has);
+            usually every frame, see ``gt_positions``.
+        gt_positions: (K,) positions in the run (indices into ``trajectory``) of the
+            ``ground_truth`` poses; ``None`` without ground truth.
         keyframes: frame indices that became keyframes.
         map_updates: frame indices whose clouds were inserted into the map.
         map: the :class:`~voxslam.mapping.voxelmap.VoxelMap` built from the map updates
@@ -80,6 +83,32 @@ class Result:
     wall_time_s: float
     reference_points: np.ndarray | None = None
     loops: LoopClosureReport | None = None
+    gt_positions: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.ground_truth is not None and self.gt_positions is None:  # every frame has ground truth
+            self.gt_positions = np.arange(len(self.trajectory))
+
+    @property
+    def frames_without_ground_truth(self) -> int:
+        """Frames of the run without a ground-truth pose (all of them without ground truth)."""
+        return self.frames - (0 if self.gt_positions is None else len(self.gt_positions))
+
+    def estimate_at_ground_truth(self) -> Trajectory | None:
+        """The estimate at the frames that have ground truth (same length and order as
+        ``ground_truth``), or ``None`` without ground truth."""
+        return None if self.ground_truth is None else self.trajectory[self.gt_positions]
+
+    def ground_truth_by_position(self) -> np.ndarray | None:
+        """(F, 4, 4) ground truth indexed by position in the run, NaN where a frame has none."""
+        if self.ground_truth is None:
+            return None
+        out = np.full((self.frames, 4, 4), np.nan)
+        out[self.gt_positions] = self.ground_truth.poses
+        return out
+
+    def _anchor(self) -> np.ndarray:
+        return anchor_to_ground_truth(self.estimate_at_ground_truth(), self.ground_truth)
 
     @property
     def frames(self) -> int:
@@ -111,14 +140,14 @@ class Result:
         """The estimate expressed in the ground-truth world frame via the first pose."""
         if self.ground_truth is None:
             return self.trajectory
-        return self.trajectory.transformed(anchor_to_ground_truth(self.trajectory, self.ground_truth))
+        return self.trajectory.transformed(self._anchor())
 
     def map_points_world(self) -> np.ndarray:
         """Occupied voxel centres of the estimated map in the ground-truth world frame."""
         pts = self.map.occupied_centers()
         if self.ground_truth is None or len(pts) == 0:
             return pts
-        return se3.transform_points(anchor_to_ground_truth(self.trajectory, self.ground_truth), pts)
+        return se3.transform_points(self._anchor(), pts)
 
     def metrics(self, **kwargs) -> dict:
         """The metrics.json dictionary (see :func:`voxslam.validation.evaluation.evaluate_result`)."""
@@ -273,12 +302,14 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         poses = list(finished.poses)
 
     trajectory = Trajectory(np.array(stamps), np.array(poses))
-    ground_truth = None
-    if all(p is not None for p in gt_poses):
-        ground_truth = Trajectory(np.array(stamps), np.array(gt_poses))
+    ground_truth, gt_positions = None, None
+    paired = np.array([p is not None for p in gt_poses])
+    if paired.any():  # evaluate on the frames that have ground truth, even if some have none
+        gt_positions = np.flatnonzero(paired)
+        ground_truth = Trajectory(np.array(stamps)[gt_positions], np.array([gt_poses[i] for i in gt_positions]))
     result = Result(name=name, config=config, noise=noise, seed=seed, trajectory=trajectory,
                     ground_truth=ground_truth, keyframes=keyframes, map_updates=updates, map=session.map,
-                    steps=steps, wall_time_s=wall, loops=finished.loops)
+                    steps=steps, wall_time_s=wall, loops=finished.loops, gt_positions=gt_positions)
     if reference is not None:
         result.reference_points = np.asarray(reference, dtype=np.float64)
     elif with_reference:
@@ -308,8 +339,10 @@ def reference_points(dataset, config: Config, *, max_frames: int | None = None) 
     - Otherwise: the voxel map built from the ground-truth poses (the thesis's "original
       map"), as occupied voxel centres.
     - ``None`` without ground truth.
+
+    Frames without a ground-truth pose are left out (the map is built from the others).
     """
-    frames = list(_limited(dataset, max_frames)) if max_frames is not None else dataset
+    frames = (f for f in _limited(dataset, max_frames) if f.gt_pose is not None)
     try:
         ref_map = build_map(frames, map_config=config.map, max_range=config.sensor.max_range)
     except DatasetError:

@@ -73,8 +73,13 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
         out[key] = _NAN
     out["fscore"] = {M.tau_key(t): {"precision": _NAN, "recall": _NAN, "fscore": _NAN} for t in taus}
     warnings: list[str] = []
-    if result.ground_truth is not None and result.frames >= 3:
-        traj = M.evaluate_trajectory(result.trajectory, result.ground_truth, association="index", align=align,
+    out["frames_without_ground_truth"] = int(result.frames_without_ground_truth)
+    if result.ground_truth is not None and 0 < out["frames_without_ground_truth"]:
+        warnings.append(f"{out['frames_without_ground_truth']} of {result.frames} frames have no ground-truth pose "
+                        f"(unpaired); trajectory and map metrics use the other {len(result.ground_truth)}")
+    if result.ground_truth is not None and len(result.ground_truth) >= 3:
+        traj = M.evaluate_trajectory(result.estimate_at_ground_truth(), result.ground_truth, association="index",
+                                     align=align,
                                      rpe_delta=rpe_delta, drift_lengths=drift_lengths, drift_step=drift_step)
         warnings += traj.pop("warnings", [])
         out.update(traj)

@@ -59,7 +59,8 @@ def false_loops(loops: list[LoopRecord], ground_truth: np.ndarray, *, max_distan
         loops: :class:`~voxslam.loops.report.LoopRecord` list (``Result.loops.loops``); a
             record's ``transformation`` is its ``j_T_i``.
         ground_truth: (F, 4, 4) ground-truth poses indexed by *position in the run*
-            (``Result.ground_truth.poses``); a record's frames are looked up through its
+            (``Result.ground_truth_by_position()``, NaN where a frame has none: such loops
+            cannot be audited and are skipped); a record's frames are looked up through its
             ``pos_i`` / ``pos_j`` (the positions of its frames in the run).
         max_distance, max_angle_deg: the false-loop thresholds (10 cm, 5 deg).
         accepted_only: only audit loops whose ``status`` is ``LoopStatus.ACCEPTED`` (those
@@ -73,7 +74,7 @@ def false_loops(loops: list[LoopRecord], ground_truth: np.ndarray, *, max_distan
     for rec in loops:
         if accepted_only and rec.status != LoopStatus.ACCEPTED:
             continue
-        if rec.transformation is None:
+        if rec.transformation is None or not (np.isfinite(gt[rec.pos_i]).all() and np.isfinite(gt[rec.pos_j]).all()):
             continue
         err_m, err_deg = loop_error(rec.transformation, gt[rec.pos_i], gt[rec.pos_j])
         if err_m > max_distance or err_deg > max_angle_deg:
@@ -99,9 +100,9 @@ def loop_metrics(result, *, taus=(0.2, 0.1, 0.05), align: str = "se3") -> dict:
     gt = result.ground_truth
     if gt is None or len(gt) < 3:
         return out
-    before = Trajectory(result.trajectory.stamps, np.array(report.poses_before_loops))
+    before = Trajectory(result.trajectory.stamps, np.array(report.poses_before_loops))[result.gt_positions]
     out["ate_rmse_before_loops_m"] = float(M.ate(before.poses, gt.poses, align=align).rmse)
-    out["loops_false"] = len(false_loops(report.loops, gt.poses))
+    out["loops_false"] = len(false_loops(report.loops, result.ground_truth_by_position()))
     vmap = report.map_before_loops
     ref = result.reference_points
     if vmap is not None and ref is not None and len(ref):

@@ -164,8 +164,9 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         anchored.write_tum(tmp / "trajectory_tum.txt")
         anchored.write_kitti(tmp / "trajectory_kitti.txt")
         if result.ground_truth is not None:
-            result.ground_truth.write_tum(tmp / "groundtruth_tum.txt")
-            result.ground_truth.write_kitti(tmp / "groundtruth_kitti.txt")
+            result.ground_truth.write_tum(tmp / "groundtruth_tum.txt")  # stamped: pairs with the estimate by time
+            if result.frames_without_ground_truth == 0:  # KITTI files pair by line: only when every frame has one
+                result.ground_truth.write_kitti(tmp / "groundtruth_kitti.txt")
         _write_steps_csv(tmp / "steps.csv", result)
         map_world = result.map_points_world()
         write_ply(tmp / "map.ply", map_world, "voxel map occupied cell centres, world frame (m)")

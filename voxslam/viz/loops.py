@@ -42,12 +42,12 @@ def before_after(result) -> dict:
     """
     if result.ground_truth is None:
         raise ValueError("before_after needs a run with ground truth")
-    gt = result.ground_truth.poses
+    gt, at = result.ground_truth.poses, result.gt_positions  # the frames with ground truth
     report = result.loops
-    out = {"stamps": np.asarray(result.trajectory.stamps), "gt": gt[:, :3, 3].copy(),
+    out = {"stamps": np.asarray(result.trajectory.stamps)[at], "gt": gt[:, :3, 3].copy(),
            "loops": list(report.loops) if report is not None else []}
     before = report.poses_before_loops if report is not None else result.trajectory.poses
-    for key, poses in (("before", np.array(before)), ("after", result.trajectory.poses)):
+    for key, poses in (("before", np.array(before)[at]), ("after", result.trajectory.poses[at])):
         a = M.ate(poses, gt)
         out[key] = np.asarray(a.aligned_positions)
         out[f"ate_{key}"] = np.asarray(a.errors)

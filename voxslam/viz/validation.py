@@ -119,8 +119,8 @@ def run_curves(result, *, drift_lengths=(1.0, 2.0, 3.0, 4.0, 5.0), drift_step: i
     """Metric objects behind the plots of one run: ``ate``, ``rpe``, ``drift``, ``chamfer``
     (each ``None`` when not computable)."""
     out = {"ate": None, "rpe": None, "drift": None, "chamfer": None}
-    if result.ground_truth is not None and result.frames >= 3:
-        est, gt = result.trajectory.poses, result.ground_truth.poses
+    if result.ground_truth is not None and len(result.ground_truth) >= 3:
+        est, gt = result.estimate_at_ground_truth().poses, result.ground_truth.poses
         out["ate"] = M.ate(est, gt, align="se3")
         out["rpe"] = M.rpe(est, gt, delta=1, unit="frames")
         path = result.ground_truth.path_length()
@@ -158,7 +158,7 @@ def save_run_plots(result, folder: str | Path) -> list[Path]:
                                 keyframes=_keyframe_rows(result), title=f"{result.name}: trajectory")
         save(fig, "trajectory.png")
         fig, ax = plt.subplots(figsize=(7, 3.5))
-        plot_ate_over_time(result.trajectory.stamps, curves["ate"].errors, ax)
+        plot_ate_over_time(result.ground_truth.stamps, curves["ate"].errors, ax)
         save(fig, "ate_over_time.png")
         fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
         plot_rpe_histograms(curves["rpe"], axes)
@@ -178,5 +178,8 @@ def save_run_plots(result, folder: str | Path) -> list[Path]:
 
 
 def _keyframe_rows(result) -> np.ndarray:
-    index_to_row = {s.index: i for i, s in enumerate(result.steps)}
-    return np.array([index_to_row[k] for k in result.keyframes if k in index_to_row], dtype=int)
+    """Rows of the keyframes among the frames with ground truth (the rows of the aligned estimate)."""
+    row_of_position = {int(pos): row for row, pos in enumerate(result.gt_positions)}
+    position_of_index = {s.index: i for i, s in enumerate(result.steps)}
+    rows = [row_of_position.get(position_of_index.get(k, -1)) for k in result.keyframes]
+    return np.array([r for r in rows if r is not None], dtype=int)

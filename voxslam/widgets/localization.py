@@ -21,6 +21,7 @@ from ..viz.localization import (
     plot_run_top,
     preprocess_figure,
 )
+from .output import render_into
 
 __all__ = ["preprocess_explorer", "icp_pair_explorer", "keyframe_explorer"]
 
@@ -59,8 +60,8 @@ def preprocess_explorer(points: np.ndarray, cfg: PreprocessConfig | None = None,
                                       outlier_nb_neighbors=nb.value, outlier_std_ratio=ratio.value,
                                       normal_radius_factor=factor.value, normal_max_nn=max_nn.value)
         st = preprocess_stages(pts, current)
-        with out:
-            out.clear_output(wait=True)
+
+        def show():  # rendered into ``out`` by the kernel (see voxslam.widgets.output)
             radius = current.voxel_size * current.normal_radius_factor
             print(f"normal radius = {current.voxel_size:.3f} m x {current.normal_radius_factor:g} = {radius:.3f} m "
                   f"(at most {current.normal_max_nn} neighbours); outliers removed: {len(st.removed)}")
@@ -69,6 +70,8 @@ def preprocess_explorer(points: np.ndarray, cfg: PreprocessConfig | None = None,
             if show_3d:
                 display(preprocess_figure(st.valid, st.inliers, st.removed, st.normals,
                                           normal_length=max(2 * current.voxel_size, 0.05), max_points=max_points))
+
+        render_into(out, show)
 
     for w in (voxel, use_outliers, nb, ratio, factor, max_nn):
         w.observe(redraw, names="value")
@@ -103,8 +106,8 @@ def icp_pair_explorer(source_points: np.ndarray, target_points: np.ndarray, conf
         source = source0.at_pose(start)
         res = register(source, target, None, dist.value, method=method.value)
         after = source.transformed(res.transformation)
-        with out:
-            out.clear_output(wait=True)
+
+        def show():  # rendered into ``out`` by the kernel (see voxslam.widgets.output)
             err = pose_distance(res.transformation @ start, base) if true_motion is not None else None
             text = (f"fitness {res.fitness:.3f}, inlier RMSE {res.inlier_rmse * 100:.2f} cm, "
                     f"{res.correspondences} correspondences" + ("" if res.valid else f" — INVALID: {res.message}"))
@@ -113,6 +116,8 @@ def icp_pair_explorer(source_points: np.ndarray, target_points: np.ndarray, conf
             axes = plot_pair_top(target.points, source.points, after.points, plane=plane,
                                  info=(f"misaligned by {d0[0] * 100:.1f} cm, {d0[1]:.1f} deg", f"{text}\n{err_text}"))
             plt.show(axes[0].figure)
+
+        render_into(out, show)
 
     for w in (offset, yaw, dist, method):
         w.observe(redraw, names="value")
@@ -153,22 +158,24 @@ def keyframe_explorer(frames, config: Config | None = None, *, run=None):
     def rerun(*_):
         current = config.with_overrides({k: w.value for k, w in sliders.items()}, source="keyframe sliders")
         result = run(frames, current, progress=False, with_reference=False)
-        with out:
-            out.clear_output(wait=True)
+
+        def show():  # rendered into ``out`` by the kernel (see voxslam.widgets.output)
             counts = ", ".join(f"{k} {v}" for k, v in sorted(result.branch_counts().items()))
             print(f"{result.frames} frames: {len(result.keyframes)} keyframes, {len(result.map_updates)} map updates; "
                   f"{counts}")
             fig, axes = plt.subplots(1, 2, figsize=(13, 4), gridspec_kw={"width_ratios": [2, 1]})
             plot_branches(result.steps, axes[0], map_updates=result.map_updates)
             if result.ground_truth is not None:
-                est = result.anchored_trajectory()
-                kf = np.isin([s.index for s in result.steps], result.keyframes)
+                est = result.anchored_trajectory()[result.gt_positions]
+                kf = np.isin([result.steps[i].index for i in result.gt_positions], result.keyframes)
                 e = np.linalg.norm(est.positions - result.ground_truth.positions, axis=1)
                 plot_run_top(result.ground_truth.positions, {"estimate": est.positions}, axes[1],
                              keyframes={"keyframes": est.positions[kf]},
                              title=f"top view; final error {e[-1]:.3f} m")
             fig.tight_layout()
             plt.show(fig)
+
+        render_into(out, show)
 
     button.on_click(rerun)
     rows = list(sliders.values())

@@ -10,6 +10,7 @@ import numpy as np
 from ..core.config import NoiseConfig
 from ..noise import apply_noise
 from ..viz.noise import before_after_figure, plot_displacement_histograms
+from .output import render_into
 
 __all__ = ["noise_explorer"]
 
@@ -42,8 +43,8 @@ def noise_explorer(points: np.ndarray, cfg: NoiseConfig | None = None, *, seed: 
                                       probability=prob.value, model=model.value)
         res = apply_noise(pts, current, seed, return_touched=True)
         d = (res.points - pts)[res.touched]
-        with out:
-            out.clear_output(wait=True)
+
+        def show():  # rendered into ``out`` by the kernel (see voxslam.widgets.output)
             print(f"{res.touched.sum()} of {len(pts)} points perturbed "
                   f"(fraction {res.fraction_touched:.3f}; mask p = {current.probability:g})")
             gauss = current.model == "mask"
@@ -52,6 +53,8 @@ def noise_explorer(points: np.ndarray, cfg: NoiseConfig | None = None, *, seed: 
             plt.show(axes[0].figure)
             if show_3d:
                 display(before_after_figure(pts, res.points, res.touched, max_points=max_points, seed=seed))
+
+        render_into(out, show)
 
     for w in (mean, std, prob, model):
         w.observe(redraw, names="value")
