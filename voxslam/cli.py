@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 import warnings
 
 from . import pipeline
@@ -68,17 +69,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     if args.no_loops and hasattr(config, "loop_closure"):
         config = config.with_overrides({"loop_closure.enabled": False}, source="--no-loops")
+    t0 = time.perf_counter()
     dataset = _open_data(args.data, args)
+    opened_s = time.perf_counter() - t0  # counted in the first run's load time
     variants = {"off": [False], "on": [True], "both": [False, True]}[args.noise]
     all_metrics, folders = {}, []
     reference = None  # the map reference depends on the frames only: compute it once
     for noisy in variants:
         result = pipeline.run(dataset, config, noise=noisy, seed=args.seed, max_frames=args.max_frames,
                               progress=not args.quiet, reference=reference)
+        result.timings["load"] = result.timings.get("load", 0.0) + opened_s
+        opened_s = 0.0
         reference = result.reference_points
         metrics = result.metrics()
-        for text in metrics.get("warnings", []):  # e.g. frames without ground truth: say so on the console
-            print(f"voxslam run: warning: {result.name}: {text}", file=sys.stderr)
+        if result.ground_truth is not None and result.frames_without_ground_truth:  # say so on the console
+            print(f"voxslam run: warning: {result.name}: {result.frames_without_ground_truth} of {result.frames} "
+                  f"frames have no ground-truth pose (unpaired); the metrics use the other "
+                  f"{len(result.ground_truth)}", file=sys.stderr)
         folder = write_results(result, args.out, metrics=metrics, plots=None if args.no_plots else save_run_plots)
         all_metrics[result.name] = metrics
         folders.append(folder)

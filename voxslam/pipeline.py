@@ -20,11 +20,10 @@ closure: corrected poses and a map rebuilt from the kept map updates). Use a
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterable
 
 import numpy as np
-from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from .core import se3
@@ -39,6 +38,7 @@ from .loops.correction import rebuild_map
 from .mapping.known_poses import build_map
 from .mapping.voxelmap import MapView, VoxelMap
 from .noise import apply_noise
+from .validation import reference as refcache
 from .validation.evaluation import evaluate_result
 
 __all__ = ["Result", "Session", "run", "make_localizer", "anchor_to_ground_truth", "add_frame_noise", "reference_points"]
@@ -68,6 +68,11 @@ class Result:
         reference_points: ground-truth surface / reference map points (world frame) or ``None``.
         loops: the :class:`~voxslam.loops.report.LoopClosureReport` of a run with loop
             closure (odometry poses and map before the loops, loop records, counts), else ``None``.
+        timings: seconds per stage of producing the result: ``load`` (reading and decoding
+            the frames), ``noise``, ``method`` (= ``wall_time_s``) and ``reference`` (cache
+            look-up, or building the reference map from the same frames).
+        reference_source: where ``reference_points`` came from: ``"cache"``, ``"built"``
+            (and saved to the cache), ``"given"`` (the ``reference=`` argument) or ``"none"``.
     """
 
     name: str
@@ -84,6 +89,8 @@ class Result:
     reference_points: np.ndarray | None = None
     loops: LoopClosureReport | None = None
     gt_positions: np.ndarray | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    reference_source: str = "none"
 
     def __post_init__(self) -> None:
         if self.ground_truth is not None and self.gt_positions is None:  # every frame has ground truth
@@ -165,10 +172,13 @@ def make_localizer(config: Config | None = None) -> Localizer:
 
 
 def _limited(frames: Iterable[Frame], max_frames: int | None):
+    """The first ``max_frames`` frames (all with ``None``), without reading one more."""
+    if max_frames is not None and max_frames <= 0:
+        return
     for i, frame in enumerate(frames):
-        if max_frames is not None and i >= max_frames:
-            return
         yield frame
+        if max_frames is not None and i + 1 >= max_frames:
+            return
 
 
 def _progress(iterable, total: int | None, enabled: bool, desc: str):
@@ -255,13 +265,28 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
             frame's noise does not depend on which frames ran before it.
         max_frames: stop after this many frames.
         progress: show a tqdm progress bar (notebook-aware).
-        with_reference: also compute the reference map points for map metrics.
+        with_reference: also compute the reference map points for map metrics: taken from
+            the cache (:mod:`voxslam.validation.reference`) when it holds this dataset's
+            reference for these map parameters and frames, else built from the same frames
+            the method reads (clean, before noise; outside the timed loop) and cached.
         localizer: an already constructed localizer (default ``make_localizer(config)``).
         reference: precomputed reference points for map metrics (e.g. from an earlier run
             on the same frames); skips :func:`reference_points`.
     """
     config = config or Config()
     seed = config.seed if seed is None else int(seed)
+    timings = {"load": 0.0, "noise": 0.0, "method": 0.0, "reference": 0.0}
+    builder, key, cache_file, source = None, None, None, "none"
+    if reference is not None:
+        source = "given"
+    elif with_reference:
+        t0 = time.perf_counter()
+        hit, cached, key, cache_file = _cached_reference(dataset, config, max_frames)
+        if hit:
+            source, reference = "cache", cached
+        else:
+            builder = refcache.ReferenceBuilder(config)
+        timings["reference"] += time.perf_counter() - t0
     session = Session(localizer or make_localizer(config), config)
     name = getattr(dataset, "name", "dataset") + ("+noise" if noise else "")
     try:
@@ -275,10 +300,20 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     stamps, poses, gt_poses = [], [], []
     keyframes, updates = [], []
     wall = 0.0
+    mark = time.perf_counter()
     for frame in _progress(_limited(dataset, max_frames), total, progress, f"voxslam {name}"):
+        t0 = time.perf_counter()
+        timings["load"] += t0 - mark
+        if builder is not None:  # the reference from the clean frame, read once for both
+            builder.add(frame)
+            t1 = time.perf_counter()
+            timings["reference"] += t1 - t0
+            t0 = t1
         if noise:
             frame = add_frame_noise(frame, config, seed)
-        t0 = time.perf_counter()
+            t1 = time.perf_counter()
+            timings["noise"] += t1 - t0
+            t0 = t1
         step = session.step(frame)
         wall += time.perf_counter() - t0
         if not np.all(np.isfinite(step.pose)):  # the localizer contract; never let NaN out
@@ -292,6 +327,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         stamps.append(frame.stamp)
         poses.append(step.pose)
         gt_poses.append(frame.gt_pose)
+        mark = time.perf_counter()
     if not steps:
         raise DatasetError(f"{name}: the dataset yielded no frames")
 
@@ -300,6 +336,14 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     wall += time.perf_counter() - t0
     if finished.poses is not None:
         poses = list(finished.poses)
+    timings["method"] = wall
+    if builder is not None:
+        t0 = time.perf_counter()
+        reference = builder.finish(dataset)
+        source = "built"
+        if cache_file is not None:
+            refcache.save_reference(cache_file, key, reference)
+        timings["reference"] += time.perf_counter() - t0
 
     trajectory = Trajectory(np.array(stamps), np.array(poses))
     ground_truth, gt_positions = None, None
@@ -309,12 +353,22 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         ground_truth = Trajectory(np.array(stamps)[gt_positions], np.array([gt_poses[i] for i in gt_positions]))
     result = Result(name=name, config=config, noise=noise, seed=seed, trajectory=trajectory,
                     ground_truth=ground_truth, keyframes=keyframes, map_updates=updates, map=session.map,
-                    steps=steps, wall_time_s=wall, loops=finished.loops, gt_positions=gt_positions)
+                    steps=steps, wall_time_s=wall, loops=finished.loops, gt_positions=gt_positions,
+                    timings=timings, reference_source=source)
     if reference is not None:
         result.reference_points = np.asarray(reference, dtype=np.float64)
-    elif with_reference:
-        result.reference_points = reference_points(dataset, config, max_frames=max_frames)
     return result
+
+
+def _cached_reference(dataset, config: Config, max_frames: int | None):
+    """``(hit, points, key, cache file)`` of ``dataset``'s reference in the cache (key and
+    file ``None`` when the dataset cannot be fingerprinted or the cache is off)."""
+    key = refcache.reference_key(dataset, config, max_frames)
+    if key is None:
+        return False, None, None, None
+    path = refcache.cache_path(dataset, key)
+    hit, points = refcache.load_reference(path, key)
+    return hit, points, key, path
 
 
 def add_frame_noise(frame: Frame, config: Config, seed: int) -> Frame:
@@ -328,7 +382,8 @@ def add_frame_noise(frame: Frame, config: Config, seed: int) -> Frame:
                  frame.gt_pose, frame.pixels, frame.image_shape, frame.meta)
 
 
-def reference_points(dataset, config: Config, *, max_frames: int | None = None) -> np.ndarray | None:
+def reference_points(dataset, config: Config, *, max_frames: int | None = None,
+                     cache: bool = True) -> np.ndarray | None:
     """The reference for map metrics, in the ground-truth world frame.
 
     - With a ground-truth surface (the simulator): the surface samples the camera actually
@@ -341,21 +396,31 @@ def reference_points(dataset, config: Config, *, max_frames: int | None = None) 
     - ``None`` without ground truth.
 
     Frames without a ground-truth pose are left out (the map is built from the others).
+
+    With ``cache`` (default) the reference is taken from the cache of
+    :mod:`voxslam.validation.reference` or built, under a lock (concurrent processes build
+    it once), and saved there; :func:`run` builds it from the frames it reads instead.
     """
+    if not cache:
+        return _build_reference(dataset, config, max_frames)
+    key = refcache.reference_key(dataset, config, max_frames)
+    path = None if key is None else refcache.cache_path(dataset, key)
+    if path is None:
+        return _build_reference(dataset, config, max_frames)
+    with refcache.reference_lock(path):
+        hit, points = refcache.load_reference(path, key)
+        if hit:
+            return points
+        points = _build_reference(dataset, config, max_frames)
+        refcache.save_reference(path, key, points)
+    return points
+
+
+def _build_reference(dataset, config: Config, max_frames: int | None) -> np.ndarray | None:
+    """The reference from a pass over the dataset (no cache)."""
     frames = (f for f in _limited(dataset, max_frames) if f.gt_pose is not None)
     try:
         ref_map = build_map(frames, map_config=config.map, max_range=config.sensor.max_range)
     except DatasetError:
         return None
-    centers = ref_map.occupied_centers()
-    if len(centers) == 0:
-        return None
-    surface = getattr(dataset, "reference_surface", lambda: None)()
-    if surface is None:
-        return centers
-
-    surface = np.asarray(surface, dtype=np.float64)
-    radius = config.map.voxel_size * (np.sqrt(3.0) / 2.0 + 1.0)
-    dist, _ = cKDTree(centers).query(surface, k=1, distance_upper_bound=radius, workers=-1)
-    observed = surface[np.isfinite(dist)]
-    return observed if len(observed) else None
+    return refcache.reference_from_map(ref_map, dataset, config.map.voxel_size)

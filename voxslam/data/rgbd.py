@@ -180,8 +180,15 @@ def depth_from_raw(raw: np.ndarray, depth_scale: float, invalid: Sequence[int] =
     """
     raw = np.asarray(raw)
     depth = raw.astype(np.float64) / float(depth_scale)
-    bad = np.isin(raw, np.asarray(invalid, dtype=raw.dtype)) if len(invalid) else np.zeros(raw.shape, bool)
-    depth[bad] = np.nan
+    if len(invalid):
+        values = np.asarray(invalid, dtype=raw.dtype)
+        if len(values) <= 4:  # the usual one or two sentinels: comparisons, much faster than np.isin
+            bad = raw == values[0]
+            for value in values[1:]:
+                bad |= raw == value
+        else:
+            bad = np.isin(raw, values)
+        depth[bad] = np.nan
     return depth
 
 
@@ -214,21 +221,27 @@ def depth_image_to_frame(
         A frame with only valid points, ``pixels`` (flat index ``row * W + col``, int64)
         and ``image_shape = (H, W)``.
     """
-    organized = intrinsics.backproject(depth)  # (H, W, 3), NaN for invalid pixels
-    z = organized[..., 2].reshape(-1)
-    keep = np.isfinite(z)
+    # The points of intrinsics.backproject(depth) at the kept pixels, computed for those
+    # pixels only (the same products, bit for bit, without the full organized cloud).
+    depth = np.asarray(depth, dtype=np.float64)
+    if depth.shape != (intrinsics.height, intrinsics.width):
+        raise InputError(f"depth image is {depth.shape[::-1]} (w x h) but intrinsics expect "
+                         f"{intrinsics.width} x {intrinsics.height}")
+    z_all = depth.reshape(-1)
+    keep = np.isfinite(z_all) & (z_all > 0)
     if min_depth is not None:
-        keep &= z >= min_depth
+        keep &= z_all >= min_depth
     if max_depth is not None:
-        keep &= z <= max_depth
+        keep &= z_all <= max_depth
     pixels = np.flatnonzero(keep)
-    points = organized.reshape(-1, 3)[pixels]
+    points = np.take(intrinsics.ray_directions().reshape(-1, 3), pixels, axis=0)  # a copy; faster than [pixels]
+    points *= z_all[pixels][:, None]
     colors = None
     if color is not None:
         color = np.asarray(color)
-        if color.shape[:2] != organized.shape[:2] or color.ndim != 3 or color.shape[2] < 3:
+        if color.shape[:2] != depth.shape or color.ndim != 3 or color.shape[2] < 3:
             raise InputError(f"frame {index}: colour image shape {color.shape} does not match depth "
-                             f"image {organized.shape[:2]} (expected (H, W, 3))")
+                             f"image {depth.shape} (expected (H, W, 3))")
         flat = color[..., :3].reshape(-1, 3)[pixels]
         colors = flat / 255.0 if np.issubdtype(flat.dtype, np.integer) else np.clip(flat, 0.0, 1.0)
     return Frame(
@@ -237,8 +250,8 @@ def depth_image_to_frame(
         points=points,
         colors=colors,
         gt_pose=gt_pose,
-        pixels=pixels.astype(np.int64),
-        image_shape=(int(organized.shape[0]), int(organized.shape[1])),
+        pixels=pixels.astype(np.int64, copy=False),
+        image_shape=(int(depth.shape[0]), int(depth.shape[1])),
         meta=dict(meta or {}),
     )
 

@@ -15,6 +15,7 @@ text in the cell's row and goes on.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 from collections import OrderedDict
 from pathlib import Path
@@ -26,6 +27,7 @@ from ..core.errors import ConfigError
 from ..data import open_dataset
 from ..data.simulator import open_simulated, read_metadata
 from ..noise import apply_noise
+from ..validation import reference as refcache
 from ..validation.results import write_results
 from ..viz.validation import save_run_plots
 from .spec import Cell
@@ -67,17 +69,32 @@ def run_cell(cell: Cell) -> dict:
 
     Writes the run's results folder under ``cell.run_root`` (plots only if ``cell.plots``)
     unless ``run_root`` is ``None``.
+
+    The map reference comes from the cache (:mod:`voxslam.validation.reference`); when it
+    is not there yet, the cell runs under the reference's lock, so cells sharing a dataset
+    and map parameters build it once: the first builds it while it runs, the others wait
+    for it instead of building it again.
     """
     config = cell.resolved_config()
     data = open_cell_dataset(cell)
-    result = pipeline.run(data, config, noise=cell.noise, seed=cell.seed, max_frames=cell.max_frames,
-                          progress=False)
+    with _reference_guard(data, config, cell.max_frames):
+        result = pipeline.run(data, config, noise=cell.noise, seed=cell.seed, max_frames=cell.max_frames,
+                              progress=False)
     metrics = result.metrics()
     out = dict(metrics)
     if cell.run_root is not None:
         plots = save_run_plots if cell.plots else None
         out["run_dir"] = str(write_results(result, cell.run_root, metrics=metrics, plots=plots))
     return out
+
+
+def _reference_guard(data, config, max_frames):
+    """The reference's lock when its cache file is missing or invalid, else nothing."""
+    key = refcache.reference_key(data, config, max_frames)
+    path = None if key is None else refcache.cache_path(data, key)
+    if path is None or refcache.load_reference(path, key)[0]:
+        return contextlib.nullcontext()
+    return refcache.reference_lock(path)
 
 
 def noise_cell(cell: Cell) -> dict:

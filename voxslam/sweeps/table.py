@@ -14,7 +14,7 @@ Columns, in order:
   ``code_version`` (voxslam version + git commit) and ``config`` (the resolved
   configuration as JSON).
 
-Timing columns (``duration_s``, ``fps``, ``wall_time_s``, ``stage_ms_per_frame.*``) and
+Timing columns (``duration_s``, ``fps``, ``wall_time_s``, ``stage_ms_per_frame.*``, ``timing.*``) and
 ``run_dir`` differ between otherwise identical runs; :func:`comparable` drops them.
 """
 
@@ -39,7 +39,7 @@ LEADING_COLUMNS = ("cell_id", "status", "base", "dataset", "noise", "seed", "max
 TRAILING_COLUMNS = ("error", "duration_s", "run_dir", "code_version", "config")
 #: Columns that measure time (or name a timestamped folder): equal runs still differ here.
 TIMING_COLUMNS = ("duration_s", "fps", "wall_time_s", "run_dir")
-TIMING_PREFIXES = ("stage_ms_per_frame.",)
+TIMING_PREFIXES = ("stage_ms_per_frame.", "timing.")
 
 
 def _scalar(value):

@@ -4,4 +4,6 @@
 - :mod:`.evaluation` — a run's metrics.json, summary tables, evaluating trajectory files.
 - :mod:`.loop_audit` — loop closures checked against ground truth.
 - :mod:`.results` — results folders (written atomically).
+- :mod:`.reference` — the map reference, built once per dataset and cached
+  (``$VOXSLAM_CACHE_DIR``, default ``~/.cache/voxslam``).
 """

@@ -18,6 +18,7 @@ Conventions of the numbers:
 
 from __future__ import annotations
 
+import time
 import warnings
 from pathlib import Path
 
@@ -51,7 +52,13 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
     ``keyframes``, ``map_updates``; plus branch counts, per-stage times and map sizes; with
     loop closure (``result.loops``) also ``loops_accepted``, ``loops_rejected``,
     ``loop_closure_time_s`` and :func:`~voxslam.validation.loop_audit.loop_metrics`.
+
+    ``timing`` holds the seconds per stage of producing the run: ``load_s``, ``noise_s``,
+    ``method_s``, ``reference_s`` (from ``result.timings``), ``metrics_s`` (this function)
+    and ``reference_from`` (``result.reference_source``); ``write_results`` adds
+    ``writing_s`` and ``total_s``.
     """
+    started = time.perf_counter()
     out: dict = {
         "dataset": result.name,
         "method": result.config.localization.method,
@@ -96,6 +103,10 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
         out["loop_closure_time_s"] = result.loops.time_s
         out.update(loop_metrics(result, taus=taus, align=align))
     out["warnings"] = warnings
+    timings = getattr(result, "timings", None) or {}
+    out["timing"] = {**{f"{k}_s": float(v) for k, v in timings.items()},
+                     "metrics_s": time.perf_counter() - started,
+                     "reference_from": getattr(result, "reference_source", "none")}
     return out
 
 

@@ -150,7 +150,14 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         plots: writes the run's figures into a folder, ``plots(result, folder)`` (e.g.
             :func:`voxslam.viz.validation.save_run_plots`), called with ``<run>/plots``;
             ``None`` writes none. Passed in so that results stay free of plotting code.
+
+    When ``metrics`` has a ``timing`` block (see
+    :func:`~voxslam.validation.evaluation.evaluate_result`), this fills in its
+    ``writing_s`` (everything but the two small text files written last) and ``total_s``
+    (the sum of the stages), in the dictionary passed in, before writing ``metrics.json``
+    and ``summary.txt``.
     """
+    started = time.perf_counter()
     out_root = check_output_root(out_root)
     name = run_folder_name(result.name)
     tmp = Path(tempfile.mkdtemp(prefix=f".partial-{name}-", dir=out_root))
@@ -158,8 +165,6 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
     try:
         metrics = result.metrics() if metrics is None else metrics
         result.config.save(tmp / "config.yaml")
-        atomic_write_text(tmp / "metrics.json", json.dumps(jsonable(metrics), indent=2) + "\n")
-        atomic_write_text(tmp / "summary.txt", summary or summary_table({result.name: metrics}))
         anchored = result.anchored_trajectory()
         anchored.write_tum(tmp / "trajectory_tum.txt")
         anchored.write_kitti(tmp / "trajectory_kitti.txt")
@@ -174,6 +179,13 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         write_trajectory_bag(tmp / "results_bag", anchored.stamps, anchored.poses, map_world)
         if plots is not None:
             plots(result, tmp / "plots")
+        timing = metrics.get("timing")
+        if isinstance(timing, dict):
+            timing["writing_s"] = time.perf_counter() - started
+            timing["total_s"] = sum(v for k, v in timing.items() if k.endswith("_s") and k != "total_s"
+                                    and isinstance(v, (int, float)))
+        atomic_write_text(tmp / "metrics.json", json.dumps(jsonable(metrics), indent=2) + "\n")
+        atomic_write_text(tmp / "summary.txt", summary or summary_table({result.name: metrics}))
         final = _claim_name(out_root, name, tmp)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

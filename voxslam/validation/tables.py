@@ -55,6 +55,17 @@ _ROWS = [
     ("loops accepted", "loops_accepted", 0),
 ]
 
+#: seconds per stage of the whole run (metrics["timing"]); shown when a run has them
+_TIME_ROWS = [
+    ("time: load + decode [s]", "load_s"),
+    ("time: noise [s]", "noise_s"),
+    ("time: method (loc+map) [s]", "method_s"),
+    ("time: reference map [s]", "reference_s"),
+    ("time: metrics [s]", "metrics_s"),
+    ("time: writing results [s]", "writing_s"),
+    ("time: total [s]", "total_s"),
+]
+
 
 def summary_table(metrics_by_run: dict[str, dict], *, thesis: bool = False) -> str:
     """A text table, one column per run (e.g. clean / noisy), rows in the thesis's order.
@@ -82,6 +93,12 @@ def summary_table(metrics_by_run: dict[str, dict], *, thesis: bool = False) -> s
                 else:
                     cells.append(_fmt(pub.get(key), digits) if key in pub else "")
         rows.append([label, *cells])
+    if any(isinstance(m.get("timing"), dict) for m in columns.values()):
+        for label, key in _TIME_ROWS:
+            cells = [_fmt((m.get("timing") or {}).get(key), 1) for m in columns.values()]
+            rows.append([label, *cells, *([""] * (2 if thesis else 0))])
+        rows.append(["reference map from", *[str((m.get("timing") or {}).get("reference_from", "—"))
+                                               for m in columns.values()], *([""] * (2 if thesis else 0))])
     if thesis:
         headers += ["thesis paper clean", "thesis paper noisy"]
     widths = [max(len(r[i]) for r in rows + [["", *headers]]) for i in range(len(headers) + 1)]

@@ -1,0 +1,260 @@
+"""The reference for map metrics, built once per dataset and cached on disk.
+
+The reference (see :func:`voxslam.pipeline.reference_points`) depends only on the frames
+and on the parameters of the map built from their ground-truth poses, never on the
+method under test, so it is computed once and reused by later runs and sweep cells:
+
+- :class:`ReferenceBuilder` builds it incrementally from the frames a run reads anyway
+  (each frame is decoded once per run), with exactly the insertions, in the same order,
+  as :func:`voxslam.mapping.build_map` over the ground-truth poses;
+- :func:`reference_key` says what it depends on (a SHA-256 of the JSON below);
+- :func:`load_reference` / :func:`save_reference` keep it in the cache folder
+  (:func:`cache_dir`: ``$VOXSLAM_CACHE_DIR``, else ``$XDG_CACHE_HOME/voxslam``, else
+  ``~/.cache/voxslam``; ``VOXSLAM_CACHE_DIR=off`` disables the cache).
+
+The key covers:
+
+- the data: the dataset's class, its reader options (stride, limit, depth range,
+  intrinsics, topics, pairing, ...) and every file under its folder / bag path
+  (relative name, size and modification time in ns, see :func:`dataset_fingerprint`);
+- the number of frames used (the ``max_frames`` prefix, capped at the dataset's length);
+- ``config.map`` (voxel size, probabilities, clamps, threshold, ray casting) and
+  ``config.sensor.max_range``;
+- the source of the code that builds the reference (the voxel map, ``known_poses``, this
+  module), so a change of the insertion kernel never reuses an old reference.
+
+Files are identified by name, size and mtime rather than by their bytes: stat-ing the
+1800 files of a 600-frame 7-Scenes sequence takes milliseconds, hashing its contents
+(or a multi-GB bag) would cost a good part of what the cache saves. Rewriting a file
+changes its mtime, so the reference is rebuilt; a copy that does not keep mtimes
+rebuilds it once (a miss, never a wrong hit). Only an edit that restores size and mtime
+(``touch -r``) would go unnoticed.
+
+A cache file (``reference-<name>-<key>.npz``) stores the points with their key and a
+SHA-256 of their bytes; it is written atomically and checked on load: a file that cannot
+be read, is for another key or fails the checksum is a miss and is rebuilt and replaced.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import importlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..core.fileio import atomic_write
+from ..core.frame import Frame
+from ..mapping import known_poses
+from ..mapping import voxelmap as _voxelmap_pkg
+from ..mapping.known_poses import frame_pose, integrate_frame
+from ..mapping.voxelmap import VoxelMap
+
+#: advisory file locks (POSIX), so concurrent sweep workers build a reference once
+fcntl = importlib.import_module("fcntl") if os.name == "posix" else None
+
+__all__ = ["CACHE_ENV", "FORMAT_VERSION", "ReferenceBuilder", "cache_dir", "cache_path", "dataset_fingerprint",
+           "load_reference", "reference_from_map", "reference_key", "reference_lock", "save_reference"]
+
+#: environment variable naming the cache folder ("off", "0" or "" = no cache)
+CACHE_ENV = "VOXSLAM_CACHE_DIR"
+#: bump when the cache file layout or the meaning of a reference changes
+FORMAT_VERSION = 1
+#: reader attributes that change which frames / points a dataset yields
+_READER_OPTIONS = ("layout", "stride", "limit", "min_depth", "max_depth", "max_time_diff", "intrinsics", "pairing",
+                   "cloud_topic", "pose_topic", "tf_frames", "on_empty")
+_MISSING = object()
+
+
+# ------------------------------------------------------------------------ building
+def reference_from_map(ref_map: VoxelMap, dataset, voxel_size: float) -> np.ndarray | None:
+    """The reference from the map built at the ground-truth poses: its occupied voxel
+    centres, or (with a ground-truth surface, ``dataset.reference_surface()``) the surface
+    samples within half a voxel diagonal plus one voxel of them; ``None`` when empty."""
+    centers = ref_map.occupied_centers()
+    if len(centers) == 0:
+        return None
+    surface = getattr(dataset, "reference_surface", lambda: None)()
+    if surface is None:
+        return centers
+    surface = np.asarray(surface, dtype=np.float64)
+    radius = voxel_size * (np.sqrt(3.0) / 2.0 + 1.0)
+    dist, _ = cKDTree(centers).query(surface, k=1, distance_upper_bound=radius, workers=-1)
+    observed = surface[np.isfinite(dist)]
+    return observed if len(observed) else None
+
+
+class ReferenceBuilder:
+    """The map from ground-truth poses, fed frame by frame (frames without a pose are
+    skipped): the same map as ``build_map(frames, map_config=config.map,
+    max_range=config.sensor.max_range)`` over the frames that have a pose. Give it the
+    clean frames (before noise)."""
+
+    def __init__(self, config):
+        self.config = config
+        self.map = VoxelMap.from_config(config.map, config.sensor.max_range)
+        self.frames = 0
+
+    def add(self, frame: Frame) -> None:
+        if frame.gt_pose is None:
+            return
+        integrate_frame(self.map, frame, frame_pose(frame))
+        self.frames += 1
+
+    def finish(self, dataset) -> np.ndarray | None:
+        """The reference points (see :func:`reference_from_map`)."""
+        return reference_from_map(self.map, dataset, self.config.map.voxel_size)
+
+
+# ----------------------------------------------------------------------------- key
+def dataset_fingerprint(dataset) -> dict | None:
+    """What identifies ``dataset``'s frames, or ``None`` when it is not file-backed (a
+    list of frames, a generator): a dataset's own ``fingerprint()`` if it has one, else
+    its class, reader options and the (relative name, size, mtime_ns) of every
+    non-hidden file under its ``folder`` / ``path``."""
+    own = getattr(dataset, "fingerprint", None)
+    if callable(own):
+        return own()
+    root = getattr(dataset, "folder", None) or getattr(dataset, "path", None)
+    if root is None:
+        return None
+    root = Path(root)
+    try:
+        if root.is_file():
+            st = root.stat()
+            files = [[root.name, st.st_size, st.st_mtime_ns]]
+        elif root.is_dir():
+            files = []
+            for folder, dirs, names in os.walk(root):
+                dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+                for name in sorted(names):
+                    if name.startswith("."):
+                        continue
+                    path = Path(folder) / name
+                    st = path.stat()
+                    files.append([path.relative_to(root).as_posix(), st.st_size, st.st_mtime_ns])
+        else:
+            return None
+    except OSError:
+        return None
+    options = {}
+    for attr in _READER_OPTIONS:
+        value = getattr(dataset, attr, _MISSING)
+        if value is not _MISSING:
+            options[attr] = repr(value)
+    # the folder's location is left out: a copy that keeps names, sizes and mtimes is the same data
+    return {"class": f"{type(dataset).__module__}.{type(dataset).__qualname__}", "frames": len(dataset),
+            "options": options, "files": files}
+
+
+def _code_digest() -> str:
+    """SHA-256 of the source files that define how the reference is built."""
+    paths = sorted(Path(_voxelmap_pkg.__file__).parent.glob("*.py"))
+    paths += [Path(known_poses.__file__), Path(__file__)]
+    digest = hashlib.sha256()
+    for path in paths:
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def reference_key(dataset, config, max_frames: int | None = None) -> str | None:
+    """The cache key of ``dataset``'s reference under ``config`` (see the module
+    docstring), or ``None`` when the dataset cannot be fingerprinted."""
+    fingerprint = dataset_fingerprint(dataset)
+    if fingerprint is None:
+        return None
+    n = fingerprint["frames"] if max_frames is None else min(int(max_frames), fingerprint["frames"])
+    payload = {"version": FORMAT_VERSION, "code": _code_digest(), "dataset": fingerprint, "frames_used": n,
+               "map": dataclasses.asdict(config.map), "max_range": config.sensor.max_range}
+    text = json.dumps(payload, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+# ---------------------------------------------------------------------- cache files
+def cache_dir() -> Path | None:
+    """The cache folder, or ``None`` when ``$VOXSLAM_CACHE_DIR`` turns the cache off."""
+    value = os.environ.get(CACHE_ENV)
+    if value is not None:
+        if value.strip().lower() in ("", "0", "off", "none", "false"):
+            return None
+        return Path(value).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "voxslam"
+
+
+def cache_path(dataset, key: str, folder: Path | None = None) -> Path | None:
+    """The cache file of ``key`` (``None`` without a cache folder)."""
+    folder = cache_dir() if folder is None else Path(folder)
+    if folder is None:
+        return None
+    name = "".join(c if c.isalnum() or c in "-_." else "_" for c in str(getattr(dataset, "name", "dataset")))
+    return folder / f"reference-{name[:40]}-{key[:24]}.npz"
+
+
+def _digest(points: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(points, dtype="<f8").tobytes()).hexdigest()
+
+
+def save_reference(path: Path, key: str, points: np.ndarray | None) -> bool:
+    """Write ``points`` (or "no reference") under ``key`` to ``path`` atomically; ``False``
+    (and nothing written) when the folder is not writable."""
+    present = points is not None
+    pts = np.ascontiguousarray(points if present else np.empty((0, 3)), dtype="<f8").reshape(-1, 3)
+    meta = {"version": FORMAT_VERSION, "key": key, "present": present, "shape": list(pts.shape),
+            "sha256": _digest(pts)}
+    try:
+        with atomic_write(path, "wb") as handle:
+            np.savez(handle, points=pts, meta=np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8))
+    except OSError:
+        return False
+    return True
+
+
+def load_reference(path: Path | None, key: str):
+    """``(True, points or None)`` from a valid cache file for ``key``, else ``(False, None)``
+    (missing, unreadable, another key, wrong shape or checksum: never trusted)."""
+    if path is None or not path.is_file():
+        return False, None
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(bytes(data["meta"]).decode("utf-8"))
+            pts = data["points"]
+        if not isinstance(meta, dict) or meta.get("version") != FORMAT_VERSION or meta.get("key") != key:
+            return False, None
+        if pts.dtype != np.float64 or pts.ndim != 2 or pts.shape[1] != 3 or list(pts.shape) != meta.get("shape"):
+            return False, None
+        if _digest(pts) != meta.get("sha256"):
+            return False, None
+        if not meta.get("present"):
+            return True, None
+        return True, np.asarray(pts, dtype=np.float64)
+    except Exception:  # a damaged file in any way (zip, JSON, array): rebuild it
+        return False, None
+
+
+@contextlib.contextmanager
+def reference_lock(path: Path | None):
+    """Hold an exclusive advisory lock beside ``path`` (``path.lock``) so concurrent
+    processes build one reference once; a no-op without a path, locks or a writable folder."""
+    if path is None or fcntl is None:
+        yield
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(path.with_name(path.name + ".lock"), "a+b")
+    except OSError:
+        yield
+        return
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+        handle.close()
