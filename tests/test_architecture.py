@@ -207,3 +207,29 @@ def test_pip_install_into_fresh_venv_gives_a_working_package(tmp_path):
     help_out = subprocess.run([str(cli), "--help"], capture_output=True, text=True, timeout=300, env=env,
                               cwd=tmp_path)
     assert help_out.returncode == 0 and "run" in help_out.stdout, help_out.stderr[-3000:]
+
+
+def test_widgets_never_capture_output_through_the_frontend():
+    """``with out:`` and ``ipywidgets.interact`` make headless clients (nbconvert, papermill)
+    send every captured output back on the shell channel, which loses execute replies
+    (jupyter/nbclient#312): notebooks stall until the cell timeout. Use
+    :mod:`voxslam.widgets.output` instead (see its docstring)."""
+    import json
+    import re
+
+    pattern = re.compile(r"^\s*with\s+\w+\s*:|\b(?:ipywidgets|widgets)\.interact\w*\s*\(|"
+                         r"from ipywidgets import .*\binteract", re.M)
+    sources = {str(p.relative_to(ROOT)): p.read_text(encoding="utf-8") for p in (PACKAGE / "widgets").glob("*.py")
+               if p.name != "output.py"}
+    for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        cells = json.loads(nb.read_text(encoding="utf-8"))["cells"]
+        sources[str(nb.relative_to(ROOT))] = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
+    bad = []
+    for name, text in sources.items():
+        text = "\n".join(line.split("#", 1)[0] for line in text.splitlines())  # code, not comments
+        for m in pattern.finditer(text):
+            line = text[m.start():text.find("\n", m.start())].strip()
+            if line.startswith("with") and not re.match(r"with\s+(out|output|\w*_out|\w*output\w*)\s*:", line):
+                continue  # other context managers are fine
+            bad.append(f"{name}: {line}")
+    assert not bad, "frontend-captured widget output:\n" + "\n".join(bad)
