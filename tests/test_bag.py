@@ -287,13 +287,18 @@ def test_wrong_message_type_on_a_topic(sequence_bags):
         BagDataset(sequence_bags["sqlite3"], pose_topic="/cloud_in")
 
 
-def test_ambiguous_and_missing_cloud_topics(tmp_path):
+def _two_clouds_two_poses(tmp_path):
+    """A bag with two PointCloud2 topics (/front, /back) and two pose topics (/pose_a, /pose_b)."""
     b = BagBuilder("mcap")
     b.cloud("/front", 1.0, *tiny_cloud(seed=1))
     b.cloud("/back", 1.0, *tiny_cloud(seed=2))
     b.pose_stamped("/pose_a", 1.0, pose_at(0.0))
     b.pose_stamped("/pose_b", 1.0, pose_at(1.0))
-    path = b.write(tmp_path / "two")
+    return b.write(tmp_path / "two")
+
+
+def test_ambiguous_and_missing_cloud_topics(tmp_path):
+    path = _two_clouds_two_poses(tmp_path)
     with pytest.raises(DatasetError, match=r"several PointCloud2 topics \(/back, /front\)"):
         BagDataset(path)
     with pytest.raises(DatasetError, match=r"several pose topics \(/pose_a, /pose_b\)"):
@@ -427,12 +432,7 @@ def test_mcap_chunk_crcs_are_written_and_a_corrupt_chunk_is_named(tmp_path):
 
 def test_bag_messages_say_what_to_type_on_the_cli_and_in_python(tmp_path, sequence_bags):
     # Before: messages named only Python keywords (cloud_topic=..., pose_topic=False, tf_frames=(world, sensor)).
-    b = BagBuilder("mcap")
-    b.cloud("/front", 1.0, *tiny_cloud(seed=1))
-    b.cloud("/back", 1.0, *tiny_cloud(seed=2))
-    b.pose_stamped("/pose_a", 1.0, pose_at(0.0))
-    b.pose_stamped("/pose_b", 1.0, pose_at(1.0))
-    path = b.write(tmp_path / "two")
+    path = _two_clouds_two_poses(tmp_path)
     with pytest.raises(DatasetError, match=r"choose one with --cloud-topic TOPIC \(Python: cloud_topic='/back'\)"):
         BagDataset(path)
     with pytest.raises(DatasetError, match=r"--pose-topic TOPIC, or --pose-topic none .*pose_topic=False"):

@@ -367,6 +367,18 @@ class _RgbdFolder(Dataset):
     on_empty: str = ON_EMPTY[0]
     empty_frames: dict[int, str]
 
+    def _open_folder(self, path, expected: str, min_depth, max_depth, with_color: bool, on_empty: str) -> None:
+        """The checks and settings both layouts share; ``expected`` describes the folder."""
+        self.folder = Path(path)
+        self.name = self.folder.name or str(self.folder)
+        if not self.folder.is_dir():
+            raise DatasetError(f"{self.folder}: no such folder (expected {expected})")
+        _check_depth_limits(min_depth, max_depth, str(self.folder))
+        self.on_empty = check_on_empty(on_empty, self.folder)
+        self.empty_frames = {}
+        self.min_depth, self.max_depth = min_depth, max_depth
+        self.with_color = bool(with_color)
+
     def __len__(self) -> int:
         return len(self._selected)
 
@@ -451,16 +463,8 @@ class SevenScenesDataset(_RgbdFolder):
         with_color: bool = False,
         on_empty: str = ON_EMPTY[0],
     ) -> None:
-        self.folder = Path(path)
-        self.name = self.folder.name or str(self.folder)
-        if not self.folder.is_dir():
-            raise DatasetError(f"{self.folder}: no such folder (expected a 7-Scenes sequence folder with "
-                               "frame-NNNNNN.depth.png files)")
-        _check_depth_limits(min_depth, max_depth, str(self.folder))
-        self.on_empty = check_on_empty(on_empty, self.folder)
-        self.empty_frames = {}
-        self.min_depth, self.max_depth = min_depth, max_depth
-        self.with_color = bool(with_color)
+        self._open_folder(path, "a 7-Scenes sequence folder with frame-NNNNNN.depth.png files", min_depth,
+                          max_depth, with_color, on_empty)
 
         names = set(os.listdir(self.folder))
         numbers = sorted({int(m.group(1)) for m in map(_FRAME_RE.match, names) if m})
@@ -668,20 +672,12 @@ class TumRgbdDataset(_RgbdFolder):
         with_color: bool = False,
         on_empty: str = ON_EMPTY[0],
     ) -> None:
-        self.folder = Path(path)
-        self.name = self.folder.name or str(self.folder)
-        if not self.folder.is_dir():
-            raise DatasetError(f"{self.folder}: no such folder (expected a TUM RGB-D folder with rgb.txt, "
-                               "depth.txt and optionally groundtruth.txt)")
-        _check_depth_limits(min_depth, max_depth, str(self.folder))
-        self.on_empty = check_on_empty(on_empty, self.folder)
-        self.empty_frames = {}
+        self._open_folder(path, "a TUM RGB-D folder with rgb.txt, depth.txt and optionally groundtruth.txt",
+                          min_depth, max_depth, with_color, on_empty)
         if not (np.isfinite(max_time_diff) and max_time_diff >= 0):
             raise DatasetError(f"{self.folder}: max_time_diff must be a finite number >= 0 (s), "
                                f"got {max_time_diff!r}")
-        self.min_depth, self.max_depth = min_depth, max_depth
         self.max_time_diff = float(max_time_diff)
-        self.with_color = bool(with_color)
 
         depth_stamps, depth_files = _read_file_list(self.folder / "depth.txt")
         if not depth_files:
