@@ -64,10 +64,14 @@ def _resolve(module: str, is_package: bool, level: int, name: str | None) -> str
 
 
 def _imports(path: Path, modules: dict[str, Path]):
-    """(lineno, imported module, at module level?) for every import in ``path``."""
+    """(lineno, imported module, at module level?) for every import in ``path``; module
+    level means not inside a function or class body (a module-level ``try``/``if`` counts)."""
     module = _module_name(path)
     tree = ast.parse(path.read_text(encoding="utf-8"))
-    top = {id(node) for node in tree.body}
+    nested = {id(inner) for scope in ast.walk(tree)
+              if isinstance(scope, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef, ast.Lambda))
+              for inner in ast.walk(scope) if inner is not scope}
+    top = {id(node) for node in ast.walk(tree) if id(node) not in nested}
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):

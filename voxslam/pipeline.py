@@ -281,7 +281,8 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         source = "given"
     elif with_reference:
         t0 = time.perf_counter()
-        hit, cached, key, cache_file = _cached_reference(dataset, config, max_frames)
+        key, cache_file = refcache.locate(dataset, config, max_frames)
+        hit, cached = refcache.load_reference(cache_file, key)
         if hit:
             source, reference = "cache", cached
         else:
@@ -360,17 +361,6 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     return result
 
 
-def _cached_reference(dataset, config: Config, max_frames: int | None):
-    """``(hit, points, key, cache file)`` of ``dataset``'s reference in the cache (key and
-    file ``None`` when the dataset cannot be fingerprinted or the cache is off)."""
-    key = refcache.reference_key(dataset, config, max_frames)
-    if key is None:
-        return False, None, None, None
-    path = refcache.cache_path(dataset, key)
-    hit, points = refcache.load_reference(path, key)
-    return hit, points, key, path
-
-
 def add_frame_noise(frame: Frame, config: Config, seed: int) -> Frame:
     """The frame with ``config.noise`` applied, drawn from ``rng([seed, frame.index])``.
 
@@ -403,8 +393,7 @@ def reference_points(dataset, config: Config, *, max_frames: int | None = None,
     """
     if not cache:
         return _build_reference(dataset, config, max_frames)
-    key = refcache.reference_key(dataset, config, max_frames)
-    path = None if key is None else refcache.cache_path(dataset, key)
+    key, path = refcache.locate(dataset, config, max_frames)
     if path is None:
         return _build_reference(dataset, config, max_frames)
     with refcache.reference_lock(path):

@@ -103,10 +103,9 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
         out["loop_closure_time_s"] = result.loops.time_s
         out.update(loop_metrics(result, taus=taus, align=align))
     out["warnings"] = warnings
-    timings = getattr(result, "timings", None) or {}
-    out["timing"] = {**{f"{k}_s": float(v) for k, v in timings.items()},
+    out["timing"] = {**{f"{k}_s": float(v) for k, v in result.timings.items()},
                      "metrics_s": time.perf_counter() - started,
-                     "reference_from": getattr(result, "reference_source", "none")}
+                     "reference_from": result.reference_source}
     return out
 
 

@@ -39,8 +39,8 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
-import importlib
 import json
 import os
 from pathlib import Path
@@ -55,11 +55,13 @@ from ..mapping import voxelmap as _voxelmap_pkg
 from ..mapping.known_poses import frame_pose, integrate_frame
 from ..mapping.voxelmap import VoxelMap
 
-#: advisory file locks (POSIX), so concurrent sweep workers build a reference once
-fcntl = importlib.import_module("fcntl") if os.name == "posix" else None
+try:  # advisory file locks (POSIX), so concurrent sweep workers build a reference once
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: no lock
+    fcntl = None
 
 __all__ = ["CACHE_ENV", "FORMAT_VERSION", "ReferenceBuilder", "cache_dir", "cache_path", "dataset_fingerprint",
-           "load_reference", "reference_from_map", "reference_key", "reference_lock", "save_reference"]
+           "load_reference", "locate", "reference_from_map", "reference_key", "reference_lock", "save_reference"]
 
 #: environment variable naming the cache folder ("off", "0" or "" = no cache)
 CACHE_ENV = "VOXSLAM_CACHE_DIR"
@@ -152,8 +154,10 @@ def dataset_fingerprint(dataset) -> dict | None:
             "options": options, "files": files}
 
 
+@functools.lru_cache(maxsize=1)
 def _code_digest() -> str:
-    """SHA-256 of the source files that define how the reference is built."""
+    """SHA-256 of the source files that define how the reference is built (read once per
+    process: the code does not change under a running program)."""
     paths = sorted(Path(_voxelmap_pkg.__file__).parent.glob("*.py"))
     paths += [Path(known_poses.__file__), Path(__file__)]
     digest = hashlib.sha256()
@@ -174,6 +178,13 @@ def reference_key(dataset, config, max_frames: int | None = None) -> str | None:
                "map": dataclasses.asdict(config.map), "max_range": config.sensor.max_range}
     text = json.dumps(payload, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def locate(dataset, config, max_frames: int | None = None) -> tuple[str | None, Path | None]:
+    """``(key, cache file)`` of ``dataset``'s reference; the file is ``None`` when the cache
+    is off, both are ``None`` when the dataset cannot be fingerprinted."""
+    key = reference_key(dataset, config, max_frames)
+    return key, (None if key is None else cache_path(dataset, key))
 
 
 # ---------------------------------------------------------------------- cache files
