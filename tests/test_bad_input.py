@@ -16,7 +16,7 @@ import voxslam
 from voxslam import pipeline
 from voxslam.cli import main
 from voxslam.core.config import load_config
-from voxslam.core.errors import ResultsError
+from voxslam.core.errors import DatasetWarning, ResultsError
 from voxslam.validation import results
 
 
@@ -158,7 +158,8 @@ def test_one_unpaired_frame_keeps_every_metric(partly_paired_bag, tmp_path, caps
     data = voxslam.open_dataset(partly_paired_bag)
     result = pipeline.run(data, load_config("thesis"), progress=False)
     assert result.frames == 12 and result.frames_without_ground_truth == 1
-    m = result.metrics()
+    with pytest.warns(DatasetWarning, match="1 of 12 frames have no ground-truth pose"):
+        m = result.metrics()
     assert m["frames_without_ground_truth"] == 1
     for key in ("ate_rmse_m", "rpe_trans_rmse_m", "chamfer_est_to_ref_m"):
         assert m[key] == m[key], key  # not NaN

@@ -39,19 +39,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-#: reader option -> argparse destination; only the options given on the command line are passed
-_DATA_OPTIONS = {"stride": "stride", "cloud_topic": "cloud_topic", "pose_topic": "pose_topic",
-                 "tf_frames": "tf_frames", "pairing": "pairing", "intrinsics": "intrinsics", "on_empty": "on_empty"}
+#: reader options that have a CLI flag of the same name; only those given on the command line
+#: are passed (``--pose-topic none`` is understood by the bag reader itself)
+_DATA_OPTIONS = ("stride", "cloud_topic", "pose_topic", "tf_frames", "pairing", "intrinsics", "on_empty")
 
 
 def _data_options(args: argparse.Namespace) -> dict:
     options = {}
-    for option, dest in _DATA_OPTIONS.items():
-        value = getattr(args, dest, None)
+    for option in _DATA_OPTIONS:
+        value = getattr(args, option, None)
         if value is not None:
             options[option] = tuple(value) if option == "tf_frames" else value
-    if isinstance(options.get("pose_topic"), str) and options["pose_topic"].lower() == "none":
-        options["pose_topic"] = False
     return options
 
 
@@ -82,10 +80,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         opened_s = 0.0
         reference = result.reference_points
         metrics = result.metrics()
-        if result.ground_truth is not None and result.frames_without_ground_truth:  # say so on the console
-            print(f"voxslam run: warning: {result.name}: {result.frames_without_ground_truth} of {result.frames} "
-                  f"frames have no ground-truth pose (unpaired); the metrics use the other "
-                  f"{len(result.ground_truth)}", file=sys.stderr)
         folder = write_results(result, args.out, metrics=metrics, plots=None if args.no_plots else save_run_plots)
         all_metrics[result.name] = metrics
         folders.append(folder)

@@ -22,7 +22,7 @@ import time
 import warnings
 from pathlib import Path
 
-from ..core.errors import DatasetError, TrajectoryError
+from ..core.errors import DatasetError, DatasetWarning, TrajectoryError
 from ..core.trajectory import Trajectory, TrajectoryOrderWarning
 from . import metrics as M
 from .loop_audit import loop_metrics
@@ -79,30 +79,32 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
                 "drift_trans_pct", "drift_rot_deg_per_m", "chamfer_ref_to_est_m", "chamfer_est_to_ref_m"):
         out[key] = _NAN
     out["fscore"] = {M.tau_key(t): {"precision": _NAN, "recall": _NAN, "fscore": _NAN} for t in taus}
-    warnings: list[str] = []
+    notes: list[str] = []
     out["frames_without_ground_truth"] = int(result.frames_without_ground_truth)
     if result.ground_truth is not None and 0 < out["frames_without_ground_truth"]:
-        warnings.append(f"{out['frames_without_ground_truth']} of {result.frames} frames have no ground-truth pose "
-                        f"(unpaired); trajectory and map metrics use the other {len(result.ground_truth)}")
+        text = (f"{out['frames_without_ground_truth']} of {result.frames} frames have no ground-truth pose "
+                f"(unpaired); trajectory and map metrics use the other {len(result.ground_truth)}")
+        notes.append(text)
+        warnings.warn(f"{result.name}: {text}", DatasetWarning, stacklevel=2)  # the CLI prints it as one line
     if result.ground_truth is not None and len(result.ground_truth) >= 3:
         traj = M.evaluate_trajectory(result.estimate_at_ground_truth(), result.ground_truth, association="index",
                                      align=align,
                                      rpe_delta=rpe_delta, drift_lengths=drift_lengths, drift_step=drift_step)
-        warnings += traj.pop("warnings", [])
+        notes += traj.pop("warnings", [])
         out.update(traj)
     else:
-        warnings.append("no ground truth (or fewer than 3 frames): trajectory metrics not computed")
+        notes.append("no ground truth (or fewer than 3 frames): trajectory metrics not computed")
     est_points = result.map_points_world()
     if result.reference_points is not None and len(est_points) and len(result.reference_points):
         out.update(M.evaluate_map(est_points, result.reference_points, taus=taus))
     else:
-        warnings.append("no reference map or empty estimated map: map metrics not computed")
+        notes.append("no reference map or empty estimated map: map metrics not computed")
     if result.loops is not None:  # loop closure ran: its counts and the odometry-alone numbers too
         out["loops_accepted"] = result.loops.accepted
         out["loops_rejected"] = result.loops.rejected
         out["loop_closure_time_s"] = result.loops.time_s
         out.update(loop_metrics(result, taus=taus, align=align))
-    out["warnings"] = warnings
+    out["warnings"] = notes
     out["timing"] = {**{f"{k}_s": float(v) for k, v in result.timings.items()},
                      "metrics_s": time.perf_counter() - started,
                      "reference_from": result.reference_source}
