@@ -90,8 +90,7 @@ def run_cell(cell: Cell) -> dict:
 
 def _reference_guard(data, config, max_frames):
     """The reference's lock when its cache file is missing or invalid, else nothing."""
-    key = refcache.reference_key(data, config, max_frames)
-    path = None if key is None else refcache.cache_path(data, key)
+    key, path = refcache.locate(data, config, max_frames)
     if path is None or refcache.load_reference(path, key)[0]:
         return contextlib.nullcontext()
     return refcache.reference_lock(path)
