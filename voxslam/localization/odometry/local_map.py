@@ -493,6 +493,8 @@ class LocalMap:
         self._count = np.zeros(0, np.int64)
         self._var = np.zeros(0)
         self._keys = np.zeros(0, np.int64)
+        self._seen = np.zeros(0, np.int64)  # insertion counter of each cell's last observation
+        self._inserts = 0
         self._usable = np.zeros((0, 3))  # points of cells with a normal (ICP targets)
         self._usable_nrm = np.zeros((0, 3))
         self._usable_var = np.zeros(0)
@@ -563,6 +565,8 @@ class LocalMap:
         var = np.bincount(inverse, weights=var, minlength=len(keys)) / counts**2
         slots = _table_lookup_many(self._tables[0], self._tables[1], keys)
         known = slots >= 0
+        self._inserts += 1
+        self._seen[slots[known]] = self._inserts
         if known.any() and self.max_averaged > 1:
             s = slots[known]
             c = np.minimum(self._count[s], self.max_averaged - 1)
@@ -574,6 +578,7 @@ class LocalMap:
         self._pts = np.vstack([self._pts, pts[~known]])
         self._keys = np.concatenate([self._keys, keys[~known]])
         self._count = np.concatenate([self._count, np.ones(n_new, np.int64)])
+        self._seen = np.concatenate([self._seen, np.full(n_new, self._inserts, np.int64)])
         self._var = np.concatenate([self._var, var[~known]])
         self._nrm = np.vstack([self._nrm, np.zeros((n_new, 3))])
         self._quality = np.concatenate([self._quality, np.zeros(n_new)])
@@ -589,11 +594,22 @@ class LocalMap:
         if len(self._pts) == 0 or not radius > 0:
             return 0
         keep = np.sum((self._pts - np.asarray(center, dtype=np.float64).reshape(3)) ** 2, axis=1) <= radius**2
+        return self._keep(keep)
+
+    def remove_unseen(self, max_age: int) -> int:
+        """Drop cells that none of the last ``max_age`` inserted clouds observed (a sliding
+        window over the insertions: the map holds only what recent views agree on);
+        ``max_age <= 0`` keeps everything. Returns how many cells were dropped."""
+        if len(self._pts) == 0 or max_age <= 0:
+            return 0
+        return self._keep(self._seen > self._inserts - int(max_age))
+
+    def _keep(self, keep: np.ndarray) -> int:
         n_drop = int((~keep).sum())
         if n_drop:
             self._pts, self._nrm = self._pts[keep], self._nrm[keep]
             self._quality, self._count, self._keys = self._quality[keep], self._count[keep], self._keys[keep]
-            self._var = self._var[keep]
+            self._var, self._seen = self._var[keep], self._seen[keep]
             self._tables = _build_table(self._keys)
             self._refresh_targets()
         return n_drop

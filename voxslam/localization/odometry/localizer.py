@@ -11,9 +11,18 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    downsampled from those centroids, not from the raw frame.
 2. **Motion prior** (``odometry.motion_prior``): the constant-velocity prediction
    (:class:`voxslam.localization.odometry.motion.ConstantVelocity`) is the ICP initial guess.
+   Its velocity changes by at most :data:`MAX_ACCELERATION` / :data:`MAX_ANGULAR_ACCELERATION_DEG`
+   per second between frames, so one bad registration does not become the velocity every
+   later frame starts from (a runaway along an axis the geometry does not constrain).
 3. **Registration against the local map** (``odometry.local_map``): one averaged point and
-   a normal per map cell, built from the keyframes; with ``local_map: false`` the map holds
-   only the previous frame (frame-to-frame, for the ablation).
+   a normal per map cell, built from the keyframes. The map is a sliding window: it keeps
+   only the cells the last :data:`LOCAL_MAP_KEYFRAMES` keyframes observed (every keyframe
+   refreshes it; only the novel ones also go to the voxel map). An older map holds the
+   same walls as seen from poses that have drifted since: registering to both copies at
+   once pulls the pose between them and into wrong minima (measured on the built-in
+   sequence: ATE 0.196 -> 0.050 m for the odometry alone, seed 1 1.65 -> 0.03 m). With
+   ``local_map: false`` the map holds only the previous frame (frame-to-frame, for the
+   ablation).
 4. **Robust, coarse-to-fine ICP**: Gauss-Newton on point-to-plane residuals with an IRLS
    kernel (``robust_kernel``, scale :data:`KERNEL_SCALE_FACTOR` x the map cell), first on the
    coarse cloud with a wider basin (``coarse_to_fine``), then on the full cloud. Residuals
@@ -77,7 +86,10 @@ __all__ = ["LocalMapOdometry", "BRANCHES", "STAGES", "register_to_map", "MapRegi
 #: ``odometry.voxel_factor x map.voxel_size``.
 MIN_POINTS = 50  #: a frame with fewer downsampled points is flagged (pose = motion prior)
 FRAME_RATE = 30.0  #: nominal frame rate (Hz) of the motion prior when stamps are missing or repeat
+MAX_ACCELERATION = 3.0  #: motion prior: the velocity changes by at most this between frames (m/s^2; 0 = unbounded; hand-held cameras stay below ~1)
+MAX_ANGULAR_ACCELERATION_DEG = 300.0  #: ... and the angular velocity by at most this (deg/s^2)
 MAP_RADIUS = 10.0  #: local-map cells farther than this from the sensor are dropped (m)
+LOCAL_MAP_KEYFRAMES = 5  #: the local map keeps the cells the last this many keyframes observed (a sliding window; 0 = keep all)
 MAP_MAX_AVERAGED = 20  #: a local-map cell's point averages at most this many views
 NORMAL_RADIUS_FACTOR = 2.0  #: local-map normals from the map points within factor x map cell
 NOVELTY_MATCH_FACTOR = 1.0  #: novelty: a frame point is known within factor x map cell of the local map
@@ -246,7 +258,8 @@ class LocalMapOdometry:
         self.min_range, self.max_range = self.config.sensor.min_range, self.config.sensor.max_range
         self.local_map = LocalMap(self.map_voxel_size, NORMAL_RADIUS_FACTOR * self.map_voxel_size,
                                   max_averaged=MAP_MAX_AVERAGED)
-        self.motion = ConstantVelocity(c.motion_prior, 1.0 / FRAME_RATE)
+        self.motion = ConstantVelocity(c.motion_prior, 1.0 / FRAME_RATE, max_acceleration=MAX_ACCELERATION,
+                                       max_angular_acceleration=np.radians(MAX_ANGULAR_ACCELERATION_DEG))
         self.pose = np.eye(4)
         self.keyframe_pose: np.ndarray | None = None
         self.keyframes: list[int] = []
@@ -286,7 +299,10 @@ class LocalMapOdometry:
         return StepResult(index=frame.index, stamp=frame.stamp, pose=self.pose.copy(), branch=branch,
                           timings=timings, **kw)
 
-    def _insert(self, points: np.ndarray, index: int, timings: dict) -> MapUpdate:
+    def _refresh(self, points: np.ndarray, timings: dict) -> np.ndarray:
+        """Insert a keyframe's sensor-frame cloud into the local map at the current pose and
+        slide the window (cells farther than :data:`MAP_RADIUS` or unseen by the last
+        :data:`LOCAL_MAP_KEYFRAMES` keyframes go). Returns the world-frame points."""
         t0 = time.perf_counter()
         world = points @ self.pose[:3, :3].T + self.pose[:3, 3]
         origin = self.pose[:3, 3].copy()
@@ -295,9 +311,15 @@ class LocalMapOdometry:
         variances = self._variances(points) if self.cfg.depth_weighting else None
         self.local_map.insert(world, origin, variances)
         self.local_map.remove_far(origin, MAP_RADIUS)
-        self.map_updates.append(index)
+        self.local_map.remove_unseen(LOCAL_MAP_KEYFRAMES)
         timings["map_insert"] = time.perf_counter() - t0
-        return MapUpdate(points_world=world, origin=origin, pose=self.pose.copy())
+        return world
+
+    def _insert(self, points: np.ndarray, index: int, timings: dict) -> MapUpdate:
+        """:meth:`_refresh` plus a :class:`MapUpdate` for the voxel map (a novel keyframe)."""
+        world = self._refresh(points, timings)
+        self.map_updates.append(index)
+        return MapUpdate(points_world=world, origin=self.pose[:3, 3].copy(), pose=self.pose.copy())
 
     def _remember_colors(self, frame: Frame) -> None:
         """Keep the keyframe's coloured cloud for the photometric refinement (if any)."""
@@ -463,5 +485,7 @@ class LocalMapOdometry:
         update = None
         if novelty > kcfg.novelty_threshold or not c.local_map:
             update = self._insert(points, frame.index, timings)
+        else:  # not new to the voxel map, but the local map's window moves on
+            self._refresh(points, timings)
         return self._result(frame, Branch.NEW_KEYFRAME, timings, keyframe=True, map_update=update,
                             fitness=reg.fitness, rmse=reg.inlier_rmse, novelty=novelty, **diagnostics)

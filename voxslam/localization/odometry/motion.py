@@ -45,19 +45,43 @@ class ConstantVelocity:
         nominal_dt: frame period (s) used when a stamp is missing or not increasing.
         max_gap: a time gap larger than this many nominal periods resets the velocity
             (the sensor may have stopped or been carried elsewhere).
+        max_acceleration, max_angular_acceleration: the velocity changes by at most this
+            many m/s^2 and rad/s^2 per update (0 = unbounded): a hand-held or wheeled
+            camera cannot change its speed by metres per second between two frames, so one
+            bad registration does not become the velocity every later frame starts from.
     """
 
-    def __init__(self, enabled: bool = True, nominal_dt: float = 1.0 / 30.0, max_gap: float = 10.0) -> None:
+    def __init__(self, enabled: bool = True, nominal_dt: float = 1.0 / 30.0, max_gap: float = 10.0,
+                 max_acceleration: float = 0.0, max_angular_acceleration: float = 0.0) -> None:
         self.enabled = bool(enabled)
         self.nominal_dt = float(nominal_dt)
         self.max_gap = float(max_gap)
+        self.max_acceleration = float(max_acceleration)
+        self.max_angular_acceleration = float(max_angular_acceleration)
         self.reset()
+
+    def _bounded(self, twist: np.ndarray, dt: float) -> np.ndarray:
+        """``twist`` with its change from the current velocity clipped to the acceleration
+        bounds (a continuous function of ``twist``); the first measured velocity is taken as
+        it is (the sensor need not start at rest)."""
+        out = np.array(twist, dtype=np.float64)
+        if not self.measured:
+            self.measured = True
+            return out
+        for sl, bound in ((slice(0, 3), self.max_angular_acceleration), (slice(3, 6), self.max_acceleration)):
+            if bound > 0:
+                change = out[sl] - self.twist[sl]
+                norm = float(np.linalg.norm(change))
+                if norm > bound * dt:
+                    out[sl] = self.twist[sl] + change * (bound * dt / norm)
+        return out
 
     def reset(self) -> None:
         """Forget the pose and velocity."""
         self.pose: np.ndarray | None = None
         self.stamp: float | None = None
         self.twist = np.zeros(6)
+        self.measured = False  # has a velocity been measured since the reset?
 
     def _dt(self, stamp: float) -> float:
         if self.stamp is None or not np.isfinite(stamp) or stamp <= self.stamp:
@@ -84,7 +108,8 @@ class ConstantVelocity:
         pose = np.asarray(pose, dtype=np.float64)
         if self.pose is not None and measured:
             dt = self._dt(stamp)
-            self.twist = np.zeros(6) if dt > self.max_gap * self.nominal_dt else twist_between(self.pose, pose, dt)
+            self.twist = (np.zeros(6) if dt > self.max_gap * self.nominal_dt
+                          else self._bounded(twist_between(self.pose, pose, dt), dt))
         self.pose = pose.copy()
         if np.isfinite(stamp) and (self.stamp is None or stamp > self.stamp):
             self.stamp = float(stamp)

@@ -1,0 +1,94 @@
+"""Stability of the default method (issue 13): tiny perturbations give tiny changes.
+
+On a prefix of the built-in sequence that contains the doorway (frames ~270-300, where the
+camera looks from room A through the door into room B), the default method
+(``make_localizer(Config())``, loop closure included) is run
+
+- twice as is: the two runs must be identical (bit for bit);
+- with 1 and with 2 threads for numba and Open3D;
+- with every input point moved by N(0, (10 um)^2) noise (seeded);
+- started one frame later;
+
+and each perturbed run's ATE must lie within 10 % of the plain run's. A method whose
+result flips with round-off would fail here even when its average accuracy is good.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import open3d
+import pytest
+
+import voxslam
+from voxslam.core.config import Config
+from voxslam.core.frame import Frame
+from voxslam.pipeline import Session, make_localizer
+from voxslam.validation import metrics
+
+pytestmark = pytest.mark.slow
+
+PREFIX = 330  #: frames 0..329: past the doorway (~270-300) and into room B
+JITTER_M = 10e-6  #: input perturbation: N(0, JITTER_M^2) on every coordinate
+TOLERANCE = 0.10  #: perturbed ATE within 10 % of the plain run's
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[Frame]:
+    return list(voxslam.default_dataset(progress=False, limit=PREFIX))
+
+
+def _run(frames: list[Frame], threads: int = 1) -> tuple[np.ndarray, float]:
+    """Poses (N, 4, 4) of the default method and their ATE RMSE (m, SE(3)-aligned)."""
+    previous = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    open3d.utility.set_max_threads(threads)
+    try:
+        config = Config()
+        session = Session(make_localizer(config), config)
+        poses = []
+        for frame in frames:
+            result = session.step(frame)
+            result.map_update = None
+            poses.append(result.pose)
+        final = session.finish().poses
+    finally:
+        numba.set_num_threads(previous)
+        open3d.utility.set_max_threads(max(1, numba.config.NUMBA_NUM_THREADS))
+    est = np.asarray(poses if final is None else final)
+    gt = np.asarray([f.gt_pose for f in frames])
+    est = gt[0] @ est
+    ate = metrics.ate(voxslam.Trajectory.from_poses(est), voxslam.Trajectory.from_poses(gt), align="se3").rmse
+    return est, ate
+
+
+def _jittered(frames: list[Frame], sigma: float, seed: int = 13) -> list[Frame]:
+    rng = np.random.default_rng(seed)
+    return [Frame(f.index, f.stamp, f.points + rng.normal(0.0, sigma, f.points.shape), f.colors, f.gt_pose,
+                  f.pixels, f.image_shape, f.meta) for f in frames]
+
+
+@pytest.fixture(scope="module")
+def plain(frames):
+    return _run(frames)
+
+
+def test_same_run_twice_is_identical(frames, plain):
+    again, ate = _run(frames)
+    assert ate == plain[1]
+    np.testing.assert_array_equal(again, plain[0])
+
+
+@pytest.mark.parametrize("perturbation", ["two_threads", "input_jitter_10um", "start_one_frame_later"])
+def test_tiny_perturbation_gives_tiny_change(frames, plain, perturbation):
+    if perturbation == "two_threads":
+        _, ate = _run(frames, threads=2)
+    elif perturbation == "input_jitter_10um":
+        _, ate = _run(_jittered(frames, JITTER_M))
+    else:
+        _, ate = _run(frames[1:])
+    base = plain[1]
+    assert base < 0.2, f"plain run ATE {base:.4f} m: the method lost the doorway prefix"
+    assert abs(ate - base) <= TOLERANCE * base, (
+        f"{perturbation}: ATE {ate:.4f} m vs {base:.4f} m plain ({100 * (ate / base - 1):+.1f} %, "
+        f"allowed {100 * TOLERANCE:.0f} %)")
