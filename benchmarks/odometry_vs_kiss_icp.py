@@ -63,6 +63,17 @@ ABLATION = {
 DRIFT_LENGTHS = (1.0, 2.0, 3.0, 4.0, 5.0)
 
 
+def indoor_settings(cfg, voxel_size: float, max_range: float):
+    """A KISS-ICP-style config (KISS-ICP, GenZ-ICP, KISS-SLAM's odometry: ``data`` and
+    ``mapping`` sections) set for an indoor RGB-D camera: range 0..``max_range`` m, no
+    deskewing (frames are instantaneous), voxel ``voxel_size`` m. Returns ``cfg``."""
+    cfg.data.max_range = max_range
+    cfg.data.min_range = 0.0
+    cfg.data.deskew = False
+    cfg.mapping.voxel_size = voxel_size
+    return cfg
+
+
 class KissRunner:
     """KISS-ICP behind the same ``step(frame) -> pose`` call (poses relative to frame 0)."""
 
@@ -70,12 +81,7 @@ class KissRunner:
         from kiss_icp.config import KISSConfig
         from kiss_icp.kiss_icp import KissICP
 
-        cfg = KISSConfig()
-        cfg.data.max_range = max_range
-        cfg.data.min_range = 0.0
-        cfg.data.deskew = False
-        cfg.mapping.voxel_size = voxel_size
-        self.kiss = KissICP(cfg)
+        self.kiss = KissICP(indoor_settings(KISSConfig(), voxel_size, max_range))
 
     def step(self, frame) -> np.ndarray:
         self.kiss.register_frame(frame.points, np.zeros(len(frame.points)))

@@ -108,7 +108,7 @@ from voxslam.validation import metrics
 from voxslam.validation.evaluation import INDOOR_DRIFT_LENGTHS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling benchmark script
-from odometry_vs_kiss_icp import ROOT, SEVEN_SCENES, KissRunner, VoxslamRunner
+from odometry_vs_kiss_icp import ROOT, SEVEN_SCENES, KissRunner, VoxslamRunner, indoor_settings
 
 PEER_VOXELS = (0.05, 0.1)
 PEER_FAMILIES = ("kiss-icp", "genz-icp", "kiss-slam")
@@ -152,12 +152,8 @@ class GenzRunner:
         from genz_icp.config import load_config as genz_config
         from genz_icp.genz_icp import GenZICP
 
-        cfg = genz_config(Path("indoor.yaml"))  # the packaged preset "for general indoor environments"
-        cfg.data.max_range = max_range
-        cfg.data.min_range = 0.0
-        cfg.data.deskew = False
-        cfg.mapping.voxel_size = voxel_size
-        self.genz = GenZICP(cfg)
+        # the packaged preset "for general indoor environments"
+        self.genz = GenZICP(indoor_settings(genz_config(Path("indoor.yaml")), voxel_size, max_range))
 
     def step(self, frame) -> np.ndarray:
         self.genz.register_frame(frame.points, [])
