@@ -89,6 +89,34 @@ def test_cells_product_order_and_stable_ids(tiny_bag, tmp_path):
     assert cell_id(first.config, str(tiny_bag), 0, False, 2) != first.cell_id
 
 
+def test_cell_ids_include_the_code_version(tiny_bag, tmp_path, monkeypatch):
+    """An edited algorithm must not silently reuse the rows of the old code: the code digest
+    is part of every cell id, and it is read from the files at each expansion."""
+    import voxslam.sweeps.spec as spec_module
+    from voxslam.core.fileio import source_digest
+
+    digest = spec_module.code_digest()
+    assert len(digest) == 16 and int(digest, 16) >= 0
+    spec = _spec(tiny_bag, tmp_path / "sw")
+    first = spec_from_dict(spec).cells()[0]
+    assert first.cell_id == cell_id(first.config, str(tiny_bag), 0, True, 2, digest)
+    assert cell_id(first.config, str(tiny_bag), 0, True, 2, code="edited") != first.cell_id
+    done = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
+    assert done.ran == 4 and plan(spec, progress=False)[2] == []
+    monkeypatch.setattr(spec_module, "code_digest", lambda: "edited")  # as after an edit of the method
+    _, cells, todo = plan(spec, progress=False)
+    assert len(todo) == len(cells) == 4 and not {c.cell_id for c in cells} & set(done.cell_ids)
+    again = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
+    assert (again.ran, again.skipped, len(again.table)) == (4, 0, 8)  # old rows kept, new ones added
+
+    module = tmp_path / "pkg" / "method.py"
+    module.parent.mkdir()
+    module.write_text("STEP = 1\n")
+    before = source_digest([module], module.parent)
+    module.write_text("STEP = 2\n")
+    assert source_digest([module], module.parent) != before  # no per-process cache
+
+
 def test_random_samples_are_seeded_and_in_range(tiny_bag, tmp_path):
     random = {"samples": 6, "seed": 3, "params": {
         "map.voxel_size": {"uniform": [0.03, 0.08]}, "thesis.check_every": {"randint": [10, 12]},

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import math
 import os
 import tempfile
@@ -13,7 +14,8 @@ import yaml
 
 from .errors import ConfigError
 
-__all__ = ["atomic_write", "atomic_write_text", "current_umask", "jsonable", "read_yaml", "write_ply"]
+__all__ = ["atomic_write", "atomic_write_text", "current_umask", "jsonable", "read_yaml", "source_digest",
+           "write_ply"]
 
 
 @contextlib.contextmanager
@@ -97,3 +99,16 @@ def read_yaml(path: str | os.PathLike, what: str = "config file"):
         raise ConfigError(f"{path}: cannot read the {what}: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+
+
+def source_digest(paths, root: str | os.PathLike | None = None) -> str:
+    """SHA-256 (hex) of source files: for each path in the given order, its name (relative to
+    ``root``, or the file name when ``root`` is None) and its bytes. Reads the files at every
+    call; callers that may cache it for a process (code that cannot change under it) do so."""
+    digest = hashlib.sha256()
+    for path in paths:
+        path = Path(path)
+        name = path.name if root is None else path.relative_to(root).as_posix()
+        digest.update(name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()

@@ -10,7 +10,8 @@ Quick start::
     res = sweep("configs/sweeps/sigma.yaml", client=Client("tcp://scheduler:8786"))
 
 - :mod:`.spec` — the YAML spec, its validation and its expansion into :class:`Cell` s
-  (each with a stable id hashed from its resolved config, dataset, seed, noise, frames).
+  (each with a stable id hashed from its resolved config, dataset, seed, noise, frames and
+  the code version, :func:`code_digest`).
 - :mod:`.cells` — what a cell computes: :func:`run_cell` (``pipeline.run``; the default)
   or the cheap :func:`noise_cell`; any picklable ``cell_fn(cell) -> dict`` works.
 - :mod:`.execute` — where cells run: this process, a local process pool, or Dask.
@@ -25,7 +26,7 @@ from ..validation.statistics import aggregate
 from .cells import CELL_FUNCTIONS, noise_cell, open_cell_dataset, resolve_cell_function, run_cell
 from .execute import execute_cell
 from .runner import SweepResult, plan, sweep
-from .spec import Cell, RandomSpec, SweepSpec, cell_id, load_spec, spec_from_dict
+from .spec import Cell, RandomSpec, SweepSpec, cell_id, code_digest, load_spec, spec_from_dict
 from .table import TIMING_COLUMNS, comparable, flatten_metrics, read_table, write_table
 
 __all__ = [
@@ -37,6 +38,7 @@ __all__ = [
     "TIMING_COLUMNS",
     "aggregate",
     "cell_id",
+    "code_digest",
     "comparable",
     "execute_cell",
     "flatten_metrics",

@@ -6,8 +6,9 @@ run, including cells no longer in the spec, so a re-run never loses earlier rows
 table is rewritten atomically as outcomes arrive (at most every ``flush_every_s``
 seconds, and always at the end, also after an interrupt), so a crash loses at most the
 cells finished since the last write. Rows are ordered by the spec's cell order, then
-earlier rows not in the spec. Each row also records ``code_version`` (package version and
-git commit): cell ids hash the configuration, not the code.
+earlier rows not in the spec. Cell ids include the code version (a digest of the source,
+:func:`~voxslam.sweeps.spec.code_digest`), so after an edit of the method every cell runs
+again; each row also records ``code_version`` (package version and git commit) to read.
 """
 
 from __future__ import annotations
@@ -220,8 +221,8 @@ def _sweep_locked(spec: SweepSpec, started: float, *, workers, client, scheduler
 def code_version() -> str:
     """The voxslam version plus the git commit of its source tree (``+dirty`` with local edits).
 
-    Cell ids hash the configuration, not the code: after changing the method, compare this
-    column or start a new ``out`` folder.
+    For reading only: the cell ids carry their own code version (a digest of the source files,
+    :func:`~voxslam.sweeps.spec.code_digest`), which also sees edits this ``+dirty`` hides.
     """
 
     root = Path(__file__).resolve().parent.parent.parent

@@ -48,11 +48,11 @@ import numpy as np
 
 from ..core.config import CONFIG_DIR, Config, config_from_dict, load_config
 from ..core.errors import ConfigError, DatasetError
-from ..core.fileio import read_yaml
+from ..core.fileio import read_yaml, source_digest
 from ..data.simulator import simulate_default
 
-__all__ = ["SweepSpec", "RandomSpec", "Cell", "load_spec", "spec_from_dict", "cell_id", "DISTRIBUTIONS",
-           "DEFAULT_DATASET", "RESERVED_COLUMNS"]
+__all__ = ["SweepSpec", "RandomSpec", "Cell", "load_spec", "spec_from_dict", "cell_id", "code_digest",
+           "DISTRIBUTIONS", "DEFAULT_DATASET", "RESERVED_COLUMNS", "PRESENTATION_CODE"]
 
 #: The dataset entry that means the built-in simulated sequence.
 DEFAULT_DATASET = "default"
@@ -103,7 +103,7 @@ class Cell:
     """One run of a sweep: a resolved config on one dataset with one noise seed.
 
     Attributes:
-        cell_id: stable hash of (resolved config, dataset, seed, noise, max_frames).
+        cell_id: stable hash of (resolved config, dataset, seed, noise, max_frames, code version).
         base: the base config entry it came from (name or path, as written in the spec).
         dataset: the dataset label (as written in the spec; ``"default"`` = built-in).
         dataset_path: the absolute path the worker opens.
@@ -141,14 +141,31 @@ class Cell:
                 "seed": self.seed, "max_frames": self.max_frames, **self.params}
 
 
-def cell_id(config: dict, dataset: str, seed: int, noise: bool, max_frames: int | None) -> str:
+#: Parts of the package that do not change a run's numbers (plots, sliders, the command
+#: line): left out of :func:`code_digest`, so editing a plot does not re-run a sweep.
+PRESENTATION_CODE = ("viz", "widgets", "cli.py")
+
+
+def code_digest() -> str:
+    """16 hex digits of the SHA-256 of voxslam's source files that compute a run (every module
+    but :data:`PRESENTATION_CODE`), read now: an edited algorithm gives new cell ids."""
+    root = Path(__file__).resolve().parent.parent
+    paths = sorted(p for p in root.rglob("*.py") if p.relative_to(root).parts[0] not in PRESENTATION_CODE)
+    return source_digest(paths, root)[:16]
+
+
+def cell_id(config: dict, dataset: str, seed: int, noise: bool, max_frames: int | None,
+            code: str | None = None) -> str:
     """A stable 16-hex-digit id of a run: SHA-256 of its canonical JSON description.
 
     ``dataset`` is the dataset entry as written in the spec (not the absolute path it
-    resolves to), so the id does not depend on the machine or working directory.
+    resolves to), so the id does not depend on the machine or working directory. ``code``
+    is the code version (default :func:`code_digest`): after an edit of the method the
+    cells get new ids and run again instead of reusing results of the old code.
     """
     text = json.dumps({"config": config, "dataset": dataset, "seed": int(seed), "noise": bool(noise),
-                       "max_frames": None if max_frames is None else int(max_frames)},
+                       "max_frames": None if max_frames is None else int(max_frames),
+                       "code": code_digest() if code is None else str(code)},
                       sort_keys=True, separators=(",", ":"), allow_nan=True)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
@@ -236,13 +253,14 @@ class SweepSpec:
             label: (path, None) for label, path in self.datasets.items()}
         run_root = self.out_dir / "runs" if self.run_folders else None
         cells: list[Cell] = []
+        code = code_digest()  # once per expansion: every cell of a sweep has the same code version
         seen: dict[str, int] = {}
         same: set[tuple[str, str]] = set()
         for base, combo, config_dict in resolved:
             for label, (path, name) in datasets.items():
                 for noise in self.noise:
                     for seed in self.seeds:
-                        cid = cell_id(config_dict, self.datasets[label], seed, noise, self.max_frames)
+                        cid = cell_id(config_dict, self.datasets[label], seed, noise, self.max_frames, code)
                         if cid in seen:  # e.g. two base entries resolving to the same config
                             same.add((cells[seen[cid]].base, base))
                             continue

@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..core.fileio import atomic_write
+from ..core.fileio import atomic_write, source_digest
 from ..core.frame import Frame
 from ..mapping import known_poses
 from ..mapping import voxelmap as _voxelmap_pkg
@@ -160,11 +160,7 @@ def _code_digest() -> str:
     process: the code does not change under a running program)."""
     paths = sorted(Path(_voxelmap_pkg.__file__).parent.glob("*.py"))
     paths += [Path(known_poses.__file__), Path(__file__)]
-    digest = hashlib.sha256()
-    for path in paths:
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
+    return source_digest(paths)
 
 
 def reference_key(dataset, config, max_frames: int | None = None) -> str | None:
