@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import html
 import importlib.util
+import json
 import os
 import re
 import shutil
@@ -34,6 +35,7 @@ NOTEBOOKS = ROOT / "notebooks"
 BUILD = ROOT / "book" / "_build"
 HTML_DIR = BUILD / "html"
 EXECUTED_DIR = BUILD / "executed"
+PAGES = BUILD / "pages.json"  # title, objectives, time and error of every page built so far
 
 
 def ci_harness():
@@ -87,14 +89,15 @@ def render(path: Path, *, execute: bool, parameters: dict | None, harness, timeo
         try:
             ep.preprocess(nb, {"metadata": {"path": str(NOTEBOOKS)}})
         except CellExecutionError as exc:  # keep what ran; the page shows the error
-            error = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()  # without the traceback's colours
+            error = text.splitlines()[-1] if text else type(exc).__name__
     seconds = time.monotonic() - started
     nbformat.write(nb, EXECUTED_DIR / path.name)
     body, _ = HTMLExporter().from_notebook_node(nb, resources={"metadata": {"name": title or path.stem}})
     out = HTML_DIR / (path.stem + ".html")
     out.write_text(link_html(body), encoding="utf-8")
     return {"name": path.stem, "title": title or path.stem, "objectives": objectives, "seconds": seconds,
-            "error": error, "executed": execute}
+            "error": error, "executed": execute, "quick": bool(parameters)}
 
 
 def write_index(pages: list[dict], quick: bool) -> Path:
@@ -104,6 +107,8 @@ def write_index(pages: list[dict], quick: bool) -> Path:
             continue
         status = (f'<span class="err">failed: {html.escape(page["error"])}</span>' if page["error"]
                   else f'{page["seconds"] / 60:.1f} min' if page["seconds"] >= 60 else f'{page["seconds"]:.0f} s')
+        if page.get("quick") != quick:
+            status += ", CI parameters" if page.get("quick") else ", shipped parameters"
         rows.append(f'<li><a href="{page["name"]}.html">{html.escape(page["title"])}</a> '
                     f'<span class="time">({status} to execute here)</span>{objectives_html(page["objectives"])}</li>')
     params = ("the short CI parameters of <code>tests/test_notebooks.py</code> (<code>--quick</code>)" if quick
@@ -159,10 +164,11 @@ def main(argv=None) -> int:
     glossary = NOTEBOOKS / "glossary.ipynb"
     pages.append(render(glossary, execute=False, parameters=None, harness=harness, timeout=args.timeout))
     shutil.copy2(NOTEBOOKS / "solutions.py", HTML_DIR / "solutions.py")
-    if args.only:  # keep the other chapters' entries of an earlier full build out of a partial index
-        print("[book] partial build: index.html not rewritten")
-    else:
-        print(f"[book] {write_index(pages, args.quick)}")
+    # the index lists every page built so far: a partial build (--only) updates its chapters' entries
+    known = json.loads(PAGES.read_text(encoding="utf-8")) if PAGES.is_file() else {}
+    known.update({p["name"]: p for p in pages})
+    PAGES.write_text(json.dumps(known, indent=1), encoding="utf-8")
+    print(f"[book] {write_index([known[k] for k in sorted(known)], args.quick)}")
     failed = [p["name"] for p in pages if p["error"]]
     if failed:
         print(f"[book] failed: {', '.join(failed)} (their pages show the error)", file=sys.stderr)
