@@ -19,8 +19,9 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    only the cells the last :data:`LOCAL_MAP_KEYFRAMES` keyframes observed (every keyframe
    refreshes it; only the novel ones also go to the voxel map). An older map holds the
    same walls as seen from poses that have drifted since: registering to both copies at
-   once pulls the pose between them and into wrong minima (measured on the built-in
-   sequence: ATE 0.196 -> 0.050 m for the odometry alone, seed 1 1.65 -> 0.03 m). With
+   once pulls the pose between them and into wrong minima (measured with the odometry
+   alone on the clean built-in sequence, the window alone: ATE 0.196 -> 0.061 m; simulator
+   seed 1: 1.65 -> 0.026 m). With
    ``local_map: false`` the map holds only the previous frame (frame-to-frame, for the
    ablation).
 4. **Robust, coarse-to-fine ICP**: Gauss-Newton on point-to-plane residuals with an IRLS
