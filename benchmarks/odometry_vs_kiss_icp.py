@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -96,7 +97,8 @@ class VoxslamRunner:
         self.session = Session(localizer, config)
         self.stages: dict[str, float] = {}
         self.flagged = 0
-        self.results = []
+        self.branches: Counter = Counter()  # steps per Branch (resets, fallbacks, ...)
+        self.finished = None  # the session's finish() result, once final_poses ran
 
     def step(self, frame) -> np.ndarray:
         res = self.session.step(frame)
@@ -104,12 +106,14 @@ class VoxslamRunner:
         for k, v in res.timings.items():
             self.stages[k] = self.stages.get(k, 0.0) + v
         self.flagged += bool(res.flagged)
+        self.branches[res.branch] += 1
         return res.pose
 
     def final_poses(self, poses: list[np.ndarray]) -> np.ndarray:
         """The trajectory after ``finish()`` (loop closure corrects past poses), else the
         per-step poses."""
-        out = self.session.finish().poses
+        self.finished = self.session.finish()
+        out = self.finished.poses
         return np.asarray(poses) if out is None else np.asarray(out)
 
 

@@ -90,7 +90,6 @@ import multiprocessing
 import os
 import sys
 import time
-from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -282,29 +281,8 @@ def poses_to_camera(body_poses: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- voxslam
-class BranchCounter:
-    """A pipeline session that also counts the branches of its steps (resets, fallbacks)
-    and keeps the finish result (loops)."""
-
-    def __init__(self, session) -> None:
-        self.session = session
-        self.branches: Counter = Counter()
-        self.finished = None
-
-    def step(self, frame):
-        res = self.session.step(frame)
-        self.branches[res.branch] += 1
-        return res
-
-    def finish(self):
-        self.finished = self.session.finish()
-        return self.finished
-
-
 def voxslam_runner(config: Config) -> VoxslamRunner:
-    runner = VoxslamRunner(make_localizer(config), config)
-    runner.session = BranchCounter(runner.session)
-    return runner
+    return VoxslamRunner(make_localizer(config), config)
 
 
 # ----------------------------------------------------------------------------- systems
@@ -356,14 +334,14 @@ class System:
         """(resets, fallbacks); NaN for the peers."""
         if not isinstance(self.runner, VoxslamRunner):
             return math.nan, math.nan
-        branches = self.runner.session.branches
+        branches = self.runner.branches
         return float(branches[Branch.RESET]), float(branches[Branch.FALLBACK])
 
     def notes(self) -> str:
         if isinstance(self.runner, KissSlamRunner):
             return self.runner.notes
         if isinstance(self.runner, VoxslamRunner):
-            finished = self.runner.session.finished
+            finished = self.runner.finished
             if finished is not None and finished.loops is not None:
                 return f"{finished.loops.accepted} loops"
         return ""
