@@ -159,6 +159,38 @@ def test_constant_velocity_extrapolates_and_can_be_disabled():
     np.testing.assert_allclose(off.predict(0.2), b)
 
 
+def test_constant_velocity_bounds_the_acceleration():
+    dt = 0.1
+    step = lambda x: se3.make_pose(np.eye(3), [x, 0.0, 0.0])  # noqa: E731
+    cv = ConstantVelocity(True, dt, max_gap=10.0, max_acceleration=1.0)
+    cv.update(step(0.0), 0.0)
+    cv.update(step(0.05), dt)  # the first velocity is taken as measured: 0.5 m/s
+    np.testing.assert_allclose(cv.twist[3:], [0.5, 0.0, 0.0], atol=1e-12)
+    cv.update(step(0.15), 2 * dt)  # 1.0 m/s measured: the change is clipped to 1 m/s^2 x 0.1 s
+    np.testing.assert_allclose(cv.twist[3:], [0.6, 0.0, 0.0], atol=1e-12)
+    cv.update(step(0.21), 3 * dt)  # 0.6 m/s: within the bound, unchanged
+    np.testing.assert_allclose(cv.twist[3:], [0.6, 0.0, 0.0], atol=1e-12)
+    cv.update(step(0.30), 3 * dt + 2.0)  # a gap of 20 periods: the velocity is unknown again ...
+    np.testing.assert_array_equal(cv.twist, np.zeros(6))
+    cv.update(step(0.40), 3 * dt + 2.0 + dt)  # ... so the next one is taken as measured
+    np.testing.assert_allclose(cv.twist[3:], [1.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_local_map_window_drops_cells_no_recent_insert_saw():
+    rng = np.random.default_rng(0)
+    wall = np.c_[rng.uniform(0, 1, 2000), rng.uniform(0, 1, 2000), np.zeros(2000)]
+    lmap = LocalMap(0.05, 0.1)
+    lmap.insert(wall, np.array([0.5, 0.5, 1.0]))
+    lmap.insert(wall + [2.0, 0.0, 0.0], np.array([2.5, 0.5, 1.0]))
+    n_both = len(lmap)
+    assert lmap.remove_unseen(2) == 0  # both inserts are within the last two
+    lmap.insert(wall + [2.0, 0.0, 0.0], np.array([2.5, 0.5, 1.0]))
+    dropped = lmap.remove_unseen(2)  # the first wall was seen only by the oldest insert
+    assert dropped > 0 and len(lmap) == n_both - dropped
+    assert lmap.points[:, 0].min() >= 2.0
+    assert lmap.remove_unseen(0) == 0  # 0 keeps everything
+
+
 # ------------------------------------------------------------------- the localizer
 def test_tracks_a_synthetic_room(room_sequence):
     odo, results, est, gt = _run(room_sequence, Config())

@@ -62,12 +62,8 @@ class ConstantVelocity:
 
     def _bounded(self, twist: np.ndarray, dt: float) -> np.ndarray:
         """``twist`` with its change from the current velocity clipped to the acceleration
-        bounds (a continuous function of ``twist``); the first measured velocity is taken as
-        it is (the sensor need not start at rest)."""
+        bounds (a continuous function of ``twist``)."""
         out = np.array(twist, dtype=np.float64)
-        if not self.measured:
-            self.measured = True
-            return out
         for sl, bound in ((slice(0, 3), self.max_angular_acceleration), (slice(3, 6), self.max_acceleration)):
             if bound > 0:
                 change = out[sl] - self.twist[sl]
@@ -81,7 +77,7 @@ class ConstantVelocity:
         self.pose: np.ndarray | None = None
         self.stamp: float | None = None
         self.twist = np.zeros(6)
-        self.measured = False  # has a velocity been measured since the reset?
+        self.velocity_known = False  # False after a reset or a gap: the next velocity is not bounded
 
     def _dt(self, stamp: float) -> float:
         if self.stamp is None or not np.isfinite(stamp) or stamp <= self.stamp:
@@ -108,8 +104,12 @@ class ConstantVelocity:
         pose = np.asarray(pose, dtype=np.float64)
         if self.pose is not None and measured:
             dt = self._dt(stamp)
-            self.twist = (np.zeros(6) if dt > self.max_gap * self.nominal_dt
-                          else self._bounded(twist_between(self.pose, pose, dt), dt))
+            if dt > self.max_gap * self.nominal_dt:  # stopped or carried elsewhere: velocity unknown
+                self.twist, self.velocity_known = np.zeros(6), False
+            else:  # the first velocity after a reset or a gap is taken as measured (need not start at rest)
+                twist = twist_between(self.pose, pose, dt)
+                self.twist = self._bounded(twist, dt) if self.velocity_known else twist
+                self.velocity_known = True
         self.pose = pose.copy()
         if np.isfinite(stamp) and (self.stamp is None or stamp > self.stamp):
             self.stamp = float(stamp)
