@@ -219,7 +219,7 @@ def _backprojected(depth, intrinsics, min_depth, max_depth):
 @pytest.mark.parametrize("limits", [(None, None), (0.3, 4.0), (None, 2.0)])
 def test_depth_decoding_is_bit_identical_to_the_full_backprojection(limits):
     from voxslam.core.camera import KINECT_V1
-    from voxslam.data.rgbd import depth_from_raw, depth_image_to_frame
+    from voxslam.data.rgbd import depth_from_raw, depth_image_to_frame, raw_depth_to_frame
 
     rng = np.random.default_rng(4)
     raw = rng.integers(0, 65536, size=(480, 640), dtype=np.uint16)
@@ -237,6 +237,13 @@ def test_depth_decoding_is_bit_identical_to_the_full_backprojection(limits):
     assert frame.points.dtype == np.float64 and frame.pixels.dtype == np.int64
     assert np.array_equal(frame.points, points) and np.array_equal(frame.pixels, pixels)
     assert frame.image_shape == (480, 640)
+    for invalid in ((0, 65535), (0,), ()):
+        fast = raw_depth_to_frame(raw, 1000.0, KINECT_V1, invalid=invalid, index=0, stamp=0.0,
+                                  min_depth=limits[0], max_depth=limits[1])
+        slow = depth_image_to_frame(depth_from_raw(raw, 1000.0, invalid=invalid), KINECT_V1, index=0, stamp=0.0,
+                                    min_depth=limits[0], max_depth=limits[1])
+        assert fast.points.dtype == np.float64 and fast.pixels.dtype == np.int64
+        assert np.array_equal(fast.points, slow.points) and np.array_equal(fast.pixels, slow.pixels)
 
 
 def test_real_frames_decode_as_before(sevenscenes_dir):

@@ -65,6 +65,7 @@ from pathlib import Path
 from typing import Iterator, Sequence
 
 import numpy as np
+from numba import njit
 from PIL import Image
 
 from ..core import se3
@@ -79,6 +80,7 @@ __all__ = [
     "SevenScenesDataset",
     "TumRgbdDataset",
     "depth_image_to_frame",
+    "raw_depth_to_frame",
     "depth_from_raw",
     "read_depth_png",
     "png_header",
@@ -224,9 +226,7 @@ def depth_image_to_frame(
     # The points of intrinsics.backproject(depth) at the kept pixels, computed for those
     # pixels only (the same products, bit for bit, without the full organized cloud).
     depth = np.asarray(depth, dtype=np.float64)
-    if depth.shape != (intrinsics.height, intrinsics.width):
-        raise InputError(f"depth image is {depth.shape[::-1]} (w x h) but intrinsics expect "
-                         f"{intrinsics.width} x {intrinsics.height}")
+    _check_image_size(depth, intrinsics)
     z_all = depth.reshape(-1)
     keep = np.isfinite(z_all) & (z_all > 0)
     if min_depth is not None:
@@ -236,12 +236,92 @@ def depth_image_to_frame(
     pixels = np.flatnonzero(keep)
     points = np.take(intrinsics.ray_directions().reshape(-1, 3), pixels, axis=0)  # a copy; faster than [pixels]
     points *= z_all[pixels][:, None]
+    return _pixel_frame(points, pixels, depth.shape, index=index, stamp=stamp, gt_pose=gt_pose, color=color,
+                        meta=meta)
+
+
+def raw_depth_to_frame(
+    raw: np.ndarray,
+    depth_scale: float,
+    intrinsics: PinholeIntrinsics,
+    *,
+    invalid: Sequence[int] = (0,),
+    index: int,
+    stamp: float,
+    min_depth: float | None = DEFAULT_MIN_DEPTH,
+    max_depth: float | None = DEFAULT_MAX_DEPTH,
+    gt_pose: np.ndarray | None = None,
+    color: np.ndarray | None = None,
+    meta: dict | None = None,
+) -> Frame:
+    """``depth_image_to_frame(depth_from_raw(raw, depth_scale, invalid), ...)`` in one pass.
+
+    The same frame bit for bit (``z = raw / depth_scale`` in float64, each point the pixel's
+    ray direction times ``z``), computed by a compiled kernel that reads each raw pixel once
+    and writes only the kept points, without the float depth image or the masks: about a
+    fifth of the time on a 640 x 480 frame. ``raw`` is an (H, W) unsigned integer image
+    (``read_depth_png``); other arguments as in :func:`depth_image_to_frame`.
+    """
+    raw = np.asarray(raw)
+    if raw.dtype != np.uint16:
+        if not np.issubdtype(raw.dtype, np.integer):
+            raise InputError(f"raw depth must be an integer image, got dtype {raw.dtype}")
+        return depth_image_to_frame(depth_from_raw(raw, depth_scale, invalid), intrinsics, index=index, stamp=stamp,
+                                    min_depth=min_depth, max_depth=max_depth, gt_pose=gt_pose, color=color, meta=meta)
+    _check_image_size(raw, intrinsics)
+    sentinels = np.zeros(65536, dtype=np.bool_)
+    sentinels[np.asarray([v for v in invalid if 0 <= v <= 65535], dtype=np.int64)] = True
+    lo = -np.inf if min_depth is None else float(min_depth)
+    hi = np.inf if max_depth is None else float(max_depth)
+    raw = np.ascontiguousarray(raw)
+    points, pixels = _backproject_raw(raw.reshape(-1), float(depth_scale), sentinels, lo, hi,
+                                      intrinsics.ray_directions().reshape(-1, 3))
+    return _pixel_frame(points, pixels, raw.shape, index=index, stamp=stamp, gt_pose=gt_pose, color=color,
+                        meta=meta)
+
+
+@njit(cache=True, nogil=True)
+def _backproject_raw(raw, scale, sentinels, lo, hi, rays):
+    """Kept pixels (flat indices) and their points ``rays[p] * (raw[p] / scale)``: pixels whose
+    raw value is not a sentinel and whose depth is finite, > 0 and within ``[lo, hi]``."""
+    n = 0
+    for p in range(raw.shape[0]):
+        r = raw[p]
+        if not sentinels[r]:
+            z = r / scale
+            if math.isfinite(z) and z > 0.0 and z >= lo and z <= hi:
+                n += 1
+    points = np.empty((n, 3), dtype=np.float64)
+    pixels = np.empty(n, dtype=np.int64)
+    k = 0
+    for p in range(raw.shape[0]):
+        r = raw[p]
+        if sentinels[r]:
+            continue
+        z = r / scale
+        if math.isfinite(z) and z > 0.0 and z >= lo and z <= hi:
+            points[k, 0] = rays[p, 0] * z
+            points[k, 1] = rays[p, 1] * z
+            points[k, 2] = rays[p, 2] * z
+            pixels[k] = p
+            k += 1
+    return points, pixels
+
+
+def _check_image_size(image: np.ndarray, intrinsics: PinholeIntrinsics) -> None:
+    if image.shape != (intrinsics.height, intrinsics.width):
+        raise InputError(f"depth image is {image.shape[::-1]} (w x h) but intrinsics expect "
+                         f"{intrinsics.width} x {intrinsics.height}")
+
+
+def _pixel_frame(points, pixels, shape, *, index, stamp, gt_pose, color, meta) -> Frame:
+    """The :class:`Frame` of the kept ``pixels`` of an (H, W) depth image, with their colours."""
     colors = None
     if color is not None:
         color = np.asarray(color)
-        if color.shape[:2] != depth.shape or color.ndim != 3 or color.shape[2] < 3:
+        if color.shape[:2] != tuple(shape) or color.ndim != 3 or color.shape[2] < 3:
             raise InputError(f"frame {index}: colour image shape {color.shape} does not match depth "
-                             f"image {depth.shape} (expected (H, W, 3))")
+                             f"image {tuple(shape)} (expected (H, W, 3))")
         flat = color[..., :3].reshape(-1, 3)[pixels]
         colors = flat / 255.0 if np.issubdtype(flat.dtype, np.integer) else np.clip(flat, 0.0, 1.0)
     return Frame(
@@ -251,7 +331,7 @@ def depth_image_to_frame(
         colors=colors,
         gt_pose=gt_pose,
         pixels=pixels.astype(np.int64, copy=False),
-        image_shape=(int(depth.shape[0]), int(depth.shape[1])),
+        image_shape=(int(shape[0]), int(shape[1])),
         meta=dict(meta or {}),
     )
 
@@ -535,9 +615,8 @@ class SevenScenesDataset(_RgbdFolder):
             raise DatasetError(f"{self.folder / (stem + '.color.jpg')}: colour image is {color.shape[1]} x "
                                f"{color.shape[0]} but the depth image is {raw.shape[1]} x {raw.shape[0]}")
         self._check_size(raw, stem + ".depth.png")
-        return depth_image_to_frame(
-            depth_from_raw(raw, SEVEN_SCENES_DEPTH_SCALE, invalid=(0, 65535)),
-            self.intrinsics,
+        return raw_depth_to_frame(
+            raw, SEVEN_SCENES_DEPTH_SCALE, self.intrinsics, invalid=(0, 65535),
             index=i,
             stamp=number / SEVEN_SCENES_RATE_HZ,
             min_depth=self.min_depth,
@@ -775,9 +854,8 @@ class TumRgbdDataset(_RgbdFolder):
                                    f"{color.shape[0]} but the depth image is {raw.shape[1]} x {raw.shape[0]}")
             meta.update(rgb_file=rgb_name, rgb_dt=float(self._rgb_dt[i]))
         pose = self._gt_poses[i]
-        return depth_image_to_frame(
-            depth_from_raw(raw, TUM_DEPTH_SCALE, invalid=(0,)),
-            self.intrinsics,
+        return raw_depth_to_frame(
+            raw, TUM_DEPTH_SCALE, self.intrinsics, invalid=(0,),
             index=i,
             stamp=float(self._stamps[i]),
             min_depth=self.min_depth,
