@@ -127,3 +127,44 @@ def test_frame_browser_redraws_on_slider_move():
     assert shown().startswith("frame 1,")
     slider.value = 2
     assert shown().startswith("frame 2,") and data.reads == [1, 2]
+
+
+def test_3d_views_have_axis_titles_units_and_a_fixed_camera():
+    from voxslam.viz.common import scene_layout
+
+    frame = _frame(0, 1.5, pose=se3.make_pose(translation=[1.0, 2.0, 0.5]))
+    for world, where in ((True, "world"), (False, "camera")):
+        fig = vd.frame_figure(frame, world=world)
+        scene = fig.layout.scene
+        assert all("[m]" in t for t in (scene.xaxis.title.text, scene.yaxis.title.text, scene.zaxis.title.text))
+        assert scene.camera.up.to_plotly_json() == scene_layout(where)["camera"]["up"]
+    # the camera frame is shown with -y up (y points down), so depth is not the vertical axis
+    assert scene_layout("camera")["camera"]["up"] == {"x": 0, "y": -1, "z": 0}
+    fig = vd.trajectory_figure(Trajectory(np.arange(3) * 0.1, np.stack([np.eye(4)] * 3)))
+    assert fig.layout.scene.zaxis.title.text == "z up [m]"
+
+
+def test_motion_profile_draws_the_thesis_thresholds():
+    poses = np.stack([se3.make_pose(translation=[0.08 * i, 0, 0]) for i in range(5)])
+    axes = vd.plot_motion_profile(Trajectory(np.arange(5) * 0.1, poses))
+    lines = [ln for ln in axes[0].get_lines() if ln.get_label().startswith("thesis threshold")]
+    assert len(lines) == 1 and np.allclose(lines[0].get_ydata(), 6.0)
+    assert "100% of steps above" in lines[0].get_label()   # 8 cm steps, all above 6 cm
+
+
+def test_sweep_bands_stay_in_the_valid_range():
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from voxslam.viz.sweeps import plot_metric_vs, value_range
+
+    assert value_range("fscore@0.2") == (0.0, 1.0) and value_range("ate_rmse_m") == (0.0, np.inf)
+    assert value_range("noise.std") == (-np.inf, np.inf)
+    # two seeds far apart: the t-interval of the mean spans far beyond [0, 1] and below 0 m
+    table = pd.DataFrame({"status": "ok", "base": "a", "noise.std": [0.0, 0.0, 0.1, 0.1], "seed": [0, 1, 0, 1],
+                          "fscore@0.2": [0.99, 0.4, 0.97, 0.3], "ate_rmse_m": [0.01, 0.3, 0.02, 0.5]})
+    for y, (lo, hi) in (("fscore@0.2", (0.0, 1.0)), ("ate_rmse_m", (0.0, np.inf))):
+        ax = plot_metric_vs(table, "noise.std", y, hue="base", band="ci")
+        band = ax.collections[0].get_paths()[0].vertices[:, 1]
+        assert band.min() >= lo - 1e-12 and band.max() <= hi + 1e-12, (y, band.min(), band.max())
+        plt.close(ax.figure)

@@ -19,7 +19,7 @@ import pandas as pd
 from ..core import se3
 from ..core.frame import Frame
 from ..core.trajectory import Trajectory
-from .common import add_trajectory_3d, plot_trajectories_top, points_figure, subsample
+from .common import PALETTE, add_trajectory_3d, plot_trajectories_top, points_figure, style_3d, subsample
 
 __all__ = [
     "FrameStats",
@@ -245,13 +245,16 @@ def plot_gt_top_view(traj: Trajectory, ax=None, *, plane: str | None = None,
     plane = plane or top_view_plane(pos)
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 6))
-    plot_trajectories_top({"ground truth": pos}, ax=ax, plane=plane, title=title)
+    plot_trajectories_top({"ground truth": pos}, ax=ax, plane=plane, title=title, start=False)
     a, b = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}[plane]
     t = traj.stamps - traj.stamps[0]
     sc = ax.scatter(pos[:, a], pos[:, b], c=t, s=6, cmap="viridis", zorder=3)
     ax.figure.colorbar(sc, ax=ax, shrink=0.7, label="time [s]")
-    ax.scatter(*pos[0, [a, b]], marker="o", s=80, facecolor="none", edgecolor="k", zorder=4, label="start")
-    ax.scatter(*pos[-1, [a, b]], marker="s", s=80, facecolor="none", edgecolor="k", zorder=4, label="end")
+    # the end first and smaller, the start on top and larger: on a closed loop they coincide
+    ax.scatter(*pos[-1, [a, b]], marker="s", s=60, facecolor="none", edgecolor="tab:red", lw=1.5, zorder=4,
+               label="end")
+    ax.scatter(*pos[0, [a, b]], marker="o", s=140, facecolor="none", edgecolor=PALETTE["start"], lw=2, zorder=5,
+               label="start")
     if highlight is not None:
         h = np.atleast_2d(highlight)
         ax.scatter(h[:, a], h[:, b], marker="*", s=160, color="red", zorder=5, label="shown frame")
@@ -259,11 +262,13 @@ def plot_gt_top_view(traj: Trajectory, ax=None, *, plane: str | None = None,
     return ax
 
 
-def plot_motion_profile(traj: Trajectory, axes=None):
+def plot_motion_profile(traj: Trajectory, axes=None, *, max_step_cm: float | None = 6.0,
+                        max_step_deg: float | None = 1.0):
     """Per-step translation (cm) and rotation (deg) of a trajectory against time.
 
     These are the quantities the thesis's frame-to-frame thresholds act on (step < 6 cm,
-    < 1 deg), so fast stretches stand out.
+    < 1 deg, ``thesis.max_step_distance`` / ``thesis.max_step_angle_deg``): they are drawn as
+    dashed lines (``None`` leaves one out) with the share of steps above each.
     """
     if axes is None:
         _, axes = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True)
@@ -271,14 +276,19 @@ def plot_motion_profile(traj: Trajectory, axes=None):
     step_cm = np.linalg.norm(rel[:, :3, 3], axis=1) * 100
     step_deg = np.atleast_1d(se3.rotation_angle_deg(rel[:, :3, :3]))
     t = traj.stamps[1:] - traj.stamps[0]
-    axes[0].plot(t, step_cm, lw=1)
+    axes[0].plot(t, step_cm, lw=1, color=PALETTE["estimate"])
     axes[0].set_ylabel("step [cm]")
-    axes[1].plot(t, step_deg, lw=1, color="tab:orange")
+    axes[1].plot(t, step_deg, lw=1, color=PALETTE["odometry"])
     axes[1].set_ylabel("step [deg]")
     axes[1].set_xlabel("time since first frame [s]")
-    for ax in axes:
+    for ax, values, limit, unit in ((axes[0], step_cm, max_step_cm, "cm"), (axes[1], step_deg, max_step_deg, "deg")):
         ax.grid(True, alpha=0.3)
         ax.set_ylim(bottom=0)
+        if limit is not None and len(values):
+            ax.axhline(limit, color=PALETTE["threshold"], ls="--", lw=1,
+                       label=f"thesis threshold {limit:g} {unit}: {np.mean(values > limit):.0%} of steps above")
+            ax.set_ylim(0, max(ax.get_ylim()[1], 1.15 * limit))
+            ax.legend(fontsize=8, loc="upper right")
     axes[0].set_title("motion between consecutive frames")
     return axes
 
@@ -349,7 +359,7 @@ def trajectory_figure(traj: Trajectory, *, frusta_every: int | None = None, frus
     import plotly.graph_objects as go
 
     fig = go.Figure()
-    add_trajectory_3d(fig, traj.positions, name="ground truth", color="royalblue")
+    add_trajectory_3d(fig, traj.positions, name="ground truth", color=PALETTE["ground truth"])
     n = len(traj)
     every = frusta_every or max(1, n // 30)
     lines = [frustum_lines(p, frustum_depth) for p in traj.poses[::every]]
@@ -360,9 +370,7 @@ def trajectory_figure(traj: Trajectory, *, frusta_every: int | None = None, frus
                                marker=dict(size=5, color="black")))
     if highlight is not None and 0 <= highlight < n:
         _add_lines(fig, frustum_lines(traj.poses[highlight], frustum_depth * 2), f"pose {highlight}", "red", 4)
-    fig.update_layout(title=title, scene=dict(aspectmode="data"), height=500,
-                      margin=dict(l=0, r=0, t=30, b=0))
-    return fig
+    return style_3d(fig, frame="world", title=title)
 
 
 def frame_figure(frame: Frame, *, world: bool = True, trajectory: Trajectory | None = None,
@@ -380,7 +388,7 @@ def frame_figure(frame: Frame, *, world: bool = True, trajectory: Trajectory | N
     shown = se3.transform_points(frame.gt_pose, pts) if in_world else pts
     where = "world frame" if in_world else "camera frame (x right, y down, z forward)"
     fig = points_figure(shown, cols, max_points=max_points, title=f"frame {frame.index}, t = {frame.stamp:.2f} s, "
-                        f"{len(frame):,} points ({where})", name="points")
+                        f"{len(frame):,} points ({where})", name="points", frame="world" if in_world else "camera")
     if cols is None:  # colour by depth (the camera's z), whichever frame the points are shown in
         fig.data[-1].marker.color = depth
         fig.data[-1].marker.colorscale = "Turbo"
@@ -389,7 +397,7 @@ def frame_figure(frame: Frame, *, world: bool = True, trajectory: Trajectory | N
     pose = frame.gt_pose if in_world else np.eye(4)
     _add_lines(fig, frustum_lines(pose, frustum_depth), "camera", "red", 4)
     if in_world and trajectory is not None:
-        add_trajectory_3d(fig, trajectory.positions, name="ground truth", color="royalblue")
+        add_trajectory_3d(fig, trajectory.positions, name="ground truth", color=PALETTE["ground truth"])
     return fig
 
 
@@ -409,6 +417,4 @@ def overlay_figure(frames: list[Frame], *, max_points: int = 15000, seed: int = 
         pts = se3.transform_points(frame.gt_pose, subsample(frame.points, max_points, seed + k))
         fig.add_trace(go.Scatter3d(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="markers", name=f"frame {frame.index}",
                                    marker=dict(size=1.2, color=colors[k % len(colors)])))
-    fig.update_layout(title="frames in the world frame (ground-truth poses)", scene=dict(aspectmode="data"),
-                      height=500, margin=dict(l=0, r=0, t=30, b=0))
-    return fig
+    return style_3d(fig, frame="world", title="frames in the world frame (ground-truth poses)")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-from .common import plot_trajectories_top, subsample
+from .common import PALETTE, plot_trajectories_top, style_3d, subsample
 
 __all__ = [
     "BRANCH_COLORS",
@@ -45,10 +45,11 @@ def plot_preprocess_counts(counts: dict[str, int], ax=None, *, title: str = "poi
 
 def preprocess_figure(raw_points: np.ndarray, prepared_points: np.ndarray, removed_points: np.ndarray | None = None,
                       normals: np.ndarray | None = None, *, normal_length: float = 0.1, max_points: int = 20000,
-                      max_normals: int = 600, seed: int = 0, title: str = ""):
+                      max_normals: int = 600, seed: int = 0, title: str = "", frame: str = "camera"):
     """Plotly 3D view of one frame's preprocessing (all in one frame, metres): the raw cloud
     (grey, subsampled), the downsampled/filtered points (blue), the points the outlier filter
-    removed (red) and a sample of normals (short black segments)."""
+    removed (red) and a sample of normals (short black segments). ``frame``: the points'
+    frame, "camera" (preprocessed at the identity, the default) or "world"."""
     import plotly.graph_objects as go
 
     fig = go.Figure()
@@ -69,9 +70,7 @@ def preprocess_figure(raw_points: np.ndarray, prepared_points: np.ndarray, remov
         ys = np.column_stack([pts[:, 1], tips[:, 1], np.full(len(pts), np.nan)]).ravel()
         zs = np.column_stack([pts[:, 2], tips[:, 2], np.full(len(pts), np.nan)]).ravel()
         fig.add_trace(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name="normals", line=dict(color="black", width=2)))
-    fig.update_layout(title=title, scene=dict(aspectmode="data"), margin=dict(l=0, r=0, t=30 if title else 0, b=0),
-                      height=500, legend=dict(itemsizing="constant"))
-    return fig
+    return style_3d(fig, frame=frame, title=title)
 
 
 def plot_pair_top(target: np.ndarray, before: np.ndarray, after: np.ndarray, axes=None, *, plane: str = "xz",
@@ -86,8 +85,8 @@ def plot_pair_top(target: np.ndarray, before: np.ndarray, after: np.ndarray, axe
     pad = 0.05 * (hi - lo).max()
     for ax, src, label, text in zip(axes, (before, after), labels, info):
         s = subsample(np.asarray(src), max_points, seed + 1)
-        ax.scatter(tgt[:, i], tgt[:, j], s=1, color="grey", alpha=0.5, label="target")
-        ax.scatter(s[:, i], s[:, j], s=1, color="crimson", alpha=0.5, label="source")
+        ax.scatter(tgt[:, i], tgt[:, j], s=1, color=PALETTE["reference"], alpha=0.5, label="target")
+        ax.scatter(s[:, i], s[:, j], s=1, color=PALETTE["source"], alpha=0.5, label="source")
         ax.set_title(f"{label}\n{text}" if text else label, fontsize=10)
         ax.set_xlabel(f"{plane[0]} [m]")
         ax.set_xlim(lo[0] - pad, hi[0] + pad)

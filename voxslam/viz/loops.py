@@ -13,7 +13,7 @@ import numpy as np
 
 from ..validation import metrics as M
 from ..validation.metrics import fscore_from_distances
-from .common import finish_top_view, subsample
+from .common import PALETTE, finish_top_view, subsample
 
 __all__ = [
     "before_after",
@@ -26,7 +26,7 @@ __all__ = [
 ]
 
 #: Colour of a loop record by status.
-STATUS_COLORS = {"accepted": "tab:green", "pruned": "tab:red", "rejected": "0.6"}
+STATUS_COLORS = {"accepted": PALETTE["loop"], "pruned": "tab:red", "rejected": PALETTE["rejected"]}
 
 _PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 
@@ -68,9 +68,9 @@ def plot_loop_trajectories(gt: np.ndarray, before: np.ndarray, after: np.ndarray
     are :class:`~voxslam.loops.report.LoopRecord` (``Result.loops.loops``)."""
     ax = _axes(ax)
     i, j = _PLANES[plane]
-    ax.plot(gt[:, i], gt[:, j], color="k", lw=1.2, label="ground truth")
-    ax.plot(before[:, i], before[:, j], color="tab:orange", lw=1.2, label="odometry alone")
-    ax.plot(after[:, i], after[:, j], color="tab:blue", lw=1.5, label="with loop closure")
+    ax.plot(gt[:, i], gt[:, j], color=PALETTE["ground truth"], lw=2.5, alpha=0.45, label="ground truth")
+    ax.plot(before[:, i], before[:, j], color=PALETTE["odometry"], lw=1.2, label="odometry alone")
+    ax.plot(after[:, i], after[:, j], color=PALETTE["estimate"], lw=1.5, label="with loop closure")
     drawn = set()
     for rec in loops:
         status = str(rec.status)
@@ -81,7 +81,8 @@ def plot_loop_trajectories(gt: np.ndarray, before: np.ndarray, after: np.ndarray
                 ls="--" if status != "accepted" else "-",
                 label=f"loop ({status})" if status not in drawn else None, zorder=4)
         drawn.add(status)
-    ax.scatter(*gt[0, [i, j]], color="k", marker="o", s=30, zorder=5, label="start")
+    ax.scatter(*gt[0, [i, j]], marker="o", s=80, facecolor="none", edgecolor=PALETTE["start"], lw=1.5, zorder=5,
+               label="start")
     return finish_top_view(ax, plane, title)
 
 
@@ -91,10 +92,10 @@ def plot_ate_before_after(stamps: np.ndarray, ate_before: np.ndarray, ate_after:
     at the times accepted loops were found (``loop_stamps``, s)."""
     ax = _axes(ax, (8, 3.5))
     t = np.asarray(stamps) - stamps[0]
-    ax.plot(t, ate_before, color="tab:orange", label=f"odometry alone (RMSE {np.sqrt(np.mean(ate_before**2)):.3f} m)")
-    ax.plot(t, ate_after, color="tab:blue", label=f"with loop closure (RMSE {np.sqrt(np.mean(ate_after**2)):.3f} m)")
+    ax.plot(t, ate_before, color=PALETTE["odometry"], label=f"odometry alone (RMSE {np.sqrt(np.mean(ate_before**2)):.3f} m)")
+    ax.plot(t, ate_after, color=PALETTE["estimate"], label=f"with loop closure (RMSE {np.sqrt(np.mean(ate_after**2)):.3f} m)")
     for k, s in enumerate(np.asarray(loop_stamps if loop_stamps is not None else [])):
-        ax.axvline(s - stamps[0], color="tab:green", lw=0.8, alpha=0.6, label="loop found" if k == 0 else None)
+        ax.axvline(s - stamps[0], color=PALETTE["loop"], lw=0.8, alpha=0.6, label="loop found" if k == 0 else None)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("position error [m]")
     ax.grid(True, alpha=0.3)
@@ -149,7 +150,8 @@ def plot_fscore_before_after(before, after, ax=None, *, taus=None, title: str = 
     """F-score vs tolerance of two :class:`~voxslam.validation.metrics.map_errors.ChamferResult` (before, after)."""
     ax = _axes(ax, (5, 4))
     taus = np.asarray(taus if taus is not None else np.linspace(0.01, 0.2, 20))
-    for label, ch, color in (("odometry alone", before, "tab:orange"), ("with loop closure", after, "tab:blue")):
+    for label, ch, color in (("odometry alone", before, PALETTE["odometry"]),
+                             ("with loop closure", after, PALETTE["estimate"])):
         scores = fscore_from_distances(ch.est_to_ref, ch.ref_to_est, list(taus))
         ax.plot(taus, [scores[t].fscore for t in taus], color=color, label=label)
     ax.axvline(0.05, color="k", ls=":", lw=0.8)

@@ -11,7 +11,7 @@ import numpy as np
 from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.patches import Patch
 
-from .common import add_trajectory_3d, subsample
+from .common import add_trajectory_3d, style_3d, subsample
 
 __all__ = ["STATE_COLORS", "voxels_figure", "plot_slice", "plot_slices_side_by_side", "plot_sweep",
            "plot_agreement", "plot_single_ray"]
@@ -36,9 +36,8 @@ def voxels_figure(centers: np.ndarray, voxel_size: float, *, trajectory: np.ndar
                     colorbar=dict(title=f"{color_by} [m]", thickness=12))))
     if trajectory is not None and len(trajectory):
         add_trajectory_3d(fig, np.asarray(trajectory), name="camera (ground truth)")
-    fig.update_layout(title=title or f"occupied voxels, {voxel_size * 100:g} cm",
-                      scene=dict(aspectmode="data", xaxis_title="x [m]", yaxis_title="y [m]", zaxis_title="z [m]"),
-                      margin=dict(l=0, r=0, t=40, b=0), height=550, legend=dict(x=0, y=1))
+    style_3d(fig, frame="world", title=title or f"occupied voxels, {voxel_size * 100:g} cm", height=550)
+    fig.update_layout(margin=dict(l=0, r=0, t=40, b=0), legend=dict(x=0, y=1, itemsizing="constant"))
     return fig
 
 
@@ -82,7 +81,13 @@ def plot_slices_side_by_side(slices: dict, *, difference: bool = True, figsize=N
     whose state differs (red)."""
     names = list(slices)
     n = len(names) + (1 if difference and len(names) == 2 else 0)
-    fig, axes = plt.subplots(1, n, figsize=figsize or (5 * n, 5), squeeze=False)
+    first = slices[names[0]]
+    left, right, bottom, top = first.extent if first.states.size else (0.0, 1.0, 0.0, 1.0)
+    aspect = (top - bottom) / max(right - left, 1e-9)        # panel height / width of the slice
+    width = 5.0
+    # the figure's height follows the slice's aspect, so no empty band is left under wide slices
+    fig, axes = plt.subplots(1, n, figsize=figsize or (width * n, width * aspect + 1.3), squeeze=False,
+                             layout="constrained")
     for ax, name in zip(axes[0], names):
         plot_slice(slices[name], ax, title=name, legend=False)
     if n > len(names):
@@ -94,17 +99,27 @@ def plot_slices_side_by_side(slices: dict, *, difference: bool = True, figsize=N
         cmap, norm = _state_cmap()
         ax.imshow(a.states + 1, origin="lower", extent=a.extent, cmap=cmap, norm=norm, interpolation="nearest",
                   alpha=0.3)
-        ax.imshow(np.where(differ, 1.0, np.nan), origin="lower", extent=a.extent, cmap="autumn",
-                  interpolation="nearest")
+        # the differing cells as markers (a single 5 cm cell is invisible as one pixel of an image)
+        rows, cols = np.nonzero(differ)
+        if len(rows):
+            x0, x1, y0, y1 = a.extent
+            xs = x0 + (cols + 0.5) * (x1 - x0) / differ.shape[1]
+            ys = y0 + (rows + 0.5) * (y1 - y0) / differ.shape[0]
+            ax.scatter(xs, ys, s=12, marker="s", color="red", lw=0)
+        else:
+            ax.text(0.5, 0.5, f"no cell differs:\nall {differ.size:,} cells of the layer agree", ha="center",
+                    va="center", transform=ax.transAxes, fontsize=10,
+                    bbox=dict(facecolor="white", edgecolor="0.5", alpha=0.9))
+        ax.set_xlim(a.extent[0], a.extent[1])
+        ax.set_ylim(a.extent[2], a.extent[3])
         ax.set_aspect("equal")
-        ax.set_title(f"differences: {int(differ.sum())} of {differ.size} cells")
+        ax.set_title(f"differences: {int(differ.sum())} of {differ.size:,} cells")
         ax.set_xlabel(f"{a.axes[0]} [m]")
 
     handles = [Patch(facecolor=c, edgecolor="0.5", label=n) for c, n in zip(STATE_COLORS, _STATE_NAMES)]
     if n > len(names):
         handles.append(Patch(facecolor="red", label="different state"))
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8, frameon=False)
     return fig
 
 

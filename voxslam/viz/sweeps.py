@@ -12,7 +12,7 @@ import pandas as pd
 
 from ..validation.statistics import aggregate
 
-__all__ = ["plot_metric_vs", "plot_sweep_panels", "metric_label", "numeric_columns"]
+__all__ = ["plot_metric_vs", "plot_sweep_panels", "metric_label", "numeric_columns", "value_range"]
 
 _AT_LABELS = {"fscore": "F-score", "precision": "precision", "recall": "recall"}
 _MARKERS = ("o", "s", "^", "D", "v", "P")
@@ -42,6 +42,22 @@ def metric_label(column: str) -> str:
         what, tau = column.split("@", 1)
         return f"{_AT_LABELS.get(what, what)} @ τ = {tau} m"
     return column
+
+
+def value_range(column: str) -> tuple[float, float]:
+    """The values ``column`` can take: [0, 1] for fractions (F-score, precision, recall at a
+    τ), [0, inf) for errors, distances, percentages, times and counts, else unbounded.
+
+    A band (a t-interval or ± one std-dev of few seeds) can reach outside it; the plots clip
+    it there, because an ATE below 0 m or an F-score above 1 is not a possible outcome.
+    """
+    what = column.split("@", 1)[0]
+    if what in _AT_LABELS:
+        return 0.0, 1.0
+    if column.endswith(("_m", "_deg", "_pct", "_deg_per_m", "_s", "_ms", "_bytes")) or column in (
+            "frames", "keyframes", "map_updates", "flagged", "loops_accepted", "loops_rejected", "loops_false"):
+        return 0.0, np.inf
+    return -np.inf, np.inf
 
 
 def numeric_columns(table, *, exclude=("seed", "duration_s", "max_frames")) -> list[str]:
@@ -91,9 +107,11 @@ def plot_metric_vs(table, x: str, y: str, hue: str | None = "base", *, ax=None, 
             lo, hi = part["min"], part["max"]
         else:
             lo = hi = None
-        if lo is not None:
-            ax.fill_between(xs, lo.to_numpy(dtype=float), hi.to_numpy(dtype=float), color=line.get_color(),
-                            alpha=0.2, lw=0)
+        if lo is not None:  # clipped to the values y can take (see value_range)
+            vmin, vmax = value_range(y)
+            lo = np.clip(lo.to_numpy(dtype=float), vmin, vmax)
+            hi = np.clip(hi.to_numpy(dtype=float), vmin, vmax)
+            ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
         if show_points:
             runs = ok if key is None else ok[ok[by] == (key[0] if isinstance(key, tuple) else key)]
             ax.scatter(runs[x].astype(float), runs[y].astype(float), s=10, color=line.get_color(), alpha=0.35)
@@ -101,6 +119,8 @@ def plot_metric_vs(table, x: str, y: str, hue: str | None = "base", *, ax=None, 
     ax.set_ylabel(metric_label(y))
     n = int(stats["n"].max()) if len(stats) else 0
     what = {"ci": f"{int(level * 100)}% CI of the mean", "std": "±1 std", "minmax": "min–max"}.get(band, "")
+    if what and band != "minmax" and np.isfinite(value_range(y)).any():
+        what += ", clipped to the valid range"
     ax.set_title(title if title is not None else f"{metric_label(y)} vs {metric_label(x)}"
                  + (f"  (band: {what}, n ≤ {n})" if what else ""), fontsize=10)
     ax.grid(True, alpha=0.3)

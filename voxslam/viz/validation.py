@@ -13,11 +13,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ..validation import metrics as M
+from .common import ESTIMATE_COLORS, PALETTE
 
 __all__ = [
     "plot_trajectory_overlay",
     "plot_ate_over_time",
     "plot_rpe_histograms",
+    "plot_rpe_distributions",
+    "run_colors",
     "plot_drift_per_length",
     "plot_map_error_histograms",
     "plot_fscore_vs_tau",
@@ -32,14 +35,24 @@ def _axes(ax, figsize=(6, 4)):
     return ax
 
 
-def plot_trajectory_overlay(gt_positions, est_positions, ax=None, *, keyframes=None, label="estimate", title=""):
+def run_colors(labels) -> dict:
+    """One colour per run label, in order (:data:`~voxslam.viz.common.ESTIMATE_COLORS`), so a run
+    keeps its colour in every figure of a chapter."""
+    return {label: ESTIMATE_COLORS[k % len(ESTIMATE_COLORS)] for k, label in enumerate(labels)}
+
+
+def plot_trajectory_overlay(gt_positions, est_positions, ax=None, *, keyframes=None, label="estimate", title="",
+                            color=None):
     """Top view (x-y, m) of the ground truth and the aligned estimate; keyframes as dots."""
     ax = _axes(ax, (6, 6))
-    ax.plot(gt_positions[:, 0], gt_positions[:, 1], "k-", lw=2, alpha=0.6, label="ground truth")
-    ax.plot(est_positions[:, 0], est_positions[:, 1], "-", lw=1.3, label=label)
+    ax.plot(gt_positions[:, 0], gt_positions[:, 1], "-", color=PALETTE["ground truth"], lw=2.5, alpha=0.45,
+            label="ground truth")
+    ax.plot(est_positions[:, 0], est_positions[:, 1], "-", lw=1.3, label=label, color=color or PALETTE["estimate"])
     if keyframes is not None and len(keyframes):
-        ax.scatter(est_positions[keyframes, 0], est_positions[keyframes, 1], s=10, c="tab:red", zorder=3,
+        ax.scatter(est_positions[keyframes, 0], est_positions[keyframes, 1], s=10, c=PALETTE["keyframes"], zorder=3,
                    label="keyframes")
+    ax.scatter(*gt_positions[0, :2], marker="o", s=80, facecolor="none", edgecolor=PALETTE["start"], lw=1.5,
+               zorder=5, label="start")
     ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3), ax.legend(fontsize=8)
@@ -47,11 +60,11 @@ def plot_trajectory_overlay(gt_positions, est_positions, ax=None, *, keyframes=N
     return ax
 
 
-def plot_ate_over_time(stamps, errors, ax=None, *, label="ATE", title="absolute trajectory error"):
+def plot_ate_over_time(stamps, errors, ax=None, *, label="ATE", title="absolute trajectory error", color=None):
     """Per-frame position error (m) against time (s)."""
     ax = _axes(ax)
     t = np.asarray(stamps) - stamps[0]
-    ax.plot(t, errors, lw=1.2, label=f"{label} (RMSE {np.sqrt(np.mean(np.square(errors))):.3f} m)")
+    ax.plot(t, errors, lw=1.2, color=color, label=f"{label} (RMSE {np.sqrt(np.mean(np.square(errors))):.3f} m)")
     ax.set_xlabel("time [s]"), ax.set_ylabel("error [m]")
     ax.grid(alpha=0.3), ax.legend(fontsize=8)
     ax.set_title(title)
@@ -73,12 +86,40 @@ def plot_rpe_histograms(rpe_result, axes=None, *, label=""):
     return axes
 
 
-def plot_drift_per_length(drift_result, ax=None, *, label=""):
+def plot_rpe_distributions(rpes: dict, axes=None, *, colors: dict | None = None, bins: int = 40):
+    """RPE translation (cm) and rotation (deg) errors of several runs (label -> RPE result) as
+    outlined histograms on shared bins, one colour per run, the RMSE in the legend.
+
+    Outlines instead of stacked translucent bars keep four runs readable; shared bins make
+    the heights comparable (pairs per bin).
+    """
+    if axes is None:
+        _, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    colors = colors or run_colors(rpes)
+    first = next(iter(rpes.values()), None)
+    for ax, part, scale, unit in ((axes[0], "translation", 100.0, "cm"), (axes[1], "rotation", 1.0, "deg")):
+        values = {k: scale * np.asarray(getattr(r, part).errors, dtype=float) for k, r in rpes.items()}
+        finite = np.concatenate([v[np.isfinite(v)] for v in values.values()]) if values else np.zeros(0)
+        top = float(np.quantile(finite, 0.995)) if len(finite) else 1.0
+        edges = np.linspace(0.0, max(top, 1e-9), bins + 1)
+        for label, v in values.items():
+            rmse = float(np.sqrt(np.mean(np.square(v[np.isfinite(v)])))) if np.isfinite(v).any() else float("nan")
+            ax.hist(np.clip(v, 0, edges[-1]), bins=edges, histtype="step", lw=1.6, color=colors.get(label),
+                    label=f"{label}: RMSE {rmse:.2f} {unit}")
+        per = f"{first.delta:g} {first.unit}" if first is not None else "step"
+        ax.set_xlabel(f"RPE {part} [{unit} per {per}] (last bin: larger)")
+        ax.set_ylabel("pairs")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return axes
+
+
+def plot_drift_per_length(drift_result, ax=None, *, label="", color=None):
     """Translational drift (%) per segment length (m), KITTI devkit style."""
     ax = _axes(ax)
     lengths = [d.length for d in drift_result.per_length]
     values = [d.trans_pct for d in drift_result.per_length]
-    ax.plot(lengths, values, "o-", label=label or f"mean {drift_result.trans_pct:.2f} %")
+    ax.plot(lengths, values, "o-", color=color, label=label or f"mean {drift_result.trans_pct:.2f} %")
     ax.set_xlabel("segment length [m]"), ax.set_ylabel("translational drift [%]")
     ax.grid(alpha=0.3), ax.legend(fontsize=8)
     ax.set_title("drift per segment length")
@@ -89,12 +130,12 @@ def plot_map_error_histograms(chamfer_result, ax=None, *, clip: float = 0.5):
     """Histograms of nearest-neighbour distances in both Chamfer directions (m)."""
     ax = _axes(ax)
     bins = np.linspace(0, clip, 50)
-    ax.hist(np.minimum(chamfer_result.est_to_ref, clip), bins=bins, alpha=0.6, density=True,
-            label=f"estimate→reference (accuracy, mean {chamfer_result.accuracy_m:.3f} m)")
-    ax.hist(np.minimum(chamfer_result.ref_to_est, clip), bins=bins, alpha=0.6, density=True,
-            label=f"reference→estimate (completeness, mean {chamfer_result.completeness_m:.3f} m)")
-    ax.set_xlabel(f"distance [m] (clipped at {clip} m)"), ax.set_ylabel("density [1/m]")
-    ax.grid(alpha=0.3), ax.legend(fontsize=8)
+    ax.hist(np.minimum(chamfer_result.est_to_ref, clip), bins=bins, histtype="step", lw=1.6, density=True,
+            color=PALETTE["estimate"], label=f"accuracy (est→ref), mean {chamfer_result.accuracy_m:.3f} m")
+    ax.hist(np.minimum(chamfer_result.ref_to_est, clip), bins=bins, histtype="step", lw=1.6, density=True,
+            color=PALETTE["odometry"], label=f"completeness (ref→est), mean {chamfer_result.completeness_m:.3f} m")
+    ax.set_xlabel(f"distance [m] (last bin: ≥ {clip} m)"), ax.set_ylabel("density [1/m]")
+    ax.grid(alpha=0.3), ax.legend(fontsize=8, loc="upper right")
     ax.set_title("map errors (Chamfer directions)")
     return ax
 
