@@ -11,6 +11,12 @@ their learning objectives and the time each took. The executed notebooks are kep
 
 Usage: ``python scripts/book.py [--quick] [--only NN ...] [--timeout S]``; ``--quick`` runs
 the short CI parameters of ``tests/test_notebooks.py`` instead (a smoke build).
+
+``python scripts/book.py --from-executed DIR [--since EPOCH]`` executes nothing: it renders the
+already executed notebooks in DIR (``notebooks/_executed/``, written by
+``tests/test_notebooks.py``) into ``book/_build/ci/`` (seconds, not minutes). ``scripts/test.sh``
+runs it after the tests, so CI proves the book builds; ``--since`` skips copies older than
+that time (left from an earlier test run), and a copy that holds an error output fails.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ BUILD = ROOT / "book" / "_build"
 HTML_DIR = BUILD / "html"
 EXECUTED_DIR = BUILD / "executed"
 PAGES = BUILD / "pages.json"  # title, objectives, time and error of every page built so far
+CI_DIR = BUILD / "ci"          # --from-executed: the pages of the notebooks the tests executed
 
 
 def ci_harness():
@@ -77,6 +84,51 @@ def objectives_html(markdown: str) -> str:
     return "<ul>" + "".join(bullets) + "</ul>"
 
 
+def error_outputs(nb) -> str:
+    """The first error output of an executed notebook ("ename: evalue"), or ""."""
+    for cell in nb.cells:
+        for out in cell.get("outputs", []) if cell.cell_type == "code" else []:
+            if out.get("output_type") == "error":
+                return f"{out.get('ename', 'Error')}: {out.get('evalue', '')}"
+    return ""
+
+
+PLOTLY_MIME = "application/vnd.plotly.v1+json"
+
+
+def plotly_as_html(nb) -> int:
+    """Give every plotly output that has only plotly's JSON (what a kernel without a plotly
+    HTML renderer, e.g. the tests', writes) an HTML rendering, which nbconvert can show
+    (plotly.js from its CDN). Returns the number of outputs converted."""
+    import plotly.io as pio
+
+    converted = 0
+    for cell in nb.cells:
+        for out in cell.get("outputs", []) if cell.cell_type == "code" else []:
+            data = out.get("data", {})
+            if PLOTLY_MIME in data and "text/html" not in data:
+                data["text/html"] = pio.to_html(data[PLOTLY_MIME], include_plotlyjs="cdn", full_html=False)
+                converted += 1
+    return converted
+
+
+def export(nb, title: str, out: Path) -> None:
+    """One notebook as a static HTML page (figures embedded, links to sibling pages)."""
+    plotly_as_html(nb)
+    body, _ = HTMLExporter().from_notebook_node(nb, resources={"metadata": {"name": title}})
+    out.write_text(link_html(body), encoding="utf-8")
+
+
+def render_executed(path: Path, html_dir: Path, harness) -> dict:
+    """Export an already executed notebook (no kernel); its time is the kernel's busy time
+    recorded in the cells' execution metadata."""
+    nb = nbformat.read(path, as_version=4)
+    title, objectives = title_and_objectives(nb)
+    export(nb, title or path.stem, html_dir / (path.stem + ".html"))
+    return {"name": path.stem, "title": title or path.stem, "objectives": objectives,
+            "seconds": harness.kernel_busy_seconds(nb), "error": error_outputs(nb), "executed": True, "quick": True}
+
+
 def render(path: Path, *, execute: bool, parameters: dict | None, harness, timeout: int) -> dict:
     nb = nbformat.read(path, as_version=4)
     title, objectives = title_and_objectives(nb)
@@ -93,14 +145,12 @@ def render(path: Path, *, execute: bool, parameters: dict | None, harness, timeo
             error = text.splitlines()[-1] if text else type(exc).__name__
     seconds = time.monotonic() - started
     nbformat.write(nb, EXECUTED_DIR / path.name)
-    body, _ = HTMLExporter().from_notebook_node(nb, resources={"metadata": {"name": title or path.stem}})
-    out = HTML_DIR / (path.stem + ".html")
-    out.write_text(link_html(body), encoding="utf-8")
+    export(nb, title or path.stem, HTML_DIR / (path.stem + ".html"))
     return {"name": path.stem, "title": title or path.stem, "objectives": objectives, "seconds": seconds,
             "error": error, "executed": execute, "quick": bool(parameters)}
 
 
-def write_index(pages: list[dict], quick: bool) -> Path:
+def write_index(pages: list[dict], quick: bool, html_dir: Path = HTML_DIR, executed_by: str = "") -> Path:
     rows = []
     for page in pages:
         if page["name"] == "glossary":
@@ -113,6 +163,8 @@ def write_index(pages: list[dict], quick: bool) -> Path:
                     f'<span class="time">({status} to execute here)</span>{objectives_html(page["objectives"])}</li>')
     params = ("the short CI parameters of <code>tests/test_notebooks.py</code> (<code>--quick</code>)" if quick
               else "the parameters each notebook ships with")
+    if executed_by:
+        params = executed_by
     text = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>voxslam: the course</title>
 <style>body{{font-family:system-ui,sans-serif;max-width:60rem;margin:2rem auto;padding:0 1rem;line-height:1.5}}
@@ -132,9 +184,38 @@ hand-written computation against the package, and ends with exercises whose solu
 <p><a href="glossary.html">Glossary and references</a></p>
 </body></html>
 """
-    index = HTML_DIR / "index.html"
+    index = html_dir / "index.html"
     index.write_text(text, encoding="utf-8")
     return index
+
+
+def from_executed(folder: Path, since: float | None, only) -> int:
+    """Render the executed notebooks in ``folder`` into :data:`CI_DIR` without executing them."""
+    harness = ci_harness()
+    chapters = sorted(folder.glob("[0-9][0-9]_*.ipynb"))
+    if only:
+        chapters = [p for p in chapters if p.name[:2] in set(only)]
+    stale = [p for p in chapters if since is not None and p.stat().st_mtime < since]
+    chapters = [p for p in chapters if p not in stale]
+    if stale:
+        print(f"[book] skipped (not executed in this run): {', '.join(p.name for p in stale)}")
+    if not chapters:
+        print(f"[book] no executed notebooks in {folder} to render")
+        return 0
+    CI_DIR.mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
+    pages = [render_executed(p, CI_DIR, harness) for p in chapters]
+    glossary = nbformat.read(NOTEBOOKS / "glossary.ipynb", as_version=4)
+    export(glossary, title_and_objectives(glossary)[0] or "glossary", CI_DIR / "glossary.html")
+    shutil.copy2(NOTEBOOKS / "solutions.py", CI_DIR / "solutions.py")
+    index = write_index(pages, True, CI_DIR, executed_by="the short CI parameters of "
+                        "<code>tests/test_notebooks.py</code>, by the test suite (pages rendered from its executed copies)")
+    print(f"[book] {len(pages)} executed chapters + glossary rendered in {time.monotonic() - started:.1f} s: {index}")
+    failed = [f"{p['name']} ({p['error']})" for p in pages if p["error"]]
+    if failed:
+        print(f"[book] executed with errors: {'; '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def main(argv=None) -> int:
@@ -142,7 +223,13 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="the short CI parameters (a smoke build)")
     parser.add_argument("--only", nargs="+", metavar="NN", help="chapters to build, e.g. 03 05 (default: all)")
     parser.add_argument("--timeout", type=int, default=3600, help="per-cell execution timeout (s)")
+    parser.add_argument("--from-executed", type=Path, metavar="DIR",
+                        help="render the executed notebooks in DIR (no execution) into book/_build/ci/")
+    parser.add_argument("--since", type=float, metavar="EPOCH",
+                        help="with --from-executed: skip copies last written before this time (s since 1970)")
     args = parser.parse_args(argv)
+    if args.from_executed is not None:
+        return from_executed(args.from_executed, args.since, args.only)
 
     harness = ci_harness() if args.quick else None
     chapters = sorted(NOTEBOOKS.glob("[0-9][0-9]_*.ipynb"))

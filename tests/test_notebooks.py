@@ -36,7 +36,9 @@ CI_PARAMETERS: dict[str, dict] = {
     "03_localization.ipynb": {"MAX_FRAMES": 60},
     "04_mapping.ipynb": {"MAX_FRAMES": 60},
     "05_validation.ipynb": {"MAX_FRAMES": 100},
-    "06_loop_closure.ipynb": {"STRIDE": 3, "MAX_FRAMES": 150, "REF_VOXEL": 0.02, "SEVEN_SCENES": False},
+    # the whole loop at every 3rd frame on a 10 cm map: it closes (frames ~820-880 against ~20-50) in seconds
+    "06_loop_closure.ipynb": {"STRIDE": 3, "OVERRIDES": {"map.voxel_size": 0.1}, "REF_VOXEL": 0.02,
+                              "SEVEN_SCENES": False},
     "07_sweeps.ipynb": {"SIGMAS": [0.0, 0.04], "SEEDS": [0, 1], "MAX_FRAMES": 15, "OUT": "_executed/07_noise_sigma"},
 }
 
