@@ -176,6 +176,25 @@ def test_constant_velocity_bounds_the_acceleration():
     np.testing.assert_allclose(cv.twist[3:], [1.0, 0.0, 0.0], atol=1e-12)
 
 
+def test_constant_velocity_keeps_the_velocity_along_unobserved_axes():
+    dt = 0.1
+    turned = se3.rotvec_to_matrix([0.0, 0.0, np.pi / 2])  # body x = world y
+    pose = lambda x, y: se3.make_pose(turned, [x, y, 0.0])  # noqa: E731
+    cv = ConstantVelocity(True, dt)
+    cv.update(pose(0.0, 0.0), 0.0)
+    cv.update(pose(0.01, 0.02), dt)  # world velocity (0.1, 0.2) m/s = body (0.2, -0.1)
+    np.testing.assert_allclose(cv.twist[3:], [0.2, -0.1, 0.0], atol=1e-12)
+    # world y was not observed (a wall along y): a 5 cm correction there moves the pose but
+    # not the velocity; the observed world x still updates it
+    cv.update(pose(0.04, 0.04 + 0.05), 2 * dt, unobserved=np.array([[0.0], [1.0], [0.0]]))
+    np.testing.assert_allclose(cv.twist[3:], [0.2, -0.3, 0.0], atol=1e-12)
+    np.testing.assert_allclose(cv.predict(3 * dt)[:3, 3], [0.07, 0.11, 0.0], atol=1e-12)
+    plain = ConstantVelocity(True, dt)
+    plain.update(pose(0.01, 0.02), dt)
+    plain.update(pose(0.04, 0.09), 2 * dt)  # the same poses, every axis observed
+    np.testing.assert_allclose(plain.twist[3:], [0.7, -0.3, 0.0], atol=1e-12)
+
+
 def test_local_map_window_drops_cells_no_recent_insert_saw():
     rng = np.random.default_rng(0)
     wall = np.c_[rng.uniform(0, 1, 2000), rng.uniform(0, 1, 2000), np.zeros(2000)]

@@ -46,7 +46,14 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    registration slides freely along them). With ``photometric`` and a coloured frame, the
    weak axes then get the shift that aligns the frame's colours with the last keyframes'
    (:mod:`voxslam.localization.odometry.photometric`: floor tiles, a skirting board), when the colour has a
-   clear minimum there (``StepResult.color_moved``); otherwise the prior stays.
+   clear minimum there (``StepResult.color_moved``); otherwise the prior stays. Along the
+   weak axes the motion prior's velocity is left as it was (``ConstantVelocity.update(...,
+   unobserved=)``): the position there is the prior's or a colour correction, not a measured
+   motion, so a wrong colour shift costs one position error instead of becoming a velocity
+   that the following degenerate frames extrapolate (odometry alone, 1 thread, 901 frames:
+   simulator seed 1 ATE 0.198 m with a reset -> 0.022 m; seed 0 with the thesis noise 0.153
+   -> 0.071 m; seed 0 clean 0.050 -> 0.044 m; but seed 0 with 10 um input jitter 0.074 ->
+   0.123 m with a reset: the method is still chaotic).
 6. **Keyframes and map** (the thesis's test): when the pose moved more than
    ``keyframe.min_distance`` or rotated more than ``keyframe.min_angle_deg`` from the
    last keyframe, the frame becomes a keyframe; if its novelty ratio against the local map
@@ -455,7 +462,7 @@ class LocalMapOdometry:
         self._failing_since = None
         message = ""
         estimate = reg.transformation
-        n_weak, moved = 0, False
+        n_weak, moved, weak = 0, False, None
         if c.failure_checks:
             estimate, weak = keep_prior_along_degenerate_axes(estimate, prior, reg, MIN_CONDITIONING)
             n_weak = int(weak.shape[1])
@@ -468,7 +475,7 @@ class LocalMapOdometry:
         self.details["degenerate_axes"] = message
         diagnostics = dict(degenerate_axes=n_weak, color_moved=moved, message=message)
         self.pose = estimate
-        self.motion.update(self.pose, frame.stamp)
+        self.motion.update(self.pose, frame.stamp, unobserved=weak if n_weak else None)
 
         kcfg = self.config.keyframe
         dist, angle = pose_distance(self.keyframe_pose, self.pose)

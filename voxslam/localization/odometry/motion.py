@@ -95,11 +95,16 @@ class ConstantVelocity:
             return self.pose.copy()
         return apply_twist(self.pose, self.twist, dt)
 
-    def update(self, pose: np.ndarray, stamp: float, *, measured: bool = True) -> None:
+    def update(self, pose: np.ndarray, stamp: float, *, measured: bool = True,
+               unobserved: np.ndarray | None = None) -> None:
         """Record the pose estimated at ``stamp``.
 
         ``measured=False`` (the pose is itself the prediction, e.g. a rejected
-        registration) keeps the velocity unchanged.
+        registration) keeps the velocity unchanged. ``unobserved`` (3, K) are world-frame
+        translation directions the measurement did not constrain (degenerate geometry):
+        along them the velocity keeps its previous value, so a position correction made
+        there (e.g. by colour) moves the pose once instead of becoming a velocity that
+        every later frame extrapolates.
         """
         pose = np.asarray(pose, dtype=np.float64)
         if self.pose is not None and measured:
@@ -108,6 +113,9 @@ class ConstantVelocity:
                 self.twist, self.velocity_known = np.zeros(6), False
             else:  # the first velocity after a reset or a gap is taken as measured (need not start at rest)
                 twist = twist_between(self.pose, pose, dt)
+                if self.velocity_known and unobserved is not None and np.size(unobserved):
+                    axes = self.pose[:3, :3].T @ np.asarray(unobserved, dtype=np.float64).reshape(3, -1)  # body frame
+                    twist[3:] -= axes @ (axes.T @ (twist[3:] - self.twist[3:]))
                 self.twist = self._bounded(twist, dt) if self.velocity_known else twist
                 self.velocity_known = True
         self.pose = pose.copy()
