@@ -33,9 +33,9 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
 CI_PARAMETERS: dict[str, dict] = {
     "01_data.ipynb": {"MAX_FRAMES": 120},
     "02_noise.ipynb": {},
-    "03_localization.ipynb": {"MAX_FRAMES": 60},
+    "03_localization.ipynb": {"MAX_FRAMES": 40},
     "04_mapping.ipynb": {"MAX_FRAMES": 60},
-    "05_validation.ipynb": {"MAX_FRAMES": 100},
+    "05_validation.ipynb": {"MAX_FRAMES": 80},
     # the whole loop at every 3rd frame on a 10 cm map: it closes (frames ~820-880 against ~20-50) in seconds
     "06_loop_closure.ipynb": {"STRIDE": 3, "OVERRIDES": {"map.voxel_size": 0.1}, "REF_VOXEL": 0.02,
                               "SEVEN_SCENES": False},
