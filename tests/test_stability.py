@@ -79,8 +79,9 @@ def test_same_run_twice_is_identical(frames, plain):
     np.testing.assert_array_equal(again, plain[0])
 
 
-#: Not met yet (issue 13 stays open): measured on this prefix, the plain run's ATE was
-#: 0.0099 m and the run with 10 um of input jitter 0.0767 m. The odometry's discrete
+#: Not met yet (issue 13 stays open): measured on this prefix (1 thread), the plain run's ATE
+#: was 0.0384 m and the run with 10 um of input jitter 0.0301 m (before the motion prior kept
+#: its velocity along degenerate axes: 0.0099 and 0.0767 m). The odometry's discrete
 #: decisions (keyframe or not, the photometric agreement test, which cells a point falls
 #: into) amplify a 0.07 mm change of the first registration into centimetres a few hundred
 #: frames later. strict=False: chaos may land inside 10 % by chance on another machine.
