@@ -55,6 +55,7 @@ empty frame by default (``on_empty="keep"``: recorded in ``dataset.empty_frames`
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 import os
 import re
@@ -269,37 +270,45 @@ def raw_depth_to_frame(
         return depth_image_to_frame(depth_from_raw(raw, depth_scale, invalid), intrinsics, index=index, stamp=stamp,
                                     min_depth=min_depth, max_depth=max_depth, gt_pose=gt_pose, color=color, meta=meta)
     _check_image_size(raw, intrinsics)
-    sentinels = np.zeros(65536, dtype=np.bool_)
-    sentinels[np.asarray([v for v in invalid if 0 <= v <= 65535], dtype=np.int64)] = True
-    lo = -np.inf if min_depth is None else float(min_depth)
-    hi = np.inf if max_depth is None else float(max_depth)
+    z_of, kept = _raw_depth_tables(float(depth_scale), tuple(int(v) for v in invalid),
+                                   None if min_depth is None else float(min_depth),
+                                   None if max_depth is None else float(max_depth))
     raw = np.ascontiguousarray(raw)
-    points, pixels = _backproject_raw(raw.reshape(-1), float(depth_scale), sentinels, lo, hi,
-                                      intrinsics.ray_directions().reshape(-1, 3))
+    points, pixels = _backproject_raw(raw.reshape(-1), z_of, kept, intrinsics.ray_directions().reshape(-1, 3))
     return _pixel_frame(points, pixels, raw.shape, index=index, stamp=stamp, gt_pose=gt_pose, color=color,
                         meta=meta)
 
 
+@functools.lru_cache(maxsize=8)
+def _raw_depth_tables(scale: float, invalid: tuple, min_depth, max_depth) -> tuple[np.ndarray, np.ndarray]:
+    """For every uint16 raw value: its depth ``raw / scale`` (m, float64, the same division
+    as :func:`depth_from_raw`) and whether a pixel with it is kept (not a sentinel, finite,
+    > 0, within the depth limits)."""
+    z_of = np.arange(65536, dtype=np.float64) / scale
+    kept = np.isfinite(z_of) & (z_of > 0)
+    if min_depth is not None:
+        kept &= z_of >= min_depth
+    if max_depth is not None:
+        kept &= z_of <= max_depth
+    kept[np.asarray([v for v in invalid if 0 <= v <= 65535], dtype=np.int64)] = False
+    z_of.flags.writeable = False
+    kept.flags.writeable = False
+    return z_of, kept
+
+
 @njit(cache=True, nogil=True)
-def _backproject_raw(raw, scale, sentinels, lo, hi, rays):
-    """Kept pixels (flat indices) and their points ``rays[p] * (raw[p] / scale)``: pixels whose
-    raw value is not a sentinel and whose depth is finite, > 0 and within ``[lo, hi]``."""
+def _backproject_raw(raw, z_of, kept, rays):
+    """Kept pixels (flat indices) and their points ``rays[p] * z_of[raw[p]]``."""
     n = 0
     for p in range(raw.shape[0]):
-        r = raw[p]
-        if not sentinels[r]:
-            z = r / scale
-            if math.isfinite(z) and z > 0.0 and z >= lo and z <= hi:
-                n += 1
+        n += kept[raw[p]]
     points = np.empty((n, 3), dtype=np.float64)
     pixels = np.empty(n, dtype=np.int64)
     k = 0
     for p in range(raw.shape[0]):
         r = raw[p]
-        if sentinels[r]:
-            continue
-        z = r / scale
-        if math.isfinite(z) and z > 0.0 and z >= lo and z <= hi:
+        if kept[r]:
+            z = z_of[r]
             points[k, 0] = rays[p, 0] * z
             points[k, 1] = rays[p, 1] * z
             points[k, 2] = rays[p, 2] * z
