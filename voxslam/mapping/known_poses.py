@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from typing import Iterable
 
 import numpy as np
-from threadpoolctl import ThreadpoolController
 from tqdm.auto import tqdm
 
 from ..core.config import MapConfig
@@ -54,18 +53,10 @@ def frame_pose(frame: Frame, poses=None, position: int | None = None) -> np.ndar
     return _check_pose(poses[position], f"frame {frame.index} (pose #{position})")
 
 
-#: numpy's BLAS: its worker threads busy-wait after each multi-threaded product; for the
-#: (N, 3) x (3, 3) products of a full-resolution frame (~300k points) they only spin, which
-#: doubled the CPU time of building a map (the same result on one thread, bit for bit)
-_BLAS = ThreadpoolController()
-
-
 def integrate_frame(vmap: VoxelMap, frame: Frame, pose: np.ndarray, max_range: float | None = None) -> InsertStats:
     """Insert one frame seen from ``pose`` (4x4 ``world_T_sensor``) into ``vmap``."""
     pose = _check_pose(pose, f"frame {frame.index}")
-    with _BLAS.limit(limits=1, user_api="blas"):
-        world = transform_points(pose, frame.points)
-    return vmap.insert(world, pose[:3, 3], max_range=max_range)
+    return vmap.insert(transform_points(pose, frame.points), pose[:3, 3], max_range=max_range)
 
 
 def _pose_array(poses):
