@@ -85,6 +85,31 @@ def test_reference_built_in_the_run_equals_build_map_on_real_frames(sevenscenes_
     assert _without_timings(cold.metrics()) == _without_timings(warm.metrics())
 
 
+def test_background_builder_gives_the_same_map_and_raises_worker_errors(sim_dir):
+    from voxslam.core.errors import InputError
+    from voxslam.core.frame import Frame
+
+    data = voxslam.open_dataset(sim_dir)
+    frames = list(data)
+    cfg = load_config("default")
+    inline, threaded = refcache.ReferenceBuilder(cfg), refcache.ReferenceBuilder(cfg, background=True, queue_frames=2)
+    for frame in frames:
+        inline.add(frame)
+        threaded.add(frame)
+    assert np.array_equal(inline.finish(data), threaded.finish(data))
+    assert threaded._worker is None  # finish stopped the thread
+
+    f = frames[1]
+    broken = Frame(f.index, f.stamp, f.points, f.colors, np.full((4, 4), np.nan), f.pixels, f.image_shape, f.meta)
+    failing = refcache.ReferenceBuilder(cfg, background=True)
+    with pytest.raises(InputError, match="not finite"):  # raised by a later add or by finish
+        for frame in [frames[0], broken, *frames[2:]]:
+            failing.add(frame)
+        failing.finish(data)
+    failing.close()
+    assert failing._worker is None
+
+
 def test_changed_parameters_or_data_rebuild(sim_dir, tmp_path, cache):
     folder = tmp_path / "data"
     shutil.copytree(sim_dir, folder)

@@ -286,7 +286,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         if hit:
             source, reference = "cache", cached
         else:
-            builder = refcache.ReferenceBuilder(config)
+            builder = refcache.ReferenceBuilder(config, background=True)  # ray casting beside the method
         timings["reference"] += time.perf_counter() - t0
     session = Session(localizer or make_localizer(config), config)
     name = getattr(dataset, "name", "dataset") + ("+noise" if noise else "")
@@ -301,37 +301,41 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     stamps, poses, gt_poses = [], [], []
     keyframes, updates = [], []
     wall = 0.0
-    mark = time.perf_counter()
-    for frame in _progress(_limited(dataset, max_frames), total, progress, f"voxslam {name}"):
-        t0 = time.perf_counter()
-        timings["load"] += t0 - mark
-        if builder is not None:  # the reference from the clean frame, read once for both
-            builder.add(frame)
-            t1 = time.perf_counter()
-            timings["reference"] += t1 - t0
-            t0 = t1
-        if noise:
-            frame = add_frame_noise(frame, config, seed)
-            t1 = time.perf_counter()
-            timings["noise"] += t1 - t0
-            t0 = t1
-        step = session.step(frame)
-        wall += time.perf_counter() - t0
-        if not np.all(np.isfinite(step.pose)):  # the localizer contract; never let NaN out
-            raise RuntimeError(f"localizer returned a non-finite pose at frame {frame.index}")
-        if step.keyframe:
-            keyframes.append(frame.index)
-        if step.map_update is not None:
-            updates.append(frame.index)
-        step.map_update = None  # do not keep every inserted cloud in memory
-        steps.append(step)
-        stamps.append(frame.stamp)
-        poses.append(step.pose)
-        gt_poses.append(frame.gt_pose)
+    try:
         mark = time.perf_counter()
-    if not steps:
-        raise DatasetError(f"{name}: the dataset yielded no frames")
-
+        for frame in _progress(_limited(dataset, max_frames), total, progress, f"voxslam {name}"):
+            t0 = time.perf_counter()
+            timings["load"] += t0 - mark
+            if builder is not None:  # the reference from the clean frame, read once for both
+                builder.add(frame)
+                t1 = time.perf_counter()
+                timings["reference"] += t1 - t0
+                t0 = t1
+            if noise:
+                frame = add_frame_noise(frame, config, seed)
+                t1 = time.perf_counter()
+                timings["noise"] += t1 - t0
+                t0 = t1
+            step = session.step(frame)
+            wall += time.perf_counter() - t0
+            if not np.all(np.isfinite(step.pose)):  # the localizer contract; never let NaN out
+                raise RuntimeError(f"localizer returned a non-finite pose at frame {frame.index}")
+            if step.keyframe:
+                keyframes.append(frame.index)
+            if step.map_update is not None:
+                updates.append(frame.index)
+            step.map_update = None  # do not keep every inserted cloud in memory
+            steps.append(step)
+            stamps.append(frame.stamp)
+            poses.append(step.pose)
+            gt_poses.append(frame.gt_pose)
+            mark = time.perf_counter()
+        if not steps:
+            raise DatasetError(f"{name}: the dataset yielded no frames")
+    except BaseException:
+        if builder is not None:
+            builder.close()  # stop its worker thread before the error leaves run()
+        raise
     t0 = time.perf_counter()
     finished = session.finish()  # e.g. a final pose-graph optimisation; may correct poses and the map
     wall += time.perf_counter() - t0

@@ -43,6 +43,8 @@ import functools
 import hashlib
 import json
 import os
+import queue
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -95,21 +97,68 @@ class ReferenceBuilder:
     """The map from ground-truth poses, fed frame by frame (frames without a pose are
     skipped): the same map as ``build_map(frames, map_config=config.map,
     max_range=config.sensor.max_range)`` over the frames that have a pose. Give it the
-    clean frames (before noise)."""
+    clean frames (before noise).
 
-    def __init__(self, config):
+    With ``background=True`` the frames are inserted by a worker thread, in the order they
+    were added (so the map is bit for bit the same), while the caller goes on: the voxel
+    map's kernels release the GIL, so on a machine with a spare core the full-resolution
+    ray casting runs beside the method instead of after it. At most ``queue_frames`` frames
+    wait in the queue (then :meth:`add` blocks); :meth:`finish` waits for the worker, and an
+    error in the worker is raised there (or by the next :meth:`add`).
+    """
+
+    def __init__(self, config, *, background: bool = False, queue_frames: int = 8):
         self.config = config
         self.map = VoxelMap.from_config(config.map, config.sensor.max_range)
         self.frames = 0
+        self._queue: queue.Queue | None = None
+        self._error: BaseException | None = None
+        self._worker: threading.Thread | None = None
+        if background:
+            self._queue = queue.Queue(maxsize=max(1, int(queue_frames)))
+            self._worker = threading.Thread(target=self._drain, name="voxslam-reference", daemon=True)
+            self._worker.start()
+
+    def _integrate(self, frame: Frame) -> None:
+        integrate_frame(self.map, frame, frame_pose(frame))
+
+    def _drain(self) -> None:
+        while True:
+            frame = self._queue.get()
+            if frame is None:
+                return
+            if self._error is None:  # after an error, only empty the queue
+                try:
+                    self._integrate(frame)
+                except BaseException as exc:  # raised in the caller's thread by add / finish
+                    self._error = exc
+
+    def _raise_worker_error(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
 
     def add(self, frame: Frame) -> None:
         if frame.gt_pose is None:
             return
-        integrate_frame(self.map, frame, frame_pose(frame))
         self.frames += 1
+        if self._queue is None:
+            self._integrate(frame)
+            return
+        self._raise_worker_error()
+        self._queue.put(frame)
+
+    def close(self) -> None:
+        """Stop the worker (after the queued frames); idempotent."""
+        if self._worker is not None:
+            self._queue.put(None)
+            self._worker.join()
+            self._worker = None
 
     def finish(self, dataset) -> np.ndarray | None:
-        """The reference points (see :func:`reference_from_map`)."""
+        """The reference points (see :func:`reference_from_map`), once every added frame is in."""
+        self.close()
+        self._raise_worker_error()
         return reference_from_map(self.map, dataset, self.config.map.voxel_size)
 
 

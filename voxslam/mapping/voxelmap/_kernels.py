@@ -88,7 +88,7 @@ def _local(x, y, z):
     return ((x & LEAF_MASK) << (2 * LEAF_BITS)) | ((y & LEAF_MASK) << LEAF_BITS) | (z & LEAF_MASK)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def prepare_scan(points, origin, inv, max_range, drop_origin, ends, hit, bounds):
     """Filter and scale one scan into grid units (one pass, no temporaries).
 
@@ -134,7 +134,7 @@ def prepare_scan(points, origin, inv, max_range, drop_origin, ends, hit, bounds)
     return k, n_bad, n_origin, n_cut
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def insert_scan(origin, ends, hit, n, cast_rays, phase, start, dense, box,
                 tkeys, tvals, shift, bkeys, values, flags, stamp, nb, scan,
                 l_hit, l_miss, l_min, l_max, counters):
