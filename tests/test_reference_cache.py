@@ -106,8 +106,24 @@ def test_background_builder_gives_the_same_map_and_raises_worker_errors(sim_dir)
         for frame in [frames[0], broken, *frames[2:]]:
             failing.add(frame)
         failing.finish(data)
+    with pytest.raises(InputError, match="not finite"):  # the failure is permanent
+        failing.add(frames[0])
     failing.close()
     assert failing._worker is None
+    with pytest.raises(RuntimeError, match="after finish"):
+        threaded.add(frames[0])
+
+
+def test_failed_run_leaves_no_reference_thread(sim_dir, cache, monkeypatch):
+    import threading
+
+    def broken_finish(self):
+        raise RuntimeError("finish failed")
+
+    monkeypatch.setattr(pipeline.Session, "finish", broken_finish)
+    with pytest.raises(RuntimeError, match="finish failed"):
+        _run(voxslam.open_dataset(sim_dir), load_config("default"))
+    assert not [t for t in threading.enumerate() if t.name == "voxslam-reference"]
 
 
 def test_changed_parameters_or_data_rebuild(sim_dir, tmp_path, cache):

@@ -268,7 +268,9 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         with_reference: also compute the reference map points for map metrics: taken from
             the cache (:mod:`voxslam.validation.reference`) when it holds this dataset's
             reference for these map parameters and frames, else built from the same frames
-            the method reads (clean, before noise; outside the timed loop) and cached.
+            the method reads (clean, before noise) by a worker thread while the method runs
+            (on 2 cores the method's own timings are then slower than on a cached run), and
+            cached; ``timings["reference"]`` is then the time the run waited for it.
         localizer: an already constructed localizer (default ``make_localizer(config)``).
         reference: precomputed reference points for map metrics (e.g. from an earlier run
             on the same frames); skips :func:`reference_points`.
@@ -276,7 +278,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     config = config or Config()
     seed = config.seed if seed is None else int(seed)
     timings = {"load": 0.0, "noise": 0.0, "method": 0.0, "reference": 0.0}
-    builder, key, cache_file, source = None, None, None, "none"
+    key, cache_file, source, build_reference = None, None, "none", False
     if reference is not None:
         source = "given"
     elif with_reference:
@@ -285,8 +287,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         hit, cached = refcache.load_reference(cache_file, key)
         if hit:
             source, reference = "cache", cached
-        else:
-            builder = refcache.ReferenceBuilder(config, background=True)  # ray casting beside the method
+        build_reference = not hit
         timings["reference"] += time.perf_counter() - t0
     session = Session(localizer or make_localizer(config), config)
     name = getattr(dataset, "name", "dataset") + ("+noise" if noise else "")
@@ -301,6 +302,8 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     stamps, poses, gt_poses = [], [], []
     keyframes, updates = [], []
     wall = 0.0
+    # the reference from the clean frames, read once for both, ray-cast by a worker thread beside the method
+    builder = refcache.ReferenceBuilder(config, background=True) if build_reference else None
     try:
         mark = time.perf_counter()
         for frame in _progress(_limited(dataset, max_frames), total, progress, f"voxslam {name}"):
@@ -332,13 +335,13 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
             mark = time.perf_counter()
         if not steps:
             raise DatasetError(f"{name}: the dataset yielded no frames")
+        t0 = time.perf_counter()
+        finished = session.finish()  # e.g. a final pose-graph optimisation; may correct poses and the map
+        wall += time.perf_counter() - t0
     except BaseException:
         if builder is not None:
-            builder.close()  # stop its worker thread before the error leaves run()
+            builder.close(discard=True)  # stop its worker thread before the error leaves run()
         raise
-    t0 = time.perf_counter()
-    finished = session.finish()  # e.g. a final pose-graph optimisation; may correct poses and the map
-    wall += time.perf_counter() - t0
     if finished.poses is not None:
         poses = list(finished.poses)
     timings["method"] = wall

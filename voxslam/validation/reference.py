@@ -103,8 +103,10 @@ class ReferenceBuilder:
     were added (so the map is bit for bit the same), while the caller goes on: the voxel
     map's kernels release the GIL, so on a machine with a spare core the full-resolution
     ray casting runs beside the method instead of after it. At most ``queue_frames`` frames
-    wait in the queue (then :meth:`add` blocks); :meth:`finish` waits for the worker, and an
-    error in the worker is raised there (or by the next :meth:`add`).
+    wait in the queue (then :meth:`add` blocks); :meth:`finish` waits for the worker. An error
+    in the worker is raised by every later :meth:`add` and by :meth:`finish` (the map lacks
+    a frame, so it is never returned). The worker reads each frame after :meth:`add`
+    returns: do not modify a frame's arrays in place after adding it.
     """
 
     def __init__(self, config, *, background: bool = False, queue_frames: int = 8):
@@ -113,6 +115,7 @@ class ReferenceBuilder:
         self.frames = 0
         self._queue: queue.Queue | None = None
         self._error: BaseException | None = None
+        self._stop = False
         self._worker: threading.Thread | None = None
         if background:
             self._queue = queue.Queue(maxsize=max(1, int(queue_frames)))
@@ -127,30 +130,34 @@ class ReferenceBuilder:
             frame = self._queue.get()
             if frame is None:
                 return
-            if self._error is None:  # after an error, only empty the queue
+            if self._error is None and not self._stop:  # after an error or a stop, only empty the queue
                 try:
                     self._integrate(frame)
-                except BaseException as exc:  # raised in the caller's thread by add / finish
+                except BaseException as exc:  # raised in the caller's thread by add / finish, every time
                     self._error = exc
 
     def _raise_worker_error(self) -> None:
-        if self._error is not None:
-            error, self._error = self._error, None
-            raise error
+        if self._error is not None:  # permanent: a map with a missing frame is never finished
+            raise self._error
 
     def add(self, frame: Frame) -> None:
         if frame.gt_pose is None:
             return
+        if self._queue is not None:
+            self._raise_worker_error()
+            if self._worker is None:
+                raise RuntimeError("ReferenceBuilder: add() after finish() / close(); make a new builder")
         self.frames += 1
         if self._queue is None:
             self._integrate(frame)
             return
-        self._raise_worker_error()
         self._queue.put(frame)
 
-    def close(self) -> None:
-        """Stop the worker (after the queued frames); idempotent."""
+    def close(self, discard: bool = False) -> None:
+        """Stop the worker, after inserting the queued frames (``discard=True``: dropping
+        them, e.g. when the run failed); idempotent."""
         if self._worker is not None:
+            self._stop = self._stop or discard
             self._queue.put(None)
             self._worker.join()
             self._worker = None
