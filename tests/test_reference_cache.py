@@ -100,13 +100,22 @@ def test_background_builder_gives_the_same_map_and_raises_worker_errors(sim_dir)
     assert threaded._worker is None  # finish stopped the thread
 
     f = frames[1]
-    broken = Frame(f.index, f.stamp, f.points, f.colors, np.full((4, 4), np.nan), f.pixels, f.image_shape, f.meta)
+    bad_pose = Frame(f.index, f.stamp, f.points, f.colors, np.full((4, 4), np.nan), f.pixels, f.image_shape, f.meta)
+    checked = refcache.ReferenceBuilder(cfg, background=True)
+    checked.add(frames[0])
+    with pytest.raises(InputError, match="not finite"):  # a bad pose is reported by its own add
+        checked.add(bad_pose)
+    checked.close()
+
+    far = f.gt_pose.copy()
+    far[:3, 3] += 1e9  # a finite pose the map cannot address
+    unaddressable = Frame(f.index, f.stamp, f.points, f.colors, far, f.pixels, f.image_shape, f.meta)
     failing = refcache.ReferenceBuilder(cfg, background=True)
-    with pytest.raises(InputError, match="not finite"):  # raised by a later add or by finish
-        for frame in [frames[0], broken, *frames[2:]]:
+    with pytest.raises(InputError, match="cannot be addressed"):  # the worker's error: a later add or finish
+        for frame in [frames[0], unaddressable, *frames[2:]]:
             failing.add(frame)
         failing.finish(data)
-    with pytest.raises(InputError, match="not finite"):  # the failure is permanent
+    with pytest.raises(InputError, match="cannot be addressed"):  # the failure is permanent
         failing.add(frames[0])
     failing.close()
     assert failing._worker is None

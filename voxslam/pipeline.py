@@ -309,7 +309,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         for frame in _progress(_limited(dataset, max_frames), total, progress, f"voxslam {name}"):
             t0 = time.perf_counter()
             timings["load"] += t0 - mark
-            if builder is not None:  # the reference from the clean frame, read once for both
+            if builder is not None:
                 builder.add(frame)
                 t1 = time.perf_counter()
                 timings["reference"] += t1 - t0

@@ -122,17 +122,14 @@ class ReferenceBuilder:
             self._worker = threading.Thread(target=self._drain, name="voxslam-reference", daemon=True)
             self._worker.start()
 
-    def _integrate(self, frame: Frame) -> None:
-        integrate_frame(self.map, frame, frame_pose(frame))
-
     def _drain(self) -> None:
         while True:
-            frame = self._queue.get()
-            if frame is None:
+            item = self._queue.get()
+            if item is None:
                 return
             if self._error is None and not self._stop:  # after an error or a stop, only empty the queue
                 try:
-                    self._integrate(frame)
+                    integrate_frame(self.map, *item)
                 except BaseException as exc:  # raised in the caller's thread by add / finish, every time
                     self._error = exc
 
@@ -147,11 +144,12 @@ class ReferenceBuilder:
             self._raise_worker_error()
             if self._worker is None:
                 raise RuntimeError("ReferenceBuilder: add() after finish() / close(); make a new builder")
+        pose = frame_pose(frame)  # checked here, so a bad pose is reported at its own frame
         self.frames += 1
         if self._queue is None:
-            self._integrate(frame)
+            integrate_frame(self.map, frame, pose)
             return
-        self._queue.put(frame)
+        self._queue.put((frame, pose))
 
     def close(self, discard: bool = False) -> None:
         """Stop the worker, after inserting the queued frames (``discard=True``: dropping
