@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Iterable
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from .core import se3
@@ -31,6 +32,7 @@ from .core.config import Config
 from .core.errors import DatasetError
 from .core.frame import Frame
 from .core.trajectory import Trajectory, anchor_to_ground_truth
+from .data.prefetch import read_ahead
 from .localization import Localizer, make_base_localizer
 from .localization.base import FinishResult, StepResult
 from .loops import LoopClosingLocalizer, LoopClosureReport
@@ -42,6 +44,9 @@ from .validation import reference as refcache
 from .validation.evaluation import evaluate_result
 
 __all__ = ["Result", "Session", "run", "make_localizer", "anchor_to_ground_truth", "add_frame_noise", "reference_points"]
+
+#: frames the reader thread of :func:`run` decodes ahead of the method (0 = read inline)
+READ_AHEAD_FRAMES = 4
 
 
 @dataclass
@@ -68,8 +73,9 @@ class Result:
         reference_points: ground-truth surface / reference map points (world frame) or ``None``.
         loops: the :class:`~voxslam.loops.report.LoopClosureReport` of a run with loop
             closure (odometry poses and map before the loops, loop records, counts), else ``None``.
-        timings: seconds per stage of producing the result: ``load`` (reading and decoding
-            the frames), ``noise``, ``method`` (= ``wall_time_s``) and ``reference`` (cache
+        timings: seconds per stage of producing the result: ``load`` (the time the loop
+            waited for the next frame: a reader thread decodes frames ahead, beside the
+            method, see :func:`~voxslam.data.prefetch.read_ahead`), ``noise``, ``method`` (= ``wall_time_s``) and ``reference`` (cache
             look-up, or building the reference map from the same frames).
         reference_source: where ``reference_points`` came from: ``"cache"``, ``"built"``
             (and saved to the cache), ``"given"`` (the ``reference=`` argument) or ``"none"``.
@@ -274,7 +280,18 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         localizer: an already constructed localizer (default ``make_localizer(config)``).
         reference: precomputed reference points for map metrics (e.g. from an earlier run
             on the same frames); skips :func:`reference_points`.
+
+    numpy's BLAS runs one thread during the run (restored afterwards): its products here are
+    small ((N, 3) @ (3, 3) per frame), where extra BLAS threads only spin and take the core
+    the reader and reference threads use. The limit is held for the whole run, from the
+    caller's thread, so every run computes with the same thread count.
     """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run(dataset, config, noise=noise, seed=seed, max_frames=max_frames, progress=progress,
+                    with_reference=with_reference, localizer=localizer, reference=reference)
+
+
+def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference) -> Result:
     config = config or Config()
     seed = config.seed if seed is None else int(seed)
     timings = {"load": 0.0, "noise": 0.0, "method": 0.0, "reference": 0.0}
@@ -304,9 +321,11 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     wall = 0.0
     # the reference from the clean frames, read once for both, ray-cast by a worker thread beside the method
     builder = refcache.ReferenceBuilder(config, background=True) if build_reference else None
+    # frames decoded by a reader thread a few frames ahead; "load" is the time the loop waited for one
+    frames = read_ahead(_limited(dataset, max_frames), depth=READ_AHEAD_FRAMES)
     try:
         mark = time.perf_counter()
-        for frame in _progress(_limited(dataset, max_frames), total, progress, f"voxslam {name}"):
+        for frame in _progress(frames, total, progress, f"voxslam {name}"):
             t0 = time.perf_counter()
             timings["load"] += t0 - mark
             if builder is not None:
@@ -342,6 +361,8 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         if builder is not None:
             builder.close(discard=True)  # stop its worker thread before the error leaves run()
         raise
+    finally:
+        frames.close()  # stops and joins the reader thread (also when the loop failed)
     if finished.poses is not None:
         poses = list(finished.poses)
     timings["method"] = wall

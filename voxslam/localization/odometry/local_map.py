@@ -9,7 +9,8 @@ Voxel convention: Bonxai's, cell ``floor(p / voxel_size)`` (integer coordinates)
 as :class:`voxslam.mapping.voxelmap.VoxelMap`. All points are in the world frame, metres.
 
 The hashing kernels are compiled with numba (open addressing, linear probing, a
-splitmix64 finaliser as hash). They are exported for the odometry:
+splitmix64 finaliser as hash) and release the GIL, so the frame reader and the reference
+map's threads run beside them. They are exported for the odometry:
 
 - :func:`voxel_centroids` — voxel-grid downsampling (centroid per cell) fused with the
   range crop, one pass over the raw frame;
@@ -69,7 +70,7 @@ def _lookup(tkeys, tslot, k):
         h = (h + 1) & mask
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _voxel_keys(points, inv):
     out = np.empty(points.shape[0], np.int64)
     for i in range(points.shape[0]):
@@ -78,7 +79,7 @@ def _voxel_keys(points, inv):
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _build_table(keys):
     cap = 16
     while cap < 2 * keys.shape[0] + 2:
@@ -96,7 +97,7 @@ def _build_table(keys):
     return tkeys, tslot
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _table_lookup_many(tkeys, tslot, keys):
     out = np.empty(keys.shape[0], np.int64)
     for i in range(keys.shape[0]):
@@ -104,7 +105,7 @@ def _table_lookup_many(tkeys, tslot, keys):
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _voxel_centroids(points, voxel, min_range, max_range):
     n = points.shape[0]
     inv = 1.0 / voxel
@@ -196,7 +197,7 @@ def _closer(tkeys, tslot, map_pts, k, x, y, z, best, bi):
     return best, bi
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _nearest(query, tkeys, tslot, map_pts, voxel, max_dist):
     n = query.shape[0]
     inv = 1.0 / voxel
@@ -221,7 +222,7 @@ def _nearest(query, tkeys, tslot, map_pts, voxel, max_dist):
     return idx, dist2
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _nearest_octant(query, tkeys, tslot, map_pts, voxel, max_dist):
     """As :func:`_nearest` over the 8 cells of the query's octant (its cell and the
     neighbours on the side of the nearer faces): finds every map point within half a
@@ -303,7 +304,7 @@ def _smallest_eigen(a00, a01, a02, a11, a12, a22):
     return e0, e1, e2, 0.0, 0.0, 1.0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _normals(which, map_pts, tkeys, tslot, voxel, radius, min_neighbors, viewpoint, normals, quality):
     """Recompute the normals of map points ``which`` from map points within ``radius``."""
     inv = 1.0 / voxel
@@ -351,7 +352,7 @@ def _normals(which, map_pts, tkeys, tslot, voxel, radius, min_neighbors, viewpoi
         quality[i] = (e1 - e0) / max(e2, 1e-30)  # planarity in [0, 1]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kernel, scale, src_var, sigma_scale):
     hess = np.zeros((6, 6))
     grad = np.zeros(6)
