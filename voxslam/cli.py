@@ -13,7 +13,7 @@ import sys
 import time
 import warnings
 
-from . import pipeline
+from . import IMPORT_STARTED, pipeline
 from .core.config import load_config
 from .core.errors import DatasetError, VoxslamError, VoxslamWarning
 from .data import default_dataset, describe, open_dataset
@@ -63,6 +63,7 @@ def _open_data(path: str | None, args: argparse.Namespace):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    started_s = time.perf_counter() - IMPORT_STARTED  # imports, parsing: counted in the first run
     check_output_root(args.out)  # a bad --out fails now, not after the whole run
     config = load_config(args.config)
     if args.no_loops and hasattr(config, "loop_closure"):
@@ -76,8 +77,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for noisy in variants:
         result = pipeline.run(dataset, config, noise=noisy, seed=args.seed, max_frames=args.max_frames,
                               progress=not args.quiet, reference=reference)
+        result.timings = {"startup": started_s, **result.timings}
         result.timings["load"] = result.timings.get("load", 0.0) + opened_s
-        opened_s = 0.0
+        started_s = opened_s = 0.0
         reference = result.reference_points
         metrics = result.metrics()
         folder = write_results(result, args.out, metrics=metrics, plots=None if args.no_plots else save_run_plots)

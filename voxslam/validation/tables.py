@@ -57,6 +57,7 @@ _ROWS = [
 
 #: seconds per stage of the whole run (metrics["timing"]); shown when a run has them
 _TIME_ROWS = [
+    ("time: start-up (imports) [s]", "startup_s"),
     ("time: load + decode [s]", "load_s"),
     ("time: noise [s]", "noise_s"),
     ("time: method (loc+map) [s]", "method_s"),
@@ -95,6 +96,8 @@ def summary_table(metrics_by_run: dict[str, dict], *, thesis: bool = False) -> s
         rows.append([label, *cells])
     if any(isinstance(m.get("timing"), dict) for m in columns.values()):
         for label, key in _TIME_ROWS:
+            if not any(key in (m.get("timing") or {}) for m in columns.values()):
+                continue  # e.g. start-up, which only the command line measures
             cells = [_fmt((m.get("timing") or {}).get(key), 1) for m in columns.values()]
             rows.append([label, *cells, *([""] * (2 if thesis else 0))])
         rows.append(["reference map from", *[str((m.get("timing") or {}).get("reference_from", "—"))
