@@ -123,6 +123,48 @@ def test_background_builder_gives_the_same_map_and_raises_worker_errors(sim_dir)
         threaded.add(frames[0])
 
 
+@pytest.mark.parametrize("threads, queue_frames", [(1, 1), (2, 8), (3, 2)])
+def test_parallel_builder_map_is_bit_identical_to_sequential_insertion(sim_dir, threads, queue_frames):
+    """Frames cast on several threads, applied in order: the map of build_map (the
+    sequential VoxelMap.insert path), cell for cell, bit for bit, in the same block order."""
+    from voxslam.mapping import build_map
+
+    data = voxslam.open_dataset(sim_dir)
+    frames = list(data)
+    cfg = load_config("default")
+    sequential = build_map(frames, map_config=cfg.map, max_range=cfg.sensor.max_range)
+    builder = refcache.ReferenceBuilder(cfg, background=True, threads=threads, queue_frames=queue_frames)
+    for frame in frames:
+        builder.add(frame)
+    points = builder.finish(data)
+    assert builder._worker is None and builder.threads == threads
+    a, b = sequential._store, builder.map._store
+    nb = a.n_blocks
+    assert nb == b.n_blocks and a.scan == b.scan
+    assert np.array_equal(a.bkeys[:nb], b.bkeys[:nb])
+    assert np.array_equal(a.values[: nb * 512].view(np.uint32), b.values[: nb * 512].view(np.uint32))
+    assert np.array_equal(a.flags[: nb * 512], b.flags[: nb * 512])
+    assert np.array_equal(points, refcache.reference_from_map(sequential, data, cfg.map.voxel_size))
+
+
+def test_parallel_builder_on_real_frames(sevenscenes_dir):
+    from voxslam.mapping import build_map
+
+    data = voxslam.open_dataset(sevenscenes_dir)
+    frames = [data[i] for i in (0, 1, 2, 200, 400)]
+    cfg = load_config("thesis")
+    sequential = build_map(frames, map_config=cfg.map, max_range=cfg.sensor.max_range)
+    builder = refcache.ReferenceBuilder(cfg, background=True, threads=2, queue_frames=3)
+    for frame in frames:
+        builder.add(frame)
+    assert np.array_equal(builder.finish(data), sequential.occupied_centers())
+    a, b = sequential._store, builder.map._store
+    nb = a.n_blocks
+    assert nb == b.n_blocks and np.array_equal(a.bkeys[:nb], b.bkeys[:nb])
+    assert np.array_equal(a.values[: nb * 512].view(np.uint32), b.values[: nb * 512].view(np.uint32))
+    assert np.array_equal(a.flags[: nb * 512], b.flags[: nb * 512])
+
+
 def test_failed_run_leaves_no_reference_thread(sim_dir, cache, monkeypatch):
     import threading
 
@@ -243,7 +285,7 @@ def test_stage_times_in_metrics_and_summary(sim_dir, tmp_path, cache):
     folder = write_results(result, tmp_path / "out", metrics=metrics)
     written = json.loads((folder / "metrics.json").read_text())
     timing = written["timing"]
-    for stage in ("load_s", "noise_s", "method_s", "reference_s", "metrics_s", "writing_s", "total_s"):
+    for stage in ("load_s", "method_s", "reference_s", "metrics_s", "writing_s", "total_s"):
         assert timing[stage] >= 0.0, stage
     assert timing["method_s"] == pytest.approx(written["wall_time_s"])
     stages = sum(v for k, v in timing.items() if k.endswith("_s") and k != "total_s")

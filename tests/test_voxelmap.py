@@ -475,3 +475,85 @@ def test_agreement_with_pyoctomap_on_a_real_7scenes_frame(sevenscenes_dir):
     tree.insertPointCloud(pts, origin, 3.0)
     result = classification_agreement(*map_cells(vmap), *octree_cells(tree))
     assert result.agreement >= 0.98, result.table("voxslam", "octomap")
+
+
+# ------------------------------------------------- two-step insertion (scan_cells + apply_cells)
+def _store_arrays(vmap: VoxelMap):
+    s = vmap._store
+    nb = s.n_blocks
+    return (nb, s.bkeys[:nb].copy(), s.values[: nb * 512].view(np.uint32).copy(), s.flags[: nb * 512].copy(),
+            s.stamp[:nb].copy(), s.scan)
+
+
+def _assert_same_maps(a: VoxelMap, b: VoxelMap):
+    sa, sb = _store_arrays(a), _store_arrays(b)
+    assert sa[0] == sb[0] and sa[5] == sb[5]
+    for x, y in zip(sa[1:5], sb[1:5]):
+        assert np.array_equal(x, y)  # block order, log-odds bits, flags (incl. scan bits), stamps
+    ca, cb = map_cells(a), map_cells(b)
+    assert np.array_equal(ca[0], cb[0]) and np.array_equal(ca[1], cb[1])
+    assert np.array_equal(a.occupied_centers(), b.occupied_centers())
+
+
+def _adversarial_scans():
+    """Scans mixing a room scan with axis-aligned rays, exact corner / edge crossings, rays
+    lying in cell planes, repeated and origin points, and points beyond max_range."""
+    voxel = 0.25
+    pts, origin = room_scan(60, 45, seed=3)
+    special_origin = np.array([0.5, 0.5, 0.25])
+    special = [special_origin + d for d in
+               ([2.0, 0, 0], [-1.75, 0, 0], [0, 2.25, 0], [0, 0, -3.0], [2.0, 2.0, 2.0], [-1.0, 1.0, 0.0],
+                [3.0, 2.0, 0.0], [1.0, -3.0, 2.0], [0.25, 0.25, 0.25], [0, 0, 0], [40.0, 1.0, -3.0],
+                [1000.0, 0.0, 0.0])]
+    lattice = np.array([[0.0, 0.0, 0.0]]) + np.array([[3.0, 3.0, 3.0], [-2.5, -2.5, 1.0], [4.0, 0.0, 0.0],
+                                                       [0.0, -4.0, 0.0], [2.0, 2.0, 0.0]])
+    scans = [(pts, origin), (np.asarray(special), special_origin), (pts[::3] + 0.01, origin + 0.02),
+             (lattice, np.zeros(3)), (pts[::-2], origin), (np.asarray(special) * 0.5, special_origin * 0.5)]
+    return voxel, scans
+
+
+@pytest.mark.parametrize("max_range", [None, 2.0])
+def test_scan_cells_then_apply_equals_insert_bit_for_bit(max_range):
+    voxel, scans = _adversarial_scans()
+    from voxslam.mapping.voxelmap.map import ScanScratch
+
+    for scratch in (None, ScanScratch(slots=1)):  # also a scratch that must grow many times
+        a, b = VoxelMap(voxel, max_range=max_range), VoxelMap(voxel, max_range=max_range)
+        for _ in range(2):  # second pass: known cells, clamps, existing blocks
+            for pts, origin in scans:
+                expected = a.insert(pts, origin)
+                assert b.apply_cells(b.scan_cells(pts, origin, scratch=scratch)) == expected
+        _assert_same_maps(a, b)
+    # cells computed ahead (several scans), applied afterwards in order
+    a, b = VoxelMap(voxel, max_range=max_range), VoxelMap(voxel, max_range=max_range)
+    pending = [b.scan_cells(pts, origin) for pts, origin in scans]
+    assert _store_arrays(b)[0] == 0  # computing the cells does not touch the map
+    for (pts, origin), cells in zip(scans, pending):
+        assert b.apply_cells(cells) == a.insert(pts, origin)
+    _assert_same_maps(a, b)
+
+
+def test_scan_cells_of_a_huge_scan_falls_back_to_insert():
+    rng = np.random.default_rng(7)
+    origin = np.array([0.3, -0.2, 0.1])
+    pts = origin + rng.normal(size=(500, 3)) * 40.0  # a box of more than 2**21 blocks
+    a, b = VoxelMap(0.05), VoxelMap(0.05)
+    cells = b.scan_cells(pts, origin)
+    assert cells.fallback is not None
+    assert b.apply_cells(cells) == a.insert(pts, origin)
+    _assert_same_maps(a, b)
+    with pytest.raises(InputError, match="cannot be addressed"):
+        b.scan_cells(np.array([[1e9, 0.0, 0.0]]), origin)
+
+
+def test_scan_cells_then_apply_equals_insert_on_real_7scenes_frames(sevenscenes_dir):
+    import voxslam
+    from voxslam.core.se3 import transform_points
+
+    data = voxslam.open_dataset(sevenscenes_dir)
+    a, b = VoxelMap(0.05, max_range=5.0), VoxelMap(0.05, max_range=5.0)
+    for i in (0, 1, 150, 420):
+        frame = data[i]
+        pts = transform_points(frame.gt_pose, frame.points)
+        assert b.apply_cells(b.scan_cells(pts, frame.gt_pose[:3, 3])) == a.insert(pts, frame.gt_pose[:3, 3])
+    _assert_same_maps(a, b)

@@ -55,7 +55,9 @@ from ..core.frame import Frame
 from ..mapping import known_poses
 from ..mapping import voxelmap as _voxelmap_pkg
 from ..mapping.known_poses import frame_pose, integrate_frame
+from ..core.se3 import transform_points
 from ..mapping.voxelmap import VoxelMap
+from ..mapping.voxelmap.map import ScanScratch
 
 try:  # advisory file locks (POSIX), so concurrent sweep workers build a reference once
     import fcntl
@@ -99,39 +101,72 @@ class ReferenceBuilder:
     max_range=config.sensor.max_range)`` over the frames that have a pose. Give it the
     clean frames (before noise).
 
-    With ``background=True`` the frames are inserted by a worker thread, in the order they
-    were added (so the map is bit for bit the same), while the caller goes on: the voxel
-    map's kernels release the GIL, so on a machine with a spare core the full-resolution
-    ray casting runs beside the method instead of after it. At most ``queue_frames`` frames
-    wait in the queue (then :meth:`add` blocks); :meth:`finish` waits for the worker. An error
-    in the worker is raised by every later :meth:`add` and by :meth:`finish` (the map lacks
-    a frame, so it is never returned). The worker reads each frame after :meth:`add`
-    returns: do not modify a frame's arrays in place after adding it.
+    With ``background=True`` the frames are inserted by ``threads`` worker threads while
+    the caller goes on. Each frame is split in two steps
+    (:meth:`~voxslam.mapping.voxelmap.VoxelMap.scan_cells` then
+    :meth:`~voxslam.mapping.voxelmap.VoxelMap.apply_cells`): the ray casting of a frame
+    (the costly part; the kernel releases the GIL) reads nothing of the map, so the
+    workers compute several frames at once, and the cheap second step applies them to the
+    map strictly in the order they were added, so the map is bit for bit the one of
+    sequential insertion. At most ``queue_frames`` added frames are not yet applied (then
+    :meth:`add` blocks), which bounds the memory held. :meth:`finish` waits for the
+    workers. An error of a worker (the one of the earliest failing frame) is raised by
+    every later :meth:`add` and by :meth:`finish` (the map lacks a frame, so it is never
+    returned). The workers read each frame after :meth:`add` returns: do not modify a
+    frame's arrays in place after adding it.
     """
 
-    def __init__(self, config, *, background: bool = False, queue_frames: int = 8):
+    def __init__(self, config, *, background: bool = False, queue_frames: int = 8, threads: int = 2):
         self.config = config
         self.map = VoxelMap.from_config(config.map, config.sensor.max_range)
         self.frames = 0
+        self.threads = max(1, int(threads)) if background else 0
         self._queue: queue.Queue | None = None
         self._error: BaseException | None = None
         self._stop = False
-        self._worker: threading.Thread | None = None
+        self._worker: list[threading.Thread] | None = None
         if background:
-            self._queue = queue.Queue(maxsize=max(1, int(queue_frames)))
-            self._worker = threading.Thread(target=self._drain, name="voxslam-reference", daemon=True)
-            self._worker.start()
+            self._queue = queue.Queue()
+            self._slots = threading.Semaphore(max(1, int(queue_frames)))
+            self._turn = threading.Condition()
+            self._added = 0  # sequence number of the next added frame
+            self._applied = 0  # sequence number of the next frame to apply
+            self._worker = [threading.Thread(target=self._drain, args=(ScanScratch(),), name="voxslam-reference",
+                                             daemon=True) for _ in range(self.threads)]
+            for worker in self._worker:
+                worker.start()
 
-    def _drain(self) -> None:
+    def _drain(self, scratch: ScanScratch) -> None:
         while True:
             item = self._queue.get()
             if item is None:
                 return
-            if self._error is None and not self._stop:  # after an error or a stop, only empty the queue
-                try:
-                    integrate_frame(self.map, *item)
-                except BaseException as exc:  # raised in the caller's thread by add / finish, every time
-                    self._error = exc
+            seq, frame, pose = item
+            try:
+                cells, failure = None, None
+                if self._error is None and not self._stop:  # after an error or a stop, only empty the queue
+                    try:
+                        points = transform_points(pose, frame.points)  # as integrate_frame
+                        cells = self.map.scan_cells(points, pose[:3, 3], scratch=scratch)
+                    except BaseException as exc:
+                        failure = exc
+                with self._turn:  # the second step, in the order the frames were added
+                    while self._applied != seq:
+                        self._turn.wait()
+                    try:
+                        if failure is not None:
+                            if self._error is None:
+                                self._error = failure
+                        elif cells is not None and self._error is None and not self._stop:
+                            self.map.apply_cells(cells)
+                    except BaseException as exc:  # raised in the caller's thread by add / finish, every time
+                        if self._error is None:
+                            self._error = exc
+                    finally:
+                        self._applied += 1
+                        self._turn.notify_all()
+            finally:
+                self._slots.release()
 
     def _raise_worker_error(self) -> None:
         if self._error is not None:  # permanent: a map with a missing frame is never finished
@@ -149,15 +184,19 @@ class ReferenceBuilder:
         if self._queue is None:
             integrate_frame(self.map, frame, pose)
             return
-        self._queue.put((frame, pose))
+        self._slots.acquire()  # at most queue_frames frames in flight
+        self._queue.put((self._added, frame, pose))
+        self._added += 1
 
     def close(self, discard: bool = False) -> None:
-        """Stop the worker, after inserting the queued frames (``discard=True``: dropping
+        """Stop the workers, after inserting the queued frames (``discard=True``: dropping
         them, e.g. when the run failed); idempotent."""
         if self._worker is not None:
             self._stop = self._stop or discard
-            self._queue.put(None)
-            self._worker.join()
+            for _ in self._worker:
+                self._queue.put(None)
+            for worker in self._worker:
+                worker.join()
             self._worker = None
 
     def finish(self, dataset) -> np.ndarray | None:

@@ -353,6 +353,212 @@ def insert_scan(origin, ends, hit, n, cast_rays, phase, start, dense, box,
     return 2, 0
 
 
+@njit(cache=True, nogil=True)
+def scan_cells(origin, ends, hit, n, cast_rays, box, dense, order, marks):
+    """The cells one scan updates, without touching a map (pure: scratch arrays only).
+
+    The same cells, with the same rules, as :func:`insert_scan`: phase 0 marks the cell of
+    every endpoint with ``hit[i]`` as a hit (1), phase 1 (with ``cast_rays``) walks every
+    ray ``origin -> ends[i]`` with the same exact traversal and marks each cell it passes
+    through, up to but not including the end cell, as a miss (2); a cell is marked at most
+    once, hits first, so an endpoint cell of the scan is never a miss.
+
+    Scratch storage, private to the call: ``dense`` (int32, ``gn0 * gn1 * gn2`` entries,
+    all -1 on entry) maps each block of the box ``box = (g0, g1, g2, gn0, gn1, gn2)``, which
+    must contain every cell of the scan (the origin's and the ends'), to its slot in
+    ``order``; ``order`` receives the packed keys of the touched blocks in the order
+    :func:`insert_scan` touches them first (so :func:`apply_cells` creates new blocks in the
+    same order, i.e. with the same block indices); ``marks`` (uint8, zero on entry) holds
+    ``512`` cells per slot. Returns ``(slots, hits, misses)``, or ``(-1, 0, 0)`` when
+    ``order`` / ``marks`` have too few slots (grow them, reset them and call again).
+    """
+    g0, g1, g2, gn0, gn1, gn2 = box[0], box[1], box[2], box[3], box[4], box[5]
+    cap = min(order.shape[0], marks.shape[0] // LEAF_CELLS)
+    used = 0
+    hits = 0
+    for i in range(n):
+        if not hit[i]:
+            continue
+        x = np.int64(math.floor(ends[i, 0]))
+        y = np.int64(math.floor(ends[i, 1]))
+        z = np.int64(math.floor(ends[i, 2]))
+        j = (((x >> LEAF_BITS) - g0) * gn1 + ((y >> LEAF_BITS) - g1)) * gn2 + ((z >> LEAF_BITS) - g2)
+        s = np.int64(dense[j])
+        if s < 0:
+            if used == cap:
+                return -1, 0, 0
+            s = used
+            used += 1
+            dense[j] = s
+            order[s] = pack_block(x >> LEAF_BITS, y >> LEAF_BITS, z >> LEAF_BITS)
+        idx = s * LEAF_CELLS + _local(x, y, z)
+        if marks[idx] == 0:
+            marks[idx] = 1
+            hits += 1
+    if not cast_rays:
+        return used, hits, 0
+    inf = np.inf
+    o0, o1, o2 = origin[0], origin[1], origin[2]
+    kx0 = np.int64(math.floor(o0))
+    ky0 = np.int64(math.floor(o1))
+    kz0 = np.int64(math.floor(o2))
+    misses = 0
+    for i in range(n):
+        ex = np.int64(math.floor(ends[i, 0]))
+        ey = np.int64(math.floor(ends[i, 1]))
+        ez = np.int64(math.floor(ends[i, 2]))
+        rx = abs(ex - kx0)
+        ry = abs(ey - ky0)
+        rz = abs(ez - kz0)
+        rem = rx + ry + rz
+        if rem == 0:
+            continue
+        d0 = ends[i, 0] - o0
+        d1 = ends[i, 1] - o1
+        d2 = ends[i, 2] - o2
+        x, y, z = kx0, ky0, kz0
+        if ex > x:
+            sx, tx, dx, ix, bx = 1, (x + 1 - o0) / d0, 1.0 / d0, LEAF_DIM * LEAF_DIM, 0
+        elif ex < x:
+            sx, tx, dx, ix, bx = -1, (x - o0) / d0, -1.0 / d0, -LEAF_DIM * LEAF_DIM, LEAF_MASK
+        else:
+            sx, tx, dx, ix, bx = 0, inf, 0.0, 0, -1
+        if ey > y:
+            sy, ty, dy, iy, by = 1, (y + 1 - o1) / d1, 1.0 / d1, LEAF_DIM, 0
+        elif ey < y:
+            sy, ty, dy, iy, by = -1, (y - o1) / d1, -1.0 / d1, -LEAF_DIM, LEAF_MASK
+        else:
+            sy, ty, dy, iy, by = 0, inf, 0.0, 0, -1
+        if ez > z:
+            sz, tz, dz, iz, bz = 1, (z + 1 - o2) / d2, 1.0 / d2, 1, 0
+        elif ez < z:
+            sz, tz, dz, iz, bz = -1, (z - o2) / d2, -1.0 / d2, -1, LEAF_MASK
+        else:
+            sz, tz, dz, iz, bz = 0, inf, 0.0, 0, -1
+        crossed = True
+        idx = 0
+        while True:
+            if crossed:
+                j = (((x >> LEAF_BITS) - g0) * gn1 + ((y >> LEAF_BITS) - g1)) * gn2 + ((z >> LEAF_BITS) - g2)
+                s = np.int64(dense[j])
+                if s < 0:
+                    if used == cap:
+                        return -1, 0, 0
+                    s = used
+                    used += 1
+                    dense[j] = s
+                    order[s] = pack_block(x >> LEAF_BITS, y >> LEAF_BITS, z >> LEAF_BITS)
+                idx = s * LEAF_CELLS + _local(x, y, z)
+            if marks[idx] == 0:
+                marks[idx] = 2
+                misses += 1
+            # the step of insert_scan (same decisions, same arithmetic)
+            crossed = False
+            tie = False
+            if tx < ty:
+                if tx < tz:
+                    if ty - tx > TIE_TOL and tz - tx > TIE_TOL:
+                        x += sx
+                        rx -= 1
+                        rem -= 1
+                        idx += ix
+                        tx = tx + dx if rx > 0 else inf
+                        crossed = (x & LEAF_MASK) == bx
+                    else:
+                        tie = True
+                elif tz < tx and tx - tz > TIE_TOL and ty - tz > TIE_TOL:
+                    z += sz
+                    rz -= 1
+                    rem -= 1
+                    idx += iz
+                    tz = tz + dz if rz > 0 else inf
+                    crossed = (z & LEAF_MASK) == bz
+                else:
+                    tie = True
+            elif ty < tx:
+                if ty < tz:
+                    if tx - ty > TIE_TOL and tz - ty > TIE_TOL:
+                        y += sy
+                        ry -= 1
+                        rem -= 1
+                        idx += iy
+                        ty = ty + dy if ry > 0 else inf
+                        crossed = (y & LEAF_MASK) == by
+                    else:
+                        tie = True
+                elif tz < ty and tx - tz > TIE_TOL and ty - tz > TIE_TOL:
+                    z += sz
+                    rz -= 1
+                    rem -= 1
+                    idx += iz
+                    tz = tz + dz if rz > 0 else inf
+                    crossed = (z & LEAF_MASK) == bz
+                else:
+                    tie = True
+            elif tx == inf:
+                z += sz
+                rz -= 1
+                rem -= 1
+                idx += iz
+                tz = tz + dz if rz > 0 else inf
+                crossed = (z & LEAF_MASK) == bz
+            else:
+                tie = True
+            if tie:
+                tx = ((x + (sx > 0)) - o0) / d0 if rx > 0 else inf
+                ty = ((y + (sy > 0)) - o1) / d1 if ry > 0 else inf
+                tz = ((z + (sz > 0)) - o2) / d2 if rz > 0 else inf
+                t = min(tx, min(ty, tz))
+                if tx == t:
+                    x += sx
+                    rx -= 1
+                    rem -= 1
+                    tx = ((x + (sx > 0)) - o0) / d0 if rx > 0 else inf
+                if ty == t:
+                    y += sy
+                    ry -= 1
+                    rem -= 1
+                    ty = ((y + (sy > 0)) - o1) / d1 if ry > 0 else inf
+                if tz == t:
+                    z += sz
+                    rz -= 1
+                    rem -= 1
+                    tz = ((z + (sz > 0)) - o2) / d2 if rz > 0 else inf
+                crossed = True
+            if rem == 0:
+                break
+    return used, hits, misses
+
+
+@njit(cache=True, nogil=True)
+def apply_cells(order, used, marks, tkeys, tvals, shift, bkeys, values, flags, stamp, nb, scan,
+                l_hit, l_miss, l_min, l_max):
+    """Apply the cells found by :func:`scan_cells` to a map, as :func:`insert_scan` does.
+
+    Blocks are fetched (created when new) in ``order``, i.e. in the order insert_scan
+    first touches them, so new blocks get the same indices; each marked cell gets one hit
+    (mark 1, clamped at ``l_max``) or one miss (mark 2, clamped at ``l_min``) and the known
+    and scan bits. The storage must have room for ``used`` more blocks.
+    """
+    for k in range(used):
+        b = _get_block(order[k], tkeys, tvals, shift, bkeys, flags, stamp, nb, scan)
+        base = b * LEAF_CELLS
+        src = k * LEAF_CELLS
+        for c in range(LEAF_CELLS):
+            m = marks[src + c]
+            if m == 0:
+                continue
+            idx = base + c
+            f = flags[idx]
+            if m == 1:
+                v = values[idx] + l_hit if f & FLAG_KNOWN else l_hit
+                values[idx] = v if v < l_max else l_max
+            else:
+                v = values[idx] + l_miss if f & FLAG_KNOWN else l_miss
+                values[idx] = v if v > l_min else l_min
+            flags[idx] = f | FLAG_KNOWN | FLAG_SCAN
+
+
 @njit(cache=True)
 def rehash(bkeys, nb, tkeys, tvals, shift):
     """Insert the first ``nb`` block keys into an empty table (``tkeys`` all EMPTY)."""

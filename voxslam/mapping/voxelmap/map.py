@@ -46,7 +46,7 @@ from . import _kernels as K
 from .io import load_map, save_map
 from .storage import BlockStorage
 
-__all__ = ["VoxelMap", "InsertStats", "MapCounts", "MapCells", "MapSlice", "logit", "slice_from_cells"]
+__all__ = ["VoxelMap", "InsertStats", "ScanCells", "ScanScratch", "MapCounts", "MapCells", "MapSlice", "logit", "slice_from_cells"]
 
 _AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
 
@@ -131,6 +131,51 @@ class MapSlice:
     def height(self) -> float:
         """Centre of the sliced layer along the slice axis (m)."""
         return (self.layer + 0.5) * self.voxel_size
+
+
+#: at most this many blocks in the box of a scan computed by VoxelMap.scan_cells (8 MB of int32)
+_SCAN_BOX_MAX = 1 << 21
+
+
+class ScanScratch:
+    """Reusable scratch buffers of :meth:`VoxelMap.scan_cells` (one per thread)."""
+
+    def __init__(self, slots: int = 4096):
+        self.dense = np.empty(0, dtype=np.int32)
+        self.order = np.empty(slots, dtype=np.int64)
+        self.marks = np.zeros(slots * K.LEAF_CELLS, dtype=np.uint8)
+        self.used = 0
+
+    def buffers(self, box_blocks: int):
+        """Buffers reset for a new scan (``dense[:box_blocks]`` all -1, marks all 0)."""
+        self.marks[: self.used * K.LEAF_CELLS] = 0
+        self.used = 0
+        if len(self.dense) < box_blocks:
+            self.dense = np.empty(max(box_blocks, 2 * len(self.dense)), dtype=np.int32)
+        dense = self.dense[:box_blocks]
+        dense.fill(-1)
+        return dense, self.order, self.marks
+
+    def grow(self) -> None:
+        slots = 2 * len(self.order)
+        self.order = np.empty(slots, dtype=np.int64)
+        self.marks = np.zeros(slots * K.LEAF_CELLS, dtype=np.uint8)
+        self.used = 0
+
+
+@dataclass(frozen=True)
+class ScanCells:
+    """What one scan changes (from :meth:`VoxelMap.scan_cells`): ``order`` (packed keys of
+    the touched blocks, first-touch order) and ``marks`` (512 cells per block: 0 untouched,
+    1 hit, 2 miss) for ``used`` blocks; or ``fallback`` (the prepared scan) for a scan too
+    large for the scratch box; ``stats`` as in :class:`InsertStats`."""
+
+    stats: dict
+    cast_rays: bool
+    order: np.ndarray | None
+    used: int
+    marks: np.ndarray | None
+    fallback: tuple | None
 
 
 def slice_from_cells(keys, states, voxel_size: float, height: float, axis: str = "z", *, box=None,
@@ -345,9 +390,22 @@ class VoxelMap:
 
     def _integrate(self, pts: np.ndarray, origin: np.ndarray, max_range: float, drop_origin: bool,
                    cast_rays: bool) -> InsertStats:
+        prepared = self._prepare(pts, origin, max_range, drop_origin, cast_rays)
+        stats, scan = prepared
+        if scan is None:
+            return InsertStats(**stats)
+        origin_grid, ends, hit, n, bounds = scan
+        hits, misses = self._run(origin_grid, ends, hit, n, cast_rays, bounds)
+        return InsertStats(**stats, hits=hits, misses=misses)
+
+    def _prepare(self, pts: np.ndarray, origin: np.ndarray, max_range: float, drop_origin: bool,
+                 cast_rays: bool):
+        """Filter and scale one scan (see :func:`_kernels.prepare_scan`): ``(stats, scan)``
+        with ``scan = (origin_grid, ends, hit, n, bounds)``, or ``None`` when nothing is
+        left. Reads only the map's parameters (safe beside an insertion in another thread)."""
         n_in = len(pts)
         if n_in == 0:
-            return InsertStats()
+            return {}, None
         pts = np.ascontiguousarray(pts)
         ends = np.empty((n_in, 3), dtype=np.float64)
         hit = np.empty(n_in, dtype=np.bool_)
@@ -356,7 +414,7 @@ class VoxelMap:
                                                    ends, hit, bounds)
         stats = dict(points=n_in, used=n, dropped_nonfinite=n_bad, dropped_at_origin=n_origin, cut=n_cut)
         if n == 0:
-            return InsertStats(**stats)
+            return stats, None
         if not (np.abs(bounds).max() < K.CELL_LIMIT - 1):
             reach = (K.CELL_LIMIT - 1) * self._voxel_size
             raise InputError(f"VoxelMap: points or origin farther than {reach:.4g} m from the world origin on "
@@ -366,8 +424,60 @@ class VoxelMap:
         if not cast_rays:
             n_cut = stats["cut"]
             stats["used"] = n - n_cut  # endpoints beyond max_range are not hits
-        hits, misses = self._run(origin_grid, ends, hit, n, cast_rays, bounds)
-        return InsertStats(**stats, hits=hits, misses=misses)
+        return stats, (origin_grid, ends, hit, n, bounds)
+
+    # ------------------------------------------------- insertion in two steps
+    def scan_cells(self, points, origin, max_range: float | None = None,
+                   scratch: "ScanScratch | None" = None) -> "ScanCells":
+        """The cells :meth:`insert` would update for this scan, without changing the map.
+
+        ``vmap.apply_cells(vmap.scan_cells(points, origin))`` is :meth:`insert`, bit for bit
+        (same cells, values, flags and block order); in between the map is not read, so the
+        cells of several scans can be computed at the same time on other threads (the kernel
+        releases the GIL) and applied afterwards in scan order. Only the map's parameters
+        are read. With ``scratch`` (one per thread) its buffers are reused; the result is
+        then valid until the next call with the same scratch.
+        """
+        pts = as_points(points)
+        o = self._as_origin(origin)
+        limit = self._max_range if max_range is None else self._check_max_range(max_range)
+        cast = self.ray_casting
+        stats, scan = self._prepare(pts, o, limit or 0.0, drop_origin=True, cast_rays=cast)
+        if scan is None:
+            return ScanCells(stats, cast, None, 0, None, None)
+        origin_grid, ends, hit, n, bounds = scan
+        lo = np.floor(bounds[0]).astype(np.int64) >> K.LEAF_BITS
+        hi = np.floor(bounds[1]).astype(np.int64) >> K.LEAF_BITS
+        size = hi - lo + 1
+        if int(np.prod(size)) > _SCAN_BOX_MAX:  # a huge scan: inserted the classic way by apply_cells
+            return ScanCells(stats, cast, None, 0, None, scan)
+        scratch = ScanScratch() if scratch is None else scratch
+        box = np.concatenate([lo, size]).astype(np.int64)
+        while True:
+            dense, order, marks = scratch.buffers(int(np.prod(size)))
+            used, hits, misses = K.scan_cells(origin_grid, ends, hit, n, cast, box, dense, order, marks)
+            if used >= 0:
+                scratch.used = used
+                break
+            scratch.grow()
+        stats.update(hits=int(hits), misses=int(misses))
+        return ScanCells(stats, cast, order, int(used), marks, None)
+
+    def apply_cells(self, cells: "ScanCells") -> InsertStats:
+        """Apply :meth:`scan_cells`' result (scans in the order they are to be inserted)."""
+        if cells.fallback is not None:
+            origin_grid, ends, hit, n, bounds = cells.fallback
+            hits, misses = self._run(origin_grid, ends, hit, n, cells.cast_rays, bounds)
+            return InsertStats(**cells.stats, hits=hits, misses=misses)
+        if cells.order is None:
+            return InsertStats(**cells.stats)
+        store = self._store
+        store.scan += 1
+        store.reserve(store.n_blocks + cells.used)
+        K.apply_cells(cells.order, cells.used, cells.marks, store.tkeys, store.tvals, store.shift, store.bkeys,
+                      store.values, store.flags, store.stamp, store.nb, store.scan, self._l_hit, self._l_miss,
+                      self._l_min, self._l_max)
+        return InsertStats(**cells.stats)
 
     def _run(self, origin_grid, ends, hit, n, cast_rays, bounds) -> tuple[int, int]:
         store = self._store
