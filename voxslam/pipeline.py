@@ -74,8 +74,8 @@ class Result:
         loops: the :class:`~voxslam.loops.report.LoopClosureReport` of a run with loop
             closure (odometry poses and map before the loops, loop records, counts), else ``None``.
         timings: seconds per stage of producing the result: ``load`` (the time the loop
-            waited for the next frame: a reader thread decodes frames ahead, beside the
-            method, see :func:`~voxslam.data.prefetch.read_ahead`), ``noise``, ``method`` (= ``wall_time_s``) and ``reference`` (cache
+            waited for the next frame: a reader thread decodes frames, and applies the
+            noise, ahead of the method, beside it, see :func:`~voxslam.data.prefetch.read_ahead`), ``method`` (= ``wall_time_s``) and ``reference`` (cache
             look-up, or building the reference map from the same frames).
         reference_source: where ``reference_points`` came from: ``"cache"``, ``"built"``
             (and saved to the cache), ``"given"`` (the ``reference=`` argument) or ``"none"``.
@@ -294,7 +294,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
 def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference) -> Result:
     config = config or Config()
     seed = config.seed if seed is None else int(seed)
-    timings = {"load": 0.0, "noise": 0.0, "method": 0.0, "reference": 0.0}
+    timings = {"load": 0.0, "method": 0.0, "reference": 0.0}
     key, cache_file, source, build_reference = None, None, "none", False
     if reference is not None:
         source = "given"
@@ -321,22 +321,19 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     wall = 0.0
     # the reference from the clean frames, read once for both, ray-cast by a worker thread beside the method
     builder = refcache.ReferenceBuilder(config, background=True) if build_reference else None
-    # frames decoded by a reader thread a few frames ahead; "load" is the time the loop waited for one
-    frames = read_ahead(_limited(dataset, max_frames), depth=READ_AHEAD_FRAMES)
+    # frames decoded (and noised) by a reader thread a few frames ahead; "load" is the time the
+    # loop waited for the next one
+    pairs = read_ahead(_clean_and_input(_limited(dataset, max_frames), config, seed, noise),
+                       depth=READ_AHEAD_FRAMES)
     try:
         mark = time.perf_counter()
-        for frame in _progress(frames, total, progress, f"voxslam {name}"):
+        for clean, frame in _progress(pairs, total, progress, f"voxslam {name}"):
             t0 = time.perf_counter()
             timings["load"] += t0 - mark
             if builder is not None:
-                builder.add(frame)
+                builder.add(clean)
                 t1 = time.perf_counter()
                 timings["reference"] += t1 - t0
-                t0 = t1
-            if noise:
-                frame = add_frame_noise(frame, config, seed)
-                t1 = time.perf_counter()
-                timings["noise"] += t1 - t0
                 t0 = t1
             step = session.step(frame)
             wall += time.perf_counter() - t0
@@ -362,7 +359,7 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
             builder.close(discard=True)  # stop its worker thread before the error leaves run()
         raise
     finally:
-        frames.close()  # stops and joins the reader thread (also when the loop failed)
+        pairs.close()  # stops and joins the reader thread (also when the loop failed)
     if finished.poses is not None:
         poses = list(finished.poses)
     timings["method"] = wall
@@ -387,6 +384,13 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     if reference is not None:
         result.reference_points = np.asarray(reference, dtype=np.float64)
     return result
+
+
+def _clean_and_input(frames: Iterable[Frame], config: Config, seed: int, noise: bool):
+    """``(clean frame, frame the method gets)`` pairs: the frame with ``config.noise`` applied
+    (:func:`add_frame_noise`) when ``noise``, else the clean frame itself."""
+    for frame in frames:
+        yield frame, add_frame_noise(frame, config, seed) if noise else frame
 
 
 def add_frame_noise(frame: Frame, config: Config, seed: int) -> Frame:

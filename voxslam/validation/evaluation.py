@@ -53,9 +53,10 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
     loop closure (``result.loops``) also ``loops_accepted``, ``loops_rejected``,
     ``loop_closure_time_s`` and :func:`~voxslam.validation.loop_audit.loop_metrics`.
 
-    ``timing`` holds the seconds per stage of producing the run: ``load_s``, ``noise_s``,
-    ``method_s``, ``reference_s`` (from ``result.timings``; the command line adds
-    ``startup_s``, its imports and set-up before the first run), ``metrics_s`` (this function)
+    ``timing`` holds the seconds per stage of producing the run: ``load_s`` (reading,
+    decoding and noise, as far as the method waited for them), ``method_s``,
+    ``reference_s`` (from ``result.timings``; the command line adds ``startup_s``, its
+    imports and set-up before the first run), ``metrics_s`` (this function)
     and ``reference_from`` (``result.reference_source``); ``write_results`` adds
     ``writing_s`` and ``total_s``.
     """

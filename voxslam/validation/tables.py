@@ -59,7 +59,6 @@ _ROWS = [
 _TIME_ROWS = [
     ("time: start-up (imports) [s]", "startup_s"),
     ("time: load + decode [s]", "load_s"),
-    ("time: noise [s]", "noise_s"),
     ("time: method (loc+map) [s]", "method_s"),
     ("time: reference map [s]", "reference_s"),
     ("time: metrics [s]", "metrics_s"),
