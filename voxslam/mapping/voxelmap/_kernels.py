@@ -88,6 +88,109 @@ def _local(x, y, z):
     return ((x & LEAF_MASK) << (2 * LEAF_BITS)) | ((y & LEAF_MASK) << LEAF_BITS) | (z & LEAF_MASK)
 
 
+@njit(cache=True, inline="always")
+def _axis_start(end_cell, cell, origin, direction, index_step):
+    """One axis of a ray's traversal (grid units): ``(step sign, parameter of the first
+    boundary, parameter per cell, flat-index step, in-block coordinate that means "just
+    entered a new block")`` for a ray from ``origin`` (in ``cell``) towards ``end_cell``
+    along ``direction``."""
+    if end_cell > cell:
+        return 1, (cell + 1 - origin) / direction, 1.0 / direction, index_step, 0
+    if end_cell < cell:
+        return -1, (cell - origin) / direction, -1.0 / direction, -index_step, LEAF_MASK
+    return 0, np.inf, 0.0, 0, -1
+
+
+@njit(cache=True, inline="always")
+def _next_cell(x, y, z, rx, ry, rz, rem, idx, tx, ty, tz, sx, sy, sz, dx, dy, dz, ix, iy, iz, bx, by, bz,
+               o0, o1, o2, d0, d1, d2):
+    """One step of the exact traversal (see :func:`insert_scan`): the cell ``(x, y, z)``,
+    the steps left per axis and in all (``rx, ry, rz, rem``), the flat index ``idx`` and
+    the boundary parameters ``tx, ty, tz`` after the step, and ``crossed`` (a new block was
+    entered, or a tie was stepped: look block and slot up from scratch)."""
+    inf = np.inf
+    # the axis with the smallest boundary parameter. The parameters are accumulated
+    # (fast); when two of them are within TIE_TOL the exact-tie path below decides with
+    # freshly divided values instead.
+    crossed = False
+    tie = False
+    if tx < ty:
+        if tx < tz:
+            if ty - tx > TIE_TOL and tz - tx > TIE_TOL:
+                x += sx
+                rx -= 1
+                rem -= 1
+                idx += ix
+                tx = tx + dx if rx > 0 else inf
+                crossed = (x & LEAF_MASK) == bx
+            else:
+                tie = True
+        elif tz < tx and tx - tz > TIE_TOL and ty - tz > TIE_TOL:
+            z += sz
+            rz -= 1
+            rem -= 1
+            idx += iz
+            tz = tz + dz if rz > 0 else inf
+            crossed = (z & LEAF_MASK) == bz
+        else:
+            tie = True
+    elif ty < tx:
+        if ty < tz:
+            if tx - ty > TIE_TOL and tz - ty > TIE_TOL:
+                y += sy
+                ry -= 1
+                rem -= 1
+                idx += iy
+                ty = ty + dy if ry > 0 else inf
+                crossed = (y & LEAF_MASK) == by
+            else:
+                tie = True
+        elif tz < ty and tx - tz > TIE_TOL and ty - tz > TIE_TOL:
+            z += sz
+            rz -= 1
+            rem -= 1
+            idx += iz
+            tz = tz + dz if rz > 0 else inf
+            crossed = (z & LEAF_MASK) == bz
+        else:
+            tie = True
+    elif tx == inf:
+        # x and y are done: only z steps remain
+        z += sz
+        rz -= 1
+        rem -= 1
+        idx += iz
+        tz = tz + dz if rz > 0 else inf
+        crossed = (z & LEAF_MASK) == bz
+    else:
+        tie = True
+    if tie:
+        # (near-)tie: recompute every boundary parameter by division, so equal
+        # crossings (an exact edge or corner) compare equal, and step every axis at
+        # the minimum; then look block and slot up from scratch
+        tx = ((x + (sx > 0)) - o0) / d0 if rx > 0 else inf
+        ty = ((y + (sy > 0)) - o1) / d1 if ry > 0 else inf
+        tz = ((z + (sz > 0)) - o2) / d2 if rz > 0 else inf
+        t = min(tx, min(ty, tz))
+        if tx == t:
+            x += sx
+            rx -= 1
+            rem -= 1
+            tx = ((x + (sx > 0)) - o0) / d0 if rx > 0 else inf
+        if ty == t:
+            y += sy
+            ry -= 1
+            rem -= 1
+            ty = ((y + (sy > 0)) - o1) / d1 if ry > 0 else inf
+        if tz == t:
+            z += sz
+            rz -= 1
+            rem -= 1
+            tz = ((z + (sz > 0)) - o2) / d2 if rz > 0 else inf
+        crossed = True
+    return x, y, z, rx, ry, rz, rem, idx, tx, ty, tz, crossed
+
+
 @njit(cache=True, nogil=True)
 def prepare_scan(points, origin, inv, max_range, drop_origin, ends, hit, bounds):
     """Filter and scale one scan into grid units (one pass, no temporaries).
@@ -200,7 +303,6 @@ def insert_scan(origin, ends, hit, n, cast_rays, phase, start, dense, box,
         start = 0
     if not cast_rays:
         return 2, 0
-    inf = np.inf
     o0, o1, o2 = origin[0], origin[1], origin[2]
     kx0 = np.int64(math.floor(o0))
     ky0 = np.int64(math.floor(o1))
@@ -225,26 +327,9 @@ def insert_scan(origin, ends, hit, n, cast_rays, phase, start, dense, box,
         d1 = ends[i, 1] - o1
         d2 = ends[i, 2] - o2
         x, y, z = kx0, ky0, kz0
-        # per axis: step sign, next boundary parameter, parameter per cell, flat-index step,
-        # and the in-block coordinate that means "just entered a new block"
-        if ex > x:
-            sx, tx, dx, ix, bx = 1, (x + 1 - o0) / d0, 1.0 / d0, LEAF_DIM * LEAF_DIM, 0
-        elif ex < x:
-            sx, tx, dx, ix, bx = -1, (x - o0) / d0, -1.0 / d0, -LEAF_DIM * LEAF_DIM, LEAF_MASK
-        else:
-            sx, tx, dx, ix, bx = 0, inf, 0.0, 0, -1
-        if ey > y:
-            sy, ty, dy, iy, by = 1, (y + 1 - o1) / d1, 1.0 / d1, LEAF_DIM, 0
-        elif ey < y:
-            sy, ty, dy, iy, by = -1, (y - o1) / d1, -1.0 / d1, -LEAF_DIM, LEAF_MASK
-        else:
-            sy, ty, dy, iy, by = 0, inf, 0.0, 0, -1
-        if ez > z:
-            sz, tz, dz, iz, bz = 1, (z + 1 - o2) / d2, 1.0 / d2, 1, 0
-        elif ez < z:
-            sz, tz, dz, iz, bz = -1, (z - o2) / d2, -1.0 / d2, -1, LEAF_MASK
-        else:
-            sz, tz, dz, iz, bz = 0, inf, 0.0, 0, -1
+        sx, tx, dx, ix, bx = _axis_start(ex, x, o0, d0, LEAF_DIM * LEAF_DIM)
+        sy, ty, dy, iy, by = _axis_start(ey, y, o1, d1, LEAF_DIM)
+        sz, tz, dz, iz, bz = _axis_start(ez, z, o2, d2, 1)
         crossed = True  # look the block up before the first visit
         idx = 0
         while True:
@@ -268,85 +353,10 @@ def insert_scan(origin, ends, hit, n, cast_rays, phase, start, dense, box,
                 values[idx] = v if v > l_min else l_min
                 flags[idx] = f | FLAG_KNOWN | FLAG_SCAN
                 misses += 1
-            # step to the next cell: the axis with the smallest boundary parameter. The
-            # parameters are accumulated (fast); when two of them are within TIE_TOL the
-            # exact-tie path below decides with freshly divided values instead.
-            crossed = False
-            tie = False
-            if tx < ty:
-                if tx < tz:
-                    if ty - tx > TIE_TOL and tz - tx > TIE_TOL:
-                        x += sx
-                        rx -= 1
-                        rem -= 1
-                        idx += ix
-                        tx = tx + dx if rx > 0 else inf
-                        crossed = (x & LEAF_MASK) == bx
-                    else:
-                        tie = True
-                elif tz < tx and tx - tz > TIE_TOL and ty - tz > TIE_TOL:
-                    z += sz
-                    rz -= 1
-                    rem -= 1
-                    idx += iz
-                    tz = tz + dz if rz > 0 else inf
-                    crossed = (z & LEAF_MASK) == bz
-                else:
-                    tie = True
-            elif ty < tx:
-                if ty < tz:
-                    if tx - ty > TIE_TOL and tz - ty > TIE_TOL:
-                        y += sy
-                        ry -= 1
-                        rem -= 1
-                        idx += iy
-                        ty = ty + dy if ry > 0 else inf
-                        crossed = (y & LEAF_MASK) == by
-                    else:
-                        tie = True
-                elif tz < ty and tx - tz > TIE_TOL and ty - tz > TIE_TOL:
-                    z += sz
-                    rz -= 1
-                    rem -= 1
-                    idx += iz
-                    tz = tz + dz if rz > 0 else inf
-                    crossed = (z & LEAF_MASK) == bz
-                else:
-                    tie = True
-            elif tx == inf:
-                # x and y are done: only z steps remain
-                z += sz
-                rz -= 1
-                rem -= 1
-                idx += iz
-                tz = tz + dz if rz > 0 else inf
-                crossed = (z & LEAF_MASK) == bz
-            else:
-                tie = True
-            if tie:
-                # (near-)tie: recompute every boundary parameter by division, so equal
-                # crossings (an exact edge or corner) compare equal, and step every axis at
-                # the minimum; then look block and slot up from scratch
-                tx = ((x + (sx > 0)) - o0) / d0 if rx > 0 else inf
-                ty = ((y + (sy > 0)) - o1) / d1 if ry > 0 else inf
-                tz = ((z + (sz > 0)) - o2) / d2 if rz > 0 else inf
-                t = min(tx, min(ty, tz))
-                if tx == t:
-                    x += sx
-                    rx -= 1
-                    rem -= 1
-                    tx = ((x + (sx > 0)) - o0) / d0 if rx > 0 else inf
-                if ty == t:
-                    y += sy
-                    ry -= 1
-                    rem -= 1
-                    ty = ((y + (sy > 0)) - o1) / d1 if ry > 0 else inf
-                if tz == t:
-                    z += sz
-                    rz -= 1
-                    rem -= 1
-                    tz = ((z + (sz > 0)) - o2) / d2 if rz > 0 else inf
-                crossed = True
+            # step to the next cell (exact ties, see _next_cell); a new block is looked up
+            x, y, z, rx, ry, rz, rem, idx, tx, ty, tz, crossed = _next_cell(
+                x, y, z, rx, ry, rz, rem, idx, tx, ty, tz, sx, sy, sz, dx, dy, dz, ix, iy, iz, bx, by, bz,
+                o0, o1, o2, d0, d1, d2)
             if rem == 0:
                 break  # reached the endpoint cell, which is not cleared
     counters[1] += misses
@@ -397,7 +407,6 @@ def scan_cells(origin, ends, hit, n, cast_rays, box, dense, order, marks):
             hits += 1
     if not cast_rays:
         return used, hits, 0
-    inf = np.inf
     o0, o1, o2 = origin[0], origin[1], origin[2]
     kx0 = np.int64(math.floor(o0))
     ky0 = np.int64(math.floor(o1))
@@ -417,24 +426,9 @@ def scan_cells(origin, ends, hit, n, cast_rays, box, dense, order, marks):
         d1 = ends[i, 1] - o1
         d2 = ends[i, 2] - o2
         x, y, z = kx0, ky0, kz0
-        if ex > x:
-            sx, tx, dx, ix, bx = 1, (x + 1 - o0) / d0, 1.0 / d0, LEAF_DIM * LEAF_DIM, 0
-        elif ex < x:
-            sx, tx, dx, ix, bx = -1, (x - o0) / d0, -1.0 / d0, -LEAF_DIM * LEAF_DIM, LEAF_MASK
-        else:
-            sx, tx, dx, ix, bx = 0, inf, 0.0, 0, -1
-        if ey > y:
-            sy, ty, dy, iy, by = 1, (y + 1 - o1) / d1, 1.0 / d1, LEAF_DIM, 0
-        elif ey < y:
-            sy, ty, dy, iy, by = -1, (y - o1) / d1, -1.0 / d1, -LEAF_DIM, LEAF_MASK
-        else:
-            sy, ty, dy, iy, by = 0, inf, 0.0, 0, -1
-        if ez > z:
-            sz, tz, dz, iz, bz = 1, (z + 1 - o2) / d2, 1.0 / d2, 1, 0
-        elif ez < z:
-            sz, tz, dz, iz, bz = -1, (z - o2) / d2, -1.0 / d2, -1, LEAF_MASK
-        else:
-            sz, tz, dz, iz, bz = 0, inf, 0.0, 0, -1
+        sx, tx, dx, ix, bx = _axis_start(ex, x, o0, d0, LEAF_DIM * LEAF_DIM)
+        sy, ty, dy, iy, by = _axis_start(ey, y, o1, d1, LEAF_DIM)
+        sz, tz, dz, iz, bz = _axis_start(ez, z, o2, d2, 1)
         crossed = True
         idx = 0
         while True:
@@ -452,79 +446,9 @@ def scan_cells(origin, ends, hit, n, cast_rays, box, dense, order, marks):
             if marks[idx] == 0:
                 marks[idx] = 2
                 misses += 1
-            # the step of insert_scan (same decisions, same arithmetic)
-            crossed = False
-            tie = False
-            if tx < ty:
-                if tx < tz:
-                    if ty - tx > TIE_TOL and tz - tx > TIE_TOL:
-                        x += sx
-                        rx -= 1
-                        rem -= 1
-                        idx += ix
-                        tx = tx + dx if rx > 0 else inf
-                        crossed = (x & LEAF_MASK) == bx
-                    else:
-                        tie = True
-                elif tz < tx and tx - tz > TIE_TOL and ty - tz > TIE_TOL:
-                    z += sz
-                    rz -= 1
-                    rem -= 1
-                    idx += iz
-                    tz = tz + dz if rz > 0 else inf
-                    crossed = (z & LEAF_MASK) == bz
-                else:
-                    tie = True
-            elif ty < tx:
-                if ty < tz:
-                    if tx - ty > TIE_TOL and tz - ty > TIE_TOL:
-                        y += sy
-                        ry -= 1
-                        rem -= 1
-                        idx += iy
-                        ty = ty + dy if ry > 0 else inf
-                        crossed = (y & LEAF_MASK) == by
-                    else:
-                        tie = True
-                elif tz < ty and tx - tz > TIE_TOL and ty - tz > TIE_TOL:
-                    z += sz
-                    rz -= 1
-                    rem -= 1
-                    idx += iz
-                    tz = tz + dz if rz > 0 else inf
-                    crossed = (z & LEAF_MASK) == bz
-                else:
-                    tie = True
-            elif tx == inf:
-                z += sz
-                rz -= 1
-                rem -= 1
-                idx += iz
-                tz = tz + dz if rz > 0 else inf
-                crossed = (z & LEAF_MASK) == bz
-            else:
-                tie = True
-            if tie:
-                tx = ((x + (sx > 0)) - o0) / d0 if rx > 0 else inf
-                ty = ((y + (sy > 0)) - o1) / d1 if ry > 0 else inf
-                tz = ((z + (sz > 0)) - o2) / d2 if rz > 0 else inf
-                t = min(tx, min(ty, tz))
-                if tx == t:
-                    x += sx
-                    rx -= 1
-                    rem -= 1
-                    tx = ((x + (sx > 0)) - o0) / d0 if rx > 0 else inf
-                if ty == t:
-                    y += sy
-                    ry -= 1
-                    rem -= 1
-                    ty = ((y + (sy > 0)) - o1) / d1 if ry > 0 else inf
-                if tz == t:
-                    z += sz
-                    rz -= 1
-                    rem -= 1
-                    tz = ((z + (sz > 0)) - o2) / d2 if rz > 0 else inf
-                crossed = True
+            x, y, z, rx, ry, rz, rem, idx, tx, ty, tz, crossed = _next_cell(  # the step of insert_scan
+                x, y, z, rx, ry, rz, rem, idx, tx, ty, tz, sx, sy, sz, dx, dy, dz, ix, iy, iz, bx, by, bz,
+                o0, o1, o2, d0, d1, d2)
             if rem == 0:
                 break
     return used, hits, misses
