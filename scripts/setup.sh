@@ -46,3 +46,6 @@ if [ ! -f "$stamp" ]; then
     "$VENV/bin/python" -m ipykernel install --sys-prefix --name python3 >/dev/null
     touch "$stamp"
 fi
+# byte-compile voxslam (only what changed): its imports are then read, not compiled, even
+# where PYTHONDONTWRITEBYTECODE keeps Python from writing the caches itself
+"$VENV/bin/python" -m compileall -q voxslam >/dev/null
