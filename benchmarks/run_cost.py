@@ -13,7 +13,10 @@ reference, metrics, writing; see ``voxslam.validation.evaluation``):
 Printed per case: the loop (``method_s``, summed over the runs of the command), the whole
 command (``total_s``, which includes start-up, and the subprocess's wall time), their
 ratios to the loop, issue 17's target, and whether the map and trajectory metrics of the
-cold and warm runs are equal (they must be: the reference is the same either way).
+cold and warm runs differ, as the largest relative difference (the reference is bit for bit
+the same either way; with loop closure on, two runs of the same command can differ in the
+last digits, since Open3D's feature RANSAC is not deterministic even with a seed, see
+isl-org/Open3D#7475, so a difference of that size is not the cache's).
 
 Wall times on a shared 2-core machine are noisy, and the ratio is the number to read:
 both sides come from the same command. Usage (from the project root)::
@@ -69,9 +72,16 @@ def summarize(name: str, runs: list[dict], wall: float) -> dict:
             "reference_from": "/".join(r["timing"]["reference_from"] for r in runs), "runs": runs}
 
 
-def metrics_equal(a: dict, b: dict) -> bool:
-    same = all(a[k] == b[k] for k in COMPARED)
-    return same and all(a["fscore"][t]["fscore"] == b["fscore"][t]["fscore"] for t in a["fscore"])
+def largest_difference(a: dict, b: dict) -> float:
+    """The largest relative difference between two runs' trajectory and map metrics (0 = equal)."""
+    pairs = [(a[k], b[k]) for k in COMPARED] + [(a["fscore"][t]["fscore"], b["fscore"][t]["fscore"]) for t in a["fscore"]]
+    return max(abs(x - y) / max(abs(x), abs(y), 1e-300) for x, y in pairs)
+
+
+def _difference_text(difference: float | None) -> str:
+    if difference is None:
+        return ""
+    return "equal" if difference == 0 else f"rel. diff. {difference:.1e}"
 
 
 def main() -> None:
@@ -95,7 +105,7 @@ def main() -> None:
                 if "warm" in opts.only:
                     warm, wall = run_command(data, cache, tmp / "out")
                     rows.append(summarize("7scenes warm", warm, wall))
-                    rows[-1]["equal"] = metrics_equal(cold[0], warm[0])
+                    rows[-1]["difference"] = largest_difference(cold[0], warm[0])
         if "main" in opts.only:
             subprocess.run([sys.executable, "-c", "import voxslam; voxslam.default_dataset()"], cwd=ROOT,
                            check=True, capture_output=True)  # simulates the sequence once, if missing
@@ -105,14 +115,14 @@ def main() -> None:
     print(f"\nvoxslam run, whole command vs its loop ({platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores; load {os.getloadavg()[0]:.1f})\n")
     head = ("case", "loop [s]", "total [s]", "wall [s]", "total/loop", "wall/loop", "target", "met",
-            "reference", "metrics = cold")
+            "reference", "metrics vs cold")
     table = [head]
     for r in rows:
         ratio = r["total"] / r["loop"]
         target = TARGETS[r["case"]]
         table.append((r["case"], f"{r['loop']:.1f}", f"{r['total']:.1f}", f"{r['wall']:.1f}", f"{ratio:.2f}x",
                       f"{r['wall'] / r['loop']:.2f}x", f"<= {target}x", "yes" if ratio <= target else "no",
-                      r["reference_from"], {True: "yes", False: "NO"}.get(r.get("equal"), "")))
+                      r["reference_from"], _difference_text(r.get("difference"))))
     widths = [max(len(str(row[i])) for row in table) for i in range(len(head))]
     for i, row in enumerate(table):
         print("  ".join(str(c).ljust(w) for c, w in zip(row, widths)))
