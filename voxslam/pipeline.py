@@ -75,8 +75,9 @@ class Result:
             closure (odometry poses and map before the loops, loop records, counts), else ``None``.
         timings: seconds per stage of producing the result: ``load`` (the time the loop
             waited for the next frame: a reader thread decodes frames, and applies the
-            noise, ahead of the method, beside it, see :func:`~voxslam.data.prefetch.read_ahead`), ``method`` (= ``wall_time_s``) and ``reference`` (cache
-            look-up, or building the reference map from the same frames).
+            noise, ahead of the method, see :func:`~voxslam.data.prefetch.read_ahead`),
+            ``method`` (= ``wall_time_s``) and ``reference`` (cache look-up, or building
+            the reference map from the same frames).
         reference_source: where ``reference_points`` came from: ``"cache"``, ``"built"``
             (and saved to the cache), ``"given"`` (the ``reference=`` argument) or ``"none"``.
     """

@@ -30,7 +30,7 @@ from ..core.frame import Frame
 from ..core.se3 import transform_points
 from .voxelmap import InsertStats, VoxelMap
 
-__all__ = ["build_map", "integrate_frame", "frame_pose", "world_scans", "sweep_voxel_sizes", "SweepRow"]
+__all__ = ["build_map", "integrate_frame", "frame_pose", "world_scan", "world_scans", "sweep_voxel_sizes", "SweepRow"]
 
 
 def _check_pose(pose, where: str) -> np.ndarray:
@@ -53,10 +53,16 @@ def frame_pose(frame: Frame, poses=None, position: int | None = None) -> np.ndar
     return _check_pose(poses[position], f"frame {frame.index} (pose #{position})")
 
 
+def world_scan(frame: Frame, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``frame`` seen from ``pose`` (4x4 ``world_T_sensor``, already checked) as a world-frame
+    scan: ``(points (N, 3), sensor origin (3,))``, both in metres."""
+    return transform_points(pose, frame.points), pose[:3, 3]
+
+
 def integrate_frame(vmap: VoxelMap, frame: Frame, pose: np.ndarray, max_range: float | None = None) -> InsertStats:
     """Insert one frame seen from ``pose`` (4x4 ``world_T_sensor``) into ``vmap``."""
     pose = _check_pose(pose, f"frame {frame.index}")
-    return vmap.insert(transform_points(pose, frame.points), pose[:3, 3], max_range=max_range)
+    return vmap.insert(*world_scan(frame, pose), max_range=max_range)
 
 
 def _pose_array(poses):

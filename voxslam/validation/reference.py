@@ -54,8 +54,7 @@ from ..core.fileio import atomic_write, source_digest
 from ..core.frame import Frame
 from ..mapping import known_poses
 from ..mapping import voxelmap as _voxelmap_pkg
-from ..mapping.known_poses import frame_pose, integrate_frame
-from ..core.se3 import transform_points
+from ..mapping.known_poses import frame_pose, integrate_frame, world_scan
 from ..mapping.voxelmap import VoxelMap
 from ..mapping.voxelmap.map import ScanScratch
 
@@ -146,8 +145,7 @@ class ReferenceBuilder:
                 cells, failure = None, None
                 if self._error is None and not self._stop:  # after an error or a stop, only empty the queue
                     try:
-                        points = transform_points(pose, frame.points)  # as integrate_frame
-                        cells = self.map.scan_cells(points, pose[:3, 3], scratch=scratch)
+                        cells = self.map.scan_cells(*world_scan(frame, pose), scratch=scratch)
                     except BaseException as exc:
                         failure = exc
                 with self._turn:  # the second step, in the order the frames were added

@@ -390,8 +390,7 @@ class VoxelMap:
 
     def _integrate(self, pts: np.ndarray, origin: np.ndarray, max_range: float, drop_origin: bool,
                    cast_rays: bool) -> InsertStats:
-        prepared = self._prepare(pts, origin, max_range, drop_origin, cast_rays)
-        stats, scan = prepared
+        stats, scan = self._prepare(pts, origin, max_range, drop_origin, cast_rays)
         if scan is None:
             return InsertStats(**stats)
         origin_grid, ends, hit, n, bounds = scan
