@@ -31,6 +31,7 @@ from voxslam.loops import (
     propagate_corrections,
     verify_loop,
 )
+from voxslam.loops.graph import information_matrix
 from voxslam.validation.loop_audit import false_loops, loop_error
 from voxslam.validation.metrics import ate
 
@@ -260,6 +261,55 @@ def test_coarse_registration_recovers_a_loop_outside_the_icp_basin(clouds):
     assert not never.accepted
     assert auto.accepted and auto.method == "fpfh_ransac+icp", auto.reason
     assert se3.pose_distance(se3.inverse(truth) @ auto.transformation)[0] < 0.03
+
+
+def test_coarse_registration_is_reproducible_and_seeded(clouds):
+    """The FPFH + RANSAC stage is a seeded numpy RANSAC: the same seed gives the same bits
+    (Open3D's feature RANSAC does not, even seeded), another seed the same loop."""
+    (pa, _), (pb, _) = clouds["a"], clouds["b"]
+    truth = se3.inverse(pa) @ pb
+    guess = truth @ se3.make_pose(se3.rotvec_to_matrix([0, np.radians(40), 0]), [0.5, 0.0, 0.5])
+    cfg = loop_config(coarse="always")
+    runs = [verify_loop(clouds["b"][1], clouds["a"][1], guess, (1.0, 50.0), cfg.loop_closure, cfg.map.voxel_size,
+                        seed=s) for s in (0, 0, 7)]
+    assert all(r.accepted for r in runs), [r.reason for r in runs]
+    np.testing.assert_array_equal(runs[0].transformation, runs[1].transformation)
+    np.testing.assert_array_equal(runs[0].information, runs[1].information)
+    assert se3.pose_distance(se3.inverse(truth) @ runs[2].transformation)[0] < 0.03
+
+
+def test_ransac_recovers_a_motion_from_correspondences_with_outliers():
+    """Half the correspondences wrong: the hypotheses from inliers win, the refit on the
+    inliers gives the motion; the same seed gives the same result."""
+    from voxslam.loops.ransac import feature_correspondences, ransac_registration
+    rng = np.random.default_rng(5)
+    src = rng.uniform(-2, 2, (400, 3))
+    truth = se3.make_pose(se3.rotvec_to_matrix([0.3, -0.5, 1.2]), [0.4, -1.0, 0.2])
+    tgt = se3.transform_points(truth, src) + rng.normal(0, 0.005, src.shape)
+    features = rng.normal(size=(400, 33))
+    pairs = feature_correspondences(features, features)
+    np.testing.assert_array_equal(pairs, np.c_[np.arange(400), np.arange(400)])
+    pairs[::2, 1] = rng.permutation(pairs[::2, 1])          # half of them point elsewhere
+    a = ransac_registration(src, tgt, pairs, 0.05, seed=3)
+    b = ransac_registration(src, tgt, pairs, 0.05, seed=3)
+    assert a is not None and 0.45 < a.fitness <= 0.55 and a.iterations < 20000
+    assert se3.pose_distance(se3.inverse(truth) @ a.transformation)[0] < 0.005
+    np.testing.assert_array_equal(a.transformation, b.transformation)
+    assert ransac_registration(src, tgt, pairs[:2], 0.05, seed=3) is None
+
+
+def test_information_matrix_is_open3d_s_computed_reproducibly():
+    import open3d as o3d
+    rng = np.random.default_rng(2)
+    a = rng.uniform(-2, 2, (3000, 3))
+    b = a + rng.normal(0, 0.01, a.shape)
+    t = se3.make_pose(None, [0.01, 0.02, -0.01])
+    theirs = o3d.pipelines.registration.get_information_matrix_from_point_clouds(
+        o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a)), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(b)),
+        0.05, t)
+    ours = information_matrix(a, b, t, 0.05)
+    np.testing.assert_allclose(ours, np.asarray(theirs), rtol=1e-9, atol=1e-8)
+    np.testing.assert_array_equal(ours, information_matrix(a, b, t, 0.05))
 
 
 # ------------------------------------------------------------------ detection & correction

@@ -128,3 +128,39 @@ def test_pose_distance_between_poses_is_independent_of_the_world_frame():
     assert d == pytest.approx(0.1) and ang == pytest.approx(5.0)
     w = se3.make_pose(se3.rotvec_to_matrix([1.0, -0.5, 0.2]), [10, -3, 7])
     assert pose_distance(w @ a, w @ b) == pytest.approx((d, ang))
+
+
+# ------------------------------------------------------- the iteration is Open3D's, reproducibly
+@pytest.mark.parametrize("method", ["point_to_plane", "point_to_point"])
+def test_icp_is_open3d_icp_computed_reproducibly(method):
+    """register runs Open3D's registration_icp iteration (same correspondences, update and
+    stopping rule) in a fixed summation order: equal to Open3D's result to round-off, and
+    the same call twice gives the same bits (Open3D's own threads do not)."""
+    import open3d as o3d
+    reg = o3d.pipelines.registration
+    target = target_cloud(room(seed=0))
+    source = pp.preprocess_frame(se3.transform_points(se3.inverse(TRUE), room(seed=1)), np.eye(4),
+                                 PreprocessConfig(voxel_size=0.03, outlier_removal=False), normals=False)
+    cfg = IcpConfig(max_iterations=40, relative_fitness=1e-6, relative_rmse=1e-6)
+    estimation = (reg.TransformationEstimationPointToPlane() if method == "point_to_plane"
+                  else reg.TransformationEstimationPointToPoint())
+    theirs = reg.registration_icp(source.cloud, target.cloud, 0.2, np.eye(4), estimation,
+                                  reg.ICPConvergenceCriteria(1e-6, 1e-6, 40))
+    ours = register(source, target, np.eye(4), 0.2, cfg, method=method)
+    again = register(source, target, np.eye(4), 0.2, cfg, method=method)
+    np.testing.assert_allclose(ours.transformation, np.asarray(theirs.transformation), atol=1e-9)
+    assert ours.fitness == pytest.approx(theirs.fitness, abs=1e-12)
+    assert ours.inlier_rmse == pytest.approx(theirs.inlier_rmse, rel=1e-9)
+    assert ours.correspondences == len(theirs.correspondence_set)
+    np.testing.assert_array_equal(again.transformation, ours.transformation)
+    assert (again.fitness, again.inlier_rmse) == (ours.fitness, ours.inlier_rmse)
+
+
+def test_icp_stops_on_the_iteration_cap():
+    from voxslam.localization.icp import icp
+    target = target_cloud(room(seed=0))
+    source = se3.transform_points(se3.inverse(TRUE), pp.downsample(room(seed=1), 0.03))
+    one = icp(source, target.points, np.eye(4), 0.2, target_normals=target.normals, max_iterations=1)
+    many = icp(source, target.points, np.eye(4), 0.2, target_normals=target.normals, max_iterations=60)
+    assert one.iterations == 1 and 1 < many.iterations < 60
+    assert pose_distance(many.transformation, TRUE)[0] < pose_distance(one.transformation, TRUE)[0]

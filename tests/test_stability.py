@@ -23,7 +23,7 @@ import pytest
 import voxslam
 from voxslam.core.config import Config
 from voxslam.core.frame import Frame
-from voxslam.pipeline import Session, make_localizer
+from voxslam.pipeline import Session, make_localizer, run
 from voxslam.validation import metrics
 
 pytestmark = pytest.mark.slow
@@ -106,3 +106,16 @@ def test_tiny_perturbation_gives_tiny_change(frames, plain, perturbation):
     assert abs(ate - base) <= TOLERANCE * base, (
         f"{perturbation}: ATE {ate:.4f} m vs {base:.4f} m plain ({100 * (ate / base - 1):+.1f} %, "
         f"allowed {100 * TOLERANCE:.0f} %)")
+
+
+def test_loop_closure_on_real_frames_repeats_itself(sevenscenes_dir):
+    """Every second 7-Scenes frame with loop closure, twice: the same loops, poses and map,
+    bit for bit. (With Open3D's threaded ICP, information matrix and feature RANSAC, the
+    first loop registration already differed between two runs; the map then differed by a
+    few cells.)"""
+    frames = list(voxslam.open_dataset(sevenscenes_dir, stride=2))
+    runs = [run(frames, Config(), with_reference=False, progress=False) for _ in range(2)]
+    assert runs[0].loops is not None and runs[0].loops.accepted >= 1
+    np.testing.assert_array_equal(runs[0].trajectory.poses, runs[1].trajectory.poses)
+    assert [(r.status, r.fitness) for r in runs[0].loops.loops] == [(r.status, r.fitness) for r in runs[1].loops.loops]
+    np.testing.assert_array_equal(runs[0].map.occupied_centers(), runs[1].map.occupied_centers())

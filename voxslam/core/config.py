@@ -234,7 +234,7 @@ class PreprocessConfig:
 
 @dataclass
 class IcpConfig:
-    """Settings of one Open3D ICP call (:func:`voxslam.localization.registration.register`).
+    """Settings of one ICP call (:func:`voxslam.localization.registration.register`).
     Defaults = the thesis's: at most 50 iterations, stop when fitness and inlier RMSE change
     by less than 1e-3 (relative)."""
 

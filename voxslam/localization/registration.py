@@ -1,4 +1,4 @@
-"""Rigid registration (thesis 4.1.3): Open3D ICP, point-to-plane by default.
+"""Rigid registration (thesis 4.1.3): ICP, point-to-plane by default.
 
 :func:`register` aligns a *source* cloud onto a *target* cloud, both in the same frame
 (the localizers place both in the world frame), starting from ``init``. The returned
@@ -7,6 +7,9 @@ source was placed at pose ``P``, the registered pose is ``T @ P``.
 
 Convergence follows ``IcpConfig``: at most ``max_iterations`` iterations, stopping earlier
 when fitness and inlier RMSE change less than ``relative_fitness`` / ``relative_rmse``.
+The iteration is Open3D's ``registration_icp`` computed by :func:`voxslam.localization.icp.icp`
+with a fixed summation order, so the same call gives the same bits every time (Open3D's
+own sums over threads in the order they finish).
 
 :func:`pose_distance` measures a motion: translation (m) and rotation angle (deg, from
 ``trace(R)`` with clipping).
@@ -17,11 +20,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from ..core import se3
 from ..core.config import IcpConfig
 from ..core.errors import InputError
+from .icp import icp
 from .preprocess import as_open3d
 
 __all__ = ["RegistrationResult", "register", "pose_distance", "MIN_CORRESPONDENCES", "METHODS"]
@@ -32,8 +35,6 @@ METHODS = ("point_to_plane", "point_to_point")
 #: Fewest inlier correspondences for a registration to count as valid (a rigid transform
 #: has 6 degrees of freedom; fewer matches cannot constrain it).
 MIN_CORRESPONDENCES = 6
-
-_o3d_reg = o3d.pipelines.registration
 
 
 @dataclass
@@ -46,9 +47,9 @@ class RegistrationResult:
         inlier_rmse: RMSE of the inlier correspondences (m); NaN when there are none.
         correspondences: number of inlier correspondences (within ``max_distance``).
         valid: the solver returned a finite rigid transform with at least
-            :data:`MIN_CORRESPONDENCES` correspondences. Open3D does not report whether the
-            relative criteria were met before ``max_iterations``; ``valid`` is the check a
-            caller can rely on. When false, ``transformation`` is ``init``.
+            :data:`MIN_CORRESPONDENCES` correspondences (whether the relative criteria
+            were met before ``max_iterations`` is not part of it). When false,
+            ``transformation`` is ``init``.
         message: why the result is invalid (empty otherwise).
     """
 
@@ -86,12 +87,9 @@ def pose_distance(transform: np.ndarray, other: np.ndarray | None = None) -> tup
     return se3.pose_distance(t)
 
 
-def _estimation(method: str):
-    if method == "point_to_plane":
-        return _o3d_reg.TransformationEstimationPointToPlane()
-    if method == "point_to_point":
-        return _o3d_reg.TransformationEstimationPointToPoint()
-    raise InputError(f"unknown ICP method {method!r}; allowed: {', '.join(METHODS)} (config key thesis.icp_method)")
+def _check_method(method: str) -> None:
+    if method not in METHODS:
+        raise InputError(f"unknown ICP method {method!r}; allowed: {', '.join(METHODS)} (config key thesis.icp_method)")
 
 
 def _is_rigid(t: np.ndarray) -> bool:
@@ -121,7 +119,7 @@ def register(source, target, init: np.ndarray | None = None, max_distance: float
     """
     icp_cfg = icp_cfg or IcpConfig()
     method = method or icp_cfg.method
-    estimation = _estimation(method)
+    _check_method(method)
     init = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
     if not _is_rigid(init):
         raise InputError("ICP initial guess must be a finite rigid 4x4 transform")
@@ -137,17 +135,14 @@ def register(source, target, init: np.ndarray | None = None, max_distance: float
     if method == "point_to_plane" and not tgt.has_normals():
         raise InputError("point-to-plane ICP needs target normals; prepare the target with "
                          "voxslam.localization.preprocess.preprocess_frame / prepare_map_cloud or estimate_normals")
-    criteria = _o3d_reg.ICPConvergenceCriteria(relative_fitness=float(icp_cfg.relative_fitness),
-                                               relative_rmse=float(icp_cfg.relative_rmse),
-                                               max_iteration=int(icp_cfg.max_iterations))
-    try:
-        result = _o3d_reg.registration_icp(src, tgt, float(max_distance), init, estimation, criteria)
-    except RuntimeError as exc:  # Open3D reports solver failures as RuntimeError
-        return failed(f"ICP failed: {exc}")
-    transformation = np.asarray(result.transformation, dtype=np.float64).copy()
-    n_corr = len(result.correspondence_set)
-    fitness = float(result.fitness)
-    rmse = float(result.inlier_rmse) if n_corr else float("nan")
+    result = icp(np.asarray(src.points), np.asarray(tgt.points), init, float(max_distance),
+                 target_normals=np.asarray(tgt.normals) if method == "point_to_plane" else None,
+                 max_iterations=int(icp_cfg.max_iterations), relative_fitness=float(icp_cfg.relative_fitness),
+                 relative_rmse=float(icp_cfg.relative_rmse))
+    transformation = result.transformation
+    n_corr = result.correspondences
+    fitness = result.fitness
+    rmse = result.inlier_rmse if n_corr else float("nan")
     if not _is_rigid(transformation):
         return failed("ICP diverged (non-finite or non-rigid transformation)")
     if n_corr < MIN_CORRESPONDENCES:

@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import open3d as o3d
+from scipy.spatial import cKDTree
 
 from ..core.errors import InputError
-from ..localization.preprocess import to_open3d
 
 __all__ = ["PoseGraph", "Edge", "OptimizationResult", "information_matrix", "optimize"]
 
@@ -45,10 +45,22 @@ def information_matrix(source_points: np.ndarray, target_points: np.ndarray, tar
         (6, 6) float64 information matrix (Open3D order: rotation, translation); zeros when
         the clouds do not overlap.
     """
-    src, tgt = to_open3d(source_points), to_open3d(target_points)
-    info = _reg.get_information_matrix_from_point_clouds(src, tgt, float(max_distance),
-                                                         np.asarray(target_T_source, dtype=np.float64))
-    return np.asarray(info, dtype=np.float64).copy()
+    src = np.asarray(source_points, dtype=np.float64).reshape(-1, 3)
+    tgt = np.asarray(target_points, dtype=np.float64).reshape(-1, 3)
+    info = np.zeros((6, 6))
+    if len(src) == 0 or len(tgt) == 0:
+        return info
+    t = np.asarray(target_T_source, dtype=np.float64)
+    d, idx = cKDTree(tgt).query(src @ t[:3, :3].T + t[:3, 3], k=1, distance_upper_bound=float(max_distance))
+    p = tgt[idx[np.isfinite(d)]]
+    # Open3D's GetInformationMatrixFromPointClouds, in a fixed summation order: per matched
+    # target point p, G = [-[p]x, I] (3x6), information = sum G^T G.
+    x, y, z = p[:, 0].sum(), p[:, 1].sum(), p[:, 2].sum()
+    info[:3, :3] = np.sum(p * p, axis=None) * np.eye(3) - p.T @ p
+    info[:3, 3:] = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    info[3:, :3] = info[:3, 3:].T
+    info[3:, 3:] = len(p) * np.eye(3)
+    return info
 
 
 @dataclass

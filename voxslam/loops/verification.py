@@ -10,8 +10,8 @@ keyframes may have moved that guess (translation m, rotation deg). Verification:
 2. **ICP from the guess**: point-to-plane (:func:`voxslam.localization.registration.register`), first at
    the coarse correspondence distance, then at the fine one, each run to convergence
    (relative criteria :data:`LOOP_ICP_RELATIVE_CRITERIA`, at most :data:`LOOP_ICP`'s iterations).
-3. **Coarse global registration** (FPFH features + RANSAC, seeded, on 2x coarser copies
-   of the clouds) when ICP from the guess
+3. **Coarse global registration** (FPFH features + RANSAC, seeded and reproducible,
+   :mod:`.ransac`, on 2x coarser copies of the clouds) when ICP from the guess
    fails and the allowance exceeds the ICP basin (the coarse correspondence distance or
    :data:`ICP_BASIN_ANGLE_DEG`), or always (``coarse = "always"``); its result is refined by
    the same two ICP passes and the better passing result (by fitness) is kept.
@@ -47,6 +47,7 @@ from ..localization.odometry.local_map import voxel_centroids
 from ..localization.preprocess import finite_points, range_filter
 from ..localization.registration import pose_distance, register
 from .graph import information_matrix
+from .ransac import feature_correspondences, ransac_registration
 
 __all__ = ["NodeCloud", "LoopCheck", "make_node_cloud", "verify_loop", "overlap_fraction", "conditioning"]
 
@@ -59,7 +60,9 @@ COARSE_DISTANCE_FACTOR = 4.0     #: coarse ICP correspondence distance = factor 
 FINE_DISTANCE_FACTOR = 1.5       #: fine ICP / fitness / information distance = factor x voxel
 ICP_BASIN_ANGLE_DEG = 10.0       #: ICP from the guess is trusted for rotation errors up to this (deg)
 FPFH_RADIUS_FACTOR = 5.0         #: FPFH feature radius = factor x voxel
-RANSAC_MAX_ITERATIONS = 20000    #: RANSAC iterations at most (stops at 0.999 confidence)
+RANSAC_MAX_ITERATIONS = 20000    #: RANSAC hypotheses at most (stops earlier at RANSAC_CONFIDENCE)
+RANSAC_CONFIDENCE = 0.999        #: RANSAC stops once an all-inlier sample is found with this confidence
+RANSAC_EDGE_SIMILARITY = 0.9     #: RANSAC edge-length checker: sampled edges agree in length within 10 %
 MAX_RMSE_FACTOR = 0.6            #: accept: inlier RMSE <= factor x the fine distance (random pairs: ~0.77)
 MIN_CONDITIONING = 0.02          #: accept: smallest eigenvalue of the mean n n^T of the matched normals (1/3 = isotropic)
 
@@ -243,16 +246,13 @@ def _fpfh_ransac(source: NodeCloud, target: NodeCloud, voxel: float, cfg: LoopCl
     tgt, tgt_f = target.features(voxel, radius)
     if len(src.points) < 10 or len(tgt.points) < 10:
         return None
-    o3d.utility.random.seed(int(seed) % (2 ** 31))
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        result = _reg.registration_ransac_based_on_feature_matching(
-            src, tgt, src_f, tgt_f, True, dist, _reg.TransformationEstimationPointToPoint(False), 3,
-            [_reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), _reg.CorrespondenceCheckerBasedOnDistance(dist)],
-            _reg.RANSACConvergenceCriteria(RANSAC_MAX_ITERATIONS, 0.999))
-    t = np.asarray(result.transformation, dtype=np.float64)
-    if not np.isfinite(t).all() or len(result.correspondence_set) < 3:
+    pairs = feature_correspondences(np.asarray(src_f.data).T, np.asarray(tgt_f.data).T, mutual=True)
+    result = ransac_registration(np.asarray(src.points), np.asarray(tgt.points), pairs, dist, seed=seed,
+                                 max_iterations=RANSAC_MAX_ITERATIONS, confidence=RANSAC_CONFIDENCE,
+                                 edge_similarity=RANSAC_EDGE_SIMILARITY)
+    if result is None or result.inliers < 3 or not np.isfinite(result.transformation).all():
         return None
-    return t.copy()
+    return result.transformation
 
 
 def _evaluate(source: NodeCloud, target: NodeCloud, transformation: np.ndarray, guess: np.ndarray,
