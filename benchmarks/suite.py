@@ -60,8 +60,9 @@ size of each peer family, the other in the last column, and every targets block)
 
 Accuracy is reproducible: the noise is seeded per frame, voxslam's random steps take
 ``config.seed``, and every system runs on ``--threads`` threads (default 1: Open3D's cap,
-KISS-ICP's ``max_num_threads``, the CPU affinity of the GenZ-ICP child). With more threads
-the libraries' parallel reductions (Open3D's ICP in the thesis method, KISS-ICP's and
+KISS-ICP's ``max_num_threads``, the CPU affinity of the GenZ-ICP child). voxslam's own
+rows repeat themselves at any thread count (its ICP, loop RANSAC and information matrices
+sum in a fixed order). With more threads the peers' parallel reductions (KISS-ICP's and
 GenZ-ICP's TBB reductions) sum in a different order from run to run, and these odometries
 amplify last-bit differences into different trajectories (``--threads 0``: each library's
 default, all cores, faster peers, numbers that change between runs). One source of
