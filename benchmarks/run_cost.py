@@ -14,9 +14,7 @@ Printed per case: the loop (``method_s``, summed over the runs of the command), 
 command (``total_s``, which includes start-up, and the subprocess's wall time), their
 ratios to the loop, issue 17's target, and whether the map and trajectory metrics of the
 cold and warm runs differ, as the largest relative difference (the reference is bit for bit
-the same either way; with loop closure on, two runs of the same command can differ in the
-last digits, since Open3D's feature RANSAC is not deterministic even with a seed, see
-isl-org/Open3D#7475, so a difference of that size is not the cache's).
+the same either way, and so is the method, loop closure included: "equal" is expected).
 
 Wall times on a shared 2-core machine are noisy, and the ratio is the number to read:
 both sides come from the same command. Usage (from the project root)::
