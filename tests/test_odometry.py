@@ -232,6 +232,7 @@ def test_tracks_a_synthetic_room(room_sequence):
     {"odometry.robust_kernel": "huber"},
     {"odometry.depth_weighting": False},
     {"odometry.map_variance": False},
+    {"odometry.anisotropic_variance": not Config().odometry.anisotropic_variance},
     {"odometry.failure_checks": False},
 ])
 def test_each_part_can_be_switched_off(room_sequence, override):
@@ -330,3 +331,23 @@ def test_step_diagnostics_are_typed_fields(room_sequence):
             np.testing.assert_allclose(r.map_update.pose, r.pose)
             np.testing.assert_allclose(se3.transform_points(r.pose, r.map_update.points_sensor()),
                                        r.map_update.points_world, atol=1e-9)
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 60.0])
+def test_anisotropic_variance_projects_the_depth_noise_on_the_normal(angle_deg):
+    """One match, no kernel: the residual's weight is 1 / variance. Isotropic: the axial
+    variance whatever the angle; anisotropic: axial x cos^2(normal, ray) + lateral."""
+    from voxslam.localization.odometry.local_map import _point_to_plane_system
+    a = np.radians(angle_deg)
+    src = np.array([[0.0, 0.0, 2.0]])                 # on the optical axis, 2 m away
+    normal = np.array([[np.sin(a), 0.0, -np.cos(a)]])  # tilted by angle_deg from the ray
+    axial, lateral, map_var = np.array([4e-4]), np.array([1e-5]), np.array([2e-6])
+
+    def weight(anisotropic):
+        hess = _point_to_plane_system(src, np.eye(3), np.zeros(3), np.array([0]), src.copy(), normal, map_var,
+                                      0, 1.0, axial, 0.0, anisotropic, lateral)[0]
+        return np.trace(hess[3:, 3:])                # w n n^T with |n| = 1
+
+    c2 = np.cos(a) ** 2
+    assert weight(False) == pytest.approx(1.0 / (axial[0] + map_var[0]))
+    assert weight(True) == pytest.approx(1.0 / (axial[0] * c2 + lateral[0] + map_var[0]))

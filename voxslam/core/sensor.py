@@ -37,6 +37,7 @@ import numpy as np
 __all__ = [
     "DepthNoiseModel",
     "axial_sigma",
+    "lateral_sigma",
     "disparity_step",
     "quantize_depth",
     "grazing_dropout_probability",
@@ -48,6 +49,8 @@ __all__ = [
 
 #: Kinect v1 IR focal length (px) times projector-camera baseline (m).
 KINECT_FOCAL_BASELINE = 580.0 * 0.075
+#: Kinect v1 IR focal length (px).
+KINECT_FOCAL_PX = 580.0
 #: Kinect v1 disparity resolution: 1/8 pixel.
 KINECT_SUBPIXEL = 8.0
 
@@ -61,6 +64,14 @@ def axial_sigma(z: np.ndarray | float) -> np.ndarray | float:
     z = np.asarray(z, dtype=np.float64)
     sigma = 0.0012 + 0.0019 * (z - 0.4) ** 2
     return float(sigma) if sigma.ndim == 0 else sigma
+
+
+def lateral_sigma(z: np.ndarray | float, focal_px: float = KINECT_FOCAL_PX) -> np.ndarray | float:
+    """Lateral extent (m) of one pixel at depth ``z`` (m): ``z / focal_px``, the scale of a
+    point's position error across the viewing ray (where in its pixel the surface was hit).
+    Used by the odometry's registration weights; the noise model does not add it."""
+    out = np.asarray(z, dtype=np.float64) * (1.0 / float(focal_px))
+    return float(out) if out.ndim == 0 else out
 
 
 def disparity_step(z: np.ndarray | float, focal_baseline: float = KINECT_FOCAL_BASELINE,

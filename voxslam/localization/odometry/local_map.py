@@ -353,7 +353,8 @@ def _normals(which, map_pts, tkeys, tslot, voxel, radius, min_neighbors, viewpoi
 
 
 @nb.njit(cache=True, nogil=True)
-def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kernel, scale, src_var, sigma_scale):
+def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kernel, scale, src_var, sigma_scale,
+                           anisotropic, lat_var):
     hess = np.zeros((6, 6))
     grad = np.zeros(6)
     jac = np.empty(6)
@@ -370,7 +371,13 @@ def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kern
         nx, ny, nz = map_nrm[s, 0], map_nrm[s, 1], map_nrm[s, 2]
         res = (px - map_pts[s, 0]) * nx + (py - map_pts[s, 1]) * ny + (pz - map_pts[s, 2]) * nz
         a = abs(res)
-        var = src_var[i] + map_var[s]
+        if anisotropic:  # the depth noise along the ray, projected on the normal, plus the lateral
+            rx, ry, rz = px - trans[0], py - trans[1], pz - trans[2]
+            rn = np.sqrt(rx * rx + ry * ry + rz * rz)
+            c = (rx * nx + ry * ny + rz * nz) / rn if rn > 0.0 else 1.0
+            var = src_var[i] * c * c + lat_var[i] + map_var[s]
+        else:
+            var = src_var[i] + map_var[s]
         if sigma_scale > 0.0:  # the kernel scale is sigma_scale residual standard deviations
             scale = sigma_scale * np.sqrt(var)
         if kernel == 1:
@@ -437,7 +444,7 @@ def voxel_centroids(points: np.ndarray, voxel_size: float, min_range: float = 0.
 
 def point_to_plane_system(points: np.ndarray, pose: np.ndarray, idx: np.ndarray, local_map: "LocalMap",
                           kernel: str, scale: float, variances: np.ndarray, map_variance: bool = True,
-                          sigma_scale: float = 0.0):
+                          sigma_scale: float = 0.0, lateral_variances: np.ndarray | None = None):
     """Gauss-Newton normal equations of robust point-to-plane ICP.
 
     Residual of source point ``p`` (sensor frame) matched to map point ``q`` with normal
@@ -449,15 +456,26 @@ def point_to_plane_system(points: np.ndarray, pose: np.ndarray, idx: np.ndarray,
     only the ratios of the weights matter. With ``sigma_scale > 0`` the kernel scale of each
     residual is ``sigma_scale`` times its standard deviation instead of ``scale``.
 
+    With ``lateral_variances`` ((N,) m^2, e.g. :func:`voxslam.core.sensor.lateral_sigma`
+    squared) the source point's variance is anisotropic: ``variances[i]`` is taken as the
+    variance along the viewing ray (the depth noise), so its share along the normal is
+    ``variances[i] cos^2(n, ray)``, plus the lateral variance: a surface seen at a grazing
+    angle, whose depth noise runs mostly along it, counts more than one at the same depth
+    facing the camera, up to the limit the lateral term sets (ray from the sensor position
+    ``t`` to ``R p + t``).
+
     Returns:
         ``(H, g, cost, sum_sq, n_inliers)``: 6x6 ``sum w J^T J``, 6-vector ``sum w J r``, the
         weighted cost ``sum w r^2``, the unweighted ``sum r^2`` over the used pairs and how
         many pairs were used (the Tukey kernel drops pairs beyond ``scale``).
     """
     map_var = local_map.variances_view if map_variance else np.zeros(len(local_map.points_view))
+    anisotropic = lateral_variances is not None
     return _point_to_plane_system(points, pose[:3, :3], pose[:3, 3], idx, local_map.points_view,
                                   local_map.normals_view, map_var, KERNELS[kernel], float(scale), variances,
-                                  float(sigma_scale))
+                                  float(sigma_scale), anisotropic,
+                                  np.ascontiguousarray(lateral_variances, dtype=np.float64) if anisotropic
+                                  else variances)
 
 
 # ---------------------------------------------------------------------------- the map

@@ -79,7 +79,7 @@ import numpy as np
 from ...core import se3
 from ...core.config import Config
 from ...core.frame import Frame
-from ...core.sensor import axial_sigma
+from ...core.sensor import axial_sigma, lateral_sigma
 from ..base import Branch, FinishResult, MapUpdate, StepResult
 from ..preprocess import downsample
 from ..registration import RegistrationResult, pose_distance
@@ -150,7 +150,7 @@ def _left_update(xi: np.ndarray) -> np.ndarray:
 def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: str = "tukey",
                     max_iterations: int = 30, tol_translation: float = 1e-4,
                     tol_rotation_deg: float = 0.005, map_variance: bool = True,
-                    sigma_scale: float = 0.0) -> MapRegistration:
+                    sigma_scale: float = 0.0, anisotropic_variance: bool = False) -> MapRegistration:
     """Robust point-to-plane ICP of a sensor-frame cloud onto a :class:`LocalMap`.
 
     Args:
@@ -164,6 +164,9 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
         map_variance: add the map points' variances to the residual variances.
         sigma_scale: > 0 sets each residual's kernel scale to this many of its standard
             deviations (the stage's kernel scale is then unused).
+        anisotropic_variance: take ``variances`` as the variance along each point's viewing
+            ray and add the pixel's lateral variance
+            (:func:`~voxslam.localization.odometry.local_map.point_to_plane_system`).
     Returns:
         A :class:`MapRegistration` whose ``transformation`` is the estimated
         ``world_T_sensor`` (not a correction); fitness and RMSE refer to the last stage.
@@ -181,11 +184,12 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
         if len(points) == 0:
             return MapRegistration(np.array(init, dtype=np.float64), 0.0, float("nan"), 0, False,
                                    "empty cloud")
+        lateral = lateral_sigma(points[:, 2]) ** 2 if anisotropic_variance else None
         for _ in range(max_iterations):
             query = points @ pose[:3, :3].T + pose[:3, 3]
             idx, _ = local_map.nearest(query, max_distance, octant=True)
             hess, grad, _, sq, n_in = point_to_plane_system(points, pose, idx, local_map, kernel, scale, variances,
-                                                            map_variance, sigma_scale)
+                                                            map_variance, sigma_scale, lateral)
             if n_in < 6:
                 return MapRegistration(np.array(init, dtype=np.float64), n_in / len(points), float("nan"), n_in,
                                        False, f"no overlap: {n_in} correspondences within {max_distance:.3f} m")
@@ -264,6 +268,8 @@ class LocalMapOdometry:
         self.map_voxel_size = c.voxel_factor * self.config.map.voxel_size
         #: range crop of every frame (m): the sensor section
         self.min_range, self.max_range = self.config.sensor.min_range, self.config.sensor.max_range
+        #: registration weights: depth noise along the ray + lateral (odometry.anisotropic_variance)
+        self._anisotropic = bool(c.anisotropic_variance and c.depth_weighting)
         self.local_map = LocalMap(self.map_voxel_size, NORMAL_RADIUS_FACTOR * self.map_voxel_size,
                                   max_averaged=MAP_MAX_AVERAGED)
         self.motion = ConstantVelocity(c.motion_prior, 1.0 / FRAME_RATE, max_acceleration=MAX_ACCELERATION,
@@ -418,7 +424,8 @@ class LocalMapOdometry:
                                      max_iterations=MAX_ITERATIONS, tol_translation=CONVERGENCE_TRANSLATION,
                                      tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
                                      map_variance=c.map_variance and c.depth_weighting,
-                                     sigma_scale=self._sigma_scale(COARSE_VOXEL_FACTOR))
+                                     sigma_scale=self._sigma_scale(COARSE_VOXEL_FACTOR),
+                                     anisotropic_variance=self._anisotropic)
             timings["icp_coarse"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             start = coarse.transformation if coarse.valid else prior
@@ -428,7 +435,8 @@ class LocalMapOdometry:
                               max_iterations=MAX_ITERATIONS, tol_translation=CONVERGENCE_TRANSLATION,
                               tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
                               map_variance=c.map_variance and c.depth_weighting,
-                              sigma_scale=self._sigma_scale(1.0))
+                              sigma_scale=self._sigma_scale(1.0),
+                              anisotropic_variance=self._anisotropic)
         if coarse is not None:
             reg.iterations += coarse.iterations
         timings["icp_fine"] = time.perf_counter() - t0
