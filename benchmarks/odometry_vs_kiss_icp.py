@@ -59,6 +59,7 @@ ABLATION = {
     "no_robust_kernel": {"odometry.robust_kernel": "none"},
     "no_depth_weights": {"odometry.depth_weighting": False},
     "no_map_variance": {"odometry.map_variance": False},
+    "no_anisotropic_variance": {"odometry.anisotropic_variance": False},
     "no_failure_checks": {"odometry.failure_checks": False},
 }
 DRIFT_LENGTHS = (1.0, 2.0, 3.0, 4.0, 5.0)

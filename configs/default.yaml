@@ -46,7 +46,7 @@ odometry:
   robust_kernel: tukey
   depth_weighting: true
   map_variance: true
-  anisotropic_variance: false
+  anisotropic_variance: true
   failure_checks: true
   min_fitness: 0.3
   max_correction: 0.1

@@ -169,9 +169,10 @@ class OdometryConfig:
                                   "(Kinect v1 model, voxslam.core.sensor.axial_sigma)")
     map_variance: bool = param(True, "with depth_weighting, add the map point's variance (running mean of its "
                                "views' depth-noise variances) to each residual's variance")
-    anisotropic_variance: bool = param(False, "with depth_weighting, registration takes each point's depth noise "
+    anisotropic_variance: bool = param(True, "with depth_weighting, registration takes each point's depth noise "
                                        "along its viewing ray (its share along the map normal, sigma^2 cos^2) plus "
-                                       "the pixel's lateral extent (z / 580 px)^2; the map keeps the axial variance")
+                                       "the pixel's lateral extent (z / 580 px)^2; the map keeps the axial variance. Needs "
+                                       "coarse_to_fine: alone, the fine stage's basin is narrower")
     failure_checks: bool = param(True, "detect failed/degenerate registrations and keep the motion prior")
     min_fitness: float = param(0.3, "failure: fewer frame points than this fraction matched in the fine stage",
                                lo=0.0, hi=1.0)

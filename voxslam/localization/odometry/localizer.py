@@ -30,7 +30,16 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    are weighted by their inverse variance (``depth_weighting``): the source point's from
    the depth-noise model (far points of a structured-light camera are much noisier, sigma
    grows with depth squared) plus, with ``map_variance``, the map point's (the variance of
-   its running mean over the views that saw it).
+   its running mean over the views that saw it). With ``anisotropic_variance`` the source
+   point's variance is its depth noise along the viewing ray projected on the map normal,
+   ``sigma(z)^2 cos^2(n, ray)``, plus one pixel's lateral extent ``(z / 580 px)^2``
+   (:func:`~voxslam.core.sensor.lateral_sigma`). Odometry alone, 1 thread, each sequence
+   run plain and with two 10 um input jitters (ATE RMSE, m, mean of the three; Intel Xeon
+   @ 2.00GHz): simulator seed 0 clean 0.049 -> 0.043, with the thesis noise 0.121 -> 0.073
+   (3 -> 0 fallbacks), seed 1 clean 0.078 -> 0.047 (9 fallbacks and a reset -> none),
+   7-Scenes 0.0414 -> 0.0401; only the thesis-noise gain is larger than the jitter spread.
+   Without the coarse stage the fine stage's basin is narrower with it (the synthetic room
+   of the tests: ATE 0.005 -> 0.110 m with ``coarse_to_fine: false``).
 5. **Failure handling** (``failure_checks``): too few matches (``min_fitness``), a high
    inlier RMSE, an implausible jump away from the prior (``max_correction``,
    ``max_correction_deg``) or a failed solve flag the frame (branch ``"fallback"``): the
