@@ -80,11 +80,12 @@ def test_same_run_twice_is_identical(frames, plain):
 
 
 #: Not met yet (issue 13 stays open): measured on this prefix (1 thread, Intel Xeon @ 2.00GHz),
-#: the plain run's ATE was 0.0137 m, with 10 um of input jitter (seeds 13, 14, 15) 0.0110,
-#: 0.0297 and 0.0264 m, started one frame later 0.0275 m. The odometry's discrete decisions
-#: (keyframe or not, the degenerate-axis and colour tests, which cells a point falls into)
-#: and its fine ICP stage, which stops at its 30-iteration cap in 14 % of the stage calls
-#: (5 % still at a 100-iteration cap: the nearest-neighbour matches cycle), amplify a
+#: the plain run's ATE was 0.0271 m, with 10 um of input jitter (seeds 13, 14, 15) 0.0155,
+#: 0.0271 and 0.0307 m, started one frame later 0.0362 m (before the anisotropic variance:
+#: 0.0137; 0.0110, 0.0297, 0.0264; 0.0275). The odometry's discrete decisions (keyframe or
+#: not, the degenerate-axis and colour tests, which cells a point falls into) and its ICP
+#: stages, which stop at their 30-iteration cap in 10 % of the calls (with isotropic weights
+#: 14 %, 5 % still at a 100-iteration cap: the nearest-neighbour matches cycle), amplify a
 #: last-digit change into millimetres a few hundred frames later. strict=False: chaos may
 #: land inside 10 % by chance on another machine.
 _CHAOTIC = pytest.mark.xfail(strict=False, reason="the default method is not yet stable under 10 um "
