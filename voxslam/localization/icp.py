@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["IcpOutcome", "icp", "euler_update", "rigid_fit"]
+__all__ = ["IcpOutcome", "icp", "euler_update", "rigid_fit", "rigid_fits"]
 
 
 @dataclass(frozen=True)
@@ -65,21 +65,31 @@ def euler_update(x: np.ndarray) -> np.ndarray:
     return out
 
 
+def rigid_fits(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(B, 4, 4) rigid transforms, each minimising ``sum_i |T @ s_i - t_i|^2`` over one of
+    B sets of paired points, (B, n, 3) ``source`` and ``target`` (Kabsch: SVD of the
+    centred cross-covariance, reflection excluded)."""
+    cs, ct = source.mean(axis=1, keepdims=True), target.mean(axis=1, keepdims=True)
+    h = np.einsum("bni,bnj->bij", source - cs, target - ct)
+    u, _, vt = np.linalg.svd(h)
+    v, ut = np.swapaxes(vt, 1, 2), np.swapaxes(u, 1, 2)
+    d = np.sign(np.linalg.det(v @ ut))
+    d[d == 0] = 1.0
+    flip = np.ones((len(source), 3))
+    flip[:, 2] = d
+    rot = (v * flip[:, None, :]) @ ut
+    out = np.tile(np.eye(4), (len(source), 1, 1))
+    out[:, :3, :3] = rot
+    out[:, :3, 3] = ct[:, 0] - np.einsum("bij,bj->bi", rot, cs[:, 0])
+    return out
+
+
 def rigid_fit(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     """4x4 rigid transform minimising ``sum |T @ s_i - t_i|^2`` over paired (N, 3) points
-    (Kabsch: SVD of the centred cross-covariance, reflection excluded). Identity for
-    fewer than 3 pairs."""
+    (:func:`rigid_fits` of one set). Identity for fewer than 3 pairs."""
     if len(source) < 3:
         return np.eye(4)
-    cs, ct = source.mean(axis=0), target.mean(axis=0)
-    h = (source - cs).T @ (target - ct)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    out = np.eye(4)
-    out[:3, :3] = rot
-    out[:3, 3] = ct - rot @ cs
-    return out
+    return rigid_fits(source[None], target[None])[0]
 
 
 def _point_to_plane_update(src: np.ndarray, tgt: np.ndarray, nrm: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ runs. Here the same inputs and seed give the same transform, bit for bit.
 2. **Hypotheses**, drawn :data:`BATCH` at a time: 3 distinct correspondences; rejected
    unless every edge between their source points and the matching target edge agree in
    length within ``edge_similarity`` (a rigid motion keeps lengths), then the rigid fit
-   (:func:`voxslam.localization.icp.rigid_fit`) must bring each of the 3 within
+   (:func:`voxslam.localization.icp.rigid_fits`) must bring each of the 3 within
    ``distance`` (m) of its partner.
 3. **Score**: the fraction of all correspondences within ``distance`` after the motion
    (fitness), ties broken by the lower inlier RMSE; the first best hypothesis wins.
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..localization.icp import rigid_fit
+from ..localization.icp import rigid_fit, rigid_fits
 
 __all__ = ["RansacOutcome", "feature_correspondences", "ransac_registration", "BATCH"]
 
@@ -83,24 +83,6 @@ def feature_correspondences(source_features: np.ndarray, target_features: np.nda
         if np.count_nonzero(keep) >= MIN_MUTUAL:
             pairs = pairs[keep]
     return pairs
-
-
-def _batched_rigid_fit(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """(B, 4, 4) rigid fits of (B, n, 3) point sets ``p`` onto ``q`` (Kabsch, batched)."""
-    cp, cq = p.mean(axis=1, keepdims=True), q.mean(axis=1, keepdims=True)
-    h = np.einsum("bni,bnj->bij", p - cp, q - cq)
-    u, _, vt = np.linalg.svd(h)
-    v = np.swapaxes(vt, 1, 2)
-    ut = np.swapaxes(u, 1, 2)
-    d = np.sign(np.linalg.det(v @ ut))
-    d[d == 0] = 1.0
-    flip = np.ones((len(p), 3))
-    flip[:, 2] = d
-    rot = (v * flip[:, None, :]) @ ut
-    out = np.tile(np.eye(4), (len(p), 1, 1))
-    out[:, :3, :3] = rot
-    out[:, :3, 3] = cq[:, 0] - np.einsum("bij,bj->bi", rot, cp[:, 0])
-    return out
 
 
 def _score(transforms: np.ndarray, p: np.ndarray, q: np.ndarray, max_d2: float):
@@ -160,7 +142,7 @@ def ransac_registration(source_points: np.ndarray, target_points: np.ndarray, pa
             ok &= (ls >= lt * edge_similarity) & (lt >= ls * edge_similarity)
         if not ok.any():
             continue
-        transforms = _batched_rigid_fit(ps[ok], qs[ok])
+        transforms = rigid_fits(ps[ok], qs[ok])
         moved = np.einsum("bij,bnj->bni", transforms[:, :3, :3], ps[ok]) + transforms[:, None, :3, 3]
         close = np.all(np.sum((moved - qs[ok]) ** 2, axis=2) < max_d2, axis=1)
         if not close.any():
