@@ -51,7 +51,7 @@ odometry:
   min_fitness: 0.3
   max_correction: 0.1
   max_correction_deg: 5.0
-  photometric: true
+  weak_axes: colour
   reset_after_s: 0.5
 loop_closure:
   enabled: true

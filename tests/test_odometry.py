@@ -355,3 +355,92 @@ def test_anisotropic_variance_projects_the_depth_noise_on_the_normal(angle_deg):
     c2 = np.cos(a) ** 2
     assert weight(False) == pytest.approx(1.0 / (axial[0] + map_var[0]))
     assert weight(True) == pytest.approx(1.0 / (axial[0] * c2 + lateral[0] + map_var[0]))
+
+
+# ------------------------------------------------- stability building blocks (issue 13)
+def test_grid_offset_keeps_quantized_depth_off_the_cell_faces():
+    """Depth quantized to 5 mm steps: every tenth level lies on a face of the 5 cm grid, so a
+    last-digit change moves points between cells; on the shifted grid it moves none."""
+    from voxslam.localization.odometry.local_map import GRID_OFFSET
+    rng = np.random.default_rng(4)
+    pts = np.column_stack([rng.uniform(-1, 1, 20000), rng.uniform(-1, 1, 20000),
+                           np.round(rng.uniform(0.5, 3.0, 20000) / 0.005) * 0.005])
+    nudged = pts + rng.choice([-1e-9, 1e-9], pts.shape)
+    plain = voxel_centroids(pts, 0.05)
+    np.testing.assert_array_equal(voxel_centroids(pts, 0.05, offset=(0, 0, 0))[0], plain[0])  # bit-identical
+    assert len(voxel_centroids(nudged, 0.05)[0]) != len(plain[0])
+    shifted, nudged_shifted = voxel_centroids(pts, 0.05, offset=GRID_OFFSET), voxel_centroids(nudged, 0.05,
+                                                                                               offset=GRID_OFFSET)
+    np.testing.assert_array_equal(shifted[1], nudged_shifted[1])
+    np.testing.assert_allclose(shifted[0], nudged_shifted[0], atol=1e-8)
+    # the map uses the same shifted cells: each centroid falls into its own map cell
+    lmap = LocalMap(0.05, 0.1, grid_offset=GRID_OFFSET)
+    assert lmap.insert(shifted[0], np.zeros(3)) == len(shifted[0])
+    with pytest.raises(voxslam.VoxslamError, match="grid offset"):
+        voxel_centroids(pts, 0.05, offset=(0.1, 0.2))
+
+
+def _noisy_floor(rng, noise=0.002, size=2.0, n=40000):
+    return np.column_stack([rng.uniform(0, size, n), rng.uniform(0, size, n), rng.normal(0, noise, n)])
+
+
+def _field_residual(lmap, point):
+    """The plane-field residual at one world point (no kernel, unit variance): sign from g."""
+    from voxslam.localization.odometry.local_map import plane_field_system
+    hess, grad, _, sq, n = plane_field_system(point[None], np.eye(4), lmap, "none", 1.0, np.ones(1),
+                                              map_variance=False)
+    return np.sign(grad[5]) * np.sqrt(sq) if n else np.nan
+
+
+def test_plane_field_is_the_plane_distance_and_continuous():
+    rng = np.random.default_rng(5)
+    flat = LocalMap(0.05, 0.1)
+    flat.insert(np.column_stack([rng.uniform(0, 2, 40000), rng.uniform(0, 2, 40000), np.zeros(40000)]),
+                np.array([1.0, 1.0, 1.5]))
+    for h in (-0.02, 0.004, 0.03):  # on a noise-free plane: the signed distance, exactly
+        assert _field_residual(flat, np.array([0.93, 1.21, h])) == pytest.approx(h, abs=1e-9)
+    # along a line through 10 cells of a noisy floor, 10 um apart: the nearest map point's
+    # plane distance jumps by millimetres where the match changes; the field does not
+    noisy = LocalMap(0.05, 0.1)
+    noisy.insert(_noisy_floor(rng), np.array([1.0, 1.0, 1.5]))
+    line = np.column_stack([np.linspace(0.5, 1.0, 50001), np.full(50001, 0.77), np.full(50001, 0.01)])
+    field = np.array([_field_residual(noisy, p) for p in line[::10]])
+    idx, _ = noisy.nearest(line[::10], 0.075)
+    nearest = np.einsum("ij,ij->i", line[::10] - noisy.points_view[idx], noisy.normals_view[idx])
+    assert np.isfinite(field).all()
+    assert np.abs(np.diff(nearest)).max() > 1e-3
+    assert np.abs(np.diff(field)).max() < 1e-4
+
+
+def test_plane_field_registration_converges_to_the_true_pose():
+    from voxslam.localization.odometry.localizer import register_to_map
+    rng = np.random.default_rng(6)
+    world = _room_points(rng, spacing=0.02)
+    truth = _look_pose(np.array([0.2, -0.3, 1.4]), 30.0)
+    lmap = LocalMap(0.05, 0.1)
+    lmap.insert(world, truth[:3, 3])
+    sensor = _view(world, truth)
+    init = se3.make_pose(se3.rotvec_to_matrix(np.radians([0.6, -0.4, 0.8])) @ truth[:3, :3],
+                         truth[:3, 3] + [0.012, -0.01, 0.008])
+    reg = register_to_map([(sensor, np.full(len(sensor), 4e-6), 0.075, 0.015)], lmap, init, plane_field=True,
+                          max_iterations=30)
+    dist, angle = se3.pose_distance(se3.relative(truth, reg.transformation))
+    assert reg.valid and dist < 1e-3 and angle < 0.05
+
+
+def test_soft_prior_decides_only_what_the_data_leaves_free():
+    """On a floor alone the translation along x and y is unobservable: with the soft prior
+    the pose takes the prior's x, y there; the height comes from the data either way."""
+    from voxslam.localization.odometry.localizer import register_to_map
+    rng = np.random.default_rng(8)
+    lmap = LocalMap(0.05, 0.1)
+    lmap.insert(_noisy_floor(rng, noise=0.0), np.array([1.0, 1.0, 1.5]))
+    sensor = _noisy_floor(rng, noise=0.0, size=1.5, n=5000) + [0.25, 0.25, 0.0]
+    prior = np.eye(4)
+    start = se3.make_pose(np.eye(3), [0.02, -0.015, 0.01])  # off the prior along x, y and z
+    stage = [(sensor, np.full(len(sensor), 4e-6), 0.075, 0.015)]
+    free = register_to_map(stage, lmap, start, max_iterations=30)
+    held = register_to_map(stage, lmap, start, max_iterations=30, prior=prior, prior_weight=0.01)
+    assert abs(free.transformation[2, 3]) < 1e-4 and abs(held.transformation[2, 3]) < 1e-4
+    np.testing.assert_allclose(free.transformation[:2, 3], start[:2, 3], atol=1e-4)  # nothing moves them
+    np.testing.assert_allclose(held.transformation[:2, 3], prior[:2, 3], atol=1e-4)  # the prior does

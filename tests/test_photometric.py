@@ -110,7 +110,7 @@ def _ate(frames, config):
 def test_default_odometry_uses_colour_in_front_of_a_wall():
     frames = _sliding_sequence(tiles=True)
     with_colour = _ate(frames, Config())
-    without = _ate(frames, Config().with_overrides({"odometry.photometric": False}))
+    without = _ate(frames, Config().with_overrides({"odometry.weak_axes": "prior"}))
     assert without > 0.05          # the prior alone drifts along the wall
     assert with_colour < 0.02
     assert with_colour < 0.3 * without

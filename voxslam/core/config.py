@@ -181,10 +181,14 @@ class OdometryConfig:
                                   hi=100.0)
     max_correction_deg: float = param(5.0, "failure: ... or rotates it by more than this (deg)", lo=0.0,
                                       lo_open=True, hi=180.0)
-    photometric: bool = param(True, "with failure_checks: along degenerate translation axes, take the shift that "
-                              "aligns the frame's colours with the last keyframes' (Park et al. 2017 residual, "
-                              "voxslam.localization.odometry.photometric) instead of the motion prior, when the "
-                              "frames have colour and it has a clear minimum")
+    weak_axes: str = param("colour", "with failure_checks, translation axes the geometry leaves (nearly) free "
+                           "(conditioning below MIN_CONDITIONING: a wall, a corridor): 'prior' keeps the motion "
+                           "prior's position along them (solution remapping); 'colour' also takes the shift that "
+                           "aligns the frame's colours with the last keyframes' (Park et al. 2017 residual, "
+                           "voxslam.localization.odometry.photometric) when the frames have colour and it has a "
+                           "clear minimum; 'smooth' switches nothing: a soft motion prior inside ICP holds them, in a "
+                           "registration whose cost is continuous in the input (shifted grid, plane field; see "
+                           "voxslam.localization.odometry.localizer)", choices=("colour", "prior", "smooth"))
     reset_after_s: float = param(0.5, "lost: after this long without an accepted registration (s) the local map "
                                  "restarts at the predicted pose; 0 = never", lo=0.0, hi=3600.0)
 
@@ -369,6 +373,7 @@ MOVED_KEYS: dict[str, str] = {
     "odometry.convergence_rotation_deg": _constant("CONVERGENCE_ROTATION_DEG", _OD, 0.005),
     "odometry.max_rmse_factor": _constant("MAX_RMSE_FACTOR", _OD, 1.0),
     "odometry.min_conditioning": _constant("MIN_CONDITIONING", _OD, 0.01),
+    "odometry.photometric": _merged("odometry.weak_axes", "true = 'colour', false = 'prior'"),
     "odometry.photometric_keyframes": _constant("PHOTOMETRIC_KEYFRAMES", _OD, 3),
     "odometry.photometric_voxel_factor": _constant("PHOTOMETRIC_VOXEL_FACTOR", _OD, 0.5),
     "odometry.photometric_max_std_factor": _constant("PHOTOMETRIC_MAX_STD_FACTOR", _OD, 0.1),

@@ -30,11 +30,21 @@ __all__ = [
     "LocalMap",
     "voxel_centroids",
     "point_to_plane_system",
+    "plane_field_system",
     "KERNELS",
+    "GRID_OFFSET",
 ]
 
 #: Robust kernels understood by :func:`point_to_plane_system` (name -> kernel id).
 KERNELS = {"none": 0, "huber": 1, "tukey": 2, "cauchy": 3}
+
+#: Grid shift of the odometry's frame downsampling, in cells (generic fractions: powers of
+#: 1/phi). Depth cameras quantize depth (Kinect: disparity steps, mm in the PNGs), and on an
+#: unshifted 5 cm grid many of those depth levels lie exactly on a cell face (z = k x 5 cm):
+#: 5.8 % of the built-in sequence's points within 1 um of one. A point on a face changes its
+#: cell, and so its centroid, with the last digit of its coordinates (10 um of jitter changed
+#: ~3 % of a frame's cells); on the shifted grid quantized levels keep clear of the faces.
+GRID_OFFSET = (0.381966, 0.236068, 0.145898)
 
 _EMPTY = np.int64(-9223372036854775807)
 _OFFSET = 1 << 20  # cell coordinates in [-2^20, 2^20) are packed into 21 bits each
@@ -71,11 +81,11 @@ def _lookup(tkeys, tslot, k):
 
 
 @nb.njit(cache=True, nogil=True)
-def _voxel_keys(points, inv):
+def _voxel_keys(points, inv, off):
     out = np.empty(points.shape[0], np.int64)
     for i in range(points.shape[0]):
-        out[i] = _key(np.int64(np.floor(points[i, 0] * inv)), np.int64(np.floor(points[i, 1] * inv)),
-                      np.int64(np.floor(points[i, 2] * inv)))
+        out[i] = _key(np.int64(np.floor(points[i, 0] * inv + off[0])), np.int64(np.floor(points[i, 1] * inv + off[1])),
+                      np.int64(np.floor(points[i, 2] * inv + off[2])))
     return out
 
 
@@ -106,7 +116,7 @@ def _table_lookup_many(tkeys, tslot, keys):
 
 
 @nb.njit(cache=True, nogil=True)
-def _voxel_centroids(points, voxel, min_range, max_range):
+def _voxel_centroids(points, voxel, min_range, max_range, off):
     n = points.shape[0]
     inv = 1.0 / voxel
     lo2 = min_range * min_range
@@ -118,7 +128,8 @@ def _voxel_centroids(points, voxel, min_range, max_range):
         x, y, z = points[i, 0], points[i, 1], points[i, 2]
         r2 = x * x + y * y + z * z
         if r2 >= lo2 and r2 <= hi2:  # False for NaN / inf
-            k = _key(np.int64(np.floor(x * inv)), np.int64(np.floor(y * inv)), np.int64(np.floor(z * inv)))
+            k = _key(np.int64(np.floor(x * inv + off[0])), np.int64(np.floor(y * inv + off[1])),
+                     np.int64(np.floor(z * inv + off[2])))
             if k != last:
                 changes += 1
                 last = k
@@ -198,7 +209,7 @@ def _closer(tkeys, tslot, map_pts, k, x, y, z, best, bi):
 
 
 @nb.njit(cache=True, nogil=True)
-def _nearest(query, tkeys, tslot, map_pts, voxel, max_dist):
+def _nearest(query, tkeys, tslot, map_pts, voxel, off, max_dist):
     n = query.shape[0]
     inv = 1.0 / voxel
     idx = np.full(n, -1, np.int64)
@@ -206,9 +217,9 @@ def _nearest(query, tkeys, tslot, map_pts, voxel, max_dist):
     md2 = max_dist * max_dist
     for i in range(n):
         x, y, z = query[i, 0], query[i, 1], query[i, 2]
-        ix = np.int64(np.floor(x * inv))
-        iy = np.int64(np.floor(y * inv))
-        iz = np.int64(np.floor(z * inv))
+        ix = np.int64(np.floor(x * inv + off[0]))
+        iy = np.int64(np.floor(y * inv + off[1]))
+        iz = np.int64(np.floor(z * inv + off[2]))
         best = md2
         bi = -1
         for dx in range(-1, 2):
@@ -223,7 +234,7 @@ def _nearest(query, tkeys, tslot, map_pts, voxel, max_dist):
 
 
 @nb.njit(cache=True, nogil=True)
-def _nearest_octant(query, tkeys, tslot, map_pts, voxel, max_dist):
+def _nearest_octant(query, tkeys, tslot, map_pts, voxel, off, max_dist):
     """As :func:`_nearest` over the 8 cells of the query's octant (its cell and the
     neighbours on the side of the nearer faces): finds every map point within half a
     cell, 3.4x fewer lookups than the full 27-cell search."""
@@ -234,7 +245,7 @@ def _nearest_octant(query, tkeys, tslot, map_pts, voxel, max_dist):
     md2 = max_dist * max_dist
     for i in range(n):
         x, y, z = query[i, 0], query[i, 1], query[i, 2]
-        fx, fy, fz = x * inv, y * inv, z * inv
+        fx, fy, fz = x * inv + off[0], y * inv + off[1], z * inv + off[2]
         ix = np.int64(np.floor(fx))
         iy = np.int64(np.floor(fy))
         iz = np.int64(np.floor(fz))
@@ -305,7 +316,7 @@ def _smallest_eigen(a00, a01, a02, a11, a12, a22):
 
 
 @nb.njit(cache=True, nogil=True)
-def _normals(which, map_pts, tkeys, tslot, voxel, radius, min_neighbors, viewpoint, normals, quality):
+def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, viewpoint, normals, quality):
     """Recompute the normals of map points ``which`` from map points within ``radius``."""
     inv = 1.0 / voxel
     r = int(np.ceil(radius * inv))
@@ -313,9 +324,9 @@ def _normals(which, map_pts, tkeys, tslot, voxel, radius, min_neighbors, viewpoi
     for w in range(which.shape[0]):
         i = which[w]
         x, y, z = map_pts[i, 0], map_pts[i, 1], map_pts[i, 2]
-        ix = np.int64(np.floor(x * inv))
-        iy = np.int64(np.floor(y * inv))
-        iz = np.int64(np.floor(z * inv))
+        ix = np.int64(np.floor(x * inv + off[0]))
+        iy = np.int64(np.floor(y * inv + off[1]))
+        iz = np.int64(np.floor(z * inv + off[2]))
         c = 0
         sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
         for dx in range(-r, r + 1):
@@ -411,7 +422,132 @@ def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kern
     return hess, grad, cost, sq, n_in
 
 
+@nb.njit(cache=True, nogil=True)
+def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var, voxel, off, kernel, scale, src_var,
+                        sigma_scale, anisotropic, lat_var):
+    """As :func:`_point_to_plane_system`, with the residual of each point taken from the
+    plane field (see :func:`plane_field_system`) instead of a matched map point."""
+    hess = np.zeros((6, 6))
+    grad = np.zeros(6)
+    jac = np.empty(6)
+    cost = 0.0
+    sq = 0.0
+    n_in = 0
+    inv = 1.0 / voxel
+    slots = np.empty(8, np.int64)
+    wts = np.empty(8)
+    dist = np.empty(8)
+    for i in range(src.shape[0]):
+        px = rot[0, 0] * src[i, 0] + rot[0, 1] * src[i, 1] + rot[0, 2] * src[i, 2] + trans[0]
+        py = rot[1, 0] * src[i, 0] + rot[1, 1] * src[i, 1] + rot[1, 2] * src[i, 2] + trans[1]
+        pz = rot[2, 0] * src[i, 0] + rot[2, 1] * src[i, 1] + rot[2, 2] * src[i, 2] + trans[2]
+        gx, gy, gz = px * inv + off[0] - 0.5, py * inv + off[1] - 0.5, pz * inv + off[2] - 0.5  # in units of cells, from cell centres
+        ix, iy, iz = np.int64(np.floor(gx)), np.int64(np.floor(gy)), np.int64(np.floor(gz))
+        fx, fy, fz = gx - ix, gy - iy, gz - iz
+        # the 8 cells around the point (trilinear weights); the reference normal is the
+        # present cell's of highest weight
+        ref = -1
+        best = 0.0
+        for j in range(8):
+            a, b, c = j >> 2, (j >> 1) & 1, j & 1
+            s = _lookup(tkeys, tslot, _key(ix + a, iy + b, iz + c))
+            slots[j] = s
+            wts[j] = (fx if a else 1.0 - fx) * (fy if b else 1.0 - fy) * (fz if c else 1.0 - fz)
+            if s >= 0 and wts[j] > best:
+                best, ref = wts[j], s
+        if ref < 0:
+            continue
+        rx0, ry0, rz0 = map_nrm[ref, 0], map_nrm[ref, 1], map_nrm[ref, 2]
+        wsum = res = nx = ny = nz = mvar = 0.0
+        for j in range(8):
+            s = slots[j]
+            if s < 0:
+                continue
+            w = wts[j]
+            ux, uy, uz = map_nrm[s, 0], map_nrm[s, 1], map_nrm[s, 2]
+            if ux * rx0 + uy * ry0 + uz * rz0 < 0.0:  # normals of one surface, one orientation
+                ux, uy, uz = -ux, -uy, -uz
+            d = (px - map_pts[s, 0]) * ux + (py - map_pts[s, 1]) * uy + (pz - map_pts[s, 2]) * uz
+            dist[j] = d
+            wsum += w
+            res += w * d
+            nx += w * ux
+            ny += w * uy
+            nz += w * uz
+            mvar += w * map_var[s]
+        if wsum <= 0.0:
+            continue
+        res /= wsum
+        nx /= wsum
+        ny /= wsum
+        nz /= wsum
+        mvar /= wsum
+        # the exact gradient of r: the blended normal plus how the weights move with p
+        # (sum grad(w_c) (d_c - r) / W): without it Gauss-Newton drifts along weakly
+        # constrained directions, where the blend's slope is all the cost has
+        gx_ = gy_ = gz_ = 0.0
+        for j in range(8):
+            if slots[j] < 0:
+                continue
+            a, b, c = j >> 2, (j >> 1) & 1, j & 1
+            wx = fx if a else 1.0 - fx
+            wy = fy if b else 1.0 - fy
+            wz = fz if c else 1.0 - fz
+            e = (dist[j] - res) * inv / wsum
+            gx_ += (1.0 if a else -1.0) * wy * wz * e
+            gy_ += (1.0 if b else -1.0) * wx * wz * e
+            gz_ += (1.0 if c else -1.0) * wx * wy * e
+        jx, jy, jz = nx + gx_, ny + gy_, nz + gz_
+        a_ = abs(res)
+        if anisotropic:
+            rx, ry, rz = px - trans[0], py - trans[1], pz - trans[2]
+            rn = np.sqrt(rx * rx + ry * ry + rz * rz)
+            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+            cc = (rx * nx + ry * ny + rz * nz) / (rn * nn) if rn > 0.0 and nn > 0.0 else 1.0
+            var = src_var[i] * cc * cc + lat_var[i] + mvar
+        else:
+            var = src_var[i] + mvar
+        if sigma_scale > 0.0:
+            scale = sigma_scale * np.sqrt(var)
+        if kernel == 1:
+            w = 1.0 if a_ <= scale else scale / a_
+        elif kernel == 2:
+            if a_ >= scale:
+                continue
+            u = 1.0 - (res / scale) ** 2
+            w = u * u
+        elif kernel == 3:
+            w = 1.0 / (1.0 + (res / scale) ** 2)
+        else:
+            w = 1.0
+        w *= wsum / var  # support: a point at the edge of the map fades out instead of dropping
+        jac[0] = py * jz - pz * jy
+        jac[1] = pz * jx - px * jz
+        jac[2] = px * jy - py * jx
+        jac[3] = jx
+        jac[4] = jy
+        jac[5] = jz
+        for k in range(6):
+            grad[k] += w * jac[k] * res
+            for m in range(k, 6):
+                hess[k, m] += w * jac[k] * jac[m]
+        cost += w * res * res
+        sq += res * res
+        n_in += 1
+    for k in range(6):
+        for m in range(k):
+            hess[k, m] = hess[m, k]
+    return hess, grad, cost, sq, n_in
+
+
 # ----------------------------------------------------------------------- public wrappers
+def _offset(offset) -> np.ndarray:
+    off = np.asarray(offset, dtype=np.float64).reshape(-1)
+    if off.shape != (3,) or not np.isfinite(off).all():
+        raise InputError(f"grid offset must be 3 finite numbers (cells), got {offset!r}")
+    return off
+
+
 def _points(points: np.ndarray, what: str = "points") -> np.ndarray:
     pts = np.ascontiguousarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
@@ -420,14 +556,17 @@ def _points(points: np.ndarray, what: str = "points") -> np.ndarray:
 
 
 def voxel_centroids(points: np.ndarray, voxel_size: float, min_range: float = 0.0,
-                    max_range: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                    max_range: float = 0.0, offset=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
     """Voxel-grid downsampling fused with a range crop, in one pass.
 
     Args:
         points: (N, 3) points in the sensor frame (m); non-finite rows are dropped.
-        voxel_size: cell edge (m), > 0; cells are ``floor(p / voxel_size)``.
+        voxel_size: cell edge (m), > 0; cells are ``floor(p / voxel_size)``, or with
+            ``offset`` ``floor((p + offset x voxel_size) / voxel_size)``.
         min_range, max_range: keep points whose distance to the origin lies in
             ``[min_range, max_range]`` (m); ``max_range <= 0`` disables the upper bound.
+        offset: (3,) shift of the grid, in cells (:data:`GRID_OFFSET`: away from the
+            faces quantized depth lands on). The centroids are of the unshifted points.
     Returns:
         ``(centroids, counts)``: (M, 3) mean of the points of each occupied cell, in the
         order the cells are first met, and (M,) points per cell.
@@ -439,7 +578,7 @@ def voxel_centroids(points: np.ndarray, voxel_size: float, min_range: float = 0.
     if not voxel_size > 0:
         raise InputError(f"voxel_size must be > 0 m, got {voxel_size}")
     pts = _points(points)
-    return _voxel_centroids(pts, float(voxel_size), float(min_range), float(max_range))
+    return _voxel_centroids(pts, float(voxel_size), float(min_range), float(max_range), _offset(offset))
 
 
 def point_to_plane_system(points: np.ndarray, pose: np.ndarray, idx: np.ndarray, local_map: "LocalMap",
@@ -478,6 +617,43 @@ def point_to_plane_system(points: np.ndarray, pose: np.ndarray, idx: np.ndarray,
                                   else variances)
 
 
+def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMap", kernel: str, scale: float,
+                       variances: np.ndarray, map_variance: bool = True, sigma_scale: float = 0.0,
+                       lateral_variances: np.ndarray | None = None):
+    """Gauss-Newton normal equations of robust ICP against the map's plane field.
+
+    :func:`point_to_plane_system` matches each point to one map point: the nearest, a
+    choice that jumps when the point crosses the bisector of two map points, so the cost
+    is piecewise and a last-digit change of the input can flip matches and move the
+    optimum. Here the residual of a world point ``p = R s + t`` is instead the trilinear
+    blend of the plane distances ``n_c . (p - q_c)`` of the (up to) 8 map cells whose
+    centres surround it (cell ``c``'s point ``q_c`` and unit normal ``n_c``, normals flipped
+    to agree with the highest-weight cell's), with weights ``w_c`` from the position of
+    ``p`` among the cell centres: ``r(p) = sum w_c n_c . (p - q_c) / W``, ``W = sum w_c``
+    over the cells present. ``r`` is continuous in ``p`` (a cell enters the blend at weight
+    0), so the cost and its minimum move smoothly with the input. Gauss-Newton direction:
+    the blended normal ``n = sum w_c n_c / W`` (``J = [p x n, n]``; the weights' own
+    derivatives are dropped); variance: ``variances[i]`` (its share along ``n`` with
+    ``lateral_variances``, see :func:`point_to_plane_system`) plus the blended map
+    variance; IRLS weight: the kernel's at ``scale`` (metres, or ``sigma_scale`` standard
+    deviations) times ``W / variance``, so points at the edge of the map fade out.
+
+    Returns:
+        ``(H, g, cost, sum_sq, n_inliers)`` as :func:`point_to_plane_system`; a point counts
+        when some map cell surrounds it and the kernel keeps it.
+    """
+    pts = _points(points)
+    map_var = local_map.variances_view if map_variance else np.zeros(len(local_map.points_view))
+    anisotropic = lateral_variances is not None
+    tkeys, tslot = local_map._usable_tables
+    return _plane_field_system(pts, pose[:3, :3], pose[:3, 3], tkeys, tslot, local_map.points_view,
+                               local_map.normals_view, map_var, local_map.voxel_size, local_map.grid_offset,
+                               KERNELS[kernel],
+                               float(scale), variances, float(sigma_scale), anisotropic,
+                               np.ascontiguousarray(lateral_variances, dtype=np.float64) if anisotropic
+                               else variances)
+
+
 # ---------------------------------------------------------------------------- the map
 class LocalMap:
     """Voxel-hashed point map with normals around the sensor (world frame).
@@ -490,10 +666,12 @@ class LocalMap:
         max_averaged: a cell's point is the running mean of at most this many
             observations (later views refine it at weight ``1/max_averaged``); 1 keeps the
             first observation only.
+        grid_offset: (3,) shift of the cell grid, in cells (:data:`GRID_OFFSET`, as the
+            frame downsampling: the first frame's centroids lie on quantized depth levels).
     """
 
     def __init__(self, voxel_size: float, normal_radius: float, min_normal_neighbors: int = 5,
-                 max_averaged: int = 20) -> None:
+                 max_averaged: int = 20, grid_offset=(0.0, 0.0, 0.0)) -> None:
         if not voxel_size > 0 or not normal_radius > 0:
             raise InputError(f"local map needs voxel_size > 0 and normal_radius > 0 m, got "
                              f"{voxel_size} / {normal_radius}")
@@ -501,6 +679,8 @@ class LocalMap:
         self.normal_radius = float(normal_radius)
         self.min_normal_neighbors = int(min_normal_neighbors)
         self.max_averaged = max(1, int(max_averaged))
+        #: (3,) shift of the cell grid in cells: cell ``floor(p / voxel_size + grid_offset)``
+        self.grid_offset = _offset(grid_offset)
         self.clear()
 
     # ----------------------------------------------------------------- state
@@ -577,7 +757,7 @@ class LocalMap:
         var = np.zeros(len(pts)) if variances is None else np.asarray(variances, dtype=np.float64).reshape(-1)
         if len(var) != len(pts):
             raise InputError(f"variances ({len(var)}) and points ({len(pts)}) differ in length")
-        keys, inverse = np.unique(_voxel_keys(pts, inv), return_inverse=True)
+        keys, inverse = np.unique(_voxel_keys(pts, inv, self.grid_offset), return_inverse=True)
         counts = np.bincount(inverse, minlength=len(keys)).astype(np.float64)
         pts = np.stack([np.bincount(inverse, weights=pts[:, j], minlength=len(keys)) for j in range(3)], axis=1)
         pts /= counts[:, None]  # mean of the cloud's points per map cell
@@ -603,7 +783,8 @@ class LocalMap:
         self._quality = np.concatenate([self._quality, np.zeros(n_new)])
         self._tables = _build_table(self._keys)
         touched = np.concatenate([slots[known], np.arange(start, start + n_new)])
-        _normals(touched, self._pts, self._tables[0], self._tables[1], self.voxel_size, self.normal_radius,
+        _normals(touched, self._pts, self._tables[0], self._tables[1], self.voxel_size, self.grid_offset,
+                 self.normal_radius,
                  self.min_normal_neighbors, origin, self._nrm, self._quality)
         self._refresh_targets()
         return n_new
@@ -657,7 +838,7 @@ class LocalMap:
         q = _points(query_world, "query_world")
         search = _nearest_octant if octant else _nearest
         idx, d2 = search(q, self._usable_tables[0], self._usable_tables[1], self._usable,
-                         self.voxel_size, float(max_distance))
+                         self.voxel_size, self.grid_offset, float(max_distance))
         return idx, np.sqrt(d2)
 
     def novelty(self, points_world: np.ndarray, match_distance: float) -> float:
@@ -671,5 +852,6 @@ class LocalMap:
             return float("nan")
         if len(self._pts) == 0:
             return 1.0
-        idx, _ = _nearest(pts, self._tables[0], self._tables[1], self._pts, self.voxel_size, float(match_distance))
+        idx, _ = _nearest(pts, self._tables[0], self._tables[1], self._pts, self.voxel_size, self.grid_offset,
+                          float(match_distance))
         return float(np.count_nonzero(idx < 0) / len(pts))

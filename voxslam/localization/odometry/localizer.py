@@ -92,7 +92,7 @@ from ...core.sensor import axial_sigma, lateral_sigma
 from ..base import Branch, FinishResult, MapUpdate, StepResult
 from ..preprocess import downsample
 from ..registration import RegistrationResult, pose_distance
-from .local_map import LocalMap, point_to_plane_system, voxel_centroids
+from .local_map import GRID_OFFSET, LocalMap, plane_field_system, point_to_plane_system, voxel_centroids
 from .motion import ConstantVelocity
 from .photometric import ColorKeyframes, align_weak_axes
 
@@ -118,6 +118,7 @@ MAX_ITERATIONS = 30  #: Gauss-Newton iterations per stage at most
 CONVERGENCE_TRANSLATION = 0.0001  #: a stage stops when the update moves less than this (m) ...
 CONVERGENCE_ROTATION_DEG = 0.005  #: ... and rotates less than this (deg)
 MAX_RMSE_FACTOR = 1.0  #: failure: inlier RMSE above factor x map cell
+SMOOTH_PRIOR_WEIGHT = 0.01  #: weak_axes 'smooth': the soft prior's information = this x the mean eigenvalue of each block of the data's (sensor-centred) ICP information
 MIN_CONDITIONING = 0.01  #: degeneracy: translation axes whose eigenvalue of the mean n n^T of the matched normals is below this keep the motion prior (1/3 = isotropic, 0 = unconstrained)
 PHOTOMETRIC_KEYFRAMES = 3  #: photometric target: the last this many keyframes' coloured clouds
 PHOTOMETRIC_VOXEL_FACTOR = 0.5  #: photometric clouds are downsampled to factor x the frame cell (colour edges are thin)
@@ -156,10 +157,19 @@ def _left_update(xi: np.ndarray) -> np.ndarray:
     return step
 
 
+def _left_error(pose: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``xi = (omega, v)`` with ``[exp(omega) | v] reference ~ pose`` (the left increment
+    from ``reference`` to ``pose``, first order in the translation)."""
+    rot = pose[:3, :3] @ reference[:3, :3].T
+    return np.concatenate([se3.matrix_to_rotvec(rot), pose[:3, 3] - rot @ reference[:3, 3]])
+
+
 def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: str = "tukey",
                     max_iterations: int = 30, tol_translation: float = 1e-4,
                     tol_rotation_deg: float = 0.005, map_variance: bool = True,
-                    sigma_scale: float = 0.0, anisotropic_variance: bool = False) -> MapRegistration:
+                    sigma_scale: float = 0.0, anisotropic_variance: bool = False,
+                    plane_field: bool = False, prior: np.ndarray | None = None,
+                    prior_weight: float = 0.0) -> MapRegistration:
     """Robust point-to-plane ICP of a sensor-frame cloud onto a :class:`LocalMap`.
 
     Args:
@@ -176,6 +186,9 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
         anisotropic_variance: take ``variances`` as the variance along each point's viewing
             ray and add the pixel's lateral variance
             (:func:`~voxslam.localization.odometry.local_map.point_to_plane_system`).
+        plane_field: residuals from the map's continuous plane field
+            (:func:`~voxslam.localization.odometry.local_map.plane_field_system`) instead of
+            the nearest map point; ``max_distance`` is then unused (the kernel bounds them).
     Returns:
         A :class:`MapRegistration` whose ``transformation`` is the estimated
         ``world_T_sensor`` (not a correction); fitness and RMSE refer to the last stage.
@@ -195,15 +208,33 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
                                    "empty cloud")
         lateral = lateral_sigma(points[:, 2]) ** 2 if anisotropic_variance else None
         for _ in range(max_iterations):
-            query = points @ pose[:3, :3].T + pose[:3, 3]
-            idx, _ = local_map.nearest(query, max_distance, octant=True)
-            hess, grad, _, sq, n_in = point_to_plane_system(points, pose, idx, local_map, kernel, scale, variances,
-                                                            map_variance, sigma_scale, lateral)
+            if plane_field:
+                hess, grad, _, sq, n_in = plane_field_system(points, pose, local_map, kernel, scale, variances,
+                                                             map_variance, sigma_scale, lateral)
+            else:
+                query = points @ pose[:3, :3].T + pose[:3, 3]
+                idx, _ = local_map.nearest(query, max_distance, octant=True)
+                hess, grad, _, sq, n_in = point_to_plane_system(points, pose, idx, local_map, kernel, scale,
+                                                                variances, map_variance, sigma_scale, lateral)
             if n_in < 6:
                 return MapRegistration(np.array(init, dtype=np.float64), n_in / len(points), float("nan"), n_in,
                                        False, f"no overlap: {n_in} correspondences within {max_distance:.3f} m")
+            if prior is not None and prior_weight > 0:
+                # soft prior: prior_weight x the mean eigenvalue of each block of H pulls the
+                # pose towards ``prior`` along directions the data leaves (nearly) free
+                # (in increments about the sensor, (omega, v + omega x c): the world origin's
+                # lever arm would make the rotation block, and its prior, grow with distance)
+                centred = np.eye(6)
+                cx, cy, cz = pose[:3, 3]
+                centred[3:, :3] = -np.array([[0.0, -cz, cy], [cz, 0.0, -cx], [-cy, cx, 0.0]])
+                h_c = np.linalg.solve(centred.T, np.linalg.solve(centred.T, hess).T)  # M^-T H M^-1
+                lam = np.repeat([np.trace(h_c[:3, :3]), np.trace(h_c[3:, 3:])], 3) * (prior_weight / 3.0)
+                err = centred @ _left_error(pose, prior)
+                system, rhs = hess + centred.T @ (lam[:, None] * centred), grad + centred.T @ (lam * err)
+            else:
+                system, rhs = hess, grad
             try:
-                xi = np.linalg.solve(hess + 1e-12 * np.trace(hess) * np.eye(6), -grad)
+                xi = np.linalg.solve(system + 1e-12 * np.trace(system) * np.eye(6), -rhs)
             except np.linalg.LinAlgError:
                 xi = np.full(6, np.nan)
             if not np.isfinite(xi).all():
@@ -279,8 +310,13 @@ class LocalMapOdometry:
         self.min_range, self.max_range = self.config.sensor.min_range, self.config.sensor.max_range
         #: registration weights: depth noise along the ray + lateral (odometry.anisotropic_variance)
         self._anisotropic = bool(c.anisotropic_variance and c.depth_weighting)
+        #: frame downsampling grid shift in cells (odometry.grid_offset: away from quantized depth levels)
+        #: odometry.weak_axes 'smooth': no switch on weak axes, a registration continuous in the input
+        self._smooth = c.weak_axes == "smooth"
+        self._grid_offset = GRID_OFFSET if self._smooth else (0.0, 0.0, 0.0)
+        self._prior_weight = SMOOTH_PRIOR_WEIGHT if self._smooth else 0.0
         self.local_map = LocalMap(self.map_voxel_size, NORMAL_RADIUS_FACTOR * self.map_voxel_size,
-                                  max_averaged=MAP_MAX_AVERAGED)
+                                  max_averaged=MAP_MAX_AVERAGED, grid_offset=self._grid_offset)
         self.motion = ConstantVelocity(c.motion_prior, 1.0 / FRAME_RATE, max_acceleration=MAX_ACCELERATION,
                                        max_angular_acceleration=np.radians(MAX_ANGULAR_ACCELERATION_DEG))
         self.pose = np.eye(4)
@@ -346,7 +382,7 @@ class LocalMapOdometry:
 
     def _remember_colors(self, frame: Frame) -> None:
         """Keep the keyframe's coloured cloud for the photometric refinement (if any)."""
-        if self.cfg.photometric and self.cfg.failure_checks and frame.colors is not None:
+        if self.cfg.weak_axes == "colour" and self.cfg.failure_checks and frame.colors is not None:
             self.color_keyframes.add(frame.points, frame.colors, self.pose)
 
     def _photometric(self, frame: Frame, estimate: np.ndarray, weak: np.ndarray, timings: dict):
@@ -373,7 +409,7 @@ class LocalMapOdometry:
         fine = (points, self._variances(points), CORRESPONDENCE_FACTOR * v, KERNEL_SCALE_FACTOR * v)
         if not c.coarse_to_fine:
             return [fine]
-        coarse_pts, _ = voxel_centroids(points, COARSE_VOXEL_FACTOR * self.voxel_size)
+        coarse_pts, _ = voxel_centroids(points, COARSE_VOXEL_FACTOR * self.voxel_size, offset=self._grid_offset)
         widen = 2.0 if self._failed_last else 1.0
         coarse = (coarse_pts, self._variances(coarse_pts), widen * COARSE_VOXEL_FACTOR * fine[2],
                   widen * COARSE_VOXEL_FACTOR * fine[3])
@@ -406,7 +442,8 @@ class LocalMapOdometry:
         timings = _empty_timings()
         c = self.cfg
         t0 = time.perf_counter()
-        points, _ = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range)
+        points, _ = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range,
+                                    offset=self._grid_offset)
         timings["preprocess"] = time.perf_counter() - t0
         self.details = {"points": len(points)}
 
@@ -434,7 +471,8 @@ class LocalMapOdometry:
                                      tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
                                      map_variance=c.map_variance and c.depth_weighting,
                                      sigma_scale=self._sigma_scale(COARSE_VOXEL_FACTOR),
-                                     anisotropic_variance=self._anisotropic)
+                                     anisotropic_variance=self._anisotropic, prior=prior,
+                                     prior_weight=self._prior_weight)
             timings["icp_coarse"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             start = coarse.transformation if coarse.valid else prior
@@ -445,7 +483,8 @@ class LocalMapOdometry:
                               tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
                               map_variance=c.map_variance and c.depth_weighting,
                               sigma_scale=self._sigma_scale(1.0),
-                              anisotropic_variance=self._anisotropic)
+                              anisotropic_variance=self._anisotropic, plane_field=self._smooth,
+                              prior=prior, prior_weight=self._prior_weight)
         if coarse is not None:
             reg.iterations += coarse.iterations
         timings["icp_fine"] = time.perf_counter() - t0
@@ -480,19 +519,24 @@ class LocalMapOdometry:
         message = ""
         estimate = reg.transformation
         n_weak, moved, weak = 0, False, None
-        if c.failure_checks:
+        if c.failure_checks and self._smooth:  # the soft prior held them: diagnostics only
+            n_weak = int(weak_translation_axes(reg, MIN_CONDITIONING).shape[1])
+            if n_weak:
+                message = (f"degenerate geometry: {n_weak} translation axis/axes weakly constrained "
+                           f"(conditioning {reg.conditioning:.4f} < {MIN_CONDITIONING}), held by the soft prior")
+        elif c.failure_checks:
             estimate, weak = keep_prior_along_degenerate_axes(estimate, prior, reg, MIN_CONDITIONING)
             n_weak = int(weak.shape[1])
             if n_weak:
                 message = (f"degenerate geometry: {n_weak} translation axis/axes unconstrained "
                            f"(conditioning {reg.conditioning:.4f} < {MIN_CONDITIONING}), kept from the motion prior")
-                if c.photometric and frame.colors is not None:
+                if c.weak_axes == "colour" and frame.colors is not None:
                     estimate, moved, note = self._photometric(frame, estimate, weak, timings)
                     message += f"; {note}"
         self.details["degenerate_axes"] = message
         diagnostics = dict(degenerate_axes=n_weak, color_moved=moved, message=message)
         self.pose = estimate
-        self.motion.update(self.pose, frame.stamp, unobserved=weak if n_weak else None)
+        self.motion.update(self.pose, frame.stamp, unobserved=None if self._smooth or not n_weak else weak)
 
         kcfg = self.config.keyframe
         dist, angle = pose_distance(self.keyframe_pose, self.pose)
