@@ -10,7 +10,9 @@ camera looks from room A through the door into room B), the default method
 - started one frame later;
 
 and each perturbed run's ATE must lie within 10 % of the plain run's. A method whose
-result flips with round-off would fail here even when its average accuracy is good.
+result flips with round-off would fail here even when its average accuracy is good. The
+default method does not pass yet (xfail below); its variant ``odometry.weak_axes: smooth``
+(a registration continuous in the input, no switches on weak axes) does.
 """
 
 from __future__ import annotations
@@ -38,13 +40,17 @@ def frames() -> list[Frame]:
     return list(voxslam.default_dataset(progress=False, limit=PREFIX))
 
 
-def _run(frames: list[Frame], threads: int = 1) -> tuple[np.ndarray, float]:
-    """Poses (N, 4, 4) of the default method and their ATE RMSE (m, SE(3)-aligned)."""
+#: The default method, and its variant without switches on weak axes (odometry.weak_axes: smooth).
+METHODS = {"default": {}, "smooth": {"odometry.weak_axes": "smooth"}}
+
+
+def _run(frames: list[Frame], threads: int = 1, method: str = "default") -> tuple[np.ndarray, float]:
+    """Poses (N, 4, 4) of ``method`` (loop closure included) and their ATE RMSE (m, SE(3)-aligned)."""
     previous = numba.get_num_threads()
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     open3d.utility.set_max_threads(threads)
     try:
-        config = Config()
+        config = Config().with_overrides(METHODS[method])
         session = Session(make_localizer(config), config)
         poses = []
         for frame in frames:
@@ -68,13 +74,19 @@ def _jittered(frames: list[Frame], sigma: float, seed: int = 13) -> list[Frame]:
                   f.pixels, f.image_shape, f.meta) for f in frames]
 
 
-@pytest.fixture(scope="module")
-def plain(frames):
-    return _run(frames)
+_PLAIN: dict[str, tuple[np.ndarray, float]] = {}
 
 
-def test_same_run_twice_is_identical(frames, plain):
-    again, ate = _run(frames)
+def _plain(frames, method: str) -> tuple[np.ndarray, float]:
+    if method not in _PLAIN:
+        _PLAIN[method] = _run(frames, method=method)
+    return _PLAIN[method]
+
+
+@pytest.mark.parametrize("method", list(METHODS))
+def test_same_run_twice_is_identical(frames, method):
+    plain = _plain(frames, method)
+    again, ate = _run(frames, method=method)
     assert ate == plain[1]
     np.testing.assert_array_equal(again, plain[0])
 
@@ -92,19 +104,24 @@ _CHAOTIC = pytest.mark.xfail(strict=False, reason="the default method is not yet
                              "input jitter or a one-frame later start (issue 13)")
 
 
-@pytest.mark.parametrize("perturbation", [
-    "two_threads",
-    pytest.param("input_jitter_10um", marks=_CHAOTIC),
-    pytest.param("start_one_frame_later", marks=_CHAOTIC),
+#: The smooth variant, measured the same way: plain 0.0095 m; 10 um jitter (seeds 13, 14, 15)
+#: 0.0098, 0.0102, 0.0100 m; one frame later 0.0090 m (all within 7.4 %).
+@pytest.mark.parametrize("method, perturbation", [
+    ("default", "two_threads"),
+    pytest.param("default", "input_jitter_10um", marks=_CHAOTIC),
+    pytest.param("default", "start_one_frame_later", marks=_CHAOTIC),
+    ("smooth", "two_threads"),
+    ("smooth", "input_jitter_10um"),
+    ("smooth", "start_one_frame_later"),
 ])
-def test_tiny_perturbation_gives_tiny_change(frames, plain, perturbation):
+def test_tiny_perturbation_gives_tiny_change(frames, method, perturbation):
     if perturbation == "two_threads":
-        _, ate = _run(frames, threads=2)
+        _, ate = _run(frames, threads=2, method=method)
     elif perturbation == "input_jitter_10um":
-        _, ate = _run(_jittered(frames, JITTER_M))
+        _, ate = _run(_jittered(frames, JITTER_M), method=method)
     else:
-        _, ate = _run(frames[1:])
-    base = plain[1]
+        _, ate = _run(frames[1:], method=method)
+    base = _plain(frames, method)[1]
     assert base < 0.2, f"plain run ATE {base:.4f} m: the method lost the doorway prefix"
     assert abs(ate - base) <= TOLERANCE * base, (
         f"{perturbation}: ATE {ate:.4f} m vs {base:.4f} m plain ({100 * (ate / base - 1):+.1f} %, "

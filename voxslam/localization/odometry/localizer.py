@@ -52,7 +52,7 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    the prior only along the unconstrained axes (solution remapping): the position along
    them is the prior's, everything else the registration's (``StepResult.degenerate_axes``
    counts them; the frame is not flagged). The jump test above ignores those axes (the
-   registration slides freely along them). With ``photometric`` and a coloured frame, the
+   registration slides freely along them). With ``weak_axes: colour`` and a coloured frame, the
    weak axes then get the shift that aligns the frame's colours with the last keyframes'
    (:mod:`voxslam.localization.odometry.photometric`: floor tiles, a skirting board), when the colour has a
    clear minimum there (``StepResult.color_moved``); otherwise the prior stays. Along the
@@ -70,6 +70,33 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    ``keyframe.novelty_threshold``, it is inserted into the local map and returned as a
    :class:`~voxslam.localization.base.MapUpdate` for the voxel map (which the pipeline owns
    and fills; this localizer never reads it).
+
+**A registration continuous in its input** (``odometry.weak_axes: smooth``; opt-in). Every
+switch above turns a last-digit change of the input into a different pose: a point on a
+cell face changes cell, a point on the bisector of two map points changes match, an axis
+near :data:`MIN_CONDITIONING` is remapped or not, the colour is trusted or not; and the
+errors compound over the sequence (odometry alone on the built-in sequence's first 330
+frames, 1 thread: ATE 0.0154 m plain, 0.0201 / 0.0126 m with 10 um jitter, 0.0367 m started
+one frame later). ``smooth`` removes them:
+
+- frames and the local map use a grid shifted by
+  :data:`~voxslam.localization.odometry.local_map.GRID_OFFSET` (quantized depth put 5.8 % of
+  the points within 1 um of a face of the unshifted 5 cm grid);
+- the fine stage's residuals come from the map's plane field
+  (:func:`~voxslam.localization.odometry.local_map.plane_field_system`), continuous in the
+  pose, with its exact gradient (with the blended normal alone, Gauss-Newton drifts along
+  weakly constrained directions: 0.4 mm steps, hardly shrinking, for 30 iterations);
+- a soft motion prior (information :data:`SMOOTH_PRIOR_WEIGHT` x the mean eigenvalue of each
+  block of the sensor-centred data information) decides what the data leaves free, instead
+  of solution remapping and the colour's yes/no tests.
+
+One step of the built-in sequence (frames 1-60, each from the plain run's state, three
+10 um jitters of that frame alone) then moves the pose by a median 13 um (max 0.19 mm)
+instead of 0.40 mm (max 5.3 mm), and on the 330 frames the ATE is 0.0095 m plain,
+0.0098 / 0.0102 / 0.0100 m jittered and 0.0090 m one frame later. Without the colour,
+though, the prior alone cannot follow the bare-wall stretch at frames ~590-607 (the hand-held
+camera accelerates where the geometry is blind), so on the whole sequence it is worse than
+``colour``; a colour term that enters as smoothly as the rest is the missing piece.
 
 Branches (``StepResult.branch``): ``"init"``, ``"tracking"`` (registered, no keyframe),
 ``"new_keyframe"``, ``"fallback"`` (registration rejected, prior pose; ``StepResult.rejection``
