@@ -444,3 +444,12 @@ def test_soft_prior_decides_only_what_the_data_leaves_free():
     assert abs(free.transformation[2, 3]) < 1e-4 and abs(held.transformation[2, 3]) < 1e-4
     np.testing.assert_allclose(free.transformation[:2, 3], start[:2, 3], atol=1e-4)  # nothing moves them
     np.testing.assert_allclose(held.transformation[:2, 3], prior[:2, 3], atol=1e-4)  # the prior does
+
+
+def test_step_sensitivity_measures_one_step_at_a_time(room_sequence):
+    from voxslam.localization.sensitivity import step_sensitivity
+    frames = room_sequence[:6]
+    none = step_sensitivity(frames, Config(), sigma=0.0, seeds=(1, 2))
+    assert none.shape == (5, 2) and (none == 0).all()   # an unjittered copy steps exactly as the original
+    some = step_sensitivity(frames, Config().with_overrides({"odometry.weak_axes": "smooth"}), sigma=1e-5)
+    assert some.shape == (5, 3) and (some > 0).all() and some.max() < 1e-3

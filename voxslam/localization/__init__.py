@@ -9,6 +9,8 @@
 - :mod:`.odometry` — :class:`LocalMapOdometry`, the improved default: robust ICP against a
   local voxel map, motion prior, degeneracy handling with colour.
 - :mod:`.factory` — :func:`make_base_localizer`, the method ``localization.method`` names.
+- :mod:`.sensitivity` — :func:`~.sensitivity.step_sensitivity`: how far one step moves
+  when its input moves by a last digit (the stability of a method, step by step).
 """
 
 from .base import Branch, FinishResult, Localizer, MapUpdate, StepResult
