@@ -363,6 +363,46 @@ def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, vi
         quality[i] = (e1 - e0) / max(e2, 1e-30)  # planarity in [0, 1]
 
 
+@nb.njit(cache=True, inline="always")
+def _irls_weight(kernel, res, scale):
+    """IRLS weight of residual ``res`` for kernel id ``kernel`` at ``scale`` (m); -1.0 when
+    the kernel drops the pair (Tukey beyond its scale)."""
+    a = abs(res)
+    if kernel == 1:
+        return 1.0 if a <= scale else scale / a
+    if kernel == 2:
+        if a >= scale:
+            return -1.0
+        u = 1.0 - (res / scale) ** 2
+        return u * u
+    if kernel == 3:
+        return 1.0 / (1.0 + (res / scale) ** 2)
+    return 1.0
+
+
+@nb.njit(cache=True, inline="always")
+def _accumulate(hess, grad, jac, px, py, pz, nx, ny, nz, w, res):
+    """Add ``w J^T J`` and ``w J r`` of one residual with direction ``n`` at world point
+    ``p`` (left increment: ``J = [p x n, n]``) to the upper triangle of ``hess`` and ``grad``."""
+    jac[0] = py * nz - pz * ny
+    jac[1] = pz * nx - px * nz
+    jac[2] = px * ny - py * nx
+    jac[3] = nx
+    jac[4] = ny
+    jac[5] = nz
+    for a_ in range(6):
+        grad[a_] += w * jac[a_] * res
+        for b_ in range(a_, 6):
+            hess[a_, b_] += w * jac[a_] * jac[b_]
+
+
+@nb.njit(cache=True, inline="always")
+def _symmetrize(hess):
+    for a_ in range(6):
+        for b_ in range(a_):
+            hess[a_, b_] = hess[b_, a_]
+
+
 @nb.njit(cache=True, nogil=True)
 def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kernel, scale, src_var, sigma_scale,
                            anisotropic, lat_var):
@@ -381,7 +421,6 @@ def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kern
         pz = rot[2, 0] * src[i, 0] + rot[2, 1] * src[i, 1] + rot[2, 2] * src[i, 2] + trans[2]
         nx, ny, nz = map_nrm[s, 0], map_nrm[s, 1], map_nrm[s, 2]
         res = (px - map_pts[s, 0]) * nx + (py - map_pts[s, 1]) * ny + (pz - map_pts[s, 2]) * nz
-        a = abs(res)
         if anisotropic:  # the depth noise along the ray, projected on the normal, plus the lateral
             rx, ry, rz = px - trans[0], py - trans[1], pz - trans[2]
             rn = np.sqrt(rx * rx + ry * ry + rz * rz)
@@ -391,34 +430,15 @@ def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kern
             var = src_var[i] + map_var[s]
         if sigma_scale > 0.0:  # the kernel scale is sigma_scale residual standard deviations
             scale = sigma_scale * np.sqrt(var)
-        if kernel == 1:
-            w = 1.0 if a <= scale else scale / a
-        elif kernel == 2:
-            if a >= scale:
-                continue
-            u = 1.0 - (res / scale) ** 2
-            w = u * u
-        elif kernel == 3:
-            w = 1.0 / (1.0 + (res / scale) ** 2)
-        else:
-            w = 1.0
+        w = _irls_weight(kernel, res, scale)
+        if w < 0.0:
+            continue
         w /= var
-        jac[0] = py * nz - pz * ny
-        jac[1] = pz * nx - px * nz
-        jac[2] = px * ny - py * nx
-        jac[3] = nx
-        jac[4] = ny
-        jac[5] = nz
-        for a_ in range(6):
-            grad[a_] += w * jac[a_] * res
-            for b_ in range(a_, 6):
-                hess[a_, b_] += w * jac[a_] * jac[b_]
+        _accumulate(hess, grad, jac, px, py, pz, nx, ny, nz, w, res)
         cost += w * res * res
         sq += res * res
         n_in += 1
-    for a_ in range(6):
-        for b_ in range(a_):
-            hess[a_, b_] = hess[b_, a_]
+    _symmetrize(hess)
     return hess, grad, cost, sq, n_in
 
 
@@ -498,7 +518,6 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
             gy_ += (1.0 if b else -1.0) * wx * wz * e
             gz_ += (1.0 if c else -1.0) * wx * wy * e
         jx, jy, jz = nx + gx_, ny + gy_, nz + gz_
-        a_ = abs(res)
         if anisotropic:
             rx, ry, rz = px - trans[0], py - trans[1], pz - trans[2]
             rn = np.sqrt(rx * rx + ry * ry + rz * rz)
@@ -509,34 +528,15 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
             var = src_var[i] + mvar
         if sigma_scale > 0.0:
             scale = sigma_scale * np.sqrt(var)
-        if kernel == 1:
-            w = 1.0 if a_ <= scale else scale / a_
-        elif kernel == 2:
-            if a_ >= scale:
-                continue
-            u = 1.0 - (res / scale) ** 2
-            w = u * u
-        elif kernel == 3:
-            w = 1.0 / (1.0 + (res / scale) ** 2)
-        else:
-            w = 1.0
+        w = _irls_weight(kernel, res, scale)
+        if w < 0.0:
+            continue
         w *= wsum / var  # support: a point at the edge of the map fades out instead of dropping
-        jac[0] = py * jz - pz * jy
-        jac[1] = pz * jx - px * jz
-        jac[2] = px * jy - py * jx
-        jac[3] = jx
-        jac[4] = jy
-        jac[5] = jz
-        for k in range(6):
-            grad[k] += w * jac[k] * res
-            for m in range(k, 6):
-                hess[k, m] += w * jac[k] * jac[m]
+        _accumulate(hess, grad, jac, px, py, pz, jx, jy, jz, w, res)
         cost += w * res * res
         sq += res * res
         n_in += 1
-    for k in range(6):
-        for m in range(k):
-            hess[k, m] = hess[m, k]
+    _symmetrize(hess)
     return hess, grad, cost, sq, n_in
 
 
