@@ -95,8 +95,12 @@ One step of the built-in sequence (frames 1-60, each from the plain run's state,
 instead of 0.40 mm (max 5.3 mm), and on the 330 frames the ATE is 0.0095 m plain,
 0.0098 / 0.0102 / 0.0100 m jittered and 0.0090 m one frame later. Without the colour,
 though, the prior alone cannot follow the bare-wall stretch at frames ~590-607 (the hand-held
-camera accelerates where the geometry is blind), so on the whole sequence it is worse than
-``colour``; a colour term that enters as smoothly as the rest is the missing piece.
+camera accelerates where the geometry is blind), and with the depth-dependent sensor noise
+the plane field goes astray, so on whole sequences it is far worse than ``colour`` (with loop
+closure, seeds 0-2 clean / thesis noise / sensor noise: ATE 0.12-0.74 m against 0.017-0.071 m;
+with the smooth registration but the colour's switches kept, seed 0: 0.033 / 0.48 m clean /
+sensor noise). A colour term that enters as smoothly as the rest, and a field robust to
+far-range noise, are the missing pieces.
 
 Branches (``StepResult.branch``): ``"init"``, ``"tracking"`` (registered, no keyframe),
 ``"new_keyframe"``, ``"fallback"`` (registration rejected, prior pose; ``StepResult.rejection``
@@ -342,6 +346,7 @@ class LocalMapOdometry:
         self._smooth = c.weak_axes == "smooth"
         self._grid_offset = GRID_OFFSET if self._smooth else (0.0, 0.0, 0.0)
         self._prior_weight = SMOOTH_PRIOR_WEIGHT if self._smooth else 0.0
+        self._plane_field = self._smooth
         self.local_map = LocalMap(self.map_voxel_size, NORMAL_RADIUS_FACTOR * self.map_voxel_size,
                                   max_averaged=MAP_MAX_AVERAGED, grid_offset=self._grid_offset)
         self.motion = ConstantVelocity(c.motion_prior, 1.0 / FRAME_RATE, max_acceleration=MAX_ACCELERATION,
@@ -510,7 +515,7 @@ class LocalMapOdometry:
                               tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
                               map_variance=c.map_variance and c.depth_weighting,
                               sigma_scale=self._sigma_scale(1.0),
-                              anisotropic_variance=self._anisotropic, plane_field=self._smooth,
+                              anisotropic_variance=self._anisotropic, plane_field=self._plane_field,
                               prior=prior, prior_weight=self._prior_weight)
         if coarse is not None:
             reg.iterations += coarse.iterations
