@@ -104,8 +104,8 @@ _CHAOTIC = pytest.mark.xfail(strict=False, reason="the default method is not yet
                              "input jitter or a one-frame later start (issue 13)")
 
 
-#: The smooth variant, measured the same way: plain 0.0095 m; 10 um jitter (seeds 13, 14, 15)
-#: 0.0098, 0.0102, 0.0100 m; one frame later 0.0090 m (all within 7.4 %).
+#: The smooth variant, measured the same way (on an AMD EPYC): plain 0.0095 m; 10 um jitter
+#: (seeds 13, 14, 15) 0.0098, 0.0102, 0.0100 m; one frame later 0.0090 m (all within 7.4 %).
 @pytest.mark.parametrize("method, perturbation", [
     ("default", "two_threads"),
     pytest.param("default", "input_jitter_10um", marks=_CHAOTIC),

@@ -75,7 +75,7 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
 switch above turns a last-digit change of the input into a different pose: a point on a
 cell face changes cell, a point on the bisector of two map points changes match, an axis
 near :data:`MIN_CONDITIONING` is remapped or not, the colour is trusted or not; and the
-errors compound over the sequence (odometry alone on the built-in sequence's first 330
+errors compound over the sequence (AMD EPYC, odometry alone on the built-in sequence's first 330
 frames, 1 thread: ATE 0.0154 m plain, 0.0201 / 0.0126 m with 10 um jitter, 0.0367 m started
 one frame later). ``smooth`` removes them:
 
