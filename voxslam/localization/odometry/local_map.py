@@ -38,7 +38,7 @@ __all__ = [
 #: Robust kernels understood by :func:`point_to_plane_system` (name -> kernel id).
 KERNELS = {"none": 0, "huber": 1, "tukey": 2, "cauchy": 3}
 
-#: Grid shift of the odometry's frame downsampling, in cells (generic fractions: powers of
+#: Grid shift of the odometry's frame downsampling and local map (``weak_axes: smooth``), in cells (generic fractions: powers of
 #: 1/phi). Depth cameras quantize depth (Kinect: disparity steps, mm in the PNGs), and on an
 #: unshifted 5 cm grid many of those depth levels lie exactly on a cell face (z = k x 5 cm):
 #: 5.8 % of the built-in sequence's points within 1 um of one. A point on a face changes its
@@ -632,10 +632,11 @@ def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMa
     ``p`` among the cell centres: ``r(p) = sum w_c n_c . (p - q_c) / W``, ``W = sum w_c``
     over the cells present. ``r`` is continuous in ``p`` (a cell enters the blend at weight
     0), so the cost and its minimum move smoothly with the input. Gauss-Newton direction:
-    the blended normal ``n = sum w_c n_c / W`` (``J = [p x n, n]``; the weights' own
-    derivatives are dropped); variance: ``variances[i]`` (its share along ``n`` with
-    ``lateral_variances``, see :func:`point_to_plane_system`) plus the blended map
-    variance; IRLS weight: the kernel's at ``scale`` (metres, or ``sigma_scale`` standard
+    the exact gradient of ``r``, the blended normal ``n = sum w_c n_c / W`` plus
+    ``sum grad(w_c) (n_c . (p - q_c) - r) / W`` (``J = [p x grad r, grad r]``; with ``n``
+    alone the iteration drifts along weakly constrained directions); variance:
+    ``variances[i]`` (its share along ``n`` with ``lateral_variances``, see
+    :func:`point_to_plane_system`) plus the blended map variance; IRLS weight: the kernel's at ``scale`` (metres, or ``sigma_scale`` standard
     deviations) times ``W / variance``, so points at the edge of the map fade out.
 
     Returns:

@@ -249,7 +249,8 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
                                                                 variances, map_variance, sigma_scale, lateral)
             if n_in < 6:
                 return MapRegistration(np.array(init, dtype=np.float64), n_in / len(points), float("nan"), n_in,
-                                       False, f"no overlap: {n_in} correspondences within {max_distance:.3f} m")
+                                       False, f"no overlap: {n_in} points among map cells" if plane_field else
+                                       f"no overlap: {n_in} correspondences within {max_distance:.3f} m")
             if prior is not None and prior_weight > 0:
                 # soft prior: prior_weight x the mean eigenvalue of each block of H pulls the
                 # pose towards ``prior`` along directions the data leaves (nearly) free
@@ -341,12 +342,11 @@ class LocalMapOdometry:
         self.min_range, self.max_range = self.config.sensor.min_range, self.config.sensor.max_range
         #: registration weights: depth noise along the ray + lateral (odometry.anisotropic_variance)
         self._anisotropic = bool(c.anisotropic_variance and c.depth_weighting)
-        #: frame downsampling grid shift in cells (odometry.grid_offset: away from quantized depth levels)
-        #: odometry.weak_axes 'smooth': no switch on weak axes, a registration continuous in the input
+        #: odometry.weak_axes 'smooth': no switch on weak axes, a registration continuous in the
+        #: input (shifted grid for frames and local map, plane field in the fine stage, soft prior)
         self._smooth = c.weak_axes == "smooth"
         self._grid_offset = GRID_OFFSET if self._smooth else (0.0, 0.0, 0.0)
         self._prior_weight = SMOOTH_PRIOR_WEIGHT if self._smooth else 0.0
-        self._plane_field = self._smooth
         self.local_map = LocalMap(self.map_voxel_size, NORMAL_RADIUS_FACTOR * self.map_voxel_size,
                                   max_averaged=MAP_MAX_AVERAGED, grid_offset=self._grid_offset)
         self.motion = ConstantVelocity(c.motion_prior, 1.0 / FRAME_RATE, max_acceleration=MAX_ACCELERATION,
@@ -515,7 +515,7 @@ class LocalMapOdometry:
                               tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
                               map_variance=c.map_variance and c.depth_weighting,
                               sigma_scale=self._sigma_scale(1.0),
-                              anisotropic_variance=self._anisotropic, plane_field=self._plane_field,
+                              anisotropic_variance=self._anisotropic, plane_field=self._smooth,
                               prior=prior, prior_weight=self._prior_weight)
         if coarse is not None:
             reg.iterations += coarse.iterations
