@@ -41,6 +41,12 @@ LAYERS = [
 OPTIONAL_IMPORTS = {"dask", "distributed", "pyarrow", "plotly", "IPython", "ipywidgets", "cloudpickle",
                     "multiprocessing"}
 PLOTTING = {"matplotlib", "ipywidgets", "plotly", "IPython"}
+#: (module, import) pairs deferred into the function that needs them, for start-up time:
+#: a ``voxslam run`` on recorded data needs neither (issue 17, measured with -X importtime)
+DEFERRED_IMPORTS = {
+    ("voxslam.cli", "voxslam.sweeps"): "scipy.stats and pandas, 1.4 s, only for `voxslam sweep`",
+    ("voxslam.data.simulator.path", "scipy.interpolate"): "0.6 s, only when a sequence is simulated",
+}
 
 
 def _module_name(path: Path) -> str:
@@ -143,8 +149,9 @@ def test_no_import_cycles():
 def test_imports_inside_functions_only_for_optional_dependencies():
     modules = _modules()
     bad = [f"{path.relative_to(ROOT)}:{line} imports {target} inside a function"
-           for path in modules.values() for line, target, top in _imports(path, modules)
-           if not top and target.split(".")[0] not in OPTIONAL_IMPORTS]
+           for name, path in modules.items() for line, target, top in _imports(path, modules)
+           if not top and target.split(".")[0] not in OPTIONAL_IMPORTS
+           and not any(name == m and (target == t or target.startswith(t + ".")) for m, t in DEFERRED_IMPORTS)]
     assert not bad, "\n".join(bad)
 
 
@@ -237,3 +244,11 @@ def test_widgets_never_capture_output_through_the_frontend():
                 continue  # other context managers are fine
             bad.append(f"{name}: {line}")
     assert not bad, "frontend-captured widget output:\n" + "\n".join(bad)
+
+
+def test_the_command_line_starts_without_the_deferred_imports():
+    """``voxslam run`` on recorded data pays no import it does not use (issue 17)."""
+    code = ("import sys, voxslam.cli; print(' '.join(m for m in ('pandas', 'scipy.stats', 'scipy.interpolate', "
+            "'voxslam.sweeps') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip() == "", f"imported at start-up: {out.stdout.strip()}"

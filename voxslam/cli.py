@@ -19,7 +19,6 @@ from .core.errors import DatasetError, VoxslamError, VoxslamWarning
 from .data import default_dataset, describe, open_dataset
 from .data.checks import ON_EMPTY
 from .data.simulator import simulate_default
-from .sweeps import plan, resolve_cell_function, sweep
 from .validation.evaluation import evaluate_files
 from .validation.results import check_output_root, report_folder, write_results
 from .validation.tables import format_trajectory_metrics, summary_table
@@ -105,6 +104,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweeps import plan, resolve_cell_function, sweep  # here: scipy.stats and pandas (1.4 s) serve sweeps only
+
     cell_fn = resolve_cell_function(args.cell)
     if args.dry_run:
         spec, cells, todo = plan(args.spec, retry_failed=not args.no_retry, progress=not args.quiet)

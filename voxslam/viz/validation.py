@@ -14,6 +14,7 @@ import numpy as np
 
 from ..validation import metrics as M
 from .common import ESTIMATE_COLORS, PALETTE
+from .render import FigureJob, save_figures
 
 __all__ = [
     "plot_trajectory_overlay",
@@ -25,6 +26,7 @@ __all__ = [
     "plot_map_error_histograms",
     "plot_fscore_vs_tau",
     "run_curves",
+    "run_figures",
     "save_run_plots",
 ]
 
@@ -177,45 +179,43 @@ def run_curves(result, *, drift_lengths=(1.0, 2.0, 3.0, 4.0, 5.0), drift_step: i
     return out
 
 
-def save_run_plots(result, folder: str | Path) -> list[Path]:
-    """Write the standard plots of one run as PNG files into ``folder``; returns the paths."""
+def save_run_plots(result, folder: str | Path, *, processes: int | None = None) -> list[Path]:
+    """Write the standard plots of one run as PNG files into ``folder``; returns the paths.
+
+    ``processes`` as in :func:`voxslam.viz.render.save_figures` (by default two where the
+    machine allows: the files are the same, drawn in about half the time)."""
     matplotlib.use("Agg", force=False)
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    curves = run_curves(result)
-    written = []
+    return save_figures(run_figures(result, run_curves(result)), folder, processes=processes)
 
-    def save(fig, name):
-        path = folder / name
-        fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
 
-    if curves["ate"] is not None:
-        fig, ax = plt.subplots(figsize=(6, 6))
-        plot_trajectory_overlay(result.ground_truth.positions, curves["ate"].aligned_positions, ax,
-                                keyframes=_keyframe_rows(result), title=f"{result.name}: trajectory")
-        save(fig, "trajectory.png")
-        fig, ax = plt.subplots(figsize=(7, 3.5))
-        plot_ate_over_time(result.ground_truth.stamps, curves["ate"].errors, ax)
-        save(fig, "ate_over_time.png")
-        fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
-        plot_rpe_histograms(curves["rpe"], axes)
-        save(fig, "rpe_histograms.png")
+def run_figures(result, curves: dict) -> list[FigureJob]:
+    """The standard plots of one run (see :func:`save_run_plots`) as ``(file name, draw)``
+    jobs, from :func:`run_curves`' ``curves``; only those whose curves exist."""
+    jobs: list[FigureJob] = []
+
+    def figure(name, size, plot, ncols=1):
+        def draw():
+            fig, ax = plt.subplots(1, ncols, figsize=size)
+            plot(ax)
+            return fig
+        jobs.append((name, draw))
+
+    ate = curves["ate"]
+    if ate is not None:
+        figure("trajectory.png", (6, 6), lambda ax: plot_trajectory_overlay(
+            result.ground_truth.positions, ate.aligned_positions, ax, keyframes=_keyframe_rows(result),
+            title=f"{result.name}: trajectory"))
+        figure("ate_over_time.png", (7, 3.5), lambda ax: plot_ate_over_time(result.ground_truth.stamps, ate.errors, ax))
+        figure("rpe_histograms.png", (9, 3.5), lambda axes: plot_rpe_histograms(curves["rpe"], axes), ncols=2)
     if curves["drift"] is not None:
-        fig, ax = plt.subplots(figsize=(6, 3.5))
-        plot_drift_per_length(curves["drift"], ax)
-        save(fig, "drift.png")
+        figure("drift.png", (6, 3.5), lambda ax: plot_drift_per_length(curves["drift"], ax))
     if curves["chamfer"] is not None:
-        fig, ax = plt.subplots(figsize=(7, 3.5))
-        plot_map_error_histograms(curves["chamfer"], ax)
-        save(fig, "map_errors.png")
-        fig, ax = plt.subplots(figsize=(6, 3.5))
-        plot_fscore_vs_tau(curves["chamfer"], ax)
-        save(fig, "fscore_vs_tau.png")
-    return written
+        figure("map_errors.png", (7, 3.5), lambda ax: plot_map_error_histograms(curves["chamfer"], ax))
+        figure("fscore_vs_tau.png", (6, 3.5), lambda ax: plot_fscore_vs_tau(curves["chamfer"], ax))
+    return jobs
 
 
 def _keyframe_rows(result) -> np.ndarray:

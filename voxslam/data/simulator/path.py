@@ -24,7 +24,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from ...core import se3
 from ...core.trajectory import Trajectory
@@ -168,6 +167,8 @@ def hand_held_path(stamps: np.ndarray, rng: np.random.Generator, *, waypoints=DE
     wp = np.array([[w.x, w.y, w.z, w.yaw_deg, w.pitch_deg] for w in waypoints], dtype=np.float64)
     times = waypoint_times(waypoints)
     times *= duration / times[-1]
+    from scipy.interpolate import CubicSpline  # here: 0.6 s of import a run on recorded data never needs
+
     spline = CubicSpline(times, wp, axis=0, bc_type="clamped")
     t = np.clip(stamps, 0.0, duration)
     state = spline(t)
