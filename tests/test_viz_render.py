@@ -53,3 +53,24 @@ def test_a_failing_child_costs_no_plot(tmp_path):
     paths = save_figures(_jobs(fail_outside=os.getpid()), tmp_path, processes=2)
     assert all(p.is_file() and p.stat().st_size > 0 for p in paths)
     assert _contents(paths) == _contents(save_figures(_jobs(), tmp_path, processes=1))
+
+
+@needs_fork
+def test_a_hanging_child_is_killed_and_its_plots_drawn_here(tmp_path, monkeypatch):
+    import voxslam.viz.render as render
+
+    parent = os.getpid()
+    monkeypatch.setattr(render, "CHILD_MIN_WAIT_S", 0.5)
+    monkeypatch.setattr(render, "CHILD_WAIT_FACTOR", 0.0)
+
+    def hang_outside_parent():
+        if os.getpid() != parent:
+            import time
+            time.sleep(3600)  # as a child stuck on a lock would
+        fig, ax = plt.subplots(figsize=(3, 2))
+        ax.plot([0, 1], [1, 0])
+        return fig
+
+    jobs = [(f"h{k}.png", hang_outside_parent) for k in range(2)]
+    paths = save_figures(jobs, tmp_path, processes=2)
+    assert all(p.is_file() and p.stat().st_size > 0 for p in paths)

@@ -8,19 +8,26 @@ on a 2-core machine. The files are the same either way: each figure is drawn by 
 code with the same settings. The child only draws and writes its files (its standard
 output and error go to ``os.devnull``, it ends with ``os._exit``); if it fails in any way,
 its figures are drawn again in the calling process, so a failed child costs time, never a
-plot.
+plot. A child still running long after the parent has drawn its own share (a fork taken
+while another thread held a lock can hang) is killed and treated as failed.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import signal
+import time
 from pathlib import Path
 from typing import Callable
 
 import matplotlib.pyplot as plt
 
 __all__ = ["FigureJob", "save_figures"]
+
+#: the child may take this many times the parent's own drawing time (at least CHILD_MIN_WAIT_S) before it is killed
+CHILD_WAIT_FACTOR = 10.0
+CHILD_MIN_WAIT_S = 30.0
 
 #: ``(file name, function drawing the figure and returning it)``
 FigureJob = tuple[str, Callable[[], "plt.Figure"]]
@@ -39,6 +46,24 @@ def _save(job: FigureJob, folder: Path, dpi: int) -> Path:
 
 def _can_fork() -> bool:
     return hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
+
+
+def _wait_child(pid: int, timeout: float) -> bool:
+    """Reap the child ``pid``; ``True`` if it exited with 0 within ``timeout`` s (else it is
+    killed and ``False``)."""
+    deadline = time.perf_counter() + timeout
+    delay = 0.005
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            return os.waitstatus_to_exitcode(status) == 0
+        if time.perf_counter() > deadline:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            return False
+        time.sleep(delay)
+        delay = min(2 * delay, 0.05)
 
 
 def save_figures(jobs: list[FigureJob], folder: str | Path, *, dpi: int = 110,
@@ -64,12 +89,13 @@ def save_figures(jobs: list[FigureJob], folder: str | Path, *, dpi: int = 110,
             pass
         finally:
             os._exit(code)
+    started = time.perf_counter()
     try:
         for job in mine:
             _save(job, folder, dpi)
     finally:
-        _, status = os.waitpid(pid, 0)
-    if os.waitstatus_to_exitcode(status) != 0 or not all((folder / name).is_file() for name, _ in theirs):
+        ok = _wait_child(pid, max(CHILD_MIN_WAIT_S, CHILD_WAIT_FACTOR * (time.perf_counter() - started)))
+    if not ok or not all((folder / name).is_file() for name, _ in theirs):
         for job in theirs:  # the child failed: draw its figures here
             _save(job, folder, dpi)
     return [folder / name for name, _ in jobs]
