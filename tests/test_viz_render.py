@@ -40,11 +40,12 @@ def _contents(paths):
 def test_two_processes_write_the_same_files_as_one(tmp_path):
     (tmp_path / "one").mkdir()
     (tmp_path / "two").mkdir()
+    open_before = set(plt.get_fignums())  # other tests may leave figures open
     one = save_figures(_jobs(), tmp_path / "one", processes=1)
     two = save_figures(_jobs(), tmp_path / "two", processes=2)
     assert [p.name for p in one] == [p.name for p in two] == [f"figure_{k}.png" for k in range(5)]
     assert _contents(one) == _contents(two)
-    assert not plt.get_fignums()  # every figure closed
+    assert set(plt.get_fignums()) == open_before  # every figure it drew is closed
 
 
 @needs_fork
