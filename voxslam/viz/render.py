@@ -1,33 +1,49 @@
-"""Write several matplotlib figures to PNG files, on two processes where that is possible.
+"""Write several matplotlib figures to PNG files, on two processes where that is safe.
 
-Drawing a figure to PNG is matplotlib's pure-Python and single-threaded text layout and
+Drawing a figure to PNG is matplotlib's pure-Python, single-threaded text layout and
 rasterisation: ~0.2 s per figure here, the largest cost of writing a run folder after its
-metrics. :func:`save_figures` draws every second figure in a forked child process (POSIX
-with two or more cores), so the six plots of a run take about half their sequential time
-on a 2-core machine. The files are the same either way: each figure is drawn by the same
-code with the same settings. The child only draws and writes its files (its standard
-output and error go to ``os.devnull``, it ends with ``os._exit``); if it fails in any way,
-its figures are drawn again in the calling process, so a failed child costs time, never a
-plot. A child still running long after the parent has drawn its own share (a fork taken
-while another thread held a lock can hang) is killed and treated as failed.
+metrics. :func:`save_figures` draws every second figure in a forked child process, so the
+six plots of a run take about half their sequential time on a 2-core machine. The files are
+the same either way: each figure is drawn by the same code with the same settings.
+
+The child only draws and writes its files: its standard output and error (Python's and file
+descriptors 1 and 2) go to ``os.devnull``, it reports success through a pipe once every
+file is written, and it ends with ``os._exit``. If it does not report success, its figures
+are drawn again in the calling process (with a warning), so a failed child costs time, never
+a plot. It may take :data:`CHILD_WAIT_FACTOR` times the parent's own drawing time after the
+parent is done (at least :data:`CHILD_MIN_WAIT_S`) before it is killed. The parent kills it
+at once if its own drawing fails or is interrupted.
+
+Two processes are used only where a fork is safe and useful: POSIX ``os.fork``, no other
+Python thread alive (a lock held by one at the fork would stay held in the child), not
+inside a worker of a process pool (its siblings already use the cores), and at least two
+cores allowed to this process.
 """
 
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import os
+import select
 import signal
+import threading
 import time
+import warnings
 from pathlib import Path
 from typing import Callable
 
 import matplotlib.pyplot as plt
 
+from ..core.errors import VoxslamWarning
+
 __all__ = ["FigureJob", "save_figures"]
 
-#: the child may take this many times the parent's own drawing time (at least CHILD_MIN_WAIT_S) before it is killed
+#: after the parent has drawn its share, the child may run this many times the parent's drawing time ...
 CHILD_WAIT_FACTOR = 10.0
+#: ... and at least this long (s), before it is killed
 CHILD_MIN_WAIT_S = 30.0
+_SUCCESS = b"ok"
 
 #: ``(file name, function drawing the figure and returning it)``
 FigureJob = tuple[str, Callable[[], "plt.Figure"]]
@@ -44,58 +60,100 @@ def _save(job: FigureJob, folder: Path, dpi: int) -> Path:
     return folder / name
 
 
-def _can_fork() -> bool:
-    return hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
-def _wait_child(pid: int, timeout: float) -> bool:
-    """Reap the child ``pid``; ``True`` if it exited with 0 within ``timeout`` s (else it is
-    killed and ``False``)."""
-    deadline = time.perf_counter() + timeout
-    delay = 0.005
-    while True:
-        done, status = os.waitpid(pid, os.WNOHANG)
-        if done:
-            return os.waitstatus_to_exitcode(status) == 0
-        if time.perf_counter() > deadline:
-            with contextlib.suppress(OSError):
-                os.kill(pid, signal.SIGKILL)
+def _fork_is_safe() -> bool:
+    return (hasattr(os, "fork") and threading.active_count() == 1 and multiprocessing.parent_process() is None
+            and _cores() >= 2)
+
+
+def _draw_in_child(jobs: list[FigureJob], folder: Path, dpi: int, report: int) -> None:
+    """The child's whole life: draw, report success on ``report``, exit (never returns)."""
+    code = 1
+    try:
+        signal.pthread_sigmask(signal.SIG_SETMASK, set())
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+            for job in jobs:
+                _save(job, folder, dpi)
+        os.write(report, _SUCCESS)
+        code = 0
+    except BaseException:  # noqa: BLE001 - reported by the missing success message, redrawn by the parent
+        pass
+    finally:
+        os._exit(code)
+
+
+def _child_result(pid: int, report: int, timeout: float | None) -> bool:
+    """Wait for the child's report on ``report`` (at most ``timeout`` s; ``None``: kill it
+    now), then reap the child. ``True`` if it reported success."""
+    message = b""
+    try:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while deadline is not None:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([report], [], [], left)[0]:
+                break
+            chunk = os.read(report, 16)
+            if not chunk:  # the child closed its end: it has finished, one way or another
+                return message == _SUCCESS
+            message += chunk
+        with contextlib.suppress(OSError):  # still running: hung or not wanted any more
+            os.kill(pid, signal.SIGKILL)
+        return False
+    finally:
+        os.close(report)
+        with contextlib.suppress(ChildProcessError):  # another handler may have reaped it
             os.waitpid(pid, 0)
-            return False
-        time.sleep(delay)
-        delay = min(2 * delay, 0.05)
 
 
 def save_figures(jobs: list[FigureJob], folder: str | Path, *, dpi: int = 110,
                  processes: int | None = None) -> list[Path]:
     """Draw each job's figure and write it as ``folder / name`` (PNG); returns the paths in
-    job order. ``processes``: 1 draws everything here; 2 (the default where ``os.fork``
-    exists and the machine has two cores or more) draws every second figure in a forked
-    child."""
+    job order. ``processes``: 1 draws everything here; 2 or more (the default where a fork
+    is safe and useful, see the module) draws every second figure in a forked child."""
     folder = Path(folder)
-    processes = (2 if _can_fork() else 1) if processes is None else int(processes)
-    if processes < 2 or len(jobs) < 2 or not hasattr(os, "fork"):
+    two = _fork_is_safe() if processes is None else (int(processes) >= 2 and hasattr(os, "fork")
+                                                     and threading.active_count() == 1)
+    if not two or len(jobs) < 2:
         return [_save(job, folder, dpi) for job in jobs]
     mine, theirs = jobs[0::2], jobs[1::2]
-    pid = os.fork()
-    if pid == 0:  # the child: draw its share, report success by the exit code, never return
-        code = 1
-        try:
-            with open(os.devnull, "w") as null, contextlib.redirect_stdout(null), contextlib.redirect_stderr(null):
-                for job in theirs:
-                    _save(job, folder, dpi)
-            code = 0
-        except BaseException:  # noqa: BLE001 - reported by the exit code, redrawn by the parent
-            pass
-        finally:
-            os._exit(code)
+    report, child_end = os.pipe()
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        with warnings.catch_warnings():
+            # Python >= 3.12 warns on any fork of a process with native threads (numpy's BLAS
+            # pool); the child only draws, and a hung child is killed (see the module)
+            warnings.simplefilter("ignore", DeprecationWarning)
+            pid = os.fork()
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        os.close(report)
+        os.close(child_end)
+        raise
+    if pid == 0:
+        os.close(report)
+        _draw_in_child(theirs, folder, dpi, child_end)
+    os.close(child_end)
+    signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
     started = time.perf_counter()
+    timeout = None  # if the parent's own drawing fails or is interrupted: kill the child at once
     try:
         for job in mine:
             _save(job, folder, dpi)
+        timeout = max(CHILD_MIN_WAIT_S, CHILD_WAIT_FACTOR * (time.perf_counter() - started))
     finally:
-        ok = _wait_child(pid, max(CHILD_MIN_WAIT_S, CHILD_WAIT_FACTOR * (time.perf_counter() - started)))
-    if not ok or not all((folder / name).is_file() for name, _ in theirs):
-        for job in theirs:  # the child failed: draw its figures here
+        ok = _child_result(pid, report, timeout)
+    if not ok:
+        warnings.warn(f"plots: the second drawing process did not finish; its {len(theirs)} figure(s) were drawn "
+                      "in this one", VoxslamWarning, stacklevel=2)
+        for job in theirs:
             _save(job, folder, dpi)
     return [folder / name for name, _ in jobs]
