@@ -110,9 +110,20 @@ def test_a_failing_parent_kills_the_child_at_once(tmp_path):
 
 
 @needs_fork
+def test_a_progress_bar_left_behind_does_not_prevent_the_fork(tmp_path):
+    from tqdm import tqdm
+
+    for _ in tqdm(range(3), disable=False, mininterval=0.0, file=open(os.devnull, "w")):
+        pass  # tqdm's monitor (a daemon thread) may stay alive after the bar
+    paths = save_figures(_jobs(tmp_path, count=2), tmp_path, processes=2)
+    assert _drawn_by(tmp_path, paths)[1] != os.getpid()
+    _no_child_left()
+
+
+@needs_fork
 def test_no_fork_while_another_thread_is_alive(tmp_path):
     release = threading.Event()
-    thread = threading.Thread(target=release.wait)
+    thread = threading.Thread(target=release.wait)  # non-daemon: work in progress
     thread.start()
     try:
         paths = save_figures(_jobs(tmp_path), tmp_path, processes=2)

@@ -15,9 +15,11 @@ parent is done (at least :data:`CHILD_MIN_WAIT_S`) before it is killed. The pare
 at once if its own drawing fails or is interrupted.
 
 Two processes are used only where a fork is safe and useful: POSIX ``os.fork``, no other
-Python thread alive (a lock held by one at the fork would stay held in the child), not
-inside a worker of a process pool (its siblings already use the cores), and at least two
-cores allowed to this process.
+non-daemon Python thread alive (work in progress there could hold a lock the child needs),
+not inside a worker of a process pool (its siblings already use the cores), and at least
+two cores allowed to this process. Daemon threads (tqdm's monitor, which any progress bar
+leaves running) do not prevent the fork; a child that hangs on a lock one of them held is
+killed at its deadline, as above.
 """
 
 from __future__ import annotations
@@ -67,9 +69,14 @@ def _cores() -> int:
         return os.cpu_count() or 1
 
 
+def _busy_threads() -> bool:
+    """Is a non-daemon thread other than this one alive?"""
+    me = threading.current_thread()
+    return any(t is not me and not t.daemon and t.is_alive() for t in threading.enumerate())
+
+
 def _fork_is_safe() -> bool:
-    return (hasattr(os, "fork") and threading.active_count() == 1 and multiprocessing.parent_process() is None
-            and _cores() >= 2)
+    return hasattr(os, "fork") and not _busy_threads() and multiprocessing.parent_process() is None and _cores() >= 2
 
 
 def _draw_in_child(jobs: list[FigureJob], folder: Path, dpi: int, report: int) -> None:
@@ -120,8 +127,7 @@ def save_figures(jobs: list[FigureJob], folder: str | Path, *, dpi: int = 110,
     job order. ``processes``: 1 draws everything here; 2 or more (the default where a fork
     is safe and useful, see the module) draws every second figure in a forked child."""
     folder = Path(folder)
-    two = _fork_is_safe() if processes is None else (int(processes) >= 2 and hasattr(os, "fork")
-                                                     and threading.active_count() == 1)
+    two = _fork_is_safe() if processes is None else int(processes) >= 2 and hasattr(os, "fork") and not _busy_threads()
     if not two or len(jobs) < 2:
         return [_save(job, folder, dpi) for job in jobs]
     mine, theirs = jobs[0::2], jobs[1::2]
