@@ -47,13 +47,31 @@ def _drawn_by(folder, paths):
     return [int((folder / f"{p.name}.pid").read_text()) for p in paths]
 
 
-def _no_child_left():
-    with pytest.raises(ChildProcessError):
-        os.waitpid(-1, os.WNOHANG)
+@pytest.fixture(autouse=True)
+def forks(monkeypatch):
+    """The pids of the children ``save_figures`` forks in the test."""
+    pids = []
+    fork = os.fork
+
+    def recording_fork():
+        pid = fork()
+        if pid:
+            pids.append(pid)
+        return pid
+
+    monkeypatch.setattr(os, "fork", recording_fork)
+    return pids
+
+
+def _no_child_left(pids):
+    """Every forked child has been reaped (other tests' children may still run)."""
+    for pid in pids:
+        with pytest.raises(ChildProcessError):
+            os.waitpid(pid, os.WNOHANG)
 
 
 @needs_fork
-def test_two_processes_write_the_same_files_as_one_and_the_child_draws_its_share(tmp_path):
+def test_two_processes_write_the_same_files_as_one_and_the_child_draws_its_share(tmp_path, forks):
     one, two = tmp_path / "one", tmp_path / "two"
     one.mkdir()
     two.mkdir()
@@ -67,11 +85,12 @@ def test_two_processes_write_the_same_files_as_one_and_the_child_draws_its_share
     by = _drawn_by(two, paths_two)
     assert by[0::2] == [me] * 3 and len(set(by[1::2])) == 1 and by[1] != me  # figures 1 and 3: the child
     assert set(plt.get_fignums()) == open_before  # every figure it drew is closed
-    _no_child_left()
+    assert len(forks) == 1
+    _no_child_left(forks)
 
 
 @needs_fork
-def test_a_failing_child_costs_no_plot(tmp_path):
+def test_a_failing_child_costs_no_plot(tmp_path, forks):
     def fail():
         raise RuntimeError("drawn in the child")
 
@@ -82,11 +101,12 @@ def test_a_failing_child_costs_no_plot(tmp_path):
     reference.mkdir()
     assert [p.read_bytes() for p in paths] == [p.read_bytes() for p in save_figures(_jobs(reference), reference,
                                                                                        processes=1)]
-    _no_child_left()
+    assert len(forks) == 1
+    _no_child_left(forks)
 
 
 @needs_fork
-def test_a_hanging_child_is_killed_and_its_plots_drawn_here(tmp_path, monkeypatch):
+def test_a_hanging_child_is_killed_and_its_plots_drawn_here(tmp_path, monkeypatch, forks):
     monkeypatch.setattr(render, "CHILD_MIN_WAIT_S", 0.5)
     monkeypatch.setattr(render, "CHILD_WAIT_FACTOR", 0.0)
     started = time.monotonic()
@@ -95,33 +115,36 @@ def test_a_hanging_child_is_killed_and_its_plots_drawn_here(tmp_path, monkeypatc
     assert time.monotonic() - started < 20.0
     assert all(p.is_file() and p.stat().st_size > 0 for p in paths)
     assert _drawn_by(tmp_path, paths) == [os.getpid()] * 2
-    _no_child_left()
+    assert len(forks) == 1
+    _no_child_left(forks)
 
 
 @needs_fork
-def test_a_failing_parent_kills_the_child_at_once(tmp_path):
+def test_a_failing_parent_kills_the_child_at_once(tmp_path, forks):
     jobs = _jobs(tmp_path, misbehave=lambda: time.sleep(3600), count=2)
     jobs[0] = ("broken.png", lambda: (_ for _ in ()).throw(ValueError("the parent's figure fails")))
     started = time.monotonic()
     with pytest.raises(ValueError, match="parent's figure"):
         save_figures(jobs, tmp_path, processes=2)
     assert time.monotonic() - started < 10.0  # not the child's 30 s allowance
-    _no_child_left()
+    assert len(forks) == 1
+    _no_child_left(forks)
 
 
 @needs_fork
-def test_a_progress_bar_left_behind_does_not_prevent_the_fork(tmp_path):
+def test_a_progress_bar_left_behind_does_not_prevent_the_fork(tmp_path, forks):
     from tqdm import tqdm
 
     for _ in tqdm(range(3), disable=False, mininterval=0.0, file=open(os.devnull, "w")):
         pass  # tqdm's monitor (a daemon thread) may stay alive after the bar
     paths = save_figures(_jobs(tmp_path, count=2), tmp_path, processes=2)
     assert _drawn_by(tmp_path, paths)[1] != os.getpid()
-    _no_child_left()
+    assert len(forks) == 1
+    _no_child_left(forks)
 
 
 @needs_fork
-def test_no_fork_while_another_thread_is_alive(tmp_path):
+def test_no_fork_while_another_thread_is_alive(tmp_path, forks):
     release = threading.Event()
     thread = threading.Thread(target=release.wait)  # non-daemon: work in progress
     thread.start()
@@ -131,3 +154,4 @@ def test_no_fork_while_another_thread_is_alive(tmp_path):
         release.set()
         thread.join()
     assert _drawn_by(tmp_path, paths) == [os.getpid()] * 5
+    assert not forks
