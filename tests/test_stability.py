@@ -25,6 +25,7 @@ import pytest
 import voxslam
 from voxslam.core.config import Config
 from voxslam.core.frame import Frame
+from voxslam.localization.sensitivity import jittered
 from voxslam.pipeline import Session, make_localizer, run
 from voxslam.validation import metrics
 
@@ -69,9 +70,8 @@ def _run(frames: list[Frame], threads: int = 1, method: str = "default") -> tupl
 
 
 def _jittered(frames: list[Frame], sigma: float, seed: int = 13) -> list[Frame]:
-    rng = np.random.default_rng(seed)
-    return [Frame(f.index, f.stamp, f.points + rng.normal(0.0, sigma, f.points.shape), f.colors, f.gt_pose,
-                  f.pixels, f.image_shape, f.meta) for f in frames]
+    rng = np.random.default_rng(seed)  # one stream over the frames, in order
+    return [jittered(f, sigma, rng) for f in frames]
 
 
 _PLAIN: dict[str, tuple[np.ndarray, float]] = {}
