@@ -116,8 +116,9 @@ def _table_lookup_many(tkeys, tslot, keys):
 
 
 @nb.njit(cache=True, nogil=True)
-def _voxel_centroids(points, voxel, min_range, max_range, off):
+def _voxel_centroids(points, voxel, min_range, max_range, off, values):
     n = points.shape[0]
+    nv = values.shape[1]
     inv = 1.0 / voxel
     lo2 = min_range * min_range
     hi2 = max_range * max_range if max_range > 0.0 else 1e300
@@ -143,6 +144,7 @@ def _voxel_centroids(points, voxel, min_range, max_range, off):
     tkeys = np.full(cap, _EMPTY, np.int64)
     tslot = np.empty(cap, np.int64)
     sums = np.zeros((changes, 3))
+    vsums = np.zeros((changes, nv))
     cnt = np.zeros(changes, np.int64)
     m = 0
     last = _EMPTY
@@ -179,18 +181,23 @@ def _voxel_centroids(points, voxel, min_range, max_range, off):
         ay += points[i, 1]
         az += points[i, 2]
         ac += 1
+        for v in range(nv):
+            vsums[s, v] += values[i, v]
     if s >= 0:
         sums[s, 0] += ax
         sums[s, 1] += ay
         sums[s, 2] += az
         cnt[s] += ac
     out = np.empty((m, 3))
+    vout = np.empty((m, nv))
     for j in range(m):
         c = cnt[j]
         out[j, 0] = sums[j, 0] / c
         out[j, 1] = sums[j, 1] / c
         out[j, 2] = sums[j, 2] / c
-    return out, cnt[:m].copy()
+        for v in range(nv):
+            vout[j, v] = vsums[j, v] / c
+    return out, cnt[:m].copy(), vout
 
 
 @nb.njit(cache=True, inline="always")
@@ -363,6 +370,81 @@ def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, vi
         quality[i] = (e1 - e0) / max(e2, 1e-30)  # planarity in [0, 1]
 
 
+@nb.njit(cache=True, nogil=True)
+def _intensity_gradients(which, map_pts, map_nrm, map_int, tkeys, tslot, voxel, off, radius, grads):
+    """Intensity gradient on the tangent plane of map cells ``which`` (Park et al.'s eq. 10
+    over the map points within ``radius``): the ``g`` with ``g . n = 0`` minimizing
+    ``sum (I_j - I_i - g . d_j)^2``, ``d_j`` the neighbour's offset projected on the plane
+    (1/m; zero without an intensity, a normal or two neighbours off one line)."""
+    inv = 1.0 / voxel
+    r = int(np.ceil(radius * inv))
+    rad2 = radius * radius
+    a = np.empty((3, 3))
+    b = np.empty(3)
+    for w in range(which.shape[0]):
+        i = which[w]
+        grads[i, 0] = grads[i, 1] = grads[i, 2] = 0.0
+        ii = map_int[i]
+        nx, ny, nz = map_nrm[i, 0], map_nrm[i, 1], map_nrm[i, 2]
+        if ii != ii or nx * nx + ny * ny + nz * nz == 0.0:
+            continue
+        x, y, z = map_pts[i, 0], map_pts[i, 1], map_pts[i, 2]
+        ix = np.int64(np.floor(x * inv + off[0]))
+        iy = np.int64(np.floor(y * inv + off[1]))
+        iz = np.int64(np.floor(z * inv + off[2]))
+        a[:, :] = 0.0
+        b[:] = 0.0
+        c = 0
+        for dx in range(-r, r + 1):
+            for dy in range(-r, r + 1):
+                for dz in range(-r, r + 1):
+                    s = _lookup(tkeys, tslot, _key(ix + dx, iy + dy, iz + dz))
+                    if s < 0 or s == i or map_int[s] != map_int[s]:
+                        continue
+                    ex = map_pts[s, 0] - x
+                    ey = map_pts[s, 1] - y
+                    ez = map_pts[s, 2] - z
+                    if ex * ex + ey * ey + ez * ez > rad2:
+                        continue
+                    en = ex * nx + ey * ny + ez * nz
+                    ex -= en * nx
+                    ey -= en * ny
+                    ez -= en * nz
+                    di = map_int[s] - ii
+                    a[0, 0] += ex * ex
+                    a[0, 1] += ex * ey
+                    a[0, 2] += ex * ez
+                    a[1, 1] += ey * ey
+                    a[1, 2] += ey * ez
+                    a[2, 2] += ez * ez
+                    b[0] += ex * di
+                    b[1] += ey * di
+                    b[2] += ez * di
+                    c += 1
+        if c < 2:
+            continue
+        tr = a[0, 0] + a[1, 1] + a[2, 2]
+        if tr <= 0.0:
+            continue
+        a[1, 0] = a[0, 1]
+        a[2, 0] = a[0, 2]
+        a[2, 1] = a[1, 2]
+        # the normal's direction pinned to zero, a tiny ridge for neighbours on one line
+        a[0, 0] += tr * (nx * nx + 1e-3)
+        a[1, 1] += tr * (ny * ny + 1e-3)
+        a[2, 2] += tr * (nz * nz + 1e-3)
+        a[0, 1] += tr * nx * ny
+        a[1, 0] += tr * nx * ny
+        a[0, 2] += tr * nx * nz
+        a[2, 0] += tr * nx * nz
+        a[1, 2] += tr * ny * nz
+        a[2, 1] += tr * ny * nz
+        g = np.linalg.solve(a, b)
+        grads[i, 0] = g[0]
+        grads[i, 1] = g[1]
+        grads[i, 2] = g[2]
+
+
 @nb.njit(cache=True, inline="always")
 def _irls_weight(kernel, res, scale):
     """IRLS weight of residual ``res`` for kernel id ``kernel`` at ``scale`` (m); -1.0 when
@@ -444,9 +526,12 @@ def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kern
 
 @nb.njit(cache=True, nogil=True)
 def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var, voxel, off, kernel, scale, src_var,
-                        sigma_scale, anisotropic, lat_var):
+                        sigma_scale, anisotropic, lat_var, src_int, map_int, map_grad, int_var, int_scale):
     """As :func:`_point_to_plane_system`, with the residual of each point taken from the
-    plane field (see :func:`plane_field_system`) instead of a matched map point."""
+    plane field (see :func:`plane_field_system`) instead of a matched map point; with
+    ``src_int`` (one intensity per source point; empty: none) each kept point adds the
+    residual of the map's intensity field (see :func:`plane_field_system`)."""
+    colour = src_int.shape[0] > 0
     hess = np.zeros((6, 6))
     grad = np.zeros(6)
     jac = np.empty(6)
@@ -536,6 +621,47 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
         cost += w * res * res
         sq += res * res
         n_in += 1
+        if not colour:
+            continue
+        # intensity field: the trilinear blend of the cells' mean intensities (cells without
+        # one left out), its residual against the point's intensity and its exact gradient
+        isum = ival = cx_ = cy_ = cz_ = 0.0
+        for j in range(8):
+            s = slots[j]
+            if s >= 0 and map_int[s] == map_int[s]:
+                # cell c's linear model about its point: I_c + g_c . (p - q_c)
+                dist[j] = (map_int[s] + map_grad[s, 0] * (px - map_pts[s, 0]) + map_grad[s, 1] * (py - map_pts[s, 1])
+                           + map_grad[s, 2] * (pz - map_pts[s, 2]))
+                isum += wts[j]
+                ival += wts[j] * dist[j]
+                cx_ += wts[j] * map_grad[s, 0]
+                cy_ += wts[j] * map_grad[s, 1]
+                cz_ += wts[j] * map_grad[s, 2]
+        if isum <= 0.0:
+            continue
+        ival /= isum
+        cx_ /= isum
+        cy_ /= isum
+        cz_ /= isum
+        for j in range(8):
+            s = slots[j]
+            if s < 0 or map_int[s] != map_int[s]:
+                continue
+            a, b, c = j >> 2, (j >> 1) & 1, j & 1
+            wx = fx if a else 1.0 - fx
+            wy = fy if b else 1.0 - fy
+            wz = fz if c else 1.0 - fz
+            e = (dist[j] - ival) * inv / isum
+            cx_ += (1.0 if a else -1.0) * wy * wz * e
+            cy_ += (1.0 if b else -1.0) * wx * wz * e
+            cz_ += (1.0 if c else -1.0) * wx * wy * e
+        ires = ival - src_int[i]
+        wc = _irls_weight(kernel, ires, int_scale)
+        if wc <= 0.0:
+            continue
+        wc *= isum / int_var
+        _accumulate(hess, grad, jac, px, py, pz, cx_, cy_, cz_, wc, ires)
+        cost += wc * ires * ires
     _symmetrize(hess)
     return hess, grad, cost, sq, n_in
 
@@ -556,7 +682,7 @@ def _points(points: np.ndarray, what: str = "points") -> np.ndarray:
 
 
 def voxel_centroids(points: np.ndarray, voxel_size: float, min_range: float = 0.0,
-                    max_range: float = 0.0, offset=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+                    max_range: float = 0.0, offset=(0.0, 0.0, 0.0), values: np.ndarray | None = None):
     """Voxel-grid downsampling fused with a range crop, in one pass.
 
     Args:
@@ -567,9 +693,13 @@ def voxel_centroids(points: np.ndarray, voxel_size: float, min_range: float = 0.
             ``[min_range, max_range]`` (m); ``max_range <= 0`` disables the upper bound.
         offset: (3,) shift of the grid, in cells (:data:`GRID_OFFSET`: away from the
             faces quantized depth lands on). The centroids are of the unshifted points.
+        values: optional (N,) or (N, K) per-point values (e.g. intensity) to average per
+            cell as well.
     Returns:
         ``(centroids, counts)``: (M, 3) mean of the points of each occupied cell, in the
-        order the cells are first met, and (M,) points per cell.
+        order the cells are first met, and (M,) points per cell; with ``values`` also the
+        (M,) or (M, K) mean of the values of each cell's points:
+        ``(centroids, counts, means)``.
 
     Same operation as :func:`voxslam.localization.preprocess.downsample` (Open3D) with Bonxai's cell
     anchoring; about three times faster on a 640x480 depth frame because consecutive
@@ -578,7 +708,18 @@ def voxel_centroids(points: np.ndarray, voxel_size: float, min_range: float = 0.
     if not voxel_size > 0:
         raise InputError(f"voxel_size must be > 0 m, got {voxel_size}")
     pts = _points(points)
-    return _voxel_centroids(pts, float(voxel_size), float(min_range), float(max_range), _offset(offset))
+    if values is None:
+        vals = np.zeros((len(pts), 0))
+    else:
+        vals = np.asarray(values, dtype=np.float64)
+        if vals.shape[:1] != (len(pts),) or vals.ndim > 2:
+            raise InputError(f"values must have shape (N,) or (N, K) with N = {len(pts)} points, got {vals.shape}")
+        vals = np.ascontiguousarray(vals.reshape(len(pts), -1))
+    cent, counts, means = _voxel_centroids(pts, float(voxel_size), float(min_range), float(max_range),
+                                           _offset(offset), vals)
+    if values is None:
+        return cent, counts
+    return cent, counts, means.reshape((len(cent),) + np.shape(values)[1:])
 
 
 def point_to_plane_system(points: np.ndarray, pose: np.ndarray, idx: np.ndarray, local_map: "LocalMap",
@@ -619,7 +760,8 @@ def point_to_plane_system(points: np.ndarray, pose: np.ndarray, idx: np.ndarray,
 
 def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMap", kernel: str, scale: float,
                        variances: np.ndarray, map_variance: bool = True, sigma_scale: float = 0.0,
-                       lateral_variances: np.ndarray | None = None):
+                       lateral_variances: np.ndarray | None = None, intensities: np.ndarray | None = None,
+                       intensity_sigma: float = 0.02, intensity_scale: float = 0.1):
     """Gauss-Newton normal equations of robust ICP against the map's plane field.
 
     :func:`point_to_plane_system` matches each point to one map point: the nearest, a
@@ -639,11 +781,28 @@ def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMa
     :func:`point_to_plane_system`) plus the blended map variance; IRLS weight: the kernel's at ``scale`` (metres, or ``sigma_scale`` standard
     deviations) times ``W / variance``, so points at the edge of the map fade out.
 
+    With ``intensities`` ((N,) the points' intensities, luma in [0, 1]) every kept point
+    also has a photometric residual, in the style of Park et al.'s coloured ICP (ICCV 2017)
+    but as continuous as the plane field: ``r_I(p) = sum v_c I_c / V - I_s``, the trilinear
+    blend (same weights ``w_c``, over the cells with an intensity, ``V = sum``) of the map
+    cells' mean intensities ``I_c`` minus the point's own (the mean over its frame cell, the
+    same box filter), with the exact gradient ``sum grad(v_c) (I_c - I(p)) / V`` as its
+    direction, weight ``V / intensity_sigma^2`` and the robust kernel at
+    ``intensity_scale``. It constrains what the geometry leaves free (a wall and the floor:
+    the floor's tile edges, a painted band) with the information the colour actually has.
+
     Returns:
         ``(H, g, cost, sum_sq, n_inliers)`` as :func:`point_to_plane_system`; a point counts
-        when some map cell surrounds it and the kernel keeps it.
+        when some map cell surrounds it and the kernel keeps it (``sum_sq`` and the count are
+        the geometric residuals'; ``cost`` includes the photometric ones).
     """
     pts = _points(points)
+    if intensities is None:
+        src_int = np.zeros(0)
+    else:
+        src_int = np.ascontiguousarray(intensities, dtype=np.float64).reshape(-1)
+        if len(src_int) != len(pts):
+            raise InputError(f"intensities ({len(src_int)}) and points ({len(pts)}) differ in length")
     map_var = local_map.variances_view if map_variance else np.zeros(len(local_map.points_view))
     anisotropic = lateral_variances is not None
     tkeys, tslot = local_map._usable_tables
@@ -652,7 +811,8 @@ def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMa
                                KERNELS[kernel],
                                float(scale), variances, float(sigma_scale), anisotropic,
                                np.ascontiguousarray(lateral_variances, dtype=np.float64) if anisotropic
-                               else variances)
+                               else variances, src_int, local_map.intensities_view, local_map._usable_grad,
+                               float(intensity_sigma) ** 2, float(intensity_scale))
 
 
 # ---------------------------------------------------------------------------- the map
@@ -692,12 +852,16 @@ class LocalMap:
         self._quality = np.zeros(0)
         self._count = np.zeros(0, np.int64)
         self._var = np.zeros(0)
+        self._int = np.zeros(0)  # mean intensity of each cell (NaN: none observed)
+        self._grad = np.zeros((0, 3))  # its intensity gradient on the cell's tangent plane (1/m)
         self._keys = np.zeros(0, np.int64)
         self._seen = np.zeros(0, np.int64)  # insertion counter of each cell's last observation
         self._inserts = 0
         self._usable = np.zeros((0, 3))  # points of cells with a normal (ICP targets)
         self._usable_nrm = np.zeros((0, 3))
         self._usable_var = np.zeros(0)
+        self._usable_int = np.zeros(0)
+        self._usable_grad = np.zeros((0, 3))
         self._tables = _build_table(self._keys)
         self._usable_tables = _build_table(self._keys)
 
@@ -733,19 +897,31 @@ class LocalMap:
         return self._usable_var
 
     @property
+    def intensities_view(self) -> np.ndarray:
+        return self._usable_int
+
+    @property
+    def intensities(self) -> np.ndarray:
+        """(M,) mean intensity of each cell (NaN where no intensity was given); a copy."""
+        return self._int.copy()
+
+    @property
     def variances(self) -> np.ndarray:
         """(M,) variance (m^2) of each cell's point, from the variances given to :meth:`insert`."""
         return self._var.copy()
 
     # ---------------------------------------------------------------- update
-    def insert(self, points_world: np.ndarray, origin: np.ndarray, variances: np.ndarray | None = None) -> int:
+    def insert(self, points_world: np.ndarray, origin: np.ndarray, variances: np.ndarray | None = None,
+               intensities: np.ndarray | None = None) -> int:
         """Add a downsampled cloud (world frame) seen from ``origin`` (3,), metres.
 
         New cells take the point; known cells move their point towards it (running mean
         of at most ``max_averaged`` views). Normals of every touched cell are recomputed
         from the map around it and oriented towards ``origin``. ``variances`` (N,) are the
         points' variances (m^2, e.g. from the depth-noise model); each cell tracks the
-        variance of its running mean (zeros when not given).
+        variance of its running mean (zeros when not given). ``intensities`` (N,) are the
+        points' intensities (luma in [0, 1]); each cell keeps their running mean as its
+        points (NaN until one is given).
 
         Returns:
             The number of new cells.
@@ -763,6 +939,13 @@ class LocalMap:
         pts = np.stack([np.bincount(inverse, weights=pts[:, j], minlength=len(keys)) for j in range(3)], axis=1)
         pts /= counts[:, None]  # mean of the cloud's points per map cell
         var = np.bincount(inverse, weights=var, minlength=len(keys)) / counts**2
+        if intensities is None:
+            inten = np.full(len(keys), np.nan)
+        else:
+            inten = np.asarray(intensities, dtype=np.float64).reshape(-1)
+            if len(inten) != len(inverse):
+                raise InputError(f"intensities ({len(inten)}) and points ({len(inverse)}) differ in length")
+            inten = np.bincount(inverse, weights=inten, minlength=len(keys)) / counts
         slots = _table_lookup_many(self._tables[0], self._tables[1], keys)
         known = slots >= 0
         self._inserts += 1
@@ -772,6 +955,9 @@ class LocalMap:
             c = np.minimum(self._count[s], self.max_averaged - 1)
             self._pts[s] = (self._pts[s] * c[:, None] + pts[known]) / (c[:, None] + 1)
             self._var[s] = (self._var[s] * c**2 + var[known]) / (c + 1) ** 2
+            old_int, new_int = self._int[s], inten[known]
+            self._int[s] = np.where(np.isnan(old_int), new_int,
+                                    np.where(np.isnan(new_int), old_int, (old_int * c + new_int) / (c + 1)))
             self._count[s] += 1
         n_new = int((~known).sum())
         start = len(self._pts)
@@ -780,6 +966,8 @@ class LocalMap:
         self._count = np.concatenate([self._count, np.ones(n_new, np.int64)])
         self._seen = np.concatenate([self._seen, np.full(n_new, self._inserts, np.int64)])
         self._var = np.concatenate([self._var, var[~known]])
+        self._int = np.concatenate([self._int, inten[~known]])
+        self._grad = np.vstack([self._grad, np.zeros((n_new, 3))])
         self._nrm = np.vstack([self._nrm, np.zeros((n_new, 3))])
         self._quality = np.concatenate([self._quality, np.zeros(n_new)])
         self._tables = _build_table(self._keys)
@@ -787,6 +975,9 @@ class LocalMap:
         _normals(touched, self._pts, self._tables[0], self._tables[1], self.voxel_size, self.grid_offset,
                  self.normal_radius,
                  self.min_normal_neighbors, origin, self._nrm, self._quality)
+        if intensities is not None:
+            _intensity_gradients(touched, self._pts, self._nrm, self._int, self._tables[0], self._tables[1],
+                                 self.voxel_size, self.grid_offset, self.normal_radius, self._grad)
         self._refresh_targets()
         return n_new
 
@@ -810,7 +1001,8 @@ class LocalMap:
         if n_drop:
             self._pts, self._nrm = self._pts[keep], self._nrm[keep]
             self._quality, self._count, self._keys = self._quality[keep], self._count[keep], self._keys[keep]
-            self._var, self._seen = self._var[keep], self._seen[keep]
+            self._var, self._seen, self._int = self._var[keep], self._seen[keep], self._int[keep]
+            self._grad = self._grad[keep]
             self._tables = _build_table(self._keys)
             self._refresh_targets()
         return n_drop
@@ -820,6 +1012,8 @@ class LocalMap:
         self._usable = np.ascontiguousarray(self._pts[usable])
         self._usable_nrm = np.ascontiguousarray(self._nrm[usable])
         self._usable_var = np.ascontiguousarray(self._var[usable])
+        self._usable_int = np.ascontiguousarray(self._int[usable])
+        self._usable_grad = np.ascontiguousarray(self._grad[usable])
         self._usable_tables = _build_table(self._keys[usable])
 
     # ---------------------------------------------------------------- queries

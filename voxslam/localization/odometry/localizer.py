@@ -125,7 +125,7 @@ from ..preprocess import downsample
 from ..registration import RegistrationResult, pose_distance
 from .local_map import GRID_OFFSET, LocalMap, plane_field_system, point_to_plane_system, voxel_centroids
 from .motion import ConstantVelocity
-from .photometric import ColorKeyframes, align_weak_axes
+from .photometric import ColorKeyframes, align_weak_axes, luma
 
 __all__ = ["LocalMapOdometry", "BRANCHES", "STAGES", "register_to_map", "MapRegistration"]
 
@@ -149,6 +149,9 @@ MAX_ITERATIONS = 30  #: Gauss-Newton iterations per stage at most
 CONVERGENCE_TRANSLATION = 0.0001  #: a stage stops when the update moves less than this (m) ...
 CONVERGENCE_ROTATION_DEG = 0.005  #: ... and rotates less than this (deg)
 MAX_RMSE_FACTOR = 1.0  #: failure: inlier RMSE above factor x map cell
+SMOOTH_COLOUR = True  #: weak_axes 'smooth': coloured frames add the photometric residual of the local map's intensity field to the fine stage
+INTENSITY_SIGMA = 0.02  #: ... its standard deviation (luma in [0, 1])
+INTENSITY_SCALE = 0.1  #: ... and its robust kernel's scale (luma)
 SMOOTH_PRIOR_WEIGHT = 0.01  #: weak_axes 'smooth': the soft prior's information = this x the mean eigenvalue of each block of the data's (sensor-centred) ICP information
 MIN_CONDITIONING = 0.01  #: degeneracy: translation axes whose eigenvalue of the mean n n^T of the matched normals is below this keep the motion prior (1/3 = isotropic, 0 = unconstrained)
 PHOTOMETRIC_KEYFRAMES = 3  #: photometric target: the last this many keyframes' coloured clouds
@@ -200,7 +203,7 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
                     tol_rotation_deg: float = 0.005, map_variance: bool = True,
                     sigma_scale: float = 0.0, anisotropic_variance: bool = False,
                     plane_field: bool = False, prior: np.ndarray | None = None,
-                    prior_weight: float = 0.0) -> MapRegistration:
+                    prior_weight: float = 0.0, intensities: np.ndarray | None = None) -> MapRegistration:
     """Robust point-to-plane ICP of a sensor-frame cloud onto a :class:`LocalMap`.
 
     Args:
@@ -241,7 +244,8 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
         for _ in range(max_iterations):
             if plane_field:
                 hess, grad, _, sq, n_in = plane_field_system(points, pose, local_map, kernel, scale, variances,
-                                                             map_variance, sigma_scale, lateral)
+                                                             map_variance, sigma_scale, lateral, intensities,
+                                                             INTENSITY_SIGMA, INTENSITY_SCALE)
             else:
                 query = points @ pose[:3, :3].T + pose[:3, 3]
                 idx, _ = local_map.nearest(query, max_distance, octant=True)
@@ -390,7 +394,7 @@ class LocalMapOdometry:
         return StepResult(index=frame.index, stamp=frame.stamp, pose=self.pose.copy(), branch=branch,
                           timings=timings, **kw)
 
-    def _refresh(self, points: np.ndarray, timings: dict) -> np.ndarray:
+    def _refresh(self, points: np.ndarray, timings: dict, intensities: np.ndarray | None = None) -> np.ndarray:
         """Insert a keyframe's sensor-frame cloud into the local map at the current pose and
         slide the window (cells farther than :data:`MAP_RADIUS` or unseen by the last
         :data:`LOCAL_MAP_KEYFRAMES` keyframes go). Returns the world-frame points."""
@@ -400,15 +404,16 @@ class LocalMapOdometry:
         if not self.cfg.local_map:
             self.local_map.clear()
         variances = self._variances(points) if self.cfg.depth_weighting else None
-        self.local_map.insert(world, origin, variances)
+        self.local_map.insert(world, origin, variances, intensities)
         self.local_map.remove_far(origin, MAP_RADIUS)
         self.local_map.remove_unseen(LOCAL_MAP_KEYFRAMES)
         timings["map_insert"] = time.perf_counter() - t0
         return world
 
-    def _insert(self, points: np.ndarray, index: int, timings: dict) -> MapUpdate:
+    def _insert(self, points: np.ndarray, index: int, timings: dict,
+                intensities: np.ndarray | None = None) -> MapUpdate:
         """:meth:`_refresh` plus a :class:`MapUpdate` for the voxel map (a novel keyframe)."""
-        world = self._refresh(points, timings)
+        world = self._refresh(points, timings, intensities)
         self.map_updates.append(index)
         return MapUpdate(points_world=world, origin=self.pose[:3, 3].copy(), pose=self.pose.copy())
 
@@ -474,8 +479,13 @@ class LocalMapOdometry:
         timings = _empty_timings()
         c = self.cfg
         t0 = time.perf_counter()
-        points, _ = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range,
-                                    offset=self._grid_offset)
+        intensities = None
+        if self._smooth and SMOOTH_COLOUR and frame.colors is not None:
+            points, _, intensities = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range,
+                                                     offset=self._grid_offset, values=luma(frame.colors))
+        else:
+            points, _ = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range,
+                                        offset=self._grid_offset)
         timings["preprocess"] = time.perf_counter() - t0
         self.details = {"points": len(points)}
 
@@ -491,7 +501,7 @@ class LocalMapOdometry:
             self.keyframe_pose = self.pose.copy()
             self.keyframes.append(frame.index)
             self._remember_colors(frame)
-            update = self._insert(points, frame.index, timings)
+            update = self._insert(points, frame.index, timings, intensities)
             return self._result(frame, Branch.INIT, timings, keyframe=True, map_update=update, novelty=1.0)
 
         prior = self.motion.predict(frame.stamp)
@@ -516,7 +526,7 @@ class LocalMapOdometry:
                               map_variance=c.map_variance and c.depth_weighting,
                               sigma_scale=self._sigma_scale(1.0),
                               anisotropic_variance=self._anisotropic, plane_field=self._smooth,
-                              prior=prior, prior_weight=self._prior_weight)
+                              prior=prior, prior_weight=self._prior_weight, intensities=intensities)
         if coarse is not None:
             reg.iterations += coarse.iterations
         timings["icp_fine"] = time.perf_counter() - t0
@@ -538,7 +548,7 @@ class LocalMapOdometry:
                 self.keyframe_pose = self.pose.copy()
                 self.keyframes.append(frame.index)
                 self._remember_colors(frame)
-                update = self._insert(points, frame.index, timings)
+                update = self._insert(points, frame.index, timings, intensities)
                 self._failing_since = None
                 return self._result(frame, Branch.RESET, timings, keyframe=True, map_update=update, flagged=True,
                                     rejection=rejection, message=f"{rejection}; tracking lost for {c.reset_after_s} s: local map "
@@ -585,8 +595,8 @@ class LocalMapOdometry:
         timings["novelty"] = time.perf_counter() - t0
         update = None
         if novelty > kcfg.novelty_threshold or not c.local_map:
-            update = self._insert(points, frame.index, timings)
+            update = self._insert(points, frame.index, timings, intensities)
         else:  # not new to the voxel map, but the local map's window moves on
-            self._refresh(points, timings)
+            self._refresh(points, timings, intensities)
         return self._result(frame, Branch.NEW_KEYFRAME, timings, keyframe=True, map_update=update,
                             fitness=reg.fitness, rmse=reg.inlier_rmse, novelty=novelty, **diagnostics)
