@@ -616,6 +616,7 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
         w = _irls_weight(kernel, res, scale)
         if w < 0.0:
             continue
+        wk = w  # the kernel's weight alone: the photometric residual fades with it
         w *= wsum / var  # support: a point at the edge of the map fades out instead of dropping
         _accumulate(hess, grad, jac, px, py, pz, jx, jy, jz, w, res)
         cost += w * res * res
@@ -659,7 +660,7 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
         wc = _irls_weight(kernel, ires, int_scale)
         if wc <= 0.0:
             continue
-        wc *= isum / int_var
+        wc *= wk * isum / int_var  # a point far off the surface (the kernel's edge) has no say on colour either
         _accumulate(hess, grad, jac, px, py, pz, cx_, cy_, cz_, wc, ires)
         cost += wc * ires * ires
     _symmetrize(hess)
