@@ -51,7 +51,8 @@ odometry:
   min_fitness: 0.3
   max_correction: 0.1
   max_correction_deg: 5.0
-  weak_axes: colour
+  weak_axes: smooth
+  colour_field: true
   reset_after_s: 0.5
 loop_closure:
   enabled: true

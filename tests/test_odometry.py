@@ -227,10 +227,7 @@ def test_tracks_a_synthetic_room(room_sequence):
 @pytest.mark.parametrize("override", [
     {"odometry.motion_prior": False},
     {"odometry.local_map": False},
-    pytest.param({"odometry.coarse_to_fine": False}, marks=pytest.mark.xfail(
-        strict=True, reason="known regression of the anisotropic variance (issue 13): without the coarse stage "
-        "the fine stage's basin is narrower; on this room the first frame lands 32 mm off (isotropic: 30 mm) and "
-        "the next frames slide on (ATE 0.110 m; isotropic weights 0.005 m)")),
+    {"odometry.coarse_to_fine": False},  # the plane field's basin suffices (the nearest-point 'colour' default slid: 0.110 m)
     {"odometry.coarse_to_fine": False, "odometry.anisotropic_variance": False},
     {"odometry.robust_kernel": "none"},
     {"odometry.robust_kernel": "huber"},
@@ -238,6 +235,9 @@ def test_tracks_a_synthetic_room(room_sequence):
     {"odometry.map_variance": False},
     {"odometry.anisotropic_variance": not Config().odometry.anisotropic_variance},
     {"odometry.failure_checks": False},
+    {"odometry.colour_field": False},
+    {"odometry.weak_axes": "colour"},
+    {"odometry.weak_axes": "prior"},
 ])
 def test_each_part_can_be_switched_off(room_sequence, override):
     odo, results, est, gt = _run(room_sequence, Config().with_overrides(override))

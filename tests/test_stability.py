@@ -42,7 +42,7 @@ def frames() -> list[Frame]:
 
 
 #: The default method, and its variant without switches on weak axes (odometry.weak_axes: smooth).
-METHODS = {"default": {}, "smooth": {"odometry.weak_axes": "smooth"}}
+METHODS = {"default": {}, "smooth": {"odometry.weak_axes": "smooth", "odometry.colour_field": False}}
 
 
 def _run(frames: list[Frame], threads: int = 1, method: str = "default") -> tuple[np.ndarray, float]:

@@ -181,7 +181,7 @@ class OdometryConfig:
                                   hi=100.0)
     max_correction_deg: float = param(5.0, "failure: ... or rotates it by more than this (deg)", lo=0.0,
                                       lo_open=True, hi=180.0)
-    weak_axes: str = param("colour", "with failure_checks, translation axes the geometry leaves (nearly) free "
+    weak_axes: str = param("smooth", "with failure_checks, translation axes the geometry leaves (nearly) free "
                            "(conditioning below MIN_CONDITIONING: a wall, a corridor): 'prior' keeps the motion "
                            "prior's position along them (solution remapping); 'colour' also takes the shift that "
                            "aligns the frame's colours with the last keyframes' (Park et al. 2017 residual, "
@@ -189,6 +189,10 @@ class OdometryConfig:
                            "clear minimum; 'smooth' switches nothing: a soft motion prior inside ICP holds them, in a "
                            "registration whose cost is continuous in the input (shifted grid, plane field; see "
                            "voxslam.localization.odometry.localizer)", choices=("colour", "prior", "smooth"))
+    colour_field: bool = param(True, "with weak_axes 'smooth' and coloured frames, the fine stage also minimizes "
+                               "each point's photometric residual against the local map's intensity field (cell "
+                               "mean luma and its tangent-plane gradient, blended like the plane field): the "
+                               "colour holds what the geometry leaves free, as continuously as the rest")
     reset_after_s: float = param(0.5, "lost: after this long without an accepted registration (s) the local map "
                                  "restarts at the predicted pose; 0 = never", lo=0.0, hi=3600.0)
 

@@ -526,7 +526,8 @@ def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kern
 
 @nb.njit(cache=True, nogil=True)
 def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var, voxel, off, kernel, scale, src_var,
-                        sigma_scale, anisotropic, lat_var, src_int, map_int, map_grad, int_var, int_scale):
+                        sigma_scale, anisotropic, lat_var, src_int, map_int, map_grad, int_var, int_scale,
+                        int_kernel):
     """As :func:`_point_to_plane_system`, with the residual of each point taken from the
     plane field (see :func:`plane_field_system`) instead of a matched map point; with
     ``src_int`` (one intensity per source point; empty: none) each kept point adds the
@@ -657,7 +658,7 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
             cy_ += (1.0 if b else -1.0) * wx * wz * e
             cz_ += (1.0 if c else -1.0) * wx * wy * e
         ires = ival - src_int[i]
-        wc = _irls_weight(kernel, ires, int_scale)
+        wc = _irls_weight(int_kernel, ires, int_scale)
         if wc <= 0.0:
             continue
         wc *= wk * isum / int_var  # a point far off the surface (the kernel's edge) has no say on colour either
@@ -762,7 +763,8 @@ def point_to_plane_system(points: np.ndarray, pose: np.ndarray, idx: np.ndarray,
 def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMap", kernel: str, scale: float,
                        variances: np.ndarray, map_variance: bool = True, sigma_scale: float = 0.0,
                        lateral_variances: np.ndarray | None = None, intensities: np.ndarray | None = None,
-                       intensity_sigma: float = 0.02, intensity_scale: float = 0.1):
+                       intensity_sigma: float = 0.02, intensity_scale: float = 0.1,
+                       intensity_kernel: str = "cauchy"):
     """Gauss-Newton normal equations of robust ICP against the map's plane field.
 
     :func:`point_to_plane_system` matches each point to one map point: the nearest, a
@@ -813,7 +815,7 @@ def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMa
                                float(scale), variances, float(sigma_scale), anisotropic,
                                np.ascontiguousarray(lateral_variances, dtype=np.float64) if anisotropic
                                else variances, src_int, local_map.intensities_view, local_map._usable_grad,
-                               float(intensity_sigma) ** 2, float(intensity_scale))
+                               float(intensity_sigma) ** 2, float(intensity_scale), KERNELS[intensity_kernel])
 
 
 # ---------------------------------------------------------------------------- the map

@@ -149,12 +149,9 @@ MAX_ITERATIONS = 30  #: Gauss-Newton iterations per stage at most
 CONVERGENCE_TRANSLATION = 0.0001  #: a stage stops when the update moves less than this (m) ...
 CONVERGENCE_ROTATION_DEG = 0.005  #: ... and rotates less than this (deg)
 MAX_RMSE_FACTOR = 1.0  #: failure: inlier RMSE above factor x map cell
-SMOOTH_COLOUR = True  #: weak_axes 'smooth': coloured frames add the photometric residual of the local map's intensity field to the fine stage
-INTENSITY_SIGMA = 0.02  #: ... its standard deviation (luma in [0, 1])
-INTENSITY_SCALE = 0.1  #: ... and its robust kernel's scale (luma)
-DAMP = True
-SMOOTH_COARSE_FIELD = False  #: weak_axes 'smooth': the coarse stage registers to the plane (and intensity) field of a second local map of COARSE_VOXEL_FACTOR x the cell (experimental)
-SMOOTH_VELOCITY_GAIN = False  #: weak_axes 'smooth': the velocity update is shrunk like the soft prior's (experimental)
+INTENSITY_SIGMA = 0.02  #: colour_field: standard deviation of the photometric residual (luma in [0, 1])
+INTENSITY_SCALE = 0.1  #: colour_field: the photometric robust kernel's scale (luma)
+INTENSITY_KERNEL = "cauchy"  #: colour_field: the photometric robust kernel
 SMOOTH_PRIOR_WEIGHT = 0.01  #: weak_axes 'smooth': the soft prior's information = this x the mean eigenvalue of each block of the data's (sensor-centred) ICP information
 MIN_CONDITIONING = 0.01  #: degeneracy: translation axes whose eigenvalue of the mean n n^T of the matched normals is below this keep the motion prior (1/3 = isotropic, 0 = unconstrained)
 PHOTOMETRIC_KEYFRAMES = 3  #: photometric target: the last this many keyframes' coloured clouds
@@ -179,18 +176,12 @@ class MapRegistration(RegistrationResult):
             normals in the last stage (1/3 isotropic, 0 = all normals parallel).
         translation_eigenvalues, translation_axes: all three eigenvalues (ascending) and
             the eigenvectors (columns, world frame) of that matrix.
-        information: 6x6 information of the last stage's data term in sensor-centred
-            increments (rotation, then the sensor position's translation; world axes).
-        prior_information: (6,) the soft prior's diagonal information in the same
-            coordinates (``None`` without a prior).
     """
 
     iterations: int = 0
     conditioning: float = float("nan")
     translation_axes: np.ndarray | None = None
     translation_eigenvalues: np.ndarray | None = None
-    information: np.ndarray | None = None
-    prior_information: np.ndarray | None = None
 
 
 def _left_update(xi: np.ndarray) -> np.ndarray:
@@ -233,6 +224,14 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
         plane_field: residuals from the map's continuous plane field
             (:func:`~voxslam.localization.odometry.local_map.plane_field_system`) instead of
             the nearest map point; ``max_distance`` is then unused (the kernel bounds them).
+        prior, prior_weight: the soft motion prior (``world_T_sensor``) and its weight
+            (:data:`SMOOTH_PRIOR_WEIGHT`; 0 = none).
+        intensities: with ``plane_field``, (N,) luma of the points: adds the photometric
+            residual of the map's intensity field (weights :data:`INTENSITY_SIGMA`,
+            :data:`INTENSITY_SCALE`).
+        damped: halve the steps from the first that reverses the previous one on (the
+            intensity field's kinks make plain Gauss-Newton cycle: 6 of 330 fine stages of
+            the built-in sequence's first frames stopped at the iteration cap, none damped).
     Returns:
         A :class:`MapRegistration` whose ``transformation`` is the estimated
         ``world_T_sensor`` (not a correction); fitness and RMSE refer to the last stage.
@@ -245,7 +244,6 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
     n_in = 0
     cond = float("nan")
     eig_w = eig_v = None
-    h_c = lam = None
     tol_rot = np.radians(tol_rotation_deg)
     for points, variances, max_distance, scale in stages:
         if len(points) == 0:
@@ -257,7 +255,7 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
             if plane_field:
                 hess, grad, _, sq, n_in = plane_field_system(points, pose, local_map, kernel, scale, variances,
                                                              map_variance, sigma_scale, lateral, intensities,
-                                                             INTENSITY_SIGMA, INTENSITY_SCALE)
+                                                             INTENSITY_SIGMA, INTENSITY_SCALE, INTENSITY_KERNEL)
             else:
                 query = points @ pose[:3, :3].T + pose[:3, 3]
                 idx, _ = local_map.nearest(query, max_distance, octant=True)
@@ -288,7 +286,7 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
             if not np.isfinite(xi).all():
                 return MapRegistration(np.array(init, dtype=np.float64), 0.0, float("nan"), n_in, False,
                                        "singular ICP system")
-            if damped and DAMP:
+            if damped:
                 # a step back along the last one: Gauss-Newton is cycling across a kink of the
                 # piecewise-smooth cost; halving the steps settles it at the kink instead of
                 # stopping wherever the iteration cap finds the cycle
@@ -306,7 +304,7 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
         eig_w, eig_v = np.linalg.eigh(trans_block)
         cond = float(eig_w[0])
     pose[:3, :3] = se3.orthonormalize(pose[:3, :3])
-    return MapRegistration(pose, fitness, rmse, n_in, True, "", iterations, cond, eig_v, eig_w, h_c, lam)
+    return MapRegistration(pose, fitness, rmse, n_in, True, "", iterations, cond, eig_v, eig_w)
 
 
 def weak_translation_axes(reg: MapRegistration, min_conditioning: float) -> np.ndarray:
@@ -370,14 +368,11 @@ class LocalMapOdometry:
         #: input (shifted grid for frames and local map, plane field in the fine stage, soft prior)
         self._smooth = c.weak_axes == "smooth"
         self._grid_offset = GRID_OFFSET if self._smooth else (0.0, 0.0, 0.0)
+        #: odometry.colour_field (with 'smooth'): the fine stage's photometric residual
+        self._colour_field = self._smooth and bool(c.colour_field)
         self._prior_weight = SMOOTH_PRIOR_WEIGHT if self._smooth else 0.0
         self.local_map = LocalMap(self.map_voxel_size, NORMAL_RADIUS_FACTOR * self.map_voxel_size,
                                   max_averaged=MAP_MAX_AVERAGED, grid_offset=self._grid_offset)
-        #: weak_axes 'smooth': the coarse stage's target, the same map at the coarse cell
-        self.coarse_map = (LocalMap(COARSE_VOXEL_FACTOR * self.map_voxel_size,
-                                    NORMAL_RADIUS_FACTOR * COARSE_VOXEL_FACTOR * self.map_voxel_size,
-                                    max_averaged=MAP_MAX_AVERAGED, grid_offset=self._grid_offset)
-                           if self._smooth and SMOOTH_COARSE_FIELD else None)
         self.motion = ConstantVelocity(c.motion_prior, 1.0 / FRAME_RATE, max_acceleration=MAX_ACCELERATION,
                                        max_angular_acceleration=np.radians(MAX_ANGULAR_ACCELERATION_DEG))
         self.pose = np.eye(4)
@@ -426,15 +421,12 @@ class LocalMapOdometry:
         t0 = time.perf_counter()
         world = points @ self.pose[:3, :3].T + self.pose[:3, 3]
         origin = self.pose[:3, 3].copy()
+        if not self.cfg.local_map:
+            self.local_map.clear()
         variances = self._variances(points) if self.cfg.depth_weighting else None
-        for target in (self.local_map, self.coarse_map):
-            if target is None:
-                continue
-            if not self.cfg.local_map:
-                target.clear()
-            target.insert(world, origin, variances, intensities)
-            target.remove_far(origin, MAP_RADIUS)
-            target.remove_unseen(LOCAL_MAP_KEYFRAMES)
+        self.local_map.insert(world, origin, variances, intensities)
+        self.local_map.remove_far(origin, MAP_RADIUS)
+        self.local_map.remove_unseen(LOCAL_MAP_KEYFRAMES)
         timings["map_insert"] = time.perf_counter() - t0
         return world
 
@@ -468,37 +460,17 @@ class LocalMapOdometry:
                               f"(std {100 * out.std.min():.2f} cm)")
         return estimate, False, f"colour not used: {out.message}"
 
-    def _velocity_gain(self, reg: MapRegistration) -> np.ndarray | None:
-        """Body-frame 6x6 gain of the velocity update (``weak_axes: smooth``): the soft prior's
-        shrinkage ``(H + L)^-1 H`` of the registration's data information ``H`` against the
-        prior's ``L`` (sensor-centred), turned into the previous pose's frame. Near 1 along
-        what the data determines, near 0 where it leaves the pose to the prior: there a
-        correction moves the pose once instead of becoming a velocity (the continuous
-        counterpart of ``unobserved`` in the switching variant)."""
-        if reg.information is None or reg.prior_information is None or self.motion.pose is None:
-            return None
-        gain = np.linalg.solve(reg.information + np.diag(reg.prior_information), reg.information)
-        rot = np.zeros((6, 6))
-        rot[:3, :3] = rot[3:, 3:] = self.motion.pose[:3, :3]
-        return rot.T @ gain @ rot
-
-    def _stages(self, points: np.ndarray, intensities: np.ndarray | None = None):
-        """The registration stages (coarse first) and the coarse cloud's intensities."""
+    def _stages(self, points: np.ndarray):
         c = self.cfg
         v = self.map_voxel_size
         fine = (points, self._variances(points), CORRESPONDENCE_FACTOR * v, KERNEL_SCALE_FACTOR * v)
         if not c.coarse_to_fine:
-            return [fine], None
-        coarse_int = None
-        if intensities is not None and self.coarse_map is not None:
-            coarse_pts, _, coarse_int = voxel_centroids(points, COARSE_VOXEL_FACTOR * self.voxel_size,
-                                                        offset=self._grid_offset, values=intensities)
-        else:
-            coarse_pts, _ = voxel_centroids(points, COARSE_VOXEL_FACTOR * self.voxel_size, offset=self._grid_offset)
+            return [fine]
+        coarse_pts, _ = voxel_centroids(points, COARSE_VOXEL_FACTOR * self.voxel_size, offset=self._grid_offset)
         widen = 2.0 if self._failed_last else 1.0
         coarse = (coarse_pts, self._variances(coarse_pts), widen * COARSE_VOXEL_FACTOR * fine[2],
                   widen * COARSE_VOXEL_FACTOR * fine[3])
-        return [coarse, fine], coarse_int
+        return [coarse, fine]
 
     def _rejection(self, reg: MapRegistration, prior: np.ndarray) -> str:
         c = self.cfg
@@ -528,7 +500,7 @@ class LocalMapOdometry:
         c = self.cfg
         t0 = time.perf_counter()
         intensities = None
-        if self._smooth and SMOOTH_COLOUR and frame.colors is not None:
+        if self._colour_field and frame.colors is not None:
             points, _, intensities = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range,
                                                      offset=self._grid_offset, values=luma(frame.colors))
         else:
@@ -553,18 +525,16 @@ class LocalMapOdometry:
             return self._result(frame, Branch.INIT, timings, keyframe=True, map_update=update, novelty=1.0)
 
         prior = self.motion.predict(frame.stamp)
-        stages, coarse_int = self._stages(points, intensities)
+        stages = self._stages(points)
         t0 = time.perf_counter()
         if len(stages) == 2:
-            field = self.coarse_map is not None
-            coarse = register_to_map(stages[:1], self.coarse_map if field else self.local_map, prior,
-                                     kernel=c.robust_kernel, plane_field=field, intensities=coarse_int,
+            coarse = register_to_map(stages[:1], self.local_map, prior, kernel=c.robust_kernel,
                                      max_iterations=MAX_ITERATIONS, tol_translation=CONVERGENCE_TRANSLATION,
                                      tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
                                      map_variance=c.map_variance and c.depth_weighting,
                                      sigma_scale=self._sigma_scale(COARSE_VOXEL_FACTOR),
                                      anisotropic_variance=self._anisotropic, prior=prior,
-                                     prior_weight=self._prior_weight, damped=self._smooth)
+                                     prior_weight=self._prior_weight, damped=self._colour_field)
             timings["icp_coarse"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             start = coarse.transformation if coarse.valid else prior
@@ -577,7 +547,7 @@ class LocalMapOdometry:
                               sigma_scale=self._sigma_scale(1.0),
                               anisotropic_variance=self._anisotropic, plane_field=self._smooth,
                               prior=prior, prior_weight=self._prior_weight, intensities=intensities,
-                              damped=self._smooth)
+                              damped=self._colour_field)
         if coarse is not None:
             reg.iterations += coarse.iterations
         timings["icp_fine"] = time.perf_counter() - t0
@@ -595,8 +565,6 @@ class LocalMapOdometry:
             if c.reset_after_s > 0 and frame.stamp - self._failing_since >= c.reset_after_s:
                 # lost: restart the local map from this frame at the predicted pose
                 self.local_map.clear()
-                if self.coarse_map is not None:
-                    self.coarse_map.clear()
                 self.color_keyframes.clear()
                 self.keyframe_pose = self.pose.copy()
                 self.keyframes.append(frame.index)
@@ -631,10 +599,7 @@ class LocalMapOdometry:
         self.details["degenerate_axes"] = message
         diagnostics = dict(degenerate_axes=n_weak, color_moved=moved, message=message)
         self.pose = estimate
-        if self._smooth and SMOOTH_VELOCITY_GAIN:  # the velocity follows the registration as far as its data determined it
-            self.motion.update(self.pose, frame.stamp, gain=self._velocity_gain(reg))
-        else:
-            self.motion.update(self.pose, frame.stamp, unobserved=weak if n_weak else None)
+        self.motion.update(self.pose, frame.stamp, unobserved=None if self._smooth or not n_weak else weak)
 
         kcfg = self.config.keyframe
         dist, angle = pose_distance(self.keyframe_pose, self.pose)

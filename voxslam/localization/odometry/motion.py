@@ -96,7 +96,7 @@ class ConstantVelocity:
         return apply_twist(self.pose, self.twist, dt)
 
     def update(self, pose: np.ndarray, stamp: float, *, measured: bool = True,
-               unobserved: np.ndarray | None = None, gain: np.ndarray | None = None) -> None:
+               unobserved: np.ndarray | None = None) -> None:
         """Record the pose estimated at ``stamp``.
 
         ``measured=False`` (the pose is itself the prediction, e.g. a rejected
@@ -104,9 +104,7 @@ class ConstantVelocity:
         translation directions the measurement did not constrain (degenerate geometry):
         along them the velocity keeps its previous value, so a position correction made
         there (e.g. by colour) moves the pose once instead of becoming a velocity that
-        every later frame extrapolates. ``gain`` (6x6, body frame of the previous pose,
-        ``(omega, v)``) is the continuous form of the same: the velocity moves from its
-        previous value by ``gain`` times the measured change (identity: fully measured).
+        every later frame extrapolates.
         """
         pose = np.asarray(pose, dtype=np.float64)
         if self.pose is not None and measured:
@@ -118,8 +116,6 @@ class ConstantVelocity:
                 if self.velocity_known and unobserved is not None and np.size(unobserved):
                     axes = self.pose[:3, :3].T @ np.asarray(unobserved, dtype=np.float64).reshape(3, -1)  # body frame
                     twist[3:] -= axes @ (axes.T @ (twist[3:] - self.twist[3:]))
-                if self.velocity_known and gain is not None:
-                    twist = self.twist + np.asarray(gain, dtype=np.float64) @ (twist - self.twist)
                 self.twist = self._bounded(twist, dt) if self.velocity_known else twist
                 self.velocity_known = True
         self.pose = pose.copy()
