@@ -61,6 +61,8 @@ ABLATION = {
     "no_map_variance": {"odometry.map_variance": False},
     "no_anisotropic_variance": {"odometry.anisotropic_variance": False},
     "no_failure_checks": {"odometry.failure_checks": False},
+    "no_colour_field": {"odometry.weak_axes": "smooth_prior"},
+    "switching_colour": {"odometry.weak_axes": "colour"},
 }
 DRIFT_LENGTHS = (1.0, 2.0, 3.0, 4.0, 5.0)
 

@@ -52,7 +52,6 @@ odometry:
   max_correction: 0.1
   max_correction_deg: 5.0
   weak_axes: smooth
-  colour_field: true
   reset_after_s: 0.5
 loop_closure:
   enabled: true

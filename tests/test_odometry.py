@@ -235,7 +235,7 @@ def test_tracks_a_synthetic_room(room_sequence):
     {"odometry.map_variance": False},
     {"odometry.anisotropic_variance": not Config().odometry.anisotropic_variance},
     {"odometry.failure_checks": False},
-    {"odometry.colour_field": False},
+    {"odometry.weak_axes": "smooth_prior"},
     {"odometry.weak_axes": "colour"},
     {"odometry.weak_axes": "prior"},
 ])
@@ -451,5 +451,5 @@ def test_step_sensitivity_measures_one_step_at_a_time(room_sequence):
     frames = room_sequence[:6]
     none = step_sensitivity(frames, Config(), sigma=0.0, seeds=(1, 2))
     assert none.shape == (5, 2) and (none == 0).all()   # an unjittered copy steps exactly as the original
-    some = step_sensitivity(frames, Config().with_overrides({"odometry.weak_axes": "smooth"}), sigma=1e-5)
+    some = step_sensitivity(frames, Config(), sigma=1e-5)  # the default: a registration continuous in its input
     assert some.shape == (5, 3) and (some > 0).all() and some.max() < 1e-3

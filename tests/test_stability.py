@@ -11,8 +11,9 @@ camera looks from room A through the door into room B), the default method
 
 and each perturbed run's ATE must lie within 10 % of the plain run's. A method whose
 result flips with round-off would fail here even when its average accuracy is good. The
-default method does not pass yet (xfail below); its variant ``odometry.weak_axes: smooth``
-(a registration continuous in the input, no switches on weak axes) does.
+default method (``odometry.weak_axes: smooth``: a registration continuous in the input, with
+the local map's intensity field) does not pass yet (xfail below); its variant without the
+colour, ``smooth_prior``, does.
 """
 
 from __future__ import annotations
@@ -41,8 +42,8 @@ def frames() -> list[Frame]:
     return list(voxslam.default_dataset(progress=False, limit=PREFIX))
 
 
-#: The default method, and its variant without switches on weak axes (odometry.weak_axes: smooth).
-METHODS = {"default": {}, "smooth": {"odometry.weak_axes": "smooth", "odometry.colour_field": False}}
+#: The default method, and its variant without the colour (odometry.weak_axes: smooth_prior).
+METHODS = {"default": {}, "smooth_prior": {"odometry.weak_axes": "smooth_prior"}}
 
 
 def _run(frames: list[Frame], threads: int = 1, method: str = "default") -> tuple[np.ndarray, float]:
@@ -91,28 +92,27 @@ def test_same_run_twice_is_identical(frames, method):
     np.testing.assert_array_equal(again, plain[0])
 
 
-#: Not met yet (issue 13 stays open): measured on this prefix (1 thread, Intel Xeon @ 2.00GHz),
-#: the plain run's ATE was 0.0271 m, with 10 um of input jitter (seeds 13, 14, 15) 0.0155,
-#: 0.0271 and 0.0307 m, started one frame later 0.0362 m (before the anisotropic variance:
-#: 0.0137; 0.0110, 0.0297, 0.0264; 0.0275). The odometry's discrete decisions (keyframe or
-#: not, the degenerate-axis and colour tests, which cells a point falls into) and its ICP
-#: stages, which stop at their 30-iteration cap in 10 % of the calls (with isotropic weights
-#: 14 %, 5 % still at a 100-iteration cap: the nearest-neighbour matches cycle), amplify a
-#: last-digit change into millimetres a few hundred frames later. strict=False: chaos may
-#: land inside 10 % by chance on another machine.
+#: Not met yet (issue 13 stays open): measured on this prefix (1 thread, AMD EPYC), the plain
+#: run's ATE was 0.0120 m, with 10 um of input jitter (seeds 13, 14, 15) 0.0126 (+5 %), 0.0125
+#: (+4 %) and 0.0132 m (+10 %), started one frame later 0.0138 m (+15 %); with a Tukey kernel
+#: on the colour instead of the Cauchy: 0.0094 m; 0.0155, 0.0142, 0.0124 m; 0.0188 m. One step
+#: moves by a median 12 um under such jitter, but where a single colour edge (a white radiator on
+#: a grey wall, frames ~120-150) is all that fixes the along-wall axis, runs part by up to 1-2 cm. The earlier switching
+#: default (weak_axes: colour): 0.0154 m plain; 0.0201, 0.0126, 0.0168 m; 0.0367 m.
+#: strict=False: chaos may land inside 10 % by chance on another machine.
 _CHAOTIC = pytest.mark.xfail(strict=False, reason="the default method is not yet stable under 10 um "
                              "input jitter or a one-frame later start (issue 13)")
 
 
-#: The smooth variant, measured the same way (on an AMD EPYC): plain 0.0095 m; 10 um jitter
+#: smooth_prior, measured the same way (on an AMD EPYC): plain 0.0095 m; 10 um jitter
 #: (seeds 13, 14, 15) 0.0098, 0.0102, 0.0100 m; one frame later 0.0090 m (all within 7.4 %).
 @pytest.mark.parametrize("method, perturbation", [
     ("default", "two_threads"),
     pytest.param("default", "input_jitter_10um", marks=_CHAOTIC),
     pytest.param("default", "start_one_frame_later", marks=_CHAOTIC),
-    ("smooth", "two_threads"),
-    ("smooth", "input_jitter_10um"),
-    ("smooth", "start_one_frame_later"),
+    ("smooth_prior", "two_threads"),
+    ("smooth_prior", "input_jitter_10um"),
+    ("smooth_prior", "start_one_frame_later"),
 ])
 def test_tiny_perturbation_gives_tiny_change(frames, method, perturbation):
     if perturbation == "two_threads":

@@ -186,13 +186,11 @@ class OdometryConfig:
                            "prior's position along them (solution remapping); 'colour' also takes the shift that "
                            "aligns the frame's colours with the last keyframes' (Park et al. 2017 residual, "
                            "voxslam.localization.odometry.photometric) when the frames have colour and it has a "
-                           "clear minimum; 'smooth' switches nothing: a soft motion prior inside ICP holds them, in a "
-                           "registration whose cost is continuous in the input (shifted grid, plane field; see "
-                           "voxslam.localization.odometry.localizer)", choices=("colour", "prior", "smooth"))
-    colour_field: bool = param(True, "with weak_axes 'smooth' and coloured frames, the fine stage also minimizes "
-                               "each point's photometric residual against the local map's intensity field (cell "
-                               "mean luma and its tangent-plane gradient, blended like the plane field): the "
-                               "colour holds what the geometry leaves free, as continuously as the rest")
+                           "clear minimum; 'smooth' switches nothing: in a registration whose cost is continuous in "
+                           "the input (shifted grid, plane field), a soft motion prior and, with coloured frames, the "
+                           "photometric residual against the local map's intensity field hold them; 'smooth_prior': "
+                           "the same without the colour (see voxslam.localization.odometry.localizer)",
+                           choices=("colour", "prior", "smooth", "smooth_prior"))
     reset_after_s: float = param(0.5, "lost: after this long without an accepted registration (s) the local map "
                                  "restarts at the predicted pose; 0 = never", lo=0.0, hi=3600.0)
 

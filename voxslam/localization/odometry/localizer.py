@@ -40,7 +40,8 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    7-Scenes 0.0414 -> 0.0401; only the thesis-noise gain is larger than the jitter spread.
    Without the coarse stage the fine stage's basin is narrower with it (the synthetic room
    of the tests: ATE 0.005 -> 0.110 m with ``coarse_to_fine: false``).
-5. **Failure handling** (``failure_checks``): too few matches (``min_fitness``), a high
+5. **Failure handling** (``failure_checks``; the degenerate-axis part for ``weak_axes: colour``
+   and ``prior``, the switching variants; the default ``smooth`` is described below): too few matches (``min_fitness``), a high
    inlier RMSE, an implausible jump away from the prior (``max_correction``,
    ``max_correction_deg``) or a failed solve flag the frame (branch ``"fallback"``): the
    pose is the motion prior's, the map is not touched, the velocity is kept, and the next
@@ -71,13 +72,14 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    :class:`~voxslam.localization.base.MapUpdate` for the voxel map (which the pipeline owns
    and fills; this localizer never reads it).
 
-**A registration continuous in its input** (``odometry.weak_axes: smooth``; opt-in). Every
-switch above turns a last-digit change of the input into a different pose: a point on a
-cell face changes cell, a point on the bisector of two map points changes match, an axis
-near :data:`MIN_CONDITIONING` is remapped or not, the colour is trusted or not; and the
-errors compound over the sequence (AMD EPYC, odometry alone on the built-in sequence's first 330
-frames, 1 thread: ATE 0.0154 m plain, 0.0201 / 0.0126 m with 10 um jitter, 0.0367 m started
-one frame later). ``smooth`` removes them:
+**The default: a registration continuous in its input** (``odometry.weak_axes: smooth``).
+Steps 4-5 above (``weak_axes: colour`` or ``prior``) contain switches, and each turns a
+last-digit change of the input into a different pose: a point on a cell face changes cell, a
+point on the bisector of two map points changes match, an axis near :data:`MIN_CONDITIONING`
+is remapped or not, the colour is trusted or not; and the errors compound over the sequence
+(AMD EPYC, odometry alone on the built-in sequence's first 330 frames, 1 thread, ``colour``:
+ATE 0.0154 m plain, 0.0201 / 0.0126 m with 10 um jitter, 0.0367 m started one frame later).
+``smooth`` removes them:
 
 - frames and the local map use a grid shifted by
   :data:`~voxslam.localization.odometry.local_map.GRID_OFFSET` (quantized depth put 5.8 % of
@@ -88,19 +90,35 @@ one frame later). ``smooth`` removes them:
   weakly constrained directions: 0.4 mm steps, hardly shrinking, for 30 iterations);
 - a soft motion prior (information :data:`SMOOTH_PRIOR_WEIGHT` x the mean eigenvalue of each
   block of the sensor-centred data information) decides what the data leaves free, instead
-  of solution remapping and the colour's yes/no tests.
+  of solution remapping and the colour's yes/no tests;
+- with coloured frames, every point of the fine stage also has a **photometric residual
+  against the local map's intensity field** (Park et al.'s coloured ICP made as continuous
+  as the plane field): each map cell keeps the running mean luma of the frame cells that
+  fell into it and its gradient on the cell's tangent plane (least squares over the map
+  points within the normal radius), the field at a point is the trilinear blend of the
+  surrounding cells' linear models, and the frame cell's own mean luma is compared with it
+  (weight :data:`INTENSITY_SIGMA`, a Cauchy kernel at :data:`INTENSITY_SCALE`, faded with
+  the geometric kernel so a point leaving the surface loses its colour vote smoothly). It
+  holds what the geometry leaves free (the wall-and-floor stretches: floor tiles, a painted
+  band, a white radiator on a grey wall), with the information the colour actually has.
+  A Tukey kernel at 0.1 lost the tile edges of a 4.5 cm/frame slide along a wall (a
+  misaligned checker differs by 0.4 in luma; ``tests/test_photometric.py``: ATE 0.52 m,
+  Cauchy 0.012 m). The kinks of the blended field make plain Gauss-Newton cycle, so its
+  steps are halved from the first reversal on (``damped``). ``smooth_prior`` is the same
+  without the colour.
 
-One step of the built-in sequence (frames 1-60, each from the plain run's state, three
-10 um jitters of that frame alone) then moves the pose by a median 13 um (max 0.19 mm)
-instead of 0.40 mm (max 5.3 mm), and on the 330 frames the ATE is 0.0095 m plain,
-0.0098 / 0.0102 / 0.0100 m jittered and 0.0090 m one frame later. Without the colour,
-though, the prior alone cannot follow the bare-wall stretch at frames ~590-607 (the hand-held
-camera accelerates where the geometry is blind), and with the depth-dependent sensor noise
-the plane field goes astray, so on whole sequences it is far worse than ``colour`` (with loop
-closure, seeds 0-2 clean / thesis noise / sensor noise: ATE 0.12-0.74 m against 0.017-0.071 m;
-with the smooth registration but the colour's switches kept, seed 0: 0.033 / 0.48 m clean /
-sensor noise). A colour term that enters as smoothly as the rest, and a field robust to
-far-range noise, are the missing pieces.
+Measured on an AMD EPYC (working checkout, two runs at a time on 2 cores, loop closure on;
+``benchmarks/suite.py`` computes the same metrics): simulator seeds 0-2, clean / thesis noise /
+sensor noise, ATE 0.0091-0.0178 m, max 1-frame RPE 0.0099-0.0187 m, drift 0.49-0.90 %, no
+fallback or reset, against ATE 0.017-0.071 m for ``colour``; 7-Scenes 0.0304 m (``colour``:
+0.0307 m). Without the colour (``smooth_prior``) the prior alone cannot follow the bare-wall
+stretch at frames ~590-607 (ATE 0.12-0.74 m on the same nine runs). Stability: one step of
+the built-in sequence (frames 1-60) moves by a median 12 um (max 0.15 mm) under 10 um of input
+jitter (``colour``: 0.40 mm, max 5.3 mm), over the doorway prefix of ``tests/test_stability.py`` (loop closure on) the ATE is 0.0120 m
+plain, +5 / +4 / +10 % with three 10 um jitters and +15 % started one frame later (``colour``:
++31 / -18 / +9 %, +139 %): where only one colour edge constrains an axis (a white radiator
+against a grey wall, frames ~120-150) runs part by up to 1-2 cm. ``smooth_prior`` passes that
+test (within 7.4 %) but loses the bare wall.
 
 Branches (``StepResult.branch``): ``"init"``, ``"tracking"`` (registered, no keyframe),
 ``"new_keyframe"``, ``"fallback"`` (registration rejected, prior pose; ``StepResult.rejection``
@@ -149,9 +167,9 @@ MAX_ITERATIONS = 30  #: Gauss-Newton iterations per stage at most
 CONVERGENCE_TRANSLATION = 0.0001  #: a stage stops when the update moves less than this (m) ...
 CONVERGENCE_ROTATION_DEG = 0.005  #: ... and rotates less than this (deg)
 MAX_RMSE_FACTOR = 1.0  #: failure: inlier RMSE above factor x map cell
-INTENSITY_SIGMA = 0.02  #: colour_field: standard deviation of the photometric residual (luma in [0, 1])
-INTENSITY_SCALE = 0.1  #: colour_field: the photometric robust kernel's scale (luma)
-INTENSITY_KERNEL = "cauchy"  #: colour_field: the photometric robust kernel
+INTENSITY_SIGMA = 0.02  #: weak_axes 'smooth': standard deviation of the photometric residual (luma in [0, 1])
+INTENSITY_SCALE = 0.1  #: weak_axes 'smooth': the photometric robust kernel's scale (luma)
+INTENSITY_KERNEL = "cauchy"  #: weak_axes 'smooth': the photometric robust kernel
 SMOOTH_PRIOR_WEIGHT = 0.01  #: weak_axes 'smooth': the soft prior's information = this x the mean eigenvalue of each block of the data's (sensor-centred) ICP information
 MIN_CONDITIONING = 0.01  #: degeneracy: translation axes whose eigenvalue of the mean n n^T of the matched normals is below this keep the motion prior (1/3 = isotropic, 0 = unconstrained)
 PHOTOMETRIC_KEYFRAMES = 3  #: photometric target: the last this many keyframes' coloured clouds
@@ -366,10 +384,10 @@ class LocalMapOdometry:
         self._anisotropic = bool(c.anisotropic_variance and c.depth_weighting)
         #: odometry.weak_axes 'smooth': no switch on weak axes, a registration continuous in the
         #: input (shifted grid for frames and local map, plane field in the fine stage, soft prior)
-        self._smooth = c.weak_axes == "smooth"
+        self._smooth = c.weak_axes in ("smooth", "smooth_prior")
         self._grid_offset = GRID_OFFSET if self._smooth else (0.0, 0.0, 0.0)
-        #: odometry.colour_field (with 'smooth'): the fine stage's photometric residual
-        self._colour_field = self._smooth and bool(c.colour_field)
+        #: 'smooth' (not 'smooth_prior'): the fine stage's photometric residual on coloured frames
+        self._colour_field = c.weak_axes == "smooth"
         self._prior_weight = SMOOTH_PRIOR_WEIGHT if self._smooth else 0.0
         self.local_map = LocalMap(self.map_voxel_size, NORMAL_RADIUS_FACTOR * self.map_voxel_size,
                                   max_averaged=MAP_MAX_AVERAGED, grid_offset=self._grid_offset)
