@@ -9,6 +9,7 @@ import voxslam
 from voxslam.validation import metrics
 from voxslam.core import se3
 from voxslam.core.config import Config, load_config
+from voxslam.core.errors import InputError
 from voxslam.core.frame import Frame
 from voxslam.localization.odometry.local_map import LocalMap, voxel_centroids
 from voxslam.localization import Branch, make_base_localizer
@@ -453,3 +454,73 @@ def test_step_sensitivity_measures_one_step_at_a_time(room_sequence):
     assert none.shape == (5, 2) and (none == 0).all()   # an unjittered copy steps exactly as the original
     some = step_sensitivity(frames, Config(), sigma=1e-5)  # the default: a registration continuous in its input
     assert some.shape == (5, 3) and (some > 0).all() and some.max() < 1e-3
+
+
+# ------------------------------------------------------------------ the intensity field
+def _checker_floor(n: int = 6000, seed: int = 0):
+    """Points of the floor z = 0 (x, y in [0, 1] m) with a 0.25 m luma checker (0.35 / 0.75)."""
+    rng = np.random.default_rng(seed)
+    pts = np.c_[rng.uniform(0, 1, n), rng.uniform(0, 1, n), np.zeros(n)]
+    luma = np.where((np.floor(pts[:, 0] / 0.25) + np.floor(pts[:, 1] / 0.25)) % 2 > 0, 0.35, 0.75)
+    return pts, luma
+
+
+def test_voxel_centroids_average_values_per_cell():
+    pts = np.array([[0.01, 0.01, 1.0], [0.02, 0.03, 1.0], [0.31, 0.0, 1.0]])
+    cent, counts, means = voxel_centroids(pts, 0.1, values=np.array([0.2, 0.4, 0.9]))
+    np.testing.assert_allclose(means, [0.3, 0.9])
+    np.testing.assert_array_equal(counts, [2, 1])
+    plain = voxel_centroids(pts, 0.1)
+    np.testing.assert_array_equal(plain[0], cent)  # the values do not change the centroids
+    with pytest.raises(InputError, match="values"):
+        voxel_centroids(pts, 0.1, values=np.zeros(2))
+
+
+def test_local_map_keeps_intensity_and_its_tangent_gradient():
+    pts, luma = _checker_floor()
+    lmap = LocalMap(0.05, 0.1)
+    lmap.insert(pts, np.array([0.5, 0.5, 1.0]), None, luma)
+    assert np.isfinite(lmap.intensities).all() and 0.35 - 1e-9 <= lmap.intensities.min() <= lmap.intensities.max() <= 0.75 + 1e-9
+    grad = lmap._grad
+    np.testing.assert_allclose(grad[:, 2], 0.0, atol=1e-9)  # on the floor's plane
+    # next to the tile edge x = 0.25 (from dark 0.35 to bright 0.75 is a rise along -x ... here
+    # the tile [0, 0.25) x [0, 0.25) is bright, [0.25, 0.5) dark): the gradient points into the bright side
+    q = lmap.points
+    near = (np.abs(q[:, 0] - 0.25) < 0.04) & (q[:, 1] > 0.05) & (q[:, 1] < 0.2)
+    assert near.sum() > 3 and (grad[near, 0] < -1.0).all()
+    interior = (np.abs(q[:, 0] - 0.125) < 0.03) & (np.abs(q[:, 1] - 0.125) < 0.03)
+    np.testing.assert_allclose(grad[interior], 0.0, atol=1e-9)  # flat colour: no gradient
+    unlit = LocalMap(0.05, 0.1)
+    unlit.insert(pts, np.array([0.5, 0.5, 1.0]))
+    assert np.isnan(unlit.intensities).all()  # no colour given: none invented
+
+
+def test_photometric_residual_gradient_matches_finite_differences():
+    from voxslam.localization.odometry.local_map import plane_field_system
+    from voxslam.localization.odometry.localizer import _left_update
+    pts, luma = _checker_floor(20000)
+    lmap = LocalMap(0.05, 0.1)
+    lmap.insert(pts, np.array([0.5, 0.5, 1.0]), None, luma)
+    src, src_luma = _checker_floor(3000, seed=1)
+    src, src_luma = src[(src[:, :2] > 0.1).all(1) & (src[:, :2] < 0.9).all(1)], None
+    src_luma = np.where((np.floor(src[:, 0] / 0.25) + np.floor(src[:, 1] / 0.25)) % 2 > 0, 0.35, 0.75)
+    pose = se3.make_pose(np.eye(3), [0.012, -0.007, 0.001])
+    var = np.full(len(src), 1e-6)
+
+    def colour_part(p):  # (gradient, cost) of the photometric term alone
+        with_c = plane_field_system(src, p, lmap, "none", 1.0, var, False, 0.0, None, src_luma, 0.02, 10.0)
+        without = plane_field_system(src, p, lmap, "none", 1.0, var, False, 0.0, None, None)
+        return with_c[1] - without[1], with_c[2] - without[2]
+
+    grad, _ = colour_part(pose)
+    assert np.abs(grad[3:5]).max() > 0  # the checker pulls along x and y, which the floor's geometry leaves free
+    fd = np.zeros(6)
+    for k in (3, 4):
+        e = np.zeros(6)
+        e[k] = 1e-5
+        fd[k] = (colour_part(_left_update(e) @ pose)[1] - colour_part(_left_update(-e) @ pose)[1]) / 4e-5
+    np.testing.assert_allclose(grad[3:5], fd[3:5], rtol=0.15)  # Gauss-Newton's gradient is the cost's (weights held)
+    # and a Gauss-Newton step from the offset pose moves back towards the truth along x and y
+    hess, g = plane_field_system(src, pose, lmap, "cauchy", 0.1, var, False, 0.0, None, src_luma, 0.02, 0.1)[:2]
+    step = np.linalg.lstsq(hess + 1e-9 * np.eye(6), -g, rcond=None)[0]
+    assert step[3] < 0 and step[4] > 0
