@@ -524,6 +524,26 @@ def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kern
     return hess, grad, cost, sq, n_in
 
 
+@nb.njit(cache=True, inline="always")
+def _blend_slope(use, values, mean, fx, fy, fz, inv, wsum, gx, gy, gz):
+    """``(gx, gy, gz) + sum grad(w_c) (values_c - mean) / W`` over the cells ``use`` of the 8 around a point:
+    how the trilinear weights ``w_c`` (position ``fx, fy, fz`` among the cell centres, cells of
+    edge ``1 / inv``) move a blend ``sum w_c values_c / W`` with the point (world frame, per m),
+    added term by term to the given start."""
+    for j in range(8):
+        if not use[j]:
+            continue
+        a, b, c = j >> 2, (j >> 1) & 1, j & 1
+        wx = fx if a else 1.0 - fx
+        wy = fy if b else 1.0 - fy
+        wz = fz if c else 1.0 - fz
+        e = (values[j] - mean) * inv / wsum
+        gx += (1.0 if a else -1.0) * wy * wz * e
+        gy += (1.0 if b else -1.0) * wx * wz * e
+        gz += (1.0 if c else -1.0) * wx * wy * e
+    return gx, gy, gz
+
+
 @nb.njit(cache=True, nogil=True)
 def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var, voxel, off, kernel, scale, src_var,
                         sigma_scale, anisotropic, lat_var, src_int, map_int, map_grad, int_var, int_scale,
@@ -543,6 +563,7 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
     slots = np.empty(8, np.int64)
     wts = np.empty(8)
     dist = np.empty(8)
+    use = np.empty(8, np.bool_)
     for i in range(src.shape[0]):
         px = rot[0, 0] * src[i, 0] + rot[0, 1] * src[i, 1] + rot[0, 2] * src[i, 2] + trans[0]
         py = rot[1, 0] * src[i, 0] + rot[1, 1] * src[i, 1] + rot[1, 2] * src[i, 2] + trans[1]
@@ -591,18 +612,9 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
         # the exact gradient of r: the blended normal plus how the weights move with p
         # (sum grad(w_c) (d_c - r) / W): without it Gauss-Newton drifts along weakly
         # constrained directions, where the blend's slope is all the cost has
-        gx_ = gy_ = gz_ = 0.0
         for j in range(8):
-            if slots[j] < 0:
-                continue
-            a, b, c = j >> 2, (j >> 1) & 1, j & 1
-            wx = fx if a else 1.0 - fx
-            wy = fy if b else 1.0 - fy
-            wz = fz if c else 1.0 - fz
-            e = (dist[j] - res) * inv / wsum
-            gx_ += (1.0 if a else -1.0) * wy * wz * e
-            gy_ += (1.0 if b else -1.0) * wx * wz * e
-            gz_ += (1.0 if c else -1.0) * wx * wy * e
+            use[j] = slots[j] >= 0
+        gx_, gy_, gz_ = _blend_slope(use, dist, res, fx, fy, fz, inv, wsum, 0.0, 0.0, 0.0)
         jx, jy, jz = nx + gx_, ny + gy_, nz + gz_
         if anisotropic:
             rx, ry, rz = px - trans[0], py - trans[1], pz - trans[2]
@@ -642,21 +654,9 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
         if isum <= 0.0:
             continue
         ival /= isum
-        cx_ /= isum
-        cy_ /= isum
-        cz_ /= isum
         for j in range(8):
-            s = slots[j]
-            if s < 0 or map_int[s] != map_int[s]:
-                continue
-            a, b, c = j >> 2, (j >> 1) & 1, j & 1
-            wx = fx if a else 1.0 - fx
-            wy = fy if b else 1.0 - fy
-            wz = fz if c else 1.0 - fz
-            e = (dist[j] - ival) * inv / isum
-            cx_ += (1.0 if a else -1.0) * wy * wz * e
-            cy_ += (1.0 if b else -1.0) * wx * wz * e
-            cz_ += (1.0 if c else -1.0) * wx * wy * e
+            use[j] = slots[j] >= 0 and map_int[slots[j]] == map_int[slots[j]]
+        cx_, cy_, cz_ = _blend_slope(use, dist, ival, fx, fy, fz, inv, isum, cx_ / isum, cy_ / isum, cz_ / isum)
         ires = ival - src_int[i]
         wc = _irls_weight(int_kernel, ires, int_scale)
         if wc <= 0.0:
