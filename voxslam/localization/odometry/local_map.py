@@ -16,7 +16,10 @@ map's threads run beside them. They are exported for the odometry:
   range crop, one pass over the raw frame;
 - :meth:`LocalMap.nearest` — nearest map point within the 27 neighbouring cells;
 - :func:`point_to_plane_system` — the Gauss-Newton normal equations of robust
-  point-to-plane ICP against the map.
+  point-to-plane ICP against the map;
+- :func:`plane_field_system` — the same against the map's continuous plane field, with the
+  photometric residual of its intensity field (each cell's mean luma and its tangent-plane
+  gradient, :meth:`LocalMap.insert` with ``intensities``) when the points have a luma.
 """
 
 from __future__ import annotations
