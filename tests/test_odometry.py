@@ -524,3 +524,18 @@ def test_photometric_residual_gradient_matches_finite_differences():
     hess, g = plane_field_system(src, pose, lmap, "cauchy", 0.1, var, False, 0.0, None, src_luma, 0.02, 0.1)[:2]
     step = np.linalg.lstsq(hess + 1e-9 * np.eye(6), -g, rcond=None)[0]
     assert step[3] < 0 and step[4] > 0
+
+
+def test_unknown_colours_do_not_break_the_registration(room_sequence):
+    """Points whose colour is NaN (a driver's invalid pixels) have no photometric residual; the
+    frame still registers as without colour."""
+    frames = room_sequence[:8]
+    rng = np.random.default_rng(5)
+    holed = []
+    for f in frames:
+        colors = np.full((len(f.points), 3), 0.5) if f.colors is None else f.colors.copy()
+        colors[rng.random(len(colors)) < 0.2] = np.nan
+        holed.append(Frame(f.index, f.stamp, f.points, colors=colors, gt_pose=f.gt_pose))
+    odo, results, est, gt = _run(holed, Config())
+    assert not any(r.flagged for r in results)
+    assert _ate(est, gt) < 0.01

@@ -638,7 +638,7 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
         cost += w * res * res
         sq += res * res
         n_in += 1
-        if not colour:
+        if not colour or src_int[i] != src_int[i]:  # no colour, or this point's is unknown (NaN)
             continue
         # intensity field: the trilinear blend of the cells' mean intensities (cells without
         # one left out), its residual against the point's intensity and its exact gradient
