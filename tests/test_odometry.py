@@ -474,6 +474,8 @@ def test_voxel_centroids_average_values_per_cell():
     np.testing.assert_array_equal(plain[0], cent)  # the values do not change the centroids
     with pytest.raises(InputError, match="values"):
         voxel_centroids(pts, 0.1, values=np.zeros(2))
+    holes = voxel_centroids(pts, 0.1, values=np.array([np.nan, 0.4, np.nan]))[2]
+    assert holes[0] == 0.4 and np.isnan(holes[1])  # unknown values are left out of the mean
 
 
 def test_local_map_keeps_intensity_and_its_tangent_gradient():
@@ -539,3 +541,4 @@ def test_unknown_colours_do_not_break_the_registration(room_sequence):
     odo, results, est, gt = _run(holed, Config())
     assert not any(r.flagged for r in results)
     assert _ate(est, gt) < 0.01
+    assert np.isfinite(odo.local_map.intensities).mean() > 0.9  # the cells keep their known pixels' luma

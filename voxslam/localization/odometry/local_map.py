@@ -148,6 +148,7 @@ def _voxel_centroids(points, voxel, min_range, max_range, off, values):
     tslot = np.empty(cap, np.int64)
     sums = np.zeros((changes, 3))
     vsums = np.zeros((changes, nv))
+    vcnt = np.zeros((changes, nv), np.int64)
     cnt = np.zeros(changes, np.int64)
     m = 0
     last = _EMPTY
@@ -185,7 +186,9 @@ def _voxel_centroids(points, voxel, min_range, max_range, off, values):
         az += points[i, 2]
         ac += 1
         for v in range(nv):
-            vsums[s, v] += values[i, v]
+            if values[i, v] == values[i, v]:  # a NaN value (unknown) is left out of its cell's mean
+                vsums[s, v] += values[i, v]
+                vcnt[s, v] += 1
     if s >= 0:
         sums[s, 0] += ax
         sums[s, 1] += ay
@@ -199,7 +202,7 @@ def _voxel_centroids(points, voxel, min_range, max_range, off, values):
         out[j, 1] = sums[j, 1] / c
         out[j, 2] = sums[j, 2] / c
         for v in range(nv):
-            vout[j, v] = vsums[j, v] / c
+            vout[j, v] = vsums[j, v] / vcnt[j, v] if vcnt[j, v] > 0 else np.nan
     return out, cnt[:m].copy(), vout
 
 
@@ -699,7 +702,7 @@ def voxel_centroids(points: np.ndarray, voxel_size: float, min_range: float = 0.
         offset: (3,) shift of the grid, in cells (:data:`GRID_OFFSET`: away from the
             faces quantized depth lands on). The centroids are of the unshifted points.
         values: optional (N,) or (N, K) per-point values (e.g. intensity) to average per
-            cell as well.
+            cell as well (NaN values are left out; NaN where a cell has none).
     Returns:
         ``(centroids, counts)``: (M, 3) mean of the points of each occupied cell, in the
         order the cells are first met, and (M,) points per cell; with ``values`` also the
