@@ -329,11 +329,18 @@ def _smallest_eigen(a00, a01, a02, a11, a12, a22):
 
 
 @nb.njit(cache=True, nogil=True)
-def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, viewpoint, normals, quality):
-    """Recompute the normals of map points ``which`` from map points within ``radius``."""
+def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, viewpoint, normals, quality,
+             map_int, grads):
+    """Recompute the normals of map points ``which`` from map points within ``radius``; with
+    ``map_int`` (one intensity per map point; empty: none) also their intensity gradients
+    (:func:`_tangent_gradient`) into ``grads``, from the same neighbours."""
     inv = 1.0 / voxel
     r = int(np.ceil(radius * inv))
     rad2 = radius * radius
+    colour = map_int.shape[0] > 0
+    near = np.empty((2 * r + 1) ** 3, np.int64)
+    a = np.empty((3, 3))
+    b = np.empty(3)
     for w in range(which.shape[0]):
         i = which[w]
         x, y, z = map_pts[i, 0], map_pts[i, 1], map_pts[i, 2]
@@ -352,6 +359,7 @@ def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, vi
                     ey = map_pts[s, 1] - y
                     ez = map_pts[s, 2] - z
                     if ex * ex + ey * ey + ez * ez <= rad2:
+                        near[c] = s
                         c += 1
                         sx += ex
                         sy += ey
@@ -374,81 +382,69 @@ def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, vi
         normals[i, 1] = ny
         normals[i, 2] = nz
         quality[i] = (e1 - e0) / max(e2, 1e-30)  # planarity in [0, 1]
+        if colour:
+            _tangent_gradient(i, near, c, map_pts, map_int, nx, ny, nz, a, b, grads)
 
 
-@nb.njit(cache=True, nogil=True)
-def _intensity_gradients(which, map_pts, map_nrm, map_int, tkeys, tslot, voxel, off, radius, grads):
-    """Intensity gradient on the tangent plane of map cells ``which`` (Park et al.'s eq. 10
-    over the map points within ``radius``): the ``g`` with ``g . n = 0`` minimizing
+@nb.njit(cache=True, inline="always")
+def _tangent_gradient(i, near, count, map_pts, map_int, nx, ny, nz, a, b, grads):
+    """Intensity gradient of map point ``i`` on its tangent plane (normal ``n``; Park et al.'s
+    eq. 10 over its ``count`` neighbours ``near``): the ``g`` with ``g . n = 0`` minimizing
     ``sum (I_j - I_i - g . d_j)^2``, ``d_j`` the neighbour's offset projected on the plane
-    (1/m; zero without an intensity, a normal or two neighbours off one line)."""
-    inv = 1.0 / voxel
-    r = int(np.ceil(radius * inv))
-    rad2 = radius * radius
-    a = np.empty((3, 3))
-    b = np.empty(3)
-    for w in range(which.shape[0]):
-        i = which[w]
-        grads[i, 0] = grads[i, 1] = grads[i, 2] = 0.0
-        ii = map_int[i]
-        nx, ny, nz = map_nrm[i, 0], map_nrm[i, 1], map_nrm[i, 2]
-        if ii != ii or nx * nx + ny * ny + nz * nz == 0.0:
+    (1/m; zero without an intensity or two neighbours with one; neighbours without an
+    intensity are left out). ``a`` (3x3) and ``b`` (3,) are scratch arrays."""
+    grads[i, 0] = grads[i, 1] = grads[i, 2] = 0.0
+    ii = map_int[i]
+    if ii != ii:
+        return
+    x, y, z = map_pts[i, 0], map_pts[i, 1], map_pts[i, 2]
+    a[:, :] = 0.0
+    b[:] = 0.0
+    c = 0
+    for k in range(count):
+        s = near[k]
+        if s == i or map_int[s] != map_int[s]:
             continue
-        x, y, z = map_pts[i, 0], map_pts[i, 1], map_pts[i, 2]
-        ix = np.int64(np.floor(x * inv + off[0]))
-        iy = np.int64(np.floor(y * inv + off[1]))
-        iz = np.int64(np.floor(z * inv + off[2]))
-        a[:, :] = 0.0
-        b[:] = 0.0
-        c = 0
-        for dx in range(-r, r + 1):
-            for dy in range(-r, r + 1):
-                for dz in range(-r, r + 1):
-                    s = _lookup(tkeys, tslot, _key(ix + dx, iy + dy, iz + dz))
-                    if s < 0 or s == i or map_int[s] != map_int[s]:
-                        continue
-                    ex = map_pts[s, 0] - x
-                    ey = map_pts[s, 1] - y
-                    ez = map_pts[s, 2] - z
-                    if ex * ex + ey * ey + ez * ez > rad2:
-                        continue
-                    en = ex * nx + ey * ny + ez * nz
-                    ex -= en * nx
-                    ey -= en * ny
-                    ez -= en * nz
-                    di = map_int[s] - ii
-                    a[0, 0] += ex * ex
-                    a[0, 1] += ex * ey
-                    a[0, 2] += ex * ez
-                    a[1, 1] += ey * ey
-                    a[1, 2] += ey * ez
-                    a[2, 2] += ez * ez
-                    b[0] += ex * di
-                    b[1] += ey * di
-                    b[2] += ez * di
-                    c += 1
-        if c < 2:
-            continue
-        tr = a[0, 0] + a[1, 1] + a[2, 2]
-        if tr <= 0.0:
-            continue
-        a[1, 0] = a[0, 1]
-        a[2, 0] = a[0, 2]
-        a[2, 1] = a[1, 2]
-        # the normal's direction pinned to zero, a tiny ridge for neighbours on one line
-        a[0, 0] += tr * (nx * nx + 1e-3)
-        a[1, 1] += tr * (ny * ny + 1e-3)
-        a[2, 2] += tr * (nz * nz + 1e-3)
-        a[0, 1] += tr * nx * ny
-        a[1, 0] += tr * nx * ny
-        a[0, 2] += tr * nx * nz
-        a[2, 0] += tr * nx * nz
-        a[1, 2] += tr * ny * nz
-        a[2, 1] += tr * ny * nz
-        g = np.linalg.solve(a, b)
-        grads[i, 0] = g[0]
-        grads[i, 1] = g[1]
-        grads[i, 2] = g[2]
+        ex = map_pts[s, 0] - x
+        ey = map_pts[s, 1] - y
+        ez = map_pts[s, 2] - z
+        en = ex * nx + ey * ny + ez * nz
+        ex -= en * nx
+        ey -= en * ny
+        ez -= en * nz
+        di = map_int[s] - ii
+        a[0, 0] += ex * ex
+        a[0, 1] += ex * ey
+        a[0, 2] += ex * ez
+        a[1, 1] += ey * ey
+        a[1, 2] += ey * ez
+        a[2, 2] += ez * ez
+        b[0] += ex * di
+        b[1] += ey * di
+        b[2] += ez * di
+        c += 1
+    if c < 2:
+        return
+    tr = a[0, 0] + a[1, 1] + a[2, 2]
+    if tr <= 0.0:
+        return
+    a[1, 0] = a[0, 1]
+    a[2, 0] = a[0, 2]
+    a[2, 1] = a[1, 2]
+    # the normal's direction pinned to zero, a tiny ridge for neighbours on one line
+    a[0, 0] += tr * (nx * nx + 1e-3)
+    a[1, 1] += tr * (ny * ny + 1e-3)
+    a[2, 2] += tr * (nz * nz + 1e-3)
+    a[0, 1] += tr * nx * ny
+    a[1, 0] += tr * nx * ny
+    a[0, 2] += tr * nx * nz
+    a[2, 0] += tr * nx * nz
+    a[1, 2] += tr * ny * nz
+    a[2, 1] += tr * ny * nz
+    g = np.linalg.solve(a, b)
+    grads[i, 0] = g[0]
+    grads[i, 1] = g[1]
+    grads[i, 2] = g[2]
 
 
 @nb.njit(cache=True, inline="always")
@@ -982,11 +978,8 @@ class LocalMap:
         self._tables = _build_table(self._keys)
         touched = np.concatenate([slots[known], np.arange(start, start + n_new)])
         _normals(touched, self._pts, self._tables[0], self._tables[1], self.voxel_size, self.grid_offset,
-                 self.normal_radius,
-                 self.min_normal_neighbors, origin, self._nrm, self._quality)
-        if intensities is not None:
-            _intensity_gradients(touched, self._pts, self._nrm, self._int, self._tables[0], self._tables[1],
-                                 self.voxel_size, self.grid_offset, self.normal_radius, self._grad)
+                 self.normal_radius, self.min_normal_neighbors, origin, self._nrm, self._quality,
+                 self._int if intensities is not None else np.zeros(0), self._grad)
         self._refresh_targets()
         return n_new
 
