@@ -483,7 +483,7 @@ def test_local_map_keeps_intensity_and_its_tangent_gradient():
     lmap = LocalMap(0.05, 0.1)
     lmap.insert(pts, np.array([0.5, 0.5, 1.0]), None, luma)
     assert np.isfinite(lmap.intensities).all() and 0.35 - 1e-9 <= lmap.intensities.min() <= lmap.intensities.max() <= 0.75 + 1e-9
-    grad = lmap._grad
+    grad = lmap.intensity_gradients
     np.testing.assert_allclose(grad[:, 2], 0.0, atol=1e-9)  # on the floor's plane
     # next to the tile edge x = 0.25 (from dark 0.35 to bright 0.75 is a rise along -x ... here
     # the tile [0, 0.25) x [0, 0.25) is bright, [0.25, 0.5) dark): the gradient points into the bright side
@@ -495,6 +495,10 @@ def test_local_map_keeps_intensity_and_its_tangent_gradient():
     unlit = LocalMap(0.05, 0.1)
     unlit.insert(pts, np.array([0.5, 0.5, 1.0]))
     assert np.isnan(unlit.intensities).all()  # no colour given: none invented
+    holed = LocalMap(0.05, 0.1)
+    one_cell = np.array([[0.01, 0.01, 0.0], [0.02, 0.02, 0.0], [0.03, 0.01, 0.0]])
+    holed.insert(one_cell, np.array([0.0, 0.0, 1.0]), None, np.array([0.2, np.nan, 0.4]))
+    np.testing.assert_allclose(holed.intensities, [0.3])  # an unknown intensity is left out of the mean
 
 
 def test_photometric_residual_gradient_matches_finite_differences():

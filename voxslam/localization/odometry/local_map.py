@@ -639,12 +639,13 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
         n_in += 1
         if not colour or src_int[i] != src_int[i]:  # no colour, or this point's is unknown (NaN)
             continue
-        # intensity field: the trilinear blend of the cells' mean intensities (cells without
-        # one left out), its residual against the point's intensity and its exact gradient
+        # intensity field: the trilinear blend of the cells' linear models (cells without an
+        # intensity left out), its residual against the point's intensity and its exact gradient
         isum = ival = cx_ = cy_ = cz_ = 0.0
         for j in range(8):
             s = slots[j]
-            if s >= 0 and map_int[s] == map_int[s]:
+            use[j] = s >= 0 and map_int[s] == map_int[s]
+            if use[j]:
                 # cell c's linear model about its point: I_c + g_c . (p - q_c)
                 dist[j] = (map_int[s] + map_grad[s, 0] * (px - map_pts[s, 0]) + map_grad[s, 1] * (py - map_pts[s, 1])
                            + map_grad[s, 2] * (pz - map_pts[s, 2]))
@@ -656,8 +657,6 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
         if isum <= 0.0:
             continue
         ival /= isum
-        for j in range(8):
-            use[j] = slots[j] >= 0 and map_int[slots[j]] == map_int[slots[j]]
         cx_, cy_, cz_ = _blend_slope(use, dist, ival, fx, fy, fz, inv, isum, cx_ / isum, cy_ / isum, cz_ / isum)
         ires = ival - src_int[i]
         wc = _irls_weight(int_kernel, ires, int_scale)
@@ -786,15 +785,19 @@ def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMa
     :func:`point_to_plane_system`) plus the blended map variance; IRLS weight: the kernel's at ``scale`` (metres, or ``sigma_scale`` standard
     deviations) times ``W / variance``, so points at the edge of the map fade out.
 
-    With ``intensities`` ((N,) the points' intensities, luma in [0, 1]) every kept point
-    also has a photometric residual, in the style of Park et al.'s coloured ICP (ICCV 2017)
-    but as continuous as the plane field: ``r_I(p) = sum v_c I_c / V - I_s``, the trilinear
-    blend (same weights ``w_c``, over the cells with an intensity, ``V = sum``) of the map
-    cells' mean intensities ``I_c`` minus the point's own (the mean over its frame cell, the
-    same box filter), with the exact gradient ``sum grad(v_c) (I_c - I(p)) / V`` as its
-    direction, weight ``V / intensity_sigma^2`` and the robust kernel at
-    ``intensity_scale``. It constrains what the geometry leaves free (a wall and the floor:
-    the floor's tile edges, a painted band) with the information the colour actually has.
+    With ``intensities`` ((N,) the points' intensities, luma in [0, 1]; NaN: none) every kept
+    point also has a photometric residual, in the style of Park et al.'s coloured ICP (ICCV
+    2017) but as continuous as the plane field: ``r_I(p) = I(p) - I_s`` with
+    ``I(p) = sum w_c (I_c + g_c . (p - q_c)) / V``, the trilinear blend (the same weights
+    ``w_c``, over the cells with an intensity, ``V = sum w_c``) of the map cells' linear
+    models (mean intensity ``I_c`` and tangent-plane gradient ``g_c`` about the cell's point
+    ``q_c``), minus the point's own intensity ``I_s`` (the mean over its frame cell, the same
+    box filter). Its direction is the exact gradient ``sum w_c g_c / V + sum grad(w_c)
+    (I_c + g_c . (p - q_c) - I(p)) / V``; its weight ``V / intensity_sigma^2`` times the
+    ``intensity_kernel``'s IRLS weight at ``intensity_scale`` (luma) times the point's
+    geometric kernel weight (a point leaving the surface loses its colour vote smoothly). It
+    constrains what the geometry leaves free (a wall and the floor: the floor's tile edges, a
+    painted band) with the information the colour actually has.
 
     Returns:
         ``(H, g, cost, sum_sq, n_inliers)`` as :func:`point_to_plane_system`; a point counts
@@ -816,7 +819,7 @@ def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMa
                                KERNELS[kernel],
                                float(scale), variances, float(sigma_scale), anisotropic,
                                np.ascontiguousarray(lateral_variances, dtype=np.float64) if anisotropic
-                               else variances, src_int, local_map.intensities_view, local_map._usable_grad,
+                               else variances, src_int, local_map.intensities_view, local_map.intensity_gradients_view,
                                float(intensity_sigma) ** 2, float(intensity_scale), KERNELS[intensity_kernel])
 
 
@@ -911,6 +914,16 @@ class LocalMap:
         return self._int.copy()
 
     @property
+    def intensity_gradients(self) -> np.ndarray:
+        """(M, 3) intensity gradient of each cell on its tangent plane (1/m; zero without an
+        intensity or a normal); a copy."""
+        return self._grad.copy()
+
+    @property
+    def intensity_gradients_view(self) -> np.ndarray:
+        return self._usable_grad
+
+    @property
     def variances(self) -> np.ndarray:
         """(M,) variance (m^2) of each cell's point, from the variances given to :meth:`insert`."""
         return self._var.copy()
@@ -925,8 +938,8 @@ class LocalMap:
         from the map around it and oriented towards ``origin``. ``variances`` (N,) are the
         points' variances (m^2, e.g. from the depth-noise model); each cell tracks the
         variance of its running mean (zeros when not given). ``intensities`` (N,) are the
-        points' intensities (luma in [0, 1]); each cell keeps their running mean as its
-        points (NaN until one is given).
+        points' intensities (luma in [0, 1]; NaN values are left out); each cell keeps their
+        running mean as its points (NaN until one is given), and its intensity gradient.
 
         Returns:
             The number of new cells.
@@ -950,7 +963,10 @@ class LocalMap:
             inten = np.asarray(intensities, dtype=np.float64).reshape(-1)
             if len(inten) != len(inverse):
                 raise InputError(f"intensities ({len(inten)}) and points ({len(inverse)}) differ in length")
-            inten = np.bincount(inverse, weights=inten, minlength=len(keys)) / counts
+            known_int = ~np.isnan(inten)  # a NaN intensity (unknown) is left out of its cell's mean
+            with np.errstate(invalid="ignore", divide="ignore"):
+                inten = (np.bincount(inverse, weights=np.where(known_int, inten, 0.0), minlength=len(keys))
+                         / np.bincount(inverse, weights=known_int.astype(np.float64), minlength=len(keys)))
         slots = _table_lookup_many(self._tables[0], self._tables[1], keys)
         known = slots >= 0
         self._inserts += 1

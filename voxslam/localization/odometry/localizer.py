@@ -40,12 +40,13 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    7-Scenes 0.0414 -> 0.0401; only the thesis-noise gain is larger than the jitter spread.
    Without the coarse stage the fine stage's basin is narrower with it (the synthetic room
    of the tests: ATE 0.005 -> 0.110 m with ``coarse_to_fine: false``).
-5. **Failure handling** (``failure_checks``; the degenerate-axis part for ``weak_axes: colour``
-   and ``prior``, the switching variants; the default ``smooth`` is described below): too few matches (``min_fitness``), a high
-   inlier RMSE, an implausible jump away from the prior (``max_correction``,
-   ``max_correction_deg``) or a failed solve flag the frame (branch ``"fallback"``): the
-   pose is the motion prior's, the map is not touched, the velocity is kept, and the next
-   frame starts its coarse stage with a doubled basin to recover. After ``reset_after_s``
+5. **Failure handling** (``failure_checks``; the degenerate-axis part for ``weak_axes:
+   colour`` and ``prior``, the switching variants; the default ``smooth`` is described
+   below): too few matches (``min_fitness``), a high inlier RMSE, an implausible jump away
+   from the prior (``max_correction``, ``max_correction_deg``) or a failed solve flag the
+   frame (branch ``"fallback"``): the pose is the motion prior's, the map is not touched,
+   the velocity is kept, and the next frame starts its coarse stage with a doubled basin to
+   recover. After ``reset_after_s``
    seconds without an accepted registration the local map restarts from the current frame
    at the predicted pose (branch ``"reset"``), so a lost tracker tracks again (with the
    drift of the gap). An ill-conditioned translation (an eigenvalue of the mean ``n n^T``
@@ -114,9 +115,10 @@ fallback or reset, against ATE 0.017-0.071 m for ``colour``; 7-Scenes 0.0304 m (
 0.0307 m). Without the colour (``smooth_prior``) the prior alone cannot follow the bare-wall
 stretch at frames ~590-607 (ATE 0.12-0.74 m on the same nine runs). Stability: one step of
 the built-in sequence (frames 1-60) moves by a median 12 um (max 0.15 mm) under 10 um of input
-jitter (``colour``: 0.40 mm, max 5.3 mm), over the doorway prefix of ``tests/test_stability.py`` (loop closure on) the ATE is 0.0120 m
-plain, +5 / +4 / +10 % with three 10 um jitters and +15 % started one frame later (``colour``:
-+31 / -18 / +9 %, +139 %): where only one colour edge constrains an axis (a white radiator
+jitter (``colour``: 0.40 mm, max 5.3 mm), but over the doorway prefix of
+``tests/test_stability.py`` (loop closure on) the ATE is 0.0120 m plain, +5 / +4 / +10 %
+with three 10 um jitters and +15 % started one frame later (``colour``: +31 / -18 / +9 %,
++139 %): where only one colour edge constrains an axis (a white radiator
 against a grey wall, frames ~120-150) runs part by up to 1-2 cm. ``smooth_prior`` passes that
 test (within 7.4 %) but loses the bare wall.
 
