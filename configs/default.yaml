@@ -2,7 +2,8 @@
 # checks this; regenerate with `python -c "import voxslam; print(voxslam.Config().to_yaml())"`).
 # Localization: local-map odometry (section odometry, voxslam/localization/odometry/) with the
 # keyframe/novelty test both methods share (section keyframe) and loop closure (section
-# loop_closure). One base resolution: map.voxel_size; one sensor range: sensor.
+# loop_closure). One base resolution: map.voxel_size; one sensor range: sensor. nav_grid: the
+# height band of the 2D navigation grid written with the results (voxslam/mapping/navgrid.py).
 # configs/thesis.yaml keeps the thesis's method and values. Units: metres, seconds, degrees.
 seed: 0
 localization:
@@ -64,3 +65,6 @@ loop_closure:
   coarse: auto
   min_fitness: 0.6
   min_overlap: 0.5
+nav_grid:
+  min_height: 0.1
+  max_height: 1.5

@@ -41,9 +41,10 @@ def test_every_shipped_config_loads():
 
 def test_few_fields():
     rows = Config.describe()
-    assert len(rows) <= 52
+    assert len(rows) <= 54
     assert {r["key"].split(".")[0] for r in rows} == {
-        "seed", "localization", "sensor", "noise", "map", "keyframe", "thesis", "odometry", "loop_closure"}
+        "seed", "localization", "sensor", "noise", "map", "keyframe", "thesis", "odometry", "loop_closure",
+        "nav_grid"}
 
 
 def test_unknown_key_names_key_and_file(tmp_path):
@@ -114,6 +115,8 @@ def test_out_of_range_names_allowed_range(tmp_path):
         {"thesis": {"icp_method": "magic"}},
         {"map": {"clamp_min": 0.6}},
         {"sensor": {"min_range": 6.0, "max_range": 5.0}},
+        {"nav_grid": {"min_height": 1.0, "max_height": 0.5}},
+        {"nav_grid": {"max_height": 0.0}},
         {"odometry": {"voxel_factor": 0.0}},
         {"noise": 3},
         {"seed": -1},

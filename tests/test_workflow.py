@@ -79,7 +79,8 @@ def test_results_folder_is_complete_and_never_overwritten(thesis_result, tmp_pat
     assert os.readlink(tmp_path / "latest") == second.name
     for name in ("config.yaml", "metrics.json", "summary.txt", "trajectory_tum.txt", "trajectory_kitti.txt",
                  "groundtruth_tum.txt", "groundtruth_kitti.txt", "steps.csv", "map.ply", "map.vxm",
-                 "results_bag/metadata.yaml", "plots/trajectory.png", "plots/map_errors.png"):
+                 "grid.pgm", "grid.yaml", "results_bag/metadata.yaml", "plots/trajectory.png",
+                 "plots/map_errors.png"):
         assert (first / name).exists(), name
     metrics = json.loads((first / "metrics.json").read_text())
     assert REQUIRED_KEYS <= set(metrics)
@@ -91,7 +92,14 @@ def test_results_folder_is_complete_and_never_overwritten(thesis_result, tmp_pat
     from voxslam.data.bag import describe_bag
 
     text = describe_bag(first / "results_bag")
-    assert "/voxslam/pose" in text and "/voxslam/map" in text
+    assert "/voxslam/pose" in text and "/voxslam/map" in text and "/voxslam/grid" in text
+    # the navigation grid: the map_server pair, with walls and free floor
+    grid_yaml = (first / "grid.yaml").read_text()
+    assert "image: grid.pgm" in grid_yaml and "mode: trinary" in grid_yaml
+    magic, _comment, size, maxval, pixels = (first / "grid.pgm").read_bytes().split(b"\n", 4)
+    width, height = (int(v) for v in size.split())
+    assert (magic, maxval, len(pixels)) == (b"P5", b"255", width * height)
+    assert {0, 205, 254} == set(np.frombuffer(pixels, dtype=np.uint8).tolist())
 
 
 def test_interrupted_write_leaves_nothing(thesis_result, tmp_path, monkeypatch):

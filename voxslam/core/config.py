@@ -4,7 +4,8 @@ Few sections, one per concern: ``seed``; ``localization.method`` (which localize
 ``sensor`` (the depth range every stage shares); ``noise`` (synthetic noise); ``map`` (the
 voxel map, whose ``voxel_size`` is the one base resolution); ``keyframe`` (the keyframe test
 both localizers share); one section per method: ``thesis`` (the thesis's localizer),
-``odometry`` (the default local-map localizer) and ``loop_closure``. Values nobody tunes
+``odometry`` (the default local-map localizer) and ``loop_closure``; ``nav_grid`` (the 2D
+navigation grid written with the results). Values nobody tunes
 (solver convergence, iteration caps, internal factors) are documented constants of the
 module that uses them. Every field has a documented unit and an allowed range; YAML files
 may set any subset of fields, and anything unknown or out of range is a
@@ -102,6 +103,27 @@ class MapConfig:
     clamp_max: float = param(0.97, "upper probability clamp", lo=0.5, hi=1.0, hi_open=True)
     occupancy_threshold: float = param(0.5, "a cell is occupied above this probability", lo=0.0, lo_open=True, hi=1.0, hi_open=True)
     ray_casting: bool = param(True, "clear free space along rays (False: endpoints only)")
+
+
+#: Default obstacle band of the navigation grid (m above the floor), see NavGridConfig.
+NAV_GRID_MIN_HEIGHT, NAV_GRID_MAX_HEIGHT = 0.10, 1.5
+
+
+@dataclass
+class NavGridConfig:
+    """The 2D occupancy grid for a ground robot projected from the voxel map
+    (:mod:`voxslam.mapping.navgrid`; ``grid.pgm`` / ``grid.yaml`` and ``/voxslam/grid`` in a
+    results folder): a column is occupied when an occupied voxel lies in the band
+    ``[min_height, max_height]`` above the floor. The defaults suit an indoor base up to
+    about 1.5 m tall (tables and shelves block it; the ceiling does not); ``min_height`` is
+    two default voxels, above the floor's voxel staircase and the depth noise on it."""
+
+    min_height: float = param(NAV_GRID_MIN_HEIGHT, "lowest obstacle height above the floor (m); lower cells "
+                              "(the floor, cables, door sills) count as drivable; at least about 2 voxels",
+                              lo=0.0, hi=10.0)
+    max_height: float = param(NAV_GRID_MAX_HEIGHT, "highest obstacle height above the floor (m), the robot's "
+                              "height: cells above it (ceiling, overhangs) do not block", lo=0.0, lo_open=True,
+                              hi=100.0)
 
 
 @dataclass
@@ -267,6 +289,7 @@ class Config:
     thesis: ThesisConfig = field(default_factory=ThesisConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
+    nav_grid: NavGridConfig = field(default_factory=NavGridConfig)
 
     # ---------------------------------------------------------------- helpers
     def to_dict(self) -> dict:
@@ -523,6 +546,9 @@ def _check_cross_field(obj, source: str, prefix: str) -> None:
     if isinstance(obj, MapConfig) and not obj.clamp_min < obj.occupancy_threshold < obj.clamp_max:
         raise ConfigError(f"{source}: {prefix}clamp_min < {prefix}occupancy_threshold < {prefix}clamp_max must hold, "
                           f"got {obj.clamp_min} / {obj.occupancy_threshold} / {obj.clamp_max}")
+    if isinstance(obj, NavGridConfig) and not obj.min_height < obj.max_height:
+        raise ConfigError(f"{source}: {prefix}min_height < {prefix}max_height must hold, "
+                          f"got {obj.min_height} / {obj.max_height}")
     if isinstance(obj, SensorConfig) and obj.max_range and not obj.min_range < obj.max_range:
         raise ConfigError(f"{source}: {prefix}min_range < {prefix}max_range must hold (or {prefix}max_range = 0, "
                           f"unlimited), got {obj.min_range} / {obj.max_range}")

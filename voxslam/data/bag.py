@@ -16,7 +16,8 @@ read once on first use. Random access decodes only the requested message.
 
 Writing: :func:`write_sequence_bag` streams ``(stamp, points, colors, pose)`` records into a
 new bag (mcap / sqlite3 / ros1) atomically, so an interrupted write never leaves a bag that
-looks complete and never destroys an existing one.
+looks complete and never destroys an existing one. :func:`write_trajectory_bag` writes a
+run's results (poses, map cloud, navigation grid) for RViz.
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ POSE_TYPES = (
 #: accepted when named explicitly as ``pose_topic`` (not auto-chosen)
 EXTRA_POSE_TYPES = ("geometry_msgs/msg/TransformStamped",)
 TF_TYPE = "tf2_msgs/msg/TFMessage"
+GRID_TYPE = "nav_msgs/msg/OccupancyGrid"
 PAIRING_MODES = ("latest", "interpolate")
 
 
@@ -910,22 +912,39 @@ def _pose_message(types, pose: np.ndarray, stamp: float, world_frame: str, numbe
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         raise DatasetError(f"record {number}: pose must be a finite 4x4 world_T_sensor matrix, got shape "
                            f"{pose.shape}{'' if pose.shape != (4, 4) else ' with non-finite values'}")
-    q = se3.matrix_to_quat(se3.orthonormalize(pose[:3, :3]))
     sec, nanosec = stamp_to_sec_nanosec(stamp)
     header_kwargs = {"stamp": types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), "frame_id": world_frame}
     if ros1:
         header_kwargs["seq"] = number
     header = types["std_msgs/msg/Header"](**header_kwargs)
-    body = types["geometry_msgs/msg/Pose"](
-        position=types["geometry_msgs/msg/Point"](x=float(pose[0, 3]), y=float(pose[1, 3]), z=float(pose[2, 3])),
-        orientation=types["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
-    )
+    body = _pose_body(types, pose)
     if not covariance:
         return types["geometry_msgs/msg/PoseStamped"](header=header, pose=body)
     return types["geometry_msgs/msg/PoseWithCovarianceStamped"](
         header=header,
         pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=body, covariance=np.zeros(36, dtype=np.float64)),
     )
+
+
+def _pose_body(types, pose: np.ndarray):
+    """geometry_msgs/Pose of a finite 4x4 pose."""
+    q = se3.matrix_to_quat(se3.orthonormalize(pose[:3, :3]))
+    return types["geometry_msgs/msg/Pose"](
+        position=types["geometry_msgs/msg/Point"](x=float(pose[0, 3]), y=float(pose[1, 3]), z=float(pose[2, 3])),
+        orientation=types["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+    )
+
+
+def _grid_message(types, grid, stamp: float, world_frame: str):
+    """nav_msgs/OccupancyGrid of ``grid`` (see :func:`write_trajectory_bag`)."""
+    sec, nanosec = stamp_to_sec_nanosec(stamp)
+    time = types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec)
+    data = np.ascontiguousarray(grid.data, dtype=np.int8)
+    info = types["nav_msgs/msg/MapMetaData"](map_load_time=time, resolution=float(grid.resolution),
+                                            width=int(data.shape[1]), height=int(data.shape[0]),
+                                            origin=_pose_body(types, np.asarray(grid.origin, dtype=np.float64)))
+    header = types["std_msgs/msg/Header"](stamp=time, frame_id=world_frame)
+    return types[GRID_TYPE](header=header, info=info, data=data.reshape(-1))
 
 
 def _install(tmp_item: Path, target: Path) -> None:
@@ -1045,7 +1064,8 @@ def _write_records(writer, store, serialize, records, cloud_topic, pose_topic, f
 
 
 def write_trajectory_bag(path: str | Path, stamps, poses, map_points: np.ndarray, *, world_frame: str = "map",
-                         pose_topic: str = "/voxslam/pose", map_topic: str = "/voxslam/map") -> Path:
+                         pose_topic: str = "/voxslam/pose", map_topic: str = "/voxslam/map", grid=None,
+                         grid_topic: str = "/voxslam/grid") -> Path:
     """A ROS2 (mcap) bag of an estimated trajectory and its map, for RViz / ``ros2 bag play``.
 
     Args:
@@ -1055,6 +1075,11 @@ def write_trajectory_bag(path: str | Path, stamps, poses, map_points: np.ndarray
             ``geometry_msgs/msg/PoseStamped`` on ``pose_topic``.
         map_points: (M, 3) map points in ``world_frame`` (m), one ``sensor_msgs/msg/PointCloud2``
             on ``map_topic`` at the last pose's time.
+        grid: optional 2D occupancy grid, one ``nav_msgs/msg/OccupancyGrid`` on ``grid_topic``
+            at the last pose's time: any object with ``data`` ((H, W) int8, -1 / 0 / 100,
+            row 0 = the origin row), ``resolution`` (m) and ``origin`` ((4, 4) pose of cell
+            (0, 0)'s outer corner in ``world_frame``), e.g. a
+            :class:`voxslam.mapping.navgrid.OccupancyGrid2D` placed in that frame.
     """
     store = get_typestore(Stores.ROS2_HUMBLE)
     stamps = np.asarray(stamps, dtype=np.float64)
@@ -1067,6 +1092,10 @@ def write_trajectory_bag(path: str | Path, stamps, poses, map_points: np.ndarray
         end = float(stamps[-1])
         cloud = encode_pointcloud2(map_points, stamp=end, frame_id=world_frame, typestore=store)
         writer.write(map_conn, _log_time_ns(end, len(stamps)), store.serialize_cdr(cloud, CLOUD_TYPE))
+        if grid is not None:
+            grid_conn = writer.add_connection(grid_topic, GRID_TYPE, typestore=store)
+            msg = _grid_message(store.types, grid, end, world_frame)
+            writer.write(grid_conn, _log_time_ns(end, len(stamps)), store.serialize_cdr(msg, GRID_TYPE))
     for mcap in sorted(Path(path).glob("*.mcap")):
         _fill_mcap_crcs(mcap)
     return Path(path)

@@ -13,8 +13,16 @@ at the newest complete run)::
     steps.csv              per-frame branch, fitness, RMSE, novelty, timings
     map.ply                occupied voxel centres (ground-truth world frame)
     map.vxm                the saved voxel map (localizer frame; VoxelMap.load)
-    results_bag/           ROS2 bag (mcap): /voxslam/pose (PoseStamped), /voxslam/map (PointCloud2)
+    grid.pgm, grid.yaml    2D navigation grid (map_server pair, voxslam.mapping.navgrid): cells in
+                           the gravity-aligned grid frame; a YAML comment gives that frame's
+                           pose in the frame of map.ply (map_T_grid)
+    results_bag/           ROS2 bag (mcap), frame ``map`` = that of map.ply: /voxslam/pose
+                           (PoseStamped), /voxslam/map (PointCloud2), /voxslam/grid (OccupancyGrid)
     plots/*.png            trajectory, ATE over time, RPE histogram, drift, map errors
+
+The trajectory, map.ply, the grid's pose and the bag are in the ground-truth world frame
+(the estimate anchored at the first ground-truth pose) when the run has ground truth, else
+in the localizer's frame.
 
 The folder is assembled under a hidden temporary name and renamed when complete, so an
 interrupted run never leaves a folder that looks finished, and an existing run is never
@@ -32,6 +40,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from ..core import se3
 from ..core.errors import DatasetError, MetricsError, ResultsError
 from ..core.fileio import (
     atomic_write,
@@ -41,6 +50,7 @@ from ..core.fileio import (
     write_ply,
 )
 from ..data.bag import write_trajectory_bag
+from ..mapping.navgrid import navigation_grid, write_map_server
 from .tables import summary_table
 
 __all__ = ["write_results", "run_folder_name", "check_output_root", "resolve_run_dir", "update_latest_link",
@@ -138,6 +148,18 @@ def _write_steps_csv(path: Path, result) -> None:
                              *[f"{s.timings.get(k, 0.0):.6f}" for k in stage_keys], s.message])
 
 
+def _navigation_grid_world(result, anchored):
+    """The run's navigation grid (built in the localizer frame, from the voxel map and the
+    estimated poses) placed in the frame of the rest of the folder: the ground-truth world
+    when the run has ground truth (``anchored``'s first pose = ``world_T_map`` @ the first
+    estimate), else the localizer frame."""
+    cfg = result.config.nav_grid
+    grid = navigation_grid(result.map, result.trajectory.poses, min_height=cfg.min_height, max_height=cfg.max_height)
+    if len(result.trajectory) == 0:
+        return grid
+    return grid.transformed(anchored.poses[0] @ se3.inverse(result.trajectory.poses[0]))
+
+
 def write_results(result, out_root: str | Path, *, metrics: dict | None = None, summary: str | None = None,
                   plots: Callable[[object, Path], None] | None = None) -> Path:
     """Write a complete run folder under ``out_root`` and return its path.
@@ -176,7 +198,9 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         map_world = result.map_points_world()
         write_ply(tmp / "map.ply", map_world, "voxel map occupied cell centres, world frame (m)")
         result.map.save(tmp / "map.vxm")
-        write_trajectory_bag(tmp / "results_bag", anchored.stamps, anchored.poses, map_world)
+        grid = _navigation_grid_world(result, anchored)
+        write_map_server(grid, tmp / "grid")
+        write_trajectory_bag(tmp / "results_bag", anchored.stamps, anchored.poses, map_world, grid=grid)
         if plots is not None:
             plots(result, tmp / "plots")
         timing = metrics.get("timing")
