@@ -29,7 +29,7 @@ LAYERS = [
     {"core"},
     {"data", "noise"},
     {"localization", "mapping"},
-    {"loops"},
+    {"loops", "relocalization"},
     {"validation"},
     {"pipeline"},
     {"viz"},

@@ -9,23 +9,28 @@ import json
 import re
 from pathlib import Path
 
+from voxslam.data import open_dataset
+from voxslam.data.simulator import simulate
 from voxslam.localization import Branch, LocalMapOdometry, ThesisLocalizer
 from voxslam.localization import thesis as thesis_module
 from voxslam.localization.odometry import localizer as odometry_module
 from voxslam.loops import DriftingGroundTruth, LoopClosingLocalizer
 from voxslam.pipeline import Session
+from voxslam.relocalization import localizer as relocalization_module
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "voxslam"
 
 
 def test_branch_covers_every_branch_the_localizers_emit():
-    emitted = set(thesis_module.BRANCHES) | set(odometry_module.BRANCHES) | {Branch.DRIFT}
+    emitted = (set(thesis_module.BRANCHES) | set(odometry_module.BRANCHES) | set(relocalization_module.BRANCHES)
+               | {Branch.DRIFT})
     assert emitted == set(Branch)
     assert [str(b) for b in thesis_module.BRANCHES] == ["init", "frame_to_frame", "keyframe_check", "new_keyframe",
                                                         "skipped"]
     assert [str(b) for b in odometry_module.BRANCHES] == ["init", "tracking", "new_keyframe", "fallback", "reset",
                                                           "skipped"]
+    assert [str(b) for b in relocalization_module.BRANCHES] == ["relocalized", "lost"]
     assert Branch.INIT == "init" and f"{Branch.NEW_KEYFRAME}" == "new_keyframe"
     assert json.dumps({Branch.SKIPPED: 1}) == '{"skipped": 1}'
 
@@ -74,9 +79,15 @@ def test_localizers_hold_no_map_they_write():
     assert LoopClosingLocalizer.corrects_poses and not LocalMapOdometry.corrects_poses
 
 
-def test_session_keeps_map_updates_only_for_localizers_that_correct_poses():
-    assert Session(LocalMapOdometry())._keep_updates is False
-    assert Session(LoopClosingLocalizer(LocalMapOdometry()))._keep_updates is True
+def test_session_keeps_every_map_update_for_the_map_package(tmp_path):
+    """Every localizer's map updates are kept (the results folder's map package holds them),
+    with their luma; a frame without an update adds none."""
+    frames = open_dataset(simulate(tmp_path / "bag", seed=3, n_frames=12, resolution=(80, 60), progress=False))
+    session = Session(LocalMapOdometry())
+    steps = [session.step(frame) for frame in frames]
+    kept = session.keyframes()
+    assert [pos for pos, _, _ in kept] == [i for i, s in enumerate(steps) if s.map_update is not None]
+    assert kept and all(pts.ndim == 2 and pts.shape[1] == 3 for _, pts, _ in kept)
 
 
 #: reading prose: ``"word" in x.message``, ``x.message.startswith(...)``, ``re.search(..., x.message)``

@@ -16,9 +16,11 @@ import warnings
 from . import IMPORT_STARTED, pipeline
 from .core.config import load_config
 from .core.errors import DatasetError, VoxslamError, VoxslamWarning
-from .data import default_dataset, describe, open_dataset
+from .data import FrameWindow, default_dataset, describe, open_dataset
 from .data.checks import ON_EMPTY
 from .data.simulator import simulate_default
+from .mapping.voxelmap import VoxelMap
+from .relocalization import load_package, resolve_package_path
 from .validation.evaluation import evaluate_files
 from .validation.results import check_output_root, report_folder, write_results
 from .validation.tables import format_trajectory_metrics, summary_table
@@ -67,15 +69,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     if args.no_loops and hasattr(config, "loop_closure"):
         config = config.with_overrides({"loop_closure.enabled": False}, source="--no-loops")
+    if args.update_map and args.map is None:
+        raise VoxslamError("--update-map needs --map PATH (the saved map to keep mapping in)")
     t0 = time.perf_counter()
+    saved = _open_saved_map(args.map, config) if args.map is not None else {}
     dataset = _open_data(args.data, args)
+    if args.first_frame:
+        dataset = FrameWindow(dataset, args.first_frame)
     opened_s = time.perf_counter() - t0  # counted in the first run's load time
     variants = {"off": [False], "on": [True], "both": [False, True]}[args.noise]
     all_metrics, folders = {}, []
     reference = None  # the map reference depends on the frames only: compute it once
     for noisy in variants:
         result = pipeline.run(dataset, config, noise=noisy, seed=args.seed, max_frames=args.max_frames,
-                              progress=not args.quiet, reference=reference)
+                              progress=not args.quiet, reference=reference, update_map=args.update_map, **saved)
         result.timings = {"startup": started_s, **result.timings}
         result.timings["load"] = result.timings.get("load", 0.0) + opened_s
         started_s = opened_s = 0.0
@@ -87,7 +94,37 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(summary_table(all_metrics, thesis=args.noise == "both"))
     for folder in folders:
         print(f"results: {folder}")
+    if saved:
+        return _report_map_localization(all_metrics, args.map)
     return 0
+
+
+def _open_saved_map(path: str, config) -> dict:
+    """``run(...)``'s ``map_package`` (checked against ``config``) and ``voxel_map`` (the
+    ``map.vxm`` beside it, if any) of ``--map PATH``."""
+    package_path = resolve_package_path(path)
+    package = load_package(package_path)
+    package.check_config(config, where=str(package_path))
+    vxm = package_path.parent / "map.vxm"
+    return {"map_package": package, "voxel_map": VoxelMap.load(vxm) if vxm.is_file() else None}
+
+
+def _report_map_localization(all_metrics: dict, map_path: str) -> int:
+    """One line per run in a saved map; exit status 1 when a run never found a fix."""
+    status = 0
+    for name, m in all_metrics.items():
+        if m.get("first_fix_frame") is None:
+            print(f"{name}: no fix in the map {map_path} ({m.get('relocalization_attempts', 0)} global searches, "
+                  "every frame unlocalized): is it a map of this place, built with this configuration?")
+            status = 1
+            continue
+        line = (f"{name}: first fix at frame {m['first_fix_frame']}, {m['relocalizations']} relocalizations, "
+                f"{m['frames_without_fix']} frames without a fix")
+        if m.get("false_fixes") is not None:
+            line += (f", {m['false_fixes']} false fixes, ATE in the map's frame {m['ate_rmse_unaligned_m']:.4f} m "
+                     "(unaligned)")
+        print(line)
+    return status
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -202,6 +239,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=_counted(1), default=None, help="stop after this many frames")
     p.add_argument("--stride", type=_counted(1), default=None, help="use every n-th frame")
     _add_data_options(p)
+    p.add_argument("--first-frame", type=_counted(0), default=0, metavar="N",
+                   help="start at frame N of the data (frames are counted from 0 in the results)")
+    p.add_argument("--map", default=None, metavar="PATH",
+                   help="localize in a saved map instead of building one: a results folder (or its "
+                        "localization_map.npz); cold start, no initial pose")
+    p.add_argument("--update-map", action="store_true", help="with --map: keep mapping in the saved map")
     p.add_argument("--no-loops", action="store_true", help="turn loop closure off")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -40,6 +40,7 @@ from .loops.correction import rebuild_map
 from .mapping.known_poses import build_map
 from .mapping.voxelmap import MapView, VoxelMap
 from .noise import apply_noise
+from .relocalization import LocalizationReport, MapLocalizer, MapPackage
 from .validation import reference as refcache
 from .validation.evaluation import evaluate_result
 
@@ -80,6 +81,15 @@ class Result:
             the reference map from the same frames).
         reference_source: where ``reference_points`` came from: ``"cache"``, ``"built"``
             (and saved to the cache), ``"given"`` (the ``reference=`` argument) or ``"none"``.
+        map_keyframes: ``(frame position, sensor-frame points, luma or None)`` of every map
+            update (:meth:`Session.keyframes`), for :meth:`map_package`.
+        localization: for a run in a saved map (``run(..., map_package=)``), the
+            :class:`~voxslam.relocalization.LocalizationReport` (fixes, frames without a
+            fix, the map's ``world_T_map``); ``None`` otherwise. The trajectory is then in the
+            saved map's frame, and the ground-truth frame is reached through the map's
+            anchor instead of this run's first pose.
+        base_package: the saved map such a run localized in (its keyframes lead this run's
+            :meth:`map_package`).
     """
 
     name: str
@@ -98,6 +108,9 @@ class Result:
     gt_positions: np.ndarray | None = None
     timings: dict[str, float] = field(default_factory=dict)
     reference_source: str = "none"
+    map_keyframes: list = field(default_factory=list, repr=False)
+    localization: LocalizationReport | None = None
+    base_package: MapPackage | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.ground_truth is not None and self.gt_positions is None:  # every frame has ground truth
@@ -121,7 +134,25 @@ class Result:
         out[self.gt_positions] = self.ground_truth.poses
         return out
 
+    def fixed_positions(self) -> np.ndarray | None:
+        """Positions (into ``trajectory``) of the frames that have ground truth and a pose of
+        their own: all of ``gt_positions``, except a run in a saved map's frames without a
+        fix (branch ``lost``). ``None`` without ground truth."""
+        if self.gt_positions is None or self.localization is None:
+            return self.gt_positions
+        return self.gt_positions[~self.localization.lost[self.gt_positions]]
+
     def _anchor(self) -> np.ndarray:
+        """``world_T_est``: the estimate's frame in the ground-truth world. A run in a saved
+        map uses the map's anchor (its mapping run's ground truth) when it has one, else its
+        own first fixed frame; other runs their first pose."""
+        if self.localization is not None:
+            if self.localization.world_T_map is not None:
+                return self.localization.world_T_map
+            fixed = self.fixed_positions()
+            if fixed is not None and len(fixed):
+                k = int(np.searchsorted(self.gt_positions, fixed[0]))
+                return self.ground_truth.poses[k] @ se3.inverse(self.trajectory.poses[fixed[0]])
         return anchor_to_ground_truth(self.estimate_at_ground_truth(), self.ground_truth)
 
     @property
@@ -163,6 +194,21 @@ class Result:
             return pts
         return se3.transform_points(self._anchor(), pts)
 
+    def map_package(self) -> MapPackage:
+        """The run's :class:`~voxslam.relocalization.MapPackage`: its map updates at their
+        final poses, in the frame of :attr:`map`, with the anchor to the ground-truth world
+        (``world_T_map``) when the run has ground truth."""
+        anchor = None
+        if self.localization is not None:
+            anchor = self.localization.world_T_map
+        elif self.ground_truth is not None:
+            anchor = self._anchor()
+        package = MapPackage.from_updates(self.map_keyframes, self.trajectory.poses,
+                                          [s.index for s in self.steps], voxel_size=self.config.map.voxel_size,
+                                          cell=self.config.odometry.voxel_factor * self.config.map.voxel_size,
+                                          world_T_map=anchor, source=self.name)
+        return package if self.base_package is None else self.base_package.extended(package)
+
     def metrics(self, **kwargs) -> dict:
         """The metrics.json dictionary (see :func:`voxslam.validation.evaluation.evaluate_result`)."""
         return evaluate_result(self, **kwargs)
@@ -201,25 +247,29 @@ class Session:
     attaches a read-only :class:`~voxslam.mapping.voxelmap.MapView` of it to the localizer, inserts each step's
     map update right after ``step`` (rays cut at the map's ``max_range``; the insertion time
     is added to ``StepResult.timings["map_insert"]``) and, when the localizer
-    ``corrects_poses``, keeps every update in its sensor frame so :meth:`finish` can rebuild
-    the map at corrected poses.
+    keeps every update in its sensor frame (with its luma), so :meth:`finish` can rebuild the
+    map at corrected poses (a localizer that ``corrects_poses``) and :meth:`keyframes` can
+    give the map package its clouds.
 
     Args:
         localizer: a :class:`~voxslam.localization.base.Localizer`.
         config: the configuration (its ``map`` section sets the map).
+        voxel_map: start from a copy of this map instead of an empty one (a saved map the
+            localizer tracks in).
 
     Attributes:
         map: the current map (after :meth:`finish`: the corrected one).
         frames: frames stepped so far.
     """
 
-    def __init__(self, localizer: Localizer, config: Config | None = None):
+    def __init__(self, localizer: Localizer, config: Config | None = None, voxel_map: VoxelMap | None = None):
         self.localizer = localizer
         self.config = config or Config()
-        self.map = VoxelMap.from_config(self.config.map, self.config.sensor.max_range)
+        self.map = (VoxelMap.from_config(self.config.map, self.config.sensor.max_range) if voxel_map is None
+                    else voxel_map.copy())
         self.frames = 0
-        self._keep_updates = bool(localizer.corrects_poses)
         self._updates: list[tuple[int, np.ndarray]] = []   # (frame position, sensor-frame points)
+        self._update_luma: list[np.ndarray | None] = []    # ... and their luma (None without colour)
         localizer.attach_map(MapView(self.map))
 
     def step(self, frame: Frame) -> StepResult:
@@ -230,10 +280,14 @@ class Session:
             t0 = time.perf_counter()
             self.map.insert(update.points_world, update.origin)
             step.timings["map_insert"] = step.timings.get("map_insert", 0.0) + time.perf_counter() - t0
-            if self._keep_updates:
-                self._updates.append((self.frames, update.points_sensor()))
+            self._updates.append((self.frames, update.points_sensor()))
+            self._update_luma.append(update.intensities)
         self.frames += 1
         return step
+
+    def keyframes(self) -> list[tuple[int, np.ndarray, np.ndarray | None]]:
+        """``(frame position, sensor-frame points, luma or None)`` of every map update so far."""
+        return [(pos, pts, luma) for (pos, pts), luma in zip(self._updates, self._update_luma)]
 
     def finish(self) -> FinishResult:
         """``localizer.finish()``, with its corrections applied to the map: when it asks for
@@ -245,7 +299,7 @@ class Session:
             raise RuntimeError(f"localizer finish() returned {len(out.poses)} poses for {self.frames} frames")
         before = self.map
         if out.rebuild_map:
-            if not self._keep_updates or out.poses is None:
+            if not self.localizer.corrects_poses or out.poses is None:
                 raise RuntimeError("localizer finish() asked for a map rebuild without corrects_poses / poses")
             t0, c0 = time.perf_counter(), time.process_time()
             if self._updates:
@@ -261,7 +315,8 @@ class Session:
 
 def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int | None = None,
         max_frames: int | None = None, progress: bool = True, with_reference: bool = True,
-        localizer=None, reference: np.ndarray | None = None) -> Result:
+        localizer=None, reference: np.ndarray | None = None, map_package: MapPackage | None = None,
+        voxel_map: VoxelMap | None = None, update_map: bool = False) -> Result:
     """Run localization and mapping over ``dataset`` and return a :class:`Result`.
 
     Args:
@@ -281,6 +336,14 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         localizer: an already constructed localizer (default ``make_localizer(config)``).
         reference: precomputed reference points for map metrics (e.g. from an earlier run
             on the same frames); skips :func:`reference_points`.
+        map_package: localize in this saved map
+            (:class:`~voxslam.relocalization.MapLocalizer`: a global fix from a cold start,
+            tracking against the fixed map, relocalization when lost) instead of building a
+            new one; ``Result.localization`` reports it.
+        voxel_map: the saved voxel map (``map.vxm``) that goes with ``map_package``: the
+            run's map starts from a copy of it.
+        update_map: with ``map_package``: keep mapping (novel keyframes extend the tracking
+            map and the voxel map).
 
     numpy's BLAS runs one thread during the run (restored afterwards): its products here are
     small ((N, 3) @ (3, 3) per frame), where extra BLAS threads only spin and take the core
@@ -289,11 +352,15 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     """
     with threadpool_limits(limits=1, user_api="blas"):
         return _run(dataset, config, noise=noise, seed=seed, max_frames=max_frames, progress=progress,
-                    with_reference=with_reference, localizer=localizer, reference=reference)
+                    with_reference=with_reference, localizer=localizer, reference=reference,
+                    map_package=map_package, voxel_map=voxel_map, update_map=update_map)
 
 
-def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference) -> Result:
+def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference,
+         map_package, voxel_map, update_map) -> Result:
     config = config or Config()
+    if localizer is None and map_package is not None:
+        localizer = MapLocalizer(map_package, config, update_map=update_map)
     seed = config.seed if seed is None else int(seed)
     timings = {"load": 0.0, "method": 0.0, "reference": 0.0}
     key, cache_file, source, build_reference = None, None, "none", False
@@ -307,7 +374,7 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
             source, reference = "cache", cached
         build_reference = not hit
         timings["reference"] += time.perf_counter() - t0
-    session = Session(localizer or make_localizer(config), config)
+    session = Session(localizer or make_localizer(config), config, voxel_map=voxel_map)
     name = getattr(dataset, "name", "dataset") + ("+noise" if noise else "")
     try:
         total = len(dataset)
@@ -381,7 +448,8 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     result = Result(name=name, config=config, noise=noise, seed=seed, trajectory=trajectory,
                     ground_truth=ground_truth, keyframes=keyframes, map_updates=updates, map=session.map,
                     steps=steps, wall_time_s=wall, loops=finished.loops, gt_positions=gt_positions,
-                    timings=timings, reference_source=source)
+                    timings=timings, reference_source=source, map_keyframes=session.keyframes(),
+                    localization=finished.localization, base_package=map_package)
     if reference is not None:
         result.reference_points = np.asarray(reference, dtype=np.float64)
     return result

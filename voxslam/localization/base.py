@@ -32,7 +32,10 @@ class Branch(StrEnum):
     - improved odometry (:class:`~voxslam.localization.odometry.LocalMapOdometry`): ``INIT``,
       ``TRACKING``, ``NEW_KEYFRAME``, ``FALLBACK``, ``RESET``, ``SKIPPED``;
     - the loop-closure stand-in (:class:`~voxslam.loops.standin.DriftingGroundTruth`):
-      ``DRIFT``, ``SKIPPED``.
+      ``DRIFT``, ``SKIPPED``;
+    - localization in a saved map (:class:`~voxslam.relocalization.MapLocalizer`):
+      ``RELOCALIZED`` (a global fix was found at this frame), ``LOST`` (no fix: the pose is
+      the last known one), then the odometry's ``TRACKING`` / ``NEW_KEYFRAME`` / ``FALLBACK``.
     """
 
     INIT = "init"
@@ -44,6 +47,8 @@ class Branch(StrEnum):
     RESET = "reset"
     SKIPPED = "skipped"
     DRIFT = "drift"
+    RELOCALIZED = "relocalized"
+    LOST = "lost"
 
 
 @dataclass
@@ -55,11 +60,14 @@ class MapUpdate:
         origin: (3,) sensor origin in the world frame (m), for ray casting.
         pose: 4x4 float64 ``world_T_sensor`` the points were placed at (the localizer's own
             estimate at that step, before any loop correction).
+        intensities: (N,) luma of the points in [0, 1] (NaN = unknown), or ``None`` for a
+            cloud without colour; kept for the map package (:mod:`voxslam.relocalization`).
     """
 
     points_world: np.ndarray
     origin: np.ndarray
     pose: np.ndarray
+    intensities: np.ndarray | None = None
 
     def points_sensor(self) -> np.ndarray:
         """(N, 3) the points in the sensor frame (m): ``inv(pose)`` applied to ``points_world``."""
@@ -121,11 +129,14 @@ class FinishResult:
             ``corrects_poses`` may ask for it.
         loops: the loop-closure report (:class:`voxslam.loops.report.LoopClosureReport`,
             a higher layer than this module) of a loop-closing localizer, else ``None``.
+        localization: the report of a run in a saved map
+            (:class:`voxslam.relocalization.LocalizationReport`), else ``None``.
     """
 
     poses: np.ndarray | None = None
     rebuild_map: bool = False
     loops: object | None = None
+    localization: object | None = None
 
 
 class Localizer(Protocol):

@@ -49,7 +49,8 @@ from ..localization.registration import pose_distance, register
 from .graph import information_matrix
 from .ransac import feature_correspondences, ransac_registration
 
-__all__ = ["NodeCloud", "LoopCheck", "make_node_cloud", "verify_loop", "overlap_fraction", "conditioning"]
+__all__ = ["NodeCloud", "LoopCheck", "make_node_cloud", "verify_loop", "overlap_fraction", "conditioning",
+           "refine_icp", "global_registration"]
 
 _reg = o3d.pipelines.registration
 
@@ -228,7 +229,10 @@ def conditioning(normals: np.ndarray) -> float:
 LOOP_ICP_RELATIVE_CRITERIA = 1e-6
 
 
-def _icp(source: NodeCloud, target: NodeCloud, init: np.ndarray, coarse: float, fine: float) -> np.ndarray | None:
+def refine_icp(source: NodeCloud, target: NodeCloud, init: np.ndarray, coarse: float,
+               fine: float) -> np.ndarray | None:
+    """``target_T_source`` by point-to-plane ICP from ``init`` (4x4), run to convergence at
+    the ``coarse`` then the ``fine`` correspondence distance (m); ``None`` if it fails."""
     icp_cfg = dataclasses.replace(LOOP_ICP, relative_fitness=LOOP_ICP_RELATIVE_CRITERIA,
                                   relative_rmse=LOOP_ICP_RELATIVE_CRITERIA)
     res = register(source._cloud, target._cloud, init, coarse, icp_cfg)
@@ -238,8 +242,10 @@ def _icp(source: NodeCloud, target: NodeCloud, init: np.ndarray, coarse: float, 
     return res.transformation if res.valid else None
 
 
-def _fpfh_ransac(source: NodeCloud, target: NodeCloud, voxel: float, cfg: LoopClosureConfig,
-                 seed: int) -> np.ndarray | None:
+def global_registration(source: NodeCloud, target: NodeCloud, voxel: float, seed: int) -> np.ndarray | None:
+    """``target_T_source`` without a guess: FPFH features on 2x coarser copies of the clouds
+    (:meth:`NodeCloud.features`), mutual feature correspondences and the seeded RANSAC of
+    :mod:`.ransac`; ``None`` when the clouds are too small or no hypothesis holds."""
     radius = FPFH_RADIUS_FACTOR * voxel
     dist = FINE_DISTANCE_FACTOR * 2.0 * voxel          # the features' cloud is 2x coarser
     src, src_f = source.features(voxel, radius)
@@ -308,15 +314,15 @@ def verify_loop(source: NodeCloud, target: NodeCloud, guess: np.ndarray, allowan
         return check
 
     tried: list[tuple[str, np.ndarray, dict]] = []
-    t = _icp(source, target, guess, coarse_d, fine_d)
+    t = refine_icp(source, target, guess, coarse_d, fine_d)
     if t is not None:
         tried.append(("icp", t, _evaluate(source, target, t, guess, allowance, voxel_size, cfg)))
     basin_exceeded = allowance[0] > coarse_d or allowance[1] > ICP_BASIN_ANGLE_DEG
     need_coarse = cfg.coarse == "always" or (cfg.coarse == "auto" and basin_exceeded
                                              and not any(not ev["reason"] for _, _, ev in tried))
     if need_coarse:
-        t0 = _fpfh_ransac(source, target, voxel_size, cfg, seed)
-        t = _icp(source, target, t0, coarse_d, fine_d) if t0 is not None else None
+        t0 = global_registration(source, target, voxel_size, seed)
+        t = refine_icp(source, target, t0, coarse_d, fine_d) if t0 is not None else None
         if t is not None:
             tried.append(("fpfh_ransac+icp", t, _evaluate(source, target, t, guess, allowance, voxel_size, cfg)))
     if not tried:

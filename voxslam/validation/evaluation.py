@@ -22,9 +22,12 @@ import time
 import warnings
 from pathlib import Path
 
+import numpy as np
+
 from ..core.errors import DatasetError, DatasetWarning, TrajectoryError
 from ..core.trajectory import Trajectory, TrajectoryOrderWarning
 from . import metrics as M
+from .localization_audit import localization_metrics
 from .loop_audit import loop_metrics
 from .results import resolve_run_dir
 
@@ -88,14 +91,19 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
                 f"(unpaired); trajectory and map metrics use the other {len(result.ground_truth)}")
         notes.append(text)
         warnings.warn(f"{result.name}: {text}", DatasetWarning, stacklevel=2)  # the CLI prints it as one line
-    if result.ground_truth is not None and len(result.ground_truth) >= 3:
-        traj = M.evaluate_trajectory(result.estimate_at_ground_truth(), result.ground_truth, association="index",
-                                     align=align,
+    estimate, truth = _paired(result)
+    if truth is not None and len(truth) >= 3:
+        traj = M.evaluate_trajectory(estimate, truth, association="index", align=align,
                                      rpe_delta=rpe_delta, drift_lengths=drift_lengths, drift_step=drift_step)
         notes += traj.pop("warnings", [])
         out.update(traj)
     else:
-        notes.append("no ground truth (or fewer than 3 frames): trajectory metrics not computed")
+        notes.append("no ground truth (or fewer than 3 frames with a pose): trajectory metrics not computed")
+    if result.localization is not None:  # a run in a saved map: its fixes and the error in the map's frame
+        out.update(localization_metrics(result))
+        if out["first_fix_frame"] is None:
+            notes.append(f"no fix in the map ({out['relocalization_attempts']} global searches): "
+                         "is it a map of this place?")
     est_points = result.map_points_world()
     if result.reference_points is not None and len(est_points) and len(result.reference_points):
         out.update(M.evaluate_map(est_points, result.reference_points, taus=taus))
@@ -111,6 +119,18 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
                      "metrics_s": time.perf_counter() - started,
                      "reference_from": result.reference_source}
     return out
+
+
+def _paired(result) -> tuple[Trajectory | None, Trajectory | None]:
+    """The estimate and the ground truth at the frames that have both (a run in a saved map:
+    not its frames without a fix)."""
+    if result.ground_truth is None:
+        return None, None
+    if result.localization is None:
+        return result.estimate_at_ground_truth(), result.ground_truth
+    fixed = result.fixed_positions()
+    keep = np.isin(result.gt_positions, fixed)
+    return result.trajectory[fixed], result.ground_truth[np.flatnonzero(keep)]
 
 
 # ----------------------------------------------------------------------- files

@@ -52,6 +52,7 @@ from scipy.spatial import cKDTree
 
 from ..core.fileio import atomic_write, source_digest
 from ..core.frame import Frame
+from ..data.window import FrameWindow
 from ..mapping import known_poses
 from ..mapping import voxelmap as _voxelmap_pkg
 from ..mapping.known_poses import frame_pose, integrate_frame, world_scan
@@ -213,6 +214,9 @@ def dataset_fingerprint(dataset) -> dict | None:
     own = getattr(dataset, "fingerprint", None)
     if callable(own):
         return own()
+    if isinstance(dataset, FrameWindow):  # a window of a file-backed dataset: that one and the range
+        inner = dataset_fingerprint(dataset.inner)
+        return None if inner is None else {**inner, "frames": len(dataset), "window": [dataset.start, dataset.stop]}
     root = getattr(dataset, "folder", None) or getattr(dataset, "path", None)
     if root is None:
         return None

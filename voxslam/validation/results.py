@@ -13,6 +13,9 @@ at the newest complete run)::
     steps.csv              per-frame branch, fitness, RMSE, novelty, timings
     map.ply                occupied voxel centres (ground-truth world frame)
     map.vxm                the saved voxel map (localizer frame; VoxelMap.load)
+    localization_map.npz   the map package: keyframe clouds, luma and poses (localizer frame)
+                           and the anchor to ground truth, for ``voxslam run DATA --map FOLDER``
+                           (voxslam.relocalization; absent when no frame entered the map)
     grid.pgm, grid.yaml    2D navigation grid (map_server pair, voxslam.mapping.navgrid): cells in
                            the gravity-aligned grid frame; a YAML comment gives that frame's
                            pose in the frame of map.ply (map_T_grid)
@@ -51,6 +54,7 @@ from ..core.fileio import (
 )
 from ..data.bag import write_trajectory_bag
 from ..mapping.navgrid import navigation_grid, write_map_server
+from ..relocalization.package import PACKAGE_FILE, save_package
 from .tables import summary_table
 
 __all__ = ["write_results", "run_folder_name", "check_output_root", "resolve_run_dir", "update_latest_link",
@@ -198,6 +202,9 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         map_world = result.map_points_world()
         write_ply(tmp / "map.ply", map_world, "voxel map occupied cell centres, world frame (m)")
         result.map.save(tmp / "map.vxm")
+        package = result.map_package()
+        if len(package):  # what a later run localizes in (voxslam run DATA --map this-folder)
+            save_package(package, tmp / PACKAGE_FILE)
         grid = _navigation_grid_world(result, anchored)
         write_map_server(grid, tmp / "grid")
         write_trajectory_bag(tmp / "results_bag", anchored.stamps, anchored.poses, map_world, grid=grid)

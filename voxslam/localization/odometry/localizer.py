@@ -402,6 +402,9 @@ class LocalMapOdometry:
         self.details: dict = {}
         self._failed_last = False
         self._failing_since: float | None = None
+        self._fixed = False          # freeze(): the local map is a saved map, not a sliding window
+        self._update_fixed = False   # freeze(update_map=True): keyframes still extend it
+        self._fixed_stride = 1       # freeze(point_stride=): every this-many-th frame cell is registered
         self.color_keyframes = ColorKeyframes(PHOTOMETRIC_KEYFRAMES, PHOTOMETRIC_VOXEL_FACTOR * self.voxel_size,
                                               NORMAL_RADIUS_FACTOR * self.map_voxel_size)
 
@@ -411,6 +414,40 @@ class LocalMapOdometry:
 
     def attach_map(self, voxel_map) -> None:
         """The voxel map is not a registration target here (the local map is): ignored."""
+
+    # ------------------------------------------------- tracking in a saved map
+    def add_to_map(self, points: np.ndarray, pose: np.ndarray, intensities: np.ndarray | None = None) -> None:
+        """Insert a saved keyframe's sensor-frame cloud (``points`` (N, 3), m; the odometry's
+        frame cells) at ``pose`` (4x4 ``world_T_sensor``) into the local map, as a keyframe
+        would be, without sliding the window (building a saved map for :meth:`freeze`)."""
+        pose = np.asarray(pose, dtype=np.float64)
+        world = points @ pose[:3, :3].T + pose[:3, 3]
+        self.local_map.insert(world, pose[:3, 3], self._variances(points) if self.cfg.depth_weighting else None,
+                              intensities)
+
+    def freeze(self, update_map: bool = False, point_stride: int = 1) -> None:
+        """Track against the local map as it is (a saved map, :meth:`add_to_map`): no sliding
+        window, no reset of the map when tracking is lost (the caller relocalizes,
+        :meth:`relocalize`). With ``update_map`` novel keyframes still enter it and are
+        returned as map updates (mapping goes on in the saved map's frame); without, no
+        step proposes a map update and no keyframe is decided.
+
+        A saved map is complete where a sliding window holds a few views, so tracking in it
+        registers every ``point_stride``-th frame cell only, and runs the coarse stage only
+        after a rejected frame (the previous pose is then a good start)."""
+        self._fixed, self._update_fixed = True, bool(update_map)
+        self._fixed_stride = max(1, int(point_stride))
+
+    def relocalize(self, pose: np.ndarray, stamp: float) -> None:
+        """Restart tracking at ``pose`` (4x4 ``world_T_sensor``, e.g. a global fix) at
+        ``stamp`` (s): the motion prior forgets its velocity, the next frame registers from
+        this pose, and it is the new reference of the keyframe test."""
+        self.pose = np.asarray(pose, dtype=np.float64).copy()
+        self.motion.reset()
+        self.motion.update(self.pose, stamp)
+        self.keyframe_pose = self.pose.copy()
+        self._failed_last = False
+        self._failing_since = None
 
     def finish(self) -> FinishResult:
         """Nothing to correct at the end of a run."""
@@ -441,21 +478,28 @@ class LocalMapOdometry:
         t0 = time.perf_counter()
         world = points @ self.pose[:3, :3].T + self.pose[:3, 3]
         origin = self.pose[:3, 3].copy()
+        if self._fixed and not self._update_fixed:  # a saved map: read only
+            return world
         if not self.cfg.local_map:
             self.local_map.clear()
         variances = self._variances(points) if self.cfg.depth_weighting else None
         self.local_map.insert(world, origin, variances, intensities)
-        self.local_map.remove_far(origin, MAP_RADIUS)
-        self.local_map.remove_unseen(LOCAL_MAP_KEYFRAMES)
+        if not self._fixed:
+            self.local_map.remove_far(origin, MAP_RADIUS)
+            self.local_map.remove_unseen(LOCAL_MAP_KEYFRAMES)
         timings["map_insert"] = time.perf_counter() - t0
         return world
 
     def _insert(self, points: np.ndarray, index: int, timings: dict,
-                intensities: np.ndarray | None = None) -> MapUpdate:
-        """:meth:`_refresh` plus a :class:`MapUpdate` for the voxel map (a novel keyframe)."""
+                intensities: np.ndarray | None = None) -> MapUpdate | None:
+        """:meth:`_refresh` plus a :class:`MapUpdate` for the voxel map (a novel keyframe);
+        ``None`` when frozen without ``update_map``."""
         world = self._refresh(points, timings, intensities)
+        if self._fixed and not self._update_fixed:
+            return None
         self.map_updates.append(index)
-        return MapUpdate(points_world=world, origin=self.pose[:3, 3].copy(), pose=self.pose.copy())
+        return MapUpdate(points_world=world, origin=self.pose[:3, 3].copy(), pose=self.pose.copy(),
+                         intensities=None if intensities is None else np.asarray(intensities).copy())
 
     def _remember_colors(self, frame: Frame) -> None:
         """Keep the keyframe's coloured cloud for the photometric refinement (if any)."""
@@ -513,39 +557,28 @@ class LocalMapOdometry:
                     f"(max {c.max_correction} m / {c.max_correction_deg} deg)")
         return ""
 
-    # --------------------------------------------------------------------- step
-    def step(self, frame: Frame) -> StepResult:
-        """Localize one frame (see the module docstring). Never returns a non-finite pose."""
-        timings = _empty_timings()
-        c = self.cfg
-        t0 = time.perf_counter()
-        intensities = None
+    # ------------------------------------------------------------ registration
+    def preprocess(self, frame: Frame) -> tuple[np.ndarray, np.ndarray | None]:
+        """The frame's cells: ``(points (N, 3) sensor frame m, luma (N,) or None)``: the range
+        crop and the voxel centroids at the odometry cell (with their mean luma when the
+        colour field is on and the frame has colours)."""
         if self._colour_field and frame.colors is not None:
             points, _, intensities = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range,
                                                      offset=self._grid_offset, values=luma(frame.colors))
-        else:
-            points, _ = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range,
-                                        offset=self._grid_offset)
-        timings["preprocess"] = time.perf_counter() - t0
-        self.details = {"points": len(points)}
+            return points, intensities
+        points, _ = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range,
+                                    offset=self._grid_offset)
+        return points, None
 
-        if len(points) < MIN_POINTS:
-            self.pose = self.motion.predict(frame.stamp) if self.initialized else self.pose
-            self.motion.update(self.pose, frame.stamp, measured=False)
-            return self._result(frame, Branch.SKIPPED, timings, flagged=True,
-                                message=f"{len(points)} points after preprocessing (need {MIN_POINTS})")
-
-        if not self.initialized:
-            self.pose = np.eye(4)
-            self.motion.update(self.pose, frame.stamp)
-            self.keyframe_pose = self.pose.copy()
-            self.keyframes.append(frame.index)
-            self._remember_colors(frame)
-            update = self._insert(points, frame.index, timings, intensities)
-            return self._result(frame, Branch.INIT, timings, keyframe=True, map_update=update, novelty=1.0)
-
-        prior = self.motion.predict(frame.stamp)
-        stages = self._stages(points)
+    def register(self, points: np.ndarray, prior: np.ndarray, intensities: np.ndarray | None = None,
+                 timings: dict | None = None, coarse: bool = True) -> MapRegistration:
+        """Register the frame cells ``points`` (sensor frame, :meth:`preprocess`) to the local
+        map from ``prior`` (4x4 ``world_T_sensor``, also the soft prior's centre): the coarse
+        (unless ``coarse`` is false or ``odometry.coarse_to_fine`` is off) and fine stages of
+        the module docstring. Fills ``timings["icp_coarse" / "icp_fine"]``."""
+        c = self.cfg
+        timings = {} if timings is None else timings
+        stages = self._stages(points) if coarse else self._stages(points)[-1:]
         t0 = time.perf_counter()
         if len(stages) == 2:
             coarse = register_to_map(stages[:1], self.local_map, prior, kernel=c.robust_kernel,
@@ -571,6 +604,40 @@ class LocalMapOdometry:
         if coarse is not None:
             reg.iterations += coarse.iterations
         timings["icp_fine"] = time.perf_counter() - t0
+        return reg
+
+    # --------------------------------------------------------------------- step
+    def step(self, frame: Frame) -> StepResult:
+        """Localize one frame (see the module docstring). Never returns a non-finite pose."""
+        timings = _empty_timings()
+        c = self.cfg
+        t0 = time.perf_counter()
+        points, intensities = self.preprocess(frame)
+        timings["preprocess"] = time.perf_counter() - t0
+        self.details = {"points": len(points)}
+
+        if len(points) < MIN_POINTS:
+            self.pose = self.motion.predict(frame.stamp) if self.initialized else self.pose
+            self.motion.update(self.pose, frame.stamp, measured=False)
+            return self._result(frame, Branch.SKIPPED, timings, flagged=True,
+                                message=f"{len(points)} points after preprocessing (need {MIN_POINTS})")
+
+        if not self.initialized:
+            self.pose = np.eye(4)
+            self.motion.update(self.pose, frame.stamp)
+            self.keyframe_pose = self.pose.copy()
+            self.keyframes.append(frame.index)
+            self._remember_colors(frame)
+            update = self._insert(points, frame.index, timings, intensities)
+            return self._result(frame, Branch.INIT, timings, keyframe=True, map_update=update, novelty=1.0)
+
+        prior = self.motion.predict(frame.stamp)
+        if self._fixed:  # tracking in a saved map: a subset of the cells, the fine stage alone while it holds
+            k = self._fixed_stride
+            reg = self.register(points[::k], prior, None if intensities is None else intensities[::k], timings,
+                                coarse=self._failed_last)
+        else:
+            reg = self.register(points, prior, intensities, timings)
 
         t0 = time.perf_counter()
         rejection = self._rejection(reg, prior)
@@ -582,7 +649,7 @@ class LocalMapOdometry:
             self.motion.update(self.pose, frame.stamp, measured=False)
             if self._failing_since is None:
                 self._failing_since = frame.stamp
-            if c.reset_after_s > 0 and frame.stamp - self._failing_since >= c.reset_after_s:
+            if c.reset_after_s > 0 and not self._fixed and frame.stamp - self._failing_since >= c.reset_after_s:
                 # lost: restart the local map from this frame at the predicted pose
                 self.local_map.clear()
                 self.color_keyframes.clear()
@@ -621,6 +688,9 @@ class LocalMapOdometry:
         self.pose = estimate
         self.motion.update(self.pose, frame.stamp, unobserved=None if self._smooth or not n_weak else weak)
 
+        if self._fixed and not self._update_fixed:  # tracking in a saved map: no keyframe to decide
+            return self._result(frame, Branch.TRACKING, timings, fitness=reg.fitness, rmse=reg.inlier_rmse,
+                                **diagnostics)
         kcfg = self.config.keyframe
         dist, angle = pose_distance(self.keyframe_pose, self.pose)
         if c.local_map and dist <= kcfg.min_distance and angle <= kcfg.min_angle_deg:

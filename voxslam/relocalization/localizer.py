@@ -1,0 +1,193 @@
+"""Localization in a saved map: :class:`MapLocalizer`.
+
+A state machine over two states:
+
+- **lost** (at the start: a cold start, no initial pose): every frame searches the map
+  globally (:func:`~voxslam.relocalization.relocalize.find_fix`). Until a fix passes
+  verification the frame has no pose of its own (branch ``"lost"``, flagged; its pose is
+  the last known one, or the identity before the first fix).
+- **tracking**: the default odometry (:class:`~voxslam.localization.odometry.LocalMapOdometry`)
+  registers each frame against the *fixed* tracking map, rebuilt from the package's
+  keyframes (their clouds at their saved poses, with their luma): no sliding window, so
+  the pose is the map's, without drift (every :data:`TRACKING_POINT_STRIDE`-th frame cell
+  suffices against a complete map). After :data:`LOST_AFTER_FRAMES` consecutive
+  rejected registrations (a jump, a covered sensor, frames missing) tracking is lost and
+  the search starts again by itself (a *relocalization*).
+
+With ``update_map`` novel keyframes still extend the tracking map and are proposed to the
+voxel map (mapping goes on in the saved map's frame).
+
+Poses are ``map_T_sensor`` in the package's frame (the mapping run's localizer frame).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core.config import Config
+from ..core.frame import Frame
+from ..localization.base import Branch, FinishResult, StepResult
+from ..localization.odometry import LocalMapOdometry
+from .package import MapPackage
+from .place import PlaceIndex
+from .relocalize import FIX_MIN_FITNESS, Fix, find_fix
+
+__all__ = ["MapLocalizer", "LocalizationReport", "FixRecord", "LOST_AFTER_FRAMES", "BRANCHES"]
+
+#: the branches a :class:`MapLocalizer` adds to its odometry's while tracking
+BRANCHES = (Branch.RELOCALIZED, Branch.LOST)
+
+LOST_AFTER_FRAMES = 3   #: consecutive rejected registrations after which tracking is lost
+#: tracking registers every this-many-th frame cell (simulator seed 1 in a seed-0 map, 901
+#: frames, AMD EPYC: unaligned ATE 0.0148 -> 0.0156 m, 23 -> 64 frames/s with the coarse stage
+#: only after rejected frames)
+TRACKING_POINT_STRIDE = 3
+
+
+@dataclass
+class FixRecord:
+    """One accepted global fix.
+
+    Attributes:
+        position: the frame's position in the run; index: its frame index.
+        pose: 4x4 ``map_T_sensor`` of the fix.
+        relocalization: ``False`` for the first fix of the run, ``True`` after a loss.
+        fitness: its verification fitness; keyframe: the package keyframe it came from.
+    """
+
+    position: int
+    index: int
+    pose: np.ndarray
+    relocalization: bool
+    fitness: float
+    keyframe: int
+
+
+@dataclass
+class LocalizationReport:
+    """What a run in a saved map did (``Result.localization``).
+
+    Attributes:
+        fixes: every accepted fix, in order.
+        lost: (F,) bool per frame position: the frame had no pose of its own (branch ``lost``).
+        attempts: global searches made; search_time_s: their total time (s).
+        world_T_map: the package's anchor to the mapping run's ground-truth world, or ``None``.
+        keyframes: keyframes in the package; source: the mapping run's dataset.
+        min_fitness: the verification threshold used.
+    """
+
+    fixes: list[FixRecord]
+    lost: np.ndarray
+    attempts: int
+    search_time_s: float
+    world_T_map: np.ndarray | None
+    keyframes: int
+    source: str
+    min_fitness: float
+
+    @property
+    def first_fix_frame(self) -> int | None:
+        """Position in the run of the first fix (``None``: never fixed)."""
+        return self.fixes[0].position if self.fixes else None
+
+    @property
+    def relocalizations(self) -> int:
+        return sum(f.relocalization for f in self.fixes)
+
+    @property
+    def frames_without_fix(self) -> int:
+        return int(np.count_nonzero(self.lost))
+
+
+class MapLocalizer:
+    """Localize frames in a saved map (see the module docstring).
+
+    Args:
+        package: the :class:`~voxslam.relocalization.package.MapPackage` (checked against
+            ``config``'s sizes).
+        config: the configuration (its odometry settings track; ``seed`` seeds the search).
+        update_map: keep mapping (novel keyframes extend the tracking map and the voxel map).
+        min_fitness: the fix's verification threshold (:data:`~.relocalize.FIX_MIN_FITNESS`).
+
+    Attributes:
+        corrects_poses: ``False``.
+        odometry: the frozen odometry tracking in the map; index: the :class:`PlaceIndex`.
+        last_fix: the last search's :class:`~.relocalize.Fix` (``None`` before any).
+    """
+
+    corrects_poses = False
+
+    def __init__(self, package: MapPackage, config: Config | None = None, *, update_map: bool = False,
+                 min_fitness: float = FIX_MIN_FITNESS) -> None:
+        self.config = config or Config()
+        package.check_config(self.config)
+        self.package = package
+        self.min_fitness = float(min_fitness)
+        self.odometry = LocalMapOdometry(self.config)
+        lumas = package.luma if package.luma is not None else [None] * len(package)
+        for cloud, pose, luma in zip(package.clouds, package.poses, lumas):
+            self.odometry.add_to_map(np.asarray(cloud, dtype=np.float64), pose,
+                                     None if luma is None else np.asarray(luma, dtype=np.float64))
+        self.odometry.freeze(update_map, point_stride=TRACKING_POINT_STRIDE)
+        self.index = PlaceIndex(package, self.config.map.voxel_size, seed=self.config.seed)
+        self.tracking = False
+        self.last_fix: Fix | None = None
+        self._fixes: list[FixRecord] = []
+        self._lost: list[bool] = []
+        self._misses = 0
+        self._attempts = 0
+        self._search_time = 0.0
+        self._pose = np.eye(4)
+
+    @property
+    def keyframes(self) -> list[int]:
+        return self.odometry.keyframes
+
+    def attach_map(self, voxel_map) -> None:
+        """The voxel map is not a registration target (the tracking map is): ignored."""
+
+    def step(self, frame: Frame) -> StepResult:
+        """Track the frame in the map, or search for it when lost."""
+        position = len(self._lost)
+        if self.tracking:
+            res = self.odometry.step(frame)
+            self._misses = self._misses + 1 if res.flagged else 0
+            if self._misses >= LOST_AFTER_FRAMES:
+                self.tracking = False
+                res.message = (f"{res.message}; tracking lost after {self._misses} rejected frames: "
+                               "searching the map again").lstrip("; ")
+            self._pose = res.pose.copy()
+            self._lost.append(False)
+            return res
+        fix = find_fix(frame, self.odometry, self.index, min_fitness=self.min_fitness, seed=self.config.seed)
+        self.last_fix = fix
+        self._attempts += 1
+        self._search_time += fix.time_s
+        timings = {"relocalize": fix.time_s}
+        if not fix.accepted:
+            self._lost.append(True)
+            return StepResult(index=frame.index, stamp=frame.stamp, pose=self._pose.copy(), branch=Branch.LOST,
+                              flagged=True, fitness=fix.fitness, rmse=fix.rmse, rejection=fix.reason,
+                              message=f"no fix: {fix.reason}", timings=timings)
+        self.odometry.relocalize(fix.pose, frame.stamp)
+        self.tracking, self._misses = True, 0
+        self._pose = fix.pose.copy()
+        self._fixes.append(FixRecord(position, int(frame.index), fix.pose.copy(), bool(self._fixes),
+                                     fix.fitness, fix.keyframe))
+        self._lost.append(False)
+        return StepResult(index=frame.index, stamp=frame.stamp, pose=fix.pose.copy(), branch=Branch.RELOCALIZED,
+                          fitness=fix.fitness, rmse=fix.rmse, timings=timings,
+                          message=(f"fix from keyframe {fix.keyframe} (frame {self.package.frames[fix.keyframe]}): "
+                                   f"fitness {fix.fitness:.2f}, conditioning {fix.conditioning:.3f}"))
+
+    def report(self) -> LocalizationReport:
+        return LocalizationReport(list(self._fixes), np.array(self._lost, dtype=bool), self._attempts,
+                                  self._search_time, self.package.world_T_map, len(self.package),
+                                  self.package.source, self.min_fitness)
+
+    def finish(self) -> FinishResult:
+        """The poses stand; the report goes to ``FinishResult.localization``."""
+        return FinishResult(localization=self.report())

@@ -1,0 +1,216 @@
+"""The map package: what localization in a saved map needs, next to ``map.vxm``.
+
+Every results folder holds ``localization_map.npz`` (:data:`PACKAGE_FILE`). It keeps the
+keyframes whose clouds built the map (the run's map updates), each as the odometry saw it:
+
+- its sensor-frame cloud (the odometry's frame cells, ``odometry.voxel_factor x
+  map.voxel_size``; float32, m) and, for coloured data, each point's luma in [0, 1];
+- its pose ``map_T_sensor`` (float64), after loop closure: the map's frame is the mapping
+  run's localizer frame (its first frame at the identity), the frame of ``map.vxm``;
+- ``world_T_map`` (4x4): the mapping run's anchor to its ground-truth world (NaN without
+  ground truth), so a later run's poses in the map can be compared with its own ground
+  truth without any alignment (``ate_rmse_unaligned_m``);
+- the sizes it was built with (``map.voxel_size`` and the odometry cell), checked against
+  the configuration that loads it.
+
+The tracking map and the place-recognition index are rebuilt from the keyframes on load
+(:mod:`.place`, :mod:`.localizer`): the package holds data, not derived structures, so a
+change of the method does not invalidate saved maps.
+
+Format: a numpy ``.npz`` archive (zip) with ``format`` = ``"voxslam.MapPackage"`` and
+``version`` = :data:`FORMAT_VERSION`; written atomically, validated whole before anything
+is built, so a corrupt, truncated or foreign file raises
+:class:`~voxslam.core.errors.MapError` and never yields a half-loaded map.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import MapError
+from ..core.fileio import atomic_write
+
+__all__ = ["MapPackage", "PACKAGE_FILE", "FORMAT_NAME", "FORMAT_VERSION", "save_package", "load_package",
+           "resolve_package_path"]
+
+FORMAT_NAME = "voxslam.MapPackage"
+FORMAT_VERSION = 1
+PACKAGE_FILE = "localization_map.npz"   #: the package's name in a results folder
+
+
+@dataclass
+class MapPackage:
+    """The keyframes of a built map (see the module docstring).
+
+    Attributes:
+        voxel_size: ``map.voxel_size`` of the run that built it (m).
+        cell: the odometry cell its clouds were downsampled to (m).
+        frames: (K,) frame indices of the keyframes in the mapping run.
+        poses: (K, 4, 4) float64 ``map_T_sensor`` of the keyframes.
+        clouds: K arrays (N_k, 3) float32, the keyframes' sensor-frame points (m).
+        luma: K arrays (N_k,) float32 (NaN = unknown), or ``None`` for data without colour.
+        world_T_map: 4x4 anchor of the map in the mapping run's ground-truth world, or
+            ``None`` when that run had no ground truth.
+        source: name of the mapping run's dataset.
+    """
+
+    voxel_size: float
+    cell: float
+    frames: np.ndarray
+    poses: np.ndarray
+    clouds: list[np.ndarray]
+    luma: list[np.ndarray] | None
+    world_T_map: np.ndarray | None
+    source: str = ""
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    @property
+    def points(self) -> int:
+        """Points over all keyframes."""
+        return int(sum(len(c) for c in self.clouds))
+
+    @classmethod
+    def from_updates(cls, updates, poses: np.ndarray, frames, *, voxel_size: float, cell: float,
+                     world_T_map: np.ndarray | None, source: str = "") -> "MapPackage":
+        """The package of a run: ``updates`` are ``(position, points_sensor, luma or None)`` of
+        its map updates, ``poses`` (F, 4, 4) its final (loop-corrected) poses by position,
+        ``frames`` (F,) its frame indices by position."""
+        positions = [int(u[0]) for u in updates]
+        clouds = [np.ascontiguousarray(u[1], dtype=np.float32) for u in updates]
+        coloured = bool(updates) and all(u[2] is not None for u in updates)
+        luma = [np.ascontiguousarray(u[2], dtype=np.float32) for u in updates] if coloured else None
+        poses = np.asarray(poses, dtype=np.float64)
+        return cls(float(voxel_size), float(cell), np.asarray(frames, dtype=np.int64)[positions].reshape(-1),
+                   poses[positions].reshape(-1, 4, 4), clouds, luma,
+                   None if world_T_map is None else np.asarray(world_T_map, dtype=np.float64), str(source))
+
+    def extended(self, other: "MapPackage") -> "MapPackage":
+        """This package followed by ``other``'s keyframes (the same map frame and sizes: a run
+        that kept mapping in this map, ``update_map``)."""
+        if not (np.isclose(self.voxel_size, other.voxel_size) and np.isclose(self.cell, other.cell)):
+            raise MapError("cannot extend a map package with keyframes of other sizes")
+        luma = None
+        if self.luma is not None and (other.luma is not None or len(other) == 0):
+            luma = list(self.luma) + list(other.luma or [])
+        return MapPackage(self.voxel_size, self.cell, np.concatenate([self.frames, other.frames]),
+                          np.concatenate([self.poses, other.poses.reshape(-1, 4, 4)]),
+                          list(self.clouds) + list(other.clouds), luma, self.world_T_map, self.source)
+
+    def check_config(self, config, where: str = "") -> None:
+        """Raise :class:`MapError` when ``config``'s map voxel or odometry cell differs from the
+        package's (a map is tracked at the resolution it was built with)."""
+        cell = config.odometry.voxel_factor * config.map.voxel_size
+        if not (np.isclose(self.voxel_size, config.map.voxel_size) and np.isclose(self.cell, cell)):
+            raise MapError(f"{where or 'map package'}: built with map.voxel_size {self.voxel_size:g} m and an "
+                           f"odometry cell of {self.cell:g} m, but the configuration has {config.map.voxel_size:g} m "
+                           f"and {cell:g} m; localize with the configuration that built the map (its config.yaml, "
+                           "--config) or build a new map")
+
+
+def save_package(package: MapPackage, path) -> Path:
+    """Write ``package`` to ``path`` atomically (an existing file is replaced only on success)."""
+    path = Path(path)
+    sizes = np.array([len(c) for c in package.clouds], dtype=np.int64)
+    points = (np.concatenate(package.clouds) if len(package.clouds) else np.zeros((0, 3))).astype(np.float32)
+    luma = (np.concatenate(package.luma).astype(np.float32) if package.luma is not None and len(package.luma)
+            else np.zeros(0, np.float32))
+    anchor = np.full((4, 4), np.nan) if package.world_T_map is None else package.world_T_map
+    with atomic_write(path, "wb") as handle:
+        np.savez(handle, format=np.array(FORMAT_NAME), version=np.array(FORMAT_VERSION, dtype=np.int64),
+                 sizes_m=np.array([package.voxel_size, package.cell], dtype=np.float64),
+                 frames=np.asarray(package.frames, dtype=np.int64), poses=np.asarray(package.poses, np.float64),
+                 cloud_sizes=sizes, points=points, coloured=np.array(package.luma is not None), luma=luma,
+                 world_T_map=np.asarray(anchor, dtype=np.float64), source=np.array(package.source))
+    return path
+
+
+def resolve_package_path(path) -> Path:
+    """The package file of ``path``: a results folder (its :data:`PACKAGE_FILE`, also through
+    its ``latest`` link) or the file itself. Raises :class:`MapError` naming what is missing."""
+    path = Path(path)
+    if path.is_dir():
+        for candidate in (path / PACKAGE_FILE, path / "latest" / PACKAGE_FILE):
+            if candidate.is_file():
+                return candidate
+        raise MapError(f"{path}: no map package ({PACKAGE_FILE}) in this folder; pass a results folder of "
+                       "`voxslam run` (written since map packages exist) or the package file itself")
+    if not path.exists():
+        raise MapError(f"{path}: no such map package or results folder")
+    return path
+
+
+def _read(path: Path) -> dict[str, np.ndarray]:
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        raise MapError(f"{path}: not a readable map package (corrupted or truncated?): {exc}") from None
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise MapError(f"{path}: not a map package (expected a .npz archive written by voxslam run)")
+    try:
+        with archive:
+            return {name: archive[name] for name in archive.files}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
+        raise MapError(f"{path}: not a readable map package (corrupted or truncated?): {exc}") from None
+
+
+def _entry(arrays: dict, name: str, path: Path, dtype_kind: str, ndim: int) -> np.ndarray:
+    if name not in arrays:
+        raise MapError(f"{path}: corrupted map package: entry {name!r} is missing")
+    value = arrays[name]
+    if value.dtype.kind not in dtype_kind or value.ndim != ndim:
+        raise MapError(f"{path}: corrupted map package: entry {name!r} has the wrong type or shape "
+                       f"({value.dtype}, {value.shape})")
+    return value
+
+
+def load_package(path) -> MapPackage:
+    """Read and validate a package written by :func:`save_package` (``path``: the file, or a
+    results folder holding it). Raises :class:`~voxslam.core.errors.MapError` for a missing,
+    corrupt, truncated, foreign or wrong-version file."""
+    path = resolve_package_path(path)
+    arrays = _read(path)
+    fmt = arrays.get("format")
+    if fmt is None or fmt.shape != () or str(fmt) != FORMAT_NAME:
+        raise MapError(f"{path}: not a voxslam map package (format {fmt!s:.40} != {FORMAT_NAME!r})")
+    version = _entry(arrays, "version", path, "iu", 0)
+    if int(version) != FORMAT_VERSION:
+        raise MapError(f"{path}: map package format version {int(version)}; this voxslam reads version "
+                       f"{FORMAT_VERSION} (rebuild the map with this voxslam: voxslam run DATA)")
+    sizes_m = _entry(arrays, "sizes_m", path, "f", 1)
+    frames = _entry(arrays, "frames", path, "iu", 1)
+    poses = _entry(arrays, "poses", path, "f", 3)
+    cloud_sizes = _entry(arrays, "cloud_sizes", path, "iu", 1)
+    points = _entry(arrays, "points", path, "f", 2)
+    coloured = _entry(arrays, "coloured", path, "b", 0)
+    luma = _entry(arrays, "luma", path, "f", 1)
+    anchor = _entry(arrays, "world_T_map", path, "f", 2)
+    source = arrays.get("source", np.array(""))
+    k = len(frames)
+    if (sizes_m.shape != (2,) or not np.all(np.isfinite(sizes_m)) or not np.all(sizes_m > 0)
+            or poses.shape != (k, 4, 4) or cloud_sizes.shape != (k,) or np.any(cloud_sizes < 0)
+            or points.shape != (int(cloud_sizes.sum()), 3) or anchor.shape != (4, 4)
+            or (bool(coloured) and luma.shape != (len(points),))):
+        raise MapError(f"{path}: corrupted map package: inconsistent sizes (keyframes, clouds, points)")
+    if k == 0:
+        raise MapError(f"{path}: the map package holds no keyframe (the mapping run inserted nothing); "
+                       "rebuild the map from a run that tracked")
+    if not np.all(np.isfinite(poses)) or not np.all(np.isfinite(points)):
+        raise MapError(f"{path}: corrupted map package: non-finite poses or points")
+    rot = poses[:, :3, :3]
+    if (np.abs(np.einsum("kij,kil->kjl", rot, rot) - np.eye(3)).max() > 1e-6
+            or np.abs(poses[:, 3] - [0, 0, 0, 1]).max() > 1e-9):
+        raise MapError(f"{path}: corrupted map package: a keyframe pose is not a rigid transform")
+    if bool(coloured) and np.any((luma < 0) | (luma > 1)):  # NaN (unknown) passes
+        raise MapError(f"{path}: corrupted map package: luma outside [0, 1]")
+    split = np.cumsum(cloud_sizes)[:-1]
+    clouds = np.split(points, split)
+    lumas = np.split(luma, split) if bool(coloured) else None
+    world_T_map = anchor if np.all(np.isfinite(anchor)) else None
+    return MapPackage(float(sizes_m[0]), float(sizes_m[1]), frames.astype(np.int64), poses.astype(np.float64),
+                      clouds, lumas, world_T_map, str(source))

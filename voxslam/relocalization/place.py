@@ -1,0 +1,109 @@
+"""Place recognition over a map's keyframes: which saved views may a new frame be seeing?
+
+Each keyframe of a :class:`~voxslam.relocalization.package.MapPackage` becomes a loop-closure
+keyframe cloud (:func:`voxslam.loops.verification.make_node_cloud`, at ``map.voxel_size``)
+with FPFH features on a 2x coarser copy (rotation invariant: a frame seen from another
+heading still matches). A bag of words ranks the keyframes for a query:
+
+1. **Vocabulary**: k-means (seeded, :data:`WORDS` words) over the features of all keyframes
+   (at most :data:`VOCABULARY_SAMPLE` of them, drawn with the seed).
+2. **Descriptor**: each cloud's histogram of words, weighted by inverse document frequency
+   (words every keyframe has say little) and L2-normalised.
+3. **Ranking**: cosine similarity of the query's descriptor with every keyframe's; the best
+   :data:`CANDIDATES` go on to geometric registration (:mod:`.relocalize`).
+
+Frames: keyframe clouds are in their own sensor frames; poses are the package's
+``map_T_sensor``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.cluster.vq import kmeans2
+from scipy.spatial import cKDTree
+
+from ..loops.verification import FPFH_RADIUS_FACTOR, NodeCloud, make_node_cloud
+from .package import MapPackage
+
+__all__ = ["PlaceIndex", "WORDS", "CANDIDATES", "MAX_NODE_POINTS"]
+
+WORDS = 64                  #: vocabulary size (k-means clusters of FPFH features)
+VOCABULARY_SAMPLE = 20000   #: features the vocabulary is learnt from at most
+CANDIDATES = 6              #: keyframes verified per relocalization attempt, best ranked first
+MAX_NODE_POINTS = 6000      #: keyframe / query clouds are thinned to at most this many points (seeded)
+KMEANS_ITERATIONS = 20
+
+
+def _seed(seed: int, index: int) -> int:
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
+
+class PlaceIndex:
+    """Keyframe clouds, their FPFH features and bag-of-words descriptors (see the module
+    docstring).
+
+    Args:
+        package: the map package.
+        voxel_size: the clouds' voxel (m), ``map.voxel_size`` of the package.
+        seed: seed of the clouds' thinning and of the vocabulary.
+
+    Attributes:
+        nodes: one :class:`~voxslam.loops.verification.NodeCloud` per keyframe (sensor frame).
+        poses: (K, 4, 4) the keyframes' ``map_T_sensor``.
+    """
+
+    def __init__(self, package: MapPackage, voxel_size: float, seed: int = 0) -> None:
+        self.voxel_size = float(voxel_size)
+        self.seed = int(seed)
+        self.poses = np.asarray(package.poses, dtype=np.float64)
+        self.nodes = [self.cloud(np.asarray(c, dtype=np.float64), int(f)) for c, f in
+                      zip(package.clouds, package.frames)]
+        features = [self._features(n) for n in self.nodes]
+        stacked = np.concatenate([f for f in features if len(f)]) if any(len(f) for f in features) else np.zeros((0, 33))
+        rng = np.random.default_rng(self.seed)
+        if len(stacked) > VOCABULARY_SAMPLE:
+            stacked = stacked[np.sort(rng.choice(len(stacked), VOCABULARY_SAMPLE, replace=False))]
+        words = min(WORDS, max(len(stacked) // 4, 1))
+        if len(stacked):
+            centroids, _ = kmeans2(stacked, words, iter=KMEANS_ITERATIONS, minit="++", seed=rng)
+        else:
+            centroids = np.zeros((1, 33))
+        self._vocabulary = cKDTree(centroids)
+        counts = np.array([self._histogram(f) for f in features]).reshape(len(features), len(centroids))
+        document_frequency = np.count_nonzero(counts, axis=0)
+        self._idf = np.log((len(features) + 1.0) / (document_frequency + 1.0))
+        self._descriptors = np.array([self._normalised(h) for h in counts]).reshape(counts.shape)
+
+    def __len__(self) -> int:
+        return len(self.nodes)
+
+    def cloud(self, points: np.ndarray, index: int = 0) -> NodeCloud:
+        """A sensor-frame cloud (m) as a keyframe cloud: the loop closure's preprocessing at
+        this index's voxel, thinned with a seed drawn from ``(seed, index)``."""
+        return make_node_cloud(points, self.voxel_size, MAX_NODE_POINTS, seed=_seed(self.seed, index))
+
+    def _features(self, node: NodeCloud) -> np.ndarray:
+        if len(node) < 10:
+            return np.zeros((0, 33))
+        _, fpfh = node.features(self.voxel_size, FPFH_RADIUS_FACTOR * self.voxel_size)
+        return np.asarray(fpfh.data).T
+
+    def _histogram(self, features: np.ndarray) -> np.ndarray:
+        hist = np.zeros(self._vocabulary.n)
+        if len(features):
+            _, words = self._vocabulary.query(features, k=1)
+            hist += np.bincount(words, minlength=self._vocabulary.n)
+        return hist
+
+    def _normalised(self, hist: np.ndarray) -> np.ndarray:
+        weighted = hist / max(hist.sum(), 1.0) * self._idf
+        norm = np.linalg.norm(weighted)
+        return weighted / norm if norm > 0 else weighted
+
+    def rank(self, query: NodeCloud, limit: int = CANDIDATES) -> list[tuple[int, float]]:
+        """The ``limit`` keyframes most similar to ``query`` (a :meth:`cloud`):
+        ``(keyframe, cosine similarity)``, best first (ties: the lower keyframe)."""
+        descriptor = self._normalised(self._histogram(self._features(query)))
+        scores = self._descriptors @ descriptor
+        order = np.lexsort((np.arange(len(scores)), -scores))[:int(limit)]
+        return [(int(k), float(scores[k])) for k in order]

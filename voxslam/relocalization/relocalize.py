@@ -1,0 +1,175 @@
+"""A global fix: where in the saved map is this frame, with no initial guess?
+
+:func:`find_fix` for one frame:
+
+1. **Candidates**: the keyframes the frame's bag of words resembles most
+   (:meth:`~voxslam.relocalization.place.PlaceIndex.rank`).
+2. **Registration** to each candidate's cloud without a guess (FPFH + seeded RANSAC, then
+   point-to-plane ICP: :func:`voxslam.loops.verification.global_registration`,
+   :func:`~voxslam.loops.verification.refine_icp`), giving ``map_T_sensor = map_T_keyframe @
+   keyframe_T_sensor``; then the odometry's own registration to the tracking map from there
+   (:meth:`voxslam.localization.odometry.LocalMapOdometry.register`).
+3. **Verification** against the whole tracking map (not only the keyframe it came from):
+   - ``fitness``: the fraction of the frame's cells with a map cell within
+     :data:`FIX_DISTANCE_FACTOR` x the cell, at least ``min_fitness`` (the verification
+     threshold);
+   - ``rmse`` of those matches at most :data:`FIX_MAX_RMSE_FACTOR` x that distance;
+   - ``conditioning`` (smallest eigenvalue of the mean ``n n^T`` of the matched map normals)
+     at least :data:`FIX_MIN_CONDITIONING`: a bare wall fits anywhere along itself;
+   - **unique**: no other hypothesis farther than :data:`DISTINCT_M` /
+     :data:`DISTINCT_DEG` from the best reaches :data:`AMBIGUITY_RATIO` x its fitness (two
+     similar rooms: wait for a frame that tells them apart).
+
+A false fix costs more than a late one (every later pose is wrong until tracking fails), so
+every test must pass; a frame without a fix keeps the search going on the next frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core.frame import Frame
+from ..localization.registration import pose_distance
+from ..loops.verification import (COARSE_DISTANCE_FACTOR, FINE_DISTANCE_FACTOR, conditioning, global_registration,
+                                  refine_icp)
+from .place import CANDIDATES, PlaceIndex
+
+__all__ = ["Fix", "Hypothesis", "find_fix", "verify_pose", "FIX_MIN_FITNESS"]
+
+FIX_MIN_FITNESS = 0.6         #: verification threshold: fraction of the frame's cells explained by the map
+FIX_DISTANCE_FACTOR = 1.5     #: a frame cell is explained by a map cell within factor x the odometry cell
+FIX_MAX_RMSE_FACTOR = 0.6     #: ... with an RMSE of at most factor x that distance (random pairs: ~0.77)
+FIX_MIN_CONDITIONING = 0.02   #: smallest eigenvalue of the matched normals' mean n n^T (1/3 = isotropic)
+AMBIGUITY_RATIO = 0.9         #: a distinct hypothesis with this fraction of the best fitness: ambiguous
+DISTINCT_M = 0.3              #: hypotheses farther apart than this (m) ...
+DISTINCT_DEG = 15.0           #: ... or than this (deg) are distinct places
+
+
+@dataclass
+class Hypothesis:
+    """One candidate keyframe's registered pose.
+
+    Attributes:
+        keyframe: index of the candidate in the package.
+        similarity: its bag-of-words similarity with the frame.
+        pose: 4x4 ``map_T_sensor`` (``None`` when the registration failed).
+        fitness, rmse, conditioning: the verification's measures (see the module docstring).
+    """
+
+    keyframe: int
+    similarity: float
+    pose: np.ndarray | None = None
+    fitness: float = 0.0
+    rmse: float = float("nan")
+    conditioning: float = 0.0
+
+
+@dataclass
+class Fix:
+    """Outcome of :func:`find_fix`.
+
+    Attributes:
+        accepted: every test passed; ``pose`` is then the frame's ``map_T_sensor``.
+        pose: the best hypothesis's pose (``None`` if none registered).
+        fitness, rmse, conditioning: its verification measures.
+        keyframe: the package keyframe it came from (-1 if none).
+        reason: why it was rejected (empty when accepted).
+        hypotheses: every candidate tried, best ranked first (for display).
+        time_s: seconds the search took.
+    """
+
+    accepted: bool
+    pose: np.ndarray | None = None
+    fitness: float = 0.0
+    rmse: float = float("nan")
+    conditioning: float = 0.0
+    keyframe: int = -1
+    reason: str = ""
+    hypotheses: list[Hypothesis] = field(default_factory=list)
+    time_s: float = 0.0
+
+
+def verify_pose(odometry, points: np.ndarray, pose: np.ndarray) -> tuple[float, float, float]:
+    """``(fitness, rmse m, conditioning)`` of the frame cells ``points`` (sensor frame) at
+    ``pose`` (``map_T_sensor``) against ``odometry``'s tracking map (its ``local_map``)."""
+    local_map = odometry.local_map
+    distance = FIX_DISTANCE_FACTOR * local_map.voxel_size
+    if len(points) == 0 or len(local_map) == 0:
+        return 0.0, float("nan"), 0.0
+    world = points @ pose[:3, :3].T + pose[:3, 3]
+    idx, dist = local_map.nearest(world, distance)
+    matched = idx >= 0
+    if not matched.any():
+        return 0.0, float("nan"), 0.0
+    fitness = float(np.count_nonzero(matched) / len(points))
+    rmse = float(np.sqrt(np.mean(dist[matched] ** 2)))
+    return fitness, rmse, conditioning(local_map.normals_view[idx[matched]])
+
+
+def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = FIX_MIN_FITNESS,
+             candidates: int = CANDIDATES, seed: int = 0) -> Fix:
+    """Search the map for ``frame`` (see the module docstring).
+
+    Args:
+        frame: the frame (sensor-frame points, optional colours).
+        odometry: a frozen :class:`~voxslam.localization.odometry.LocalMapOdometry` holding
+            the tracking map (its :meth:`preprocess` and :meth:`register` are used).
+        index: the map's :class:`~voxslam.relocalization.place.PlaceIndex`.
+        min_fitness: the verification threshold (fraction of the frame's cells explained).
+        candidates: keyframes to register at most.
+        seed: seed of the RANSAC stages (with the keyframe: a fix repeats itself).
+    """
+    t0 = time.perf_counter()
+    voxel = index.voxel_size
+    query = index.cloud(frame.points, frame.index)
+    points, intensities = odometry.preprocess(frame)
+    hypotheses = []
+    for k, similarity in index.rank(query, candidates):
+        h = Hypothesis(k, similarity)
+        hypotheses.append(h)
+        guess = global_registration(query, index.nodes[k], voxel, seed=int(seed) + k)
+        if guess is None:
+            continue
+        local = refine_icp(query, index.nodes[k], guess, COARSE_DISTANCE_FACTOR * voxel, FINE_DISTANCE_FACTOR * voxel)
+        if local is None:
+            continue
+        reg = odometry.register(points, index.poses[k] @ local, intensities)
+        if not reg.valid or not np.isfinite(reg.transformation).all():
+            continue
+        h.pose = reg.transformation
+        h.fitness, h.rmse, h.conditioning = verify_pose(odometry, points, h.pose)
+    fix = Fix(False, hypotheses=hypotheses)
+    registered = [h for h in hypotheses if h.pose is not None]
+    if not registered:
+        fix.reason = f"no candidate registered ({len(hypotheses)} tried)"
+    else:
+        best = max(registered, key=lambda h: (h.fitness, -h.keyframe))
+        fix.pose, fix.fitness, fix.rmse = best.pose.copy(), best.fitness, best.rmse
+        fix.conditioning, fix.keyframe = best.conditioning, best.keyframe
+        fix.reason = _rejection(best, registered, min_fitness, odometry.local_map.voxel_size)
+        fix.accepted = not fix.reason
+    fix.time_s = time.perf_counter() - t0
+    return fix
+
+
+def _rejection(best: Hypothesis, registered: list[Hypothesis], min_fitness: float, cell: float) -> str:
+    reasons = []
+    if not best.fitness >= min_fitness:
+        reasons.append(f"fitness {best.fitness:.2f} < {min_fitness:.2f}")
+    max_rmse = FIX_MAX_RMSE_FACTOR * FIX_DISTANCE_FACTOR * cell
+    if not best.rmse <= max_rmse:
+        reasons.append(f"rmse {best.rmse:.4f} m > {max_rmse:.4f}")
+    if not best.conditioning >= FIX_MIN_CONDITIONING:
+        reasons.append(f"conditioning {best.conditioning:.3f} < {FIX_MIN_CONDITIONING}")
+    for h in registered:
+        if h is best or h.fitness < AMBIGUITY_RATIO * best.fitness:
+            continue
+        d, a = pose_distance(best.pose, h.pose)
+        if d > DISTINCT_M or a > DISTINCT_DEG:
+            reasons.append(f"ambiguous: keyframe {h.keyframe} explains {h.fitness:.2f} at {d:.2f} m / {a:.0f} deg "
+                           "from the best")
+            break
+    return "; ".join(reasons)

@@ -1,0 +1,92 @@
+"""Auditing a run in a saved map against ground truth: were its fixes right, and how far is
+it from the truth *in the map's frame*?
+
+A run in a saved map (``Result.localization``) estimates ``map_T_sensor``. The map's anchor
+``world_T_map`` (from its mapping run's ground truth, in the map package) puts those poses
+in the ground-truth world without any alignment, so the error of a pose is simply
+``|world_T_map @ estimate - ground truth|``: that is ``ate_rmse_unaligned_m``, the honest
+number once a map exists (the aligned ATE would hide a map that sits 10 cm off). Both
+sequences must share their ground-truth world (the simulator's scene; one 7-Scenes
+sequence's frames).
+
+A fix is *false* when its pose is off by more than :data:`FALSE_FIX_DISTANCE` (10 cm) or
+:data:`FALSE_FIX_ANGLE_DEG` (5 deg).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core import se3
+from ..localization.registration import pose_distance
+from . import metrics as M
+
+__all__ = ["localization_metrics", "unaligned_errors", "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
+
+FALSE_FIX_DISTANCE = 0.10    #: a fix farther than this from ground truth is false (m) ...
+FALSE_FIX_ANGLE_DEG = 5.0    #: ... or rotated more than this (deg)
+WINDOW_FRAMES = 100          #: drift check: the error over the first vs the last this many fixed frames
+
+
+def unaligned_errors(result) -> tuple[np.ndarray, np.ndarray]:
+    """``(positions, errors m)``: per frame with ground truth and a fix, the distance of the
+    estimate put in the world through the map's anchor (``Result._anchor``) to its ground
+    truth. Empty arrays without ground truth."""
+    fixed = result.fixed_positions()
+    if fixed is None or len(fixed) == 0:
+        return np.zeros(0, np.int64), np.zeros(0)
+    gt = result.ground_truth_by_position()[fixed]
+    est = result.trajectory.poses[fixed]
+    anchor = result._anchor()
+    world = anchor[None, :3, :3] @ est[:, :3, 3:] + anchor[None, :3, 3:]
+    return fixed, np.linalg.norm(world[:, :, 0] - gt[:, :3, 3], axis=1)
+
+
+def _rmse(values: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(values ** 2))) if len(values) else float("nan")
+
+
+def localization_metrics(result) -> dict:
+    """The keys a run in a saved map adds to ``metrics.json``:
+
+    ``first_fix_frame`` (position in the run of the first fix, ``None`` if never fixed),
+    ``relocalizations`` (fixes after a loss), ``frames_without_fix``,
+    ``relocalization_attempts`` and ``relocalization_time_s`` (the global searches),
+    ``map_keyframes``, ``map_source``; with ground truth and the map's anchor also
+    ``false_fixes`` and ``fix_errors`` (``[frame position, m, deg]`` per fix),
+    ``ate_rmse_unaligned_m`` / ``ate_max_unaligned_m`` (the error in the map's frame) and
+    ``error_first_100_m`` / ``error_last_100_m`` (its RMSE over the first and last
+    :data:`WINDOW_FRAMES` fixed frames: no drift means the second is not larger).
+    """
+    report = result.localization
+    out = {
+        "first_fix_frame": report.first_fix_frame,
+        "relocalizations": int(report.relocalizations),
+        "frames_without_fix": int(report.frames_without_fix),
+        "relocalization_attempts": int(report.attempts),
+        "relocalization_time_s": float(report.search_time_s),
+        "map_keyframes": int(report.keyframes),
+        "map_source": report.source,
+        "verification_min_fitness": float(report.min_fitness),
+    }
+    nan = float("nan")
+    out.update(false_fixes=None, fix_errors=[], ate_rmse_unaligned_m=nan, ate_max_unaligned_m=nan,
+               error_first_100_m=nan, error_last_100_m=nan)
+    if result.ground_truth is None or report.world_T_map is None:
+        return out
+    truth = result.ground_truth_by_position()
+    map_T_world = se3.inverse(report.world_T_map)
+    errors = []
+    for fix in report.fixes:
+        gt = truth[fix.position]
+        if np.isfinite(gt).all():
+            d, a = pose_distance(map_T_world @ gt, fix.pose)
+            errors.append([int(fix.position), float(d), float(a)])
+    out["fix_errors"] = errors
+    out["false_fixes"] = sum(d > FALSE_FIX_DISTANCE or a > FALSE_FIX_ANGLE_DEG for _, d, a in errors)
+    _, err = unaligned_errors(result)
+    if len(err):
+        out["ate_rmse_unaligned_m"], out["ate_max_unaligned_m"] = _rmse(err), float(err.max())
+        out["error_first_100_m"] = _rmse(err[:WINDOW_FRAMES])
+        out["error_last_100_m"] = _rmse(err[-WINDOW_FRAMES:])
+    return out
