@@ -43,6 +43,7 @@ from .noise import apply_noise
 from .relocalization import LocalizationReport, MapLocalizer, MapPackage
 from .validation import reference as refcache
 from .validation.evaluation import evaluate_result
+from .validation.localization_audit import map_anchor
 
 __all__ = ["Result", "Session", "run", "make_localizer", "anchor_to_ground_truth", "add_frame_noise", "reference_points"]
 
@@ -137,7 +138,7 @@ class Result:
     def fixed_positions(self) -> np.ndarray | None:
         """Positions (into ``trajectory``) of the frames that have ground truth and a pose of
         their own: all of ``gt_positions``, except a run in a saved map's frames without a
-        fix (branch ``lost``). ``None`` without ground truth."""
+        verified pose (``LocalizationReport.lost``). ``None`` without ground truth."""
         if self.gt_positions is None or self.localization is None:
             return self.gt_positions
         return self.gt_positions[~self.localization.lost[self.gt_positions]]
@@ -197,12 +198,13 @@ class Result:
     def map_package(self) -> MapPackage:
         """The run's :class:`~voxslam.relocalization.MapPackage`: its map updates at their
         final poses, in the frame of :attr:`map`, with the anchor to the ground-truth world
-        (``world_T_map``) when the run has ground truth."""
+        (``world_T_map``, :func:`~voxslam.validation.localization_audit.map_anchor`) when the
+        run has ground truth."""
         anchor = None
         if self.localization is not None:
             anchor = self.localization.world_T_map
         elif self.ground_truth is not None:
-            anchor = self._anchor()
+            anchor = map_anchor(self.estimate_at_ground_truth().poses, self.ground_truth.poses)
         package = MapPackage.from_updates(self.map_keyframes, self.trajectory.poses,
                                           [s.index for s in self.steps], voxel_size=self.config.map.voxel_size,
                                           cell=self.config.odometry.voxel_factor * self.config.map.voxel_size,

@@ -15,9 +15,10 @@ from .base import Dataset
 from .rgbd import SevenScenesDataset, TumRgbdDataset
 from .simulator import default_sequence_dataset
 from .simulator.dataset import open_simulated
-from .window import FrameWindow
+from .window import FrameSelection, FrameWindow, drop_frames
 
-__all__ = ["Dataset", "FrameWindow", "open_dataset", "default_dataset", "detect_kind", "describe"]
+__all__ = ["Dataset", "FrameSelection", "FrameWindow", "drop_frames", "open_dataset", "default_dataset", "detect_kind",
+           "describe"]
 
 
 def detect_kind(path: str | Path) -> str:

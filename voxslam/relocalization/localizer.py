@@ -10,12 +10,15 @@ A state machine over two states:
   registers each frame against the *fixed* tracking map, rebuilt from the package's
   keyframes (their clouds at their saved poses, with their luma): no sliding window, so
   the pose is the map's, without drift (every :data:`TRACKING_POINT_STRIDE`-th frame cell
-  suffices against a complete map). After :data:`LOST_AFTER_FRAMES` consecutive
-  rejected registrations (a jump, a covered sensor, frames missing) tracking is lost and
-  the search starts again by itself (a *relocalization*).
+  suffices against a complete map). Where the camera looks past the map's edge, novel
+  keyframes (:data:`EXTEND_NOVELTY`) extend the tracking map (odometry goes on there, and the map's frame holds when
+  the view returns to mapped parts). After :data:`LOST_AFTER_FRAMES` consecutive rejected
+  registrations (a jump, a covered sensor, frames missing) tracking is lost and the search
+  starts again by itself (a *relocalization*).
 
-With ``update_map`` novel keyframes still extend the tracking map and are proposed to the
-voxel map (mapping goes on in the saved map's frame).
+With ``update_map`` mapping goes on in the saved map's frame: keyframes novel by the
+mapping threshold extend the tracking map and are proposed to the voxel map; without, the
+run leaves the voxel map as it was.
 
 Poses are ``map_T_sensor`` in the package's frame (the mapping run's localizer frame).
 """
@@ -35,7 +38,7 @@ from .package import MapPackage
 from .place import PlaceIndex
 from .relocalize import FIX_MIN_FITNESS, Fix, find_fix
 
-__all__ = ["MapLocalizer", "LocalizationReport", "FixRecord", "LOST_AFTER_FRAMES", "BRANCHES"]
+__all__ = ["MapLocalizer", "LocalizationReport", "FixRecord", "LOST_AFTER_FRAMES", "EXTEND_NOVELTY", "BRANCHES"]
 
 #: the branches a :class:`MapLocalizer` adds to its odometry's while tracking
 BRANCHES = (Branch.RELOCALIZED, Branch.LOST)
@@ -45,6 +48,10 @@ LOST_AFTER_FRAMES = 3   #: consecutive rejected registrations after which tracki
 #: frames, AMD EPYC: unaligned ATE 0.0148 -> 0.0156 m, 23 -> 64 frames/s with the coarse stage
 #: only after rejected frames)
 TRACKING_POINT_STRIDE = 3
+#: without ``update_map``, a keyframe extends the tracking map only when this fraction of its
+#: cells is new to it (the camera looks past the map's edge; the map's own keyframes, seen
+#: again from another place, stay as they are)
+EXTEND_NOVELTY = 0.3
 
 
 @dataclass
@@ -72,7 +79,9 @@ class LocalizationReport:
 
     Attributes:
         fixes: every accepted fix, in order.
-        lost: (F,) bool per frame position: the frame had no pose of its own (branch ``lost``).
+        lost: (F,) bool per frame position: the frame has no verified pose in the map (a
+            search without a fix, branch ``lost``, or a tracking frame whose registration was
+            rejected: its pose is the motion prior's prediction).
         attempts: global searches made; search_time_s: their total time (s).
         world_T_map: the package's anchor to the mapping run's ground-truth world, or ``None``.
         keyframes: keyframes in the package; source: the mapping run's dataset.
@@ -109,7 +118,8 @@ class MapLocalizer:
         package: the :class:`~voxslam.relocalization.package.MapPackage` (checked against
             ``config``'s sizes).
         config: the configuration (its odometry settings track; ``seed`` seeds the search).
-        update_map: keep mapping (novel keyframes extend the tracking map and the voxel map).
+        update_map: keep mapping: keyframes novel by ``keyframe.novelty_threshold`` (as when
+            mapping) extend the tracking map and go into the voxel map.
         min_fitness: the fix's verification threshold (:data:`~.relocalize.FIX_MIN_FITNESS`).
 
     Attributes:
@@ -131,7 +141,9 @@ class MapLocalizer:
         for cloud, pose, luma in zip(package.clouds, package.poses, lumas):
             self.odometry.add_to_map(np.asarray(cloud, dtype=np.float64), pose,
                                      None if luma is None else np.asarray(luma, dtype=np.float64))
-        self.odometry.freeze(update_map, point_stride=TRACKING_POINT_STRIDE)
+        self.update_map = bool(update_map)
+        self.odometry.freeze(self.config.keyframe.novelty_threshold if update_map else EXTEND_NOVELTY,
+                             point_stride=TRACKING_POINT_STRIDE)
         self.index = PlaceIndex(package, self.config.map.voxel_size, seed=self.config.seed)
         self.tracking = False
         self.last_fix: Fix | None = None
@@ -154,13 +166,15 @@ class MapLocalizer:
         position = len(self._lost)
         if self.tracking:
             res = self.odometry.step(frame)
+            if not self.update_map:
+                res.map_update = None
             self._misses = self._misses + 1 if res.flagged else 0
             if self._misses >= LOST_AFTER_FRAMES:
                 self.tracking = False
                 res.message = (f"{res.message}; tracking lost after {self._misses} rejected frames: "
                                "searching the map again").lstrip("; ")
             self._pose = res.pose.copy()
-            self._lost.append(False)
+            self._lost.append(bool(res.flagged))   # a rejected registration's pose is a prediction
             return res
         fix = find_fix(frame, self.odometry, self.index, min_fitness=self.min_fitness, seed=self.config.seed)
         self.last_fix = fix

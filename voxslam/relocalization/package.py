@@ -7,8 +7,8 @@ keyframes whose clouds built the map (the run's map updates), each as the odomet
   map.voxel_size``; float32, m) and, for coloured data, each point's luma in [0, 1];
 - its pose ``map_T_sensor`` (float64), after loop closure: the map's frame is the mapping
   run's localizer frame (its first frame at the identity), the frame of ``map.vxm``;
-- ``world_T_map`` (4x4): the mapping run's anchor to its ground-truth world (NaN without
-  ground truth), so a later run's poses in the map can be compared with its own ground
+- ``world_T_map`` (4x4): the map's placement in its mapping run's ground-truth world (the
+  SE(3) fit of that run's trajectory; NaN without ground truth), so a later run's poses in the map can be compared with its own ground
   truth without any alignment (``ate_rmse_unaligned_m``);
 - the sizes it was built with (``map.voxel_size`` and the odometry cell), checked against
   the configuration that loads it.

@@ -16,7 +16,11 @@
    - ``rmse`` of those matches at most :data:`FIX_MAX_RMSE_FACTOR` x that distance;
    - ``conditioning`` (smallest eigenvalue of the mean ``n n^T`` of the matched map normals)
      at least :data:`FIX_MIN_CONDITIONING`: a bare wall fits anywhere along itself;
-   - **unique**: no other hypothesis farther than :data:`DISTINCT_M` /
+   - ``violation`` (:mod:`.visibility`): at most :data:`FIX_MAX_VIOLATION` of the map cells
+     the frame could see lie in front of what it measured (from a wrong place the camera
+     would have seen through map surfaces; on 7-Scenes right fixes gave <= 0.03 and wrong
+     ones that explained 60-75 % of the frame 0.2-0.4);
+   - **unique**: no other hypothesis (that passes the free-space test) farther than :data:`DISTINCT_M` /
      :data:`DISTINCT_DEG` from the best reaches :data:`AMBIGUITY_RATIO` x its fitness (two
      similar rooms: wait for a frame that tells them apart).
 
@@ -36,13 +40,15 @@ from ..localization.registration import pose_distance
 from ..loops.verification import (COARSE_DISTANCE_FACTOR, FINE_DISTANCE_FACTOR, conditioning, global_registration,
                                   refine_icp)
 from .place import CANDIDATES, PlaceIndex
+from .visibility import RangeImage
 
-__all__ = ["Fix", "Hypothesis", "find_fix", "verify_pose", "FIX_MIN_FITNESS"]
+__all__ = ["Fix", "Hypothesis", "find_fix", "verify_pose", "FIX_MIN_FITNESS", "FIX_MAX_VIOLATION"]
 
 FIX_MIN_FITNESS = 0.6         #: verification threshold: fraction of the frame's cells explained by the map
 FIX_DISTANCE_FACTOR = 1.5     #: a frame cell is explained by a map cell within factor x the odometry cell
 FIX_MAX_RMSE_FACTOR = 0.6     #: ... with an RMSE of at most factor x that distance (random pairs: ~0.77)
 FIX_MIN_CONDITIONING = 0.02   #: smallest eigenvalue of the matched normals' mean n n^T (1/3 = isotropic)
+FIX_MAX_VIOLATION = 0.08      #: fraction of the visible map cells in front of the frame's surfaces
 AMBIGUITY_RATIO = 0.9         #: a distinct hypothesis with this fraction of the best fitness: ambiguous
 DISTINCT_M = 0.3              #: hypotheses farther apart than this (m) ...
 DISTINCT_DEG = 15.0           #: ... or than this (deg) are distinct places
@@ -56,7 +62,8 @@ class Hypothesis:
         keyframe: index of the candidate in the package.
         similarity: its bag-of-words similarity with the frame.
         pose: 4x4 ``map_T_sensor`` (``None`` when the registration failed).
-        fitness, rmse, conditioning: the verification's measures (see the module docstring).
+        fitness, rmse, conditioning, violation: the verification's measures (see the module
+            docstring).
     """
 
     keyframe: int
@@ -65,6 +72,7 @@ class Hypothesis:
     fitness: float = 0.0
     rmse: float = float("nan")
     conditioning: float = 0.0
+    violation: float = 1.0
 
 
 @dataclass
@@ -74,7 +82,7 @@ class Fix:
     Attributes:
         accepted: every test passed; ``pose`` is then the frame's ``map_T_sensor``.
         pose: the best hypothesis's pose (``None`` if none registered).
-        fitness, rmse, conditioning: its verification measures.
+        fitness, rmse, conditioning, violation: its verification measures.
         keyframe: the package keyframe it came from (-1 if none).
         reason: why it was rejected (empty when accepted).
         hypotheses: every candidate tried, best ranked first (for display).
@@ -86,27 +94,31 @@ class Fix:
     fitness: float = 0.0
     rmse: float = float("nan")
     conditioning: float = 0.0
+    violation: float = 1.0
     keyframe: int = -1
     reason: str = ""
     hypotheses: list[Hypothesis] = field(default_factory=list)
     time_s: float = 0.0
 
 
-def verify_pose(odometry, points: np.ndarray, pose: np.ndarray) -> tuple[float, float, float]:
-    """``(fitness, rmse m, conditioning)`` of the frame cells ``points`` (sensor frame) at
-    ``pose`` (``map_T_sensor``) against ``odometry``'s tracking map (its ``local_map``)."""
+def verify_pose(odometry, points: np.ndarray, pose: np.ndarray,
+                rays: RangeImage | None = None) -> tuple[float, float, float, float]:
+    """``(fitness, rmse m, conditioning, violation)`` of the frame cells ``points`` (sensor
+    frame) at ``pose`` (``map_T_sensor``) against ``odometry``'s tracking map (its
+    ``local_map``); ``violation`` needs the frame's ``rays`` (:class:`RangeImage`, else 0)."""
     local_map = odometry.local_map
     distance = FIX_DISTANCE_FACTOR * local_map.voxel_size
     if len(points) == 0 or len(local_map) == 0:
-        return 0.0, float("nan"), 0.0
+        return 0.0, float("nan"), 0.0, 1.0
     world = points @ pose[:3, :3].T + pose[:3, 3]
     idx, dist = local_map.nearest(world, distance)
     matched = idx >= 0
     if not matched.any():
-        return 0.0, float("nan"), 0.0
+        return 0.0, float("nan"), 0.0, 1.0
     fitness = float(np.count_nonzero(matched) / len(points))
     rmse = float(np.sqrt(np.mean(dist[matched] ** 2)))
-    return fitness, rmse, conditioning(local_map.normals_view[idx[matched]])
+    violation = 0.0 if rays is None else rays.violation(local_map.points_view, pose, odometry.max_range)[0]
+    return fitness, rmse, conditioning(local_map.normals_view[idx[matched]]), violation
 
 
 def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = FIX_MIN_FITNESS,
@@ -126,6 +138,7 @@ def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = 
     voxel = index.voxel_size
     query = index.cloud(frame.points, frame.index)
     points, intensities = odometry.preprocess(frame)
+    rays = RangeImage(frame.points, odometry.local_map.voxel_size)
     hypotheses = []
     for k, similarity in index.rank(query, candidates):
         h = Hypothesis(k, similarity)
@@ -140,22 +153,24 @@ def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = 
         if not reg.valid or not np.isfinite(reg.transformation).all():
             continue
         h.pose = reg.transformation
-        h.fitness, h.rmse, h.conditioning = verify_pose(odometry, points, h.pose)
+        h.fitness, h.rmse, h.conditioning, h.violation = verify_pose(odometry, points, h.pose, rays)
     fix = Fix(False, hypotheses=hypotheses)
     registered = [h for h in hypotheses if h.pose is not None]
     if not registered:
         fix.reason = f"no candidate registered ({len(hypotheses)} tried)"
     else:
-        best = max(registered, key=lambda h: (h.fitness, -h.keyframe))
+        # a hypothesis that sees through the map is no explanation: the best of the others
+        plausible = [h for h in registered if h.violation <= FIX_MAX_VIOLATION] or registered
+        best = max(plausible, key=lambda h: (h.fitness, -h.keyframe))
         fix.pose, fix.fitness, fix.rmse = best.pose.copy(), best.fitness, best.rmse
-        fix.conditioning, fix.keyframe = best.conditioning, best.keyframe
-        fix.reason = _rejection(best, registered, min_fitness, odometry.local_map.voxel_size)
+        fix.conditioning, fix.violation, fix.keyframe = best.conditioning, best.violation, best.keyframe
+        fix.reason = _rejection(best, plausible, min_fitness, odometry.local_map.voxel_size)
         fix.accepted = not fix.reason
     fix.time_s = time.perf_counter() - t0
     return fix
 
 
-def _rejection(best: Hypothesis, registered: list[Hypothesis], min_fitness: float, cell: float) -> str:
+def _rejection(best: Hypothesis, rivals: list[Hypothesis], min_fitness: float, cell: float) -> str:
     reasons = []
     if not best.fitness >= min_fitness:
         reasons.append(f"fitness {best.fitness:.2f} < {min_fitness:.2f}")
@@ -164,7 +179,10 @@ def _rejection(best: Hypothesis, registered: list[Hypothesis], min_fitness: floa
         reasons.append(f"rmse {best.rmse:.4f} m > {max_rmse:.4f}")
     if not best.conditioning >= FIX_MIN_CONDITIONING:
         reasons.append(f"conditioning {best.conditioning:.3f} < {FIX_MIN_CONDITIONING}")
-    for h in registered:
+    if not best.violation <= FIX_MAX_VIOLATION:
+        reasons.append(f"free space violated: {best.violation:.2f} of the visible map in front of the frame "
+                       f"(> {FIX_MAX_VIOLATION})")
+    for h in rivals:
         if h is best or h.fitness < AMBIGUITY_RATIO * best.fitness:
             continue
         d, a = pose_distance(best.pose, h.pose)

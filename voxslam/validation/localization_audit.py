@@ -2,8 +2,10 @@
 it from the truth *in the map's frame*?
 
 A run in a saved map (``Result.localization``) estimates ``map_T_sensor``. The map's anchor
-``world_T_map`` (from its mapping run's ground truth, in the map package) puts those poses
-in the ground-truth world without any alignment, so the error of a pose is simply
+``world_T_map`` (from its mapping run's ground truth, in the map package: :func:`map_anchor`,
+the mean placement of the whole mapping trajectory, so one drifted frame does not tilt the
+map) puts those poses in the ground-truth world without any alignment of the
+localization run, so the error of a pose is simply
 ``|world_T_map @ estimate - ground truth|``: that is ``ate_rmse_unaligned_m``, the honest
 number once a map exists (the aligned ATE would hide a map that sits 10 cm off). Both
 sequences must share their ground-truth world (the simulator's scene; one 7-Scenes
@@ -21,11 +23,26 @@ from ..core import se3
 from ..localization.registration import pose_distance
 from . import metrics as M
 
-__all__ = ["localization_metrics", "unaligned_errors", "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
+__all__ = ["localization_metrics", "unaligned_errors", "map_anchor", "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
 
 FALSE_FIX_DISTANCE = 0.10    #: a fix farther than this from ground truth is false (m) ...
 FALSE_FIX_ANGLE_DEG = 5.0    #: ... or rotated more than this (deg)
 WINDOW_FRAMES = 100          #: drift check: the error over the first vs the last this many fixed frames
+
+
+def map_anchor(estimate: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
+    """``world_T_map``: the rigid transform putting a mapping run's estimated poses
+    (``estimate`` (N, 4, 4) ``map_T_sensor``) best onto their ``ground_truth`` (N, 4, 4)
+    ``world_T_sensor``: the rotation is the chordal mean of the per-frame ``R_gt R_est^T``
+    (orientations fix it even where the path is a straight line, which positions alone
+    leave free), the translation the mean of ``p_gt - R p_est``."""
+    estimate, ground_truth = np.asarray(estimate, dtype=np.float64), np.asarray(ground_truth, dtype=np.float64)
+    u, _, vt = np.linalg.svd(np.einsum("nij,nkj->ik", ground_truth[:, :3, :3], estimate[:, :3, :3]))
+    rotation = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    out = np.eye(4)
+    out[:3, :3] = rotation
+    out[:3, 3] = (ground_truth[:, :3, 3] - estimate[:, :3, 3] @ rotation.T).mean(axis=0)
+    return out
 
 
 def unaligned_errors(result) -> tuple[np.ndarray, np.ndarray]:

@@ -52,7 +52,7 @@ from scipy.spatial import cKDTree
 
 from ..core.fileio import atomic_write, source_digest
 from ..core.frame import Frame
-from ..data.window import FrameWindow
+from ..data.window import FrameSelection, FrameWindow
 from ..mapping import known_poses
 from ..mapping import voxelmap as _voxelmap_pkg
 from ..mapping.known_poses import frame_pose, integrate_frame, world_scan
@@ -214,9 +214,13 @@ def dataset_fingerprint(dataset) -> dict | None:
     own = getattr(dataset, "fingerprint", None)
     if callable(own):
         return own()
-    if isinstance(dataset, FrameWindow):  # a window of a file-backed dataset: that one and the range
+    if isinstance(dataset, FrameSelection):  # some frames of a file-backed dataset: that one and which
         inner = dataset_fingerprint(dataset.inner)
-        return None if inner is None else {**inner, "frames": len(dataset), "window": [dataset.start, dataset.stop]}
+        if inner is None:
+            return None
+        if isinstance(dataset, FrameWindow):
+            return {**inner, "frames": len(dataset), "window": [dataset.start, dataset.stop]}
+        return {**inner, "frames": len(dataset), "selection": dataset.indices.tolist()}
     root = getattr(dataset, "folder", None) or getattr(dataset, "path", None)
     if root is None:
         return None

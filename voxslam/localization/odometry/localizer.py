@@ -403,7 +403,7 @@ class LocalMapOdometry:
         self._failed_last = False
         self._failing_since: float | None = None
         self._fixed = False          # freeze(): the local map is a saved map, not a sliding window
-        self._update_fixed = False   # freeze(update_map=True): keyframes still extend it
+        self._extend_above: float | None = None  # freeze(extend_above=): novel keyframes still extend it
         self._fixed_stride = 1       # freeze(point_stride=): every this-many-th frame cell is registered
         self.color_keyframes = ColorKeyframes(PHOTOMETRIC_KEYFRAMES, PHOTOMETRIC_VOXEL_FACTOR * self.voxel_size,
                                               NORMAL_RADIUS_FACTOR * self.map_voxel_size)
@@ -425,17 +425,19 @@ class LocalMapOdometry:
         self.local_map.insert(world, pose[:3, 3], self._variances(points) if self.cfg.depth_weighting else None,
                               intensities)
 
-    def freeze(self, update_map: bool = False, point_stride: int = 1) -> None:
+    def freeze(self, extend_above: float | None = None, point_stride: int = 1) -> None:
         """Track against the local map as it is (a saved map, :meth:`add_to_map`): no sliding
         window, no reset of the map when tracking is lost (the caller relocalizes,
-        :meth:`relocalize`). With ``update_map`` novel keyframes still enter it and are
-        returned as map updates (mapping goes on in the saved map's frame); without, no
-        step proposes a map update and no keyframe is decided.
+        :meth:`relocalize`). With ``extend_above`` a keyframe whose novelty (fraction of its
+        cells the map lacks) exceeds it still enters the map and is returned as a map update
+        (mapping goes on in the saved map's frame; a high value only extends the map where
+        the camera looks past its edge); a keyframe below it changes nothing. With ``None``
+        no step proposes a map update and no keyframe is decided.
 
         A saved map is complete where a sliding window holds a few views, so tracking in it
         registers every ``point_stride``-th frame cell only, and runs the coarse stage only
         after a rejected frame (the previous pose is then a good start)."""
-        self._fixed, self._update_fixed = True, bool(update_map)
+        self._fixed, self._extend_above = True, None if extend_above is None else float(extend_above)
         self._fixed_stride = max(1, int(point_stride))
 
     def relocalize(self, pose: np.ndarray, stamp: float) -> None:
@@ -478,7 +480,7 @@ class LocalMapOdometry:
         t0 = time.perf_counter()
         world = points @ self.pose[:3, :3].T + self.pose[:3, 3]
         origin = self.pose[:3, 3].copy()
-        if self._fixed and not self._update_fixed:  # a saved map: read only
+        if self._fixed and self._extend_above is None:  # a saved map: read only
             return world
         if not self.cfg.local_map:
             self.local_map.clear()
@@ -495,7 +497,7 @@ class LocalMapOdometry:
         """:meth:`_refresh` plus a :class:`MapUpdate` for the voxel map (a novel keyframe);
         ``None`` when frozen without ``update_map``."""
         world = self._refresh(points, timings, intensities)
-        if self._fixed and not self._update_fixed:
+        if self._fixed and self._extend_above is None:
             return None
         self.map_updates.append(index)
         return MapUpdate(points_world=world, origin=self.pose[:3, 3].copy(), pose=self.pose.copy(),
@@ -688,7 +690,7 @@ class LocalMapOdometry:
         self.pose = estimate
         self.motion.update(self.pose, frame.stamp, unobserved=None if self._smooth or not n_weak else weak)
 
-        if self._fixed and not self._update_fixed:  # tracking in a saved map: no keyframe to decide
+        if self._fixed and self._extend_above is None:  # tracking in a saved map: no keyframe to decide
             return self._result(frame, Branch.TRACKING, timings, fitness=reg.fitness, rmse=reg.inlier_rmse,
                                 **diagnostics)
         kcfg = self.config.keyframe
@@ -705,9 +707,10 @@ class LocalMapOdometry:
         novelty = self.local_map.novelty(world, NOVELTY_MATCH_FACTOR * self.map_voxel_size)
         timings["novelty"] = time.perf_counter() - t0
         update = None
-        if novelty > kcfg.novelty_threshold or not c.local_map:
+        threshold = kcfg.novelty_threshold if not self._fixed else self._extend_above
+        if novelty > threshold or not c.local_map:
             update = self._insert(points, frame.index, timings, intensities)
-        else:  # not new to the voxel map, but the local map's window moves on
+        elif not self._fixed:  # not new to the voxel map, but the local map's window moves on
             self._refresh(points, timings, intensities)
         return self._result(frame, Branch.NEW_KEYFRAME, timings, keyframe=True, map_update=update,
                             fitness=reg.fitness, rmse=reg.inlier_rmse, novelty=novelty, **diagnostics)

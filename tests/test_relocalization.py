@@ -1,0 +1,290 @@
+"""Localization in a saved map: the map package (round trip, bad files), frame selections,
+the free-space check, cold start / kidnapping on the built-in scene, ``voxslam run --map``,
+and the real 7-Scenes split (map 0-299, localize 300-599) when ../shared/data is present."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import voxslam
+from voxslam import pipeline
+from voxslam.cli import main
+from voxslam.core.config import Config
+from voxslam.core.errors import DatasetError, MapError
+from voxslam.data import FrameWindow, drop_frames
+from voxslam.data.simulator import simulate
+from voxslam.localization.base import Branch
+from voxslam.relocalization import (FORMAT_VERSION, PACKAGE_FILE, MapLocalizer, MapPackage, load_package,
+                                    save_package)
+from voxslam.relocalization.visibility import RangeImage
+from voxslam.validation.localization_audit import FALSE_FIX_ANGLE_DEG, FALSE_FIX_DISTANCE, map_anchor
+
+LOCALIZATION_KEYS = {"first_fix_frame", "relocalizations", "frames_without_fix", "false_fixes",
+                     "ate_rmse_unaligned_m", "error_first_100_m", "error_last_100_m"}
+
+
+# ------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def scene_bags(tmp_path_factory):
+    """Two hand-held paths through the built-in scene (simulator seeds 3 and 4), 150 frames
+    each at 160x120: one to map, one to localize."""
+    root = tmp_path_factory.mktemp("reloc")
+    return (simulate(root / "a" / "bag", seed=3, n_frames=150, resolution=(160, 120)),
+            simulate(root / "b" / "bag", seed=4, n_frames=150, resolution=(160, 120)))
+
+
+@pytest.fixture(scope="module")
+def scene_map(scene_bags):
+    """The mapping run of the first path and its map package."""
+    result = pipeline.run(voxslam.open_dataset(scene_bags[0]), Config(), progress=False, with_reference=False)
+    return result, result.map_package()
+
+
+def _small_package(k: int = 3, coloured: bool = True) -> MapPackage:
+    rng = np.random.default_rng(0)
+    clouds = [rng.uniform(-1, 1, (50 + i, 3)).astype(np.float32) for i in range(k)]
+    poses = np.tile(np.eye(4), (k, 1, 1))
+    poses[:, 0, 3] = np.arange(k) * 0.1
+    luma = [rng.uniform(0, 1, len(c)).astype(np.float32) for c in clouds] if coloured else None
+    return MapPackage(0.05, 0.05, np.arange(k) * 10, poses, clouds, luma, np.eye(4), "tiny")
+
+
+def _check_fixes(metrics: dict) -> None:
+    for position, distance, angle in metrics["fix_errors"]:
+        assert distance <= FALSE_FIX_DISTANCE and angle <= FALSE_FIX_ANGLE_DEG, (position, distance, angle)
+    assert metrics["false_fixes"] == 0
+
+
+# ------------------------------------------------------------------ the package file
+@pytest.mark.parametrize("coloured", [True, False])
+def test_package_round_trip(tmp_path, coloured):
+    pkg = _small_package(coloured=coloured)
+    path = save_package(pkg, tmp_path / PACKAGE_FILE)
+    back = load_package(tmp_path)  # a results folder resolves to its package
+    assert back.voxel_size == pkg.voxel_size and back.cell == pkg.cell and back.source == "tiny"
+    np.testing.assert_array_equal(back.frames, pkg.frames)
+    np.testing.assert_array_equal(back.poses, pkg.poses)
+    np.testing.assert_array_equal(back.world_T_map, np.eye(4))
+    for a, b in zip(back.clouds, pkg.clouds):
+        np.testing.assert_array_equal(a, b)
+    assert (back.luma is None) == (not coloured)
+    assert load_package(path).points == pkg.points
+
+
+def _rewrite(path, **changes):
+    with np.load(path) as archive:
+        arrays = {name: archive[name] for name in archive.files}
+    arrays.update(changes)
+    np.savez(path, **arrays)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "version", "foreign", "sizes", "pose", "empty"])
+def test_bad_package_files_raise_a_map_error_naming_the_file(tmp_path, damage):
+    path = save_package(_small_package(), tmp_path / PACKAGE_FILE)
+    if damage == "truncated":
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    elif damage == "garbage":
+        path.write_bytes(b"not a zip at all" * 10)
+    elif damage == "version":
+        _rewrite(path, version=np.array(FORMAT_VERSION + 1))
+    elif damage == "foreign":
+        np.savez(path, data=np.zeros(3))
+    elif damage == "sizes":
+        _rewrite(path, cloud_sizes=np.array([1, 2, 3]))
+    elif damage == "pose":
+        with np.load(path) as archive:
+            poses = archive["poses"].copy()
+        poses[1, :3, :3] *= 2.0
+        _rewrite(path, poses=poses)
+    elif damage == "empty":
+        save_package(MapPackage(0.05, 0.05, np.zeros(0, np.int64), np.zeros((0, 4, 4)), [], None, None), path)
+    with pytest.raises(MapError) as err:
+        load_package(path)
+    assert str(path) in str(err.value)
+    if damage == "version":
+        assert f"version {FORMAT_VERSION + 1}" in str(err.value)
+
+
+def test_missing_package_and_folder_without_one(tmp_path):
+    with pytest.raises(MapError, match="no such map package"):
+        load_package(tmp_path / "nowhere")
+    with pytest.raises(MapError, match=PACKAGE_FILE):
+        load_package(tmp_path)
+
+
+def test_a_failed_save_keeps_the_existing_package(tmp_path, monkeypatch):
+    path = save_package(_small_package(), tmp_path / PACKAGE_FILE)
+    before = path.read_bytes()
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", broken)
+    with pytest.raises(OSError):
+        save_package(_small_package(5), path)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == [PACKAGE_FILE]
+
+
+def test_a_map_of_another_voxel_size_is_refused():
+    config = Config().with_overrides({"map.voxel_size": 0.1})
+    with pytest.raises(MapError, match="voxel_size"):
+        MapLocalizer(_small_package(), config)
+
+
+# ------------------------------------------------------------------ frame selections
+def test_frame_window_and_dropped_frames_reindex_and_keep_stamps(scene_bags):
+    data = voxslam.open_dataset(scene_bags[1])
+    window = FrameWindow(data, 100)
+    assert len(window) == 50 and window.name.endswith("[100:150]")
+    first = window[0]
+    assert first.index == 0 and first.meta["source_index"] == 100 and first.stamp == data[100].stamp
+    kidnapped = drop_frames(data, 40, 60)
+    assert len(kidnapped) == 90
+    assert kidnapped[40].meta["source_index"] == 100 and kidnapped[40].index == 40
+    assert kidnapped[40].stamp - kidnapped[39].stamp > 60 / 30 * 0.9   # the gap stays in the stamps
+    for bad in (lambda: FrameWindow(data, 150), lambda: FrameWindow(data, 10, 5), lambda: drop_frames(data, 100, 60)):
+        with pytest.raises(DatasetError):
+            bad()
+
+
+# ------------------------------------------------------------------ the free-space check
+def test_free_space_check_counts_map_cells_in_front_of_the_measured_surface():
+    """A frame sees a wall 2 m ahead: map cells on that wall agree, cells 1 m in front of it
+    violate free space, cells behind it are occluded and not compared."""
+    a, b = np.meshgrid(np.linspace(-0.8, 0.8, 120), np.linspace(-0.6, 0.6, 90))
+    wall = np.column_stack([a.ravel(), b.ravel(), np.full(a.size, 2.0)])
+    rays = RangeImage(wall, cell=0.05)
+    pose = np.eye(4)
+    assert rays.violation(wall[::7], pose, 5.0)[0] == 0.0
+    fraction, compared = rays.violation(wall[::7] * 0.5, pose, 5.0)
+    assert fraction == 1.0 and compared > 100
+    assert rays.violation(wall[::7] * 1.5, pose, 5.0) == (0.0, 0)
+    # the same wall seen from 0.5 m to the side (the frame slid along it): no violation either
+    shifted = pose.copy()
+    shifted[0, 3] = 0.5
+    assert rays.violation(wall[::7] + [0.5, 0, 0], shifted, 5.0)[0] == 0.0
+
+
+# ------------------------------------------------------------------ the built-in scene
+def test_map_package_of_a_run_holds_its_map_updates(scene_map):
+    result, pkg = scene_map
+    assert len(pkg) == len(result.map_updates) and pkg.luma is not None
+    np.testing.assert_array_equal(pkg.frames, result.map_updates)
+    assert pkg.world_T_map is not None
+    gt = result.ground_truth.poses
+    np.testing.assert_allclose(map_anchor(gt, gt), np.eye(4), atol=1e-9)
+
+
+def test_cold_start_in_a_map_of_another_path(scene_bags, scene_map):
+    result = pipeline.run(voxslam.open_dataset(scene_bags[1]), Config(), map_package=scene_map[1], progress=False,
+                          with_reference=False)
+    m = result.metrics()
+    assert LOCALIZATION_KEYS <= set(m)
+    assert m["first_fix_frame"] is not None and m["first_fix_frame"] <= 15
+    _check_fixes(m)
+    assert m["ate_rmse_unaligned_m"] <= 0.03
+    assert result.steps[m["first_fix_frame"]].branch == Branch.RELOCALIZED
+    assert m["map_updates"] == 0  # without update_map the saved map stays as it was
+
+
+def test_kidnapping_is_detected_and_relocalized(scene_bags, scene_map):
+    data = drop_frames(voxslam.open_dataset(scene_bags[1]), 60, 40)
+    result = pipeline.run(data, Config(), map_package=scene_map[1], progress=False, with_reference=False)
+    m = result.metrics()
+    fixes = result.localization.fixes
+    assert m["relocalizations"] >= 1
+    after = [f.position for f in fixes if f.relocalization and f.position >= 60]
+    assert after and after[0] - 60 <= 15
+    _check_fixes(m)
+    assert m["ate_rmse_unaligned_m"] <= 0.03
+
+
+def test_update_map_keeps_mapping_in_the_saved_frame(scene_bags, scene_map):
+    base = scene_map[1]
+    window = FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 60)
+    result = pipeline.run(window, Config(), map_package=base, update_map=True, progress=False, with_reference=False)
+    extended = result.map_package()
+    assert len(extended) == len(base) + len(result.map_updates)
+    np.testing.assert_array_equal(extended.poses[:len(base)], base.poses)
+    _check_fixes(result.metrics())
+
+
+def test_cli_localizes_in_a_results_folder_and_reports(scene_bags, tmp_path, capsys):
+    out = tmp_path / "results"
+    assert main(["run", str(scene_bags[0]), "--out", str(out / "map"), "--no-plots", "--quiet", "--no-loops"]) == 0
+    folder = out / "map" / "latest"
+    assert (folder / PACKAGE_FILE).is_file()
+    capsys.readouterr()
+    assert main(["run", str(scene_bags[1]), "--max-frames", "40", "--map", str(folder), "--out", str(out / "loc"),
+                 "--no-plots", "--quiet", "--no-loops"]) == 0
+    text = capsys.readouterr().out
+    assert "first fix at frame" in text and "0 false fixes" in text
+    metrics = json.loads((out / "loc" / "latest" / "metrics.json").read_text())
+    assert metrics["first_fix_frame"] <= 15 and metrics["false_fixes"] == 0
+
+
+def test_cli_bad_map_arguments(scene_bags, tmp_path, capsys):
+    bag = str(scene_bags[1])
+    assert main(["run", bag, "--update-map", "--out", str(tmp_path)]) != 0
+    assert "--update-map needs --map" in capsys.readouterr().err
+    assert main(["run", bag, "--map", str(tmp_path / "nowhere"), "--out", str(tmp_path)]) != 0
+    assert "no such map package" in capsys.readouterr().err
+    broken = tmp_path / PACKAGE_FILE
+    broken.write_bytes(b"PK\x03\x04 truncated")
+    assert main(["run", bag, "--map", str(broken), "--out", str(tmp_path / "r")]) != 0
+    err = capsys.readouterr().err
+    assert str(broken) in err and "corrupted or truncated" in err
+    written = tmp_path / "r"
+    assert not written.exists() or not any(written.iterdir())   # no results for a run that could not start
+
+
+# ------------------------------------------------------------------ real data
+def test_a_map_of_another_scene_gives_no_fix_and_exit_1(sevenscenes_dir, scene_bags, tmp_path, capsys):
+    out = tmp_path / "results"
+    assert main(["run", str(scene_bags[0]), "--out", str(out / "map"), "--no-plots", "--quiet"]) == 0
+    capsys.readouterr()
+    status = main(["run", str(sevenscenes_dir), "--max-frames", "8", "--map", str(out / "map"), "--out",
+                   str(out / "loc"), "--no-plots", "--quiet"])
+    assert status == 1
+    assert "no fix in the map" in capsys.readouterr().out
+    metrics = json.loads((out / "loc" / "latest" / "metrics.json").read_text())
+    assert metrics["first_fix_frame"] is None and metrics["frames_without_fix"] == 8
+
+
+@pytest.fixture(scope="module")
+def sevenscenes_map(sevenscenes_dir):
+    data = voxslam.open_dataset(sevenscenes_dir)
+    result = pipeline.run(FrameWindow(data, 0, 300), Config(), progress=False, with_reference=False)
+    return data, result.map_package()
+
+
+@pytest.mark.slow
+def test_sevenscenes_second_half_localizes_cold_in_the_first_halfs_map(sevenscenes_map):
+    """Map from frames 0-299, frames 300-599 from a cold start (measured, AMD EPYC: first fix
+    at frame 0, no false fix, 0.063 m in the map's frame, which is the map's own error there:
+    its mapping run's poses sit 0.039 m RMSE from the ground truth under the same anchor)."""
+    data, pkg = sevenscenes_map
+    result = pipeline.run(FrameWindow(data, 300), Config(), map_package=pkg, progress=False, with_reference=False)
+    m = result.metrics()
+    assert m["first_fix_frame"] is not None and m["first_fix_frame"] <= 15
+    _check_fixes(m)
+    assert m["ate_rmse_unaligned_m"] <= 0.08
+    assert m["error_last_100_m"] <= m["error_first_100_m"]
+
+
+@pytest.mark.slow
+def test_sevenscenes_random_cold_starts(sevenscenes_map):
+    """Cold starts at 8 seeded random frames of the second half, 16 frames each: a fix in
+    the first 15 frames, none false (the 20-start measurement is in the issue's note)."""
+    data, pkg = sevenscenes_map
+    starts = np.sort(np.random.default_rng(1).choice(np.arange(470, 584), 8, replace=False))
+    for start in starts:
+        result = pipeline.run(FrameWindow(data, int(start), int(start) + 16), Config(), map_package=pkg,
+                              progress=False, with_reference=False)
+        m = result.metrics()
+        assert m["first_fix_frame"] is not None and m["first_fix_frame"] <= 15, start
+        _check_fixes(m)
