@@ -1,4 +1,4 @@
-"""Solutions of the exercises in notebooks 01..07 — try each exercise before reading its solution.
+"""Solutions of the exercises in notebooks 01..08 — try each exercise before reading its solution.
 
 Every exercise's check cell imports its solution from here behind a comment
 ``# <- replace with your own answer``, so the notebooks run end to end (CI, the rendered book).
@@ -188,3 +188,18 @@ def ex07_3(n_from: int, n_to: int) -> float:
         return stats.t.ppf(0.975, n - 1) / math.sqrt(n)
 
     return float(half(n_to) / half(n_from))
+
+# ----------------------------------------------------------------------- 08 map localization
+
+
+def ex08_1(world_T_map: np.ndarray, estimates: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
+    """Position errors (m) of poses estimated in a saved map (``estimates`` (N, 4, 4)
+    ``map_T_sensor``) against ``ground_truth`` (N, 4, 4) ``world_T_sensor``, through the map's
+    anchor only: ``|R p_est + t - p_gt|`` with ``world_T_map = [R t]``."""
+    world = estimates[:, :3, 3] @ world_T_map[:3, :3].T + world_T_map[:3, 3]
+    return np.linalg.norm(world - ground_truth[:, :3, 3], axis=1)
+
+
+#: a higher fitness threshold can only reject more frames (each accepted fix must pass every test
+#: again, with a stricter one), so the count shrinks or stays; false fixes cannot grow either
+ex08_2_prediction = "shrink"

@@ -40,6 +40,9 @@ CI_PARAMETERS: dict[str, dict] = {
     "06_loop_closure.ipynb": {"STRIDE": 3, "OVERRIDES": {"map.voxel_size": 0.1}, "REF_VOXEL": 0.02,
                               "SEVEN_SCENES": False},
     "07_sweeps.ipynb": {"SIGMAS": [0.0, 0.04], "SEEDS": [0, 1], "MAX_FRAMES": 15, "OUT": "_executed/07_noise_sigma"},
+    "08_map_localization.ipynb": {"MAP_FRAMES": 150, "LOC_FRAMES": 120, "SEARCH_FRAME": 33, "SCORE_FRAMES": 3,
+                                  "KIDNAP_AT": 50, "KIDNAP_FRAMES": 30, "ODOMETRY_BASELINE": False,
+                                  "SEVEN_SCENES": False, "OUT": "_executed/08_maps"},
 }
 
 

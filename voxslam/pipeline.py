@@ -183,7 +183,8 @@ class Result:
         return [s.index for s in self.steps if s.flagged]
 
     def anchored_trajectory(self) -> Trajectory:
-        """The estimate expressed in the ground-truth world frame via the first pose."""
+        """The estimate expressed in the ground-truth world frame via :meth:`_anchor` (the
+        first pose; in a saved map the map's anchor)."""
         if self.ground_truth is None:
             return self.trajectory
         return self.trajectory.transformed(self._anchor())

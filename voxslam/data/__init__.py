@@ -89,9 +89,10 @@ def _is_simulated(path: Path) -> bool:
     return (folder / "sequence.yaml").is_file()
 
 
-def default_dataset(**options) -> Dataset:
-    """The built-in simulated sequence, simulating it first if it is not cached yet."""
-    return default_sequence_dataset(**options)
+def default_dataset(seed: int = 0, **options) -> Dataset:
+    """The built-in simulated sequence, simulating it first if it is not cached yet
+    (``seed`` > 0: the same scene along another hand-held path, cached beside it)."""
+    return default_sequence_dataset(seed, **options)
 
 
 def describe(path: str | Path, **options) -> str:

@@ -6,7 +6,10 @@ map, verification), and tracking against the fixed map.
   save, load and check.
 - :mod:`.place` — :class:`PlaceIndex`: the keyframes' clouds, FPFH features and
   bag-of-words descriptors; which keyframes a frame resembles.
-- :mod:`.relocalize` — :func:`find_fix`: a verified global pose for one frame.
+- :mod:`.visibility` — :class:`RangeImage`: the free-space check (does a pose put map
+  surfaces where the frame saw through?).
+- :mod:`.relocalize` — :func:`find_fix`: a verified global pose for one frame
+  (:func:`decide`: its verification, pure).
 - :mod:`.localizer` — :class:`MapLocalizer`: cold start, tracking in the fixed map,
   relocalization when lost; its :class:`LocalizationReport`.
 
@@ -18,8 +21,9 @@ validation (:func:`voxslam.validation.evaluation.evaluate_result`).
 from .localizer import LOST_AFTER_FRAMES, FixRecord, LocalizationReport, MapLocalizer
 from .package import FORMAT_VERSION, PACKAGE_FILE, MapPackage, load_package, resolve_package_path, save_package
 from .place import PlaceIndex
-from .relocalize import FIX_MIN_FITNESS, Fix, Hypothesis, find_fix, verify_pose
+from .visibility import RangeImage
+from .relocalize import FIX_MAX_VIOLATION, FIX_MIN_FITNESS, Fix, Hypothesis, decide, find_fix, verify_pose
 
-__all__ = ["FIX_MIN_FITNESS", "FORMAT_VERSION", "LOST_AFTER_FRAMES", "PACKAGE_FILE", "Fix", "FixRecord",
-           "Hypothesis", "LocalizationReport", "MapLocalizer", "MapPackage", "PlaceIndex", "find_fix",
-           "load_package", "resolve_package_path", "save_package", "verify_pose"]
+__all__ = ["FIX_MAX_VIOLATION", "FIX_MIN_FITNESS", "FORMAT_VERSION", "LOST_AFTER_FRAMES", "PACKAGE_FILE", "Fix",
+           "FixRecord", "Hypothesis", "LocalizationReport", "MapLocalizer", "MapPackage", "PlaceIndex", "RangeImage",
+           "decide", "find_fix", "load_package", "resolve_package_path", "save_package", "verify_pose"]

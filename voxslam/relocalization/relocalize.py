@@ -42,7 +42,7 @@ from ..loops.verification import (COARSE_DISTANCE_FACTOR, FINE_DISTANCE_FACTOR, 
 from .place import CANDIDATES, PlaceIndex
 from .visibility import RangeImage
 
-__all__ = ["Fix", "Hypothesis", "find_fix", "verify_pose", "FIX_MIN_FITNESS", "FIX_MAX_VIOLATION"]
+__all__ = ["Fix", "Hypothesis", "find_fix", "decide", "verify_pose", "FIX_MIN_FITNESS", "FIX_MAX_VIOLATION"]
 
 FIX_MIN_FITNESS = 0.6         #: verification threshold: fraction of the frame's cells explained by the map
 FIX_DISTANCE_FACTOR = 1.5     #: a frame cell is explained by a map cell within factor x the odometry cell
@@ -154,23 +154,34 @@ def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = 
             continue
         h.pose = reg.transformation
         h.fitness, h.rmse, h.conditioning, h.violation = verify_pose(odometry, points, h.pose, rays)
-    fix = Fix(False, hypotheses=hypotheses)
-    registered = [h for h in hypotheses if h.pose is not None]
-    if not registered:
-        fix.reason = f"no candidate registered ({len(hypotheses)} tried)"
-    else:
-        # a hypothesis that sees through the map is no explanation: the best of the others
-        plausible = [h for h in registered if h.violation <= FIX_MAX_VIOLATION] or registered
-        best = max(plausible, key=lambda h: (h.fitness, -h.keyframe))
-        fix.pose, fix.fitness, fix.rmse = best.pose.copy(), best.fitness, best.rmse
-        fix.conditioning, fix.violation, fix.keyframe = best.conditioning, best.violation, best.keyframe
-        fix.reason = _rejection(best, plausible, min_fitness, odometry.local_map.voxel_size)
-        fix.accepted = not fix.reason
+    fix = decide(hypotheses, odometry.local_map.voxel_size, min_fitness=min_fitness)
     fix.time_s = time.perf_counter() - t0
     return fix
 
 
-def _rejection(best: Hypothesis, rivals: list[Hypothesis], min_fitness: float, cell: float) -> str:
+def decide(hypotheses: list[Hypothesis], cell: float, *, min_fitness: float = FIX_MIN_FITNESS,
+           max_violation: float = FIX_MAX_VIOLATION) -> Fix:
+    """The verification of :func:`find_fix` over its registered ``hypotheses`` (``cell``: the
+    tracking map's cell, m): the best hypothesis that does not see through the map (the best
+    of all when none passes), accepted when every test of the module docstring passes with
+    these thresholds. Pure: the notebook re-decides stored hypotheses with other thresholds."""
+    fix = Fix(False, hypotheses=list(hypotheses))
+    registered = [h for h in hypotheses if h.pose is not None]
+    if not registered:
+        fix.reason = f"no candidate registered ({len(hypotheses)} tried)"
+        return fix
+    # a hypothesis that sees through the map is no explanation: the best of the others
+    plausible = [h for h in registered if h.violation <= max_violation] or registered
+    best = max(plausible, key=lambda h: (h.fitness, -h.keyframe))
+    fix.pose, fix.fitness, fix.rmse = best.pose.copy(), best.fitness, best.rmse
+    fix.conditioning, fix.violation, fix.keyframe = best.conditioning, best.violation, best.keyframe
+    fix.reason = _rejection(best, plausible, min_fitness, max_violation, cell)
+    fix.accepted = not fix.reason
+    return fix
+
+
+def _rejection(best: Hypothesis, rivals: list[Hypothesis], min_fitness: float, max_violation: float,
+               cell: float) -> str:
     reasons = []
     if not best.fitness >= min_fitness:
         reasons.append(f"fitness {best.fitness:.2f} < {min_fitness:.2f}")
@@ -179,9 +190,9 @@ def _rejection(best: Hypothesis, rivals: list[Hypothesis], min_fitness: float, c
         reasons.append(f"rmse {best.rmse:.4f} m > {max_rmse:.4f}")
     if not best.conditioning >= FIX_MIN_CONDITIONING:
         reasons.append(f"conditioning {best.conditioning:.3f} < {FIX_MIN_CONDITIONING}")
-    if not best.violation <= FIX_MAX_VIOLATION:
+    if not best.violation <= max_violation:
         reasons.append(f"free space violated: {best.violation:.2f} of the visible map in front of the frame "
-                       f"(> {FIX_MAX_VIOLATION})")
+                       f"(> {max_violation})")
     for h in rivals:
         if h is best or h.fitness < AMBIGUITY_RATIO * best.fitness:
             continue

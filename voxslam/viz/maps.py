@@ -14,7 +14,7 @@ from matplotlib.patches import Patch
 from .common import add_trajectory_3d, style_3d, subsample
 
 __all__ = ["STATE_COLORS", "voxels_figure", "plot_slice", "plot_slices_side_by_side", "plot_sweep",
-           "plot_agreement", "plot_single_ray"]
+           "plot_agreement", "plot_single_ray", "plot_navigation_grid"]
 
 #: colours of unknown / free / occupied cells (index = state + 1)
 STATE_COLORS = ("#c8c8c8", "#ffffff", "#1f2a44")
@@ -189,4 +189,32 @@ def plot_single_ray(map_slice, origin_xy, end_xy, ax=None, *, title: str = "one 
     ax.plot([origin_xy[0], end_xy[0]], [origin_xy[1], end_xy[1]], color="tab:red", lw=1.5)
     ax.plot(*origin_xy, "o", color="tab:red", ms=5)
     ax.plot(*end_xy, "x", color="tab:red", ms=8, mew=2)
+    return ax
+
+
+def plot_navigation_grid(grid, ax=None, *, paths: dict[str, np.ndarray] | None = None,
+                         title: str = "navigation grid"):
+    """Draw an :class:`~voxslam.mapping.navgrid.OccupancyGrid2D` in its grid frame (x, y in m;
+    unknown grey, free white, occupied dark), with camera paths given as (K, 3) positions in
+    the frame the grid is placed in (``grid.map_T_grid``'s frame), projected on the floor."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(8, 6.5))
+    cmap, norm = _state_cmap()
+    states = np.where(grid.data < 0, 0, np.where(grid.data >= 50, 2, 1))
+    x0, y0 = grid.origin_xy
+    extent = (x0, x0 + grid.width * grid.resolution, y0, y0 + grid.height * grid.resolution)
+    ax.imshow(states, origin="lower", extent=extent, cmap=cmap, norm=norm, interpolation="nearest")
+    handles = [Patch(facecolor=c, edgecolor="0.5", label=n) for c, n in zip(STATE_COLORS, _STATE_NAMES)]
+    grid_T_frame = np.linalg.inv(grid.map_T_grid)
+    for k, (label, positions) in enumerate((paths or {}).items()):
+        local = np.asarray(positions) @ grid_T_frame[:3, :3].T + grid_T_frame[:3, 3]
+        (line,) = ax.plot(local[:, 0], local[:, 1], lw=1.2, color=("tab:red", "tab:blue", "tab:green")[k % 3],
+                          label=label)
+        handles.append(line)
+    ax.set_xlabel("grid x [m]")
+    ax.set_ylabel("grid y [m]")
+    ax.set_aspect("equal")
+    ax.set_title(f"{title} ({grid.resolution:.2f} m cells, obstacles {grid.min_height:.2f}-{grid.max_height:.2f} m "
+                 "above the floor)")
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     return ax

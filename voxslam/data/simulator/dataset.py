@@ -9,7 +9,7 @@ import numpy as np
 
 from ...core.errors import DatasetError
 from ..bag import BagDataset
-from .generate import METADATA_FILE, SURFACE_FILE, describe_metadata, read_metadata, simulate_default
+from .generate import METADATA_FILE, SURFACE_FILE, data_dir, describe_metadata, read_metadata, simulate_default
 
 __all__ = ["SimulatedDataset", "open_simulated", "default_sequence_dataset"]
 
@@ -55,12 +55,17 @@ def open_simulated(path, **options) -> SimulatedDataset:
     return SimulatedDataset(path, **options)
 
 
-def default_sequence_dataset(**options) -> SimulatedDataset:
-    """The built-in sequence (``name = "sim_default"``), simulating it first if needed.
+def default_sequence_dataset(seed: int = 0, **options) -> SimulatedDataset:
+    """The built-in sequence (``name = "sim_default"``), simulating it first if needed;
+    ``seed`` > 0: the built-in scene along another hand-held path (``"sim_seed<seed>"``,
+    cached in ``<data>/sim_seed<seed>/bag``).
 
     Options go to :class:`~voxslam.data.bag.BagDataset` (``stride``, ``limit``,
     ``pairing``, ...); ``progress`` (default True) shows the bar if it must be generated.
     """
     progress = options.pop("progress", True)
-    options.setdefault("name", "sim_default")
-    return SimulatedDataset(simulate_default(progress=progress), **options)
+    seed = int(seed)
+    name = "sim_default" if seed == 0 else f"sim_seed{seed}"
+    options.setdefault("name", name)
+    out = None if seed == 0 else data_dir() / name / "bag"
+    return SimulatedDataset(simulate_default(out, seed=seed, progress=progress), **options)
