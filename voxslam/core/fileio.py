@@ -7,14 +7,15 @@ import hashlib
 import math
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from .errors import ConfigError
+from .errors import ConfigError, MapError
 
-__all__ = ["atomic_write", "atomic_write_text", "current_umask", "jsonable", "read_yaml", "source_digest",
+__all__ = ["read_npz", "atomic_write", "atomic_write_text", "current_umask", "jsonable", "read_yaml", "source_digest",
            "write_ply"]
 
 
@@ -112,3 +113,21 @@ def source_digest(paths, root: str | os.PathLike | None = None) -> str:
         digest.update(name.encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()
+
+
+def read_npz(path: Path, what: str, expected: str) -> dict[str, np.ndarray]:
+    """Every array of the ``.npz`` archive ``path``, read whole (nothing half-loaded), without
+    pickles. Raises :class:`~voxslam.core.errors.MapError` naming the file as ``what`` (e.g.
+    "voxslam map file") for an unreadable, truncated or non-``.npz`` file (``expected`` says
+    what it should have been)."""
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        raise MapError(f"{path}: not a readable {what} (corrupted or truncated?): {exc}") from None
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise MapError(f"{path}: not a {what} (expected {expected})")
+    try:
+        with archive:
+            return {name: archive[name] for name in archive.files}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, zipfile.LargeZipFile) as exc:
+        raise MapError(f"{path}: not a readable {what} (corrupted or truncated?): {exc}") from None

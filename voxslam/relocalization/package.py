@@ -25,14 +25,13 @@ is built, so a corrupt, truncated or foreign file raises
 
 from __future__ import annotations
 
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..core.errors import MapError
-from ..core.fileio import atomic_write
+from ..core.fileio import atomic_write, read_npz
 
 __all__ = ["MapPackage", "PACKAGE_FILE", "FORMAT_NAME", "FORMAT_VERSION", "save_package", "load_package",
            "resolve_package_path"]
@@ -146,17 +145,7 @@ def resolve_package_path(path) -> Path:
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:
-    try:
-        archive = np.load(path, allow_pickle=False)
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
-        raise MapError(f"{path}: not a readable map package (corrupted or truncated?): {exc}") from None
-    if not isinstance(archive, np.lib.npyio.NpzFile):
-        raise MapError(f"{path}: not a map package (expected a .npz archive written by voxslam run)")
-    try:
-        with archive:
-            return {name: archive[name] for name in archive.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
-        raise MapError(f"{path}: not a readable map package (corrupted or truncated?): {exc}") from None
+    return read_npz(path, "map package", "a .npz archive written by voxslam run")
 
 
 def _entry(arrays: dict, name: str, path: Path, dtype_kind: str, ndim: int) -> np.ndarray:

@@ -14,13 +14,12 @@ raises :class:`~voxslam.core.errors.MapError` and never yields a half-loaded map
 
 from __future__ import annotations
 
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from ...core.errors import MapError, VoxslamError
-from ...core.fileio import atomic_write
+from ...core.fileio import atomic_write, read_npz
 from . import _kernels as K
 from .storage import BlockStorage, unpack_block_keys
 
@@ -47,17 +46,7 @@ def save_map(vmap, path) -> Path:
 def _read_arrays(path: Path) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise MapError(f"{path}: no such voxel map file")
-    try:
-        archive = np.load(path, allow_pickle=False)
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
-        raise MapError(f"{path}: not a readable voxslam map file (corrupted or truncated?): {exc}") from None
-    if not isinstance(archive, np.lib.npyio.NpzFile):
-        raise MapError(f"{path}: not a voxslam map file (expected a .vxm archive)")
-    try:
-        with archive:
-            return {name: archive[name] for name in archive.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, zipfile.LargeZipFile) as exc:
-        raise MapError(f"{path}: not a readable voxslam map file (corrupted or truncated?): {exc}") from None
+    return read_npz(path, "voxslam map file", "a .vxm archive")
 
 
 def _require(arrays: dict, name: str, path: Path) -> np.ndarray:
