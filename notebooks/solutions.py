@@ -200,6 +200,7 @@ def ex08_1(world_T_map: np.ndarray, estimates: np.ndarray, ground_truth: np.ndar
     return np.linalg.norm(world - ground_truth[:, :3, 3], axis=1)
 
 
-#: a higher fitness threshold can only reject more frames (each accepted fix must pass every test
-#: again, with a stricter one), so the count shrinks or stays; false fixes cannot grow either
-ex08_2_prediction = "shrink"
+#: a higher fitness threshold can only reject more frames: ``decide`` picks the same best
+#: hypothesis whatever the threshold and accepts it when every test passes, so with a stricter
+#: test the fixes (and the false ones among them) can only become fewer or stay
+ex08_2_prediction = "fewer or the same"

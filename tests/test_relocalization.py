@@ -13,7 +13,7 @@ import voxslam
 from voxslam import pipeline
 from voxslam.cli import main
 from voxslam.core.config import Config
-from voxslam.core.errors import DatasetError, MapError
+from voxslam.core.errors import DatasetError, InputError, MapError
 from voxslam.data import FrameWindow, drop_frames
 from voxslam.data.simulator import simulate
 from voxslam.localization.base import Branch
@@ -71,6 +71,8 @@ def test_package_round_trip(tmp_path, coloured):
     for a, b in zip(back.clouds, pkg.clouds):
         np.testing.assert_array_equal(a, b)
     assert (back.luma is None) == (not coloured)
+    for a, b in zip(back.luma or [], pkg.luma or []):
+        np.testing.assert_array_equal(a, b)
     assert load_package(path).points == pkg.points
 
 
@@ -81,7 +83,8 @@ def _rewrite(path, **changes):
     np.savez(path, **arrays)
 
 
-@pytest.mark.parametrize("damage", ["truncated", "garbage", "version", "foreign", "sizes", "pose", "empty"])
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "version", "foreign", "sizes", "pose", "reflection",
+                                    "empty"])
 def test_bad_package_files_raise_a_map_error_naming_the_file(tmp_path, damage):
     path = save_package(_small_package(), tmp_path / PACKAGE_FILE)
     if damage == "truncated":
@@ -99,6 +102,11 @@ def test_bad_package_files_raise_a_map_error_naming_the_file(tmp_path, damage):
             poses = archive["poses"].copy()
         poses[1, :3, :3] *= 2.0
         _rewrite(path, poses=poses)
+    elif damage == "reflection":
+        with np.load(path) as archive:
+            poses = archive["poses"].copy()
+        poses[1, :3, 0] *= -1.0   # orthonormal, but a mirror
+        _rewrite(path, poses=poses)
     elif damage == "empty":
         save_package(MapPackage(0.05, 0.05, np.zeros(0, np.int64), np.zeros((0, 4, 4)), [], None, None), path)
     with pytest.raises(MapError) as err:
@@ -106,6 +114,25 @@ def test_bad_package_files_raise_a_map_error_naming_the_file(tmp_path, damage):
     assert str(path) in str(err.value)
     if damage == "version":
         assert f"version {FORMAT_VERSION + 1}" in str(err.value)
+
+
+def test_flipped_bytes_give_the_same_package_or_a_map_error(tmp_path):
+    """Single damaged bytes anywhere in the file: either they did not matter (the same
+    package loads) or a MapError names the file; never another exception."""
+    pkg = _small_package()
+    path = save_package(pkg, tmp_path / PACKAGE_FILE)
+    data = path.read_bytes()
+    damaged = tmp_path / "damaged.npz"
+    for offset in np.linspace(0, len(data) - 1, 120).astype(int):
+        blob = bytearray(data)
+        blob[offset] ^= 0xFF
+        damaged.write_bytes(bytes(blob))
+        try:
+            back = load_package(damaged)
+        except MapError as err:
+            assert str(damaged) in str(err)
+            continue
+        assert len(back) == len(pkg) and back.points == pkg.points
 
 
 def test_missing_package_and_folder_without_one(tmp_path):
@@ -163,6 +190,7 @@ def test_free_space_check_counts_map_cells_in_front_of_the_measured_surface():
     fraction, compared = rays.violation(wall[::7] * 0.5, pose, 5.0)
     assert fraction == 1.0 and compared > 100
     assert rays.violation(wall[::7] * 1.5, pose, 5.0) == (0.0, 0)
+    assert rays.violation(wall[::7] * 0.5, pose, 0.0)[0] == 1.0   # max_range 0: no limit, as in the config
     # the same wall seen from 0.5 m to the side (the frame slid along it): no violation either
     shifted = pose.copy()
     shifted[0, 3] = 0.5
@@ -174,9 +202,35 @@ def test_map_package_of_a_run_holds_its_map_updates(scene_map):
     result, pkg = scene_map
     assert len(pkg) == len(result.map_updates) and pkg.luma is not None
     np.testing.assert_array_equal(pkg.frames, result.map_updates)
-    assert pkg.world_T_map is not None
+    np.testing.assert_array_equal(pkg.poses, result.trajectory.poses[result.map_updates])
+    # the anchor puts the keyframes on their ground truth (to the mapping run's own error)
+    world = pkg.poses[:, :3, 3] @ pkg.world_T_map[:3, :3].T + pkg.world_T_map[:3, 3]
+    assert np.abs(world - result.ground_truth.poses[result.map_updates][:, :3, 3]).max() < 0.05
+    # the anchor of a trajectory that is its ground truth moved rigidly is that motion
     gt = result.ground_truth.poses
-    np.testing.assert_allclose(map_anchor(gt, gt), np.eye(4), atol=1e-9)
+    moved = np.linalg.inv(pkg.world_T_map) @ gt
+    np.testing.assert_allclose(map_anchor(moved, gt), pkg.world_T_map, atol=1e-9)
+
+
+def test_only_the_default_odometry_makes_a_package_and_run_refuses_mixed_arguments(scene_bags, scene_map):
+    frames = FrameWindow(voxslam.open_dataset(scene_bags[0]), 0, 10)
+    thesis = pipeline.run(frames, voxslam.load_config("thesis"), progress=False, with_reference=False)
+    with pytest.raises(InputError, match="local_map"):
+        thesis.map_package()
+    for bad in ({"voxel_map": scene_map[0].map}, {"update_map": True},
+                {"map_package": scene_map[1], "localizer": MapLocalizer(scene_map[1])}):
+        with pytest.raises(InputError):
+            pipeline.run(frames, Config(), progress=False, with_reference=False, **bad)
+
+
+def test_tracking_without_a_sliding_window_keeps_the_saved_map(scene_bags, scene_map):
+    """odometry.local_map off (frame-to-frame) must not clear the saved map it tracks in."""
+    config = Config().with_overrides({"odometry.local_map": False})
+    localizer = MapLocalizer(scene_map[1], config)
+    cells = len(localizer.odometry.local_map)
+    for frame in FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 12):
+        localizer.step(frame)
+    assert localizer.tracking and len(localizer.odometry.local_map) >= cells
 
 
 def test_cold_start_in_a_map_of_another_path(scene_bags, scene_map):
@@ -204,11 +258,13 @@ def test_kidnapping_is_detected_and_relocalized(scene_bags, scene_map):
 
 
 def test_update_map_keeps_mapping_in_the_saved_frame(scene_bags, scene_map):
-    base = scene_map[1]
+    mapping, base = scene_map
     window = FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 60)
-    result = pipeline.run(window, Config(), map_package=base, update_map=True, progress=False, with_reference=False)
+    result = pipeline.run(window, Config(), map_package=base, voxel_map=mapping.map, update_map=True, progress=False)
     extended = result.map_package()
+    assert len(result.map_updates) > 0
     assert len(extended) == len(base) + len(result.map_updates)
+    assert len(result.map.occupied_centers()) > len(mapping.map.occupied_centers())
     np.testing.assert_array_equal(extended.poses[:len(base)], base.poses)
     _check_fixes(result.metrics())
 

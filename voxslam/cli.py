@@ -13,9 +13,11 @@ import sys
 import time
 import warnings
 
+import numpy as np
+
 from . import IMPORT_STARTED, pipeline
 from .core.config import load_config
-from .core.errors import DatasetError, VoxslamError, VoxslamWarning
+from .core.errors import DatasetError, InputError, MapError, VoxslamError, VoxslamWarning
 from .data import FrameWindow, default_dataset, describe, open_dataset
 from .data.checks import ON_EMPTY
 from .data.simulator import simulate_default
@@ -72,9 +74,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.update_map and args.map is None:
         raise VoxslamError("--update-map needs --map PATH (the saved map to keep mapping in)")
     t0 = time.perf_counter()
-    saved = _open_saved_map(args.map, config) if args.map is not None else {}
+    saved = _open_saved_map(args.map, config, args.update_map) if args.map is not None else {}
     dataset = _open_data(args.data, args)
     if args.first_frame:
+        if args.first_frame >= len(dataset):
+            raise InputError(f"--first-frame {args.first_frame}: {dataset.name} has {len(dataset)} frames "
+                             f"(after --stride); the first frame must be 0 .. {len(dataset) - 1}")
         dataset = FrameWindow(dataset, args.first_frame)
     opened_s = time.perf_counter() - t0  # counted in the first run's load time
     variants = {"off": [False], "on": [True], "both": [False, True]}[args.noise]
@@ -99,14 +104,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _open_saved_map(path: str, config) -> dict:
+def _open_saved_map(path: str, config, update_map: bool = False) -> dict:
     """``run(...)``'s ``map_package`` (checked against ``config``) and ``voxel_map`` (the
     ``map.vxm`` beside it, if any) of ``--map PATH``."""
     package_path = resolve_package_path(path)
     package = load_package(package_path)
     package.check_config(config, where=str(package_path))
     vxm = package_path.parent / "map.vxm"
-    return {"map_package": package, "voxel_map": VoxelMap.load(vxm) if vxm.is_file() else None}
+    if not vxm.is_file():
+        if update_map:
+            raise MapError(f"{vxm}: --update-map keeps mapping in the saved voxel map, and there is none beside "
+                           f"the map package; pass the whole results folder of the mapping run")
+        return {"map_package": package, "voxel_map": None}
+    voxel_map = VoxelMap.load(vxm)
+    if not np.isclose(voxel_map.voxel_size, package.voxel_size):
+        raise MapError(f"{vxm}: a {voxel_map.voxel_size:g} m voxel map beside a map package of {package.voxel_size:g} m "
+                       f"({package_path}): they are not from the same run")
+    return {"map_package": package, "voxel_map": voxel_map}
 
 
 def _report_map_localization(all_metrics: dict, map_path: str) -> int:
@@ -240,7 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stride", type=_counted(1), default=None, help="use every n-th frame")
     _add_data_options(p)
     p.add_argument("--first-frame", type=_counted(0), default=0, metavar="N",
-                   help="start at frame N of the data (frames are counted from 0 in the results)")
+                   help="start at frame N of the data (counted after --stride; frames are counted from 0 in "
+                        "the results)")
     p.add_argument("--map", default=None, metavar="PATH",
                    help="localize in a saved map instead of building one: a results folder (or its "
                         "localization_map.npz); cold start, no initial pose")

@@ -29,11 +29,11 @@ from tqdm.auto import tqdm
 
 from .core import se3
 from .core.config import Config
-from .core.errors import DatasetError
+from .core.errors import DatasetError, InputError
 from .core.frame import Frame
 from .core.trajectory import Trajectory, anchor_to_ground_truth
 from .data.prefetch import read_ahead
-from .localization import Localizer, make_base_localizer
+from .localization import LocalMapOdometry, Localizer, make_base_localizer
 from .localization.base import FinishResult, StepResult
 from .loops import LoopClosingLocalizer, LoopClosureReport
 from .loops.correction import rebuild_map
@@ -109,7 +109,7 @@ class Result:
     gt_positions: np.ndarray | None = None
     timings: dict[str, float] = field(default_factory=dict)
     reference_source: str = "none"
-    map_keyframes: list = field(default_factory=list, repr=False)
+    map_keyframes: list | None = field(default_factory=list, repr=False)
     localization: LocalizationReport | None = None
     base_package: MapPackage | None = field(default=None, repr=False)
 
@@ -142,6 +142,18 @@ class Result:
         if self.gt_positions is None or self.localization is None:
             return self.gt_positions
         return self.gt_positions[~self.localization.lost[self.gt_positions]]
+
+    def world_T_estimate(self) -> np.ndarray:
+        """4x4 transform from the estimate's frame to the ground-truth world (see
+        :meth:`_anchor`); the identity without ground truth."""
+        return np.eye(4) if self.ground_truth is None else self._anchor()
+
+    def verified_positions(self) -> np.ndarray:
+        """Positions (into ``trajectory``) of the frames with a pose of their own: all of them,
+        except a run in a saved map's frames without a verified pose (``localization.lost``)."""
+        if self.localization is None:
+            return np.arange(self.frames)
+        return np.flatnonzero(~self.localization.lost)
 
     def _anchor(self) -> np.ndarray:
         """``world_T_est``: the estimate's frame in the ground-truth world. A run in a saved
@@ -200,7 +212,12 @@ class Result:
         """The run's :class:`~voxslam.relocalization.MapPackage`: its map updates at their
         final poses, in the frame of :attr:`map`, with the anchor to the ground-truth world
         (``world_T_map``, :func:`~voxslam.validation.localization_audit.map_anchor`) when the
-        run has ground truth."""
+        run has ground truth. Raises :class:`InputError` for a run whose localizer is not the
+        default odometry (its map updates are not the odometry's frame cells the package
+        holds)."""
+        if self.map_keyframes is None:
+            raise InputError(f"{self.name}: a map package holds the default odometry's keyframes "
+                             "(localization.method: local_map); this run used another localizer")
         anchor = None
         if self.localization is not None:
             anchor = self.localization.world_T_map
@@ -344,7 +361,8 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
             tracking against the fixed map, relocalization when lost) instead of building a
             new one; ``Result.localization`` reports it.
         voxel_map: the saved voxel map (``map.vxm``) that goes with ``map_package``: the
-            run's map starts from a copy of it.
+            run's map starts from a copy of it. A run in a saved map computes no map metrics
+            (its map is the saved one; ``with_reference`` is ignored).
         update_map: with ``map_package``: keep mapping (novel keyframes extend the tracking
             map and the voxel map).
 
@@ -362,8 +380,17 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
 def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference,
          map_package, voxel_map, update_map) -> Result:
     config = config or Config()
-    if localizer is None and map_package is not None:
+    if map_package is not None:
+        if localizer is not None:
+            raise InputError("run(): map_package= localizes with its own MapLocalizer; pass localizer= or "
+                             "map_package=, not both")
         localizer = MapLocalizer(map_package, config, update_map=update_map)
+        with_reference = False  # the run's map is the saved one: the map metrics of this run say nothing
+    elif voxel_map is not None:
+        raise InputError("run(): voxel_map= is the saved map that goes with map_package=; without the package "
+                         "the localizer's frame would be unrelated to the map's")
+    elif update_map:
+        raise InputError("run(): update_map=True needs map_package= (the saved map to keep mapping in)")
     seed = config.seed if seed is None else int(seed)
     timings = {"load": 0.0, "method": 0.0, "reference": 0.0}
     key, cache_file, source, build_reference = None, None, "none", False
@@ -414,7 +441,7 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
                 keyframes.append(frame.index)
             if step.map_update is not None:
                 updates.append(frame.index)
-            step.map_update = None  # do not keep every inserted cloud in memory
+            step.map_update = None  # the session keeps its sensor-frame cloud (map package), not this copy
             steps.append(step)
             stamps.append(frame.stamp)
             poses.append(step.pose)
@@ -451,11 +478,21 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     result = Result(name=name, config=config, noise=noise, seed=seed, trajectory=trajectory,
                     ground_truth=ground_truth, keyframes=keyframes, map_updates=updates, map=session.map,
                     steps=steps, wall_time_s=wall, loops=finished.loops, gt_positions=gt_positions,
-                    timings=timings, reference_source=source, map_keyframes=session.keyframes(),
+                    timings=timings, reference_source=source,
+                    map_keyframes=session.keyframes() if _keeps_odometry_cells(session.localizer) else None,
                     localization=finished.localization, base_package=map_package)
     if reference is not None:
         result.reference_points = np.asarray(reference, dtype=np.float64)
     return result
+
+
+def _keeps_odometry_cells(localizer) -> bool:
+    """Whether ``localizer``'s map updates are the default odometry's frame cells (what a map
+    package holds): :class:`LocalMapOdometry`, with or without loop closure, or a run in a
+    saved map."""
+    if isinstance(localizer, LoopClosingLocalizer):
+        localizer = localizer.base
+    return isinstance(localizer, (LocalMapOdometry, MapLocalizer))
 
 
 def _clean_and_input(frames: Iterable[Frame], config: Config, seed: int, noise: bool):

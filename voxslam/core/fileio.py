@@ -8,6 +8,7 @@ import math
 import os
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -122,12 +123,13 @@ def read_npz(path: Path, what: str, expected: str) -> dict[str, np.ndarray]:
     what it should have been)."""
     try:
         archive = np.load(path, allow_pickle=False)
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, NotImplementedError, zlib.error) as exc:
         raise MapError(f"{path}: not a readable {what} (corrupted or truncated?): {exc}") from None
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise MapError(f"{path}: not a {what} (expected {expected})")
     try:
         with archive:
             return {name: archive[name] for name in archive.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, zipfile.LargeZipFile) as exc:
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, zipfile.LargeZipFile, NotImplementedError,
+            zlib.error) as exc:
         raise MapError(f"{path}: not a readable {what} (corrupted or truncated?): {exc}") from None

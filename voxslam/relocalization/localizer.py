@@ -171,6 +171,7 @@ class MapLocalizer:
             self._misses = self._misses + 1 if res.flagged else 0
             if self._misses >= LOST_AFTER_FRAMES:
                 self.tracking = False
+                self.odometry.forget_failures()   # the searches register as from a cold start
                 res.message = (f"{res.message}; tracking lost after {self._misses} rejected frames: "
                                "searching the map again").lstrip("; ")
             self._pose = res.pose.copy()

@@ -82,8 +82,9 @@ class MapPackage:
         ``frames`` (F,) its frame indices by position."""
         positions = [int(u[0]) for u in updates]
         clouds = [np.ascontiguousarray(u[1], dtype=np.float32) for u in updates]
-        coloured = bool(updates) and all(u[2] is not None for u in updates)
-        luma = [np.ascontiguousarray(u[2], dtype=np.float32) for u in updates] if coloured else None
+        coloured = any(u[2] is not None for u in updates)   # an update without colour: NaN (unknown)
+        luma = ([np.full(len(c), np.nan, np.float32) if u[2] is None else np.ascontiguousarray(u[2], dtype=np.float32)
+                 for u, c in zip(updates, clouds)] if coloured else None)
         poses = np.asarray(poses, dtype=np.float64)
         return cls(float(voxel_size), float(cell), np.asarray(frames, dtype=np.int64)[positions].reshape(-1),
                    poses[positions].reshape(-1, 4, 4), clouds, luma,
@@ -95,8 +96,11 @@ class MapPackage:
         if not (np.isclose(self.voxel_size, other.voxel_size) and np.isclose(self.cell, other.cell)):
             raise MapError("cannot extend a map package with keyframes of other sizes")
         luma = None
-        if self.luma is not None and (other.luma is not None or len(other) == 0):
-            luma = list(self.luma) + list(other.luma or [])
+        if self.luma is not None or other.luma is not None:   # the side without colour: NaN (unknown)
+            def filled(package):
+                return (list(package.luma) if package.luma is not None
+                        else [np.full(len(c), np.nan, np.float32) for c in package.clouds])
+            luma = filled(self) + filled(other)
         return MapPackage(self.voxel_size, self.cell, np.concatenate([self.frames, other.frames]),
                           np.concatenate([self.poses, other.poses.reshape(-1, 4, 4)]),
                           list(self.clouds) + list(other.clouds), luma, self.world_T_map, self.source)
@@ -192,7 +196,7 @@ def load_package(path) -> MapPackage:
     if not np.all(np.isfinite(poses)) or not np.all(np.isfinite(points)):
         raise MapError(f"{path}: corrupted map package: non-finite poses or points")
     rot = poses[:, :3, :3]
-    if (np.abs(np.einsum("kij,kil->kjl", rot, rot) - np.eye(3)).max() > 1e-6
+    if (np.abs(np.einsum("kij,kil->kjl", rot, rot) - np.eye(3)).max() > 1e-6 or np.any(np.linalg.det(rot) <= 0)
             or np.abs(poses[:, 3] - [0, 0, 0, 1]).max() > 1e-9):
         raise MapError(f"{path}: corrupted map package: a keyframe pose is not a rigid transform")
     if bool(coloured) and np.any((luma < 0) | (luma > 1)):  # NaN (unknown) passes

@@ -136,8 +136,8 @@ def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = 
     """
     t0 = time.perf_counter()
     voxel = index.voxel_size
-    query = index.cloud(frame.points, frame.index)
     points, intensities = odometry.preprocess(frame)
+    query = index.cloud(points, frame.index)   # the frame's cells, as the keyframes' clouds are
     rays = RangeImage(frame.points, odometry.local_map.voxel_size)
     hypotheses = []
     for k, similarity in index.rank(query, candidates):

@@ -80,7 +80,8 @@ class RangeImage:
 
     def violation(self, map_points: np.ndarray, pose: np.ndarray, max_range: float) -> tuple[float, int]:
         """``(fraction, compared)``: of the map cells (``map_points`` (M, 3), map frame) within
-        ``max_range`` of the sensor at ``pose`` that fall in a measured bin and are not behind
+        ``max_range`` (m; 0 or less: no limit, as ``sensor.max_range``) of the sensor at ``pose``
+        that fall in a measured bin and are not behind
         its surface, the fraction lying in front of it by more than the margin; ``compared``
         is how many were compared (0: no evidence, fraction 0)."""
         if len(self.keys) == 0 or len(map_points) == 0:
@@ -88,8 +89,9 @@ class RangeImage:
         inverse = np.linalg.inv(np.asarray(pose, dtype=np.float64))
         local = map_points @ inverse[:3, :3].T + inverse[:3, 3]
         ranges = np.linalg.norm(local, axis=1)
-        near = ranges < max_range
-        local, ranges = local[near], ranges[near]
+        if max_range > 0:
+            near = ranges < max_range
+            local, ranges = local[near], ranges[near]
         keys, ok = self._keys(local @ self.axes.T, ranges)
         slot = np.clip(np.searchsorted(self.keys, keys), 0, len(self.keys) - 1)
         hit = ok & (self.keys[slot] == keys)

@@ -46,15 +46,16 @@ def map_anchor(estimate: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
 
 
 def unaligned_errors(result) -> tuple[np.ndarray, np.ndarray]:
-    """``(positions, errors m)``: per frame with ground truth and a fix, the distance of the
-    estimate put in the world through the map's anchor (``Result._anchor``) to its ground
-    truth. Empty arrays without ground truth."""
+    """``(positions, errors m)``: per frame with ground truth and a verified pose, the distance
+    of the estimate put in the world (``Result.world_T_estimate``: through the map's anchor, or
+    without one through the run's first verified frame) to its ground truth. Empty arrays
+    without ground truth."""
     fixed = result.fixed_positions()
     if fixed is None or len(fixed) == 0:
         return np.zeros(0, np.int64), np.zeros(0)
     gt = result.ground_truth_by_position()[fixed]
     est = result.trajectory.poses[fixed]
-    anchor = result._anchor()
+    anchor = result.world_T_estimate()
     world = anchor[None, :3, :3] @ est[:, :3, 3:] + anchor[None, :3, 3:]
     return fixed, np.linalg.norm(world[:, :, 0] - gt[:, :3, 3], axis=1)
 

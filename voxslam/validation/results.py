@@ -24,8 +24,10 @@ at the newest complete run)::
     plots/*.png            trajectory, ATE over time, RPE histogram, drift, map errors
 
 The trajectory, map.ply, the grid's pose and the bag are in the ground-truth world frame
-(the estimate anchored at the first ground-truth pose) when the run has ground truth, else
-in the localizer's frame.
+when the run has ground truth (the estimate anchored at its first ground-truth pose; a run in
+a saved map through the map's anchor), else in the localizer's frame. A run in a saved map
+keeps one line per frame: a frame without a verified pose (``lost`` in steps.csv) holds the
+last verified one.
 
 The folder is assembled under a hidden temporary name and renamed when complete, so an
 interrupted run never leaves a folder that looks finished, and an existing run is never
@@ -43,7 +45,6 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from ..core import se3
 from ..core.errors import DatasetError, MetricsError, ResultsError
 from ..core.fileio import (
     atomic_write,
@@ -152,16 +153,15 @@ def _write_steps_csv(path: Path, result) -> None:
                              *[f"{s.timings.get(k, 0.0):.6f}" for k in stage_keys], s.message])
 
 
-def _navigation_grid_world(result, anchored):
+def _navigation_grid_world(result):
     """The run's navigation grid (built in the localizer frame, from the voxel map and the
-    estimated poses) placed in the frame of the rest of the folder: the ground-truth world
-    when the run has ground truth (``anchored``'s first pose = ``world_T_map`` @ the first
-    estimate), else the localizer frame."""
+    poses of the frames with a verified pose) placed in the frame of the rest of the folder:
+    the ground-truth world when the run has ground truth, else the localizer frame."""
     cfg = result.config.nav_grid
-    grid = navigation_grid(result.map, result.trajectory.poses, min_height=cfg.min_height, max_height=cfg.max_height)
-    if len(result.trajectory) == 0:
-        return grid
-    return grid.transformed(anchored.poses[0] @ se3.inverse(result.trajectory.poses[0]))
+    poses = result.trajectory.poses[result.verified_positions()]
+    grid = navigation_grid(result.map, poses if len(poses) else None, min_height=cfg.min_height,
+                           max_height=cfg.max_height)
+    return grid.transformed(result.world_T_estimate())
 
 
 def write_results(result, out_root: str | Path, *, metrics: dict | None = None, summary: str | None = None,
@@ -202,10 +202,10 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         map_world = result.map_points_world()
         write_ply(tmp / "map.ply", map_world, "voxel map occupied cell centres, world frame (m)")
         result.map.save(tmp / "map.vxm")
-        package = result.map_package()
-        if len(package):  # what a later run localizes in (voxslam run DATA --map this-folder)
+        package = result.map_package() if result.map_keyframes is not None else None
+        if package is not None and len(package):  # what a later run localizes in (voxslam run DATA --map this-folder)
             save_package(package, tmp / PACKAGE_FILE)
-        grid = _navigation_grid_world(result, anchored)
+        grid = _navigation_grid_world(result)
         write_map_server(grid, tmp / "grid")
         write_trajectory_bag(tmp / "results_bag", anchored.stamps, anchored.poses, map_world, grid=grid)
         if plots is not None:

@@ -448,6 +448,13 @@ class LocalMapOdometry:
         self.motion.reset()
         self.motion.update(self.pose, stamp)
         self.keyframe_pose = self.pose.copy()
+        self.color_keyframes.clear()   # the photometric keyframes were of the old place
+        self.forget_failures()
+
+    def forget_failures(self) -> None:
+        """Start registering as after a good frame (the coarse stage's normal width, the
+        kernel's normal scale): a global search from a lost state then registers as a cold
+        start does."""
         self._failed_last = False
         self._failing_since = None
 
@@ -482,7 +489,7 @@ class LocalMapOdometry:
         origin = self.pose[:3, 3].copy()
         if self._fixed and self._extend_above is None:  # a saved map: read only
             return world
-        if not self.cfg.local_map:
+        if not self.cfg.local_map and not self._fixed:  # frame-to-frame: the map is the last keyframe
             self.local_map.clear()
         variances = self._variances(points) if self.cfg.depth_weighting else None
         self.local_map.insert(world, origin, variances, intensities)
@@ -526,11 +533,11 @@ class LocalMapOdometry:
                               f"(std {100 * out.std.min():.2f} cm)")
         return estimate, False, f"colour not used: {out.message}"
 
-    def _stages(self, points: np.ndarray):
+    def _stages(self, points: np.ndarray, coarse: bool = True):
         c = self.cfg
         v = self.map_voxel_size
         fine = (points, self._variances(points), CORRESPONDENCE_FACTOR * v, KERNEL_SCALE_FACTOR * v)
-        if not c.coarse_to_fine:
+        if not (c.coarse_to_fine and coarse):
             return [fine]
         coarse_pts, _ = voxel_centroids(points, COARSE_VOXEL_FACTOR * self.voxel_size, offset=self._grid_offset)
         widen = 2.0 if self._failed_last else 1.0
@@ -580,10 +587,10 @@ class LocalMapOdometry:
         the module docstring. Fills ``timings["icp_coarse" / "icp_fine"]``."""
         c = self.cfg
         timings = {} if timings is None else timings
-        stages = self._stages(points) if coarse else self._stages(points)[-1:]
+        stages = self._stages(points, coarse)
         t0 = time.perf_counter()
         if len(stages) == 2:
-            coarse = register_to_map(stages[:1], self.local_map, prior, kernel=c.robust_kernel,
+            first = register_to_map(stages[:1], self.local_map, prior, kernel=c.robust_kernel,
                                      max_iterations=MAX_ITERATIONS, tol_translation=CONVERGENCE_TRANSLATION,
                                      tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
                                      map_variance=c.map_variance and c.depth_weighting,
@@ -592,9 +599,9 @@ class LocalMapOdometry:
                                      prior_weight=self._prior_weight, damped=self._colour_field)
             timings["icp_coarse"] = time.perf_counter() - t0
             t0 = time.perf_counter()
-            start = coarse.transformation if coarse.valid else prior
+            start = first.transformation if first.valid else prior
         else:
-            coarse, start = None, prior
+            first, start = None, prior
         reg = register_to_map(stages[-1:], self.local_map, start, kernel=c.robust_kernel,
                               max_iterations=MAX_ITERATIONS, tol_translation=CONVERGENCE_TRANSLATION,
                               tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
@@ -603,8 +610,8 @@ class LocalMapOdometry:
                               anisotropic_variance=self._anisotropic, plane_field=self._smooth,
                               prior=prior, prior_weight=self._prior_weight, intensities=intensities,
                               damped=self._colour_field)
-        if coarse is not None:
-            reg.iterations += coarse.iterations
+        if first is not None:
+            reg.iterations += first.iterations
         timings["icp_fine"] = time.perf_counter() - t0
         return reg
 
