@@ -1,0 +1,160 @@
+"""Localization in a saved map (issue 16): its targets, and tracking speed next to mapping.
+
+No peer offers localization in a saved map (KISS-ICP, GenZ-ICP and KISS-SLAM map while they
+track and keep nothing to come back to), so the speed reference is voxslam's own mapping run
+on the same frames: tracking in a fixed map registers against a complete map and decides no
+keyframes, so it should be faster. Cases (each prints one row):
+
+- ``sim cold``: a map from the built-in sequence (simulator seed 0), the same scene along
+  another hand-held path (seed 1) localized from a cold start;
+- ``sim kidnap``: the same with 60 frames dropped mid-sequence (the camera reappears elsewhere);
+- ``7scenes cold``: ``../shared/data/7scenes`` frames 300-599 in a map of frames 0-299
+  (skipped when the data is absent);
+- ``7scenes starts``: cold starts at 20 seeded random frames of 300-584 (20 frames each);
+- ``other scene``: 7-Scenes frames in the simulator's map, and the reverse (30 frames each):
+  there is no right fix, so any fix is false.
+
+Columns: first fix (frame), relocalizations, frames without a verified pose, false fixes
+(> 10 cm / 5 deg), the error in the map's frame (``ate_rmse_unaligned_m``), its RMSE over the
+first and last 100 frames, the tracking rate (frames tracked in the map / the time of their
+steps) and the mapping run's rate on the same frames, and their ratio. Rates are per process
+on a shared machine: read the ratio.
+
+Usage (from the project root)::
+
+    python benchmarks/map_localization.py                # every case
+    python benchmarks/map_localization.py --only sim     # cases whose name contains "sim"
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+from pathlib import Path
+
+import numpy as np
+
+import voxslam
+from voxslam import pipeline
+from voxslam.core.config import Config
+from voxslam.data import FrameWindow, drop_frames
+from voxslam.localization.base import Branch
+
+ROOT = Path(__file__).resolve().parent.parent
+SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
+KIDNAP_AT, KIDNAP_FRAMES = 450, 60
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux), else what ``platform`` knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def tracking_rate(result) -> float:
+    """Frames tracked in the map per second of their steps (global searches excluded)."""
+    tracked = [s for s in result.steps if s.branch not in (Branch.LOST, Branch.RELOCALIZED)]
+    seconds = sum(sum(v for k, v in s.timings.items() if k != "map_insert") for s in tracked)
+    return len(tracked) / seconds if seconds > 0 else float("nan")
+
+
+def mapping_rate(result) -> float:
+    """Frames per second of a mapping run's steps (the same sum as :func:`tracking_rate`)."""
+    seconds = sum(sum(v for k, v in s.timings.items() if k != "map_insert") for s in result.steps)
+    return len(result.steps) / seconds
+
+
+def row(name: str, result, reference_rate: float | None = None) -> dict:
+    m = result.metrics()
+    out = {"case": name, "first fix": m["first_fix_frame"], "relocs": m["relocalizations"],
+           "no pose": m["frames_without_fix"], "false": m["false_fixes"], "err map [m]": m["ate_rmse_unaligned_m"],
+           "first 100": m["error_first_100_m"], "last 100": m["error_last_100_m"],
+           "track [f/s]": tracking_rate(result)}
+    if reference_rate is not None:
+        out["map [f/s]"] = reference_rate
+        out["ratio"] = out["track [f/s]"] / reference_rate
+    return out
+
+
+def print_table(rows: list[dict]) -> None:
+    keys = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+
+    def cell(v):
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.4f}" if abs(v) < 1 else f"{v:.1f}"
+        return str(v)
+
+    widths = {k: max(len(k), *(len(cell(r.get(k))) for r in rows)) for k in keys}
+    print("  ".join(k.ljust(widths[k]) for k in keys))
+    for r in rows:
+        print("  ".join(cell(r.get(k)).ljust(widths[k]) for k in keys))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--only", default="", help="run the cases whose name contains this")
+    args = parser.parse_args()
+    config = Config()
+    rows = []
+    want = lambda name: args.only in name  # noqa: E731
+    print(f"machine: {cpu_model()}, numpy {np.__version__}")
+
+    sim_map = pipeline.run(voxslam.default_dataset(progress=False), config, progress=False, with_reference=False)
+    sim_package = sim_map.map_package()
+    other_path = voxslam.default_dataset(seed=1, progress=False)
+    if want("sim cold"):
+        mapping = pipeline.run(other_path, config, progress=False, with_reference=False)
+        result = pipeline.run(other_path, config, map_package=sim_package, progress=False)
+        rows.append(row("sim cold", result, mapping_rate(mapping)))
+    if want("sim kidnap"):
+        result = pipeline.run(drop_frames(other_path, KIDNAP_AT, KIDNAP_FRAMES), config, map_package=sim_package,
+                              progress=False)
+        rows.append(row(f"sim kidnap ({KIDNAP_FRAMES} at {KIDNAP_AT})", result))
+        after = [f.position for f in result.localization.fixes if f.relocalization and f.position >= KIDNAP_AT]
+        rows[-1]["relocalized after"] = after[0] - KIDNAP_AT if after else None
+
+    if SEVEN_SCENES.exists():
+        real = voxslam.open_dataset(SEVEN_SCENES)
+        real_map = pipeline.run(FrameWindow(real, 0, 300), config, progress=False, with_reference=False)
+        real_package = real_map.map_package()
+        if want("7scenes cold"):
+            second = FrameWindow(real, 300)
+            mapping = pipeline.run(second, config, progress=False, with_reference=False)
+            result = pipeline.run(second, config, map_package=real_package, progress=False)
+            rows.append(row("7scenes cold (300-599)", result, mapping_rate(mapping)))
+        if want("7scenes starts"):
+            starts = np.sort(np.random.default_rng(0).choice(np.arange(300, 585), 20, replace=False))
+            right = false = 0
+            for start in starts:
+                m = pipeline.run(FrameWindow(real, int(start), int(start) + 20), config, map_package=real_package,
+                                 progress=False).metrics()
+                first = m["fix_errors"][0] if m["fix_errors"] else None
+                right += first is not None and first[0] <= 15 and first[1] <= 0.1 and first[2] <= 5
+                false += m["false_fixes"]
+            rows.append({"case": f"7scenes starts: right first fix in {right} of {len(starts)}", "false": false})
+        if want("other scene"):
+            for name, data, package in (("other scene (7scenes in sim map)", FrameWindow(real, 0, 30), sim_package),
+                                        ("other scene (sim in 7scenes map)", FrameWindow(other_path, 0, 30),
+                                         real_package)):
+                result = pipeline.run(data, config, map_package=package, progress=False)
+                rows.append({"case": name, "first fix": result.localization.first_fix_frame,
+                             "no pose": result.localization.frames_without_fix,
+                             "fixes": len(result.localization.fixes)})
+    else:
+        print(f"(7-Scenes cases skipped: {SEVEN_SCENES} is absent)")
+    print_table(rows)
+    print("targets: first fix <= 15, err map <= 0.03 m, last 100 <= first 100, no false fix; kidnap relocalized "
+          "<= 15 frames after; 19 of 20 starts; tracking >= 60 frames/s; other scene: no fix")
+
+
+if __name__ == "__main__":
+    main()
