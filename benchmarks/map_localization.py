@@ -11,8 +11,10 @@ keyframes, so it should be faster. Cases (each prints one row):
 - ``7scenes cold``: ``../shared/data/7scenes`` frames 300-599 in a map of frames 0-299
   (skipped when the data is absent);
 - ``7scenes starts``: cold starts at 20 seeded random frames of 300-584 (20 frames each);
-- ``other scene``: 7-Scenes frames in the simulator's map, and the reverse (30 frames each):
-  there is no right fix, so any fix is false.
+- ``other scene``: 7-Scenes frames in the simulator's map, and the reverse (the first
+  ``--other-frames`` frames, 30 by default; 0 runs all, ~20 min on 2 cores, where a wrong
+  place held one frame for a while was found and probation added): there is no right fix,
+  so any fix that stands is false.
 
 Columns: first fix (frame), relocalizations, frames without a verified pose, false fixes
 (> 10 cm / 5 deg), the error in the map's frame (``ate_rmse_unaligned_m``), its RMSE over the
@@ -24,6 +26,7 @@ Usage (from the project root)::
 
     python benchmarks/map_localization.py                # every case
     python benchmarks/map_localization.py --only sim     # cases whose name contains "sim"
+    python benchmarks/map_localization.py --only other --other-frames 0   # whole sequences
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from voxslam import pipeline
 from voxslam.core.config import Config
 from voxslam.data import FrameWindow, drop_frames
 from voxslam.localization.base import Branch
+from voxslam.validation.localization_audit import FALSE_FIX_ANGLE_DEG, FALSE_FIX_DISTANCE
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
@@ -69,11 +73,17 @@ def mapping_rate(result) -> float:
     return len(result.steps) / seconds
 
 
+def _right(fix_errors: list) -> int:
+    """How many of ``[position, m, deg]`` fix errors are right (not false fixes)."""
+    return sum(d <= FALSE_FIX_DISTANCE and a <= FALSE_FIX_ANGLE_DEG for _, d, a in fix_errors)
+
+
 def row(name: str, result, reference_rate: float | None = None) -> dict:
     m = result.metrics()
     out = {"case": name, "first fix": m["first_fix_frame"], "relocs": m["relocalizations"],
            "no pose": m["frames_without_fix"], "false": m["false_fixes"], "err map [m]": m["ate_rmse_unaligned_m"],
            "first 100": m["error_first_100_m"], "last 100": m["error_last_100_m"],
+           "withdrawn (right)": f"{m['fixes_withdrawn']} ({_right(m['withdrawn_fix_errors'])})",
            "track [f/s]": tracking_rate(result)}
     if reference_rate is not None:
         out["map [f/s]"] = reference_rate
@@ -102,6 +112,8 @@ def print_table(rows: list[dict]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--only", default="", help="run the cases whose name contains this")
+    parser.add_argument("--other-frames", type=int, default=30,
+                        help="frames of each other-scene case (0: the whole sequence)")
     args = parser.parse_args()
     config = Config()
     rows = []
@@ -142,18 +154,21 @@ def main() -> None:
                 false += m["false_fixes"]
             rows.append({"case": f"7scenes starts: right first fix in {right} of {len(starts)}", "false": false})
         if want("other scene"):
-            for name, data, package in (("other scene (7scenes in sim map)", FrameWindow(real, 0, 30), sim_package),
-                                        ("other scene (sim in 7scenes map)", FrameWindow(other_path, 0, 30),
+            end = args.other_frames or None
+            for name, data, package in (("other scene (7scenes in sim map)", FrameWindow(real, 0, end), sim_package),
+                                        ("other scene (sim in 7scenes map)", FrameWindow(other_path, 0, end),
                                          real_package)):
                 result = pipeline.run(data, config, map_package=package, progress=False)
-                rows.append({"case": name, "first fix": result.localization.first_fix_frame,
+                rows.append({"case": f"{name}, {len(result.steps)} frames",
+                             "first fix": result.localization.first_fix_frame,
                              "no pose": result.localization.frames_without_fix,
-                             "fixes": len(result.localization.fixes)})
+                             "fixes": len(result.localization.fixes),
+                             "withdrawn": len(result.localization.withdrawn)})
     else:
         print(f"(7-Scenes cases skipped: {SEVEN_SCENES} is absent)")
     print_table(rows)
     print("targets: first fix <= 15, err map <= 0.03 m, last 100 <= first 100, no false fix; kidnap relocalized "
-          "<= 15 frames after; 19 of 20 starts; tracking >= 60 frames/s; other scene: no fix")
+          "<= 15 frames after; 19 of 20 starts; tracking >= 60 frames/s; other scene: no fix that stands")
 
 
 if __name__ == "__main__":

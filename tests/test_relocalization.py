@@ -257,6 +257,25 @@ def test_kidnapping_is_detected_and_relocalized(scene_bags, scene_map):
     assert m["ate_rmse_unaligned_m"] <= 0.03
 
 
+def test_a_fix_the_next_frames_contradict_is_withdrawn(scene_bags, scene_map):
+    """Kidnapped 3 frames after a (right) cold-start fix: the fix is still on probation, the
+    frames after the jump fail its tests, so it is withdrawn and its frames lose their poses;
+    the search goes on (on this path it also finds and withdraws a wrong fix, 2 m off, that a
+    bare wall held for 10 frames) and what stands in the end is right."""
+    data = drop_frames(voxslam.open_dataset(scene_bags[1]), 3, 60)
+    result = pipeline.run(data, Config(), map_package=scene_map[1], progress=False, with_reference=False)
+    report, m = result.localization, result.metrics()
+    assert m["fixes_withdrawn"] == len(report.withdrawn) >= 1
+    assert report.withdrawn[0].position == 0
+    assert report.lost[:3].all()                       # the withdrawn fix's frames have no verified pose
+    assert not any(f.position == 0 for f in report.fixes)
+    assert [p for p, _, _ in m["withdrawn_fix_errors"]] == [f.position for f in report.withdrawn]
+    assert report.fixes and report.fixes[0].position - 3 <= 15
+    _check_fixes(m)
+    steps = [s for s in result.steps if s.message and "withdrawn" in s.message]
+    assert len(steps) == len(report.withdrawn) and all(s.branch == Branch.LOST and s.flagged for s in steps)
+
+
 def test_update_map_keeps_mapping_in_the_saved_frame(scene_bags, scene_map):
     mapping, base = scene_map
     window = FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 60)

@@ -5,7 +5,13 @@ A state machine over two states:
 - **lost** (at the start: a cold start, no initial pose): every frame searches the map
   globally (:func:`~voxslam.relocalization.relocalize.find_fix`). Until a fix passes
   verification the frame has no pose of its own (branch ``"lost"``, flagged; its pose is
-  the last known one, or the identity before the first fix).
+  the last known one, or the identity before the first fix). A fix is then on **probation**
+  until the camera has moved or turned enough (:data:`CONFIRM_DISTANCE`,
+  :data:`CONFIRM_ANGLE_DEG`, at least :data:`CONFIRM_FRAMES` frames): each tracked frame must
+  pass the fix's tests at its tracked pose
+  (:func:`~voxslam.relocalization.relocalize.check_tracked`); after
+  :data:`PROBATION_STRIKES` failing frames in a row the fix is withdrawn, its frames lose
+  their poses and the search goes on. Nothing enters the map meanwhile.
 - **tracking**: the default odometry (:class:`~voxslam.localization.odometry.LocalMapOdometry`)
   registers each frame against the *fixed* tracking map, rebuilt from the package's
   keyframes (their clouds at their saved poses, with their luma): no sliding window, so
@@ -34,16 +40,31 @@ from ..core.config import Config
 from ..core.frame import Frame
 from ..localization.base import Branch, FinishResult, StepResult
 from ..localization.odometry import LocalMapOdometry
+from ..localization.registration import pose_distance
 from .package import MapPackage
 from .place import PlaceIndex
-from .relocalize import FIX_MIN_FITNESS, Fix, find_fix
+from .relocalize import FIX_MIN_FITNESS, Fix, check_tracked, find_fix
 
-__all__ = ["MapLocalizer", "LocalizationReport", "FixRecord", "LOST_AFTER_FRAMES", "EXTEND_NOVELTY", "BRANCHES"]
+__all__ = ["MapLocalizer", "LocalizationReport", "FixRecord", "LOST_AFTER_FRAMES", "CONFIRM_FRAMES",
+           "CONFIRM_DISTANCE", "CONFIRM_ANGLE_DEG", "PROBATION_STRIKES", "EXTEND_NOVELTY", "BRANCHES"]
 
 #: the branches a :class:`MapLocalizer` adds to its odometry's while tracking
 BRANCHES = (Branch.RELOCALIZED, Branch.LOST)
 
 LOST_AFTER_FRAMES = 3   #: consecutive rejected registrations after which tracking is lost
+#: a new fix is on probation until the camera has moved :data:`CONFIRM_DISTANCE` or turned
+#: :data:`CONFIRM_ANGLE_DEG` from it, over at least :data:`CONFIRM_FRAMES` tracked frames: each
+#: must pass the fix's fitness, RMSE and free-space tests at its tracked pose against the map
+#: (which does not grow meanwhile), or the fix is withdrawn (its frames count as without a
+#: verified pose) and the search goes on. Nearly the same view says little; a new view of a
+#: wrong place rarely fits it too (simulator frames in a 7-Scenes map: a wrong fix explaining
+#: 64 % of the frame held for 5 frames of a slow camera)
+CONFIRM_FRAMES = 5
+CONFIRM_DISTANCE = 0.5     #: m
+CONFIRM_ANGLE_DEG = 30.0
+#: consecutive failing probation frames that withdraw a fix (one borderline frame does not:
+#: fitness 0.60 against 0.60 on a right fix near the map's edge)
+PROBATION_STRIKES = 2
 #: tracking registers every this-many-th frame cell (simulator seed 1 in a seed-0 map, 901
 #: frames, AMD EPYC: unaligned ATE 0.0148 -> 0.0156 m, 23 -> 64 frames/s with the coarse stage
 #: only after rejected frames)
@@ -86,6 +107,7 @@ class LocalizationReport:
         world_T_map: the package's anchor to the mapping run's ground-truth world, or ``None``.
         keyframes: keyframes in the package; source: the mapping run's dataset.
         min_fitness: the verification threshold used.
+        withdrawn: the fixes withdrawn on probation (:data:`PROBATION_STRIKES`), in order.
     """
 
     fixes: list[FixRecord]
@@ -96,6 +118,7 @@ class LocalizationReport:
     keyframes: int
     source: str
     min_fitness: float
+    withdrawn: list[FixRecord] = field(default_factory=list)
 
     @property
     def first_fix_frame(self) -> int | None:
@@ -142,14 +165,17 @@ class MapLocalizer:
             self.odometry.add_to_map(np.asarray(cloud, dtype=np.float64), pose,
                                      None if luma is None else np.asarray(luma, dtype=np.float64))
         self.update_map = bool(update_map)
-        self.odometry.freeze(self.config.keyframe.novelty_threshold if update_map else EXTEND_NOVELTY,
-                             point_stride=TRACKING_POINT_STRIDE)
+        self._extend_above = self.config.keyframe.novelty_threshold if update_map else EXTEND_NOVELTY
+        self.odometry.freeze(self._extend_above, point_stride=TRACKING_POINT_STRIDE)
         self.index = PlaceIndex(package, self.config.map.voxel_size, seed=self.config.seed)
         self.tracking = False
         self.last_fix: Fix | None = None
         self._fixes: list[FixRecord] = []
         self._lost: list[bool] = []
         self._misses = 0
+        self._probation = 0          # tracked frames the newest fix must still pass
+        self._withdrawn: list[FixRecord] = []
+        self._strikes = 0            # consecutive probation frames that failed
         self._attempts = 0
         self._search_time = 0.0
         self._pose = np.eye(4)
@@ -168,6 +194,8 @@ class MapLocalizer:
             res = self.odometry.step(frame)
             if not self.update_map:
                 res.map_update = None
+            if self._probation:
+                return self._confirm(frame, res)
             self._misses = self._misses + 1 if res.flagged else 0
             if self._misses >= LOST_AFTER_FRAMES:
                 self.tracking = False
@@ -188,7 +216,8 @@ class MapLocalizer:
                               flagged=True, fitness=fix.fitness, rmse=fix.rmse, rejection=fix.reason,
                               message=f"no fix: {fix.reason}", timings=timings)
         self.odometry.relocalize(fix.pose, frame.stamp)
-        self.tracking, self._misses = True, 0
+        self.odometry.freeze(None, point_stride=TRACKING_POINT_STRIDE)   # nothing enters the map on probation
+        self.tracking, self._misses, self._probation = True, 0, CONFIRM_FRAMES
         self._pose = fix.pose.copy()
         self._fixes.append(FixRecord(position, int(frame.index), fix.pose.copy(), bool(self._fixes),
                                      fix.fitness, fix.keyframe))
@@ -198,10 +227,43 @@ class MapLocalizer:
                           message=(f"fix from keyframe {fix.keyframe} (frame {self.package.frames[fix.keyframe]}): "
                                    f"fitness {fix.fitness:.2f}, conditioning {fix.conditioning:.3f}"))
 
+    def _confirm(self, frame: Frame, res: StepResult) -> StepResult:
+        """A tracked frame of a fix on probation: keep the fix if the frame passes the fix's
+        tests at its tracked pose (confirmed, and the map may grow again, once the camera has
+        moved or turned enough over :data:`CONFIRM_FRAMES` frames); a frame that fails has no
+        verified pose, and :data:`PROBATION_STRIKES` such frames in a row withdraw the fix."""
+        reason = res.rejection or ("registration rejected" if res.flagged else "")
+        reason = reason or check_tracked(frame, self.odometry, res.pose, min_fitness=self.min_fitness)
+        self._pose = res.pose.copy()
+        if not reason:
+            self._strikes = 0
+            self._probation = max(self._probation - 1, 1)
+            moved, turned = pose_distance(self._fixes[-1].pose, res.pose)
+            if self._probation == 1 and (moved >= CONFIRM_DISTANCE or turned >= CONFIRM_ANGLE_DEG):
+                self._probation = 0   # confirmed: the map may grow again
+                self.odometry.freeze(self._extend_above, point_stride=TRACKING_POINT_STRIDE)
+            self._lost.append(False)
+            return res
+        self._strikes += 1
+        self._lost.append(True)
+        res.flagged = True
+        if self._strikes < PROBATION_STRIKES:
+            res.message = f"fix on probation: this frame fails its test ({reason})"
+            return res
+        withdrawn = self._fixes.pop()
+        self._lost[withdrawn.position:] = [True] * (len(self._lost) - withdrawn.position)
+        self._withdrawn.append(withdrawn)
+        self.tracking, self._probation, self._strikes = False, 0, 0
+        self.odometry.forget_failures()
+        res.branch = Branch.LOST
+        res.message = (f"fix of frame {withdrawn.index} withdrawn ({reason}; {PROBATION_STRIKES} "
+                       "frames in a row): its frames count as without a verified pose; searching the map again")
+        return res
+
     def report(self) -> LocalizationReport:
         return LocalizationReport(list(self._fixes), np.array(self._lost, dtype=bool), self._attempts,
                                   self._search_time, self.package.world_T_map, len(self.package),
-                                  self.package.source, self.min_fitness)
+                                  self.package.source, self.min_fitness, list(self._withdrawn))
 
     def finish(self) -> FinishResult:
         """The poses stand; the report goes to ``FinishResult.localization``."""

@@ -42,7 +42,7 @@ from ..loops.verification import (COARSE_DISTANCE_FACTOR, FINE_DISTANCE_FACTOR, 
 from .place import CANDIDATES, PlaceIndex
 from .visibility import RangeImage
 
-__all__ = ["Fix", "Hypothesis", "find_fix", "decide", "verify_pose", "FIX_MIN_FITNESS", "FIX_MAX_VIOLATION"]
+__all__ = ["Fix", "Hypothesis", "find_fix", "decide", "check_tracked", "verify_pose", "FIX_MIN_FITNESS", "FIX_MAX_VIOLATION"]
 
 FIX_MIN_FITNESS = 0.6         #: verification threshold: fraction of the frame's cells explained by the map
 FIX_DISTANCE_FACTOR = 1.5     #: a frame cell is explained by a map cell within factor x the odometry cell
@@ -119,6 +119,18 @@ def verify_pose(odometry, points: np.ndarray, pose: np.ndarray,
     rmse = float(np.sqrt(np.mean(dist[matched] ** 2)))
     violation = 0.0 if rays is None else rays.violation(local_map.points_view, pose, odometry.max_range)[0]
     return fitness, rmse, conditioning(local_map.normals_view[idx[matched]]), violation
+
+
+def check_tracked(frame: Frame, odometry, pose: np.ndarray, *, min_fitness: float = FIX_MIN_FITNESS,
+                  max_violation: float = FIX_MAX_VIOLATION) -> str:
+    """Why the tracked ``pose`` (``map_T_sensor``) of ``frame`` fails the fix's fitness, RMSE
+    and free-space tests against the tracking map (empty: it passes). A new fix is confirmed
+    this way on the frames after it (:class:`~voxslam.relocalization.MapLocalizer`): a wrong
+    place that happened to explain one frame rarely explains the next ones too."""
+    points, _ = odometry.preprocess(frame)
+    fitness, rmse, _, violation = verify_pose(odometry, points, pose, RangeImage(frame.points, odometry.local_map.voxel_size))
+    probe = Hypothesis(-1, 0.0, pose, fitness, rmse, FIX_MIN_CONDITIONING, violation)
+    return _rejection(probe, [], min_fitness, max_violation, odometry.local_map.voxel_size)
 
 
 def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = FIX_MIN_FITNESS,

@@ -70,8 +70,11 @@ def localization_metrics(result) -> dict:
     ``first_fix_frame`` (position in the run of the first fix, ``None`` if never fixed),
     ``relocalizations`` (fixes after a loss), ``frames_without_fix``,
     ``relocalization_attempts`` and ``relocalization_time_s`` (the global searches),
+    ``fixes_withdrawn`` (fixes a frame on probation contradicted),
     ``map_keyframes``, ``map_source``; with ground truth and the map's anchor also
-    ``false_fixes`` and ``fix_errors`` (``[frame position, m, deg]`` per fix),
+    ``false_fixes`` and ``fix_errors`` (``[frame position, m, deg]`` per fix that stands),
+    ``withdrawn_fix_errors`` (the same per withdrawn fix: a right one withdrawn cost frames,
+    a wrong one was caught),
     ``ate_rmse_unaligned_m`` / ``ate_max_unaligned_m`` (the error in the map's frame) and
     ``error_first_100_m`` / ``error_last_100_m`` (its RMSE over the first and last
     :data:`WINDOW_FRAMES` fixed frames: no drift means the second is not larger).
@@ -82,25 +85,31 @@ def localization_metrics(result) -> dict:
         "relocalizations": int(report.relocalizations),
         "frames_without_fix": int(report.frames_without_fix),
         "relocalization_attempts": int(report.attempts),
+        "fixes_withdrawn": len(report.withdrawn),
         "relocalization_time_s": float(report.search_time_s),
         "map_keyframes": int(report.keyframes),
         "map_source": report.source,
         "verification_min_fitness": float(report.min_fitness),
     }
     nan = float("nan")
-    out.update(false_fixes=None, fix_errors=[], ate_rmse_unaligned_m=nan, ate_max_unaligned_m=nan,
+    out.update(false_fixes=None, fix_errors=[], withdrawn_fix_errors=[], ate_rmse_unaligned_m=nan, ate_max_unaligned_m=nan,
                error_first_100_m=nan, error_last_100_m=nan)
     if result.ground_truth is None or report.world_T_map is None:
         return out
     truth = result.ground_truth_by_position()
     map_T_world = se3.inverse(report.world_T_map)
-    errors = []
-    for fix in report.fixes:
-        gt = truth[fix.position]
-        if np.isfinite(gt).all():
-            d, a = pose_distance(map_T_world @ gt, fix.pose)
-            errors.append([int(fix.position), float(d), float(a)])
-    out["fix_errors"] = errors
+
+    def fix_errors(fixes) -> list:
+        errors = []
+        for fix in fixes:
+            gt = truth[fix.position]
+            if np.isfinite(gt).all():
+                d, a = pose_distance(map_T_world @ gt, fix.pose)
+                errors.append([int(fix.position), float(d), float(a)])
+        return errors
+
+    out["fix_errors"] = errors = fix_errors(report.fixes)
+    out["withdrawn_fix_errors"] = fix_errors(report.withdrawn)
     out["false_fixes"] = sum(d > FALSE_FIX_DISTANCE or a > FALSE_FIX_ANGLE_DEG for _, d, a in errors)
     _, err = unaligned_errors(result)
     if len(err):
