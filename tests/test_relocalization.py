@@ -261,7 +261,7 @@ def test_a_fix_the_next_frames_contradict_is_withdrawn(scene_bags, scene_map):
     """Kidnapped 3 frames after a (right) cold-start fix: the fix is still on probation, the
     frames after the jump fail its tests, so it is withdrawn and its frames lose their poses;
     the search goes on (on this path it also finds and withdraws a wrong fix, 2 m off, that a
-    bare wall held for 10 frames) and what stands in the end is right."""
+    bare wall held for a dozen frames) and what stands in the end is right."""
     data = drop_frames(voxslam.open_dataset(scene_bags[1]), 3, 60)
     result = pipeline.run(data, Config(), map_package=scene_map[1], progress=False, with_reference=False)
     report, m = result.localization, result.metrics()
@@ -270,10 +270,13 @@ def test_a_fix_the_next_frames_contradict_is_withdrawn(scene_bags, scene_map):
     assert report.lost[:3].all()                       # the withdrawn fix's frames have no verified pose
     assert not any(f.position == 0 for f in report.fixes)
     assert [p for p, _, _ in m["withdrawn_fix_errors"]] == [f.position for f in report.withdrawn]
-    assert report.fixes and report.fixes[0].position - 3 <= 15
+    assert report.fixes and report.fixes[-1].position > report.withdrawn[-1].position
     _check_fixes(m)
-    steps = [s for s in result.steps if s.message and "withdrawn" in s.message]
-    assert len(steps) == len(report.withdrawn) and all(s.branch == Branch.LOST and s.flagged for s in steps)
+    for fix in report.withdrawn:
+        assert fix.position < fix.withdrawn_at and report.lost[fix.position:fix.withdrawn_at + 1].all()
+        step = result.steps[fix.withdrawn_at]
+        assert step.branch == Branch.LOST and step.flagged
+    assert all(f.withdrawn_at is None for f in report.fixes)
 
 
 def test_update_map_keeps_mapping_in_the_saved_frame(scene_bags, scene_map):

@@ -8,7 +8,7 @@ A state machine over two states:
   the last known one, or the identity before the first fix). A fix is then on **probation**
   until the camera has moved or turned enough (:data:`CONFIRM_DISTANCE`,
   :data:`CONFIRM_ANGLE_DEG`, at least :data:`CONFIRM_FRAMES` frames): each tracked frame must
-  pass the fix's tests at its tracked pose
+  pass the fix's tests at its tracked pose (fitness with :data:`PROBATION_FITNESS_MARGIN` less)
   (:func:`~voxslam.relocalization.relocalize.check_tracked`); after
   :data:`PROBATION_STRIKES` failing frames in a row the fix is withdrawn, its frames lose
   their poses and the search goes on. Nothing enters the map meanwhile.
@@ -32,7 +32,7 @@ Poses are ``map_T_sensor`` in the package's frame (the mapping run's localizer f
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -46,7 +46,7 @@ from .place import PlaceIndex
 from .relocalize import FIX_MIN_FITNESS, Fix, check_tracked, find_fix
 
 __all__ = ["MapLocalizer", "LocalizationReport", "FixRecord", "LOST_AFTER_FRAMES", "CONFIRM_FRAMES",
-           "CONFIRM_DISTANCE", "CONFIRM_ANGLE_DEG", "PROBATION_STRIKES", "EXTEND_NOVELTY", "BRANCHES"]
+           "CONFIRM_DISTANCE", "CONFIRM_ANGLE_DEG", "PROBATION_STRIKES", "PROBATION_FITNESS_MARGIN", "EXTEND_NOVELTY", "BRANCHES"]
 
 #: the branches a :class:`MapLocalizer` adds to its odometry's while tracking
 BRANCHES = (Branch.RELOCALIZED, Branch.LOST)
@@ -65,6 +65,11 @@ CONFIRM_ANGLE_DEG = 30.0
 #: consecutive failing probation frames that withdraw a fix (one borderline frame does not:
 #: fitness 0.60 against 0.60 on a right fix near the map's edge)
 PROBATION_STRIKES = 2
+#: hysteresis: a frame on probation may explain this much less of itself than a fix must
+#: (:data:`~voxslam.relocalization.relocalize.FIX_MIN_FITNESS`): a right fix where the camera
+#: turns past the map's edge hovers at the threshold (7-Scenes start 372: 0.598 against 0.6),
+#: while a wrong place falls away from it and breaks free space as the view changes
+PROBATION_FITNESS_MARGIN = 0.1
 #: tracking registers every this-many-th frame cell (simulator seed 1 in a seed-0 map, 901
 #: frames, AMD EPYC: unaligned ATE 0.0148 -> 0.0156 m, 23 -> 64 frames/s with the coarse stage
 #: only after rejected frames)
@@ -84,6 +89,7 @@ class FixRecord:
         pose: 4x4 ``map_T_sensor`` of the fix.
         relocalization: ``False`` for the first fix of the run, ``True`` after a loss.
         fitness: its verification fitness; keyframe: the package keyframe it came from.
+        withdrawn_at: position of the frame that withdrew it on probation, ``None`` if it stands.
     """
 
     position: int
@@ -92,6 +98,7 @@ class FixRecord:
     relocalization: bool
     fitness: float
     keyframe: int
+    withdrawn_at: int | None = None
 
 
 @dataclass
@@ -233,7 +240,8 @@ class MapLocalizer:
         moved or turned enough over :data:`CONFIRM_FRAMES` frames); a frame that fails has no
         verified pose, and :data:`PROBATION_STRIKES` such frames in a row withdraw the fix."""
         reason = res.rejection or ("registration rejected" if res.flagged else "")
-        reason = reason or check_tracked(frame, self.odometry, res.pose, min_fitness=self.min_fitness)
+        reason = reason or check_tracked(frame, self.odometry, res.pose,
+                                          min_fitness=self.min_fitness - PROBATION_FITNESS_MARGIN)
         self._pose = res.pose.copy()
         if not reason:
             self._strikes = 0
@@ -246,11 +254,11 @@ class MapLocalizer:
             return res
         self._strikes += 1
         self._lost.append(True)
-        res.flagged = True
+        res.flagged, res.rejection = True, reason
         if self._strikes < PROBATION_STRIKES:
             res.message = f"fix on probation: this frame fails its test ({reason})"
             return res
-        withdrawn = self._fixes.pop()
+        withdrawn = replace(self._fixes.pop(), withdrawn_at=len(self._lost) - 1)
         self._lost[withdrawn.position:] = [True] * (len(self._lost) - withdrawn.position)
         self._withdrawn.append(withdrawn)
         self.tracking, self._probation, self._strikes = False, 0, 0
