@@ -277,6 +277,8 @@ def test_a_fix_the_next_frames_contradict_is_withdrawn(scene_bags, scene_map):
         step = result.steps[fix.withdrawn_at]
         assert step.branch == Branch.LOST and step.flagged
     assert all(f.withdrawn_at is None for f in report.fixes)
+    # after the withdrawal the lost frames hold the pose from before the fix (the identity at a cold start)
+    np.testing.assert_array_equal(result.steps[report.withdrawn[0].withdrawn_at].pose, np.eye(4))
 
 
 def test_update_map_keeps_mapping_in_the_saved_frame(scene_bags, scene_map):

@@ -10,8 +10,10 @@ A state machine over two states:
   :data:`CONFIRM_ANGLE_DEG`, at least :data:`CONFIRM_FRAMES` frames): each tracked frame must
   pass the fix's tests at its tracked pose (fitness with :data:`PROBATION_FITNESS_MARGIN` less)
   (:func:`~voxslam.relocalization.relocalize.check_tracked`); after
-  :data:`PROBATION_STRIKES` failing frames in a row the fix is withdrawn, its frames lose
-  their poses and the search goes on. Nothing enters the map meanwhile.
+  :data:`PROBATION_STRIKES` failing frames in a row the fix is withdrawn, its frames count as
+  without a verified pose (they keep the poses they were tracked at, flagged in the report;
+  the frames after hold the pose from before the fix) and the search goes on. Nothing enters
+  the map meanwhile.
 - **tracking**: the default odometry (:class:`~voxslam.localization.odometry.LocalMapOdometry`)
   registers each frame against the *fixed* tracking map, rebuilt from the package's
   keyframes (their clouds at their saved poses, with their luma): no sliding window, so
@@ -186,6 +188,7 @@ class MapLocalizer:
         self._attempts = 0
         self._search_time = 0.0
         self._pose = np.eye(4)
+        self._pose_before_fix = self._pose
 
     @property
     def keyframes(self) -> list[int]:
@@ -225,7 +228,7 @@ class MapLocalizer:
         self.odometry.relocalize(fix.pose, frame.stamp)
         self.odometry.freeze(None, point_stride=TRACKING_POINT_STRIDE)   # nothing enters the map on probation
         self.tracking, self._misses, self._probation = True, 0, CONFIRM_FRAMES
-        self._pose = fix.pose.copy()
+        self._pose_before_fix, self._pose = self._pose, fix.pose.copy()
         self._fixes.append(FixRecord(position, int(frame.index), fix.pose.copy(), bool(self._fixes),
                                      fix.fitness, fix.keyframe))
         self._lost.append(False)
@@ -262,8 +265,9 @@ class MapLocalizer:
         self._lost[withdrawn.position:] = [True] * (len(self._lost) - withdrawn.position)
         self._withdrawn.append(withdrawn)
         self.tracking, self._probation, self._strikes = False, 0, 0
+        self._pose = self._pose_before_fix     # the frames until the next fix keep the pose from before it
         self.odometry.forget_failures()
-        res.branch = Branch.LOST
+        res.branch, res.pose = Branch.LOST, self._pose.copy()
         res.message = (f"fix of frame {withdrawn.index} withdrawn ({reason}; {PROBATION_STRIKES} "
                        "frames in a row): its frames count as without a verified pose; searching the map again")
         return res
