@@ -259,7 +259,8 @@ def test_kidnapping_is_detected_and_relocalized(scene_bags, scene_map):
 
 def test_a_fix_the_next_frames_contradict_is_withdrawn(scene_bags, scene_map):
     """Kidnapped 3 frames after a (right) cold-start fix: the fix is still on probation, the
-    frames after the jump fail its tests, so it is withdrawn and its frames lose their poses;
+    frames after the jump fail its tests, so it is withdrawn and its frames count as without a
+    verified pose (in the report and in their steps);
     the search goes on (on this path it also finds and withdraws a wrong fix, 2 m off, that a
     bare wall held for a dozen frames) and what stands in the end is right."""
     data = drop_frames(voxslam.open_dataset(scene_bags[1]), 3, 60)
@@ -276,6 +277,8 @@ def test_a_fix_the_next_frames_contradict_is_withdrawn(scene_bags, scene_map):
         assert fix.position < fix.withdrawn_at and report.lost[fix.position:fix.withdrawn_at + 1].all()
         step = result.steps[fix.withdrawn_at]
         assert step.branch == Branch.LOST and step.flagged
+        assert all(s.flagged for s in result.steps[fix.position:fix.withdrawn_at + 1])
+    assert m["flagged_frames"] >= m["frames_without_fix"]
     assert all(f.withdrawn_at is None for f in report.fixes)
     # after the withdrawal the lost frames hold the pose from before the fix (the identity at a cold start)
     np.testing.assert_array_equal(result.steps[report.withdrawn[0].withdrawn_at].pose, np.eye(4))

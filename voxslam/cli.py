@@ -128,12 +128,14 @@ def _report_map_localization(all_metrics: dict, map_path: str) -> int:
     status = 0
     for name, m in all_metrics.items():
         if m.get("first_fix_frame") is None:
-            print(f"{name}: no fix in the map {map_path} ({m.get('relocalization_attempts', 0)} global searches, "
-                  "every frame unlocalized): is it a map of this place, built with this configuration?")
+            withdrawn = m.get("fixes_withdrawn", 0)
+            print(f"{name}: no fix in the map {map_path} ({m.get('relocalization_attempts', 0)} global searches"
+                  + (f", {withdrawn} fixes withdrawn on probation" if withdrawn else "")
+                  + ", every frame unlocalized): is it a map of this place, built with this configuration?")
             status = 1
             continue
         line = (f"{name}: first fix at frame {m['first_fix_frame']}, {m['relocalizations']} relocalizations, "
-                f"{m['frames_without_fix']} frames without a fix")
+                f"{m['frames_without_fix']} frames without a fix, {m.get('fixes_withdrawn', 0)} fixes withdrawn")
         if m.get("false_fixes") is not None:
             line += (f", {m['false_fixes']} false fixes, ATE in the map's frame {m['ate_rmse_unaligned_m']:.4f} m "
                      "(unaligned)")

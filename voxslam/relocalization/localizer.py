@@ -55,12 +55,13 @@ BRANCHES = (Branch.RELOCALIZED, Branch.LOST)
 
 LOST_AFTER_FRAMES = 3   #: consecutive rejected registrations after which tracking is lost
 #: a new fix is on probation until the camera has moved :data:`CONFIRM_DISTANCE` or turned
-#: :data:`CONFIRM_ANGLE_DEG` from it, over at least :data:`CONFIRM_FRAMES` tracked frames: each
-#: must pass the fix's fitness, RMSE and free-space tests at its tracked pose against the map
-#: (which does not grow meanwhile), or the fix is withdrawn (its frames count as without a
-#: verified pose) and the search goes on. Nearly the same view says little; a new view of a
-#: wrong place rarely fits it too (simulator frames in a 7-Scenes map: a wrong fix explaining
-#: 64 % of the frame held for 5 frames of a slow camera)
+#: :data:`CONFIRM_ANGLE_DEG` from it, over at least :data:`CONFIRM_FRAMES` frames counting the
+#: fix's own: each tracked frame must pass the fix's fitness, RMSE and free-space tests at its
+#: tracked pose against the map (which does not grow meanwhile), or the fix is withdrawn (its
+#: frames count as without a verified pose) and the search goes on. Nearly the same view says
+#: little; a new view of a wrong place rarely fits it too (simulator frames in a 7-Scenes map:
+#: a wrong fix explaining 64 % of the frame held for 5 frames of a slow camera). A camera that
+#: stays still stays on probation: its frames add no evidence, and nothing is mapped meanwhile
 CONFIRM_FRAMES = 5
 CONFIRM_DISTANCE = 0.5     #: m
 CONFIRM_ANGLE_DEG = 30.0
@@ -89,7 +90,8 @@ class FixRecord:
     Attributes:
         position: the frame's position in the run; index: its frame index.
         pose: 4x4 ``map_T_sensor`` of the fix.
-        relocalization: ``False`` for the first fix of the run, ``True`` after a loss.
+        relocalization: ``False`` for the run's first fix that stands (none before it, or all
+            withdrawn), ``True`` after a loss.
         fitness: its verification fitness; keyframe: the package keyframe it came from.
         withdrawn_at: position of the frame that withdrew it on probation, ``None`` if it stands.
     """
@@ -108,10 +110,11 @@ class LocalizationReport:
     """What a run in a saved map did (``Result.localization``).
 
     Attributes:
-        fixes: every accepted fix, in order.
+        fixes: the accepted fixes that stand (not withdrawn), in order.
         lost: (F,) bool per frame position: the frame has no verified pose in the map (a
-            search without a fix, branch ``lost``, or a tracking frame whose registration was
-            rejected: its pose is the motion prior's prediction).
+            search without a fix, branch ``lost``; a tracking frame whose registration was
+            rejected: its pose is the motion prior's prediction; a frame on probation that
+            failed, or any frame of a withdrawn fix: its pose is the one it was tracked at).
         attempts: global searches made; search_time_s: their total time (s).
         world_T_map: the package's anchor to the mapping run's ground-truth world, or ``None``.
         keyframes: keyframes in the package; source: the mapping run's dataset.
@@ -131,7 +134,7 @@ class LocalizationReport:
 
     @property
     def first_fix_frame(self) -> int | None:
-        """Position in the run of the first fix (``None``: never fixed)."""
+        """Position in the run of the first fix that stands (``None``: never fixed)."""
         return self.fixes[0].position if self.fixes else None
 
     @property
@@ -185,6 +188,7 @@ class MapLocalizer:
         self._probation = 0          # tracked frames the newest fix must still pass
         self._withdrawn: list[FixRecord] = []
         self._strikes = 0            # consecutive probation frames that failed
+        self._probation_steps: list[StepResult] = []   # the steps since the fix on probation
         self._attempts = 0
         self._search_time = 0.0
         self._pose = np.eye(4)
@@ -232,10 +236,12 @@ class MapLocalizer:
         self._fixes.append(FixRecord(position, int(frame.index), fix.pose.copy(), bool(self._fixes),
                                      fix.fitness, fix.keyframe))
         self._lost.append(False)
-        return StepResult(index=frame.index, stamp=frame.stamp, pose=fix.pose.copy(), branch=Branch.RELOCALIZED,
+        step = StepResult(index=frame.index, stamp=frame.stamp, pose=fix.pose.copy(), branch=Branch.RELOCALIZED,
                           fitness=fix.fitness, rmse=fix.rmse, timings=timings,
                           message=(f"fix from keyframe {fix.keyframe} (frame {self.package.frames[fix.keyframe]}): "
                                    f"fitness {fix.fitness:.2f}, conditioning {fix.conditioning:.3f}"))
+        self._probation_steps = [step]
+        return step
 
     def _confirm(self, frame: Frame, res: StepResult) -> StepResult:
         """A tracked frame of a fix on probation: keep the fix if the frame passes the fix's
@@ -243,15 +249,19 @@ class MapLocalizer:
         moved or turned enough over :data:`CONFIRM_FRAMES` frames); a frame that fails has no
         verified pose, and :data:`PROBATION_STRIKES` such frames in a row withdraw the fix."""
         reason = res.rejection or ("registration rejected" if res.flagged else "")
-        reason = reason or check_tracked(frame, self.odometry, res.pose,
-                                          min_fitness=self.min_fitness - PROBATION_FITNESS_MARGIN)
+        if not reason:
+            start = time.perf_counter()
+            reason = check_tracked(frame, self.odometry, res.pose,
+                                   min_fitness=max(self.min_fitness - PROBATION_FITNESS_MARGIN, 0.0))
+            res.timings["probation_check"] = time.perf_counter() - start
         self._pose = res.pose.copy()
+        self._probation_steps.append(res)
         if not reason:
             self._strikes = 0
             self._probation = max(self._probation - 1, 1)
             moved, turned = pose_distance(self._fixes[-1].pose, res.pose)
             if self._probation == 1 and (moved >= CONFIRM_DISTANCE or turned >= CONFIRM_ANGLE_DEG):
-                self._probation = 0   # confirmed: the map may grow again
+                self._probation, self._probation_steps = 0, []   # confirmed: the map may grow again
                 self.odometry.freeze(self._extend_above, point_stride=TRACKING_POINT_STRIDE)
             self._lost.append(False)
             return res
@@ -263,6 +273,10 @@ class MapLocalizer:
             return res
         withdrawn = replace(self._fixes.pop(), withdrawn_at=len(self._lost) - 1)
         self._lost[withdrawn.position:] = [True] * (len(self._lost) - withdrawn.position)
+        for step in self._probation_steps:   # the steps already returned say it too (steps.csv, flagged counts)
+            step.flagged = True
+            step.rejection = step.rejection or f"fix of frame {withdrawn.index} withdrawn"
+        self._probation_steps = []
         self._withdrawn.append(withdrawn)
         self.tracking, self._probation, self._strikes = False, 0, 0
         self._pose = self._pose_before_fix     # the frames until the next fix keep the pose from before it
