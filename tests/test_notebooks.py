@@ -16,6 +16,7 @@ kernel on the shell channel while it awaits the reply there.
 
 from __future__ import annotations
 
+import json
 import os
 from datetime import datetime
 from pathlib import Path
@@ -80,6 +81,17 @@ def inject_parameters(nb, overrides: dict) -> None:
         new = nbformat.v4.new_code_cell(src)
         new.metadata["tags"] = ["injected-parameters"]
         cells.insert(i + 1, new)
+
+
+def test_every_cell_has_a_unique_id():
+    """nbformat 4.5 requires cell ids: a cell without one is a validation warning now and an
+    error in later nbformat versions (and links to a cell need a stable id). Read as JSON:
+    ``nbformat.read`` fills a missing id in with a random one."""
+    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        nb = json.loads(path.read_text(encoding="utf-8"))
+        ids = [cell.get("id") for cell in nb["cells"]]
+        assert (nb["nbformat"], nb["nbformat_minor"]) >= (4, 5), path.name
+        assert all(ids) and len(set(ids)) == len(ids), (path.name, [i for i, x in enumerate(ids) if not x])
 
 
 @pytest.mark.notebook
