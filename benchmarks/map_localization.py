@@ -42,7 +42,7 @@ from voxslam import pipeline
 from voxslam.core.config import Config
 from voxslam.data import FrameWindow, drop_frames
 from voxslam.localization.base import Branch
-from voxslam.validation.localization_audit import FALSE_FIX_ANGLE_DEG, FALSE_FIX_DISTANCE
+from voxslam.validation.localization_audit import is_false_fix
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
@@ -75,7 +75,7 @@ def mapping_rate(result) -> float:
 
 def _right(fix_errors: list) -> int:
     """How many of ``[position, m, deg]`` fix errors are right (not false fixes)."""
-    return sum(d <= FALSE_FIX_DISTANCE and a <= FALSE_FIX_ANGLE_DEG for _, d, a in fix_errors)
+    return sum(not is_false_fix(d, a) for _, d, a in fix_errors)
 
 
 def row(name: str, result, reference_rate: float | None = None) -> dict:
@@ -150,7 +150,7 @@ def main() -> None:
                 m = pipeline.run(FrameWindow(real, int(start), int(start) + 20), config, map_package=real_package,
                                  progress=False).metrics()
                 first = m["fix_errors"][0] if m["fix_errors"] else None
-                right += first is not None and first[0] <= 15 and first[1] <= 0.1 and first[2] <= 5
+                right += first is not None and first[0] <= 15 and not is_false_fix(first[1], first[2])
                 false += m["false_fixes"]
             rows.append({"case": f"7scenes starts: right first fix in {right} of {len(starts)}", "false": false})
         if want("other scene"):

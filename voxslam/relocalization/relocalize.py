@@ -129,6 +129,7 @@ def check_tracked(frame: Frame, odometry, pose: np.ndarray, *, min_fitness: floa
     place that happened to explain one frame rarely explains the next ones too."""
     points, _ = odometry.preprocess(frame)
     fitness, rmse, _, violation = verify_pose(odometry, points, pose, RangeImage(frame.points, odometry.local_map.voxel_size))
+    # not the conditioning test: tracking holds weak axes by its prior; one pose, no rivals to be unique among
     probe = Hypothesis(-1, 0.0, pose, fitness, rmse, FIX_MIN_CONDITIONING, violation)
     return _rejection(probe, [], min_fitness, max_violation, odometry.local_map.voxel_size)
 

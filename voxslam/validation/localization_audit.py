@@ -23,11 +23,17 @@ from ..core import se3
 from ..localization.registration import pose_distance
 from . import metrics as M
 
-__all__ = ["localization_metrics", "unaligned_errors", "map_anchor", "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
+__all__ = ["localization_metrics", "unaligned_errors", "map_anchor", "is_false_fix", "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
 
 FALSE_FIX_DISTANCE = 0.10    #: a fix farther than this from ground truth is false (m) ...
 FALSE_FIX_ANGLE_DEG = 5.0    #: ... or rotated more than this (deg)
 WINDOW_FRAMES = 100          #: drift check: the error over the first vs the last this many fixed frames
+
+
+def is_false_fix(distance_m: float, angle_deg: float) -> bool:
+    """Whether a fix ``distance_m`` (m) and ``angle_deg`` (deg) off its ground truth is false
+    (beyond :data:`FALSE_FIX_DISTANCE` or :data:`FALSE_FIX_ANGLE_DEG`)."""
+    return bool(distance_m > FALSE_FIX_DISTANCE or angle_deg > FALSE_FIX_ANGLE_DEG)
 
 
 def map_anchor(estimate: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
@@ -110,7 +116,7 @@ def localization_metrics(result) -> dict:
 
     out["fix_errors"] = errors = fix_errors(report.fixes)
     out["withdrawn_fix_errors"] = fix_errors(report.withdrawn)
-    out["false_fixes"] = sum(d > FALSE_FIX_DISTANCE or a > FALSE_FIX_ANGLE_DEG for _, d, a in errors)
+    out["false_fixes"] = sum(is_false_fix(d, a) for _, d, a in errors)
     _, err = unaligned_errors(result)
     if len(err):
         out["ate_rmse_unaligned_m"], out["ate_max_unaligned_m"] = _rmse(err), float(err.max())
