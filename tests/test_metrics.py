@@ -392,6 +392,18 @@ def test_chamfer_equals_brute_force(clouds):
     assert result.symmetric_sq_m2 == pytest.approx(np.mean(e2r**2) + np.mean(r2e**2), rel=1e-12)
 
 
+def test_a_point_index_queried_twice_gives_a_fresh_trees_distances(clouds):
+    est, ref = clouds
+    index = metrics.PointIndex(ref)
+    first, again = metrics.chamfer(est, index), metrics.chamfer(est[::2], index)
+    np.testing.assert_array_equal(first.est_to_ref, metrics.chamfer(est, ref).est_to_ref)
+    np.testing.assert_array_equal(again.ref_to_est, metrics.chamfer(est[::2], ref).ref_to_est)
+    np.testing.assert_allclose(metrics.nearest_distances(est, index), brute_force_nn(est, ref), rtol=1e-12)
+    assert metrics.evaluate_map(est, index) == metrics.evaluate_map(est, ref)
+    with pytest.raises(MetricsError, match="reference points"):
+        metrics.PointIndex(np.full((3, 3), np.nan), "reference points")
+
+
 def test_chamfer_direction_names():
     ref = np.random.default_rng(3).uniform(0.0, 1.0, (100, 3))
     partial = ref[:30]  # every estimated point is exact, but most of the truth is missing

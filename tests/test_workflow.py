@@ -50,6 +50,21 @@ def test_run_tracks_the_tiny_sequence(thesis_result):
     assert m["chamfer_est_to_ref_m"] < 0.1
 
 
+def test_map_errors_are_computed_once_and_again_for_another_reference(thesis_result):
+    r = thesis_result
+    errors = r.map_errors()
+    assert r.map_errors() is errors and r.reference_index() is r.reference_index()
+    assert r.metrics()["chamfer_est_to_ref_m"] == errors.accuracy_m
+    kept = r.reference_points
+    try:
+        r.reference_points = kept[::2].copy()  # another reference: new index, new distances
+        assert r.map_errors() is not errors and len(r.map_errors().ref_to_est) == len(r.reference_points)
+        r.reference_points = None
+        assert r.map_errors() is None and r.reference_index() is None
+    finally:
+        r.reference_points = kept
+
+
 def test_noise_is_seeded_per_frame(tiny_bag):
     data = voxslam.open_dataset(tiny_bag)
     cfg = load_config("thesis")

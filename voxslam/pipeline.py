@@ -41,6 +41,7 @@ from .mapping.known_poses import build_map
 from .mapping.voxelmap import MapView, VoxelMap
 from .noise import apply_noise
 from .relocalization import LocalizationReport, MapLocalizer, MapPackage
+from .validation import metrics as M
 from .validation import reference as refcache
 from .validation.evaluation import evaluate_result
 from .validation.localization_audit import map_anchor
@@ -112,6 +113,7 @@ class Result:
     map_keyframes: list | None = field(default_factory=list, repr=False)
     localization: LocalizationReport | None = None
     base_package: MapPackage | None = field(default=None, repr=False)
+    _memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.ground_truth is not None and self.gt_positions is None:  # every frame has ground truth
@@ -207,6 +209,31 @@ class Result:
         if self.ground_truth is None or len(pts) == 0:
             return pts
         return se3.transform_points(self._anchor(), pts)
+
+    def reference_index(self) -> M.PointIndex | None:
+        """The nearest-neighbour index of :attr:`reference_points` (``None`` without any),
+        built once and shared by every map comparison of this run (the final map, the
+        odometry-alone map of loop closure, the plots)."""
+        return self._memoized("reference_index", (self.reference_points,), lambda: (
+            None if self.reference_points is None or not len(self.reference_points)
+            else M.PointIndex(self.reference_points, "reference points")))
+
+    def map_errors(self) -> M.ChamferResult | None:
+        """Chamfer distances of :meth:`map_points_world` to the reference, computed once
+        (``None`` without a reference or with an empty map)."""
+        def compute():
+            pts, index = self.map_points_world(), self.reference_index()
+            return None if index is None or not len(pts) else M.chamfer(pts, index)
+        return self._memoized("map_errors", (self.reference_points, self.map, self.trajectory), compute)
+
+    def _memoized(self, key: str, inputs: tuple, compute):
+        """``compute()``, kept while the objects in ``inputs`` are the same ones (a field
+        re-assigned, e.g. another reference, computes it again)."""
+        held = self._memo.get(key)
+        if held is None or len(held[0]) != len(inputs) or any(a is not b for a, b in zip(held[0], inputs)):
+            held = (inputs, compute())
+            self._memo[key] = held
+        return held[1]
 
     def map_package(self) -> MapPackage:
         """The run's :class:`~voxslam.relocalization.MapPackage`: its map updates at their

@@ -104,9 +104,9 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
         if out["first_fix_frame"] is None:
             notes.append(f"no fix in the map ({out['relocalization_attempts']} global searches): "
                          "is it a map of this place?")
-    est_points = result.map_points_world()
-    if result.reference_points is not None and len(est_points) and len(result.reference_points):
-        out.update(M.evaluate_map(est_points, result.reference_points, taus=taus))
+    map_errors = result.map_errors()
+    if map_errors is not None:
+        out.update(M.map_summary(map_errors, taus=taus))
     else:
         notes.append("no reference map or empty estimated map: map metrics not computed")
     if result.loops is not None:  # loop closure ran: its counts and the odometry-alone numbers too

@@ -104,8 +104,8 @@ def loop_metrics(result, *, taus=(0.2, 0.1, 0.05), align: str = "se3") -> dict:
     out["ate_rmse_before_loops_m"] = float(M.ate(before.poses, gt.poses, align=align).rmse)
     out["loops_false"] = len(false_loops(report.loops, result.ground_truth_by_position()))
     vmap = report.map_before_loops
-    ref = result.reference_points
-    if vmap is not None and ref is not None and len(ref):
+    ref = result.reference_index()
+    if vmap is not None and ref is not None:
         pts = vmap.occupied_centers()
         if len(pts):
             pts = se3.transform_points(anchor_to_ground_truth(before, gt), pts)

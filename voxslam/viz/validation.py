@@ -173,9 +173,7 @@ def run_curves(result, *, drift_lengths=(1.0, 2.0, 3.0, 4.0, 5.0), drift_step: i
                 out["drift"] = M.kitti_drift(est, gt, lengths=lengths, step=drift_step, align="se3")
             except Exception:  # too few segments on a short run: no drift plot
                 out["drift"] = None
-    pts = result.map_points_world()
-    if result.reference_points is not None and len(pts):
-        out["chamfer"] = M.chamfer(pts, result.reference_points)
+    out["chamfer"] = result.map_errors()
     return out
 
 

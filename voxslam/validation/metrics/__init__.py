@@ -29,13 +29,14 @@ from .map_errors import (
     DEFAULT_PERCENTILES,
     ChamferResult,
     FScore,
+    PointIndex,
     chamfer,
     error_percentiles,
     fscore,
     fscore_from_distances,
     nearest_distances,
 )
-from .summary import evaluate_map, evaluate_trajectory, tau_key
+from .summary import evaluate_map, evaluate_trajectory, map_summary, tau_key
 from .trajectory_errors import AteResult, ErrorStats, RpeResult, accumulated_distances, ate, rpe, rpe_pairs
 
 __all__ = [
@@ -60,6 +61,7 @@ __all__ = [
     "auto_drift_lengths",
     "ChamferResult",
     "FScore",
+    "PointIndex",
     "chamfer",
     "fscore",
     "fscore_from_distances",
@@ -68,5 +70,6 @@ __all__ = [
     "DEFAULT_PERCENTILES",
     "evaluate_trajectory",
     "evaluate_map",
+    "map_summary",
     "tau_key",
 ]

@@ -26,6 +26,7 @@ from ...core.errors import MetricsError
 from ._inputs import as_points
 
 __all__ = [
+    "PointIndex",
     "ChamferResult",
     "FScore",
     "nearest_distances",
@@ -39,12 +40,43 @@ __all__ = [
 DEFAULT_PERCENTILES = (50, 90, 95, 99)
 
 
+class PointIndex:
+    """A nearest-neighbour index over a fixed (K, 3) point set (metres), built once.
+
+    Pass it wherever a target or reference point set is taken (:func:`nearest_distances`,
+    :func:`chamfer`, :func:`fscore`, ``evaluate_map``) to query the same points many times
+    without rebuilding the tree, e.g. one reference against the final map and the
+    odometry-alone map. The distances are those of a fresh tree: the nearest distance is
+    unique even where two points tie for nearest.
+
+    Raises:
+        MetricsError: an empty or non-finite point set (named by ``name``).
+    """
+
+    def __init__(self, points, name: str = "target points") -> None:
+        self.points = as_points(points, name)
+        # unbalanced, uncompacted: about 2x faster to build on voxel-centre and surface-sample
+        # clouds, with the same (exact) distances
+        self._tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def distances(self, query, name: str = "query points") -> np.ndarray:
+        """(M,) distance (m) from each ``query`` point to its nearest indexed point."""
+        q = as_points(query, name)
+        dist, _ = self._tree.query(q, k=1, workers=-1)
+        return np.asarray(dist, dtype=np.float64)
+
+
+def _index(points, name: str) -> PointIndex:
+    return points if isinstance(points, PointIndex) else PointIndex(points, name)
+
+
 def nearest_distances(query, target) -> np.ndarray:
-    """(M,) distance (m) from each ``query`` point to its nearest ``target`` point."""
-    q = as_points(query, "query points")
-    t = as_points(target, "target points")
-    dist, _ = cKDTree(t).query(q, k=1, workers=-1)
-    return np.asarray(dist, dtype=np.float64)
+    """(M,) distance (m) from each ``query`` point to its nearest ``target`` point
+    (``target``: (K, 3) points or a :class:`PointIndex`)."""
+    return _index(target, "target points").distances(query)
 
 
 @dataclass(frozen=True)
@@ -74,15 +106,16 @@ class ChamferResult:
 
 
 def chamfer(est_points, ref_points) -> ChamferResult:
-    """Chamfer distances between an estimated (M, 3) and a reference (K, 3) point set.
+    """Chamfer distances between an estimated (M, 3) and a reference (K, 3) point set
+    (either may be given as a :class:`PointIndex`, reused instead of rebuilt).
 
     Raises:
         MetricsError: an empty or non-finite point set.
     """
-    est = as_points(est_points, "estimated points")
-    ref = as_points(ref_points, "reference points")
-    e2r = nearest_distances(est, ref)
-    r2e = nearest_distances(ref, est)
+    est = _index(est_points, "estimated points")
+    ref = _index(ref_points, "reference points")
+    e2r = ref.distances(est.points)
+    r2e = est.distances(ref.points)
     return ChamferResult(
         est_to_ref=e2r,
         ref_to_est=r2e,
@@ -130,9 +163,8 @@ def fscore(est_points, ref_points, tau):
     estimate) and their harmonic mean, at one τ (returns :class:`FScore`) or several τ
     (returns ``{tau: FScore}`` in the given order). τ in metres.
     """
-    est = as_points(est_points, "estimated points")
-    ref = as_points(ref_points, "reference points")
-    return fscore_from_distances(nearest_distances(est, ref), nearest_distances(ref, est), tau)
+    ch = chamfer(est_points, ref_points)
+    return fscore_from_distances(ch.est_to_ref, ch.ref_to_est, tau)
 
 
 def error_percentiles(distances, percentiles=DEFAULT_PERCENTILES) -> dict[float, float]:

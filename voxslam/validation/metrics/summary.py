@@ -8,7 +8,7 @@ from ...core.errors import MetricsError
 from ...core.trajectory import Trajectory
 from .association import associate
 from .drift import KITTI_STEP, auto_drift_lengths, kitti_drift, reference_distances
-from .map_errors import DEFAULT_PERCENTILES, chamfer, error_percentiles, fscore_from_distances
+from .map_errors import DEFAULT_PERCENTILES, ChamferResult, chamfer, error_percentiles, fscore_from_distances
 from .trajectory_errors import ate, rpe
 
 __all__ = ["evaluate_trajectory", "evaluate_map", "tau_key"]
@@ -140,9 +140,19 @@ def evaluate_map(est_points, ref_points, taus=(0.2, 0.1, 0.05), percentiles=DEFA
 
     Args:
         est_points: (M, 3) estimated map points (e.g. occupied voxel centres), metres.
-        ref_points: (K, 3) reference points (ground-truth surface or the ground-truth-pose map).
+        ref_points: (K, 3) reference points (ground-truth surface or the ground-truth-pose map),
+            or their :class:`~voxslam.validation.metrics.map_errors.PointIndex`.
         taus: F-score tolerances (m).
         percentiles: percentiles of the nearest-neighbour distances.
+
+    Returns:
+        :func:`map_summary` of their :func:`~voxslam.validation.metrics.map_errors.chamfer`.
+    """
+    return map_summary(chamfer(est_points, ref_points), taus=taus, percentiles=percentiles)
+
+
+def map_summary(ch: ChamferResult, taus=(0.2, 0.1, 0.05), percentiles=DEFAULT_PERCENTILES) -> dict:
+    """The ``metrics.json`` map keys of computed Chamfer distances ``ch``.
 
     Returns:
         dict with ``est_points``, ``ref_points`` (counts), ``chamfer_est_to_ref_m`` (mean
@@ -151,7 +161,6 @@ def evaluate_map(est_points, ref_points, taus=(0.2, 0.1, 0.05), percentiles=DEFA
         squared-distance means), ``fscore`` (``{"0.2": {"precision", "recall", "fscore"}}``),
         ``percentiles_est_to_ref_m`` and ``percentiles_ref_to_est_m`` (``{"p50": ...}``).
     """
-    ch = chamfer(est_points, ref_points)
     scores = fscore_from_distances(ch.est_to_ref, ch.ref_to_est, list(taus))
 
     def pct(d):
