@@ -9,6 +9,7 @@ identical stamps, poses on another clock) print one line each, ``voxslam CMD: wa
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 import time
 import warnings
@@ -339,5 +340,16 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def console_main() -> int:
+    """The ``voxslam`` command (and ``python -m voxslam.cli``): :func:`main`, then
+    :func:`gc.freeze` so that the interpreter's exit skips its final garbage collections over
+    the run's millions of objects (0.4 s after a 7-Scenes run, 3 % of a cached run's wall
+    time; measured 0.45 -> 0.07 s). Every file is closed by then; the memory goes back with
+    the process. Not in :func:`main`, which tests and notebooks call in a living process."""
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    sys.exit(console_main())
