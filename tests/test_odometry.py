@@ -546,3 +546,31 @@ def test_unknown_colours_do_not_break_the_registration(room_sequence):
     assert not any(r.flagged for r in results)
     assert _ate(est, gt) < 0.01
     assert np.isfinite(odo.local_map.intensities).mean() > 0.9  # the cells keep their known pixels' luma
+
+
+def test_plane_field_and_normals_are_the_same_bits_on_one_and_two_threads():
+    """The per-point passes run on numba's threads; the sums are taken in point order on one."""
+    import numba
+
+    from voxslam.localization.odometry.local_map import CHUNK, plane_field_system
+    pts, luma = _checker_floor(20000)
+    rng = np.random.default_rng(8)
+    pts = pts + rng.normal(0.0, 0.002, pts.shape)  # normals and field not trivially flat
+    src, src_luma = _checker_floor(4 * CHUNK + 37, seed=2)  # several tasks, the last one short
+    pose = se3.make_pose(se3.rotvec_to_matrix([0.002, -0.003, 0.004]), [0.012, -0.007, 0.004])
+    var = np.full(len(src), 1e-6)
+    before = numba.get_num_threads()
+    out = {}
+    try:
+        for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+            numba.set_num_threads(threads)
+            lmap = LocalMap(0.05, 0.1)
+            lmap.insert(pts, np.array([0.5, 0.5, 1.0]), None, luma)
+            system = plane_field_system(src, pose, lmap, "tukey", 0.015, var, True, 0.0, None, src_luma)
+            out[threads] = (lmap.normals, lmap.intensity_gradients, *system)
+    finally:
+        numba.set_num_threads(before)
+    (a, b) = out.values()
+    assert a[-1] > 0.8 * len(src)  # most points kept
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)

@@ -10,7 +10,11 @@ as :class:`voxslam.mapping.voxelmap.VoxelMap`. All points are in the world frame
 
 The hashing kernels are compiled with numba (open addressing, linear probing, a
 splitmix64 finaliser as hash) and release the GIL, so the frame reader and the reference
-map's threads run beside them. They are exported for the odometry:
+map's threads run beside them. The per-point passes of the plane field's residuals and of the
+map's normals run on all of numba's threads, in fixed tasks of
+:data:`CHUNK` points, each point on its own; every sum over points is then taken in point
+order on one thread, so the results are the same bits at any thread count (and the same as
+a serial loop's). They are exported for the odometry:
 
 - :func:`voxel_centroids` — voxel-grid downsampling (centroid per cell) fused with the
   range crop, one pass over the raw frame;
@@ -24,10 +28,27 @@ map's threads run beside them. They are exported for the odometry:
 
 from __future__ import annotations
 
+import os
+
 import numba as nb
 import numpy as np
 
 from ...core.errors import InputError
+
+
+def _prefer_openmp() -> None:
+    """Numba's threading layer for the parallel kernels: OpenMP, else numba's workqueue.
+    Numba tries TBB first, and a process that has loaded Open3D has Open3D's bundled TBB
+    (interface 12050), too old for numba: it warns on the first parallel kernel and falls
+    back anyway. This order skips that try; ``NUMBA_THREADING_LAYER`` or
+    ``NUMBA_THREADING_LAYER_PRIORITY`` set by the user are left alone. (The workqueue layer
+    must not run kernels from two threads at once: the odometry calls them from the thread
+    that steps it only.)"""
+    if "NUMBA_THREADING_LAYER" not in os.environ and "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ:
+        nb.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+
+
+_prefer_openmp()
 
 __all__ = [
     "LocalMap",
@@ -48,6 +69,10 @@ KERNELS = {"none": 0, "huber": 1, "tukey": 2, "cauchy": 3}
 #: cell, and so its centroid, with the last digit of its coordinates (10 um of jitter changed
 #: ~3 % of a frame's cells); on the shifted grid quantized levels keep clear of the faces.
 GRID_OFFSET = (0.381966, 0.236068, 0.145898)
+
+#: points per task of the parallel per-point passes (:func:`_plane_field_terms`, :func:`_normals`):
+#: a fixed split, so the work, not the thread count, decides the tasks
+CHUNK = 256
 
 _EMPTY = np.int64(-9223372036854775807)
 _OFFSET = 1 << 20  # cell coordinates in [-2^20, 2^20) are packed into 21 bits each
@@ -328,62 +353,65 @@ def _smallest_eigen(a00, a01, a02, a11, a12, a22):
     return e0, e1, e2, 0.0, 0.0, 1.0
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, viewpoint, normals, quality,
              map_int, grads):
     """Recompute the normals of map points ``which`` from map points within ``radius``; with
     ``map_int`` (one intensity per map point; empty: none) also their intensity gradients
-    (:func:`_tangent_gradient`) into ``grads``, from the same neighbours."""
+    (:func:`_tangent_gradient`) into ``grads``, from the same neighbours. Each point's
+    from the (unchanged) map points alone: in :data:`CHUNK` tasks on all threads."""
     inv = 1.0 / voxel
     r = int(np.ceil(radius * inv))
     rad2 = radius * radius
     colour = map_int.shape[0] > 0
-    near = np.empty((2 * r + 1) ** 3, np.int64)
-    a = np.empty((3, 3))
-    b = np.empty(3)
-    for w in range(which.shape[0]):
-        i = which[w]
-        x, y, z = map_pts[i, 0], map_pts[i, 1], map_pts[i, 2]
-        ix = np.int64(np.floor(x * inv + off[0]))
-        iy = np.int64(np.floor(y * inv + off[1]))
-        iz = np.int64(np.floor(z * inv + off[2]))
-        c = 0
-        sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
-        for dx in range(-r, r + 1):
-            for dy in range(-r, r + 1):
-                for dz in range(-r, r + 1):
-                    s = _lookup(tkeys, tslot, _key(ix + dx, iy + dy, iz + dz))
-                    if s < 0:
-                        continue
-                    ex = map_pts[s, 0] - x
-                    ey = map_pts[s, 1] - y
-                    ez = map_pts[s, 2] - z
-                    if ex * ex + ey * ey + ez * ez <= rad2:
-                        near[c] = s
-                        c += 1
-                        sx += ex
-                        sy += ey
-                        sz += ez
-                        sxx += ex * ex
-                        sxy += ex * ey
-                        sxz += ex * ez
-                        syy += ey * ey
-                        syz += ey * ez
-                        szz += ez * ez
-        if c < min_neighbors:
-            quality[i] = 0.0
-            continue
-        mx, my, mz = sx / c, sy / c, sz / c
-        e0, e1, e2, nx, ny, nz = _smallest_eigen(sxx / c - mx * mx, sxy / c - mx * my, sxz / c - mx * mz,
-                                                 syy / c - my * my, syz / c - my * mz, szz / c - mz * mz)
-        if nx * (viewpoint[0] - x) + ny * (viewpoint[1] - y) + nz * (viewpoint[2] - z) < 0.0:
-            nx, ny, nz = -nx, -ny, -nz
-        normals[i, 0] = nx
-        normals[i, 1] = ny
-        normals[i, 2] = nz
-        quality[i] = (e1 - e0) / max(e2, 1e-30)  # planarity in [0, 1]
-        if colour:
-            _tangent_gradient(i, near, c, map_pts, map_int, nx, ny, nz, a, b, grads)
+    n = which.shape[0]
+    for task in nb.prange((n + CHUNK - 1) // CHUNK):
+        near = np.empty((2 * r + 1) ** 3, np.int64)
+        a = np.empty((3, 3))
+        b = np.empty(3)
+        for w in range(task * CHUNK, min(n, (task + 1) * CHUNK)):
+            i = which[w]
+            x, y, z = map_pts[i, 0], map_pts[i, 1], map_pts[i, 2]
+            ix = np.int64(np.floor(x * inv + off[0]))
+            iy = np.int64(np.floor(y * inv + off[1]))
+            iz = np.int64(np.floor(z * inv + off[2]))
+            c = 0
+            sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
+            for dx in range(-r, r + 1):
+                for dy in range(-r, r + 1):
+                    for dz in range(-r, r + 1):
+                        s = _lookup(tkeys, tslot, _key(ix + dx, iy + dy, iz + dz))
+                        if s < 0:
+                            continue
+                        ex = map_pts[s, 0] - x
+                        ey = map_pts[s, 1] - y
+                        ez = map_pts[s, 2] - z
+                        if ex * ex + ey * ey + ez * ez <= rad2:
+                            near[c] = s
+                            c += 1
+                            sx += ex
+                            sy += ey
+                            sz += ez
+                            sxx += ex * ex
+                            sxy += ex * ey
+                            sxz += ex * ez
+                            syy += ey * ey
+                            syz += ey * ez
+                            szz += ez * ez
+            if c < min_neighbors:
+                quality[i] = 0.0
+                continue
+            mx, my, mz = sx / c, sy / c, sz / c
+            e0, e1, e2, nx, ny, nz = _smallest_eigen(sxx / c - mx * mx, sxy / c - mx * my, sxz / c - mx * mz,
+                                                     syy / c - my * my, syz / c - my * mz, szz / c - mz * mz)
+            if nx * (viewpoint[0] - x) + ny * (viewpoint[1] - y) + nz * (viewpoint[2] - z) < 0.0:
+                nx, ny, nz = -nx, -ny, -nz
+            normals[i, 0] = nx
+            normals[i, 1] = ny
+            normals[i, 2] = nz
+            quality[i] = (e1 - e0) / max(e2, 1e-30)  # planarity in [0, 1]
+            if colour:
+                _tangent_gradient(i, near, c, map_pts, map_int, nx, ny, nz, a, b, grads)
 
 
 @nb.njit(cache=True, inline="always")
@@ -546,6 +574,129 @@ def _blend_slope(use, values, mean, fx, fy, fz, inv, wsum, gx, gy, gz):
     return gx, gy, gz
 
 
+#: what :func:`_plane_field_terms` kept of a point: nothing, its plane-field residual, or both residuals
+_DROPPED, _GEOMETRIC, _BOTH = 0, 1, 2
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _plane_field_terms(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var, voxel, off, kernel, scale, src_var,
+                       sigma_scale, anisotropic, lat_var, src_int, map_int, map_grad, int_var, int_scale,
+                       int_kernel):
+    """The per-point half of :func:`_plane_field_system`, on all threads: every point's
+    residuals, directions and weights, independent of the others. Returns ``(kept, geo,
+    col)``: ``kept[i]`` one of ``_DROPPED``, ``_GEOMETRIC``, ``_BOTH``; ``geo[i]`` the world
+    point, the plane field's gradient, IRLS weight and residual ``(px, py, pz, jx, jy, jz, w,
+    res)``; ``col[i]`` the intensity field's ``(cx, cy, cz, wc, ires)``."""
+    n = src.shape[0]
+    colour = src_int.shape[0] > 0
+    kept = np.zeros(n, np.int8)
+    geo = np.empty((n, 8))
+    col = np.empty((n, 5))
+    inv = 1.0 / voxel
+    for task in nb.prange((n + CHUNK - 1) // CHUNK):
+        slots = np.empty(8, np.int64)
+        wts = np.empty(8)
+        dist = np.empty(8)
+        use = np.empty(8, np.bool_)
+        for i in range(task * CHUNK, min(n, (task + 1) * CHUNK)):
+            px = rot[0, 0] * src[i, 0] + rot[0, 1] * src[i, 1] + rot[0, 2] * src[i, 2] + trans[0]
+            py = rot[1, 0] * src[i, 0] + rot[1, 1] * src[i, 1] + rot[1, 2] * src[i, 2] + trans[1]
+            pz = rot[2, 0] * src[i, 0] + rot[2, 1] * src[i, 1] + rot[2, 2] * src[i, 2] + trans[2]
+            gx, gy, gz = px * inv + off[0] - 0.5, py * inv + off[1] - 0.5, pz * inv + off[2] - 0.5  # in units of cells, from cell centres
+            ix, iy, iz = np.int64(np.floor(gx)), np.int64(np.floor(gy)), np.int64(np.floor(gz))
+            fx, fy, fz = gx - ix, gy - iy, gz - iz
+            # the 8 cells around the point (trilinear weights); the reference normal is the
+            # present cell's of highest weight
+            ref = -1
+            best = 0.0
+            for j in range(8):
+                a, b, c = j >> 2, (j >> 1) & 1, j & 1
+                s = _lookup(tkeys, tslot, _key(ix + a, iy + b, iz + c))
+                slots[j] = s
+                wts[j] = (fx if a else 1.0 - fx) * (fy if b else 1.0 - fy) * (fz if c else 1.0 - fz)
+                if s >= 0 and wts[j] > best:
+                    best, ref = wts[j], s
+            if ref < 0:
+                continue
+            rx0, ry0, rz0 = map_nrm[ref, 0], map_nrm[ref, 1], map_nrm[ref, 2]
+            wsum = res = nx = ny = nz = mvar = 0.0
+            for j in range(8):
+                s = slots[j]
+                if s < 0:
+                    continue
+                w = wts[j]
+                ux, uy, uz = map_nrm[s, 0], map_nrm[s, 1], map_nrm[s, 2]
+                if ux * rx0 + uy * ry0 + uz * rz0 < 0.0:  # normals of one surface, one orientation
+                    ux, uy, uz = -ux, -uy, -uz
+                d = (px - map_pts[s, 0]) * ux + (py - map_pts[s, 1]) * uy + (pz - map_pts[s, 2]) * uz
+                dist[j] = d
+                wsum += w
+                res += w * d
+                nx += w * ux
+                ny += w * uy
+                nz += w * uz
+                mvar += w * map_var[s]
+            if wsum <= 0.0:
+                continue
+            res /= wsum
+            nx /= wsum
+            ny /= wsum
+            nz /= wsum
+            mvar /= wsum
+            # the exact gradient of r: the blended normal plus how the weights move with p
+            # (sum grad(w_c) (d_c - r) / W): without it Gauss-Newton drifts along weakly
+            # constrained directions, where the blend's slope is all the cost has
+            for j in range(8):
+                use[j] = slots[j] >= 0
+            gx_, gy_, gz_ = _blend_slope(use, dist, res, fx, fy, fz, inv, wsum, 0.0, 0.0, 0.0)
+            jx, jy, jz = nx + gx_, ny + gy_, nz + gz_
+            if anisotropic:
+                rx, ry, rz = px - trans[0], py - trans[1], pz - trans[2]
+                rn = np.sqrt(rx * rx + ry * ry + rz * rz)
+                nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+                cc = (rx * nx + ry * ny + rz * nz) / (rn * nn) if rn > 0.0 and nn > 0.0 else 1.0
+                var = src_var[i] * cc * cc + lat_var[i] + mvar
+            else:
+                var = src_var[i] + mvar
+            point_scale = sigma_scale * np.sqrt(var) if sigma_scale > 0.0 else scale
+            w = _irls_weight(kernel, res, point_scale)
+            if w < 0.0:
+                continue
+            wk = w  # the kernel's weight alone: the photometric residual fades with it
+            w *= wsum / var  # support: a point at the edge of the map fades out instead of dropping
+            geo[i, 0], geo[i, 1], geo[i, 2], geo[i, 3], geo[i, 4], geo[i, 5], geo[i, 6], geo[i, 7] = px, py, pz, jx, jy, jz, w, res
+            kept[i] = _GEOMETRIC
+            if not colour or src_int[i] != src_int[i]:  # no colour, or this point's is unknown (NaN)
+                continue
+            # intensity field: the trilinear blend of the cells' linear models (cells without an
+            # intensity left out), its residual against the point's intensity and its exact gradient
+            isum = ival = cx_ = cy_ = cz_ = 0.0
+            for j in range(8):
+                s = slots[j]
+                use[j] = s >= 0 and map_int[s] == map_int[s]
+                if use[j]:
+                    # cell c's linear model about its point: I_c + g_c . (p - q_c)
+                    dist[j] = (map_int[s] + map_grad[s, 0] * (px - map_pts[s, 0]) + map_grad[s, 1] * (py - map_pts[s, 1])
+                               + map_grad[s, 2] * (pz - map_pts[s, 2]))
+                    isum += wts[j]
+                    ival += wts[j] * dist[j]
+                    cx_ += wts[j] * map_grad[s, 0]
+                    cy_ += wts[j] * map_grad[s, 1]
+                    cz_ += wts[j] * map_grad[s, 2]
+            if isum <= 0.0:
+                continue
+            ival /= isum
+            cx_, cy_, cz_ = _blend_slope(use, dist, ival, fx, fy, fz, inv, isum, cx_ / isum, cy_ / isum, cz_ / isum)
+            ires = ival - src_int[i]
+            wc = _irls_weight(int_kernel, ires, int_scale)
+            if wc <= 0.0:
+                continue
+            wc *= wk * isum / int_var  # a point far off the surface (the kernel's edge) has no say on colour either
+            col[i, 0], col[i, 1], col[i, 2], col[i, 3], col[i, 4] = cx_, cy_, cz_, wc, ires
+            kept[i] = _BOTH
+    return kept, geo, col
+
+
 @nb.njit(cache=True, nogil=True)
 def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var, voxel, off, kernel, scale, src_var,
                         sigma_scale, anisotropic, lat_var, src_int, map_int, map_grad, int_var, int_scale,
@@ -553,118 +704,31 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
     """As :func:`_point_to_plane_system`, with the residual of each point taken from the
     plane field (see :func:`plane_field_system`) instead of a matched map point; with
     ``src_int`` (one intensity per source point; empty: none) each kept point adds the
-    residual of the map's intensity field (see :func:`plane_field_system`)."""
-    colour = src_int.shape[0] > 0
+    residual of the map's intensity field (see :func:`plane_field_system`).
+
+    The per-point terms come from :func:`_plane_field_terms` (parallel); they are summed here
+    in point order, one thread, so the sums are the same bits at any thread count."""
+    kept, geo, col = _plane_field_terms(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var, voxel, off, kernel,
+                                        scale, src_var, sigma_scale, anisotropic, lat_var, src_int, map_int, map_grad,
+                                        int_var, int_scale, int_kernel)
     hess = np.zeros((6, 6))
     grad = np.zeros(6)
     jac = np.empty(6)
     cost = 0.0
     sq = 0.0
     n_in = 0
-    inv = 1.0 / voxel
-    slots = np.empty(8, np.int64)
-    wts = np.empty(8)
-    dist = np.empty(8)
-    use = np.empty(8, np.bool_)
     for i in range(src.shape[0]):
-        px = rot[0, 0] * src[i, 0] + rot[0, 1] * src[i, 1] + rot[0, 2] * src[i, 2] + trans[0]
-        py = rot[1, 0] * src[i, 0] + rot[1, 1] * src[i, 1] + rot[1, 2] * src[i, 2] + trans[1]
-        pz = rot[2, 0] * src[i, 0] + rot[2, 1] * src[i, 1] + rot[2, 2] * src[i, 2] + trans[2]
-        gx, gy, gz = px * inv + off[0] - 0.5, py * inv + off[1] - 0.5, pz * inv + off[2] - 0.5  # in units of cells, from cell centres
-        ix, iy, iz = np.int64(np.floor(gx)), np.int64(np.floor(gy)), np.int64(np.floor(gz))
-        fx, fy, fz = gx - ix, gy - iy, gz - iz
-        # the 8 cells around the point (trilinear weights); the reference normal is the
-        # present cell's of highest weight
-        ref = -1
-        best = 0.0
-        for j in range(8):
-            a, b, c = j >> 2, (j >> 1) & 1, j & 1
-            s = _lookup(tkeys, tslot, _key(ix + a, iy + b, iz + c))
-            slots[j] = s
-            wts[j] = (fx if a else 1.0 - fx) * (fy if b else 1.0 - fy) * (fz if c else 1.0 - fz)
-            if s >= 0 and wts[j] > best:
-                best, ref = wts[j], s
-        if ref < 0:
+        if kept[i] == _DROPPED:
             continue
-        rx0, ry0, rz0 = map_nrm[ref, 0], map_nrm[ref, 1], map_nrm[ref, 2]
-        wsum = res = nx = ny = nz = mvar = 0.0
-        for j in range(8):
-            s = slots[j]
-            if s < 0:
-                continue
-            w = wts[j]
-            ux, uy, uz = map_nrm[s, 0], map_nrm[s, 1], map_nrm[s, 2]
-            if ux * rx0 + uy * ry0 + uz * rz0 < 0.0:  # normals of one surface, one orientation
-                ux, uy, uz = -ux, -uy, -uz
-            d = (px - map_pts[s, 0]) * ux + (py - map_pts[s, 1]) * uy + (pz - map_pts[s, 2]) * uz
-            dist[j] = d
-            wsum += w
-            res += w * d
-            nx += w * ux
-            ny += w * uy
-            nz += w * uz
-            mvar += w * map_var[s]
-        if wsum <= 0.0:
-            continue
-        res /= wsum
-        nx /= wsum
-        ny /= wsum
-        nz /= wsum
-        mvar /= wsum
-        # the exact gradient of r: the blended normal plus how the weights move with p
-        # (sum grad(w_c) (d_c - r) / W): without it Gauss-Newton drifts along weakly
-        # constrained directions, where the blend's slope is all the cost has
-        for j in range(8):
-            use[j] = slots[j] >= 0
-        gx_, gy_, gz_ = _blend_slope(use, dist, res, fx, fy, fz, inv, wsum, 0.0, 0.0, 0.0)
-        jx, jy, jz = nx + gx_, ny + gy_, nz + gz_
-        if anisotropic:
-            rx, ry, rz = px - trans[0], py - trans[1], pz - trans[2]
-            rn = np.sqrt(rx * rx + ry * ry + rz * rz)
-            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-            cc = (rx * nx + ry * ny + rz * nz) / (rn * nn) if rn > 0.0 and nn > 0.0 else 1.0
-            var = src_var[i] * cc * cc + lat_var[i] + mvar
-        else:
-            var = src_var[i] + mvar
-        if sigma_scale > 0.0:
-            scale = sigma_scale * np.sqrt(var)
-        w = _irls_weight(kernel, res, scale)
-        if w < 0.0:
-            continue
-        wk = w  # the kernel's weight alone: the photometric residual fades with it
-        w *= wsum / var  # support: a point at the edge of the map fades out instead of dropping
-        _accumulate(hess, grad, jac, px, py, pz, jx, jy, jz, w, res)
+        w, res = geo[i, 6], geo[i, 7]
+        _accumulate(hess, grad, jac, geo[i, 0], geo[i, 1], geo[i, 2], geo[i, 3], geo[i, 4], geo[i, 5], w, res)
         cost += w * res * res
         sq += res * res
         n_in += 1
-        if not colour or src_int[i] != src_int[i]:  # no colour, or this point's is unknown (NaN)
-            continue
-        # intensity field: the trilinear blend of the cells' linear models (cells without an
-        # intensity left out), its residual against the point's intensity and its exact gradient
-        isum = ival = cx_ = cy_ = cz_ = 0.0
-        for j in range(8):
-            s = slots[j]
-            use[j] = s >= 0 and map_int[s] == map_int[s]
-            if use[j]:
-                # cell c's linear model about its point: I_c + g_c . (p - q_c)
-                dist[j] = (map_int[s] + map_grad[s, 0] * (px - map_pts[s, 0]) + map_grad[s, 1] * (py - map_pts[s, 1])
-                           + map_grad[s, 2] * (pz - map_pts[s, 2]))
-                isum += wts[j]
-                ival += wts[j] * dist[j]
-                cx_ += wts[j] * map_grad[s, 0]
-                cy_ += wts[j] * map_grad[s, 1]
-                cz_ += wts[j] * map_grad[s, 2]
-        if isum <= 0.0:
-            continue
-        ival /= isum
-        cx_, cy_, cz_ = _blend_slope(use, dist, ival, fx, fy, fz, inv, isum, cx_ / isum, cy_ / isum, cz_ / isum)
-        ires = ival - src_int[i]
-        wc = _irls_weight(int_kernel, ires, int_scale)
-        if wc <= 0.0:
-            continue
-        wc *= wk * isum / int_var  # a point far off the surface (the kernel's edge) has no say on colour either
-        _accumulate(hess, grad, jac, px, py, pz, cx_, cy_, cz_, wc, ires)
-        cost += wc * ires * ires
+        if kept[i] == _BOTH:
+            wc, ires = col[i, 3], col[i, 4]
+            _accumulate(hess, grad, jac, geo[i, 0], geo[i, 1], geo[i, 2], col[i, 0], col[i, 1], col[i, 2], wc, ires)
+            cost += wc * ires * ires
     _symmetrize(hess)
     return hess, grad, cost, sq, n_in
 
