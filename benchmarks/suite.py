@@ -59,7 +59,7 @@ size of each peer family, the other in the last column, and every targets block)
 ``--out``, atomically, after every sequence.
 
 Accuracy is reproducible: the noise is seeded per frame, voxslam's random steps take
-``config.seed``, and every system runs on ``--threads`` threads (default 1: Open3D's cap,
+``config.seed``, and every system runs on ``--threads`` threads (default 1: Open3D's and numba's caps,
 KISS-ICP's ``max_num_threads``, the CPU affinity of the GenZ-ICP child). voxslam's own
 rows repeat themselves at any thread count (its ICP, loop RANSAC and information matrices
 sum in a fixed order). With more threads the peers' parallel reductions (KISS-ICP's and
@@ -94,6 +94,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 
 import voxslam
@@ -679,6 +680,7 @@ def main(argv=None) -> None:
         ap.error("--threads must be >= 0 (0: each library's default)")
     if args.threads:
         limit_open3d_threads(args.threads)
+        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))  # voxslam's parallel kernels
     if any(n.partition("@")[0] in ("kiss-icp", "kiss-slam") for n in names):
         cap_kiss_threads(args.threads)
     header = (f"voxslam benchmark suite: systems {', '.join(names)}; "
