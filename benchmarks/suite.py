@@ -96,6 +96,7 @@ from pathlib import Path
 
 import numba
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 import voxslam
 from voxslam.core.config import Config, load_config
@@ -681,6 +682,10 @@ def main(argv=None) -> None:
     if args.threads:
         limit_open3d_threads(args.threads)
         numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))  # voxslam's parallel kernels
+    # numpy's BLAS on one thread, as pipeline.run runs voxslam: its 6x6 solves on a BLAS pool
+    # leave the pool's threads spinning against numba's (7-Scenes, --threads 2: 33.7 frames/s
+    # with OpenBLAS on 2 threads, 64.5 on 1); the peers do not use numpy's BLAS
+    threadpool_limits(limits=1, user_api="blas")
     if any(n.partition("@")[0] in ("kiss-icp", "kiss-slam") for n in names):
         cap_kiss_threads(args.threads)
     header = (f"voxslam benchmark suite: systems {', '.join(names)}; "
