@@ -90,6 +90,40 @@ def test_two_processes_write_the_same_files_as_one_and_the_child_draws_its_share
 
 
 @needs_fork
+def test_work_beside_runs_once_while_the_child_draws_most_figures(tmp_path, forks):
+    one, two = tmp_path / "one", tmp_path / "two"
+    one.mkdir()
+    two.mkdir()
+    calls = []
+
+    def beside():  # the parent's other work: the child has started drawing by now
+        calls.append(len(forks))
+
+    paths_one = save_figures(_jobs(one, count=6), one, processes=1, beside=beside)
+    paths_two = save_figures(_jobs(two, count=6), two, processes=2, beside=beside)
+    assert calls == [0, 1]
+    assert [p.read_bytes() for p in paths_one] == [p.read_bytes() for p in paths_two]
+    me = os.getpid()
+    by = _drawn_by(two, paths_two)
+    assert by[0::3] == [me, me] and me not in by[1:3] + by[4:6]  # every third here, the rest in the child
+    _no_child_left(forks)
+
+
+@needs_fork
+def test_failing_work_beside_kills_the_child_at_once(tmp_path, forks):
+    def beside():
+        raise OSError("disk full")
+
+    started = time.monotonic()
+    with pytest.raises(OSError, match="disk full"):
+        save_figures(_jobs(tmp_path, misbehave=lambda: time.sleep(3600), count=3), tmp_path, processes=2,
+                     beside=beside)
+    assert time.monotonic() - started < 10.0
+    assert len(forks) == 1
+    _no_child_left(forks)
+
+
+@needs_fork
 def test_a_failing_child_costs_no_plot(tmp_path, forks):
     def fail():
         raise RuntimeError("drawn in the child")

@@ -173,9 +173,11 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         out_root: parent folder; created if missing. ``out_root/latest`` is updated.
         metrics: the metrics dictionary (default ``result.metrics()``).
         summary: text for ``summary.txt`` (default: the single-run summary table).
-        plots: writes the run's figures into a folder, ``plots(result, folder)`` (e.g.
-            :func:`voxslam.viz.validation.save_run_plots`), called with ``<run>/plots``;
-            ``None`` writes none. Passed in so that results stay free of plotting code.
+        plots: writes the run's figures into a folder, ``plots(result, folder, beside=work)``
+            (e.g. :func:`voxslam.viz.validation.save_run_plots`), called with ``<run>/plots``;
+            it must call ``work()`` once (the map package, the navigation grid and the
+            results bag: written while a second process draws); ``None`` writes no plots.
+            Passed in so that results stay free of plotting code.
 
     When ``metrics`` has a ``timing`` block (see
     :func:`~voxslam.validation.evaluation.evaluate_result`), this fills in its
@@ -202,14 +204,19 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         map_world = result.map_points_world()
         write_ply(tmp / "map.ply", map_world, "voxel map occupied cell centres, world frame (m)")
         result.map.save(tmp / "map.vxm")
-        package = result.map_package() if result.map_keyframes is not None else None
-        if package is not None and len(package):  # what a later run localizes in (voxslam run DATA --map this-folder)
-            save_package(package, tmp / PACKAGE_FILE)
-        grid = _navigation_grid_world(result)
-        write_map_server(grid, tmp / "grid")
-        write_trajectory_bag(tmp / "results_bag", anchored.stamps, anchored.poses, map_world, grid=grid)
-        if plots is not None:
-            plots(result, tmp / "plots")
+
+        def write_maps() -> None:  # the rest of the folder (while the plots are drawn, with plots)
+            package = result.map_package() if result.map_keyframes is not None else None
+            if package is not None and len(package):  # what a later run localizes in (voxslam run DATA --map this-folder)
+                save_package(package, tmp / PACKAGE_FILE)
+            grid = _navigation_grid_world(result)
+            write_map_server(grid, tmp / "grid")
+            write_trajectory_bag(tmp / "results_bag", anchored.stamps, anchored.poses, map_world, grid=grid)
+
+        if plots is None:
+            write_maps()
+        else:
+            plots(result, tmp / "plots", beside=write_maps)
         timing = metrics.get("timing")
         if isinstance(timing, dict):
             timing["writing_s"] = time.perf_counter() - started

@@ -122,15 +122,25 @@ def _child_result(pid: int, report: int, timeout: float | None) -> bool:
 
 
 def save_figures(jobs: list[FigureJob], folder: str | Path, *, dpi: int = 110,
-                 processes: int | None = None) -> list[Path]:
+                 processes: int | None = None, beside: Callable[[], None] | None = None) -> list[Path]:
     """Draw each job's figure and write it as ``folder / name`` (PNG); returns the paths in
     job order. ``processes``: 1 draws everything here; 2 or more (the default where a fork
-    is safe and useful, see the module) draws every second figure in a forked child."""
+    is safe and useful, see the module) draws every second figure in a forked child.
+
+    ``beside``: other work of the caller (e.g. writing the rest of a results folder), run
+    here while the child draws; the child then draws all but every third figure. In one
+    process it runs first. If it raises, the child is killed and nothing more is drawn."""
     folder = Path(folder)
     two = _fork_is_safe() if processes is None else int(processes) >= 2 and hasattr(os, "fork") and not _busy_threads()
     if not two or len(jobs) < 2:
+        if beside is not None:
+            beside()
         return [_save(job, folder, dpi) for job in jobs]
-    mine, theirs = jobs[0::2], jobs[1::2]
+    if beside is None:
+        mine, theirs = jobs[0::2], jobs[1::2]
+    else:
+        mine = jobs[0::3]
+        theirs = [job for i, job in enumerate(jobs) if i % 3]
     report, child_end = os.pipe()
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
@@ -152,6 +162,8 @@ def save_figures(jobs: list[FigureJob], folder: str | Path, *, dpi: int = 110,
     started = time.perf_counter()
     timeout = None  # if the parent's own drawing fails or is interrupted: kill the child at once
     try:
+        if beside is not None:
+            beside()
         for job in mine:
             _save(job, folder, dpi)
         timeout = max(CHILD_MIN_WAIT_S, CHILD_WAIT_FACTOR * (time.perf_counter() - started))

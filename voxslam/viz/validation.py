@@ -7,6 +7,7 @@ metrics themselves come from :mod:`voxslam.validation.metrics`.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import matplotlib
 import matplotlib.pyplot as plt
@@ -177,16 +178,18 @@ def run_curves(result, *, drift_lengths=(1.0, 2.0, 3.0, 4.0, 5.0), drift_step: i
     return out
 
 
-def save_run_plots(result, folder: str | Path, *, processes: int | None = None) -> list[Path]:
+def save_run_plots(result, folder: str | Path, *, processes: int | None = None,
+                   beside: Callable[[], None] | None = None) -> list[Path]:
     """Write the standard plots of one run as PNG files into ``folder``; returns the paths.
 
-    ``processes`` as in :func:`voxslam.viz.render.save_figures` (by default two where the
-    machine allows: the files are the same, drawn in about half the time)."""
+    ``processes`` and ``beside`` as in :func:`voxslam.viz.render.save_figures` (by default two
+    processes where the machine allows: the files are the same, drawn in about half the
+    time; ``beside`` is the caller's other work, run while the second process draws)."""
     matplotlib.use("Agg", force=False)
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    return save_figures(run_figures(result, run_curves(result)), folder, processes=processes)
+    return save_figures(run_figures(result, run_curves(result)), folder, processes=processes, beside=beside)
 
 
 def run_figures(result, curves: dict) -> list[FigureJob]:
