@@ -224,13 +224,14 @@ class Result:
         def compute():
             pts, index = self.map_points_world(), self.reference_index()
             return None if index is None or not len(pts) else M.chamfer(pts, index)
-        return self._memoized("map_errors", (self.reference_points, self.map, self.trajectory), compute)
+        return self._memoized("map_errors", (self.reference_points, self.map, self.trajectory, self.ground_truth,
+                                             self.localization), compute)
 
     def _memoized(self, key: str, inputs: tuple, compute):
         """``compute()``, kept while the objects in ``inputs`` are the same ones (a field
         re-assigned, e.g. another reference, computes it again)."""
         held = self._memo.get(key)
-        if held is None or len(held[0]) != len(inputs) or any(a is not b for a, b in zip(held[0], inputs)):
+        if held is None or any(a is not b for a, b in zip(held[0], inputs)):
             held = (inputs, compute())
             self._memo[key] = held
         return held[1]
