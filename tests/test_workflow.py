@@ -117,6 +117,26 @@ def test_results_folder_is_complete_and_never_overwritten(thesis_result, tmp_pat
     assert {0, 205, 254} == set(np.frombuffer(pixels, dtype=np.uint8).tolist())
 
 
+def test_a_plots_function_that_ignores_the_work_beside_still_gets_a_complete_folder(thesis_result, tmp_path):
+    from voxslam.validation import results
+
+    def plots(result, folder, beside=None):  # draws nothing, never calls beside
+        folder.mkdir()
+
+    folder = results.write_results(thesis_result, tmp_path, plots=plots)
+    assert (folder / "grid.pgm").is_file() and (folder / "grid.yaml").is_file() and (folder / "results_bag").is_dir()
+
+    calls = []
+
+    def twice(result, folder, beside):
+        beside()
+        calls.append(sorted(p.name for p in folder.parent.iterdir()))
+        beside()
+
+    folder = results.write_results(thesis_result, tmp_path / "again", plots=twice)
+    assert "grid.pgm" in calls[0] and (folder / "results_bag").is_dir()
+
+
 def test_interrupted_write_leaves_nothing(thesis_result, tmp_path, monkeypatch):
     from voxslam.validation import results
 

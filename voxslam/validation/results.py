@@ -175,8 +175,9 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         summary: text for ``summary.txt`` (default: the single-run summary table).
         plots: writes the run's figures into a folder, ``plots(result, folder, beside=work)``
             (e.g. :func:`voxslam.viz.validation.save_run_plots`), called with ``<run>/plots``;
-            it must call ``work()`` once (the map package, the navigation grid and the
-            results bag: written while a second process draws); ``None`` writes no plots.
+            it should call ``work()`` (the map package, the navigation grid and the results
+            bag: written while a second process draws; if it does not, they are written after
+            it, and never twice); ``None`` writes no plots.
             Passed in so that results stay free of plotting code.
 
     When ``metrics`` has a ``timing`` block (see
@@ -205,7 +206,12 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
         write_ply(tmp / "map.ply", map_world, "voxel map occupied cell centres, world frame (m)")
         result.map.save(tmp / "map.vxm")
 
-        def write_maps() -> None:  # the rest of the folder (while the plots are drawn, with plots)
+        maps_written = []
+
+        def write_maps() -> None:  # the rest of the folder (while the plots are drawn, with plots); once
+            if maps_written:
+                return
+            maps_written.append(True)
             package = result.map_package() if result.map_keyframes is not None else None
             if package is not None and len(package):  # what a later run localizes in (voxslam run DATA --map this-folder)
                 save_package(package, tmp / PACKAGE_FILE)
@@ -213,10 +219,9 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
             write_map_server(grid, tmp / "grid")
             write_trajectory_bag(tmp / "results_bag", anchored.stamps, anchored.poses, map_world, grid=grid)
 
-        if plots is None:
-            write_maps()
-        else:
+        if plots is not None:
             plots(result, tmp / "plots", beside=write_maps)
+        write_maps()  # a plots function that did not run it (or no plots): the folder is complete either way
         timing = metrics.get("timing")
         if isinstance(timing, dict):
             timing["writing_s"] = time.perf_counter() - started

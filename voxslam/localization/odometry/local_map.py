@@ -358,8 +358,9 @@ def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, vi
              map_int, grads):
     """Recompute the normals of map points ``which`` from map points within ``radius``; with
     ``map_int`` (one intensity per map point; empty: none) also their intensity gradients
-    (:func:`_tangent_gradient`) into ``grads``, from the same neighbours. Each point's
-    from the (unchanged) map points alone: in :data:`CHUNK` tasks on all threads."""
+    (:func:`_tangent_gradient`) into ``grads``, from the same neighbours. Each point's normal
+    comes from the (unchanged) map points alone, so the points run in :data:`CHUNK` tasks on
+    all threads."""
     inv = 1.0 / voxel
     r = int(np.ceil(radius * inv))
     rad2 = radius * radius
