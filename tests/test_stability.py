@@ -99,6 +99,18 @@ def test_same_run_twice_is_identical(frames, method):
 #: moves by a median 12 um under such jitter, but where a single colour edge (a white radiator on
 #: a grey wall, frames ~120-150) is all that fixes the along-wall axis, runs part by up to 1-2 cm. The earlier switching
 #: default (weak_axes: colour): 0.0154 m plain; 0.0201, 0.0126, 0.0168 m; 0.0367 m.
+#: Started two or three frames later instead of one: +45 % and +48 % (smooth_prior: +11.5 %, +13.8 %).
+#: Why (stop 28, lock-step runs plain vs jitter): the runs part at a few frames (126, 127, 131,
+#: 193, 197: +1-2 mm in one step), where the fine stage's cost has two minima 2-6 mm apart along
+#: the wall (frames 122, 127, 128, 138: tightly converged from the prior, the coarse result and
+#: the ground truth, they land on different ones; with the geometry alone the minimum is unique),
+#: so the coarse stage's start picks the minimum. Tried, none within 10 % on all six perturbations
+#: (3 jitters, 1-3 frames later): the intensity kernel at 0.2 / 0.3 (the four minima become one;
+#: max deviation 53 / 25 %), 0.3 then 0.1 (graduated; worse), INTENSITY_SIGMA 0.01 / 0.03 / 0.04 / 0.06,
+#: a local map of 8 / 10 / 12 keyframes (8: 0 / -4 / -12 % jittered, +3 / +52 / +57 % later) or of every
+#: frame (10 / 20), the soft prior x5 (one frame later +23 %), smoothstep
+#: blend weights (a C1 field: the minima are unique, but the along-wall slope at the cell centres
+#: goes and the camera ran 15 cm along the wall by frame 138).
 #: strict=False: chaos may land inside 10 % by chance on another machine.
 _CHAOTIC = pytest.mark.xfail(strict=False, reason="the default method is not yet stable under 10 um "
                              "input jitter or a one-frame later start (issue 13)")

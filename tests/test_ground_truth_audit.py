@@ -1,0 +1,69 @@
+"""The ground-truth audit (voxslam.validation.ground_truth_audit): the depth finds a ground
+truth that jumped, and leaves a right one alone."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import voxslam
+from voxslam.core import se3
+from voxslam.core.errors import InputError
+from voxslam.data import FrameWindow
+from voxslam.validation.ground_truth_audit import audit_ground_truth, suspect_steps
+
+GLITCH_AT = 4  #: the ground truth of frames 5.. is moved: the step 4 -> 5 jumps
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return list(voxslam.default_dataset(progress=False, limit=8))
+
+
+def _with_glitch(frames, jump: np.ndarray):
+    """The frames with the ground truth from ``GLITCH_AT + 1`` on moved by ``jump`` (4x4, in
+    the frame of camera ``GLITCH_AT + 1``): one step jumps, the later ones are unchanged."""
+    at = frames[GLITCH_AT + 1].gt_pose
+    world_jump = at @ jump @ se3.inverse(at)
+    return [f if k <= GLITCH_AT else dataclasses.replace(f, gt_pose=world_jump @ f.gt_pose)
+            for k, f in enumerate(frames)]
+
+
+def test_a_right_ground_truth_has_no_suspect_step(frames):
+    steps = audit_ground_truth(frames)
+    assert [s.index for s in steps] == list(range(len(frames) - 1))
+    assert [s.frame for s in steps] == [f.index for f in frames[:-1]]
+    assert max(s.correction_m for s in steps) < 0.01
+    assert suspect_steps(steps) == []
+
+
+def test_a_jump_of_the_ground_truth_is_found_at_its_step_and_measured(frames):
+    jump = se3.make_pose(se3.rotvec_to_matrix([0.0, np.radians(1.5), 0.0]), [0.03, -0.02, 0.01])
+    steps = audit_ground_truth(_with_glitch(frames, jump))
+    suspects = suspect_steps(steps)
+    assert [s.index for s in suspects] == [GLITCH_AT]
+    s = suspects[0]
+    # the depth moves the step back by the jump (about the camera: 3.7 cm and 1.5 deg)
+    assert s.correction_m > 0.02 and 1.0 < s.correction_deg < 2.0
+    assert s.fitness_depth > s.fitness_gt + 0.05 and s.rmse_depth_m < s.rmse_gt_m
+    right = [t for t in steps if t.index != GLITCH_AT]
+    assert max(t.correction_m for t in right) < 0.01
+
+
+def test_frames_without_ground_truth_or_too_few_frames_are_refused(frames):
+    with pytest.raises(InputError, match="no ground-truth pose"):
+        audit_ground_truth([frames[0], dataclasses.replace(frames[1], gt_pose=None)])
+    with pytest.raises(InputError, match="at least two frames"):
+        audit_ground_truth(frames[:1])
+
+
+def test_the_seven_scenes_ground_truth_jumps_at_frame_121(sevenscenes_dir):
+    """The real sequence's KinectFusion ground truth: a 3.6 cm / 1.4 deg step at 121 -> 122,
+    where the depth moves 0.7 cm (what bounds the 7-Scenes ATE of issue 13)."""
+    start = 118
+    steps = audit_ground_truth(FrameWindow(voxslam.open_dataset(sevenscenes_dir), start, start + 8))
+    suspects = suspect_steps(steps)
+    assert [start + s.index for s in suspects] == [121]
+    assert suspects[0].correction_m > 0.025 and suspects[0].fitness_gt < 0.8 < 0.95 < suspects[0].fitness_depth
