@@ -65,5 +65,22 @@ def test_the_seven_scenes_ground_truth_jumps_at_frame_121(sevenscenes_dir):
     start = 118
     steps = audit_ground_truth(FrameWindow(voxslam.open_dataset(sevenscenes_dir), start, start + 8))
     suspects = suspect_steps(steps)
-    assert [start + s.index for s in suspects] == [121]
+    assert [s.frame for s in suspects] == [121] and suspects[0].index == 121 - start
     assert suspects[0].correction_m > 0.025 and suspects[0].fitness_gt < 0.8 < 0.95 < suspects[0].fitness_depth
+
+
+def test_the_audit_plot_marks_the_suspect_steps(frames):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import to_rgba
+
+    from voxslam.viz.validation import plot_ground_truth_audit
+
+    jump = se3.make_pose(None, [0.04, 0.0, 0.0])
+    steps = audit_ground_truth(_with_glitch(frames, jump))
+    ax = plot_ground_truth_audit(steps, suspects=suspect_steps(steps))
+    red = [p for p in ax.patches if p.get_facecolor() == to_rgba("tab:red")]
+    assert len(ax.patches) == len(steps) + 1 and len(red) == 1
+    assert red[0].get_x() < GLITCH_AT < red[0].get_x() + red[0].get_width()
+    plt.close(ax.figure)

@@ -47,7 +47,8 @@ class GroundTruthStep:
 
     Attributes:
         index: position of the first frame of the pair in the audited sequence.
-        frame: that frame's ``Frame.index``.
+        frame: that frame's index in its recording (``Frame.meta["source_index"]`` for the
+            frames of a :class:`~voxslam.data.FrameWindow`, else ``Frame.index``).
         gt_step_m: length of the ground truth's relative translation (m).
         correction_m, correction_deg: how far the depth moves the ground truth's relative pose.
         fitness_gt, fitness_depth: share of frame ``index + 1``'s cells within half the ICP
@@ -93,7 +94,7 @@ def audit_ground_truth(frames: Iterable[Frame], voxel: float = AUDIT_VOXEL, max_
                              "the ground truth with the depth, give a sequence with ground truth")
         clouds.append(_cloud(frame.points, voxel, max_range))
         poses.append(np.asarray(frame.gt_pose, dtype=np.float64))
-        indices.append(int(frame.index))
+        indices.append(int((frame.meta or {}).get("source_index", frame.index)))
     if len(clouds) < 2:
         raise InputError(f"the ground-truth audit needs at least two frames, got {len(clouds)}")
     criteria = IcpConfig(max_iterations=60, relative_fitness=1e-9, relative_rmse=1e-9)

@@ -26,6 +26,7 @@ __all__ = [
     "plot_drift_per_length",
     "plot_map_error_histograms",
     "plot_fscore_vs_tau",
+    "plot_ground_truth_audit",
     "run_curves",
     "run_figures",
     "save_run_plots",
@@ -156,6 +157,28 @@ def plot_fscore_vs_tau(chamfer_result, ax=None, *, taus=None, label=""):
     ax.set_xlabel("τ [m]"), ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3), ax.legend(fontsize=8)
     ax.set_title("F-score vs tolerance")
+    return ax
+
+
+def plot_ground_truth_audit(steps, ax=None, *, suspects=(), title="the ground truth against the depth"):
+    """Per step ``k -> k+1`` of :func:`voxslam.validation.ground_truth_audit.audit_ground_truth`:
+    the ground truth's step length and how far the depth corrects it (cm), the ``suspects``
+    (:func:`~voxslam.validation.ground_truth_audit.suspect_steps`) marked in red."""
+    ax = _axes(ax, (9, 3.2))
+    frames = np.array([s.frame for s in steps])
+    ax.plot(frames, [100 * s.gt_step_m for s in steps], color=PALETTE["ground truth"], lw=1, label="ground-truth step")
+    ax.bar(frames, [100 * s.correction_m for s in steps], color="0.55", width=0.8, label="correction by the depth")
+    for s in suspects:
+        ax.bar([s.frame], [100 * s.correction_m], color="tab:red", width=0.8)
+        ax.annotate(f"{s.frame}->{s.frame + 1}: {100 * s.correction_m:.1f} cm, fitness {s.fitness_gt:.2f} -> "
+                    f"{s.fitness_depth:.2f}", (s.frame + 0.5, 100 * s.correction_m), textcoords="offset points",
+                    xytext=(8, -10), fontsize=8, color="tab:red",
+                    bbox={"boxstyle": "round,pad=0.2", "facecolor": "white", "edgecolor": "none", "alpha": 0.8})
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+    ax.set_xlabel("frame k (step k -> k+1)")
+    ax.set_ylabel("cm")
+    ax.set_title(title)
+    ax.legend(fontsize=8, loc="upper left")
     return ax
 
 
