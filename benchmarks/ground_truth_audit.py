@@ -2,9 +2,11 @@
 
 Runs :func:`voxslam.validation.ground_truth_audit.audit_ground_truth` (each consecutive
 pair of frames registered by depth alone from the ground truth's relative pose), prints the
-distribution of the corrections and the steps the depth contradicts, then the default
-method's ATE over the whole sequence and on each side of the worst step: an error of the
-ground truth at one step adds to the ATE of a method that does not make it.
+distribution of the corrections and the steps the depth contradicts, then three ATEs (SE(3)
+aligned): the ground truth corrected at those steps
+(:func:`~voxslam.validation.ground_truth_audit.corrected_ground_truth`) against the ground
+truth as given (what the jumps would cost a method that does not make them, if the ground
+truth stayed off after them), and the default method against each of the two.
 
 Usage (from the project root)::
 
@@ -25,7 +27,7 @@ import voxslam
 from voxslam import pipeline
 from voxslam.core.config import Config
 from voxslam.validation import metrics
-from voxslam.validation.ground_truth_audit import audit_ground_truth, suspect_steps
+from voxslam.validation.ground_truth_audit import audit_ground_truth, corrected_ground_truth, suspect_steps
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from map_localization import cpu_model  # noqa: E402
@@ -52,25 +54,26 @@ def main() -> None:
     steps = audit_ground_truth(frames)
     corrections = np.array([s.correction_m for s in steps])
     print(f"{Path(args.folder).name}: {len(frames)} frames, audited in {time.perf_counter() - t0:.0f} s; the depth "
-          f"corrects the ground truth's frame-to-frame motion by a median {1000 * np.median(corrections):.1f} mm "
-          f"(95th percentile {1000 * np.percentile(corrections, 95):.1f} mm)")
+          f"corrects the ground truth's frame-to-frame motion by a median {1000 * np.nanmedian(corrections):.1f} mm "
+          f"(95th percentile {1000 * np.nanpercentile(corrections, 95):.1f} mm)")
     print("step          GT step [m]  correction [m]  [deg]  fitness GT -> depth  RMSE GT -> depth [m]")
-    for k in np.argsort(corrections)[::-1][:args.top]:
+    for k in np.argsort(np.nan_to_num(corrections, nan=-1.0))[::-1][:args.top]:
         s = steps[k]
-        print(f"{s.frame:5d}->{frames[s.index + 1].index:<5d}  {s.gt_step_m:11.4f}  {s.correction_m:14.4f}  "
+        print(f"{s.frame:5d}->{s.next_frame:<5d}  {s.gt_step_m:11.4f}  {s.correction_m:14.4f}  "
               f"{s.correction_deg:5.2f}  {s.fitness_gt:7.3f} -> {s.fitness_depth:.3f}  "
               f"{s.rmse_gt_m:9.4f} -> {s.rmse_depth_m:.4f}")
+    invalid = [s for s in steps if not s.valid]
+    if invalid:
+        print(f"{len(invalid)} steps not tested (a cloud empty or too small after the crop, or no overlap): "
+              f"{', '.join(f'{s.frame}->{s.next_frame}' for s in invalid[:10])}")
     suspects = suspect_steps(steps)
-    print(f"steps the depth contradicts (correction > 2 cm and fitness +0.02): "
-          f"{', '.join(f'{s.frame}->{frames[s.index + 1].index}' for s in suspects) or 'none'}")
+    print(f"steps the depth contradicts (> 2 cm or 1 deg, fitness +0.02): "
+          f"{', '.join(f'{s.frame}->{s.next_frame}' for s in suspects) or 'none'}")
     gt = np.asarray([f.gt_pose for f in frames])
+    corrected = corrected_ground_truth(gt, suspects)
     est = pipeline.run(frames, Config(), progress=False, with_reference=False).trajectory.poses
-    line = f"default method (loop closure on): ATE {ate(est, gt):.4f} m"
-    if suspects:
-        split = suspects[0].index + 1
-        line += (f"; split at {suspects[0].frame}->{frames[split].index}: {ate(est[:split], gt[:split]):.4f} m before, "
-                 f"{ate(est[split:], gt[split:]):.4f} m after")
-    print(line)
+    print(f"ATE [m]: corrected ground truth vs as given {ate(corrected, gt):.4f}; default method (loop closure on) "
+          f"vs as given {ate(est, gt):.4f}, vs corrected {ate(est, corrected):.4f}")
 
 
 if __name__ == "__main__":

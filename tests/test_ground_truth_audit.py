@@ -12,7 +12,7 @@ import voxslam
 from voxslam.core import se3
 from voxslam.core.errors import InputError
 from voxslam.data import FrameWindow
-from voxslam.validation.ground_truth_audit import audit_ground_truth, suspect_steps
+from voxslam.validation.ground_truth_audit import audit_ground_truth, corrected_ground_truth, suspect_steps
 
 GLITCH_AT = 4  #: the ground truth of frames 5.. is moved: the step 4 -> 5 jumps
 
@@ -35,6 +35,7 @@ def test_a_right_ground_truth_has_no_suspect_step(frames):
     steps = audit_ground_truth(frames)
     assert [s.index for s in steps] == list(range(len(frames) - 1))
     assert [s.frame for s in steps] == [f.index for f in frames[:-1]]
+    assert [s.next_frame for s in steps] == [f.index for f in frames[1:]] and all(s.valid for s in steps)
     assert max(s.correction_m for s in steps) < 0.01
     assert suspect_steps(steps) == []
 
@@ -52,9 +53,39 @@ def test_a_jump_of_the_ground_truth_is_found_at_its_step_and_measured(frames):
     assert max(t.correction_m for t in right) < 0.01
 
 
+def test_a_rotation_alone_is_found_too(frames):
+    """A jump that turns the camera about its own centre moves no translation: the angle counts."""
+    steps = audit_ground_truth(_with_glitch(frames, se3.make_pose(se3.rotvec_to_matrix([np.radians(3.0), 0, 0]))))
+    suspects = suspect_steps(steps)
+    assert [s.index for s in suspects] == [GLITCH_AT]
+    assert suspects[0].correction_m < 0.02 and 2.5 < suspects[0].correction_deg < 3.5
+
+
+def test_the_corrected_ground_truth_undoes_the_jump(frames):
+    jump = se3.make_pose(se3.rotvec_to_matrix([0.0, np.radians(1.5), 0.0]), [0.03, -0.02, 0.01])
+    glitched = _with_glitch(frames, jump)
+    steps = audit_ground_truth(glitched)
+    fixed = corrected_ground_truth(np.asarray([f.gt_pose for f in glitched]), suspect_steps(steps))
+    truth = np.asarray([f.gt_pose for f in frames])
+    # the same rigid placement of the whole path as the truth: the relative poses agree to the depth's few mm
+    rel = [np.linalg.inv(a) @ b for a, b in zip(fixed, truth)]
+    assert max(np.linalg.norm(r[:3, 3] - rel[0][:3, 3]) for r in rel) < 0.01
+    np.testing.assert_array_equal(fixed[:GLITCH_AT + 1], truth[:GLITCH_AT + 1])
+
+
+def test_a_frame_the_crop_leaves_empty_is_not_tested_rather_than_agreed(frames):
+    empty = dataclasses.replace(frames[3], points=frames[3].points + np.array([0.0, 0.0, 50.0]))  # beyond the range
+    steps = audit_ground_truth(frames[:3] + [empty] + frames[4:6])
+    assert [s.valid for s in steps] == [True, True, False, False, True]
+    assert all(np.isnan(s.correction_m) for s in steps if not s.valid) and steps[2].points[1] == 0
+    assert suspect_steps(steps) == []
+
+
 def test_frames_without_ground_truth_or_too_few_frames_are_refused(frames):
     with pytest.raises(InputError, match="no ground-truth pose"):
         audit_ground_truth([frames[0], dataclasses.replace(frames[1], gt_pose=None)])
+    with pytest.raises(InputError, match="finite 4x4"):
+        audit_ground_truth([frames[0], dataclasses.replace(frames[1], gt_pose=np.full((4, 4), np.nan))])
     with pytest.raises(InputError, match="at least two frames"):
         audit_ground_truth(frames[:1])
 
@@ -66,7 +97,8 @@ def test_the_seven_scenes_ground_truth_jumps_at_frame_121(sevenscenes_dir):
     steps = audit_ground_truth(FrameWindow(voxslam.open_dataset(sevenscenes_dir), start, start + 8))
     suspects = suspect_steps(steps)
     assert [s.frame for s in suspects] == [121] and suspects[0].index == 121 - start
-    assert suspects[0].correction_m > 0.025 and suspects[0].fitness_gt < 0.8 < 0.95 < suspects[0].fitness_depth
+    assert suspects[0].next_frame == 122 and suspects[0].correction_m > 0.025
+    assert suspects[0].fitness_gt < 0.8 and suspects[0].fitness_depth > 0.95
 
 
 def test_the_audit_plot_marks_the_suspect_steps(frames):

@@ -105,7 +105,7 @@ def test_same_run_twice_is_identical(frames, method):
 #: the wall (frames 122, 127, 128, 138: tightly converged from the prior, the coarse result and
 #: the ground truth, they land on different ones; with the geometry alone the minimum is unique),
 #: so the coarse stage's start picks the minimum. Tried, none within 10 % on all six perturbations
-#: (3 jitters, 1-3 frames later): the intensity kernel at 0.2 / 0.3 (the four minima become one;
+#: (3 jitters, 1-3 frames later): the intensity kernel at 0.2 / 0.3 (0.3: one minimum at each of those four frames;
 #: max deviation 53 / 25 %), 0.3 then 0.1 (graduated; worse), INTENSITY_SIGMA 0.01 / 0.03 / 0.04 / 0.06,
 #: a local map of 8 / 10 / 12 keyframes (8: 0 / -4 / -12 % jittered, +3 / +52 / +57 % later) or of every
 #: frame (10 / 20), the soft prior x5 (one frame later +23 %), smoothstep

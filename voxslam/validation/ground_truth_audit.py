@@ -1,12 +1,18 @@
 """Does a sequence's ground truth agree with its own depth? A frame-to-frame audit.
 
 Ground truth that comes from another tracker (7-Scenes: KinectFusion) carries that tracker's
-errors, and no odometry can score below them. This asks the depth alone: for each pair of
+errors, and a method compared with it is also compared with them. This asks the depth alone: for each pair of
 consecutive frames ``k -> k+1`` frame ``k+1``'s cloud is registered onto frame ``k``'s by a
 fine point-to-plane ICP started at the ground truth's relative pose ``k_T_k+1``. Where the
 ground truth is right, the depth moves it by about its noise (millimetres) and the fit does
 not improve; where the ground truth jumped, the depth moves it back by the jump and the
 fit improves clearly (more of the frame within the inlier distance, a lower RMSE).
+
+What the audit does not say is how much a jump costs a method's ATE: the tracker that made
+the ground truth may also have come back towards its earlier map after the jump, so the
+ground truth with the jumped steps replaced by the depth's (:func:`corrected_ground_truth`)
+is one model of the truth, not the truth. On 7-Scenes the default method is no closer to it
+than to the ground truth as given (``benchmarks/ground_truth_audit.py``).
 
 Example (``../shared/data/7scenes``: the step 121 -> 122 is corrected by 3.4 cm / 1.6 deg,
 fitness 0.67 -> 0.98, where the median step is corrected by a few millimetres)::
@@ -24,40 +30,49 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..core import se3
 from ..core.config import IcpConfig
 from ..core.errors import InputError
 from ..core.frame import Frame
 from ..localization.preprocess import downsample, estimate_normals, range_filter, to_open3d
 from ..localization.registration import pose_distance, register
 
-__all__ = ["GroundTruthStep", "audit_ground_truth", "suspect_steps", "AUDIT_VOXEL", "AUDIT_MAX_DISTANCE",
-           "AUDIT_MAX_RANGE", "SUSPECT_CORRECTION"]
+__all__ = ["GroundTruthStep", "audit_ground_truth", "suspect_steps", "corrected_ground_truth", "AUDIT_VOXEL",
+           "AUDIT_MAX_DISTANCE", "AUDIT_MAX_RANGE", "SUSPECT_CORRECTION", "SUSPECT_CORRECTION_DEG"]
 
 AUDIT_VOXEL = 0.02          #: clouds are downsampled to this cell (m) before ICP (0.01 finds the same
                             #: 7-Scenes glitch, 3.50 vs 3.44 cm, at 4x the time: ~1.3 s per pair)
 AUDIT_MAX_DISTANCE = 0.05   #: ICP correspondence distance (m): wider than a glitch of a few cm
 AUDIT_MAX_RANGE = 4.0       #: range crop (m): farther Kinect depth is too noisy for a mm-level audit
-SUSPECT_CORRECTION = 0.02   #: a step the depth corrects by more than this (m) is suspect ...
+SUSPECT_CORRECTION = 0.02   #: a step the depth corrects by more than this (m) ...
+SUSPECT_CORRECTION_DEG = 1.0  #: ... or this (deg) is suspect ...
 SUSPECT_FITNESS_GAIN = 0.02  #: ... when the correction also explains this much more of the frame
 
 
 @dataclass(frozen=True)
 class GroundTruthStep:
-    """The audit of one ground-truth step ``index -> index + 1`` (positions in the sequence).
+    """The audit of one ground-truth step (a pair of consecutive frames of the sequence).
 
     Attributes:
-        index: position of the first frame of the pair in the audited sequence.
-        frame: that frame's index in its recording (``Frame.meta["source_index"]`` for the
-            frames of a :class:`~voxslam.data.FrameWindow`, else ``Frame.index``).
+        index: position of the pair's first frame in the audited sequence.
+        frame, next_frame: the two frames' indices in their recording
+            (``Frame.meta["source_index"]`` for the frames of a
+            :class:`~voxslam.data.FrameWindow` / ``FrameSelection``, else ``Frame.index``).
+        valid: the depth registration succeeded (both clouds had points, ICP found overlap);
+            when false the correction and the depth's fit are NaN: nothing was tested.
         gt_step_m: length of the ground truth's relative translation (m).
         correction_m, correction_deg: how far the depth moves the ground truth's relative pose.
-        fitness_gt, fitness_depth: share of frame ``index + 1``'s cells within half the ICP
-            distance of frame ``index``'s at the ground truth's relative pose, and after ICP.
+        fitness_gt, fitness_depth: share of the second frame's cells within half the ICP
+            distance of the first frame's at the ground truth's relative pose, and after ICP.
         rmse_gt_m, rmse_depth_m: the inlier RMSE (m) at the same two poses.
+        depth_relative: 4x4 ``first_T_second`` the depth found (the ground truth's when invalid).
+        points: the two frames' cell counts after the range crop and downsampling.
     """
 
     index: int
     frame: int
+    next_frame: int
+    valid: bool
     gt_step_m: float
     correction_m: float
     correction_deg: float
@@ -65,59 +80,103 @@ class GroundTruthStep:
     fitness_depth: float
     rmse_gt_m: float
     rmse_depth_m: float
+    depth_relative: np.ndarray
+    points: tuple[int, int]
 
 
 def _cloud(points: np.ndarray, voxel: float, max_range: float) -> np.ndarray:
     return downsample(range_filter(points, 0.0, max_range), voxel)
 
 
-def _fit(source: np.ndarray, tree: cKDTree, transform: np.ndarray, inlier: float) -> tuple[float, float]:
-    """(fitness, inlier RMSE m) of ``source`` moved by ``transform`` against the tree's points."""
+def _fit(source: np.ndarray, tree: cKDTree | None, transform: np.ndarray, inlier: float) -> tuple[float, float]:
+    """(fitness, inlier RMSE m) of ``source`` moved by ``transform`` against the tree's
+    points; NaN, NaN when either cloud is empty."""
+    if tree is None or len(source) == 0:
+        return float("nan"), float("nan")
     moved = source @ transform[:3, :3].T + transform[:3, 3]
     d, _ = tree.query(moved, distance_upper_bound=inlier)
     ok = np.isfinite(d)
     return float(ok.mean()), float(np.sqrt(np.mean(d[ok] ** 2))) if ok.any() else float("nan")
 
 
+def _ground_truth(frame: Frame, position: int) -> np.ndarray:
+    pose = frame.gt_pose
+    if pose is None:
+        raise InputError(f"frame {frame.index} (position {position}) has no ground-truth pose: the audit compares "
+                         "the ground truth with the depth, give a sequence with ground truth")
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (4, 4) or not np.isfinite(pose).all():
+        raise InputError(f"frame {frame.index} (position {position}): the ground-truth pose must be a finite 4x4 "
+                         f"world_T_sensor matrix, got {pose.shape if pose.shape != (4, 4) else 'non-finite values'}")
+    return pose
+
+
+def _rigid(transform: np.ndarray) -> np.ndarray:
+    """``transform`` with its rotation re-orthonormalized (ground truth rounded in a text file
+    is rigid only to its last printed digit)."""
+    out = transform.copy()
+    out[:3, :3] = se3.orthonormalize(out[:3, :3])
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
+
+
 def audit_ground_truth(frames: Iterable[Frame], voxel: float = AUDIT_VOXEL, max_distance: float = AUDIT_MAX_DISTANCE,
                        max_range: float = AUDIT_MAX_RANGE) -> list[GroundTruthStep]:
     """Audit every consecutive pair of ``frames`` (each with ``gt_pose``; sensor-frame points,
-    m): see the module docstring. Returns one :class:`GroundTruthStep` per pair.
+    m): see the module docstring. Returns one :class:`GroundTruthStep` per pair; a pair whose
+    clouds are empty after the ``max_range`` crop, or too small to register, is returned with
+    ``valid=False`` (nothing tested), not as agreement.
 
     Raises:
-        InputError: a frame without ground truth, or fewer than two frames.
+        InputError: a frame without a finite 4x4 ground-truth pose, or fewer than two frames.
     """
     clouds, poses, indices = [], [], []
     for position, frame in enumerate(frames):
-        if frame.gt_pose is None:
-            raise InputError(f"frame {frame.index} (position {position}) has no ground-truth pose: the audit compares "
-                             "the ground truth with the depth, give a sequence with ground truth")
+        poses.append(_ground_truth(frame, position))
         clouds.append(_cloud(frame.points, voxel, max_range))
-        poses.append(np.asarray(frame.gt_pose, dtype=np.float64))
         indices.append(int((frame.meta or {}).get("source_index", frame.index)))
     if len(clouds) < 2:
         raise InputError(f"the ground-truth audit needs at least two frames, got {len(clouds)}")
     criteria = IcpConfig(max_iterations=60, relative_fitness=1e-9, relative_rmse=1e-9)
-    steps, inlier = [], max_distance / 2
+    steps, inlier, nan = [], max_distance / 2, float("nan")
     for k in range(len(clouds) - 1):
-        target = clouds[k]
-        normals = estimate_normals(target, radius=3 * voxel)
-        tree = cKDTree(target)
-        relative = np.linalg.inv(poses[k]) @ poses[k + 1]
-        result = register(clouds[k + 1], to_open3d(target, normals), relative, max_distance, criteria, "point_to_plane")
-        depth = result.transformation if result.valid else relative
-        dist, angle = pose_distance(relative, depth)
-        fit_gt, rmse_gt = _fit(clouds[k + 1], tree, relative, inlier)
-        fit_depth, rmse_depth = _fit(clouds[k + 1], tree, depth, inlier)
-        steps.append(GroundTruthStep(k, indices[k], float(np.linalg.norm(relative[:3, 3])), dist, angle, fit_gt, fit_depth,
-                                     rmse_gt, rmse_depth))
+        source, target = clouds[k + 1], clouds[k]
+        relative = _rigid(np.linalg.inv(poses[k]) @ poses[k + 1])
+        tree = cKDTree(target) if len(target) else None
+        valid = len(source) >= 3 and len(target) >= 3
+        if valid:
+            normals = estimate_normals(target, radius=3 * voxel)
+            result = register(source, to_open3d(target, normals), relative, max_distance, criteria, "point_to_plane")
+            valid = result.valid
+        depth = result.transformation if valid else relative
+        dist, angle = pose_distance(relative, depth) if valid else (nan, nan)
+        fit_gt, rmse_gt = _fit(source, tree, relative, inlier)
+        fit_depth, rmse_depth = _fit(source, tree, depth, inlier) if valid else (nan, nan)
+        steps.append(GroundTruthStep(k, indices[k], indices[k + 1], valid, float(np.linalg.norm(relative[:3, 3])),
+                                     dist, angle, fit_gt, fit_depth, rmse_gt, rmse_depth, depth,
+                                     (len(target), len(source))))
     return steps
 
 
 def suspect_steps(steps: list[GroundTruthStep], min_correction: float = SUSPECT_CORRECTION,
+                  min_correction_deg: float = SUSPECT_CORRECTION_DEG,
                   min_fitness_gain: float = SUSPECT_FITNESS_GAIN) -> list[GroundTruthStep]:
-    """The steps whose ground truth the depth contradicts: corrected by more than
-    ``min_correction`` (m) with a fitness gain of at least ``min_fitness_gain``, largest
-    correction first."""
-    bad = [s for s in steps if s.correction_m > min_correction and s.fitness_depth - s.fitness_gt >= min_fitness_gain]
-    return sorted(bad, key=lambda s: s.correction_m, reverse=True)
+    """The steps whose ground truth the depth contradicts: a valid registration corrected the
+    step by more than ``min_correction`` (m) or ``min_correction_deg`` (deg), with a fitness
+    gain of at least ``min_fitness_gain``; largest translation correction first."""
+    bad = [s for s in steps if s.valid and (s.correction_m > min_correction or s.correction_deg > min_correction_deg)
+           and s.fitness_depth - s.fitness_gt >= min_fitness_gain]
+    return sorted(bad, key=lambda s: (s.correction_m, s.correction_deg), reverse=True)
+
+
+def corrected_ground_truth(poses: np.ndarray, steps: list[GroundTruthStep]) -> np.ndarray:
+    """(N, 4, 4) ``poses`` (the audited ground truth, in sequence order) with each of
+    ``steps`` (e.g. :func:`suspect_steps`) replaced by the depth's relative pose, every later
+    pose moved with it: one model of what the tracker that made the ground truth should have
+    reported (see the module docstring for why it is not the truth)."""
+    out = np.array(poses, dtype=np.float64)
+    for s in sorted(steps, key=lambda s: s.index):
+        k = s.index
+        move = out[k] @ s.depth_relative @ np.linalg.inv(out[k + 1])
+        out[k + 1:] = move @ out[k + 1:]
+    return out

@@ -11,6 +11,7 @@ from typing import Callable
 
 import matplotlib
 import matplotlib.pyplot as plt
+import matplotlib.ticker
 import numpy as np
 
 from ..validation import metrics as M
@@ -161,21 +162,27 @@ def plot_fscore_vs_tau(chamfer_result, ax=None, *, taus=None, label=""):
 
 
 def plot_ground_truth_audit(steps, ax=None, *, suspects=(), title="the ground truth against the depth"):
-    """Per step ``k -> k+1`` of :func:`voxslam.validation.ground_truth_audit.audit_ground_truth`:
-    the ground truth's step length and how far the depth corrects it (cm), the ``suspects``
-    (:func:`~voxslam.validation.ground_truth_audit.suspect_steps`) marked in red."""
+    """Per step of :func:`voxslam.validation.ground_truth_audit.audit_ground_truth`: the
+    ground truth's step length and how far the depth corrects it (cm), the ``suspects``
+    (:func:`~voxslam.validation.ground_truth_audit.suspect_steps`) in red, steps the depth
+    could not test (``valid`` false) as grey marks at the axis."""
     ax = _axes(ax, (9, 3.2))
     frames = np.array([s.frame for s in steps])
     ax.plot(frames, [100 * s.gt_step_m for s in steps], color=PALETTE["ground truth"], lw=1, label="ground-truth step")
-    ax.bar(frames, [100 * s.correction_m for s in steps], color="0.55", width=0.8, label="correction by the depth")
+    tested = [s for s in steps if s.valid]
+    ax.bar([s.frame for s in tested], [100 * s.correction_m for s in tested], color="0.55", width=0.8,
+           label="correction by the depth")
+    untested = [s.frame for s in steps if not s.valid]
+    if untested:
+        ax.plot(untested, np.zeros(len(untested)), "x", color="0.3", label="not tested (no overlap)")
     for s in suspects:
         ax.bar([s.frame], [100 * s.correction_m], color="tab:red", width=0.8)
-        ax.annotate(f"{s.frame}->{s.frame + 1}: {100 * s.correction_m:.1f} cm, fitness {s.fitness_gt:.2f} -> "
-                    f"{s.fitness_depth:.2f}", (s.frame + 0.5, 100 * s.correction_m), textcoords="offset points",
-                    xytext=(8, -10), fontsize=8, color="tab:red",
+        ax.annotate(f"{s.frame}->{s.next_frame}: {100 * s.correction_m:.1f} cm / {s.correction_deg:.1f} deg, "
+                    f"fitness {s.fitness_gt:.2f} -> {s.fitness_depth:.2f}", (s.frame + 0.5, 100 * s.correction_m),
+                    textcoords="offset points", xytext=(8, -10), fontsize=8, color="tab:red",
                     bbox={"boxstyle": "round,pad=0.2", "facecolor": "white", "edgecolor": "none", "alpha": 0.8})
     ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
-    ax.set_xlabel("frame k (step k -> k+1)")
+    ax.set_xlabel("frame (its step to the next)")
     ax.set_ylabel("cm")
     ax.set_title(title)
     ax.legend(fontsize=8, loc="upper left")
