@@ -1,4 +1,4 @@
-"""Does a sequence's ground truth agree with its own depth? (what bounds the 7-Scenes ATE)
+"""Does a sequence's ground truth agree with its own depth, and what do its jumps do to an ATE?
 
 Runs :func:`voxslam.validation.ground_truth_audit.audit_ground_truth` (each consecutive
 pair of frames registered by depth alone from the ground truth's relative pose), prints the

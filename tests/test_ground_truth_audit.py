@@ -12,7 +12,8 @@ import voxslam
 from voxslam.core import se3
 from voxslam.core.errors import InputError
 from voxslam.data import FrameWindow
-from voxslam.validation.ground_truth_audit import audit_ground_truth, corrected_ground_truth, suspect_steps
+from voxslam.validation.ground_truth_audit import (audit_ground_truth, corrected_ground_truth, jumped_ground_truth,
+                                                   suspect_steps)
 
 GLITCH_AT = 4  #: the ground truth of frames 5.. is moved: the step 4 -> 5 jumps
 
@@ -25,10 +26,7 @@ def frames():
 def _with_glitch(frames, jump: np.ndarray):
     """The frames with the ground truth from ``GLITCH_AT + 1`` on moved by ``jump`` (4x4, in
     the frame of camera ``GLITCH_AT + 1``): one step jumps, the later ones are unchanged."""
-    at = frames[GLITCH_AT + 1].gt_pose
-    world_jump = at @ jump @ se3.inverse(at)
-    return [f if k <= GLITCH_AT else dataclasses.replace(f, gt_pose=world_jump @ f.gt_pose)
-            for k, f in enumerate(frames)]
+    return jumped_ground_truth(frames, GLITCH_AT + 1, jump)
 
 
 def test_a_right_ground_truth_has_no_suspect_step(frames):

@@ -27,6 +27,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+import dataclasses
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -37,7 +39,8 @@ from ..core.frame import Frame
 from ..localization.preprocess import downsample, estimate_normals, range_filter, to_open3d
 from ..localization.registration import pose_distance, register
 
-__all__ = ["GroundTruthStep", "audit_ground_truth", "suspect_steps", "corrected_ground_truth", "AUDIT_VOXEL",
+__all__ = ["GroundTruthStep", "audit_ground_truth", "suspect_steps", "corrected_ground_truth", "jumped_ground_truth",
+           "AUDIT_VOXEL",
            "AUDIT_MAX_DISTANCE", "AUDIT_MAX_RANGE", "SUSPECT_CORRECTION", "SUSPECT_CORRECTION_DEG"]
 
 AUDIT_VOXEL = 0.02          #: clouds are downsampled to this cell (m) before ICP (0.01 finds the same
@@ -180,3 +183,14 @@ def corrected_ground_truth(poses: np.ndarray, steps: list[GroundTruthStep]) -> n
         move = out[k] @ s.depth_relative @ np.linalg.inv(out[k + 1])
         out[k + 1:] = move @ out[k + 1:]
     return out
+
+
+def jumped_ground_truth(frames: list[Frame], position: int, jump: np.ndarray) -> list[Frame]:
+    """``frames`` with the ground truth from ``position`` on moved by ``jump`` (4x4, in the frame
+    of camera ``position``): the step ``position - 1 -> position`` jumps, the later steps keep
+    their relative poses (what a tracker's momentary glitch does to its ground truth; for
+    teaching and testing the audit). The frames' points are shared, not copied."""
+    at = np.asarray(frames[position].gt_pose, dtype=np.float64)
+    world_jump = at @ np.asarray(jump, dtype=np.float64) @ se3.inverse(at)
+    return [f if k < position else dataclasses.replace(f, gt_pose=world_jump @ f.gt_pose)
+            for k, f in enumerate(frames)]
