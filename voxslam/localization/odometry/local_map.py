@@ -232,6 +232,23 @@ def _voxel_centroids(points, voxel, min_range, max_range, off, values):
 
 
 @nb.njit(cache=True, inline="always")
+def _gap(f, d):
+    """Distance, in cells, along one axis from a point at fraction ``f`` of its cell to the
+    cell ``d`` cells over (0 for its own cell)."""
+    if d > 0:
+        return d - f
+    if d < 0:
+        return f - d - 1.0
+    return 0.0
+
+
+#: a neighbour cell is skipped only when its nearest face is farther than the search radius
+#: by this much (cells^2): a margin over the round-off of the grid coordinates, so skipping
+#: never drops a point the distance test would keep (the results are those of the full search)
+_SKIP_MARGIN = 1e-6
+
+
+@nb.njit(cache=True, inline="always")
 def _closer(tkeys, tslot, map_pts, k, x, y, z, best, bi):
     """The map point of cell key ``k`` if it is closer to (x, y, z) than the current best
     (squared distance ``best``, slot ``bi``): returns the updated ``(best, bi)``."""
@@ -246,61 +263,85 @@ def _closer(tkeys, tslot, map_pts, k, x, y, z, best, bi):
     return best, bi
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _nearest(query, tkeys, tslot, map_pts, voxel, off, max_dist):
+    """Nearest map point of every query within the 27 cells around it (squared distance below
+    ``max_dist^2``); each query alone, on all threads (the same result at any thread count)."""
     n = query.shape[0]
     inv = 1.0 / voxel
     idx = np.full(n, -1, np.int64)
     dist2 = np.full(n, np.inf)
     md2 = max_dist * max_dist
-    for i in range(n):
-        x, y, z = query[i, 0], query[i, 1], query[i, 2]
-        ix = np.int64(np.floor(x * inv + off[0]))
-        iy = np.int64(np.floor(y * inv + off[1]))
-        iz = np.int64(np.floor(z * inv + off[2]))
-        best = md2
-        bi = -1
-        for dx in range(-1, 2):
-            for dy in range(-1, 2):
-                for dz in range(-1, 2):
-                    best, bi = _closer(tkeys, tslot, map_pts, _key(ix + dx, iy + dy, iz + dz), x, y, z,
-                                       best, bi)
-        if bi >= 0:
-            idx[i] = bi
-            dist2[i] = best
+    for task in nb.prange((n + CHUNK - 1) // CHUNK):
+        for i in range(task * CHUNK, min(n, (task + 1) * CHUNK)):
+            _nearest_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2)
     return idx, dist2
+
+
+@nb.njit(cache=True, inline="always")
+def _nearest_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2):
+    """Query ``i`` of :func:`_nearest`: writes ``idx[i]``, ``dist2[i]`` when a map point is nearer than ``md2``."""
+    x, y, z = query[i, 0], query[i, 1], query[i, 2]
+    gx, gy, gz = x * inv + off[0], y * inv + off[1], z * inv + off[2]
+    ix = np.int64(np.floor(gx))
+    iy = np.int64(np.floor(gy))
+    iz = np.int64(np.floor(gz))
+    fx, fy, fz = gx - ix, gy - iy, gz - iz
+    reach = md2 * inv * inv + _SKIP_MARGIN  # the search radius, in cells^2
+    best = md2
+    bi = -1
+    for dx in range(-1, 2):
+        ex = _gap(fx, dx) ** 2
+        for dy in range(-1, 2):
+            ey = ex + _gap(fy, dy) ** 2
+            for dz in range(-1, 2):
+                if ey + _gap(fz, dz) ** 2 > reach:  # no point of that cell can be within max_dist
+                    continue
+                best, bi = _closer(tkeys, tslot, map_pts, _key(ix + dx, iy + dy, iz + dz), x, y, z,
+                                   best, bi)
+    if bi >= 0:
+        idx[i] = bi
+        dist2[i] = best
 
 
 @nb.njit(cache=True, nogil=True)
 def _nearest_octant(query, tkeys, tslot, map_pts, voxel, off, max_dist):
     """As :func:`_nearest` over the 8 cells of the query's octant (its cell and the
     neighbours on the side of the nearer faces): finds every map point within half a
-    cell, 3.4x fewer lookups than the full 27-cell search."""
+    cell, 3.4x fewer lookups than the full 27-cell search. One thread: its clouds (the
+    coarse stage's) are small, and starting the thread pool at every call cost more than it
+    saved (2510 calls over 300 frames: 0.69 s on one thread, 1.20 s on two)."""
     n = query.shape[0]
     inv = 1.0 / voxel
     idx = np.full(n, -1, np.int64)
     dist2 = np.full(n, np.inf)
     md2 = max_dist * max_dist
     for i in range(n):
-        x, y, z = query[i, 0], query[i, 1], query[i, 2]
-        fx, fy, fz = x * inv + off[0], y * inv + off[1], z * inv + off[2]
-        ix = np.int64(np.floor(fx))
-        iy = np.int64(np.floor(fy))
-        iz = np.int64(np.floor(fz))
-        sx = 1 if fx - ix >= 0.5 else -1
-        sy = 1 if fy - iy >= 0.5 else -1
-        sz = 1 if fz - iz >= 0.5 else -1
-        best = md2
-        bi = -1
-        for a in range(2):
-            for b in range(2):
-                for c in range(2):
-                    best, bi = _closer(tkeys, tslot, map_pts, _key(ix + a * sx, iy + b * sy, iz + c * sz),
-                                       x, y, z, best, bi)
-        if bi >= 0:
-            idx[i] = bi
-            dist2[i] = best
+        _nearest_octant_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2)
     return idx, dist2
+
+
+@nb.njit(cache=True, inline="always")
+def _nearest_octant_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2):
+    """Query ``i`` of :func:`_nearest_octant` (see :func:`_nearest_one`)."""
+    x, y, z = query[i, 0], query[i, 1], query[i, 2]
+    fx, fy, fz = x * inv + off[0], y * inv + off[1], z * inv + off[2]
+    ix = np.int64(np.floor(fx))
+    iy = np.int64(np.floor(fy))
+    iz = np.int64(np.floor(fz))
+    sx = 1 if fx - ix >= 0.5 else -1
+    sy = 1 if fy - iy >= 0.5 else -1
+    sz = 1 if fz - iz >= 0.5 else -1
+    best = md2
+    bi = -1
+    for a in range(2):
+        for b in range(2):
+            for c in range(2):
+                best, bi = _closer(tkeys, tslot, map_pts, _key(ix + a * sx, iy + b * sy, iz + c * sz),
+                                   x, y, z, best, bi)
+    if bi >= 0:
+        idx[i] = bi
+        dist2[i] = best
 
 
 @nb.njit(cache=True, inline="always")
@@ -364,6 +405,7 @@ def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, vi
     inv = 1.0 / voxel
     r = int(np.ceil(radius * inv))
     rad2 = radius * radius
+    reach = rad2 * inv * inv + _SKIP_MARGIN  # the radius, in cells^2: farther cells are not looked up
     colour = map_int.shape[0] > 0
     n = which.shape[0]
     for task in nb.prange((n + CHUNK - 1) // CHUNK):
@@ -373,14 +415,20 @@ def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, vi
         for w in range(task * CHUNK, min(n, (task + 1) * CHUNK)):
             i = which[w]
             x, y, z = map_pts[i, 0], map_pts[i, 1], map_pts[i, 2]
-            ix = np.int64(np.floor(x * inv + off[0]))
-            iy = np.int64(np.floor(y * inv + off[1]))
-            iz = np.int64(np.floor(z * inv + off[2]))
+            gx, gy, gz = x * inv + off[0], y * inv + off[1], z * inv + off[2]
+            ix = np.int64(np.floor(gx))
+            iy = np.int64(np.floor(gy))
+            iz = np.int64(np.floor(gz))
+            fx, fy, fz = gx - ix, gy - iy, gz - iz
             c = 0
             sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
             for dx in range(-r, r + 1):
+                ex2 = _gap(fx, dx) ** 2
                 for dy in range(-r, r + 1):
+                    ey2 = ex2 + _gap(fy, dy) ** 2
                     for dz in range(-r, r + 1):
+                        if ey2 + _gap(fz, dz) ** 2 > reach:  # the cell lies beyond the radius
+                            continue
                         s = _lookup(tkeys, tslot, _key(ix + dx, iy + dy, iz + dz))
                         if s < 0:
                             continue
