@@ -232,6 +232,15 @@ def _voxel_centroids(points, voxel, min_range, max_range, off, values):
 
 
 @nb.njit(cache=True, inline="always")
+def _cell_of(x, y, z, inv, off):
+    """The cell ``(ix, iy, iz)`` of point ``(x, y, z)`` on the grid of cell ``1 / inv`` shifted by
+    ``off`` (cells), and the point's fractions ``(fx, fy, fz)`` in [0, 1) within it."""
+    gx, gy, gz = x * inv + off[0], y * inv + off[1], z * inv + off[2]
+    ix, iy, iz = np.int64(np.floor(gx)), np.int64(np.floor(gy)), np.int64(np.floor(gz))
+    return ix, iy, iz, gx - ix, gy - iy, gz - iz
+
+
+@nb.njit(cache=True, inline="always")
 def _gap(f, d):
     """Distance, in cells, along one axis from a point at fraction ``f`` of its cell to the
     cell ``d`` cells over (0 for its own cell)."""
@@ -263,15 +272,19 @@ def _closer(tkeys, tslot, map_pts, k, x, y, z, best, bi):
     return best, bi
 
 
+@nb.njit(cache=True, inline="always")
+def _search_outputs(n, voxel, max_dist):
+    """``(1 / voxel, max_dist^2, idx, dist2)`` of a nearest-point search over ``n`` queries:
+    ``idx`` all -1 (no match), ``dist2`` all infinite."""
+    return 1.0 / voxel, max_dist * max_dist, np.full(n, -1, np.int64), np.full(n, np.inf)
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _nearest(query, tkeys, tslot, map_pts, voxel, off, max_dist):
     """Nearest map point of every query within the 27 cells around it (squared distance below
     ``max_dist^2``); each query alone, on all threads (the same result at any thread count)."""
     n = query.shape[0]
-    inv = 1.0 / voxel
-    idx = np.full(n, -1, np.int64)
-    dist2 = np.full(n, np.inf)
-    md2 = max_dist * max_dist
+    inv, md2, idx, dist2 = _search_outputs(n, voxel, max_dist)
     for task in nb.prange((n + CHUNK - 1) // CHUNK):
         for i in range(task * CHUNK, min(n, (task + 1) * CHUNK)):
             _nearest_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2)
@@ -282,11 +295,7 @@ def _nearest(query, tkeys, tslot, map_pts, voxel, off, max_dist):
 def _nearest_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2):
     """Query ``i`` of :func:`_nearest`: writes ``idx[i]``, ``dist2[i]`` when a map point is nearer than ``md2``."""
     x, y, z = query[i, 0], query[i, 1], query[i, 2]
-    gx, gy, gz = x * inv + off[0], y * inv + off[1], z * inv + off[2]
-    ix = np.int64(np.floor(gx))
-    iy = np.int64(np.floor(gy))
-    iz = np.int64(np.floor(gz))
-    fx, fy, fz = gx - ix, gy - iy, gz - iz
+    ix, iy, iz, fx, fy, fz = _cell_of(x, y, z, inv, off)
     reach = md2 * inv * inv + _SKIP_MARGIN  # the search radius, in cells^2
     best = md2
     bi = -1
@@ -312,10 +321,7 @@ def _nearest_octant(query, tkeys, tslot, map_pts, voxel, off, max_dist):
     coarse stage's) are small, and starting the thread pool at every call cost more than it
     saved (2510 calls over 300 frames: 0.69 s on one thread, 1.20 s on two)."""
     n = query.shape[0]
-    inv = 1.0 / voxel
-    idx = np.full(n, -1, np.int64)
-    dist2 = np.full(n, np.inf)
-    md2 = max_dist * max_dist
+    inv, md2, idx, dist2 = _search_outputs(n, voxel, max_dist)
     for i in range(n):
         _nearest_octant_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2)
     return idx, dist2
@@ -325,13 +331,10 @@ def _nearest_octant(query, tkeys, tslot, map_pts, voxel, off, max_dist):
 def _nearest_octant_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2):
     """Query ``i`` of :func:`_nearest_octant` (see :func:`_nearest_one`)."""
     x, y, z = query[i, 0], query[i, 1], query[i, 2]
-    fx, fy, fz = x * inv + off[0], y * inv + off[1], z * inv + off[2]
-    ix = np.int64(np.floor(fx))
-    iy = np.int64(np.floor(fy))
-    iz = np.int64(np.floor(fz))
-    sx = 1 if fx - ix >= 0.5 else -1
-    sy = 1 if fy - iy >= 0.5 else -1
-    sz = 1 if fz - iz >= 0.5 else -1
+    ix, iy, iz, fx, fy, fz = _cell_of(x, y, z, inv, off)
+    sx = 1 if fx >= 0.5 else -1
+    sy = 1 if fy >= 0.5 else -1
+    sz = 1 if fz >= 0.5 else -1
     best = md2
     bi = -1
     for a in range(2):
@@ -415,11 +418,7 @@ def _normals(which, map_pts, tkeys, tslot, voxel, off, radius, min_neighbors, vi
         for w in range(task * CHUNK, min(n, (task + 1) * CHUNK)):
             i = which[w]
             x, y, z = map_pts[i, 0], map_pts[i, 1], map_pts[i, 2]
-            gx, gy, gz = x * inv + off[0], y * inv + off[1], z * inv + off[2]
-            ix = np.int64(np.floor(gx))
-            iy = np.int64(np.floor(gy))
-            iz = np.int64(np.floor(gz))
-            fx, fy, fz = gx - ix, gy - iy, gz - iz
+            ix, iy, iz, fx, fy, fz = _cell_of(x, y, z, inv, off)
             c = 0
             sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
             for dx in range(-r, r + 1):
