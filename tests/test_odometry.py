@@ -145,17 +145,20 @@ def test_local_map_normals_nearest_and_novelty():
     assert lmap.remove_far(np.array([0.0, 0.0, 0.0]), 1.0) > 0 and len(lmap) < n
 
 
-def test_local_map_searches_find_what_a_brute_force_search_finds():
+@pytest.mark.parametrize("origin", [0.0, 1000.0])
+def test_local_map_searches_find_what_a_brute_force_search_finds(origin):
     """The nearest-point and normal searches look up only the neighbour cells whose nearest face
-    lies within their radius: they must find every map point a search over all points finds."""
+    lies within their radius: they must find every map point a search over all points finds
+    (near the world origin and 1 km from it, where round-off in the cell fractions is larger)."""
     rng = np.random.default_rng(4)
     corner = np.vstack([np.column_stack([rng.uniform(0, 1, 3000), rng.uniform(0, 1, 3000), rng.normal(0, 0.003, 3000)]),
                         np.column_stack([rng.uniform(0, 1, 3000), rng.normal(0, 0.003, 3000), rng.uniform(0, 1, 3000)])])
-    view = np.array([0.5, 0.5, 0.5])
+    corner += origin
+    view = np.array([0.5, 0.5, 0.5]) + origin
     lmap = LocalMap(0.05, 0.1, grid_offset=GRID_OFFSET)
     lmap.insert(corner, view)
-    pts, nrm = lmap.points_view, lmap.normals_view
-    # queries on and around the surfaces, some exactly on cell faces of the shifted grid
+    pts = lmap.points_view
+    # queries on and around the surfaces, some exactly on cell corners of the shifted grid
     queries = np.vstack([corner[:400] + rng.normal(0, 0.02, (400, 3)),
                          (np.floor(corner[400:600] / 0.05 + GRID_OFFSET) - GRID_OFFSET) * 0.05])
     for max_distance in (0.03, 0.05):
@@ -163,14 +166,15 @@ def test_local_map_searches_find_what_a_brute_force_search_finds():
         d2 = ((queries[:, None, :] - pts[None, :, :]) ** 2).sum(-1)
         ref = np.where(d2.min(1) < max_distance**2, d2.argmin(1), -1)
         np.testing.assert_array_equal(idx, ref)
-        np.testing.assert_allclose(dist[idx >= 0], np.sqrt(d2.min(1))[idx >= 0], rtol=1e-12)
-    # normals: the smallest eigenvector of the covariance of all map points within the radius
-    every = lmap.points
-    for i in rng.choice(len(pts), 60, replace=False):
-        near = every[((every - pts[i]) ** 2).sum(1) <= 0.1**2]
-        w, v = np.linalg.eigh(np.cov((near - pts[i]).T, bias=True))
-        ref = v[:, 0] * np.sign(v[:, 0] @ (view - pts[i]))
-        np.testing.assert_allclose(nrm[i], ref, atol=1e-6)
+        np.testing.assert_allclose(dist[idx >= 0], np.sqrt(d2.min(1))[idx >= 0], rtol=1e-9)
+    # normals of planar cells (away from the corner's edge, where two eigenvalues are close): the
+    # smallest eigenvector of the covariance of all map points within the radius
+    every, normals, planar = lmap.points, lmap.normals, lmap.planarity > 0.5
+    for i in rng.choice(np.flatnonzero(planar), 60, replace=False):
+        near = every[((every - every[i]) ** 2).sum(1) <= 0.1**2]
+        w, v = np.linalg.eigh(np.cov((near - every[i]).T, bias=True))
+        ref = v[:, 0] * np.sign(v[:, 0] @ (view - every[i]))
+        np.testing.assert_allclose(normals[i], ref, atol=1e-6)
 
 
 def test_constant_velocity_extrapolates_and_can_be_disabled():

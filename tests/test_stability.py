@@ -111,10 +111,11 @@ def test_same_run_twice_is_identical(frames, method):
 #: frame (10 / 20), the soft prior x5 (one frame later +23 %), smoothstep
 #: blend weights (a C1 field: the minima are unique, but the along-wall slope at the cell centres
 #: goes and the camera ran 15 cm along the wall by frame 138).
-#: Stop 29: at frames 126-138 the cost's curvature along the wall (the secant of its gradient over
-#: +-5 mm) is 0.30 / 0.12 / -0.08 / 0.00 of Gauss-Newton's information (0.5-0.7 on other axes and
-#: frames): the along-wall information has no restoring force behind it (most likely the fields'
-#: slopes between noisy cells); every run swings by centimetres along the wall at frames 120-140.
+#: Stop 29: at frames 126 / 130 / 134 / 138 the cost's curvature along the wall (the secant of its
+#: gradient over +-5 mm) is 0.30 / 0.12 / -0.08 / 0.00 of Gauss-Newton's information (0.5-0.7 on
+#: other axes and frames): the along-wall information has little or no restoring force behind it
+#: (most likely the fields' slopes between noisy cells); each of the three runs measured (plain,
+#: 1 and 2 frames later) swings by centimetres along the wall at frames 120-140.
 #: Tried: the prior's position along the weakest axis where that secant is flat (jitters -4.0 /
 #: -1.2 / +2.3 %, later +18 / +31 / +45 %); photometric samples at half the cell (plain 0.0069 m,
 #: later +92 / +108 / +13 %, the fine stage 3x slower); the coarse stage's tolerance x10 (later +30 /

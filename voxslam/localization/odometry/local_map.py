@@ -10,8 +10,8 @@ as :class:`voxslam.mapping.voxelmap.VoxelMap`. All points are in the world frame
 
 The hashing kernels are compiled with numba (open addressing, linear probing, a
 splitmix64 finaliser as hash) and release the GIL, so the frame reader and the reference
-map's threads run beside them. The per-point passes of the plane field's residuals and of the
-map's normals run on all of numba's threads, in fixed tasks of
+map's threads run beside them. The per-point passes of the plane field's residuals, of the
+map's normals and of the novelty's nearest-point search run on all of numba's threads, in fixed tasks of
 :data:`CHUNK` points, each point on its own; every sum over points is then taken in point
 order on one thread, so the results are the same bits at any thread count (and the same as
 a serial loop's). They are exported for the odometry:
@@ -70,7 +70,7 @@ KERNELS = {"none": 0, "huber": 1, "tukey": 2, "cauchy": 3}
 #: ~3 % of a frame's cells); on the shifted grid quantized levels keep clear of the faces.
 GRID_OFFSET = (0.381966, 0.236068, 0.145898)
 
-#: points per task of the parallel per-point passes (:func:`_plane_field_terms`, :func:`_normals`):
+#: points per task of the parallel per-point passes (:func:`_plane_field_terms`, :func:`_normals`, :func:`_nearest`):
 #: a fixed split, so the work, not the thread count, decides the tasks
 CHUNK = 256
 
@@ -234,7 +234,8 @@ def _voxel_centroids(points, voxel, min_range, max_range, off, values):
 @nb.njit(cache=True, inline="always")
 def _cell_of(x, y, z, inv, off):
     """The cell ``(ix, iy, iz)`` of point ``(x, y, z)`` on the grid of cell ``1 / inv`` shifted by
-    ``off`` (cells), and the point's fractions ``(fx, fy, fz)`` in [0, 1) within it."""
+    ``off`` (cells), and the point's fractions ``(fx, fy, fz)`` within it, in [0, 1] (1.0 only by
+    round-off, for a point a hair below a face)."""
     gx, gy, gz = x * inv + off[0], y * inv + off[1], z * inv + off[2]
     ix, iy, iz = np.int64(np.floor(gx)), np.int64(np.floor(gy)), np.int64(np.floor(gz))
     return ix, iy, iz, gx - ix, gy - iy, gz - iz
