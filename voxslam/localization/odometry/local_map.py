@@ -286,18 +286,19 @@ def _nearest(query, tkeys, tslot, map_pts, voxel, off, max_dist):
     ``max_dist^2``); each query alone, on all threads (the same result at any thread count)."""
     n = query.shape[0]
     inv, md2, idx, dist2 = _search_outputs(n, voxel, max_dist)
+    reach = md2 * inv * inv + _SKIP_MARGIN  # the search radius, in cells^2: farther cells are not looked up
     for task in nb.prange((n + CHUNK - 1) // CHUNK):
         for i in range(task * CHUNK, min(n, (task + 1) * CHUNK)):
-            _nearest_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2)
+            _nearest_one(i, query, tkeys, tslot, map_pts, inv, off, md2, reach, idx, dist2)
     return idx, dist2
 
 
 @nb.njit(cache=True, inline="always")
-def _nearest_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2):
-    """Query ``i`` of :func:`_nearest`: writes ``idx[i]``, ``dist2[i]`` when a map point is nearer than ``md2``."""
+def _nearest_one(i, query, tkeys, tslot, map_pts, inv, off, md2, reach, idx, dist2):
+    """Query ``i`` of :func:`_nearest`: writes ``idx[i]``, ``dist2[i]`` when a map point is nearer
+    than ``md2``; neighbour cells farther than ``reach`` (cells^2) are not looked up."""
     x, y, z = query[i, 0], query[i, 1], query[i, 2]
     ix, iy, iz, fx, fy, fz = _cell_of(x, y, z, inv, off)
-    reach = md2 * inv * inv + _SKIP_MARGIN  # the search radius, in cells^2
     best = md2
     bi = -1
     for dx in range(-1, 2):
@@ -319,33 +320,27 @@ def _nearest_octant(query, tkeys, tslot, map_pts, voxel, off, max_dist):
     """As :func:`_nearest` over the 8 cells of the query's octant (its cell and the
     neighbours on the side of the nearer faces): finds every map point within half a
     cell, 3.4x fewer lookups than the full 27-cell search. One thread: its clouds (the
-    coarse stage's) are small, and starting the thread pool at every call cost more than it
-    saved (2510 calls over 300 frames: 0.69 s on one thread, 1.20 s on two)."""
+    coarse stage's) are small, and on the thread pool it ran slower (under cProfile, 2510 calls
+    over 300 frames: 0.69 s on one thread, 1.20 s on two)."""
     n = query.shape[0]
     inv, md2, idx, dist2 = _search_outputs(n, voxel, max_dist)
     for i in range(n):
-        _nearest_octant_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2)
+        x, y, z = query[i, 0], query[i, 1], query[i, 2]
+        ix, iy, iz, fx, fy, fz = _cell_of(x, y, z, inv, off)
+        sx = 1 if fx >= 0.5 else -1
+        sy = 1 if fy >= 0.5 else -1
+        sz = 1 if fz >= 0.5 else -1
+        best = md2
+        bi = -1
+        for a in range(2):
+            for b in range(2):
+                for c in range(2):
+                    best, bi = _closer(tkeys, tslot, map_pts, _key(ix + a * sx, iy + b * sy, iz + c * sz),
+                                       x, y, z, best, bi)
+        if bi >= 0:
+            idx[i] = bi
+            dist2[i] = best
     return idx, dist2
-
-
-@nb.njit(cache=True, inline="always")
-def _nearest_octant_one(i, query, tkeys, tslot, map_pts, inv, off, md2, idx, dist2):
-    """Query ``i`` of :func:`_nearest_octant` (see :func:`_nearest_one`)."""
-    x, y, z = query[i, 0], query[i, 1], query[i, 2]
-    ix, iy, iz, fx, fy, fz = _cell_of(x, y, z, inv, off)
-    sx = 1 if fx >= 0.5 else -1
-    sy = 1 if fy >= 0.5 else -1
-    sz = 1 if fz >= 0.5 else -1
-    best = md2
-    bi = -1
-    for a in range(2):
-        for b in range(2):
-            for c in range(2):
-                best, bi = _closer(tkeys, tslot, map_pts, _key(ix + a * sx, iy + b * sy, iz + c * sz),
-                                   x, y, z, best, bi)
-    if bi >= 0:
-        idx[i] = bi
-        dist2[i] = best
 
 
 @nb.njit(cache=True, inline="always")
