@@ -143,6 +143,7 @@ from ...core.sensor import axial_sigma, lateral_sigma
 from ..base import Branch, FinishResult, MapUpdate, StepResult
 from ..preprocess import downsample
 from ..registration import RegistrationResult, pose_distance
+from .image_alignment import ReferenceImage, edge_points, frame_image, image_system
 from .local_map import GRID_OFFSET, LocalMap, plane_field_system, point_to_plane_system, voxel_centroids
 from .motion import ConstantVelocity
 from .photometric import ColorKeyframes, align_weak_axes, luma
@@ -172,6 +173,9 @@ MAX_RMSE_FACTOR = 1.0  #: failure: inlier RMSE above factor x map cell
 INTENSITY_SIGMA = 0.02  #: weak_axes 'smooth': standard deviation of the photometric residual (luma in [0, 1])
 INTENSITY_SCALE = 0.1  #: weak_axes 'smooth': the photometric robust kernel's scale (luma)
 INTENSITY_KERNEL = "cauchy"  #: weak_axes 'smooth': the photometric robust kernel
+IMAGE_ALIGNMENT = True  #: weak_axes 'smooth', coloured organized frames: the fine stage adds the edge pixels' residual against the last keyframe's image
+IMAGE_SIGMA = 0.02  #: its weights: 1 / IMAGE_SIGMA^2 (luma)
+IMAGE_SCALE = 0.1  #: its Cauchy kernel's scale (luma)
 SMOOTH_PRIOR_WEIGHT = 0.01  #: weak_axes 'smooth': the soft prior's information = this x the mean eigenvalue of each block of the data's (sensor-centred) ICP information
 MIN_CONDITIONING = 0.01  #: degeneracy: translation axes whose eigenvalue of the mean n n^T of the matched normals is below this keep the motion prior (1/3 = isotropic, 0 = unconstrained)
 PHOTOMETRIC_KEYFRAMES = 3  #: photometric target: the last this many keyframes' coloured clouds
@@ -224,7 +228,7 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
                     sigma_scale: float = 0.0, anisotropic_variance: bool = False,
                     plane_field: bool = False, prior: np.ndarray | None = None,
                     prior_weight: float = 0.0, intensities: np.ndarray | None = None,
-                    damped: bool = False) -> MapRegistration:
+                    damped: bool = False, image: tuple | None = None) -> MapRegistration:
     """Robust point-to-plane ICP of a sensor-frame cloud onto a :class:`LocalMap`.
 
     Args:
@@ -252,6 +256,10 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
         damped: halve the steps from the first that reverses the previous one on (the
             intensity field's kinks make plain Gauss-Newton cycle: 6 of 330 fine stages of
             the built-in sequence's first frames stopped at the iteration cap, none damped).
+        image: with ``plane_field``, ``(points (K, 3), luma (K,), reference)``: adds the
+            photometric residuals of those sensor-frame edge pixels against the reference
+            keyframe's image (:func:`~voxslam.localization.odometry.image_alignment.image_system`,
+            weights :data:`IMAGE_SIGMA`, :data:`IMAGE_SCALE`).
     Returns:
         A :class:`MapRegistration` whose ``transformation`` is the estimated
         ``world_T_sensor`` (not a correction); fitness and RMSE refer to the last stage.
@@ -276,6 +284,9 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
                 hess, grad, _, sq, n_in = plane_field_system(points, pose, local_map, kernel, scale, variances,
                                                              map_variance, sigma_scale, lateral, intensities,
                                                              INTENSITY_SIGMA, INTENSITY_SCALE, INTENSITY_KERNEL)
+                if image is not None:
+                    h_img, g_img = image_system(image[0], image[1], pose, image[2], IMAGE_SIGMA, IMAGE_SCALE)[:2]
+                    hess, grad = hess + h_img, grad + g_img
             else:
                 query = points @ pose[:3, :3].T + pose[:3, 3]
                 idx, _ = local_map.nearest(query, max_distance, octant=True)
@@ -391,6 +402,9 @@ class LocalMapOdometry:
         #: 'smooth' (not 'smooth_prior'): the fine stage's photometric residual on coloured frames
         self._colour_field = c.weak_axes == "smooth"
         self._prior_weight = SMOOTH_PRIOR_WEIGHT if self._smooth else 0.0
+        #: the colour field's companion in image space: edge pixels against the last keyframe's image
+        self._image_alignment = self._colour_field and IMAGE_ALIGNMENT
+        self.reference: ReferenceImage | None = None  # the last keyframe's image (None: no colour / not organized)
         self.local_map = LocalMap(self.map_voxel_size, NORMAL_RADIUS_FACTOR * self.map_voxel_size,
                                   max_averaged=MAP_MAX_AVERAGED, grid_offset=self._grid_offset)
         self.motion = ConstantVelocity(c.motion_prior, 1.0 / FRAME_RATE, max_acceleration=MAX_ACCELERATION,
@@ -449,6 +463,7 @@ class LocalMapOdometry:
         self.motion.update(self.pose, stamp)
         self.keyframe_pose = self.pose.copy()
         self.color_keyframes.clear()   # the photometric keyframes were of the old place
+        self.reference = None
         self.forget_failures()
 
     def forget_failures(self) -> None:
@@ -515,6 +530,11 @@ class LocalMapOdometry:
         if self.cfg.weak_axes == "colour" and self.cfg.failure_checks and frame.colors is not None:
             self.color_keyframes.add(frame.points, frame.colors, self.pose)
 
+    def _remember_image(self, image) -> None:
+        """A keyframe's :class:`~voxslam.localization.odometry.image_alignment.FrameImage`
+        (or ``None``) becomes the photometric reference, at the keyframe's pose."""
+        self.reference = None if image is None else ReferenceImage(self.pose.copy(), image)
+
     def _photometric(self, frame: Frame, estimate: np.ndarray, weak: np.ndarray, timings: dict):
         """Align ``estimate`` along the weak axes by colour; returns (pose, moved, message)."""
         c = self.cfg
@@ -580,11 +600,13 @@ class LocalMapOdometry:
         return points, None
 
     def register(self, points: np.ndarray, prior: np.ndarray, intensities: np.ndarray | None = None,
-                 timings: dict | None = None, coarse: bool = True) -> MapRegistration:
+                 timings: dict | None = None, coarse: bool = True, edges: tuple | None = None) -> MapRegistration:
         """Register the frame cells ``points`` (sensor frame, :meth:`preprocess`) to the local
         map from ``prior`` (4x4 ``world_T_sensor``, also the soft prior's centre): the coarse
         (unless ``coarse`` is false or ``odometry.coarse_to_fine`` is off) and fine stages of
-        the module docstring. Fills ``timings["icp_coarse" / "icp_fine"]``."""
+        the module docstring; ``edges`` (``(points, luma)`` of the frame's edge pixels, sensor
+        frame) add their residuals against :attr:`reference` to the fine stage. Fills
+        ``timings["icp_coarse" / "icp_fine"]``."""
         c = self.cfg
         timings = {} if timings is None else timings
         stages = self._stages(points, coarse)
@@ -609,7 +631,8 @@ class LocalMapOdometry:
                               sigma_scale=self._sigma_scale(1.0),
                               anisotropic_variance=self._anisotropic, plane_field=self._smooth,
                               prior=prior, prior_weight=self._prior_weight, intensities=intensities,
-                              damped=self._colour_field)
+                              damped=self._colour_field,
+                              image=None if edges is None or self.reference is None else (*edges, self.reference))
         if first is not None:
             reg.iterations += first.iterations
         timings["icp_fine"] = time.perf_counter() - t0
@@ -622,6 +645,10 @@ class LocalMapOdometry:
         c = self.cfg
         t0 = time.perf_counter()
         points, intensities = self.preprocess(frame)
+        image = (frame_image(frame, luma(frame.colors))
+                 if self._image_alignment and frame.colors is not None else None)
+        edges = (edge_points(frame, image, self.min_range, self.max_range)
+                 if image is not None and self.reference is not None else None)
         timings["preprocess"] = time.perf_counter() - t0
         self.details = {"points": len(points)}
 
@@ -637,6 +664,7 @@ class LocalMapOdometry:
             self.keyframe_pose = self.pose.copy()
             self.keyframes.append(frame.index)
             self._remember_colors(frame)
+            self._remember_image(image)
             update = self._insert(points, frame.index, timings, intensities)
             return self._result(frame, Branch.INIT, timings, keyframe=True, map_update=update, novelty=1.0)
 
@@ -644,9 +672,9 @@ class LocalMapOdometry:
         if self._fixed:  # tracking in a saved map: a subset of the cells, the fine stage alone while it holds
             k = self._fixed_stride
             reg = self.register(points[::k], prior, None if intensities is None else intensities[::k], timings,
-                                coarse=self._failed_last)
+                                coarse=self._failed_last, edges=edges)
         else:
-            reg = self.register(points, prior, intensities, timings)
+            reg = self.register(points, prior, intensities, timings, edges=edges)
 
         t0 = time.perf_counter()
         rejection = self._rejection(reg, prior)
@@ -665,6 +693,7 @@ class LocalMapOdometry:
                 self.keyframe_pose = self.pose.copy()
                 self.keyframes.append(frame.index)
                 self._remember_colors(frame)
+                self._remember_image(image)
                 update = self._insert(points, frame.index, timings, intensities)
                 self._failing_since = None
                 return self._result(frame, Branch.RESET, timings, keyframe=True, map_update=update, flagged=True,
@@ -709,6 +738,7 @@ class LocalMapOdometry:
         self.keyframe_pose = self.pose.copy()
         self.keyframes.append(frame.index)
         self._remember_colors(frame)
+        self._remember_image(image)
         t0 = time.perf_counter()
         world = points @ self.pose[:3, :3].T + self.pose[:3, 3]
         novelty = self.local_map.novelty(world, NOVELTY_MATCH_FACTOR * self.map_voxel_size)
