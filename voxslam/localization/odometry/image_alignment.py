@@ -12,13 +12,15 @@ grey wall. This module adds that residual (direct RGB-D alignment in the style o
 et al. 2011 / Kerl et al. 2013, with the keyframe as reference and no occlusion test, so a
 silhouette votes):
 
-- :func:`reference_image`: a keyframe's luma image, blurred by :data:`BLUR_RADIANS` (a
-  Gaussian of that angular width, normalized over the pixels that have a point) with its
-  gradients and its coverage, and the keyframe's pinhole model (fitted to its organized cloud);
+- :func:`frame_image`: a frame's luma image, blurred by :data:`BLUR_RADIANS` (a Gaussian of
+  that angular width, normalized over the pixels that have a point) with its gradients and
+  its coverage, and the camera's pinhole model (fitted to the organized cloud); a keyframe's,
+  with its pose, is the :class:`ReferenceImage`;
 - :func:`edge_points`: the current frame's pixels where its own blurred image has a gradient
   of at least :data:`MIN_GRADIENT` (per radian), their sensor-frame points and blurred luma.
-  The selection depends on the colours alone, so moving the points (round-off, 10 um of
-  jitter) moves every residual continuously and never swaps a pixel in or out;
+  The selection depends on the colours (and the range crop) alone, so moving the points
+  (round-off, 10 um of jitter) moves every residual continuously instead of swapping pixels
+  in or out;
 - :func:`image_system`: the Gauss-Newton normal equations of ``r = I_kf(pi(kf_T_world p)) -
   I_s`` over those points, ``p = world_T_sensor s`` (Cauchy kernel, weights faded to zero
   where the keyframe's image has no coverage), in the same left-increment form as the local
@@ -34,7 +36,6 @@ from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
-from scipy import ndimage
 
 from ...core.frame import Frame
 from .local_map import CHUNK, KERNELS, _accumulate, _irls_weight, _symmetrize
@@ -46,18 +47,21 @@ __all__ = ["FrameImage", "ReferenceImage", "frame_image", "edge_points", "image_
 BLUR_RADIANS = 2.0 / 292.5
 #: edge pixels: the blurred luma changes by at least this per radian (0.1 luma over ~6 px at 292 px)
 MIN_GRADIENT = 5.0
-#: at most this many edge pixels per frame (an even stride over the selected ones)
+#: the blur's Gaussian is cut at this many standard deviations
+BLUR_TRUNCATE = 3.0
+#: about this many edge pixels per frame at most (more are thinned, see :func:`edge_points`)
 MAX_EDGE_POINTS = 4000
+_GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 #: a pinhole model fitted to an organized cloud is used when every point reprojects within this (px)
 MAX_REPROJECTION_PX = 0.5
 
 
 @dataclass(frozen=True)
 class FrameImage:
-    """A frame's blurred luma image: pinhole ``(fx, fy, cx, cy)`` (px, fitted to its
+    """A frame's blurred luma image: ``pinhole`` ``(fx, fy, cx, cy)`` (px, fitted to its
     organized cloud), the blurred luma ``image``, its gradients ``grad_u``, ``grad_v`` (luma
-    per pixel along columns / rows) and ``coverage`` (the blurred share of pixels that have
-    a point, in [0, 1]); images (height, width)."""
+    per pixel along columns / rows) and ``coverage`` (the blurred share of pixels that have a
+    point, in [0, 1]); images (height, width)."""
 
     pinhole: tuple[float, float, float, float]
     image: np.ndarray
@@ -99,28 +103,137 @@ def pinhole_from_cloud(points: np.ndarray, pixels: np.ndarray, width: int,
     return out[0][0], out[1][0], out[0][1], out[1][1]
 
 
-def frame_image(frame: Frame, intensities: np.ndarray | None) -> FrameImage | None:
+def _reprojects(points: np.ndarray, pixels: np.ndarray, width: int, pinhole, samples: int = 64) -> bool:
+    """Whether an even stride of about ``samples`` points of an organized cloud lie within
+    :data:`MAX_REPROJECTION_PX` of their pixels under ``pinhole`` (a cheap check that the
+    last frame's camera is still this one's)."""
+    sel = np.arange(0, len(points), max(1, len(points) // samples))
+    pts, pix = points[sel], pixels[sel]
+    if len(pts) == 0 or (pts[:, 2] <= 1e-6).any():
+        return False
+    fx, fy, cx, cy = pinhole
+    du = fx * pts[:, 0] / pts[:, 2] + cx - pix % width
+    dv = fy * pts[:, 1] / pts[:, 2] + cy - pix // width
+    return bool(np.abs(du).max() <= MAX_REPROJECTION_PX and np.abs(dv).max() <= MAX_REPROJECTION_PX)
+
+
+@nb.njit(cache=True, inline="always")
+def _bilinear(img, r0, c0, a, b):
+    return ((1.0 - a) * (1.0 - b) * img[r0, c0] + a * (1.0 - b) * img[r0, c0 + 1]
+            + (1.0 - a) * b * img[r0 + 1, c0] + a * b * img[r0 + 1, c0 + 1])
+
+
+@nb.njit(cache=True)
+def _scatter(pixels, values, height, width):
+    """The values of an organized cloud's points (``pixels`` flat ``row * width + col``) as
+    an image (0 where no point) and its coverage (1 where a point is); (height, width) each."""
+    img = np.zeros(height * width)
+    have = np.zeros(height * width)
+    for i in range(pixels.shape[0]):
+        img[pixels[i]] = values[i]
+        have[pixels[i]] = 1.0
+    return img.reshape(height, width), have.reshape(height, width)
+
+
+@nb.njit(cache=True, parallel=True)
+def _blur_pair(a, b, taps):
+    """Two images convolved with the separable kernel ``taps`` (odd length, centred) along
+    rows then columns, zero outside (scipy's ``mode="constant"``); each output pixel sums
+    in tap order, so the result is the same at any thread count."""
+    h, w = a.shape
+    r = (len(taps) - 1) // 2
+    ta = np.zeros((h, w))
+    tb = np.zeros((h, w))
+    for y in nb.prange(h):
+        for k in range(-r, r + 1):
+            t = taps[k + r]
+            for x in range(max(0, -k), min(w, w - k)):
+                ta[y, x] += t * a[y, x + k]
+                tb[y, x] += t * b[y, x + k]
+    oa = np.zeros((h, w))
+    ob = np.zeros((h, w))
+    for y in nb.prange(h):
+        yi = np.int64(y)  # prange's index may be unsigned: -y would wrap
+        for k in range(max(-r, -yi), min(r, h - 1 - yi) + 1):
+            t = taps[k + r]
+            for x in range(w):
+                oa[y, x] += t * ta[y + k, x]
+                ob[y, x] += t * tb[y + k, x]
+    return oa, ob
+
+
+def _gaussian_taps(sigma: float) -> np.ndarray:
+    """A normalized Gaussian of ``sigma`` (px) cut at :data:`BLUR_TRUNCATE` sigmas."""
+    r = max(1, int(np.ceil(BLUR_TRUNCATE * sigma)))
+    taps = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    return taps / taps.sum()
+
+
+@nb.njit(cache=True, parallel=True)
+def _normalized(num, den):
+    """``num / den`` (0 where ``den`` vanishes) and its gradients along rows and columns
+    (central differences, one-sided on the border rows and columns: ``np.gradient``)."""
+    h, w = num.shape
+    img = np.zeros((h, w))
+    for y in nb.prange(h):
+        for x in range(w):
+            if den[y, x] > 1e-6:
+                img[y, x] = num[y, x] / den[y, x]
+    gu = np.empty((h, w))
+    gv = np.empty((h, w))
+    for y in nb.prange(h):
+        for x in range(w):
+            if x == 0:
+                gu[y, x] = img[y, 1] - img[y, 0]
+            elif x == w - 1:
+                gu[y, x] = img[y, w - 1] - img[y, w - 2]
+            else:
+                gu[y, x] = 0.5 * (img[y, x + 1] - img[y, x - 1])
+            if y == 0:
+                gv[y, x] = img[1, x] - img[0, x]
+            elif y == h - 1:
+                gv[y, x] = img[h - 1, x] - img[h - 2, x]
+            else:
+                gv[y, x] = 0.5 * (img[y + 1, x] - img[y - 1, x])
+    return img, gu, gv
+
+
+def frame_image(frame: Frame, intensities: np.ndarray | None, pinhole=None) -> FrameImage | None:
     """The :class:`FrameImage` of ``frame`` with ``intensities`` (N,) the luma of its
-    points: blurred by a Gaussian of :data:`BLUR_RADIANS` over the pixels that have a point
-    (normalized convolution). ``None`` without colours or pixel indices, or when the cloud
-    is not a pinhole image."""
+    points, blurred by a Gaussian of :data:`BLUR_RADIANS` over the pixels that have a point
+    (normalized convolution). ``pinhole``: the camera's ``(fx, fy, cx, cy)`` (px), e.g. the
+    last frame's, reused when this frame's points reproject onto their pixels under
+    it (else fitted again). ``None`` without colours or pixel indices, or when the cloud is
+    not a pinhole image."""
     if (intensities is None or frame.pixels is None or frame.image_shape is None
-            or len(frame.pixels) != len(frame.points)):
+            or len(frame.pixels) != len(frame.points) or len(frame.points) == 0):
         return None
     h, w = frame.image_shape
-    pinhole = pinhole_from_cloud(frame.points, frame.pixels, w)
-    if pinhole is None:
-        return None
-    lum = np.zeros(h * w)
-    have = np.zeros(h * w)
-    lum[frame.pixels] = intensities
-    have[frame.pixels] = 1.0
-    sigma = BLUR_RADIANS * pinhole[0]
-    num = ndimage.gaussian_filter(lum.reshape(h, w), sigma, mode="constant")
-    coverage = ndimage.gaussian_filter(have.reshape(h, w), sigma, mode="constant")
-    image = np.where(coverage > 1e-6, num / np.maximum(coverage, 1e-6), 0.0)
-    grad_v, grad_u = np.gradient(image)
+    if pinhole is None or not _reprojects(frame.points, frame.pixels, w, pinhole):
+        pinhole = pinhole_from_cloud(frame.points, frame.pixels, w)
+        if pinhole is None:
+            return None
+    lum, have = _scatter(frame.pixels, np.ascontiguousarray(intensities, dtype=np.float64), h, w)
+    num, coverage = _blur_pair(lum, have, _gaussian_taps(BLUR_RADIANS * pinhole[0]))
+    image, grad_u, grad_v = _normalized(num, coverage)
     return FrameImage(pinhole, image, grad_u, grad_v, coverage)
+
+
+@nb.njit(cache=True)
+def _edges(points, pixels, gu, gv, cov, min_grad2, min_r2, max_r2):
+    """Indices of the points whose pixel (flat index into the images) has a squared gradient
+    of at least ``min_grad2`` (luma per pixel, squared), full coverage, and a squared range
+    in ``[min_r2, max_r2]``."""
+    keep = np.empty(points.shape[0], np.int64)
+    n = 0
+    for i in range(points.shape[0]):
+        p = pixels[i]
+        g2 = gu[p] * gu[p] + gv[p] * gv[p]
+        r2 = points[i, 0] * points[i, 0] + points[i, 1] * points[i, 1] + points[i, 2] * points[i, 2]
+        if g2 >= min_grad2 and cov[p] > 0.99 and r2 >= min_r2 and r2 <= max_r2:
+            keep[n] = i
+            n += 1
+    return keep[:n]
 
 
 def edge_points(frame: Frame, image: FrameImage, min_range: float,
@@ -128,21 +241,17 @@ def edge_points(frame: Frame, image: FrameImage, min_range: float,
     """The frame's edge pixels: ``(points (K, 3) sensor frame m, luma (K,))``, the luma from
     its blurred ``image`` (:func:`frame_image`): pixels whose blurred luma changes by at
     least :data:`MIN_GRADIENT` per radian, fully covered, within ``[min_range, max_range]``
-    (m), at most :data:`MAX_EDGE_POINTS` (an even stride)."""
-    pix = frame.pixels
-    strength = np.hypot(image.grad_u, image.grad_v).reshape(-1)[pix] * image.pinhole[0]  # luma per radian
-    rng = np.linalg.norm(frame.points, axis=1)
-    keep = np.flatnonzero((strength >= MIN_GRADIENT) & (image.coverage.reshape(-1)[pix] > 0.99)
-                          & (rng >= min_range) & (rng <= max_range))
+    (m), about :data:`MAX_EDGE_POINTS` at most (thinned by a fixed number per pixel)."""
+    min_grad = MIN_GRADIENT / image.pinhole[0]  # luma per pixel
+    keep = _edges(frame.points, frame.pixels, image.grad_u.reshape(-1), image.grad_v.reshape(-1),
+                  image.coverage.reshape(-1), min_grad * min_grad, float(min_range) ** 2, float(max_range) ** 2)
     if len(keep) > MAX_EDGE_POINTS:
-        keep = keep[np.linspace(0, len(keep) - 1, MAX_EDGE_POINTS).round().astype(np.int64)]
-    return np.ascontiguousarray(frame.points[keep]), image.image.reshape(-1)[pix[keep]]
-
-
-@nb.njit(cache=True, inline="always")
-def _bilinear(img, r0, c0, a, b):
-    return ((1.0 - a) * (1.0 - b) * img[r0, c0] + a * (1.0 - b) * img[r0, c0 + 1]
-            + (1.0 - a) * b * img[r0 + 1, c0] + a * b * img[r0 + 1, c0 + 1])
+        # thinned by a fixed per-pixel number in [0, 1) (the golden-ratio sequence) against the
+        # share to keep: one pixel more or less moves the cut by 1/MAX_EDGE_POINTS, swapping
+        # about one pixel, where an even stride over the list would shift all of them
+        rank = (frame.pixels[keep] * _GOLDEN) % 1.0
+        keep = keep[rank < MAX_EDGE_POINTS / len(keep)]
+    return np.ascontiguousarray(frame.points[keep]), image.image.reshape(-1)[frame.pixels[keep]]
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)

@@ -173,9 +173,8 @@ MAX_RMSE_FACTOR = 1.0  #: failure: inlier RMSE above factor x map cell
 INTENSITY_SIGMA = 0.02  #: weak_axes 'smooth': standard deviation of the photometric residual (luma in [0, 1])
 INTENSITY_SCALE = 0.1  #: weak_axes 'smooth': the photometric robust kernel's scale (luma)
 INTENSITY_KERNEL = "cauchy"  #: weak_axes 'smooth': the photometric robust kernel
-IMAGE_ALIGNMENT = True  #: weak_axes 'smooth', coloured organized frames: the fine stage adds the edge pixels' residual against the last keyframe's image
-IMAGE_SIGMA = 0.02  #: its weights: 1 / IMAGE_SIGMA^2 (luma)
-IMAGE_SCALE = 0.1  #: its Cauchy kernel's scale (luma)
+IMAGE_SIGMA = 0.02  #: odometry.image_alignment: the edge pixels' photometric residuals have weights: 1 / IMAGE_SIGMA^2 (luma)
+IMAGE_SCALE = 0.1  #: odometry.image_alignment: their Cauchy kernel's scale (luma)
 SMOOTH_PRIOR_WEIGHT = 0.01  #: weak_axes 'smooth': the soft prior's information = this x the mean eigenvalue of each block of the data's (sensor-centred) ICP information
 MIN_CONDITIONING = 0.01  #: degeneracy: translation axes whose eigenvalue of the mean n n^T of the matched normals is below this keep the motion prior (1/3 = isotropic, 0 = unconstrained)
 PHOTOMETRIC_KEYFRAMES = 3  #: photometric target: the last this many keyframes' coloured clouds
@@ -403,8 +402,9 @@ class LocalMapOdometry:
         self._colour_field = c.weak_axes == "smooth"
         self._prior_weight = SMOOTH_PRIOR_WEIGHT if self._smooth else 0.0
         #: the colour field's companion in image space: edge pixels against the last keyframe's image
-        self._image_alignment = self._colour_field and IMAGE_ALIGNMENT
+        self._image_alignment = self._colour_field and c.image_alignment
         self.reference: ReferenceImage | None = None  # the last keyframe's image (None: no colour / not organized)
+        self._pinhole = None  # the camera of the last frame with an image (fx, fy, cx, cy), px
         self.local_map = LocalMap(self.map_voxel_size, NORMAL_RADIUS_FACTOR * self.map_voxel_size,
                                   max_averaged=MAP_MAX_AVERAGED, grid_offset=self._grid_offset)
         self.motion = ConstantVelocity(c.motion_prior, 1.0 / FRAME_RATE, max_acceleration=MAX_ACCELERATION,
@@ -645,8 +645,10 @@ class LocalMapOdometry:
         c = self.cfg
         t0 = time.perf_counter()
         points, intensities = self.preprocess(frame)
-        image = (frame_image(frame, luma(frame.colors))
+        image = (frame_image(frame, luma(frame.colors), self._pinhole)
                  if self._image_alignment and frame.colors is not None else None)
+        if image is not None:
+            self._pinhole = image.pinhole
         edges = (edge_points(frame, image, self.min_range, self.max_range)
                  if image is not None and self.reference is not None else None)
         timings["preprocess"] = time.perf_counter() - t0

@@ -1,0 +1,107 @@
+"""The photometric residual in image space (voxslam.localization.odometry.image_alignment)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from voxslam.core import se3
+from voxslam.core.camera import PinholeIntrinsics
+from voxslam.core.frame import Frame
+from voxslam.localization.odometry.image_alignment import (ReferenceImage, edge_points, frame_image, image_system,
+                                                           pinhole_from_cloud)
+from voxslam.localization.odometry.localizer import _left_update
+
+CAMERA = PinholeIntrinsics(320, 240, 292.0, 290.0, 159.3, 120.2)  # the built-in camera, principal point off-centre
+
+
+def _organized(depth: np.ndarray, luma: np.ndarray, index: int = 0) -> Frame:
+    """A frame from a depth image (m) and a luma image, the pixels with a depth kept."""
+    cloud = CAMERA.backproject(depth).reshape(-1, 3)
+    pixels = np.flatnonzero(np.isfinite(cloud[:, 2]))
+    colours = np.repeat(luma.reshape(-1)[pixels, None], 3, axis=1)
+    return Frame(index, index / 30.0, cloud[pixels], colors=colours, pixels=pixels,
+                 image_shape=(CAMERA.height, CAMERA.width))
+
+
+def _scene():
+    """A slanted plane 1.2-1.8 m away with a smooth luma pattern (gradients below the edge
+    threshold), a bright rectangle on it (rows 20-80, columns 250-300) and a hole (no depth)."""
+    v, u = np.mgrid[0:CAMERA.height, 0:CAMERA.width].astype(np.float64)
+    depth = 1.2 + 0.6 * u / CAMERA.width + 0.1 * v / CAMERA.height
+    depth[100:120, 60:90] = np.nan
+    luma = 0.5 + 0.3 * np.sin(u / 25.0) * np.cos(v / 30.0)
+    luma[20:80, 250:300] += 0.3
+    return _organized(depth, luma)
+
+
+def test_pinhole_from_cloud_recovers_the_camera():
+    frame = _scene()
+    fx, fy, cx, cy = pinhole_from_cloud(frame.points, frame.pixels, CAMERA.width)
+    assert (fx, fy, cx, cy) == pytest.approx((CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy), abs=1e-6)
+
+
+def test_a_cloud_that_is_not_a_pinhole_image_has_no_frame_image():
+    frame = _scene()
+    shuffled = Frame(0, 0.0, frame.points, colors=frame.colors,
+                     pixels=np.random.default_rng(0).permutation(frame.pixels), image_shape=frame.image_shape)
+    assert pinhole_from_cloud(shuffled.points, shuffled.pixels, CAMERA.width) is None
+    assert frame_image(shuffled, shuffled.colors[:, 0]) is None
+    unorganized = Frame(0, 0.0, frame.points, colors=frame.colors)
+    assert frame_image(unorganized, unorganized.colors[:, 0]) is None
+    assert frame_image(frame, None) is None
+
+
+def test_edge_pixels_are_where_the_image_changes_and_fully_covered():
+    frame = _scene()
+    image = frame_image(frame, frame.colors[:, 0])
+    points, luma = edge_points(frame, image, 0.0, 10.0)
+    assert 100 < len(points) <= 4000
+    uv, _ = CAMERA.project(points)
+    col, row = uv[:, 0], uv[:, 1]
+    inside = (row > 20 - 5) & (row < 80 + 5) & (col > 250 - 5) & (col < 300 + 5)
+    away = (row > 20 + 5) & (row < 80 - 5) & (col > 250 + 5) & (col < 300 - 5)
+    assert inside.all() and not away.any()  # on the rectangle's border, not on the smooth pattern
+    lum = frame.colors[:, 0]
+    assert ((luma >= lum.min()) & (luma <= lum.max())).all()  # a blur of the frame's luma
+    flat = np.zeros_like(frame.colors[:, 0]) + 0.4
+    none, _ = edge_points(frame, frame_image(frame, flat), 0.0, 10.0)
+    assert len(none) == 0  # a uniform image has no edge
+    near, _ = edge_points(frame, image, 0.0, 1.9)
+    assert 0 < len(near) < len(points) and (np.linalg.norm(near, axis=1) <= 1.9).all()
+
+
+def test_the_gradient_is_the_derivative_of_the_cost():
+    """``g = sum J r / sigma^2`` and the cost ``sum r^2 / sigma^2`` (no kernel): central
+    differences of the cost along each left increment give ``2 g``, up to the Jacobian's
+    image gradients being interpolated central differences (a few % of the largest
+    component; a wrong sign, axis or pixel scale is off by far more)."""
+    frame = _scene()
+    reference = ReferenceImage(np.eye(4), frame_image(frame, frame.colors[:, 0]))
+    rng = np.random.default_rng(4)
+    points = frame.points[rng.choice(len(frame.points), 2000, replace=False)]
+    points = points[np.linalg.norm(points[:, :2], axis=1) < 0.25]  # off the hole and the border
+    luma = 0.5 + 0.05 * rng.standard_normal(len(points))
+    pose = se3.make_pose(se3.rotvec_to_matrix([0.004, -0.003, 0.002]), [0.006, -0.004, 0.003])
+    _, g, cost, used = image_system(points, luma, pose, reference, 0.02, 1.0, kernel="none")
+    assert used == len(points) > 100
+    step = 1e-6
+    numeric = np.empty(6)
+    for k in range(6):
+        xi = np.zeros(6)
+        xi[k] = step
+        up = image_system(points, luma, _left_update(xi) @ pose, reference, 0.02, 1.0, kernel="none")[2]
+        down = image_system(points, luma, _left_update(-xi) @ pose, reference, 0.02, 1.0, kernel="none")[2]
+        numeric[k] = (up - down) / (2 * step)
+    np.testing.assert_allclose(numeric, 2 * g, atol=0.06 * np.abs(2 * g).max())
+
+
+def test_points_off_the_reference_image_have_no_say():
+    frame = _scene()
+    reference = ReferenceImage(np.eye(4), frame_image(frame, frame.colors[:, 0]))
+    behind = np.array([[0.0, 0.0, -1.0], [0.1, 0.0, -2.0]])
+    outside = np.array([[5.0, 0.0, 1.0], [0.0, -5.0, 1.0]])
+    hole = CAMERA.backproject(np.full((CAMERA.height, CAMERA.width), 1.5))[110, 75][None]  # the hole's centre
+    for pts in (behind, outside, hole):
+        h, g, cost, used = image_system(pts, np.full(len(pts), 0.5), np.eye(4), reference, 0.02, 0.1)
+        assert used == 0 and cost == 0.0 and not h.any() and not g.any()
