@@ -39,6 +39,13 @@ def test_pinhole_from_cloud_recovers_the_camera():
     frame = _scene()
     fx, fy, cx, cy = pinhole_from_cloud(frame.points, frame.pixels, CAMERA.width)
     assert (fx, fy, cx, cy) == pytest.approx((CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy), abs=1e-6)
+    # the thesis's noise: 30 % of the points moved by N(0, 1 cm) per axis, off their rays
+    rng = np.random.default_rng(2)
+    moved = frame.points.copy()
+    hit = rng.random(len(moved)) < 0.3
+    moved[hit] += rng.normal(0.0, 0.01, (int(hit.sum()), 3))
+    fitted = pinhole_from_cloud(moved, frame.pixels, CAMERA.width)
+    assert fitted == pytest.approx((CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy), abs=0.02)
 
 
 def test_a_cloud_that_is_not_a_pinhole_image_has_no_frame_image():

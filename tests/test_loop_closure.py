@@ -335,6 +335,31 @@ def test_propagate_corrections_keeps_poses_relative_to_their_keyframe():
     np.testing.assert_allclose(out[3:], np.einsum("ij,njk->nik", fix, frames[3:]), atol=1e-12)
 
 
+def test_corrections_between_keyframes_blend_without_a_step():
+    """With the keyframes' frames given, the frames between two keyframes blend their
+    corrections by the path covered: keyframes keep their own, a uniform correction stays
+    rigid, and no frame-to-frame step exceeds the largest odometry step by much."""
+    n = 31
+    frames = np.array([se3.make_pose(se3.rotvec_to_matrix([0, 0, 0.01 * i]), [0.01 * i, 0.0, 0.0]) for i in range(n)])
+    nodes = np.repeat([0, 1, 2], [10, 10, 11])
+    starts = np.array([0, 10, 20])
+    before = frames[starts]
+    fixes = [np.eye(4), se3.make_pose(se3.rotvec_to_matrix([0, 0, 0.02]), [0.0, 0.03, 0.0]),
+             se3.make_pose(se3.rotvec_to_matrix([0, 0, 0.03]), [0.0, 0.05, 0.01])]
+    after = np.array([f @ b for f, b in zip(fixes, before)])
+    out = propagate_corrections(frames, nodes, before, after, starts)
+    np.testing.assert_allclose(out[starts], after, atol=1e-12)              # keyframes: their own correction
+    np.testing.assert_allclose(out[20:], np.einsum("ij,njk->nik", fixes[2], frames[20:]), atol=1e-12)  # after the last
+    piecewise = propagate_corrections(frames, nodes, before, after)
+    step = lambda p: np.linalg.norm(np.diff(p[:, :3, 3], axis=0), axis=1)
+    assert step(piecewise).max() > 0.03                                     # the step at keyframe 10 (3 cm)
+    assert step(out).max() < 0.01 + 0.004                                   # the odometry's 1 cm plus the blend
+    mid = out[5]                                                            # halfway: half of keyframe 1's correction
+    np.testing.assert_allclose(mid[:3, 3], 0.5 * (frames[5][:3, 3] + (fixes[1] @ frames[5])[:3, 3]), atol=1e-12)
+    rigid = propagate_corrections(frames, nodes, before, np.array([fixes[1] @ b for b in before]), starts)
+    np.testing.assert_allclose(rigid, np.einsum("ij,njk->nik", fixes[1], frames), atol=1e-12)
+
+
 def test_loop_error_and_false_loops():
     gi = se3.make_pose(se3.rotvec_to_matrix([0, 0, 0.4]), [1.0, 0.5, 0.0])
     gj = se3.make_pose(None, [0.9, 0.4, 0.1])

@@ -1,8 +1,9 @@
 """Propagating an optimised pose graph to every frame, and rebuilding the map.
 
 Every frame ``f`` is attached to the latest keyframe ``k`` at or before it; its pose
-relative to that keyframe comes from the odometry and is kept:
-``corrected_f = corrected_k @ inv(odometry_k) @ odometry_f``.
+relative to that keyframe comes from the odometry: ``corrected_k @ inv(odometry_k) @
+odometry_f``; between two keyframes the two keyframes' corrections are blended by the share
+of the path covered, so the corrected trajectory has no step at a keyframe.
 
 The map is rebuilt by inserting the same clouds the odometry inserted (its map updates),
 each re-expressed in its sensor frame and placed at its frame's corrected pose, with the
@@ -21,7 +22,7 @@ __all__ = ["propagate_corrections", "rebuild_map"]
 
 
 def propagate_corrections(frame_poses: np.ndarray, frame_nodes: np.ndarray, node_poses_before: np.ndarray,
-                          node_poses_after: np.ndarray) -> np.ndarray:
+                          node_poses_after: np.ndarray, node_frames: np.ndarray | None = None) -> np.ndarray:
     """Corrected poses of every frame from the corrections of their keyframes.
 
     Args:
@@ -30,6 +31,16 @@ def propagate_corrections(frame_poses: np.ndarray, frame_nodes: np.ndarray, node
         node_poses_before: (N, 4, 4) keyframe poses the frames were measured against
             (the odometry poses of the keyframes).
         node_poses_after: (N, 4, 4) optimised keyframe poses.
+        node_frames: (N,) the frame (position in ``frame_poses``) of each keyframe,
+            increasing. With it, a frame between keyframes ``k`` and ``k + 1`` blends the
+            two corrections: its pose under ``k``'s correction and under ``k + 1``'s,
+            interpolated (position linearly, rotation along the geodesic) by the share of
+            the odometry's path from ``k`` to ``k + 1`` it has covered (its share of the
+            frames when the path has no length). Each keyframe keeps its own correction and
+            the trajectory has no step at a keyframe (with the frame's own keyframe's
+            correction alone, the difference of two consecutive corrections, centimetres
+            after a loop, is one frame's step). Without it each frame takes its keyframe's
+            correction (``corrected_f = corrected_k @ inv(odometry_k) @ odometry_f``).
     Returns:
         (F, 4, 4) corrected poses.
     """
@@ -38,7 +49,39 @@ def propagate_corrections(frame_poses: np.ndarray, frame_nodes: np.ndarray, node
     before = np.asarray(node_poses_before, dtype=np.float64)
     after = np.asarray(node_poses_after, dtype=np.float64)
     corrections = np.einsum("nij,njk->nik", after, np.array([se3.inverse(p) for p in before]))
-    return np.einsum("fij,fjk->fik", corrections[nodes], frame_poses)
+    own = np.einsum("fij,fjk->fik", corrections[nodes], frame_poses)
+    if node_frames is None or len(corrections) < 2:
+        return own
+    starts = np.asarray(node_frames, dtype=np.int64)
+    share = _path_share(frame_poses[:, :3, 3], nodes, starts)
+    blend = share > 0.0
+    if not blend.any():
+        return own
+    idx = np.flatnonzero(blend)
+    nxt = np.einsum("fij,fjk->fik", corrections[nodes[idx] + 1], frame_poses[idx])
+    out = own.copy()
+    for i, f in enumerate(idx):
+        a, b, w = own[f], nxt[i], share[f]
+        rot = a[:3, :3] @ se3.rotvec_to_matrix(w * se3.matrix_to_rotvec(a[:3, :3].T @ b[:3, :3]))
+        out[f] = se3.make_pose(se3.orthonormalize(rot), (1.0 - w) * a[:3, 3] + w * b[:3, 3])
+    return out
+
+
+def _path_share(positions: np.ndarray, nodes: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """(F,) how far each frame has come from its keyframe towards the next one: its share of
+    the odometry's path length between them, in [0, 1) (0 at a keyframe, before the first
+    and after the last; the share of frames when the path has no length)."""
+    share = np.zeros(len(positions))
+    steps = np.r_[0.0, np.linalg.norm(np.diff(positions, axis=0), axis=1)]
+    arc = np.cumsum(steps)
+    for k in range(len(starts) - 1):
+        a, b = starts[k], starts[k + 1]
+        inside = np.flatnonzero((nodes == k) & (np.arange(len(positions)) > a) & (np.arange(len(positions)) < b))
+        if len(inside) == 0:
+            continue
+        length = arc[b] - arc[a]
+        share[inside] = (arc[inside] - arc[a]) / length if length > 1e-9 else (inside - a) / (b - a)
+    return np.clip(share, 0.0, 1.0)
 
 
 def rebuild_map(updates: list[tuple[int, np.ndarray]], poses: np.ndarray, map_config,

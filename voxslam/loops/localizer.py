@@ -22,8 +22,9 @@ leaves it untouched: ``step`` delegates to it, then
    each returned pose is ``corrected_node @ inv(odometry_node) @ odometry_frame``). With
    ``"end"`` the returned per-frame poses are the base's and the graph is optimised once,
    in :meth:`finish`. Both end with a final optimisation in :meth:`finish`;
-4. **correction** (:meth:`finish`): every frame's pose follows its keyframe
-   (:func:`.correction.propagate_corrections`). :meth:`finish` returns a
+4. **correction** (:meth:`finish`): every frame's pose follows its keyframe, blended with
+   the next keyframe's correction by the share of the path between them covered (no step at
+   a keyframe; :func:`.correction.propagate_corrections`). :meth:`finish` returns a
    :class:`~voxslam.localization.base.FinishResult`: the corrected per-frame ``poses``,
    ``rebuild_map`` (some loop was accepted: the pipeline, which owns the voxel map and kept
    the map updates because :attr:`LoopClosingLocalizer.corrects_poses` is true, rebuilds it
@@ -252,7 +253,7 @@ class LoopClosingLocalizer:
         # frames before the first node (unusable first frames) follow node 0, the fixed reference
         frame_nodes = np.maximum(np.array(self._frame_node, dtype=np.int64), 0)
         if n_loops and len(odometry) and node_pos:
-            corrected = propagate_corrections(odometry, frame_nodes, graph_before, node_after)
+            corrected = propagate_corrections(odometry, frame_nodes, graph_before, node_after, np.array(node_pos))
         else:
             corrected = odometry.copy()
         n_accepted = sum(r.status == LoopStatus.ACCEPTED for r in self.loops)

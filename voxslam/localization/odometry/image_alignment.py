@@ -52,8 +52,10 @@ BLUR_TRUNCATE = 3.0
 #: about this many edge pixels per frame at most (more are thinned, see :func:`edge_points`)
 MAX_EDGE_POINTS = 4000
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
-#: a pinhole model fitted to an organized cloud is used when every point reprojects within this (px)
+#: a pinhole model fits an organized cloud when at least MIN_PINHOLE_SHARE of its points
+#: reproject within MAX_REPROJECTION_PX (px) of their pixels
 MAX_REPROJECTION_PX = 0.5
+MIN_PINHOLE_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -84,29 +86,40 @@ def pinhole_from_cloud(points: np.ndarray, pixels: np.ndarray, width: int,
     """``(fx, fy, cx, cy)`` (px) of the pinhole camera that produced an organized cloud
     (``points`` (N, 3) sensor frame, ``pixels`` (N,) flat ``row * width + col``): least
     squares of ``col = fx x / z + cx`` and ``row = fy y / z + cy`` over an even stride of
-    about ``samples`` points. ``None`` when the cloud is not a pinhole image (one of them
-    reprojects more than :data:`MAX_REPROJECTION_PX` off)."""
+    about ``samples`` points, refitted twice on the points within
+    :data:`MAX_REPROJECTION_PX` (a point moved off its ray, e.g. by the thesis's noise, is
+    left out). ``None`` when the cloud is not a pinhole image (fewer than
+    :data:`MIN_PINHOLE_SHARE` of the points reproject that close)."""
     sel = np.arange(0, len(points), max(1, len(points) // samples))
     pts, pix = points[sel], pixels[sel]
-    z = pts[:, 2]
-    ok = z > 1e-6
+    ok = pts[:, 2] > 1e-6
     if ok.sum() < 100:
         return None
-    out = []
-    for x, t in ((pts[ok, 0] / z[ok], pix[ok] % width), (pts[ok, 1] / z[ok], pix[ok] // width)):
-        design = np.column_stack([x, np.ones_like(x)])
-        t = t.astype(np.float64)
-        (f, c), *_ = np.linalg.lstsq(design, t, rcond=None)
-        if not (np.isfinite(f) and f > 0) or np.abs(design @ (f, c) - t).max() > MAX_REPROJECTION_PX:
+    pts, pix = pts[ok], pix[ok]
+    ray = np.column_stack([pts[:, 0] / pts[:, 2], pts[:, 1] / pts[:, 2]])
+    target = np.column_stack([pix % width, pix // width]).astype(np.float64)
+    use = np.ones(len(pts), dtype=bool)
+    for _ in range(3):
+        if use.sum() < 3:
             return None
-        out.append((float(f), float(c)))
-    return out[0][0], out[1][0], out[0][1], out[1][1]
+        model = []
+        for axis in (0, 1):
+            design = np.column_stack([ray[use, axis], np.ones(int(use.sum()))])
+            (f, c), *_ = np.linalg.lstsq(design, target[use, axis], rcond=None)
+            model.append((float(f), float(c)))
+        if not all(np.isfinite(f) and f > 0 for f, _ in model):
+            return None
+        off = np.abs(ray * [model[0][0], model[1][0]] + [model[0][1], model[1][1]] - target).max(axis=1)
+        use = off <= MAX_REPROJECTION_PX
+    if use.mean() < MIN_PINHOLE_SHARE:
+        return None
+    return model[0][0], model[1][0], model[0][1], model[1][1]
 
 
 def _reprojects(points: np.ndarray, pixels: np.ndarray, width: int, pinhole, samples: int = 64) -> bool:
-    """Whether an even stride of about ``samples`` points of an organized cloud lie within
-    :data:`MAX_REPROJECTION_PX` of their pixels under ``pinhole`` (a cheap check that the
-    last frame's camera is still this one's)."""
+    """Whether at least :data:`MIN_PINHOLE_SHARE` of an even stride of about ``samples``
+    points of an organized cloud lie within :data:`MAX_REPROJECTION_PX` of their pixels under
+    ``pinhole`` (a cheap check that the last frame's camera is still this one's)."""
     sel = np.arange(0, len(points), max(1, len(points) // samples))
     pts, pix = points[sel], pixels[sel]
     if len(pts) == 0 or (pts[:, 2] <= 1e-6).any():
@@ -114,13 +127,7 @@ def _reprojects(points: np.ndarray, pixels: np.ndarray, width: int, pinhole, sam
     fx, fy, cx, cy = pinhole
     du = fx * pts[:, 0] / pts[:, 2] + cx - pix % width
     dv = fy * pts[:, 1] / pts[:, 2] + cy - pix // width
-    return bool(np.abs(du).max() <= MAX_REPROJECTION_PX and np.abs(dv).max() <= MAX_REPROJECTION_PX)
-
-
-@nb.njit(cache=True, inline="always")
-def _bilinear(img, r0, c0, a, b):
-    return ((1.0 - a) * (1.0 - b) * img[r0, c0] + a * (1.0 - b) * img[r0, c0 + 1]
-            + (1.0 - a) * b * img[r0 + 1, c0] + a * b * img[r0 + 1, c0 + 1])
+    return bool(np.mean((np.abs(du) <= MAX_REPROJECTION_PX) & (np.abs(dv) <= MAX_REPROJECTION_PX)) >= MIN_PINHOLE_SHARE)
 
 
 @nb.njit(cache=True)
@@ -252,6 +259,13 @@ def edge_points(frame: Frame, image: FrameImage, min_range: float,
         rank = (frame.pixels[keep] * _GOLDEN) % 1.0
         keep = keep[rank < MAX_EDGE_POINTS / len(keep)]
     return np.ascontiguousarray(frame.points[keep]), image.image.reshape(-1)[frame.pixels[keep]]
+
+
+@nb.njit(cache=True, inline="always")
+def _bilinear(img, r0, c0, a, b):
+    """``img`` at row ``r0 + b``, column ``c0 + a`` (``a, b`` in [0, 1)), bilinearly."""
+    return ((1.0 - a) * (1.0 - b) * img[r0, c0] + a * (1.0 - b) * img[r0, c0 + 1]
+            + (1.0 - a) * b * img[r0 + 1, c0] + a * b * img[r0 + 1, c0 + 1])
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)

@@ -106,7 +106,16 @@ ATE 0.0154 m plain, 0.0201 / 0.0126 m with 10 um jitter, 0.0367 m started one fr
   misaligned checker differs by 0.4 in luma; ``tests/test_photometric.py``: ATE 0.52 m,
   Cauchy 0.012 m). The kinks of the blended field make plain Gauss-Newton cycle, so its
   steps are halved from the first reversal on (``damped``). ``smooth_prior`` is the same
-  without the colour.
+  without the colour;
+- with coloured organized frames (a pinhole image: pixel indices and colours; on by
+  ``odometry.image_alignment``) the fine stage also has a **photometric residual in image
+  space** (:mod:`voxslam.localization.odometry.image_alignment`): the frame's edge pixels
+  (where its blurred luma changes) warped into the last keyframe's blurred image. The
+  intensity field compares colours on one surface, so a silhouette (a white radiator in
+  front of a grey wall, the camera sliding along it: frames ~120-150 of the built-in
+  sequence) tells it nothing: its cost there is flat to within noise over +-3 cm along the
+  wall. In image space a radiator pixel pushed past the edge lands on the wall; no occlusion
+  test drops it, the Cauchy kernel bounds it.
 
 Measured on an AMD EPYC (working checkout, two runs at a time on 2 cores, loop closure on;
 ``benchmarks/suite.py`` computes the same metrics): simulator seeds 0-2, clean / thesis noise /
@@ -645,8 +654,10 @@ class LocalMapOdometry:
         c = self.cfg
         t0 = time.perf_counter()
         points, intensities = self.preprocess(frame)
+        # (tracking in a saved map without update_map decides no keyframe: no reference to align to)
         image = (frame_image(frame, luma(frame.colors), self._pinhole)
-                 if self._image_alignment and frame.colors is not None else None)
+                 if self._image_alignment and frame.colors is not None
+                 and not (self._fixed and self._extend_above is None) else None)
         if image is not None:
             self._pinhole = image.pinhole
         edges = (edge_points(frame, image, self.min_range, self.max_range)
