@@ -53,7 +53,6 @@ odometry:
   max_correction: 0.1
   max_correction_deg: 5.0
   weak_axes: smooth
-  image_alignment: true
   reset_after_s: 0.5
 loop_closure:
   enabled: true

@@ -112,3 +112,29 @@ def test_points_off_the_reference_image_have_no_say():
     for pts in (behind, outside, hole):
         h, g, cost, used = image_system(pts, np.full(len(pts), 0.5), np.eye(4), reference, 0.02, 0.1)
         assert used == 0 and cost == 0.0 and not h.any() and not g.any()
+
+
+def test_the_silhouette_holds_the_axis_along_the_wall(monkeypatch):
+    """The built-in sequence's frames 110-160: the camera slides along a grey wall at
+    0.6-0.8 m/s past a white radiator, whose silhouette is all that fixes the axis along the
+    wall (the local map's plane and intensity fields are flat along it to within noise).
+    With the image-space residual the odometry's steps there follow the slide (measured on an
+    AMD EPYC: step errors 0.9 mm RMS, 2.1 mm at most), without it they do not (2.7 mm, 9.0 mm)."""
+    import voxslam
+    from voxslam.core.config import Config
+    from voxslam.localization.odometry import LocalMapOdometry, localizer
+
+    frames = list(voxslam.default_dataset(progress=False, limit=161))
+    gt = np.array([f.gt_pose for f in frames])
+
+    def step_errors(image_alignment: bool) -> np.ndarray:
+        monkeypatch.setattr(localizer, "IMAGE_ALIGNMENT", image_alignment)
+        odo = LocalMapOdometry(Config())
+        est = np.array([odo.step(f).pose for f in frames])
+        return np.array([np.linalg.norm((se3.inverse(se3.inverse(gt[i]) @ gt[i + 1])
+                                         @ (se3.inverse(est[i]) @ est[i + 1]))[:3, 3]) for i in range(110, 160)])
+
+    with_image, without = step_errors(True), step_errors(False)
+    rms = lambda e: float(np.sqrt(np.mean(e ** 2)))
+    assert rms(with_image) < 0.5 * rms(without), (rms(with_image), rms(without))
+    assert with_image.max() < 0.5 * without.max(), (with_image.max(), without.max())

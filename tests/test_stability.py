@@ -12,8 +12,8 @@ camera looks from room A through the door into room B), the default method
 and each perturbed run's ATE must lie within 10 % of the plain run's. A method whose
 result flips with round-off would fail here even when its average accuracy is good. The
 default method (``odometry.weak_axes: smooth``: a registration continuous in the input, with
-the local map's intensity field) does not pass yet (xfail below); its variant without the
-colour, ``smooth_prior``, does.
+the local map's intensity field and the edge pixels' residual against the previous frame's image)
+passes, and so does its variant without the colour, ``smooth_prior``.
 """
 
 from __future__ import annotations
@@ -92,45 +92,28 @@ def test_same_run_twice_is_identical(frames, method):
     np.testing.assert_array_equal(again, plain[0])
 
 
-#: Not met yet (issue 13 stays open): measured on this prefix (1 thread, AMD EPYC), the plain
-#: run's ATE was 0.0120 m, with 10 um of input jitter (seeds 13, 14, 15) 0.0126 (+5 %), 0.0125
-#: (+4 %) and 0.0132 m (+10 %), started one frame later 0.0138 m (+15 %); with a Tukey kernel
-#: on the colour instead of the Cauchy: 0.0094 m; 0.0155, 0.0142, 0.0124 m; 0.0188 m. One step
-#: moves by a median 12 um under such jitter, but where a single colour edge (a white radiator on
-#: a grey wall, frames ~120-150) is all that fixes the along-wall axis, runs part by up to 1-2 cm. The earlier switching
-#: default (weak_axes: colour): 0.0154 m plain; 0.0201, 0.0126, 0.0168 m; 0.0367 m.
-#: Started two or three frames later instead of one: +45 % and +48 % (smooth_prior: +11.5 %, +13.8 %).
-#: Why (stop 28, lock-step runs plain vs jitter): the runs part at a few frames (126, 127, 131,
-#: 193, 197: +1-2 mm in one step), where the fine stage's cost has two minima 2-6 mm apart along
-#: the wall (frames 122, 127, 128, 138: tightly converged from the prior, the coarse result and
-#: the ground truth, they land on different ones; with the geometry alone the minimum is unique),
-#: so the coarse stage's start picks the minimum. Tried, none within 10 % on all six perturbations
-#: (3 jitters, 1-3 frames later): the intensity kernel at 0.2 / 0.3 (0.3: one minimum at each of those four frames;
-#: max deviation 53 / 25 %), 0.3 then 0.1 (graduated; worse), INTENSITY_SIGMA 0.01 / 0.03 / 0.04 / 0.06,
-#: a local map of 8 / 10 / 12 keyframes (8: 0 / -4 / -12 % jittered, +3 / +52 / +57 % later) or of every
-#: frame (10 / 20), the soft prior x5 (one frame later +23 %), smoothstep
-#: blend weights (a C1 field: the minima are unique, but the along-wall slope at the cell centres
-#: goes and the camera ran 15 cm along the wall by frame 138).
-#: Stop 29: at frames 126 / 130 / 134 / 138 the cost's curvature along the wall (the secant of its
-#: gradient over +-5 mm) is 0.30 / 0.12 / -0.08 / 0.00 of Gauss-Newton's information (0.5-0.7 on
-#: other axes and frames): the along-wall information has little or no restoring force behind it
-#: (most likely the fields' slopes between noisy cells); each of the three runs measured (plain,
-#: 1 and 2 frames later) swings by centimetres along the wall at frames 120-140.
-#: Tried: the prior's position along the weakest axis where that secant is flat (jitters -4.0 /
-#: -1.2 / +2.3 %, later +18 / +31 / +45 %); photometric samples at half the cell (plain 0.0069 m,
-#: later +92 / +108 / +13 %, the fine stage 3x slower); the coarse stage's tolerance x10 (later +30 /
-#: +114 / +18 %); no coarse stage (one frame later +209 %).
-#: strict=False: chaos may land inside 10 % by chance on another machine.
-_CHAOTIC = pytest.mark.xfail(strict=False, reason="the default method is not yet stable under 10 um "
-                             "input jitter or a one-frame later start (issue 13)")
+#: Measured (AMD EPYC, 1 thread) with the image-space photometric residual (localizer.IMAGE_ALIGNMENT):
+#: plain 0.0087 m; 10 um jitter (seeds 13, 14, 15) +3.4 / +5.0 / -0.9 %; started one, two, three
+#: frames later +7.7 / +4.0 / +2.6 %. Without it (stop 29): plain 0.0120 m, +5 / +4 / +10 %, +15 / +45 / +48 %:
+#: at frames ~120-150 (a white radiator on a grey wall, the camera sliding along it at 0.7-0.8 m/s)
+#: the local map's plane and intensity fields leave the along-wall axis free (their cost is flat to
+#: within noise over +-3 cm there: the radiator's front and the wall behind it are each uniform, and
+#: a point pushed past the radiator's edge leaves the radiator's cells instead of reaching a grey
+#: one), so each run settled wherever the noise balanced and the runs parted by 1-3 cm. Warped
+#: into the previous frame's image, a radiator pixel pushed past the edge lands on the wall: the
+#: silhouette holds the axis. Tried before that, none within 10 % on all six perturbations: the
+#: intensity kernel at 0.2 / 0.3, INTENSITY_SIGMA 0.01-0.06, a local map of 8-12 keyframes or of
+#: every frame, the soft prior x5, smoothstep blend weights, the prior's position along the
+#: weakest axis where the cost's secant is flat, photometric samples at half the cell, the coarse
+#: stage's tolerance x10, no coarse stage.
 
 
 #: smooth_prior, measured the same way (on an AMD EPYC): plain 0.0095 m; 10 um jitter
 #: (seeds 13, 14, 15) 0.0098, 0.0102, 0.0100 m; one frame later 0.0090 m (all within 7.4 %).
 @pytest.mark.parametrize("method, perturbation", [
     ("default", "two_threads"),
-    pytest.param("default", "input_jitter_10um", marks=_CHAOTIC),
-    pytest.param("default", "start_one_frame_later", marks=_CHAOTIC),
+    ("default", "input_jitter_10um"),
+    ("default", "start_one_frame_later"),
     ("smooth_prior", "two_threads"),
     ("smooth_prior", "input_jitter_10um"),
     ("smooth_prior", "start_one_frame_later"),

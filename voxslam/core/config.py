@@ -213,10 +213,6 @@ class OdometryConfig:
                            "photometric residual against the local map's intensity field hold them; 'smooth_prior': "
                            "the same without the colour (see voxslam.localization.odometry.localizer)",
                            choices=("colour", "prior", "smooth", "smooth_prior"))
-    image_alignment: bool = param(True, "weak_axes 'smooth' with coloured organized frames (a pinhole image): the "
-                                  "fine stage adds the photometric residual of the frame's edge pixels against the last "
-                                  "keyframe's blurred image, which sees silhouettes (a box against a wall) that the "
-                                  "local map's intensity field cannot (voxslam.localization.odometry.image_alignment)")
     reset_after_s: float = param(0.5, "lost: after this long without an accepted registration (s) the local map "
                                  "restarts at the predicted pose; 0 = never", lo=0.0, hi=3600.0)
 

@@ -1,4 +1,4 @@
-"""Photometric alignment in image space: the current frame's edge pixels against the last keyframe's image.
+"""Photometric alignment in image space: the current frame's edge pixels against the previous frame's image.
 
 The local map's intensity field (:func:`~voxslam.localization.odometry.local_map.plane_field_system`)
 compares a point's luma with the map's colour *on the surface the point lies on*. Where the
@@ -7,24 +7,30 @@ while the camera slides along it: the radiator's front and the wall behind it ar
 a point pushed past the radiator's edge leaves the radiator's cells instead of reaching a
 grey one), that field has nothing to say: on the built-in sequence's frames 126-134 its cost
 is flat to within noise over +-3 cm along the wall. In image space the same shift is plain to
-see: warped into the keyframe's image, a radiator pixel pushed past the edge lands on the
+see: warped into an earlier frame's image, a radiator pixel pushed past the edge lands on the
 grey wall. This module adds that residual (direct RGB-D alignment in the style of Steinbruecker
-et al. 2011 / Kerl et al. 2013, with the keyframe as reference and no occlusion test, so a
-silhouette votes):
+et al. 2011 / Kerl et al. 2013; a point in front of what the reference saw keeps its say, so a
+silhouette votes, one behind it is hidden there and fades out). The reference is the last
+registered frame, not the last keyframe: both images are blurred by the same number of
+pixels, so a near surface, whose image grows as the camera approaches, is blurred over less
+of itself in the later view, and the cost prefers the pose that undoes the growth (seed 1's
+frame 272, through a door past a jamb 0.8 m away, keyframe one frame back: the edge pixels
+within 1.5 m put the minimum along the viewing direction 6 mm or more short of the true
+pose, those beyond 3 m at it). A frame's baseline is a few centimetres at most.
 
 - :func:`frame_image`: a frame's luma image, blurred by :data:`BLUR_RADIANS` (a Gaussian of
   that angular width, normalized over the pixels that have a point) with its gradients and
-  its coverage, and the camera's pinhole model (fitted to the organized cloud); a keyframe's,
-  with its pose, is the :class:`ReferenceImage`;
+  its coverage and its depth, and the camera's pinhole model (fitted to the organized cloud);
+  a registered frame's, with its pose, is the :class:`ReferenceImage`;
 - :func:`edge_points`: the current frame's pixels where its own blurred image has a gradient
   of at least :data:`MIN_GRADIENT` (per radian), their sensor-frame points and blurred luma.
   The selection depends on the colours (and the range crop) alone, so moving the points
   (round-off, 10 um of jitter) moves every residual continuously instead of swapping pixels
   in or out;
-- :func:`image_system`: the Gauss-Newton normal equations of ``r = I_kf(pi(kf_T_world p)) -
+- :func:`image_system`: the Gauss-Newton normal equations of ``r = I_ref(pi(ref_T_world p)) -
   I_s`` over those points, ``p = world_T_sensor s`` (Cauchy kernel, weights faded to zero
-  where the keyframe's image has no coverage), in the same left-increment form as the local
-  map's systems, so the two add.
+  where the reference image has no coverage or the point is hidden behind what it saw), in
+  the same left-increment form as the local map's systems, so the two add.
 
 All images are ``(height, width)`` arrays indexed ``[row, col]``; pixel coordinates ``u``
 (column) and ``v`` (row) are pixel centres; points are in metres.
@@ -51,6 +57,11 @@ MIN_GRADIENT = 5.0
 BLUR_TRUNCATE = 3.0
 #: about this many edge pixels per frame at most (more are thinned, see :func:`edge_points`)
 MAX_EDGE_POINTS = 4000
+#: a point more than this (m) plus 3 sigma of the depth noise behind the reference's depth at its
+#: pixel is hidden in the reference (the background a near edge uncovered as the camera moved):
+#: its weight fades to zero over as much again. A point in front of the reference's surface
+#: keeps its say: the reference saw through where it is (a silhouette's evidence)
+OCCLUSION_M = 0.02
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 #: a pinhole model fits an organized cloud when at least MIN_PINHOLE_SHARE of its points
 #: reproject within MAX_REPROJECTION_PX (px) of their pixels
@@ -62,20 +73,22 @@ MIN_PINHOLE_SHARE = 0.5
 class FrameImage:
     """A frame's blurred luma image: ``pinhole`` ``(fx, fy, cx, cy)`` (px, fitted to its
     organized cloud), the blurred luma ``image``, its gradients ``grad_u``, ``grad_v`` (luma
-    per pixel along columns / rows) and ``coverage`` (the blurred share of pixels that have a
-    point, in [0, 1]); images (height, width)."""
+    per pixel along columns / rows), ``coverage`` (the blurred share of pixels that have a
+    point, in [0, 1]) and ``depth`` (each pixel's point's z, m; NaN where none); images
+    (height, width)."""
 
     pinhole: tuple[float, float, float, float]
     image: np.ndarray
     grad_u: np.ndarray
     grad_v: np.ndarray
     coverage: np.ndarray
+    depth: np.ndarray
 
 
 @dataclass(frozen=True)
 class ReferenceImage:
-    """A keyframe as the photometric reference: its :class:`FrameImage` and ``pose`` (4x4
-    ``world_T_sensor``)."""
+    """A registered frame as the photometric reference: its :class:`FrameImage` and ``pose``
+    (4x4 ``world_T_sensor``)."""
 
     pose: np.ndarray
     frame: FrameImage
@@ -131,15 +144,18 @@ def _reprojects(points: np.ndarray, pixels: np.ndarray, width: int, pinhole, sam
 
 
 @nb.njit(cache=True)
-def _scatter(pixels, values, height, width):
+def _scatter(pixels, values, depths, height, width):
     """The values of an organized cloud's points (``pixels`` flat ``row * width + col``) as
-    an image (0 where no point) and its coverage (1 where a point is); (height, width) each."""
+    an image (0 where no point), its coverage (1 where a point is) and the points' depths
+    (NaN where none); (height, width) each."""
     img = np.zeros(height * width)
     have = np.zeros(height * width)
+    depth = np.full(height * width, np.nan)
     for i in range(pixels.shape[0]):
         img[pixels[i]] = values[i]
         have[pixels[i]] = 1.0
-    return img.reshape(height, width), have.reshape(height, width)
+        depth[pixels[i]] = depths[i]
+    return img.reshape(height, width), have.reshape(height, width), depth.reshape(height, width)
 
 
 @nb.njit(cache=True, parallel=True)
@@ -220,10 +236,11 @@ def frame_image(frame: Frame, intensities: np.ndarray | None, pinhole=None) -> F
         pinhole = pinhole_from_cloud(frame.points, frame.pixels, w)
         if pinhole is None:
             return None
-    lum, have = _scatter(frame.pixels, np.ascontiguousarray(intensities, dtype=np.float64), h, w)
+    lum, have, depth = _scatter(frame.pixels, np.ascontiguousarray(intensities, dtype=np.float64),
+                                np.ascontiguousarray(frame.points[:, 2]), h, w)
     num, coverage = _blur_pair(lum, have, _gaussian_taps(BLUR_RADIANS * pinhole[0]))
     image, grad_u, grad_v = _normalized(num, coverage)
-    return FrameImage(pinhole, image, grad_u, grad_v, coverage)
+    return FrameImage(pinhole, image, grad_u, grad_v, coverage, depth)
 
 
 @nb.njit(cache=True)
@@ -269,10 +286,14 @@ def _bilinear(img, r0, c0, a, b):
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img, gu, gv, cov, kernel, scale):
+def _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img, gu, gv, cov, depth, kernel, scale,
+                 occlusion):
     """Per point (parallel, independent): world point, gradient of the residual in the world
     frame, weight and residual ``(px, py, pz, jx, jy, jz, w, r)``; ``kept[i]`` false when
-    the point falls outside the reference image, behind its camera or off its coverage."""
+    the point falls outside the reference image, behind its camera, off its coverage or
+    behind what the reference saw there (occluded: beyond ``occlusion`` m plus three
+    standard deviations of the reference's depth noise behind its depth, the weight fading
+    to zero over as much again)."""
     n = src.shape[0]
     h, w = img.shape
     kept = np.zeros(n, np.bool_)
@@ -300,6 +321,24 @@ def _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img
                 continue
             if fade > 1.0:
                 fade = 1.0
+            # the reference's depth there (bilinear over the pixels that have one)
+            zs = ws = 0.0
+            for j in range(4):
+                rr, cc = r0 + (j >> 1), c0 + (j & 1)
+                zz = depth[rr, cc]
+                if zz == zz:
+                    wj = (a if j & 1 else 1.0 - a) * (b if j >> 1 else 1.0 - b)
+                    zs += wj * zz
+                    ws += wj
+            if ws > 0.0:
+                zref = zs / ws
+                sd = 0.0012 + 0.0019 * (zref - 0.4) ** 2  # voxslam.core.sensor.axial_sigma
+                margin = occlusion + 3.0 * sd
+                hidden = 2.0 - (qz - zref) / margin  # 1 up to margin behind, 0 from twice that
+                if hidden <= 0.0:
+                    continue
+                if hidden < 1.0:
+                    fade *= hidden
             res = _bilinear(img, r0, c0, a, b) - src_int[i]
             wt = _irls_weight(kernel, res, scale)
             if wt <= 0.0:
@@ -318,10 +357,10 @@ def _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img
 
 
 @nb.njit(cache=True, nogil=True)
-def _image_system(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img, gu, gv, cov, kernel, scale,
-                  inv_var):
-    kept, out = _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img, gu, gv, cov,
-                             kernel, scale)
+def _image_system(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img, gu, gv, cov, depth, kernel,
+                  scale, occlusion, inv_var):
+    kept, out = _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img, gu, gv, cov, depth,
+                             kernel, scale, occlusion)
     hess = np.zeros((6, 6))
     grad = np.zeros(6)
     jac = np.empty(6)
@@ -352,5 +391,5 @@ def image_system(points: np.ndarray, intensities: np.ndarray, pose: np.ndarray, 
                          np.ascontiguousarray(intensities, dtype=np.float64),
                          np.ascontiguousarray(pose[:3, :3]), np.ascontiguousarray(pose[:3, 3]),
                          np.ascontiguousarray(reference.pose[:3, :3]), np.ascontiguousarray(reference.pose[:3, 3]),
-                         fx, fy, cx, cy, im.image, im.grad_u, im.grad_v, im.coverage,
-                         KERNELS[kernel], float(scale), 1.0 / float(sigma) ** 2)
+                         fx, fy, cx, cy, im.image, im.grad_u, im.grad_v, im.coverage, im.depth,
+                         KERNELS[kernel], float(scale), OCCLUSION_M, 1.0 / float(sigma) ** 2)

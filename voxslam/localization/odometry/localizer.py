@@ -107,15 +107,16 @@ ATE 0.0154 m plain, 0.0201 / 0.0126 m with 10 um jitter, 0.0367 m started one fr
   Cauchy 0.012 m). The kinks of the blended field make plain Gauss-Newton cycle, so its
   steps are halved from the first reversal on (``damped``). ``smooth_prior`` is the same
   without the colour;
-- with coloured organized frames (a pinhole image: pixel indices and colours; on by
-  ``odometry.image_alignment``) the fine stage also has a **photometric residual in image
+- with coloured organized frames (a pinhole image: pixel indices and colours;
+  :data:`IMAGE_ALIGNMENT`) the fine stage also has a **photometric residual in image
   space** (:mod:`voxslam.localization.odometry.image_alignment`): the frame's edge pixels
-  (where its blurred luma changes) warped into the last keyframe's blurred image. The
+  (where its blurred luma changes) warped into the last registered frame's blurred image. The
   intensity field compares colours on one surface, so a silhouette (a white radiator in
   front of a grey wall, the camera sliding along it: frames ~120-150 of the built-in
   sequence) tells it nothing: its cost there is flat to within noise over +-3 cm along the
-  wall. In image space a radiator pixel pushed past the edge lands on the wall; no occlusion
-  test drops it, the Cauchy kernel bounds it.
+  wall. In image space a radiator pixel pushed past the edge lands on the wall (a point in
+  front of what the reference saw keeps its say, one hidden behind it fades out; the Cauchy
+  kernel bounds the rest).
 
 Measured on an AMD EPYC (working checkout, two runs at a time on 2 cores, loop closure on;
 ``benchmarks/suite.py`` computes the same metrics): simulator seeds 0-2, clean / thesis noise /
@@ -182,8 +183,9 @@ MAX_RMSE_FACTOR = 1.0  #: failure: inlier RMSE above factor x map cell
 INTENSITY_SIGMA = 0.02  #: weak_axes 'smooth': standard deviation of the photometric residual (luma in [0, 1])
 INTENSITY_SCALE = 0.1  #: weak_axes 'smooth': the photometric robust kernel's scale (luma)
 INTENSITY_KERNEL = "cauchy"  #: weak_axes 'smooth': the photometric robust kernel
-IMAGE_SIGMA = 0.02  #: odometry.image_alignment: the edge pixels' photometric residuals have weights: 1 / IMAGE_SIGMA^2 (luma)
-IMAGE_SCALE = 0.1  #: odometry.image_alignment: their Cauchy kernel's scale (luma)
+IMAGE_ALIGNMENT = True  #: weak_axes 'smooth', coloured organized frames: the fine stage adds the edge pixels' photometric residual against the previous frame's image (image_alignment.py)
+IMAGE_SIGMA = 0.02  #: its residuals' weights: 1 / IMAGE_SIGMA^2 (luma)
+IMAGE_SCALE = 0.1  #: its Cauchy kernel's scale (luma)
 SMOOTH_PRIOR_WEIGHT = 0.01  #: weak_axes 'smooth': the soft prior's information = this x the mean eigenvalue of each block of the data's (sensor-centred) ICP information
 MIN_CONDITIONING = 0.01  #: degeneracy: translation axes whose eigenvalue of the mean n n^T of the matched normals is below this keep the motion prior (1/3 = isotropic, 0 = unconstrained)
 PHOTOMETRIC_KEYFRAMES = 3  #: photometric target: the last this many keyframes' coloured clouds
@@ -266,7 +268,7 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
             the built-in sequence's first frames stopped at the iteration cap, none damped).
         image: with ``plane_field``, ``(points (K, 3), luma (K,), reference)``: adds the
             photometric residuals of those sensor-frame edge pixels against the reference
-            keyframe's image (:func:`~voxslam.localization.odometry.image_alignment.image_system`,
+            frame's image (:func:`~voxslam.localization.odometry.image_alignment.image_system`,
             weights :data:`IMAGE_SIGMA`, :data:`IMAGE_SCALE`).
     Returns:
         A :class:`MapRegistration` whose ``transformation`` is the estimated
@@ -410,9 +412,9 @@ class LocalMapOdometry:
         #: 'smooth' (not 'smooth_prior'): the fine stage's photometric residual on coloured frames
         self._colour_field = c.weak_axes == "smooth"
         self._prior_weight = SMOOTH_PRIOR_WEIGHT if self._smooth else 0.0
-        #: the colour field's companion in image space: edge pixels against the last keyframe's image
-        self._image_alignment = self._colour_field and c.image_alignment
-        self.reference: ReferenceImage | None = None  # the last keyframe's image (None: no colour / not organized)
+        #: the colour field's companion in image space: edge pixels against the last registered frame's image
+        self._image_alignment = self._colour_field and IMAGE_ALIGNMENT
+        self.reference: ReferenceImage | None = None  # the last registered frame's image (None: no colour / not organized)
         self._pinhole = None  # the camera of the last frame with an image (fx, fy, cx, cy), px
         self.local_map = LocalMap(self.map_voxel_size, NORMAL_RADIUS_FACTOR * self.map_voxel_size,
                                   max_averaged=MAP_MAX_AVERAGED, grid_offset=self._grid_offset)
@@ -540,8 +542,9 @@ class LocalMapOdometry:
             self.color_keyframes.add(frame.points, frame.colors, self.pose)
 
     def _remember_image(self, image) -> None:
-        """A keyframe's :class:`~voxslam.localization.odometry.image_alignment.FrameImage`
-        (or ``None``) becomes the photometric reference, at the keyframe's pose."""
+        """A registered (or first) frame's
+        :class:`~voxslam.localization.odometry.image_alignment.FrameImage` (or ``None``)
+        becomes the photometric reference, at the frame's pose."""
         self.reference = None if image is None else ReferenceImage(self.pose.copy(), image)
 
     def _photometric(self, frame: Frame, estimate: np.ndarray, weak: np.ndarray, timings: dict):
@@ -738,6 +741,7 @@ class LocalMapOdometry:
         diagnostics = dict(degenerate_axes=n_weak, color_moved=moved, message=message)
         self.pose = estimate
         self.motion.update(self.pose, frame.stamp, unobserved=None if self._smooth or not n_weak else weak)
+        self._remember_image(image)  # the next frame's photometric reference
 
         if self._fixed and self._extend_above is None:  # tracking in a saved map: no keyframe to decide
             return self._result(frame, Branch.TRACKING, timings, fitness=reg.fitness, rmse=reg.inlier_rmse,
@@ -751,7 +755,6 @@ class LocalMapOdometry:
         self.keyframe_pose = self.pose.copy()
         self.keyframes.append(frame.index)
         self._remember_colors(frame)
-        self._remember_image(image)
         t0 = time.perf_counter()
         world = points @ self.pose[:3, :3].T + self.pose[:3, 3]
         novelty = self.local_map.novelty(world, NOVELTY_MATCH_FACTOR * self.map_voxel_size)
