@@ -84,12 +84,14 @@ def test_the_gradient_is_the_derivative_of_the_cost():
     image gradients being interpolated central differences (a few % of the largest
     component; a wrong sign, axis or pixel scale is off by far more)."""
     frame = _scene()
-    reference = ReferenceImage(np.eye(4), frame_image(frame, frame.colors[:, 0]))
+    ref_pose = se3.make_pose(se3.rotvec_to_matrix([0.3, -0.5, 0.2]), [1.0, -2.0, 0.5])  # the reference anywhere
+    reference = ReferenceImage(ref_pose, frame_image(frame, frame.colors[:, 0]))
     rng = np.random.default_rng(4)
     points = frame.points[rng.choice(len(frame.points), 2000, replace=False)]
     points = points[np.linalg.norm(points[:, :2], axis=1) < 0.25]  # off the hole and the border
     luma = 0.5 + 0.05 * rng.standard_normal(len(points))
     pose = se3.make_pose(se3.rotvec_to_matrix([0.004, -0.003, 0.002]), [0.006, -0.004, 0.003])
+    pose = ref_pose @ pose
     _, g, cost, used = image_system(points, luma, pose, reference, 0.02, 1.0, kernel="none")
     assert used == len(points) > 100
     step = 1e-6
@@ -114,6 +116,7 @@ def test_points_off_the_reference_image_have_no_say():
         assert used == 0 and cost == 0.0 and not h.any() and not g.any()
 
 
+@pytest.mark.slow
 def test_the_silhouette_holds_the_axis_along_the_wall(monkeypatch):
     """The built-in sequence's frames 110-160: the camera slides along a grey wall at
     0.6-0.8 m/s past a white radiator, whose silhouette is all that fixes the axis along the
@@ -138,3 +141,26 @@ def test_the_silhouette_holds_the_axis_along_the_wall(monkeypatch):
     rms = lambda e: float(np.sqrt(np.mean(e ** 2)))
     assert rms(with_image) < 0.5 * rms(without), (rms(with_image), rms(without))
     assert with_image.max() < 0.5 * without.max(), (with_image.max(), without.max())
+
+
+def test_a_point_hidden_behind_what_the_reference_saw_fades_out():
+    """A point in front of the reference's surface keeps its say (the reference saw through
+    where it is: a silhouette's evidence); one well behind it (hidden there) has none."""
+    frame = _scene()
+    reference = ReferenceImage(np.eye(4), frame_image(frame, frame.colors[:, 0]))
+    ray = CAMERA.backproject(np.ones((CAMERA.height, CAMERA.width)))[150, 200]  # z = 1 on that pixel's ray
+    surface = 1.2 + 0.6 * 200 / CAMERA.width + 0.1 * 150 / CAMERA.height
+    used = [image_system((ray * z)[None], np.array([0.9]), np.eye(4), reference, 0.02, 0.1)[3]
+            for z in (surface - 0.3, surface, surface + 0.03, surface + 0.3)]
+    assert used == [1, 1, 1, 0]
+
+
+def test_many_edge_pixels_are_thinned_to_about_the_cap(monkeypatch):
+    from voxslam.localization.odometry import image_alignment
+    frame = _scene()
+    image = frame_image(frame, frame.colors[:, 0])
+    every, _ = edge_points(frame, image, 0.0, 10.0)
+    monkeypatch.setattr(image_alignment, "MAX_EDGE_POINTS", 400)
+    thinned, luma = edge_points(frame, image, 0.0, 10.0)
+    assert 300 < len(thinned) < 500 < len(every)
+    assert np.isin(thinned, every).all(axis=1).all() and len(luma) == len(thinned)

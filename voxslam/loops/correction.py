@@ -71,16 +71,18 @@ def _path_share(positions: np.ndarray, nodes: np.ndarray, starts: np.ndarray) ->
     """(F,) how far each frame has come from its keyframe towards the next one: its share of
     the odometry's path length between them, in [0, 1) (0 at a keyframe, before the first
     and after the last; the share of frames when the path has no length)."""
-    share = np.zeros(len(positions))
-    steps = np.r_[0.0, np.linalg.norm(np.diff(positions, axis=0), axis=1)]
-    arc = np.cumsum(steps)
-    for k in range(len(starts) - 1):
-        a, b = starts[k], starts[k + 1]
-        inside = np.flatnonzero((nodes == k) & (np.arange(len(positions)) > a) & (np.arange(len(positions)) < b))
-        if len(inside) == 0:
-            continue
+    n = len(positions)
+    arc = np.cumsum(np.r_[0.0, np.linalg.norm(np.diff(positions, axis=0), axis=1)])
+    frame = np.arange(n)
+    has_next = nodes < len(starts) - 1
+    a = starts[nodes]
+    b = np.where(has_next, starts[np.minimum(nodes + 1, len(starts) - 1)], n)
+    inside = has_next & (frame > a) & (frame < b)
+    share = np.zeros(n)
+    if inside.any():
+        a, b, f = a[inside], b[inside], frame[inside]
         length = arc[b] - arc[a]
-        share[inside] = (arc[inside] - arc[a]) / length if length > 1e-9 else (inside - a) / (b - a)
+        share[inside] = np.where(length > 1e-9, (arc[f] - arc[a]) / np.maximum(length, 1e-300), (f - a) / (b - a))
     return np.clip(share, 0.0, 1.0)
 
 

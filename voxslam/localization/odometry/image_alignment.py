@@ -44,7 +44,7 @@ import numba as nb
 import numpy as np
 
 from ...core.frame import Frame
-from .local_map import CHUNK, KERNELS, _accumulate, _irls_weight, _symmetrize
+from .local_map import CHUNK, KERNELS, _accumulate, _irls_weight, _new_system, _symmetrize
 
 __all__ = ["FrameImage", "ReferenceImage", "frame_image", "edge_points", "image_system", "pinhole_from_cloud"]
 
@@ -232,6 +232,8 @@ def frame_image(frame: Frame, intensities: np.ndarray | None, pinhole=None) -> F
             or len(frame.pixels) != len(frame.points) or len(frame.points) == 0):
         return None
     h, w = frame.image_shape
+    if frame.pixels.min() < 0 or frame.pixels.max() >= h * w:  # pixel indices beyond the image: not this image's
+        return None
     if pinhole is None or not _reprojects(frame.points, frame.pixels, w, pinhole):
         pinhole = pinhole_from_cloud(frame.points, frame.pixels, w)
         if pinhole is None:
@@ -286,14 +288,14 @@ def _bilinear(img, r0, c0, a, b):
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img, gu, gv, cov, depth, kernel, scale,
+def _image_terms(src, src_int, rot, trans, ref_rot, ref_trans, fx, fy, cx, cy, img, gu, gv, cov, depth, kernel, scale,
                  occlusion):
     """Per point (parallel, independent): world point, gradient of the residual in the world
     frame, weight and residual ``(px, py, pz, jx, jy, jz, w, r)``; ``kept[i]`` false when
     the point falls outside the reference image, behind its camera, off its coverage or
-    behind what the reference saw there (occluded: beyond ``occlusion`` m plus three
-    standard deviations of the reference's depth noise behind its depth, the weight fading
-    to zero over as much again)."""
+    behind what the reference saw there (hidden: full weight up to ``occlusion`` m plus
+    three standard deviations of the reference's depth noise behind its depth, fading to
+    zero at twice that)."""
     n = src.shape[0]
     h, w = img.shape
     kept = np.zeros(n, np.bool_)
@@ -303,11 +305,11 @@ def _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img
             px = rot[0, 0] * src[i, 0] + rot[0, 1] * src[i, 1] + rot[0, 2] * src[i, 2] + trans[0]
             py = rot[1, 0] * src[i, 0] + rot[1, 1] * src[i, 1] + rot[1, 2] * src[i, 2] + trans[1]
             pz = rot[2, 0] * src[i, 0] + rot[2, 1] * src[i, 1] + rot[2, 2] * src[i, 2] + trans[2]
-            dx, dy, dz = px - kf_trans[0], py - kf_trans[1], pz - kf_trans[2]
+            dx, dy, dz = px - ref_trans[0], py - ref_trans[1], pz - ref_trans[2]
             # q = kf_R^T (p - kf_t): the point in the reference camera
-            qx = kf_rot[0, 0] * dx + kf_rot[1, 0] * dy + kf_rot[2, 0] * dz
-            qy = kf_rot[0, 1] * dx + kf_rot[1, 1] * dy + kf_rot[2, 1] * dz
-            qz = kf_rot[0, 2] * dx + kf_rot[1, 2] * dy + kf_rot[2, 2] * dz
+            qx = ref_rot[0, 0] * dx + ref_rot[1, 0] * dy + ref_rot[2, 0] * dz
+            qy = ref_rot[0, 1] * dx + ref_rot[1, 1] * dy + ref_rot[2, 1] * dz
+            qz = ref_rot[0, 2] * dx + ref_rot[1, 2] * dy + ref_rot[2, 2] * dz
             if qz <= 1e-3:
                 continue
             u = fx * qx / qz + cx
@@ -332,7 +334,7 @@ def _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img
                     ws += wj
             if ws > 0.0:
                 zref = zs / ws
-                sd = 0.0012 + 0.0019 * (zref - 0.4) ** 2  # voxslam.core.sensor.axial_sigma
+                sd = 0.0012 + 0.0019 * (zref - 0.4) ** 2  # voxslam.core.sensor.axial_sigma (Kinect v1)
                 margin = occlusion + 3.0 * sd
                 hidden = 2.0 - (qz - zref) / margin  # 1 up to margin behind, 0 from twice that
                 if hidden <= 0.0:
@@ -340,6 +342,8 @@ def _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img
                 if hidden < 1.0:
                     fade *= hidden
             res = _bilinear(img, r0, c0, a, b) - src_int[i]
+            if res != res:  # a NaN colour in either frame
+                continue
             wt = _irls_weight(kernel, res, scale)
             if wt <= 0.0:
                 continue
@@ -348,22 +352,20 @@ def _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img
             ex, ey = du * fx / qz, dv * fy / qz
             ez = -(ex * qx + ey * qy) / qz
             out[i, 0], out[i, 1], out[i, 2] = px, py, pz
-            out[i, 3] = kf_rot[0, 0] * ex + kf_rot[0, 1] * ey + kf_rot[0, 2] * ez
-            out[i, 4] = kf_rot[1, 0] * ex + kf_rot[1, 1] * ey + kf_rot[1, 2] * ez
-            out[i, 5] = kf_rot[2, 0] * ex + kf_rot[2, 1] * ey + kf_rot[2, 2] * ez
+            out[i, 3] = ref_rot[0, 0] * ex + ref_rot[0, 1] * ey + ref_rot[0, 2] * ez
+            out[i, 4] = ref_rot[1, 0] * ex + ref_rot[1, 1] * ey + ref_rot[1, 2] * ez
+            out[i, 5] = ref_rot[2, 0] * ex + ref_rot[2, 1] * ey + ref_rot[2, 2] * ez
             out[i, 6], out[i, 7] = wt * fade, res
             kept[i] = True
     return kept, out
 
 
 @nb.njit(cache=True, nogil=True)
-def _image_system(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img, gu, gv, cov, depth, kernel,
+def _image_system(src, src_int, rot, trans, ref_rot, ref_trans, fx, fy, cx, cy, img, gu, gv, cov, depth, kernel,
                   scale, occlusion, inv_var):
-    kept, out = _image_terms(src, src_int, rot, trans, kf_rot, kf_trans, fx, fy, cx, cy, img, gu, gv, cov, depth,
+    kept, out = _image_terms(src, src_int, rot, trans, ref_rot, ref_trans, fx, fy, cx, cy, img, gu, gv, cov, depth,
                              kernel, scale, occlusion)
-    hess = np.zeros((6, 6))
-    grad = np.zeros(6)
-    jac = np.empty(6)
+    hess, grad, jac = _new_system()
     cost = 0.0
     n_in = 0
     for i in range(src.shape[0]):  # in point order, one thread: the same sums at any thread count
@@ -382,7 +384,8 @@ def image_system(points: np.ndarray, intensities: np.ndarray, pose: np.ndarray, 
     """Gauss-Newton normal equations ``(H (6, 6), g (6,), cost, n_used)`` of the photometric
     residuals of :func:`edge_points` ``points`` / ``intensities`` at ``pose`` (4x4
     ``world_T_sensor``) against ``reference``: ``r = I_ref(pi(ref_T_world p)) - I_s``, weight
-    ``kernel(r; scale) / sigma^2`` (luma) times the reference's coverage fade, direction
+    ``kernel(r; scale) / sigma^2`` (luma) times the reference's coverage fade and the fade of
+    points hidden behind its depth (:data:`OCCLUSION_M`), direction
     ``J = [p x grad r, grad r]`` (left increment, world frame) as
     :func:`~voxslam.localization.odometry.local_map.plane_field_system`."""
     im = reference.frame

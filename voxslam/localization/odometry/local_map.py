@@ -553,6 +553,12 @@ def _accumulate(hess, grad, jac, px, py, pz, nx, ny, nz, w, res):
 
 
 @nb.njit(cache=True, inline="always")
+def _new_system():
+    """An empty 6-dof normal-equation system ``(H (6, 6), g (6,), J scratch (6,))``."""
+    return np.zeros((6, 6)), np.zeros(6), np.empty(6)
+
+
+@nb.njit(cache=True, inline="always")
 def _symmetrize(hess):
     for a_ in range(6):
         for b_ in range(a_):
@@ -562,9 +568,7 @@ def _symmetrize(hess):
 @nb.njit(cache=True, nogil=True)
 def _point_to_plane_system(src, rot, trans, idx, map_pts, map_nrm, map_var, kernel, scale, src_var, sigma_scale,
                            anisotropic, lat_var):
-    hess = np.zeros((6, 6))
-    grad = np.zeros(6)
-    jac = np.empty(6)
+    hess, grad, jac = _new_system()
     cost = 0.0
     sq = 0.0
     n_in = 0
@@ -755,9 +759,7 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
     kept, geo, col = _plane_field_terms(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var, voxel, off, kernel,
                                         scale, src_var, sigma_scale, anisotropic, lat_var, src_int, map_int, map_grad,
                                         int_var, int_scale, int_kernel)
-    hess = np.zeros((6, 6))
-    grad = np.zeros(6)
-    jac = np.empty(6)
+    hess, grad, jac = _new_system()
     cost = 0.0
     sq = 0.0
     n_in = 0

@@ -118,19 +118,18 @@ ATE 0.0154 m plain, 0.0201 / 0.0126 m with 10 um jitter, 0.0367 m started one fr
   front of what the reference saw keeps its say, one hidden behind it fades out; the Cauchy
   kernel bounds the rest).
 
-Measured on an AMD EPYC (working checkout, two runs at a time on 2 cores, loop closure on;
-``benchmarks/suite.py`` computes the same metrics): simulator seeds 0-2, clean / thesis noise /
-sensor noise, ATE 0.0091-0.0178 m, max 1-frame RPE 0.0099-0.0187 m, drift 0.49-0.90 %, no
-fallback or reset, against ATE 0.017-0.071 m for ``colour``; 7-Scenes 0.0304 m (``colour``:
-0.0307 m). Without the colour (``smooth_prior``) the prior alone cannot follow the bare-wall
-stretch at frames ~590-607 (ATE 0.12-0.74 m on the same nine runs). Stability: one step of
-the built-in sequence (frames 1-60) moves by a median 12 um (max 0.15 mm) under 10 um of input
-jitter (``colour``: 0.40 mm, max 5.3 mm), but over the doorway prefix of
-``tests/test_stability.py`` (loop closure on) the ATE is 0.0120 m plain, +5 / +4 / +10 %
-with three 10 um jitters and +15 % started one frame later (``colour``: +31 / -18 / +9 %,
-+139 %): where only one colour edge constrains an axis (a white radiator
-against a grey wall, frames ~120-150) runs part by up to 1-2 cm. ``smooth_prior`` passes that
-test (within 7.4 %) but loses the bare wall.
+Measured on an AMD EPYC (working checkout, loop closure on, ``benchmarks/suite.py``):
+simulator seeds 0-2, clean / thesis noise / sensor noise, ATE 0.0079-0.0135 m, max 1-frame RPE
+0.0070-0.0178 m, drift 0.46-0.69 %, no fallback or reset (without the image-space residual:
+ATE 0.0091-0.0178 m; ``colour``: 0.017-0.071 m); 7-Scenes 0.0293 m (no colour registered to
+its depth there). Without the colour (``smooth_prior``) the prior alone cannot follow the
+bare-wall stretch at frames ~590-607 (ATE 0.12-0.74 m on the same nine runs). Stability: one
+step of the built-in sequence (frames 1-60) moves by a median 12 um (max 0.15 mm) under 10 um
+of input jitter (``colour``: 0.40 mm, max 5.3 mm); over the doorway prefix of
+``tests/test_stability.py`` (loop closure on, 1 thread) the ATE is 0.0090 m plain, +5.3 /
+-4.1 / +1.5 % with three 10 um jitters and +2.8 / -1.7 / -3.9 % started one to three frames
+later (without the image-space residual 0.0120 m, up to +48 %: along the radiator the runs
+parted by 1-3 cm; ``colour``: +31 / -18 / +9 %, +139 %).
 
 Branches (``StepResult.branch``): ``"init"``, ``"tracking"`` (registered, no keyframe),
 ``"new_keyframe"``, ``"fallback"`` (registration rejected, prior pose; ``StepResult.rejection``
@@ -187,7 +186,7 @@ IMAGE_ALIGNMENT = True  #: weak_axes 'smooth', coloured organized frames: the fi
 IMAGE_SIGMA = 0.02  #: its residuals' weights: 1 / IMAGE_SIGMA^2 (luma)
 IMAGE_SCALE = 0.1  #: its Cauchy kernel's scale (luma)
 SMOOTH_PRIOR_WEIGHT = 0.01  #: weak_axes 'smooth': the soft prior's information = this x the mean eigenvalue of each block of the data's (sensor-centred) ICP information
-MIN_CONDITIONING = 0.01  #: degeneracy: translation axes whose eigenvalue of the mean n n^T of the matched normals is below this keep the motion prior (1/3 = isotropic, 0 = unconstrained)
+MIN_CONDITIONING = 0.01  #: degeneracy: translation axes whose eigenvalue of the mean n n^T of the matched normals (with the image-space residual: of the fine stage's whole translation information) is below this keep the motion prior (1/3 = isotropic, 0 = unconstrained)
 PHOTOMETRIC_KEYFRAMES = 3  #: photometric target: the last this many keyframes' coloured clouds
 PHOTOMETRIC_VOXEL_FACTOR = 0.5  #: photometric clouds are downsampled to factor x the frame cell (colour edges are thin)
 PHOTOMETRIC_MAX_STD_FACTOR = 0.1  #: photometric: a weak axis takes the colour's shift only if its standard deviation is below factor x the frame cell
@@ -542,7 +541,7 @@ class LocalMapOdometry:
             self.color_keyframes.add(frame.points, frame.colors, self.pose)
 
     def _remember_image(self, image) -> None:
-        """A registered (or first) frame's
+        """A registered frame's (or the first's, or a reset's at its predicted pose)
         :class:`~voxslam.localization.odometry.image_alignment.FrameImage` (or ``None``)
         becomes the photometric reference, at the frame's pose."""
         self.reference = None if image is None else ReferenceImage(self.pose.copy(), image)
@@ -657,10 +656,10 @@ class LocalMapOdometry:
         c = self.cfg
         t0 = time.perf_counter()
         points, intensities = self.preprocess(frame)
-        # (tracking in a saved map without update_map decides no keyframe: no reference to align to)
+        # not in a saved map (freeze): there the map holds every view and tracking must run at
+        # twice the mapping rate, the image would cost about 3 ms of each frame's ~15
         image = (frame_image(frame, luma(frame.colors), self._pinhole)
-                 if self._image_alignment and frame.colors is not None
-                 and not (self._fixed and self._extend_above is None) else None)
+                 if self._image_alignment and frame.colors is not None and not self._fixed else None)
         if image is not None:
             self._pinhole = image.pinhole
         edges = (edge_points(frame, image, self.min_range, self.max_range)
