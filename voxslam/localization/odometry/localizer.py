@@ -656,10 +656,10 @@ class LocalMapOdometry:
         c = self.cfg
         t0 = time.perf_counter()
         points, intensities = self.preprocess(frame)
-        # not in a saved map (freeze): there the map holds every view and tracking must run at
-        # twice the mapping rate, the image would cost about 3 ms of each frame's ~15
+        # also in a saved map (freeze): without it, tracking seed 4 of tests/test_relocalization.py
+        # in the map of seed 3 drifted 0.19 m off where the path leaves the map (ATE 0.043 m, 0.005 m with it)
         image = (frame_image(frame, luma(frame.colors), self._pinhole)
-                 if self._image_alignment and frame.colors is not None and not self._fixed else None)
+                 if self._image_alignment and frame.colors is not None else None)
         if image is not None:
             self._pinhole = image.pinhole
         edges = (edge_points(frame, image, self.min_range, self.max_range)
