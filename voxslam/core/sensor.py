@@ -53,6 +53,9 @@ KINECT_FOCAL_BASELINE = 580.0 * 0.075
 KINECT_FOCAL_PX = 580.0
 #: Kinect v1 disparity resolution: 1/8 pixel.
 KINECT_SUBPIXEL = 8.0
+#: :func:`axial_sigma`'s coefficients ``(a, b, z0)``: ``sigma(z) = a + b (z - z0)^2`` (m), for
+#: numba kernels that cannot call it (voxslam.localization.odometry.image_alignment)
+AXIAL_SIGMA_COEFFS = (0.0012, 0.0019, 0.4)
 
 
 def axial_sigma(z: np.ndarray | float) -> np.ndarray | float:
@@ -62,7 +65,8 @@ def axial_sigma(z: np.ndarray | float) -> np.ndarray | float:
     surface facing the camera).
     """
     z = np.asarray(z, dtype=np.float64)
-    sigma = 0.0012 + 0.0019 * (z - 0.4) ** 2
+    a, b, z0 = AXIAL_SIGMA_COEFFS
+    sigma = a + b * (z - z0) ** 2
     return float(sigma) if sigma.ndim == 0 else sigma
 
 

@@ -44,6 +44,7 @@ import numba as nb
 import numpy as np
 
 from ...core.frame import Frame
+from ...core.sensor import AXIAL_SIGMA_COEFFS
 from .local_map import CHUNK, KERNELS, _accumulate, _irls_weight, _new_system, _symmetrize
 
 __all__ = ["FrameImage", "ReferenceImage", "frame_image", "edge_points", "image_system", "pinhole_from_cloud"]
@@ -63,6 +64,7 @@ MAX_EDGE_POINTS = 4000
 #: keeps its say: the reference saw through where it is (a silhouette's evidence)
 OCCLUSION_M = 0.02
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+_SIGMA_A, _SIGMA_B, _SIGMA_Z0 = AXIAL_SIGMA_COEFFS  # the depth noise, as numba constants
 #: a pinhole model fits an organized cloud when at least MIN_PINHOLE_SHARE of its points
 #: reproject within MAX_REPROJECTION_PX (px) of their pixels
 MAX_REPROJECTION_PX = 0.5
@@ -306,7 +308,7 @@ def _image_terms(src, src_int, rot, trans, ref_rot, ref_trans, fx, fy, cx, cy, i
             py = rot[1, 0] * src[i, 0] + rot[1, 1] * src[i, 1] + rot[1, 2] * src[i, 2] + trans[1]
             pz = rot[2, 0] * src[i, 0] + rot[2, 1] * src[i, 1] + rot[2, 2] * src[i, 2] + trans[2]
             dx, dy, dz = px - ref_trans[0], py - ref_trans[1], pz - ref_trans[2]
-            # q = kf_R^T (p - kf_t): the point in the reference camera
+            # q = ref_R^T (p - ref_t): the point in the reference camera
             qx = ref_rot[0, 0] * dx + ref_rot[1, 0] * dy + ref_rot[2, 0] * dz
             qy = ref_rot[0, 1] * dx + ref_rot[1, 1] * dy + ref_rot[2, 1] * dz
             qz = ref_rot[0, 2] * dx + ref_rot[1, 2] * dy + ref_rot[2, 2] * dz
@@ -334,7 +336,7 @@ def _image_terms(src, src_int, rot, trans, ref_rot, ref_trans, fx, fy, cx, cy, i
                     ws += wj
             if ws > 0.0:
                 zref = zs / ws
-                sd = 0.0012 + 0.0019 * (zref - 0.4) ** 2  # voxslam.core.sensor.axial_sigma (Kinect v1)
+                sd = _SIGMA_A + _SIGMA_B * (zref - _SIGMA_Z0) ** 2  # voxslam.core.sensor.axial_sigma
                 margin = occlusion + 3.0 * sd
                 hidden = 2.0 - (qz - zref) / margin  # 1 up to margin behind, 0 from twice that
                 if hidden <= 0.0:
@@ -348,7 +350,7 @@ def _image_terms(src, src_int, rot, trans, ref_rot, ref_trans, fx, fy, cx, cy, i
             if wt <= 0.0:
                 continue
             du, dv = _bilinear(gu, r0, c0, a, b), _bilinear(gv, r0, c0, a, b)
-            # d r / d q, then to the world frame: d r / d p = kf_R (d r / d q)
+            # d r / d q, then to the world frame: d r / d p = ref_R (d r / d q)
             ex, ey = du * fx / qz, dv * fy / qz
             ez = -(ex * qx + ey * qy) / qz
             out[i, 0], out[i, 1], out[i, 2] = px, py, pz

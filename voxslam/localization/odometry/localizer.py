@@ -349,7 +349,8 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
 
 def weak_translation_axes(reg: MapRegistration, min_conditioning: float) -> np.ndarray:
     """(3, K) world-frame translation axes the matched normals do not constrain: the
-    eigenvectors of their weighted mean ``n n^T`` with an eigenvalue below
+    eigenvectors of their weighted mean ``n n^T`` (with the image-space residual, of the
+    fine stage's whole translation information) with an eigenvalue below
     ``min_conditioning`` (K = 0..3; (3, 0) when the registration has no diagnostics)."""
     if reg.translation_axes is None:
         return np.zeros((3, 0))
