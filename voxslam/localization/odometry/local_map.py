@@ -57,6 +57,7 @@ __all__ = [
     "plane_field_system",
     "KERNELS",
     "GRID_OFFSET",
+    "new_cell_cache",
 ]
 
 #: Robust kernels understood by :func:`point_to_plane_system` (name -> kernel id).
@@ -629,12 +630,18 @@ _DROPPED, _GEOMETRIC, _BOTH = 0, 1, 2
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _plane_field_terms(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var, voxel, off, kernel, scale, src_var,
                        sigma_scale, anisotropic, lat_var, src_int, map_int, map_grad, int_var, int_scale,
-                       int_kernel):
+                       int_kernel, cells):
     """The per-point half of :func:`_plane_field_system`, on all threads: every point's
     residuals, directions and weights, independent of the others. Returns ``(kept, geo,
     col)``: ``kept[i]`` one of ``_DROPPED``, ``_GEOMETRIC``, ``_BOTH``; ``geo[i]`` the world
     point, the plane field's gradient, IRLS weight and residual ``(px, py, pz, jx, jy, jz, w,
-    res)``; ``col[i]`` the intensity field's ``(cx, cy, cz, wc, ires)``."""
+    res)``; ``col[i]`` the intensity field's ``(cx, cy, cz, wc, ires)``.
+
+    ``cells`` ((n, 9) int64, :func:`new_cell_cache`) carries each point's 8 surrounding map
+    slots from one call to the next on the same map (the Gauss-Newton iterations): row ``i``
+    holds the key of the point's lowest surrounding cell and the 8 slots, looked up again
+    only when that cell changes (the hash lookups are most of a point's cost; the slots are
+    the same either way)."""
     n = src.shape[0]
     colour = src_int.shape[0] > 0
     kept = np.zeros(n, np.int8)
@@ -657,9 +664,14 @@ def _plane_field_terms(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var,
             # present cell's of highest weight
             ref = -1
             best = 0.0
+            base = _key(ix, iy, iz)
+            if cells[i, 0] != base:
+                for j in range(8):
+                    cells[i, 1 + j] = _lookup(tkeys, tslot, _key(ix + (j >> 2), iy + ((j >> 1) & 1), iz + (j & 1)))
+                cells[i, 0] = base
             for j in range(8):
                 a, b, c = j >> 2, (j >> 1) & 1, j & 1
-                s = _lookup(tkeys, tslot, _key(ix + a, iy + b, iz + c))
+                s = cells[i, 1 + j]
                 slots[j] = s
                 wts[j] = (fx if a else 1.0 - fx) * (fy if b else 1.0 - fy) * (fz if c else 1.0 - fz)
                 if s >= 0 and wts[j] > best:
@@ -748,7 +760,7 @@ def _plane_field_terms(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var,
 @nb.njit(cache=True, nogil=True)
 def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var, voxel, off, kernel, scale, src_var,
                         sigma_scale, anisotropic, lat_var, src_int, map_int, map_grad, int_var, int_scale,
-                        int_kernel):
+                        int_kernel, cells):
     """As :func:`_point_to_plane_system`, with the residual of each point taken from the
     plane field (see :func:`plane_field_system`) instead of a matched map point; with
     ``src_int`` (one intensity per source point; empty: none) each kept point adds the
@@ -758,7 +770,7 @@ def _plane_field_system(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var
     in point order, one thread, so the sums are the same bits at any thread count."""
     kept, geo, col = _plane_field_terms(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var, voxel, off, kernel,
                                         scale, src_var, sigma_scale, anisotropic, lat_var, src_int, map_int, map_grad,
-                                        int_var, int_scale, int_kernel)
+                                        int_var, int_scale, int_kernel, cells)
     hess, grad, jac = _new_system()
     cost = 0.0
     sq = 0.0
@@ -875,7 +887,7 @@ def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMa
                        variances: np.ndarray, map_variance: bool = True, sigma_scale: float = 0.0,
                        lateral_variances: np.ndarray | None = None, intensities: np.ndarray | None = None,
                        intensity_sigma: float = 0.02, intensity_scale: float = 0.1,
-                       intensity_kernel: str = "cauchy"):
+                       intensity_kernel: str = "cauchy", cells: np.ndarray | None = None):
     """Gauss-Newton normal equations of robust ICP against the map's plane field.
 
     :func:`point_to_plane_system` matches each point to one map point: the nearest, a
@@ -909,6 +921,11 @@ def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMa
     constrains what the geometry leaves free (a wall and the floor: the floor's tile edges, a
     painted band) with the information the colour actually has.
 
+    ``cells``: a scratch array from :func:`new_cell_cache` for ``points``, passed to every
+    call of one registration (the same points on the same map): each point's surrounding
+    cells are looked up again only when it moves into another cell. The results are the same
+    bits with and without it.
+
     Returns:
         ``(H, g, cost, sum_sq, n_inliers)`` as :func:`point_to_plane_system`; a point counts
         when some map cell surrounds it and the kernel keeps it (``sum_sq`` and the count are
@@ -930,7 +947,19 @@ def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMa
                                float(scale), variances, float(sigma_scale), anisotropic,
                                np.ascontiguousarray(lateral_variances, dtype=np.float64) if anisotropic
                                else variances, src_int, local_map.intensities_view, local_map.intensity_gradients_view,
-                               float(intensity_sigma) ** 2, float(intensity_scale), KERNELS[intensity_kernel])
+                               float(intensity_sigma) ** 2, float(intensity_scale), KERNELS[intensity_kernel],
+                               new_cell_cache(len(pts)) if cells is None else _cell_cache(cells, len(pts)))
+
+
+def new_cell_cache(n_points: int) -> np.ndarray:
+    """Scratch for :func:`plane_field_system`'s ``cells``: (n_points, 9) int64, empty rows."""
+    return np.full((int(n_points), 9), _EMPTY, np.int64)
+
+
+def _cell_cache(cells: np.ndarray, n_points: int) -> np.ndarray:
+    if cells.shape != (n_points, 9) or cells.dtype != np.int64 or not cells.flags.c_contiguous:
+        raise InputError(f"cells must be new_cell_cache({n_points}), got {cells.dtype} {cells.shape}")
+    return cells
 
 
 # ---------------------------------------------------------------------------- the map

@@ -153,7 +153,8 @@ from ..base import Branch, FinishResult, MapUpdate, StepResult
 from ..preprocess import downsample
 from ..registration import RegistrationResult, pose_distance
 from .image_alignment import ReferenceImage, edge_points, frame_image, image_system
-from .local_map import GRID_OFFSET, LocalMap, plane_field_system, point_to_plane_system, voxel_centroids
+from .local_map import (GRID_OFFSET, LocalMap, new_cell_cache, plane_field_system, point_to_plane_system,
+                        voxel_centroids)
 from .motion import ConstantVelocity
 from .photometric import ColorKeyframes, align_weak_axes, luma
 
@@ -287,12 +288,14 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
             return MapRegistration(np.array(init, dtype=np.float64), 0.0, float("nan"), 0, False,
                                    "empty cloud")
         lateral = lateral_sigma(points[:, 2]) ** 2 if anisotropic_variance else None
+        cells = new_cell_cache(len(points)) if plane_field else None  # the points' map cells, across iterations
         alpha, last = 1.0, None
         for _ in range(max_iterations):
             if plane_field:
                 hess, grad, _, sq, n_in = plane_field_system(points, pose, local_map, kernel, scale, variances,
                                                              map_variance, sigma_scale, lateral, intensities,
-                                                             INTENSITY_SIGMA, INTENSITY_SCALE, INTENSITY_KERNEL)
+                                                             INTENSITY_SIGMA, INTENSITY_SCALE, INTENSITY_KERNEL,
+                                                             cells)
                 if image is not None:
                     h_img, g_img = image_system(image[0], image[1], pose, image[2], IMAGE_SIGMA, IMAGE_SCALE)[:2]
                     hess, grad = hess + h_img, grad + g_img
