@@ -10,7 +10,7 @@ from voxslam.core.camera import PinholeIntrinsics
 from voxslam.core.frame import Frame
 from voxslam.localization.odometry.image_alignment import (ReferenceImage, edge_points, frame_image, image_system,
                                                            pinhole_from_cloud)
-from voxslam.localization.odometry.localizer import _left_update
+from voxslam.localization.odometry.gauss_newton import left_update
 
 CAMERA = PinholeIntrinsics(320, 240, 292.0, 290.0, 159.3, 120.2)  # the built-in camera, principal point off-centre
 
@@ -99,8 +99,8 @@ def test_the_gradient_is_the_derivative_of_the_cost():
     for k in range(6):
         xi = np.zeros(6)
         xi[k] = step
-        up = image_system(points, luma, _left_update(xi) @ pose, reference, 0.02, 1.0, kernel="none")[2]
-        down = image_system(points, luma, _left_update(-xi) @ pose, reference, 0.02, 1.0, kernel="none")[2]
+        up = image_system(points, luma, left_update(xi, pose), reference, 0.02, 1.0, kernel="none")[2]
+        down = image_system(points, luma, left_update(-xi, pose), reference, 0.02, 1.0, kernel="none")[2]
         numeric[k] = (up - down) / (2 * step)
     np.testing.assert_allclose(numeric, 2 * g, atol=0.06 * np.abs(2 * g).max())
 

@@ -535,7 +535,7 @@ def test_local_map_keeps_intensity_and_its_tangent_gradient():
 
 def test_photometric_residual_gradient_matches_finite_differences():
     from voxslam.localization.odometry.local_map import plane_field_system
-    from voxslam.localization.odometry.localizer import _left_update
+    from voxslam.localization.odometry.gauss_newton import left_update
     pts, luma = _checker_floor(20000)
     lmap = LocalMap(0.05, 0.1)
     lmap.insert(pts, np.array([0.5, 0.5, 1.0]), None, luma)
@@ -556,7 +556,7 @@ def test_photometric_residual_gradient_matches_finite_differences():
     for k in (3, 4):
         e = np.zeros(6)
         e[k] = 1e-5
-        fd[k] = (colour_part(_left_update(e) @ pose)[1] - colour_part(_left_update(-e) @ pose)[1]) / 4e-5
+        fd[k] = (colour_part(left_update(e, pose))[1] - colour_part(left_update(-e, pose))[1]) / 4e-5
     np.testing.assert_allclose(grad[3:5], fd[3:5], rtol=0.15)  # Gauss-Newton's gradient is the cost's (weights held)
     # and a Gauss-Newton step from the offset pose moves back towards the truth along x and y
     hess, g = plane_field_system(src, pose, lmap, "cauchy", 0.1, var, False, 0.0, None, src_luma, 0.02, 0.1)[:2]

@@ -152,6 +152,7 @@ from ...core.sensor import axial_sigma, lateral_sigma
 from ..base import Branch, FinishResult, MapUpdate, StepResult
 from ..preprocess import downsample
 from ..registration import RegistrationResult, pose_distance
+from .gauss_newton import gauss_newton_step, left_update
 from .image_alignment import ReferenceImage, edge_points, frame_image, image_system
 from .local_map import (GRID_OFFSET, LocalMap, new_cell_cache, plane_field_system, point_to_plane_system,
                         voxel_centroids)
@@ -179,6 +180,7 @@ COARSE_VOXEL_FACTOR = 2.0  #: coarse cloud cell = factor x the frame cell
 MAX_ITERATIONS = 30  #: Gauss-Newton iterations per stage at most
 CONVERGENCE_TRANSLATION = 0.0001  #: a stage stops when the update moves less than this (m) ...
 CONVERGENCE_ROTATION_DEG = 0.005  #: ... and rotates less than this (deg)
+COARSE_CONVERGENCE_FACTOR = 5.0  #: the coarse stage stops at this many times the fine stage's thresholds (it only seeds the fine stage: 1 -> 5 halves its iterations, 10.4 -> 5.3 a frame on seed 0 + sensor noise)
 MAX_RMSE_FACTOR = 1.0  #: failure: inlier RMSE above factor x map cell
 INTENSITY_SIGMA = 0.02  #: weak_axes 'smooth': standard deviation of the photometric residual (luma in [0, 1])
 INTENSITY_SCALE = 0.1  #: weak_axes 'smooth': the photometric robust kernel's scale (luma)
@@ -216,20 +218,6 @@ class MapRegistration(RegistrationResult):
     conditioning: float = float("nan")
     translation_axes: np.ndarray | None = None
     translation_eigenvalues: np.ndarray | None = None
-
-
-def _left_update(xi: np.ndarray) -> np.ndarray:
-    step = np.eye(4)
-    step[:3, :3] = se3.rotvec_to_matrix(xi[:3])
-    step[:3, 3] = xi[3:]
-    return step
-
-
-def _left_error(pose: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """``xi = (omega, v)`` with ``[exp(omega) | v] reference ~ pose`` (the left increment
-    from ``reference`` to ``pose``, first order in the translation)."""
-    rot = pose[:3, :3] @ reference[:3, :3].T
-    return np.concatenate([se3.matrix_to_rotvec(rot), pose[:3, 3] - rot @ reference[:3, 3]])
 
 
 def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: str = "tukey",
@@ -308,24 +296,10 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
                 return MapRegistration(np.array(init, dtype=np.float64), n_in / len(points), float("nan"), n_in,
                                        False, f"no overlap: {n_in} points among map cells" if plane_field else
                                        f"no overlap: {n_in} correspondences within {max_distance:.3f} m")
-            if prior is not None and prior_weight > 0:
-                # soft prior: prior_weight x the mean eigenvalue of each block of H pulls the
-                # pose towards ``prior`` along directions the data leaves (nearly) free
-                # (in increments about the sensor, (omega, v + omega x c): the world origin's
-                # lever arm would make the rotation block, and its prior, grow with distance)
-                centred = np.eye(6)
-                cx, cy, cz = pose[:3, 3]
-                centred[3:, :3] = -np.array([[0.0, -cz, cy], [cz, 0.0, -cx], [-cy, cx, 0.0]])
-                h_c = np.linalg.solve(centred.T, np.linalg.solve(centred.T, hess).T)  # M^-T H M^-1
-                lam = np.repeat([np.trace(h_c[:3, :3]), np.trace(h_c[3:, 3:])], 3) * (prior_weight / 3.0)
-                err = centred @ _left_error(pose, prior)
-                system, rhs = hess + centred.T @ (lam[:, None] * centred), grad + centred.T @ (lam * err)
-            else:
-                system, rhs = hess, grad
-            try:
-                xi = np.linalg.solve(system + 1e-12 * np.trace(system) * np.eye(6), -rhs)
-            except np.linalg.LinAlgError:
-                xi = np.full(6, np.nan)
+            # the soft prior (prior_weight x the mean eigenvalue of each block of H, about the
+            # sensor) pulls towards ``prior`` along directions the data leaves (nearly) free
+            xi = gauss_newton_step(hess, grad, pose, pose if prior is None else prior,
+                                   prior_weight if prior is not None else 0.0)
             if not np.isfinite(xi).all():
                 return MapRegistration(np.array(init, dtype=np.float64), 0.0, float("nan"), n_in, False,
                                        "singular ICP system")
@@ -337,7 +311,7 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
                     alpha *= 0.5
                 xi = alpha * xi
                 last = xi
-            pose = _left_update(xi) @ pose
+            pose = left_update(xi, pose)
             iterations += 1
             if np.linalg.norm(xi[3:]) < tol_translation and np.linalg.norm(xi[:3]) < tol_rot:
                 break
@@ -628,8 +602,9 @@ class LocalMapOdometry:
         t0 = time.perf_counter()
         if len(stages) == 2:
             first = register_to_map(stages[:1], self.local_map, prior, kernel=c.robust_kernel,
-                                     max_iterations=MAX_ITERATIONS, tol_translation=CONVERGENCE_TRANSLATION,
-                                     tol_rotation_deg=CONVERGENCE_ROTATION_DEG,
+                                     max_iterations=MAX_ITERATIONS,
+                                     tol_translation=COARSE_CONVERGENCE_FACTOR * CONVERGENCE_TRANSLATION,
+                                     tol_rotation_deg=COARSE_CONVERGENCE_FACTOR * CONVERGENCE_ROTATION_DEG,
                                      map_variance=c.map_variance and c.depth_weighting,
                                      sigma_scale=self._sigma_scale(COARSE_VOXEL_FACTOR),
                                      anisotropic_variance=self._anisotropic, prior=prior,
