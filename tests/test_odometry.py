@@ -567,23 +567,32 @@ def test_photometric_residual_gradient_matches_finite_differences():
 def test_cell_cache_gives_the_same_bits_across_iterations():
     """The scratch of a registration's surrounding map cells (reused from one Gauss-Newton
     iteration to the next) changes no bit of the system, also once points move into other
-    cells; a scratch of the wrong shape is refused."""
-    from voxslam.localization.odometry.local_map import new_cell_cache, plane_field_system
+    cells and after the map changed (an insert adds cells, a removal renumbers them); a
+    scratch of another size is refused."""
+    from voxslam.localization.odometry.local_map import CellCache, plane_field_system
     pts, luma = _checker_floor(20000)
     lmap = LocalMap(0.05, 0.1)
-    lmap.insert(pts, np.array([0.5, 0.5, 1.0]), None, luma)
+    lmap.insert(pts[pts[:, 0] < 0.6], np.array([0.5, 0.5, 1.0]), None, luma[pts[:, 0] < 0.6])
     src, src_luma = _checker_floor(3000, seed=1)
     var = np.full(len(src), 1e-6)
-    cells = new_cell_cache(len(src))
-    for shift in ([0.0, 0.0, 0.0], [0.0004, -0.0003, 0.0], [0.03, 0.02, 0.001], [0.03, 0.02, 0.001]):
-        pose = se3.make_pose(np.eye(3), shift)
+    cells = CellCache(len(src))
+
+    def same_bits(pose):
         fresh = plane_field_system(src, pose, lmap, "cauchy", 0.1, var, True, 0.0, None, src_luma)
         cached = plane_field_system(src, pose, lmap, "cauchy", 0.1, var, True, 0.0, None, src_luma, cells=cells)
         for a, b in zip(fresh, cached):
             assert np.array_equal(a, b)
-    assert fresh[4] > 1000  # the points lie on the map: the comparison is not of empty systems
-    with pytest.raises(InputError, match="new_cell_cache"):
-        plane_field_system(src, pose, lmap, "cauchy", 0.1, var, cells=new_cell_cache(len(src) - 1))
+        return fresh[4]
+
+    for shift in ([0.0, 0.0, 0.0], [0.0004, -0.0003, 0.0], [0.03, 0.02, 0.001], [0.03, 0.02, 0.001]):
+        assert same_bits(se3.make_pose(np.eye(3), shift)) > 1000  # the points lie on the map
+    before = same_bits(np.eye(4))
+    lmap.insert(pts[pts[:, 0] >= 0.6], np.array([0.5, 0.5, 1.0]), None, luma[pts[:, 0] >= 0.6])
+    assert same_bits(np.eye(4)) > before  # the new cells are found, not the old slots reused
+    lmap.remove_far(np.array([0.2, 0.2, 0.0]), 0.4)
+    assert 0 < same_bits(np.eye(4)) < before
+    with pytest.raises(InputError, match="CellCache"):
+        plane_field_system(src, np.eye(4), lmap, "cauchy", 0.1, var, cells=CellCache(len(src) - 1))
 
 
 def test_unknown_colours_do_not_break_the_registration(room_sequence):

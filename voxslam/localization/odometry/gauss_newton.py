@@ -77,7 +77,8 @@ def left_update(xi, pose):
 @nb.njit(cache=True, nogil=True)
 def gauss_newton_step(hess, grad, pose, prior, prior_weight):
     """The increment ``xi`` (6,) of one Gauss-Newton iteration at ``pose`` for the normal
-    equations ``(hess, grad)``, NaN when the system is singular.
+    equations ``(hess, grad)`` (float64), NaN when the system is exactly singular or not
+    finite.
 
     With ``prior_weight > 0`` a soft prior pulls towards ``prior`` (4x4 ``world_T_sensor``)
     along the directions the data leaves (nearly) free: ``prior_weight`` times the mean

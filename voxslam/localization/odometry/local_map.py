@@ -57,7 +57,7 @@ __all__ = [
     "plane_field_system",
     "KERNELS",
     "GRID_OFFSET",
-    "new_cell_cache",
+    "CellCache",
 ]
 
 #: Robust kernels understood by :func:`point_to_plane_system` (name -> kernel id).
@@ -637,7 +637,7 @@ def _plane_field_terms(src, rot, trans, tkeys, tslot, map_pts, map_nrm, map_var,
     point, the plane field's gradient, IRLS weight and residual ``(px, py, pz, jx, jy, jz, w,
     res)``; ``col[i]`` the intensity field's ``(cx, cy, cz, wc, ires)``.
 
-    ``cells`` ((n, 9) int64, :func:`new_cell_cache`) carries each point's 8 surrounding map
+    ``cells`` ((n, 9) int64, :attr:`CellCache.rows`) carries each point's 8 surrounding map
     slots from one call to the next on the same map (the Gauss-Newton iterations): row ``i``
     holds the key of the point's lowest surrounding cell and the 8 slots, looked up again
     only when that cell changes (the hash lookups are most of a point's cost; the slots are
@@ -921,10 +921,10 @@ def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMa
     constrains what the geometry leaves free (a wall and the floor: the floor's tile edges, a
     painted band) with the information the colour actually has.
 
-    ``cells``: a scratch array from :func:`new_cell_cache` for ``points``, passed to every
-    call of one registration (the same points on the same map): each point's surrounding
-    cells are looked up again only when it moves into another cell. The results are the same
-    bits with and without it.
+    ``cells``: a :class:`CellCache` of ``len(points)`` rows, passed to every call of one
+    registration (the Gauss-Newton iterations): each point's surrounding cells are looked up
+    again only when it moves into another cell, or all of them when the map changed since
+    the last call. The results are the same bits with and without it.
 
     Returns:
         ``(H, g, cost, sum_sq, n_inliers)`` as :func:`point_to_plane_system`; a point counts
@@ -948,18 +948,29 @@ def plane_field_system(points: np.ndarray, pose: np.ndarray, local_map: "LocalMa
                                np.ascontiguousarray(lateral_variances, dtype=np.float64) if anisotropic
                                else variances, src_int, local_map.intensities_view, local_map.intensity_gradients_view,
                                float(intensity_sigma) ** 2, float(intensity_scale), KERNELS[intensity_kernel],
-                               new_cell_cache(len(pts)) if cells is None else _cell_cache(cells, len(pts)))
+                               (CellCache(len(pts)) if cells is None else cells).rows_for(local_map, len(pts)))
 
 
-def new_cell_cache(n_points: int) -> np.ndarray:
-    """Scratch for :func:`plane_field_system`'s ``cells``: (n_points, 9) int64, empty rows."""
-    return np.full((int(n_points), 9), _EMPTY, np.int64)
+class CellCache:
+    """Scratch of :func:`plane_field_system` (``cells``): the 8 local-map slots around each
+    of ``n_points`` points, kept from one call to the next. Row ``i`` holds the key of point
+    ``i``'s lowest surrounding cell and the 8 slots (indices into the map's usable cells);
+    every row is emptied when the map's cells changed since the last call (insert, removal,
+    clear, or another map)."""
 
+    def __init__(self, n_points: int) -> None:
+        self.rows = np.full((int(n_points), 9), _EMPTY, np.int64)
+        self._tables = None  # the map's usable-cell tables the rows refer to (kept alive: compared by identity)
 
-def _cell_cache(cells: np.ndarray, n_points: int) -> np.ndarray:
-    if cells.shape != (n_points, 9) or cells.dtype != np.int64 or not cells.flags.c_contiguous:
-        raise InputError(f"cells must be new_cell_cache({n_points}), got {cells.dtype} {cells.shape}")
-    return cells
+    def rows_for(self, local_map: "LocalMap", n_points: int) -> np.ndarray:
+        """The rows, valid for ``local_map``'s current cells."""
+        if len(self.rows) != n_points:
+            raise InputError(f"a CellCache of {len(self.rows)} points was given for {n_points} points: "
+                             "make one per registration, CellCache(len(points))")
+        if self._tables is not local_map._usable_tables:
+            self.rows[:, 0] = _EMPTY
+            self._tables = local_map._usable_tables
+        return self.rows
 
 
 # ---------------------------------------------------------------------------- the map

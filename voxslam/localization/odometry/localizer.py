@@ -154,7 +154,7 @@ from ..preprocess import downsample
 from ..registration import RegistrationResult, pose_distance
 from .gauss_newton import gauss_newton_step, left_update
 from .image_alignment import ReferenceImage, edge_points, frame_image, image_system
-from .local_map import (GRID_OFFSET, LocalMap, new_cell_cache, plane_field_system, point_to_plane_system,
+from .local_map import (CellCache, GRID_OFFSET, LocalMap, plane_field_system, point_to_plane_system,
                         voxel_centroids)
 from .motion import ConstantVelocity
 from .photometric import ColorKeyframes, align_weak_axes, luma
@@ -265,6 +265,7 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
         finite; ``transformation`` is then ``init``.
     """
     pose = np.array(init, dtype=np.float64)
+    prior = None if prior is None else np.ascontiguousarray(prior, dtype=np.float64)
     iterations = 0
     fitness = rmse = float("nan")
     n_in = 0
@@ -276,7 +277,7 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
             return MapRegistration(np.array(init, dtype=np.float64), 0.0, float("nan"), 0, False,
                                    "empty cloud")
         lateral = lateral_sigma(points[:, 2]) ** 2 if anisotropic_variance else None
-        cells = new_cell_cache(len(points)) if plane_field else None  # the points' map cells, across iterations
+        cells = CellCache(len(points)) if plane_field else None  # the points' map cells, across iterations
         alpha, last = 1.0, None
         for _ in range(max_iterations):
             if plane_field:
@@ -298,8 +299,8 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
                                        f"no overlap: {n_in} correspondences within {max_distance:.3f} m")
             # the soft prior (prior_weight x the mean eigenvalue of each block of H, about the
             # sensor) pulls towards ``prior`` along directions the data leaves (nearly) free
-            xi = gauss_newton_step(hess, grad, pose, pose if prior is None else prior,
-                                   prior_weight if prior is not None else 0.0)
+            prior_pose, weight = (pose, 0.0) if prior is None else (prior, prior_weight)
+            xi = gauss_newton_step(hess, grad, pose, prior_pose, float(weight))
             if not np.isfinite(xi).all():
                 return MapRegistration(np.array(init, dtype=np.float64), 0.0, float("nan"), n_in, False,
                                        "singular ICP system")
