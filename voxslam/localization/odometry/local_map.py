@@ -959,7 +959,8 @@ class CellCache:
     clear, or another map)."""
 
     def __init__(self, n_points: int) -> None:
-        self.rows = np.full((int(n_points), 9), _EMPTY, np.int64)
+        self.rows = np.empty((int(n_points), 9), np.int64)  # the slots are written before they are read
+        self.rows[:, 0] = _EMPTY
         self._tables = None  # the map's usable-cell tables the rows refer to (kept alive: compared by identity)
 
     def rows_for(self, local_map: "LocalMap", n_points: int) -> np.ndarray:

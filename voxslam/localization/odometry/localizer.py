@@ -119,15 +119,15 @@ ATE 0.0154 m plain, 0.0201 / 0.0126 m with 10 um jitter, 0.0367 m started one fr
   kernel bounds the rest).
 
 Measured on an AMD EPYC (working checkout, loop closure on, ``benchmarks/suite.py``):
-simulator seeds 0-2, clean / thesis noise / sensor noise, ATE 0.0079-0.0135 m, max 1-frame RPE
-0.0070-0.0178 m, drift 0.46-0.69 %, no fallback or reset (without the image-space residual:
-ATE 0.0091-0.0178 m; ``colour``: 0.017-0.071 m); 7-Scenes 0.0293 m (no colour registered to
-its depth there). Without the colour (``smooth_prior``) the prior alone cannot follow the
+simulator seeds 0-2, clean / thesis noise / sensor noise, ATE 0.0071-0.0150 m, max 1-frame RPE
+0.0076-0.0189 m, drift 0.44-0.66 %, no fallback or reset, 33-54 frames/s on 2 threads (without
+the image-space residual: ATE 0.0091-0.0178 m; ``colour``: 0.017-0.071 m); 7-Scenes 0.0290 m
+(no colour registered to its depth there). Without the colour (``smooth_prior``) the prior alone cannot follow the
 bare-wall stretch at frames ~590-607 (ATE 0.12-0.74 m on the same nine runs). Stability: one
 step of the built-in sequence (frames 1-60) moves by a median 12 um (max 0.15 mm) under 10 um
 of input jitter (``colour``: 0.40 mm, max 5.3 mm); over the doorway prefix of
-``tests/test_stability.py`` (loop closure on, 1 thread) the ATE is 0.0090 m plain, +5.3 /
--4.1 / +1.5 % with three 10 um jitters and +2.8 / -1.7 / -3.9 % started one to three frames
+``tests/test_stability.py`` (loop closure on, 1 thread) the ATE is 0.0088 m plain, -5.9 /
++3.5 / +4.8 % with three 10 um jitters and +2.8 / +2.2 / +3.5 % started one to three frames
 later (without the image-space residual 0.0120 m, up to +48 %: along the radiator the runs
 parted by 1-3 cm; ``colour``: +31 / -18 / +9 %, +139 %).
 
