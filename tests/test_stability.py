@@ -93,8 +93,8 @@ def test_same_run_twice_is_identical(frames, method):
 
 
 #: Measured (AMD EPYC, 1 thread) with the image-space photometric residual (localizer.IMAGE_ALIGNMENT):
-#: plain 0.0087 m; 10 um jitter (seeds 13, 14, 15) +3.4 / +5.0 / -0.9 %; started one, two, three
-#: frames later +7.7 / +4.0 / +2.6 %. Without it (stop 29): plain 0.0120 m, +5 / +4 / +10 %, +15 / +45 / +48 %:
+#: plain 0.0088 m; 10 um jitter (seeds 13, 14, 15) -5.9 / +3.5 / +4.8 %; started one, two, three
+#: frames later +2.8 / +2.2 / +3.5 % (stop 31, with the coarse stage stopping at 5x the fine thresholds). Without it (stop 29): plain 0.0120 m, +5 / +4 / +10 %, +15 / +45 / +48 %:
 #: at frames ~120-150 (a white radiator on a grey wall, the camera sliding along it at 0.7-0.8 m/s)
 #: the local map's plane and intensity fields leave the along-wall axis free (their cost is flat to
 #: within noise over +-3 cm there: the radiator's front and the wall behind it are each uniform, and
@@ -108,8 +108,10 @@ def test_same_run_twice_is_identical(frames, method):
 #: stage's tolerance x10, no coarse stage.
 
 
-#: smooth_prior, measured the same way (on an AMD EPYC): plain 0.0095 m; 10 um jitter
-#: (seeds 13, 14, 15) 0.0098, 0.0102, 0.0100 m; one frame later 0.0090 m (all within 7.4 %).
+#: smooth_prior, measured the same way (on an AMD EPYC, stop 31): plain 0.0095 m; 10 um jitter
+#: (seeds 13, 14, 15) +3.1 / +6.7 / +5.7 %; one, two, three frames later -5.3 / +11.5 / +13.8 % (only
+#: the first of each is tested: without colour the variant is close to the limit; with the coarse
+#: stage at 5x the fine thresholds, as the default's, seed 13 gave +11.3 %, so it keeps 1x).
 @pytest.mark.parametrize("method, perturbation", [
     ("default", "two_threads"),
     ("default", "input_jitter_10um"),

@@ -180,7 +180,9 @@ COARSE_VOXEL_FACTOR = 2.0  #: coarse cloud cell = factor x the frame cell
 MAX_ITERATIONS = 30  #: Gauss-Newton iterations per stage at most
 CONVERGENCE_TRANSLATION = 0.0001  #: a stage stops when the update moves less than this (m) ...
 CONVERGENCE_ROTATION_DEG = 0.005  #: ... and rotates less than this (deg)
-COARSE_CONVERGENCE_FACTOR = 5.0  #: the coarse stage stops at this many times the fine stage's thresholds (it only seeds the fine stage: 1 -> 5 halves its iterations, 10.4 -> 5.3 a frame on seed 0 + sensor noise)
+COARSE_CONVERGENCE_FACTOR = 5.0  #: with the colour field (weak_axes 'smooth', the default) the coarse stage stops at this many times the fine stage's thresholds
+#: (it only seeds the fine stage: 10.4 -> 5.3 iterations a frame on seed 0 + sensor noise); without colour
+#: ('smooth_prior', held by the soft prior alone) at 1x: at 5x its 10 um jitter moved the stability prefix's ATE by +11.3 %, at 1x +3.1 %
 MAX_RMSE_FACTOR = 1.0  #: failure: inlier RMSE above factor x map cell
 INTENSITY_SIGMA = 0.02  #: weak_axes 'smooth': standard deviation of the photometric residual (luma in [0, 1])
 INTENSITY_SCALE = 0.1  #: weak_axes 'smooth': the photometric robust kernel's scale (luma)
@@ -390,6 +392,7 @@ class LocalMapOdometry:
         #: 'smooth' (not 'smooth_prior'): the fine stage's photometric residual on coloured frames
         self._colour_field = c.weak_axes == "smooth"
         self._prior_weight = SMOOTH_PRIOR_WEIGHT if self._smooth else 0.0
+        self._coarse_factor = COARSE_CONVERGENCE_FACTOR if self._colour_field else 1.0
         #: the colour field's companion in image space: edge pixels against the last registered frame's image
         self._image_alignment = self._colour_field and IMAGE_ALIGNMENT
         self.reference: ReferenceImage | None = None  # the last registered frame's image (None: no colour / not organized)
@@ -604,8 +607,8 @@ class LocalMapOdometry:
         if len(stages) == 2:
             first = register_to_map(stages[:1], self.local_map, prior, kernel=c.robust_kernel,
                                      max_iterations=MAX_ITERATIONS,
-                                     tol_translation=COARSE_CONVERGENCE_FACTOR * CONVERGENCE_TRANSLATION,
-                                     tol_rotation_deg=COARSE_CONVERGENCE_FACTOR * CONVERGENCE_ROTATION_DEG,
+                                     tol_translation=self._coarse_factor * CONVERGENCE_TRANSLATION,
+                                     tol_rotation_deg=self._coarse_factor * CONVERGENCE_ROTATION_DEG,
                                      map_variance=c.map_variance and c.depth_weighting,
                                      sigma_scale=self._sigma_scale(COARSE_VOXEL_FACTOR),
                                      anisotropic_variance=self._anisotropic, prior=prior,
