@@ -580,13 +580,15 @@ class LocalMapOdometry:
         return ""
 
     # ------------------------------------------------------------ registration
-    def preprocess(self, frame: Frame) -> tuple[np.ndarray, np.ndarray | None]:
+    def preprocess(self, frame: Frame, frame_luma: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """The frame's cells: ``(points (N, 3) sensor frame m, luma (N,) or None)``: the range
         crop and the voxel centroids at the odometry cell (with their mean luma when the
-        colour field is on and the frame has colours)."""
+        colour field is on and the frame has colours). ``frame_luma``: ``luma(frame.colors)``
+        when the caller has it already (per point, (N,))."""
         if self._colour_field and frame.colors is not None:
+            values = luma(frame.colors) if frame_luma is None else frame_luma
             points, _, intensities = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range,
-                                                     offset=self._grid_offset, values=luma(frame.colors))
+                                                     offset=self._grid_offset, values=values)
             return points, intensities
         points, _ = voxel_centroids(frame.points, self.voxel_size, self.min_range, self.max_range,
                                     offset=self._grid_offset)
@@ -638,11 +640,12 @@ class LocalMapOdometry:
         timings = _empty_timings()
         c = self.cfg
         t0 = time.perf_counter()
-        points, intensities = self.preprocess(frame)
+        frame_luma = luma(frame.colors) if frame.colors is not None and self._colour_field else None
+        points, intensities = self.preprocess(frame, frame_luma)
         # also in a saved map (freeze): without it, tracking seed 4 of tests/test_relocalization.py
         # in the map of seed 3 drifted 0.19 m off where the path leaves the map (ATE 0.043 m, 0.005 m with it)
-        image = (frame_image(frame, luma(frame.colors), self._pinhole)
-                 if self._image_alignment and frame.colors is not None else None)
+        image = (frame_image(frame, frame_luma, self._pinhole)
+                 if self._image_alignment and frame_luma is not None else None)
         if image is not None:
             self._pinhole = image.pinhole
         edges = (edge_points(frame, image, self.min_range, self.max_range)
