@@ -8,10 +8,17 @@ aligned): the ground truth corrected at those steps
 truth as given (what the jumps would cost a method that does not make them, if the ground
 truth stayed off after them), and the default method against each of the two.
 
+With ``--revisits SPLIT`` it also audits the ground truth over long baselines
+(:func:`~voxslam.validation.ground_truth_audit.audit_revisits`): every ``--revisit-stride``-th
+frame from position SPLIT on against the frame before SPLIT (every third) it overlaps most,
+what a localization of the second part in a map of the first part is compared with (issue 16's
+7-Scenes cases: ``--revisits 300``).
+
 Usage (from the project root)::
 
     python benchmarks/ground_truth_audit.py                  # ../shared/data/7scenes
     python benchmarks/ground_truth_audit.py PATH --top 10    # any TUM RGB-D / 7-Scenes folder
+    python benchmarks/ground_truth_audit.py --revisits 300   # also frames 300.. against 0-299
 """
 
 from __future__ import annotations
@@ -27,7 +34,8 @@ import voxslam
 from voxslam import pipeline
 from voxslam.core.config import Config
 from voxslam.validation import metrics
-from voxslam.validation.ground_truth_audit import audit_ground_truth, corrected_ground_truth, suspect_steps
+from voxslam.validation.ground_truth_audit import (audit_ground_truth, audit_revisits, corrected_ground_truth,
+                                                   suspect_steps)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from map_localization import cpu_model  # noqa: E402
@@ -41,10 +49,32 @@ def ate(est: np.ndarray, gt: np.ndarray) -> float:
     return metrics.ate(voxslam.Trajectory.from_poses(est), voxslam.Trajectory.from_poses(gt), align="se3").rmse
 
 
+def print_revisits(frames: list, split: int, stride: int, top: int) -> None:
+    """The revisit audit of frames ``split, split + stride, ..`` against every third frame before ``split``."""
+    if not 0 < split < len(frames):
+        raise SystemExit(f"--revisits {split}: give a position between 1 and {len(frames) - 1}")
+    t0 = time.perf_counter()
+    visits = audit_revisits(frames, range(split, len(frames), max(1, stride)), range(0, split, 3))
+    tested = [v for v in visits if v.valid]
+    print(f"revisits: {len(visits)} frames from {split} on against frames before {split}, {len(tested)} with an "
+          f"overlap to test, in {time.perf_counter() - t0:.0f} s")
+    if tested:
+        c = np.array([v.correction_m for v in tested])
+        print(f"  the depth moves the ground truth between the visits by a median {100 * np.median(c):.1f} cm, "
+              f"at most {100 * c.max():.1f} cm ({sum(c > 0.03)} of {len(c)} above 3 cm)")
+    print("  frame <- earlier  correction [m]  [deg]  fitness GT -> depth")
+    for v in sorted(tested, key=lambda v: v.correction_m, reverse=True)[:top]:
+        print(f"  {v.next_frame:5d} <- {v.frame:<7d}  {v.correction_m:14.4f}  "
+              f"{v.correction_deg:5.2f}  {v.fitness_gt:7.3f} -> {v.fitness_depth:.3f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("folder", nargs="?", default=str(SEVEN_SCENES), help="TUM RGB-D or 7-Scenes folder")
     parser.add_argument("--top", type=int, default=5, help="print this many largest corrections")
+    parser.add_argument("--revisits", type=int, default=None, metavar="SPLIT",
+                        help="also audit frames from position SPLIT on against the earlier frames they see again")
+    parser.add_argument("--revisit-stride", type=int, default=10, help="every this-many-th frame after SPLIT")
     args = parser.parse_args()
     if not Path(args.folder).exists():
         raise SystemExit(f"{args.folder} is absent: give a TUM RGB-D or 7-Scenes folder")
@@ -72,6 +102,8 @@ def main() -> None:
     gt = np.asarray([f.gt_pose for f in frames])
     corrected = corrected_ground_truth(gt, suspects)
     est = pipeline.run(frames, Config(), progress=False, with_reference=False).trajectory.poses
+    if args.revisits is not None:
+        print_revisits(frames, args.revisits, args.revisit_stride, args.top)
     print(f"ATE [m]: corrected ground truth vs as given {ate(corrected, gt):.4f}; default method (loop closure on) "
           f"vs as given {ate(est, gt):.4f}, vs corrected {ate(est, corrected):.4f}")
 

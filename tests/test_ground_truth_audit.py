@@ -12,8 +12,8 @@ import voxslam
 from voxslam.core import se3
 from voxslam.core.errors import InputError
 from voxslam.data import FrameWindow
-from voxslam.validation.ground_truth_audit import (audit_ground_truth, corrected_ground_truth, jumped_ground_truth,
-                                                   suspect_steps)
+from voxslam.validation.ground_truth_audit import (audit_ground_truth, audit_revisits, corrected_ground_truth,
+                                                   jumped_ground_truth, suspect_steps)
 
 GLITCH_AT = 4  #: the ground truth of frames 5.. is moved: the step 4 -> 5 jumps
 
@@ -97,6 +97,50 @@ def test_the_seven_scenes_ground_truth_jumps_at_frame_121(sevenscenes_dir):
     assert [s.frame for s in suspects] == [121] and suspects[0].index == 121 - start
     assert suspects[0].next_frame == 122 and suspects[0].correction_m > 0.025
     assert suspects[0].fitness_gt < 0.8 and suspects[0].fitness_depth > 0.95
+
+
+def test_a_revisit_pairs_each_query_with_its_best_overlap_and_agrees_with_a_right_ground_truth(frames):
+    visits = audit_revisits(frames, [6, 7], [0, 1, 2, 3])
+    assert [v.next_index for v in visits] == [6, 7] and all(v.valid for v in visits)
+    assert [v.next_frame for v in visits] == [frames[6].index, frames[7].index]
+    # the reference is the one that overlaps the query most at the ground truth
+    for v in visits:
+        alone = [audit_revisits(frames, [v.next_index], [r])[0].fitness_gt for r in range(4)]
+        assert v.frame == frames[v.index].index and v.fitness_gt >= max(alone) - 0.05
+    assert max(v.correction_m for v in visits) < 0.01
+    assert audit_ground_truth(frames)[2].next_index == 3   # a consecutive step: the next position
+
+
+def test_a_revisit_measures_ground_truth_that_drifted_between_the_visits(frames):
+    """No step jumps by more than 1 cm, yet frames 5.. are 4.5 cm off frames 0..3: the
+    consecutive audit sees small steps, the revisit audit the whole drift."""
+    drifted = frames
+    for position in range(4, 8):   # 1.5 cm a step, four steps
+        drifted = jumped_ground_truth(drifted, position, se3.make_pose(None, [0.0, 0.0, 0.015 if position > 4 else 0.0]))
+    visits = audit_revisits(drifted, [7], [0, 1, 2, 3])
+    assert visits[0].valid and 0.035 < visits[0].correction_m < 0.055
+    assert visits[0].fitness_depth > visits[0].fitness_gt
+    assert max(s.correction_m for s in audit_ground_truth(drifted)) < 0.025
+
+
+def test_a_revisit_without_overlap_is_not_tested_and_bad_positions_are_refused(frames):
+    away = dataclasses.replace(frames[5], gt_pose=se3.make_pose(None, [20.0, 0.0, 0.0]) @ frames[5].gt_pose)
+    visits = audit_revisits(frames[:4] + [away], [4], [0, 1, 2, 3])
+    assert not visits[0].valid and np.isnan(visits[0].correction_m)
+    with pytest.raises(InputError, match="outside the 8 frames"):
+        audit_revisits(frames, [8], [0])
+    with pytest.raises(InputError, match="at least one reference"):
+        audit_revisits(frames, [5], [])
+
+
+def test_the_seven_scenes_ground_truth_drifts_between_its_visits(sevenscenes_dir):
+    """Frame 450 sees again what frame 288 saw: the depth moves the ground truth's relative
+    pose by ~6.5 cm (issue 16's fixes in a map of frames 0-299 are measured against it)."""
+    real = voxslam.open_dataset(sevenscenes_dir)
+    pair = [next(iter(FrameWindow(real, k, k + 1))) for k in (288, 450)]
+    visit = audit_revisits(pair, [1], [0])[0]
+    assert visit.valid and (visit.frame, visit.next_frame) == (288, 450)
+    assert 0.05 < visit.correction_m < 0.08 and visit.fitness_depth > visit.fitness_gt + 0.02
 
 
 def test_the_audit_plot_marks_the_suspect_steps(frames):

@@ -14,6 +14,15 @@ ground truth with the jumped steps replaced by the depth's (:func:`corrected_gro
 is one model of the truth, not the truth. On 7-Scenes the default method is no closer to it
 than to the ground truth as given (``benchmarks/ground_truth_audit.py``).
 
+The same question over a long baseline, :func:`audit_revisits`: a frame that sees again what
+an earlier frame saw (a map's keyframe, the start of a loop) is registered onto it from the
+ground truth's relative pose. A tracker's ground truth drifts between the visits even where
+no single step jumped, and a method compared with it over that baseline (the error of a fix
+in a saved map, a closed loop) is also compared with that drift. On 7-Scenes the depth moves
+the ground truth between frames 372-459 and 279-297 by 4-6 cm and 1-2 deg
+(``benchmarks/ground_truth_audit.py --revisits 300``), the same pose from two starting points
+(the ground truth's and the method's) to 0.1 mm, while consecutive steps move by a few mm.
+
 Example (``../shared/data/7scenes``: the step 121 -> 122 is corrected by 3.4 cm / 1.6 deg,
 fitness 0.67 -> 0.98, where the median step is corrected by a few millimetres)::
 
@@ -39,7 +48,7 @@ from ..core.frame import Frame
 from ..localization.preprocess import downsample, estimate_normals, range_filter, to_open3d
 from ..localization.registration import pose_distance, register
 
-__all__ = ["GroundTruthStep", "audit_ground_truth", "suspect_steps", "corrected_ground_truth", "jumped_ground_truth",
+__all__ = ["GroundTruthStep", "audit_ground_truth", "audit_revisits", "suspect_steps", "corrected_ground_truth", "jumped_ground_truth",
            "AUDIT_VOXEL",
            "AUDIT_MAX_DISTANCE", "AUDIT_MAX_RANGE", "SUSPECT_CORRECTION", "SUSPECT_CORRECTION_DEG"]
 
@@ -47,6 +56,8 @@ AUDIT_VOXEL = 0.02          #: clouds are downsampled to this cell (m) before IC
                             #: 7-Scenes glitch, 3.50 vs 3.44 cm, at 4x the time: ~1.3 s per pair)
 AUDIT_MAX_DISTANCE = 0.05   #: ICP correspondence distance (m): wider than a glitch of a few cm
 AUDIT_MAX_RANGE = 4.0       #: range crop (m): farther Kinect depth is too noisy for a mm-level audit
+REVISIT_COARSE_DISTANCE = 0.15  #: revisits: a first ICP at this distance (m) takes the drift of a long baseline in ...
+REVISIT_MIN_OVERLAP = 0.2   #: ... and a query is paired only with a reference of at least this overlap at the ground truth
 SUSPECT_CORRECTION = 0.02   #: a step the depth corrects by more than this (m) ...
 SUSPECT_CORRECTION_DEG = 1.0  #: ... or this (deg) is suspect ...
 SUSPECT_FITNESS_GAIN = 0.02  #: ... when the correction also explains this much more of the frame
@@ -54,10 +65,12 @@ SUSPECT_FITNESS_GAIN = 0.02  #: ... when the correction also explains this much 
 
 @dataclass(frozen=True)
 class GroundTruthStep:
-    """The audit of one ground-truth step (a pair of consecutive frames of the sequence).
+    """The audit of one ground-truth step: a pair of consecutive frames of the sequence
+    (:func:`audit_ground_truth`), or a frame and the earlier frame it sees again
+    (:func:`audit_revisits`).
 
     Attributes:
-        index: position of the pair's first frame in the audited sequence.
+        index: position of the pair's first frame in the audited sequence (the earlier visit).
         frame, next_frame: the two frames' indices in their recording
             (``Frame.meta["source_index"]`` for the frames of a
             :class:`~voxslam.data.FrameWindow` / ``FrameSelection``, else ``Frame.index``).
@@ -70,6 +83,7 @@ class GroundTruthStep:
         rmse_gt_m, rmse_depth_m: the inlier RMSE (m) at the same two poses.
         depth_relative: 4x4 ``first_T_second`` the depth found (the ground truth's when invalid).
         points: the two frames' cell counts after the range crop and downsampling.
+        next_index: position of the second frame (``index + 1`` for a consecutive step).
     """
 
     index: int
@@ -85,6 +99,11 @@ class GroundTruthStep:
     rmse_depth_m: float
     depth_relative: np.ndarray
     points: tuple[int, int]
+    next_index: int = -1
+
+    def __post_init__(self) -> None:
+        if self.next_index < 0:
+            object.__setattr__(self, "next_index", self.index + 1)
 
 
 def _cloud(points: np.ndarray, voxel: float, max_range: float) -> np.ndarray:
@@ -133,6 +152,12 @@ def audit_ground_truth(frames: Iterable[Frame], voxel: float = AUDIT_VOXEL, max_
     Raises:
         InputError: a frame without a finite 4x4 ground-truth pose, or fewer than two frames.
     """
+    clouds, poses, indices = _prepare(frames, voxel, max_range)
+    return [_audit_pair(clouds, poses, indices, k, k + 1, voxel, (max_distance,)) for k in range(len(clouds) - 1)]
+
+
+def _prepare(frames: Iterable[Frame], voxel: float, max_range: float) -> tuple[list, list, list]:
+    """The audit's clouds, checked ground-truth poses and recording indices of ``frames``."""
     clouds, poses, indices = [], [], []
     for position, frame in enumerate(frames):
         poses.append(_ground_truth(frame, position))
@@ -140,25 +165,75 @@ def audit_ground_truth(frames: Iterable[Frame], voxel: float = AUDIT_VOXEL, max_
         indices.append(int((frame.meta or {}).get("source_index", frame.index)))
     if len(clouds) < 2:
         raise InputError(f"the ground-truth audit needs at least two frames, got {len(clouds)}")
-    criteria = IcpConfig(max_iterations=60, relative_fitness=1e-9, relative_rmse=1e-9)
-    steps, inlier, nan = [], max_distance / 2, float("nan")
-    for k in range(len(clouds) - 1):
-        source, target = clouds[k + 1], clouds[k]
-        relative = _rigid(np.linalg.inv(poses[k]) @ poses[k + 1])
-        tree = cKDTree(target) if len(target) else None
-        valid = len(source) >= 3 and len(target) >= 3
-        if valid:
-            normals = estimate_normals(target, radius=3 * voxel)
-            result = register(source, to_open3d(target, normals), relative, max_distance, criteria, "point_to_plane")
-            valid = result.valid
-        depth = result.transformation if valid else relative
-        dist, angle = pose_distance(relative, depth) if valid else (nan, nan)
-        fit_gt, rmse_gt = _fit(source, tree, relative, inlier)
-        fit_depth, rmse_depth = _fit(source, tree, depth, inlier) if valid else (nan, nan)
-        steps.append(GroundTruthStep(k, indices[k], indices[k + 1], valid, float(np.linalg.norm(relative[:3, 3])),
-                                     dist, angle, fit_gt, fit_depth, rmse_gt, rmse_depth, depth,
-                                     (len(target), len(source))))
-    return steps
+    return clouds, poses, indices
+
+
+def _audit_pair(clouds: list, poses: list, indices: list, first: int, second: int, voxel: float,
+                distances: tuple[float, ...]) -> GroundTruthStep:
+    """Register cloud ``second`` onto cloud ``first`` from the ground truth's relative pose, one
+    point-to-plane ICP per correspondence distance of ``distances`` (m, widest first), and
+    compare; the fits are measured within half the last distance."""
+    source, target = clouds[second], clouds[first]
+    relative = _rigid(np.linalg.inv(poses[first]) @ poses[second])
+    tree = cKDTree(target) if len(target) else None
+    valid = len(source) >= 3 and len(target) >= 3
+    depth = relative
+    if valid:
+        normals = estimate_normals(target, radius=3 * voxel)
+        prepared = to_open3d(target, normals)
+        for distance in distances:
+            result = register(source, prepared, depth, distance, _CRITERIA, "point_to_plane")
+            valid = valid and result.valid
+            depth = result.transformation if result.valid else depth
+    depth = depth if valid else relative
+    nan, inlier = float("nan"), distances[-1] / 2
+    dist, angle = pose_distance(relative, depth) if valid else (nan, nan)
+    fit_gt, rmse_gt = _fit(source, tree, relative, inlier)
+    fit_depth, rmse_depth = _fit(source, tree, depth, inlier) if valid else (nan, nan)
+    return GroundTruthStep(first, indices[first], indices[second], valid, float(np.linalg.norm(relative[:3, 3])),
+                           dist, angle, fit_gt, fit_depth, rmse_gt, rmse_depth, depth, (len(target), len(source)),
+                           second)
+
+
+_CRITERIA = IcpConfig(max_iterations=60, relative_fitness=1e-9, relative_rmse=1e-9)
+
+
+def audit_revisits(frames: Iterable[Frame], queries, references, voxel: float = AUDIT_VOXEL,
+                   max_distance: float = AUDIT_MAX_DISTANCE, max_range: float = AUDIT_MAX_RANGE,
+                   min_overlap: float = REVISIT_MIN_OVERLAP) -> list[GroundTruthStep]:
+    """The ground truth over long baselines: each of ``queries`` (positions in ``frames``) is
+    paired with the one of ``references`` (positions) that overlaps it most at the ground
+    truth's relative pose (its share of cells within ``max_distance``), and registered onto
+    it by depth alone: an ICP at :data:`REVISIT_COARSE_DISTANCE`, then one at
+    ``max_distance``. Returns one :class:`GroundTruthStep` per query (``index`` the
+    reference's position, ``next_index`` the query's, largest correction = largest
+    disagreement of the ground truth with the depth over that baseline); a query no reference
+    overlaps by ``min_overlap`` is returned with ``valid=False`` (nothing tested).
+
+    Raises:
+        InputError: a frame without a finite 4x4 ground-truth pose, fewer than two frames,
+            or a position outside ``frames``.
+    """
+    clouds, poses, indices = _prepare(frames, voxel, max_range)
+    queries, references = [int(q) for q in queries], sorted({int(r) for r in references})
+    bad = [p for p in queries + references if not 0 <= p < len(clouds)]
+    if bad:
+        raise InputError(f"revisit audit: positions {bad[:5]} are outside the {len(clouds)} frames given")
+    if not references:
+        raise InputError("revisit audit: give at least one reference position (the earlier visits)")
+    trees = {r: cKDTree(clouds[r]) for r in references if len(clouds[r])}
+    out = []
+    for q in queries:
+        overlaps = [(_fit(clouds[q], trees.get(r), _rigid(np.linalg.inv(poses[r]) @ poses[q]), max_distance)[0], r)
+                    for r in references if r != q]
+        overlap, best = max(((o, r) for o, r in overlaps if np.isfinite(o)), default=(0.0, references[0]))
+        step = _audit_pair(clouds, poses, indices, best, q, voxel, (REVISIT_COARSE_DISTANCE, max_distance))
+        if overlap < min_overlap:
+            nan = float("nan")
+            step = dataclasses.replace(step, valid=False, correction_m=nan, correction_deg=nan, fitness_depth=nan,
+                                       rmse_depth_m=nan)
+        out.append(step)
+    return out
 
 
 def suspect_steps(steps: list[GroundTruthStep], min_correction: float = SUSPECT_CORRECTION,
