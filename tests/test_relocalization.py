@@ -233,6 +233,35 @@ def test_tracking_without_a_sliding_window_keeps_the_saved_map(scene_bags, scene
     assert localizer.tracking and len(localizer.odometry.local_map) >= cells
 
 
+def _sideways_starts(localizer, frame, offsets):
+    """The frame registered against the localizer's frozen map from its ground truth moved
+    sideways (camera x) by each offset (m), the soft prior centred at each start: the
+    converged positions in the map's frame."""
+    odometry, world_T_map = localizer.odometry, localizer.package.world_T_map
+    points, intensities = odometry.preprocess(frame)
+    out = []
+    for dx in offsets:
+        start = np.linalg.inv(world_T_map) @ frame.gt_pose @ np.array(
+            [[1, 0, 0, dx], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+        out.append(odometry.register(points, start, intensities, {}, coarse=False).transformation[:3, 3])
+    return np.array(out)
+
+
+def test_tracking_in_a_saved_map_takes_a_lighter_soft_prior(scene_bags, scene_map):
+    """In a saved map the data decide what a sliding window left to the prediction: with the
+    tracking weight (TRACKING_PRIOR_WEIGHT), a frame registered from 3 cm either side ends
+    closer to one point than with the odometry's own weight; a bad weight is refused."""
+    frame = next(iter(FrameWindow(voxslam.open_dataset(scene_bags[1]), 60, 61)))
+    tracking = MapLocalizer(scene_map[1], Config())
+    default = MapLocalizer(scene_map[1], Config())
+    default.odometry.freeze(None, point_stride=3)          # the odometry's own soft prior
+    spread = {name: np.linalg.norm(np.ptp(_sideways_starts(loc, frame, (-0.03, 0.03)), axis=0))
+              for name, loc in (("tracking", tracking), ("default", default))}
+    assert spread["tracking"] < 0.5 * spread["default"], spread
+    with pytest.raises(InputError, match="prior_weight"):
+        tracking.odometry.freeze(None, prior_weight=-1.0)
+
+
 def test_cold_start_in_a_map_of_another_path(scene_bags, scene_map):
     result = pipeline.run(voxslam.open_dataset(scene_bags[1]), Config(), map_package=scene_map[1], progress=False,
                           with_reference=False)

@@ -77,6 +77,18 @@ PROBATION_FITNESS_MARGIN = 0.1
 #: frames, AMD EPYC: unaligned ATE 0.0148 -> 0.0156 m, 23 -> 64 frames/s with the coarse stage
 #: only after rejected frames)
 TRACKING_POINT_STRIDE = 3
+#: tracking in a saved map: the soft prior's share of the data's information (the odometry's
+#: SMOOTH_PRIOR_WEIGHT is 0.01). The prior holds what the data leave free to the constant-velocity
+#: prediction; a saved map leaves less free than a sliding window, and where one mode is weak the
+#: prior dominated it: simulator seed 1 in a seed-0 map, frames 806-824 (a corner 3-4 m away,
+#: sideways translation against a pan), registered from 3 cm off the ground truth sideways or along
+#: the coupled mode, ended 1.0-2.5 cm off with the prior, and at one point 0.8-1.7 cm off without
+#: it from every start. AMD EPYC, benchmarks/map_localization.py: the sim cold run's error in the
+#: map's frame 0.0128 -> 0.0107 m (first / last 100 frames 0.0070 / 0.0167 -> 0.0065 / 0.0136),
+#: kidnap relocalized 3 frames after either way; 7-Scenes cold 0.066 -> 0.067 m, starts 17 of 20
+#: and one false fix either way. At 1e-4 the sims were the same (0.0109) but 7-Scenes lost a start
+#: (16 of 20, three false fixes); a weight keeps a direction the map leaves free (a bare wall) defined
+TRACKING_PRIOR_WEIGHT = 1e-3
 #: without ``update_map``, a keyframe extends the tracking map only when this fraction of its
 #: cells is new to it (the camera looks past the map's edge; the map's own keyframes, seen
 #: again from another place, stay as they are)
@@ -178,7 +190,8 @@ class MapLocalizer:
                                      None if luma is None else np.asarray(luma, dtype=np.float64))
         self.update_map = bool(update_map)
         self._extend_above = self.config.keyframe.novelty_threshold if update_map else EXTEND_NOVELTY
-        self.odometry.freeze(self._extend_above, point_stride=TRACKING_POINT_STRIDE)
+        self.odometry.freeze(self._extend_above, point_stride=TRACKING_POINT_STRIDE,
+                             prior_weight=TRACKING_PRIOR_WEIGHT)
         self.index = PlaceIndex(package, self.config.map.voxel_size, seed=self.config.seed)
         self.tracking = False
         self.last_fix: Fix | None = None
@@ -230,7 +243,8 @@ class MapLocalizer:
                               flagged=True, fitness=fix.fitness, rmse=fix.rmse, rejection=fix.reason,
                               message=f"no fix: {fix.reason}", timings=timings)
         self.odometry.relocalize(fix.pose, frame.stamp)
-        self.odometry.freeze(None, point_stride=TRACKING_POINT_STRIDE)   # nothing enters the map on probation
+        self.odometry.freeze(None, point_stride=TRACKING_POINT_STRIDE,
+                             prior_weight=TRACKING_PRIOR_WEIGHT)   # nothing enters the map on probation
         self.tracking, self._misses, self._probation = True, 0, CONFIRM_FRAMES
         self._pose_before_fix, self._pose = self._pose, fix.pose.copy()
         self._fixes.append(FixRecord(position, int(frame.index), fix.pose.copy(), bool(self._fixes),
@@ -262,7 +276,8 @@ class MapLocalizer:
             moved, turned = pose_distance(self._fixes[-1].pose, res.pose)
             if self._probation == 1 and (moved >= CONFIRM_DISTANCE or turned >= CONFIRM_ANGLE_DEG):
                 self._probation, self._probation_steps = 0, []   # confirmed: the map may grow again
-                self.odometry.freeze(self._extend_above, point_stride=TRACKING_POINT_STRIDE)
+                self.odometry.freeze(self._extend_above, point_stride=TRACKING_POINT_STRIDE,
+                                     prior_weight=TRACKING_PRIOR_WEIGHT)
             self._lost.append(False)
             return res
         self._strikes += 1

@@ -148,6 +148,7 @@ import numpy as np
 from ...core import se3
 from ...core.config import Config
 from ...core.frame import Frame
+from ...core.errors import InputError
 from ...core.sensor import axial_sigma, lateral_sigma
 from ..base import Branch, FinishResult, MapUpdate, StepResult
 from ..preprocess import downsample
@@ -411,6 +412,7 @@ class LocalMapOdometry:
         self._fixed = False          # freeze(): the local map is a saved map, not a sliding window
         self._extend_above: float | None = None  # freeze(extend_above=): novel keyframes still extend it
         self._fixed_stride = 1       # freeze(point_stride=): every this-many-th frame cell is registered
+        self._registration_prior_weight = self._prior_weight   # freeze(prior_weight=): the soft prior's weight
         self.color_keyframes = ColorKeyframes(PHOTOMETRIC_KEYFRAMES, PHOTOMETRIC_VOXEL_FACTOR * self.voxel_size,
                                               NORMAL_RADIUS_FACTOR * self.map_voxel_size)
 
@@ -431,7 +433,8 @@ class LocalMapOdometry:
         self.local_map.insert(world, pose[:3, 3], self._variances(points) if self.cfg.depth_weighting else None,
                               intensities)
 
-    def freeze(self, extend_above: float | None = None, point_stride: int = 1) -> None:
+    def freeze(self, extend_above: float | None = None, point_stride: int = 1,
+               prior_weight: float | None = None) -> None:
         """Track against the local map as it is (a saved map, :meth:`add_to_map`): no sliding
         window, no reset of the map when tracking is lost (the caller relocalizes,
         :meth:`relocalize`). With ``extend_above`` a keyframe whose novelty (fraction of its
@@ -442,9 +445,15 @@ class LocalMapOdometry:
 
         A saved map is complete where a sliding window holds a few views, so tracking in it
         registers every ``point_stride``-th frame cell only, and runs the coarse stage only
-        after a rejected frame (the previous pose is then a good start)."""
+        after a rejected frame (the previous pose is then a good start). ``prior_weight``
+        replaces :data:`SMOOTH_PRIOR_WEIGHT` (the soft prior's share of the data's information)
+        while frozen (``None`` keeps it; variants without the soft prior have none)."""
         self._fixed, self._extend_above = True, None if extend_above is None else float(extend_above)
         self._fixed_stride = max(1, int(point_stride))
+        if prior_weight is not None and not (np.isfinite(prior_weight) and prior_weight >= 0):
+            raise InputError(f"freeze: prior_weight must be a finite number >= 0, got {prior_weight}")
+        self._registration_prior_weight = (self._prior_weight if prior_weight is None or not self._smooth
+                                           else float(prior_weight))
 
     def relocalize(self, pose: np.ndarray, stamp: float) -> None:
         """Restart tracking at ``pose`` (4x4 ``world_T_sensor``, e.g. a global fix) at
@@ -614,7 +623,7 @@ class LocalMapOdometry:
                                      map_variance=c.map_variance and c.depth_weighting,
                                      sigma_scale=self._sigma_scale(COARSE_VOXEL_FACTOR),
                                      anisotropic_variance=self._anisotropic, prior=prior,
-                                     prior_weight=self._prior_weight, damped=self._colour_field)
+                                     prior_weight=self._registration_prior_weight, damped=self._colour_field)
             timings["icp_coarse"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             start = first.transformation if first.valid else prior
@@ -626,7 +635,7 @@ class LocalMapOdometry:
                               map_variance=c.map_variance and c.depth_weighting,
                               sigma_scale=self._sigma_scale(1.0),
                               anisotropic_variance=self._anisotropic, plane_field=self._smooth,
-                              prior=prior, prior_weight=self._prior_weight, intensities=intensities,
+                              prior=prior, prior_weight=self._registration_prior_weight, intensities=intensities,
                               damped=self._colour_field,
                               image=None if edges is None or self.reference is None else (*edges, self.reference))
         if first is not None:
