@@ -51,13 +51,11 @@ def ate(est: np.ndarray, gt: np.ndarray) -> float:
 
 def print_revisits(frames: list, split: int, stride: int, top: int) -> None:
     """The revisit audit of frames ``split, split + stride, ..`` against every third frame before ``split``."""
-    if not 0 < split < len(frames):
-        raise SystemExit(f"--revisits {split}: give a position between 1 and {len(frames) - 1}")
     t0 = time.perf_counter()
     visits = audit_revisits(frames, range(split, len(frames), max(1, stride)), range(0, split, 3))
     tested = [v for v in visits if v.valid]
-    print(f"revisits: {len(visits)} frames from {split} on against frames before {split}, {len(tested)} with an "
-          f"overlap to test, in {time.perf_counter() - t0:.0f} s")
+    print(f"revisits: {len(visits)} frames from {split} on against every third frame before {split}, {len(tested)} "
+          f"tested (the others: too little overlap, too few points or no ICP fit), in {time.perf_counter() - t0:.0f} s")
     if tested:
         c = np.array([v.correction_m for v in tested])
         print(f"  the depth moves the ground truth between the visits by a median {100 * np.median(c):.1f} cm, "
@@ -80,6 +78,8 @@ def main() -> None:
         raise SystemExit(f"{args.folder} is absent: give a TUM RGB-D or 7-Scenes folder")
     print(f"machine: {cpu_model()}, 1 run")
     frames = list(voxslam.open_dataset(args.folder))
+    if args.revisits is not None and not 0 < args.revisits < len(frames):
+        raise SystemExit(f"--revisits {args.revisits}: give a position between 1 and {len(frames) - 1}")
     t0 = time.perf_counter()
     steps = audit_ground_truth(frames)
     corrections = np.array([s.correction_m for s in steps])

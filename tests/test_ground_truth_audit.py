@@ -100,23 +100,24 @@ def test_the_seven_scenes_ground_truth_jumps_at_frame_121(sevenscenes_dir):
 
 
 def test_a_revisit_pairs_each_query_with_its_best_overlap_and_agrees_with_a_right_ground_truth(frames):
-    visits = audit_revisits(frames, [6, 7], [0, 1, 2, 3])
+    away = dataclasses.replace(frames[0], gt_pose=se3.make_pose(None, [0.0, 0.0, 3.0]) @ frames[0].gt_pose)
+    frames_away = frames + [away]                      # position 8: looks 3 m past the others
+    visits = audit_revisits(frames_away, [6, 7], [8, 0, 1, 2, 3])
     assert [v.next_index for v in visits] == [6, 7] and all(v.valid for v in visits)
     assert [v.next_frame for v in visits] == [frames[6].index, frames[7].index]
-    # the reference is the one that overlaps the query most at the ground truth
-    for v in visits:
-        alone = [audit_revisits(frames, [v.next_index], [r])[0].fitness_gt for r in range(4)]
-        assert v.frame == frames[v.index].index and v.fitness_gt >= max(alone) - 0.05
+    assert all(v.index in (0, 1, 2, 3) and v.frame == frames[v.index].index for v in visits)   # never the one away
     assert max(v.correction_m for v in visits) < 0.01
     assert audit_ground_truth(frames)[2].next_index == 3   # a consecutive step: the next position
+    with pytest.raises(InputError, match="consecutive steps"):
+        corrected_ground_truth(np.asarray([f.gt_pose for f in frames]), visits)
 
 
 def test_a_revisit_measures_ground_truth_that_drifted_between_the_visits(frames):
-    """No step jumps by more than 1 cm, yet frames 5.. are 4.5 cm off frames 0..3: the
-    consecutive audit sees small steps, the revisit audit the whole drift."""
+    """Steps 4 -> 5, 5 -> 6 and 6 -> 7 of the ground truth each jump 1.5 cm, so frame 7 is 4.5 cm
+    off frames 0..3: the consecutive audit sees three small jumps, the revisit audit the whole drift."""
     drifted = frames
-    for position in range(4, 8):   # 1.5 cm a step, four steps
-        drifted = jumped_ground_truth(drifted, position, se3.make_pose(None, [0.0, 0.0, 0.015 if position > 4 else 0.0]))
+    for position in (5, 6, 7):
+        drifted = jumped_ground_truth(drifted, position, se3.make_pose(None, [0.0, 0.0, 0.015]))
     visits = audit_revisits(drifted, [7], [0, 1, 2, 3])
     assert visits[0].valid and 0.035 < visits[0].correction_m < 0.055
     assert visits[0].fitness_depth > visits[0].fitness_gt
@@ -127,6 +128,11 @@ def test_a_revisit_without_overlap_is_not_tested_and_bad_positions_are_refused(f
     away = dataclasses.replace(frames[5], gt_pose=se3.make_pose(None, [20.0, 0.0, 0.0]) @ frames[5].gt_pose)
     visits = audit_revisits(frames[:4] + [away], [4], [0, 1, 2, 3])
     assert not visits[0].valid and np.isnan(visits[0].correction_m)
+    relative = np.linalg.inv(frames[visits[0].index].gt_pose) @ away.gt_pose
+    np.testing.assert_allclose(visits[0].depth_relative, relative, atol=1e-9)   # the ground truth's, untested
+    assert not audit_revisits(frames, [2], [2])[0].valid                         # never paired with itself
+    with pytest.raises(InputError, match="min_overlap"):
+        audit_revisits(frames, [5], [0], min_overlap=0.0)
     with pytest.raises(InputError, match="outside the 8 frames"):
         audit_revisits(frames, [8], [0])
     with pytest.raises(InputError, match="at least one reference"):

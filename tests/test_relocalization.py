@@ -19,6 +19,7 @@ from voxslam.data.simulator import simulate
 from voxslam.localization.base import Branch
 from voxslam.relocalization import (FORMAT_VERSION, PACKAGE_FILE, MapLocalizer, MapPackage, load_package,
                                     save_package)
+from voxslam.relocalization.localizer import TRACKING_PRIOR_WEIGHT
 from voxslam.relocalization.visibility import RangeImage
 from voxslam.validation.localization_audit import FALSE_FIX_ANGLE_DEG, FALSE_FIX_DISTANCE, map_anchor
 
@@ -258,6 +259,9 @@ def test_tracking_in_a_saved_map_takes_a_lighter_soft_prior(scene_bags, scene_ma
     spread = {name: np.linalg.norm(np.ptp(_sideways_starts(loc, frame, (-0.03, 0.03)), axis=0))
               for name, loc in (("tracking", tracking), ("default", default))}
     assert spread["tracking"] < 0.5 * spread["default"], spread
+    for later in FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 8):   # a fix, then probation: the same weight
+        tracking.step(later)
+    assert tracking.tracking and tracking.odometry._registration_prior_weight == TRACKING_PRIOR_WEIGHT
     with pytest.raises(InputError, match="prior_weight"):
         tracking.odometry.freeze(None, prior_weight=-1.0)
 

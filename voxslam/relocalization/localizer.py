@@ -77,7 +77,8 @@ PROBATION_FITNESS_MARGIN = 0.1
 #: frames, AMD EPYC: unaligned ATE 0.0148 -> 0.0156 m, 23 -> 64 frames/s with the coarse stage
 #: only after rejected frames)
 TRACKING_POINT_STRIDE = 3
-#: tracking in a saved map: the soft prior's share of the data's information (the odometry's
+#: tracking in a saved map (and a global search's refinement, which registers with the same
+#: odometry): the soft prior's share of the data's information (the odometry's
 #: SMOOTH_PRIOR_WEIGHT is 0.01). The prior holds what the data leave free to the constant-velocity
 #: prediction; a saved map leaves less free than a sliding window, and where one mode is weak the
 #: prior dominated it: simulator seed 1 in a seed-0 map, frames 806-824 (a corner 3-4 m away,

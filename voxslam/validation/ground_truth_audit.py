@@ -18,10 +18,10 @@ The same question over a long baseline, :func:`audit_revisits`: a frame that see
 an earlier frame saw (a map's keyframe, the start of a loop) is registered onto it from the
 ground truth's relative pose. A tracker's ground truth drifts between the visits even where
 no single step jumped, and a method compared with it over that baseline (the error of a fix
-in a saved map, a closed loop) is also compared with that drift. On 7-Scenes the depth moves
-the ground truth between frames 372-459 and 279-297 by 4-6 cm and 1-2 deg
-(``benchmarks/ground_truth_audit.py --revisits 300``), the same pose from two starting points
-(the ground truth's and the method's) to 0.1 mm, while consecutive steps move by a few mm.
+in a saved map, a closed loop) is also compared with that drift. On 7-Scenes
+(``benchmarks/ground_truth_audit.py --revisits 300``: every 10th frame of 300-599 against every
+third of 0-299) the depth moves the ground truth between the visits by centimetres where
+consecutive steps move by millimetres (frame 450 against 288: 6.5 cm, 1.2 deg).
 
 Example (``../shared/data/7scenes``: the step 121 -> 122 is corrected by 3.4 cm / 1.6 deg,
 fitness 0.67 -> 0.98, where the median step is corrected by a few millimetres)::
@@ -49,15 +49,15 @@ from ..localization.preprocess import downsample, estimate_normals, range_filter
 from ..localization.registration import pose_distance, register
 
 __all__ = ["GroundTruthStep", "audit_ground_truth", "audit_revisits", "suspect_steps", "corrected_ground_truth", "jumped_ground_truth",
-           "AUDIT_VOXEL",
+           "AUDIT_VOXEL", "REVISIT_COARSE_DISTANCE", "REVISIT_MIN_OVERLAP",
            "AUDIT_MAX_DISTANCE", "AUDIT_MAX_RANGE", "SUSPECT_CORRECTION", "SUSPECT_CORRECTION_DEG"]
 
 AUDIT_VOXEL = 0.02          #: clouds are downsampled to this cell (m) before ICP (0.01 finds the same
                             #: 7-Scenes glitch, 3.50 vs 3.44 cm, at 4x the time: ~1.3 s per pair)
 AUDIT_MAX_DISTANCE = 0.05   #: ICP correspondence distance (m): wider than a glitch of a few cm
 AUDIT_MAX_RANGE = 4.0       #: range crop (m): farther Kinect depth is too noisy for a mm-level audit
-REVISIT_COARSE_DISTANCE = 0.15  #: revisits: a first ICP at this distance (m) takes the drift of a long baseline in ...
-REVISIT_MIN_OVERLAP = 0.2   #: ... and a query is paired only with a reference of at least this overlap at the ground truth
+REVISIT_COARSE_DISTANCE = 0.15  #: revisits: overlap is measured, and a first ICP run, at this distance (m): a long baseline's drift
+REVISIT_MIN_OVERLAP = 0.2   #: revisits: a query is paired only with a reference of at least this overlap at the ground truth
 SUSPECT_CORRECTION = 0.02   #: a step the depth corrects by more than this (m) ...
 SUSPECT_CORRECTION_DEG = 1.0  #: ... or this (deg) is suspect ...
 SUSPECT_FITNESS_GAIN = 0.02  #: ... when the correction also explains this much more of the frame
@@ -202,18 +202,22 @@ def audit_revisits(frames: Iterable[Frame], queries, references, voxel: float = 
                    max_distance: float = AUDIT_MAX_DISTANCE, max_range: float = AUDIT_MAX_RANGE,
                    min_overlap: float = REVISIT_MIN_OVERLAP) -> list[GroundTruthStep]:
     """The ground truth over long baselines: each of ``queries`` (positions in ``frames``) is
-    paired with the one of ``references`` (positions) that overlaps it most at the ground
-    truth's relative pose (its share of cells within ``max_distance``), and registered onto
-    it by depth alone: an ICP at :data:`REVISIT_COARSE_DISTANCE`, then one at
-    ``max_distance``. Returns one :class:`GroundTruthStep` per query (``index`` the
-    reference's position, ``next_index`` the query's, largest correction = largest
-    disagreement of the ground truth with the depth over that baseline); a query no reference
-    overlaps by ``min_overlap`` is returned with ``valid=False`` (nothing tested).
+    paired with the one of ``references`` (positions; typically the earlier visits, a query
+    itself is skipped) that overlaps it most at the ground truth's relative pose (its share of
+    cells within :data:`REVISIT_COARSE_DISTANCE`, so a drifted pair still counts; a tie goes to
+    the later reference), and registered onto it by depth alone: an ICP at
+    :data:`REVISIT_COARSE_DISTANCE`, then one at ``max_distance`` (m). Returns one
+    :class:`GroundTruthStep` per query (``index`` the reference's position, ``next_index`` the
+    query's; its correction is how far the depth moves the ground truth over that baseline);
+    a query no reference overlaps by ``min_overlap`` is returned with ``valid=False`` (nothing
+    tested, the ground truth's relative pose as ``depth_relative``).
 
     Raises:
-        InputError: a frame without a finite 4x4 ground-truth pose, fewer than two frames,
-            or a position outside ``frames``.
+        InputError: a frame without a finite 4x4 ground-truth pose, fewer than two frames, a
+            position outside ``frames``, no reference, or ``min_overlap`` not in (0, 1].
     """
+    if not 0.0 < min_overlap <= 1.0:
+        raise InputError(f"revisit audit: min_overlap must be in (0, 1], got {min_overlap}")
     clouds, poses, indices = _prepare(frames, voxel, max_range)
     queries, references = [int(q) for q in queries], sorted({int(r) for r in references})
     bad = [p for p in queries + references if not 0 <= p < len(clouds)]
@@ -222,17 +226,18 @@ def audit_revisits(frames: Iterable[Frame], queries, references, voxel: float = 
     if not references:
         raise InputError("revisit audit: give at least one reference position (the earlier visits)")
     trees = {r: cKDTree(clouds[r]) for r in references if len(clouds[r])}
-    out = []
+    out, nan = [], float("nan")
     for q in queries:
-        overlaps = [(_fit(clouds[q], trees.get(r), _rigid(np.linalg.inv(poses[r]) @ poses[q]), max_distance)[0], r)
-                    for r in references if r != q]
-        overlap, best = max(((o, r) for o, r in overlaps if np.isfinite(o)), default=(0.0, references[0]))
-        step = _audit_pair(clouds, poses, indices, best, q, voxel, (REVISIT_COARSE_DISTANCE, max_distance))
+        overlaps = [(_fit(clouds[q], trees.get(r), _rigid(np.linalg.inv(poses[r]) @ poses[q]),
+                          REVISIT_COARSE_DISTANCE)[0], r) for r in references if r != q]
+        overlap, best = max(((o, r) for o, r in overlaps if np.isfinite(o)), default=(0.0, -1))
         if overlap < min_overlap:
-            nan = float("nan")
-            step = dataclasses.replace(step, valid=False, correction_m=nan, correction_deg=nan, fitness_depth=nan,
-                                       rmse_depth_m=nan)
-        out.append(step)
+            first = best if best >= 0 else next((r for r in references if r != q), q)
+            relative = _rigid(np.linalg.inv(poses[first]) @ poses[q])
+            out.append(GroundTruthStep(first, indices[first], indices[q], False, float(np.linalg.norm(relative[:3, 3])),
+                                       nan, nan, nan, nan, nan, nan, relative, (len(clouds[first]), len(clouds[q])), q))
+            continue
+        out.append(_audit_pair(clouds, poses, indices, best, q, voxel, (REVISIT_COARSE_DISTANCE, max_distance)))
     return out
 
 
@@ -252,6 +257,10 @@ def corrected_ground_truth(poses: np.ndarray, steps: list[GroundTruthStep]) -> n
     ``steps`` (e.g. :func:`suspect_steps`) replaced by the depth's relative pose, every later
     pose moved with it: one model of what the tracker that made the ground truth should have
     reported (see the module docstring for why it is not the truth)."""
+    skipping = [s for s in steps if s.next_index != s.index + 1]
+    if skipping:
+        raise InputError(f"corrected_ground_truth takes consecutive steps (audit_ground_truth); the step "
+                         f"{skipping[0].index} -> {skipping[0].next_index} is a revisit (audit_revisits)")
     out = np.array(poses, dtype=np.float64)
     for s in sorted(steps, key=lambda s: s.index):
         k = s.index

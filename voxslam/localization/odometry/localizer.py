@@ -447,11 +447,12 @@ class LocalMapOdometry:
         registers every ``point_stride``-th frame cell only, and runs the coarse stage only
         after a rejected frame (the previous pose is then a good start). ``prior_weight``
         replaces :data:`SMOOTH_PRIOR_WEIGHT` (the soft prior's share of the data's information)
-        while frozen (``None`` keeps it; variants without the soft prior have none)."""
-        self._fixed, self._extend_above = True, None if extend_above is None else float(extend_above)
-        self._fixed_stride = max(1, int(point_stride))
+        while frozen, in every registration (tracking and a global search's refinement);
+        ``None`` means :data:`SMOOTH_PRIOR_WEIGHT`; variants without the soft prior have none."""
         if prior_weight is not None and not (np.isfinite(prior_weight) and prior_weight >= 0):
             raise InputError(f"freeze: prior_weight must be a finite number >= 0, got {prior_weight}")
+        self._fixed, self._extend_above = True, None if extend_above is None else float(extend_above)
+        self._fixed_stride = max(1, int(point_stride))
         self._registration_prior_weight = (self._prior_weight if prior_weight is None or not self._smooth
                                            else float(prior_weight))
 
