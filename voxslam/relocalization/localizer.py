@@ -191,8 +191,7 @@ class MapLocalizer:
                                      None if luma is None else np.asarray(luma, dtype=np.float64))
         self.update_map = bool(update_map)
         self._extend_above = self.config.keyframe.novelty_threshold if update_map else EXTEND_NOVELTY
-        self.odometry.freeze(self._extend_above, point_stride=TRACKING_POINT_STRIDE,
-                             prior_weight=TRACKING_PRIOR_WEIGHT)
+        self._freeze(self._extend_above)
         self.index = PlaceIndex(package, self.config.map.voxel_size, seed=self.config.seed)
         self.tracking = False
         self.last_fix: Fix | None = None
@@ -211,6 +210,11 @@ class MapLocalizer:
     @property
     def keyframes(self) -> list[int]:
         return self.odometry.keyframes
+
+    def _freeze(self, extend_above: float | None) -> None:
+        """Track in the saved map as this localizer does (its stride and soft prior), extending
+        it by keyframes novel above ``extend_above`` (``None``: read only)."""
+        self.odometry.freeze(extend_above, point_stride=TRACKING_POINT_STRIDE, prior_weight=TRACKING_PRIOR_WEIGHT)
 
     def attach_map(self, voxel_map) -> None:
         """The voxel map is not a registration target (the tracking map is): ignored."""
@@ -244,8 +248,7 @@ class MapLocalizer:
                               flagged=True, fitness=fix.fitness, rmse=fix.rmse, rejection=fix.reason,
                               message=f"no fix: {fix.reason}", timings=timings)
         self.odometry.relocalize(fix.pose, frame.stamp)
-        self.odometry.freeze(None, point_stride=TRACKING_POINT_STRIDE,
-                             prior_weight=TRACKING_PRIOR_WEIGHT)   # nothing enters the map on probation
+        self._freeze(None)   # nothing enters the map on probation
         self.tracking, self._misses, self._probation = True, 0, CONFIRM_FRAMES
         self._pose_before_fix, self._pose = self._pose, fix.pose.copy()
         self._fixes.append(FixRecord(position, int(frame.index), fix.pose.copy(), bool(self._fixes),
@@ -277,8 +280,7 @@ class MapLocalizer:
             moved, turned = pose_distance(self._fixes[-1].pose, res.pose)
             if self._probation == 1 and (moved >= CONFIRM_DISTANCE or turned >= CONFIRM_ANGLE_DEG):
                 self._probation, self._probation_steps = 0, []   # confirmed: the map may grow again
-                self.odometry.freeze(self._extend_above, point_stride=TRACKING_POINT_STRIDE,
-                                     prior_weight=TRACKING_PRIOR_WEIGHT)
+                self._freeze(self._extend_above)
             self._lost.append(False)
             return res
         self._strikes += 1

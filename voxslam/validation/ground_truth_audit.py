@@ -153,7 +153,8 @@ def audit_ground_truth(frames: Iterable[Frame], voxel: float = AUDIT_VOXEL, max_
         InputError: a frame without a finite 4x4 ground-truth pose, or fewer than two frames.
     """
     clouds, poses, indices = _prepare(frames, voxel, max_range)
-    return [_audit_pair(clouds, poses, indices, k, k + 1, voxel, (max_distance,)) for k in range(len(clouds) - 1)]
+    return [_audit_pair(clouds, poses, indices, k, k + 1, voxel, (max_distance,), max_distance / 2)
+            for k in range(len(clouds) - 1)]
 
 
 def _prepare(frames: Iterable[Frame], voxel: float, max_range: float) -> tuple[list, list, list]:
@@ -169,14 +170,14 @@ def _prepare(frames: Iterable[Frame], voxel: float, max_range: float) -> tuple[l
 
 
 def _audit_pair(clouds: list, poses: list, indices: list, first: int, second: int, voxel: float,
-                distances: tuple[float, ...]) -> GroundTruthStep:
+                distances: tuple[float, ...], inlier: float) -> GroundTruthStep:
     """Register cloud ``second`` onto cloud ``first`` from the ground truth's relative pose, one
-    point-to-plane ICP per correspondence distance of ``distances`` (m, widest first), and
-    compare; the fits are measured within half the last distance."""
+    point-to-plane ICP per correspondence distance of ``distances`` (m, widest first; none: the
+    pair is not tested), and compare; the fits are measured within ``inlier`` (m)."""
     source, target = clouds[second], clouds[first]
     relative = _rigid(np.linalg.inv(poses[first]) @ poses[second])
     tree = cKDTree(target) if len(target) else None
-    valid = len(source) >= 3 and len(target) >= 3
+    valid = bool(distances) and len(source) >= 3 and len(target) >= 3
     depth = relative
     if valid:
         normals = estimate_normals(target, radius=3 * voxel)
@@ -186,7 +187,7 @@ def _audit_pair(clouds: list, poses: list, indices: list, first: int, second: in
             valid = valid and result.valid
             depth = result.transformation if result.valid else depth
     depth = depth if valid else relative
-    nan, inlier = float("nan"), distances[-1] / 2
+    nan = float("nan")
     dist, angle = pose_distance(relative, depth) if valid else (nan, nan)
     fit_gt, rmse_gt = _fit(source, tree, relative, inlier)
     fit_depth, rmse_depth = _fit(source, tree, depth, inlier) if valid else (nan, nan)
@@ -226,18 +227,13 @@ def audit_revisits(frames: Iterable[Frame], queries, references, voxel: float = 
     if not references:
         raise InputError("revisit audit: give at least one reference position (the earlier visits)")
     trees = {r: cKDTree(clouds[r]) for r in references if len(clouds[r])}
-    out, nan = [], float("nan")
+    out = []
     for q in queries:
-        overlaps = [(_fit(clouds[q], trees.get(r), _rigid(np.linalg.inv(poses[r]) @ poses[q]),
-                          REVISIT_COARSE_DISTANCE)[0], r) for r in references if r != q]
-        overlap, best = max(((o, r) for o, r in overlaps if np.isfinite(o)), default=(0.0, -1))
-        if overlap < min_overlap:
-            first = best if best >= 0 else next((r for r in references if r != q), q)
-            relative = _rigid(np.linalg.inv(poses[first]) @ poses[q])
-            out.append(GroundTruthStep(first, indices[first], indices[q], False, float(np.linalg.norm(relative[:3, 3])),
-                                       nan, nan, nan, nan, nan, nan, relative, (len(clouds[first]), len(clouds[q])), q))
-            continue
-        out.append(_audit_pair(clouds, poses, indices, best, q, voxel, (REVISIT_COARSE_DISTANCE, max_distance)))
+        scored = [(_fit(clouds[q], trees.get(r), _rigid(np.linalg.inv(poses[r]) @ poses[q]),
+                        REVISIT_COARSE_DISTANCE)[0], r) for r in references if r != q]
+        overlap, best = max((s for s in scored if np.isfinite(s[0])), default=(0.0, scored[0][1] if scored else q))
+        distances = (REVISIT_COARSE_DISTANCE, max_distance) if overlap >= min_overlap else ()   # () = untested
+        out.append(_audit_pair(clouds, poses, indices, best, q, voxel, distances, max_distance / 2))
     return out
 
 
