@@ -198,6 +198,51 @@ def test_free_space_check_counts_map_cells_in_front_of_the_measured_surface():
     assert rays.violation(wall[::7] + [0.5, 0, 0], shifted, 5.0)[0] == 0.0
 
 
+def test_free_space_check_agrees_with_a_direct_count():
+    """The compiled range image and count give what the definition gives, computed directly:
+    every ray binned by its two angles about the mean viewing direction, the nearest range per
+    bin, and the map cells in front of it (or within the margin) counted among those in a bin
+    with a measurement; rays past MAX_OFF_AXIS_DEG and non-finite points left out."""
+    from voxslam.relocalization import visibility as vis
+    rng = np.random.default_rng(3)
+    rays = rng.normal([0.1, -0.2, 1.0], [0.5, 0.4, 0.1], (5000, 3))
+    rays *= rng.uniform(0.5, 4.0, (len(rays), 1)) / np.linalg.norm(rays, axis=1, keepdims=True)
+    rays[::97] = np.nan
+    image = RangeImage(rays, cell=0.05)
+    finite = rays[np.isfinite(rays).all(axis=1)]
+    ranges = np.linalg.norm(finite, axis=1)
+    axes = vis._frame_axes((finite / ranges[:, None]).sum(axis=0))
+
+    def bins(points, r):
+        local = points @ axes.T
+        step = np.deg2rad(vis.BIN_DEG)
+        inside = local[:, 2] > np.cos(np.deg2rad(vis.MAX_OFF_AXIS_DEG)) * r
+        a = np.floor(np.arctan2(local[:, 0], local[:, 2]) / step).astype(int)
+        b = np.floor(np.arctan2(local[:, 1], local[:, 2]) / step).astype(int)
+        return inside, list(zip(a, b))
+
+    inside, keys = bins(finite, ranges)
+    nearest = {}
+    for key, r, ok in zip(keys, ranges, inside):
+        if ok:
+            nearest[key] = min(r, nearest.get(key, np.inf))
+    assert len(image) == len(nearest) > 500
+    pose = np.eye(4)
+    pose[:3, 3] = [0.05, 0.0, -0.1]
+    cells = rng.normal([0.1, -0.2, 1.5], [0.6, 0.5, 0.8], (3000, 3))
+    local = cells - pose[:3, 3]
+    r = np.linalg.norm(local, axis=1)
+    inside, keys = bins(local, r)
+    front = compared = 0
+    for key, rc, ok in zip(keys, r, inside):
+        if ok and rc < 4.0 and key in nearest:
+            margin = vis.MARGIN_CELLS * 0.05 + vis.MARGIN_FRACTION * nearest[key]
+            front += rc < nearest[key] - margin
+            compared += rc < nearest[key] - margin or abs(rc - nearest[key]) <= margin
+    fraction, n = image.violation(cells, pose, 4.0)
+    assert n == compared > 100 and fraction == pytest.approx(front / compared)
+
+
 # ------------------------------------------------------------------ the built-in scene
 def test_map_package_of_a_run_holds_its_map_updates(scene_map):
     result, pkg = scene_map

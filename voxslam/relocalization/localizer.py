@@ -270,7 +270,8 @@ class MapLocalizer:
         if not reason:
             start = time.perf_counter()
             reason = check_tracked(frame, self.odometry, res.pose,
-                                   min_fitness=max(self.min_fitness - PROBATION_FITNESS_MARGIN, 0.0))
+                                   min_fitness=max(self.min_fitness - PROBATION_FITNESS_MARGIN, 0.0),
+                                   cells=self.odometry.details.get("cells"))
             res.timings["probation_check"] = time.perf_counter() - start
         self._pose = res.pose.copy()
         self._probation_steps.append(res)

@@ -122,12 +122,14 @@ def verify_pose(odometry, points: np.ndarray, pose: np.ndarray,
 
 
 def check_tracked(frame: Frame, odometry, pose: np.ndarray, *, min_fitness: float = FIX_MIN_FITNESS,
-                  max_violation: float = FIX_MAX_VIOLATION) -> str:
+                  max_violation: float = FIX_MAX_VIOLATION, cells: np.ndarray | None = None) -> str:
     """Why the tracked ``pose`` (``map_T_sensor``) of ``frame`` fails the fix's fitness, RMSE
     and free-space tests against the tracking map (empty: it passes). A new fix is confirmed
     this way on the frames after it (:class:`~voxslam.relocalization.MapLocalizer`): a wrong
-    place that happened to explain one frame rarely explains the next ones too."""
-    points, _ = odometry.preprocess(frame)
+    place that happened to explain one frame rarely explains the next ones too. ``cells``:
+    the frame's cells when the caller has them (``odometry.preprocess(frame)[0]``, which
+    the odometry's step leaves in ``details["cells"]``)."""
+    points = odometry.preprocess(frame)[0] if cells is None else cells
     fitness, rmse, _, violation = verify_pose(odometry, points, pose, RangeImage(frame.points, odometry.local_map.voxel_size))
     # not the conditioning test: tracking holds weak axes by its prior; one pose, no rivals to be unique among
     probe = Hypothesis(-1, 0.0, pose, fitness, rmse, FIX_MIN_CONDITIONING, violation)

@@ -17,6 +17,7 @@ frame, ``pose`` is ``map_T_sensor``.
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 __all__ = ["RangeImage", "BIN_DEG", "MAX_OFF_AXIS_DEG", "MARGIN_CELLS", "MARGIN_FRACTION"]
@@ -26,18 +27,85 @@ MAX_OFF_AXIS_DEG = 75.0    #: rays farther than this from the mean viewing direc
 MARGIN_CELLS = 2.0         #: a map cell is "in front" beyond this many cells ...
 MARGIN_FRACTION = 0.02     #: ... plus this fraction of the measured range (depth noise grows with range)
 MAX_RAYS = 60000           #: the frame's points are thinned (evenly) to at most this many rays
-_SPAN = 1 << 20            #: bin keys: (a + SPAN/2) * SPAN + (b + SPAN/2)
+#: bins per half turn of each bin angle: a ray within MAX_OFF_AXIS_DEG of the axis lies within
+#: 90 deg of it along either tangent direction
+_HALF_BINS = int(np.ceil(90.0 / BIN_DEG))
 
 
-def _frame_axes(directions: np.ndarray) -> np.ndarray:
-    """A rotation (3, 3) whose third row is the mean of the unit ``directions``."""
-    z = directions.mean(axis=0)
-    norm = np.linalg.norm(z)
-    z = np.array([0.0, 0.0, 1.0]) if norm < 1e-9 else z / norm
+def _frame_axes(direction_sum: np.ndarray) -> np.ndarray:
+    """A rotation (3, 3) whose third row is along ``direction_sum`` (the sum of the rays' unit
+    directions; the optical axis when it vanishes)."""
+    norm = np.linalg.norm(direction_sum)
+    z = np.array([0.0, 0.0, 1.0]) if not norm > 1e-9 else direction_sum / norm
     helper = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
     x = np.cross(helper, z)
     x /= np.linalg.norm(x)
     return np.stack([x, np.cross(z, x), z])
+
+
+@nb.njit(cache=True)
+def _rays(points: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(rays (R, 3), ranges (R,), direction sum (3,))`` of the finite ``points[rows]`` at
+    least 1 um from the sensor (float64)."""
+    rays = np.empty((len(rows), 3))
+    ranges = np.empty(len(rows))
+    total = np.zeros(3)
+    n = 0
+    for row in rows:
+        x, y, z = float(points[row, 0]), float(points[row, 1]), float(points[row, 2])
+        r = np.sqrt(x * x + y * y + z * z)
+        if not (np.isfinite(r) and r > 1e-6):
+            continue
+        rays[n, 0], rays[n, 1], rays[n, 2], ranges[n] = x, y, z, r
+        total[0] += x / r
+        total[1] += y / r
+        total[2] += z / r
+        n += 1
+    return rays[:n], ranges[:n], total
+
+
+@nb.njit(cache=True, inline="always")
+def _bin(x: float, y: float, z: float, r: float, cos_max: float, step: float) -> tuple[int, int]:
+    """The direction bin ``(row, column)`` of the ray ``(x, y, z)`` (axes frame, range ``r``),
+    ``(-1, -1)`` past :data:`MAX_OFF_AXIS_DEG`."""
+    if not z > cos_max * r:
+        return -1, -1
+    return (int(np.floor(np.arctan2(x, z) / step)) + _HALF_BINS,
+            int(np.floor(np.arctan2(y, z) / step)) + _HALF_BINS)
+
+
+@nb.njit(cache=True)
+def _nearest_per_bin(local: np.ndarray, ranges: np.ndarray, cos_max: float, step: float) -> np.ndarray:
+    """(2 H, 2 H) nearest range per direction bin (inf: no ray), H = :data:`_HALF_BINS`."""
+    grid = np.full((2 * _HALF_BINS, 2 * _HALF_BINS), np.inf)
+    for i in range(len(ranges)):
+        a, b = _bin(local[i, 0], local[i, 1], local[i, 2], ranges[i], cos_max, step)
+        if a >= 0 and ranges[i] < grid[a, b]:
+            grid[a, b] = ranges[i]
+    return grid
+
+
+@nb.njit(cache=True)
+def _count_in_front(grid: np.ndarray, local: np.ndarray, max_range: float, cos_max: float, step: float,
+                    margin_fixed: float, margin_fraction: float) -> tuple[int, int]:
+    """``(in front, compared)`` of the map cells ``local`` (axes frame) against ``grid``."""
+    front = compared = 0
+    for i in range(len(local)):
+        x, y, z = local[i, 0], local[i, 1], local[i, 2]
+        r = np.sqrt(x * x + y * y + z * z)
+        if max_range > 0 and not r < max_range:
+            continue
+        a, b = _bin(x, y, z, r, cos_max, step)
+        if a < 0 or not np.isfinite(grid[a, b]):
+            continue
+        measured = grid[a, b]
+        margin = margin_fixed + margin_fraction * measured
+        if r < measured - margin:
+            front += 1
+            compared += 1
+        elif abs(r - measured) <= margin:
+            compared += 1
+    return front, compared
 
 
 class RangeImage:
@@ -49,34 +117,17 @@ class RangeImage:
     """
 
     def __init__(self, points: np.ndarray, cell: float) -> None:
-        points = np.asarray(points, dtype=np.float64)
-        if len(points) > MAX_RAYS:
-            points = points[np.linspace(0, len(points) - 1, MAX_RAYS).astype(np.int64)]
-        ranges = np.linalg.norm(points, axis=1)
-        keep = np.isfinite(ranges) & (ranges > 1e-6)
-        points, ranges = points[keep], ranges[keep]
+        points = np.asarray(points)
+        rows = (np.linspace(0, len(points) - 1, MAX_RAYS).astype(np.int64) if len(points) > MAX_RAYS
+                else np.arange(len(points)))
+        rays, ranges, direction_sum = _rays(points.reshape(-1, 3), rows)
         self.cell = float(cell)
-        self.axes = _frame_axes(points / ranges[:, None]) if len(points) else np.eye(3)
-        keys, ok = self._keys(points @ self.axes.T, ranges)
-        keys, ranges = keys[ok], ranges[ok]
-        order = np.lexsort((ranges, keys))
-        keys, ranges = keys[order], ranges[order]
-        first = np.r_[True, keys[1:] != keys[:-1]] if len(keys) else np.zeros(0, bool)
-        self.keys, self.nearest = keys[first], ranges[first]
+        self.axes = _frame_axes(direction_sum)
+        self.nearest = _nearest_per_bin(np.ascontiguousarray(rays @ self.axes.T), ranges, *_bin_args())
 
     def __len__(self) -> int:
-        return len(self.keys)
-
-    @staticmethod
-    def _keys(local: np.ndarray, ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ok = local[:, 2] > np.cos(np.deg2rad(MAX_OFF_AXIS_DEG)) * ranges
-        step = np.deg2rad(BIN_DEG)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            a = np.floor(np.arctan2(local[:, 0], local[:, 2]) / step)
-            b = np.floor(np.arctan2(local[:, 1], local[:, 2]) / step)
-        half = _SPAN // 2
-        keys = np.where(ok, (a + half) * _SPAN + (b + half), -1).astype(np.int64)
-        return keys, ok
+        """Direction bins holding a measurement."""
+        return int(np.count_nonzero(np.isfinite(self.nearest)))
 
     def violation(self, map_points: np.ndarray, pose: np.ndarray, max_range: float) -> tuple[float, int]:
         """``(fraction, compared)``: of the map cells (``map_points`` (M, 3), map frame) within
@@ -84,19 +135,17 @@ class RangeImage:
         that fall in a measured bin and are not behind
         its surface, the fraction lying in front of it by more than the margin; ``compared``
         is how many were compared (0: no evidence, fraction 0)."""
-        if len(self.keys) == 0 or len(map_points) == 0:
+        if len(self) == 0 or len(map_points) == 0:
             return 0.0, 0
         inverse = np.linalg.inv(np.asarray(pose, dtype=np.float64))
-        local = map_points @ inverse[:3, :3].T + inverse[:3, 3]
-        ranges = np.linalg.norm(local, axis=1)
-        if max_range > 0:
-            near = ranges < max_range
-            local, ranges = local[near], ranges[near]
-        keys, ok = self._keys(local @ self.axes.T, ranges)
-        slot = np.clip(np.searchsorted(self.keys, keys), 0, len(self.keys) - 1)
-        hit = ok & (self.keys[slot] == keys)
-        measured, mapped = self.nearest[slot[hit]], ranges[hit]
-        margin = MARGIN_CELLS * self.cell + MARGIN_FRACTION * measured
-        front = np.count_nonzero(mapped < measured - margin)
-        compared = front + np.count_nonzero(np.abs(mapped - measured) <= margin)
+        # map -> sensor -> the bins' axes in one rotation (ranges do not change under it)
+        rotation = self.axes @ inverse[:3, :3]
+        local = np.ascontiguousarray(map_points @ rotation.T + self.axes @ inverse[:3, 3])
+        front, compared = _count_in_front(self.nearest, local, float(max_range), *_bin_args(),
+                                          MARGIN_CELLS * self.cell, MARGIN_FRACTION)
         return (front / compared if compared else 0.0), int(compared)
+
+
+def _bin_args() -> tuple[float, float]:
+    """``(cos of MAX_OFF_AXIS_DEG, BIN_DEG in rad)`` for the kernels."""
+    return float(np.cos(np.deg2rad(MAX_OFF_AXIS_DEG))), float(np.deg2rad(BIN_DEG))

@@ -370,7 +370,8 @@ class LocalMapOdometry:
         pose: current 4x4 ``world_T_sensor`` estimate.
         keyframe_pose: pose of the last keyframe (``None`` before the first frame).
         keyframes: indices of the keyframes; map_updates: indices inserted into the map.
-        details: diagnostics of the last step (registration result, prior, correction).
+        details: diagnostics of the last step (registration result, prior, correction; its
+            ``"cells"``: the frame's cells, (N, 3) sensor frame m, as :meth:`preprocess` gave them).
     """
 
     corrects_poses = False
@@ -661,7 +662,7 @@ class LocalMapOdometry:
         edges = (edge_points(frame, image, self.min_range, self.max_range)
                  if image is not None and self.reference is not None else None)
         timings["preprocess"] = time.perf_counter() - t0
-        self.details = {"points": len(points)}
+        self.details = {"points": len(points), "cells": points}
 
         if len(points) < MIN_POINTS:
             self.pose = self.motion.predict(frame.stamp) if self.initialized else self.pose
