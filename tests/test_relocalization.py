@@ -4,6 +4,7 @@ and the real 7-Scenes split (map 0-299, localize 300-599) when ../shared/data is
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -21,7 +22,8 @@ from voxslam.relocalization import (FORMAT_VERSION, PACKAGE_FILE, MapLocalizer, 
                                     save_package)
 from voxslam.relocalization.localizer import TRACKING_PRIOR_WEIGHT
 from voxslam.relocalization.visibility import RangeImage
-from voxslam.validation.localization_audit import FALSE_FIX_ANGLE_DEG, FALSE_FIX_DISTANCE, map_anchor
+from voxslam.validation.localization_audit import (FALSE_FIX_ANGLE_DEG, FALSE_FIX_DISTANCE, map_anchor,
+                                                  map_pose_of_truth)
 
 LOCALIZATION_KEYS = {"first_fix_frame", "relocalizations", "frames_without_fix", "false_fixes",
                      "ate_rmse_unaligned_m", "error_first_100_m", "error_last_100_m"}
@@ -311,6 +313,32 @@ def test_tracking_in_a_saved_map_takes_a_lighter_soft_prior(scene_bags, scene_ma
         tracking.odometry.freeze(None, prior_weight=-1.0)
 
 
+def test_the_pose_the_map_gives_a_frame_shows_where_map_and_truth_disagree(scene_bags, scene_map):
+    """map_pose_of_truth registers a frame from its ground truth in the map's frame: it lands
+    where the map puts the frame whatever the anchor says, so an anchor moved 4 cm is found
+    whole in ``offset_m`` while the pose stays; the frame is explained as a right fix is; a
+    package without an anchor is refused."""
+    data = voxslam.open_dataset(scene_bags[1])
+    frame = next(iter(FrameWindow(data, 60, 61)))
+    localizer = MapLocalizer(scene_map[1], Config())
+    own = map_pose_of_truth(localizer, frame, frame.gt_pose)
+    assert own.valid and own.fitness >= 0.8 and own.violation <= 0.08 and own.offset_m < 0.02
+    moved = dataclasses.replace(scene_map[1], world_T_map=scene_map[1].world_T_map @ _shift(0.04, 0.0, 0.0))
+    localizer.package = moved
+    off = map_pose_of_truth(localizer, frame, frame.gt_pose)
+    assert off.offset_m == pytest.approx(0.04, abs=0.01)
+    assert np.linalg.norm(off.pose[:3, 3] - own.pose[:3, 3]) < 0.005
+    localizer.package = dataclasses.replace(scene_map[1], world_T_map=None)
+    with pytest.raises(ValueError, match="anchor"):
+        map_pose_of_truth(localizer, frame, frame.gt_pose)
+
+
+def _shift(x: float, y: float, z: float) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, 3] = x, y, z
+    return out
+
+
 def test_cold_start_in_a_map_of_another_path(scene_bags, scene_map):
     result = pipeline.run(voxslam.open_dataset(scene_bags[1]), Config(), map_package=scene_map[1], progress=False,
                           with_reference=False)
@@ -435,6 +463,25 @@ def test_sevenscenes_second_half_localizes_cold_in_the_first_halfs_map(sevenscen
     _check_fixes(m)
     assert m["ate_rmse_unaligned_m"] <= 0.08
     assert m["error_last_100_m"] <= m["error_first_100_m"]
+
+
+@pytest.mark.slow
+def test_sevenscenes_starts_the_targets_miss_are_the_maps_own(sevenscenes_map):
+    """The two ways the 20-start target is missed (benchmarks/map_localization.py), each the
+    map's and not the search's: at frame 383 the frame looks mostly past the map of 0-299, so
+    even the map's own pose explains too little of it for any right fix; at frame 459 the fix
+    scored false (0.119 m off the ground truth) is the map's own pose, to 2 cm, a pose that
+    passes as a fix must and lies more than 10 cm off the ground truth under the map's anchor."""
+    data, pkg = sevenscenes_map
+    localizer = MapLocalizer(pkg, Config())
+    truth = data.gt_trajectory().poses
+    assert map_pose_of_truth(localizer, data[383], truth[383]).fitness < localizer.min_fitness
+    own = map_pose_of_truth(localizer, data[459], truth[459])
+    assert own.fitness >= localizer.min_fitness and own.offset_m > 0.1
+    result = pipeline.run(FrameWindow(data, 459, 460), Config(), map_package=pkg, progress=False,
+                          with_reference=False)
+    assert result.localization.first_fix_frame == 0
+    assert np.linalg.norm(result.trajectory.poses[0][:3, 3] - own.pose[:3, 3]) < 0.02
 
 
 @pytest.mark.slow

@@ -84,6 +84,32 @@ def test_noise_is_seeded_per_frame(tiny_bag):
     assert r1.name.endswith("+noise")
 
 
+def test_reading_inline_gives_the_same_run_on_the_callers_thread(tiny_bag):
+    """read_ahead=0 decodes each frame between steps, on the caller's thread (no reader
+    thread competing with the method's kernels), and the default method's run is the same,
+    bit for bit."""
+    import threading
+
+    from voxslam.core.config import Config
+
+    data = voxslam.open_dataset(tiny_bag)
+    threads = set()
+
+    class Recorded:
+        def __len__(self):
+            return len(data)
+
+        def __iter__(self):
+            for frame in data:
+                threads.add(threading.current_thread().name)
+                yield frame
+
+    ahead = pipeline.run(data, Config(), max_frames=12, progress=False, with_reference=False)
+    inline = pipeline.run(Recorded(), Config(), max_frames=12, progress=False, with_reference=False, read_ahead=0)
+    assert threads == {threading.current_thread().name}
+    np.testing.assert_array_equal(inline.trajectory.poses, ahead.trajectory.poses)
+
+
 def test_results_folder_is_complete_and_never_overwritten(thesis_result, tmp_path):
     from voxslam.validation.results import write_results
     from voxslam.viz.validation import save_run_plots

@@ -32,7 +32,7 @@ from .core.config import Config
 from .core.errors import DatasetError, InputError
 from .core.frame import Frame
 from .core.trajectory import Trajectory, anchor_to_ground_truth
-from .data.prefetch import read_ahead
+from .data.prefetch import read_ahead as read_frames_ahead
 from .localization import LocalMapOdometry, Localizer, make_base_localizer
 from .localization.base import FinishResult, StepResult
 from .loops import LoopClosingLocalizer, LoopClosureReport
@@ -364,7 +364,7 @@ class Session:
 def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int | None = None,
         max_frames: int | None = None, progress: bool = True, with_reference: bool = True,
         localizer=None, reference: np.ndarray | None = None, map_package: MapPackage | None = None,
-        voxel_map: VoxelMap | None = None, update_map: bool = False) -> Result:
+        voxel_map: VoxelMap | None = None, update_map: bool = False, read_ahead: int | None = None) -> Result:
     """Run localization and mapping over ``dataset`` and return a :class:`Result`.
 
     Args:
@@ -393,6 +393,13 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
             (its map is the saved one; ``with_reference`` is ignored).
         update_map: with ``map_package``: keep mapping (novel keyframes extend the tracking
             map and the voxel map).
+        read_ahead: frames a reader thread decodes ahead of the method (default
+            :data:`READ_AHEAD_FRAMES`; 0 reads each frame inline, between steps). Reading
+            ahead hides the decoding, but where the method's parallel kernels have no core to
+            spare (2 cores) the reader takes time from them: ``timings["method"]`` and the
+            steps' timings then include it (7-Scenes, AMD EPYC, 2 cores: 52-58 frames/s of the
+            method with reading ahead, 71-104 read inline, the same wall time within the
+            machine's noise). Benchmarks of the method's rate read inline.
 
     numpy's BLAS runs one thread during the run (restored afterwards): its products here are
     small ((N, 3) @ (3, 3) per frame), where extra BLAS threads only spin and take the core
@@ -402,11 +409,12 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
     with threadpool_limits(limits=1, user_api="blas"):
         return _run(dataset, config, noise=noise, seed=seed, max_frames=max_frames, progress=progress,
                     with_reference=with_reference, localizer=localizer, reference=reference,
-                    map_package=map_package, voxel_map=voxel_map, update_map=update_map)
+                    map_package=map_package, voxel_map=voxel_map, update_map=update_map,
+                    read_ahead=READ_AHEAD_FRAMES if read_ahead is None else int(read_ahead))
 
 
 def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference,
-         map_package, voxel_map, update_map) -> Result:
+         map_package, voxel_map, update_map, read_ahead) -> Result:
     config = config or Config()
     if map_package is not None:
         if localizer is not None:
@@ -449,8 +457,8 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     builder = refcache.ReferenceBuilder(config, background=True) if build_reference else None
     # frames decoded (and noised) by a reader thread a few frames ahead; "load" is the time the
     # loop waited for the next one
-    pairs = read_ahead(_clean_and_input(_limited(dataset, max_frames), config, seed, noise),
-                       depth=READ_AHEAD_FRAMES)
+    pairs = read_frames_ahead(_clean_and_input(_limited(dataset, max_frames), config, seed, noise),
+                              depth=read_ahead)
     try:
         mark = time.perf_counter()
         for clean, frame in _progress(pairs, total, progress, f"voxslam {name}"):

@@ -13,9 +13,18 @@ sequence's frames).
 
 A fix is *false* when its pose is off by more than :data:`FALSE_FIX_DISTANCE` (10 cm) or
 :data:`FALSE_FIX_ANGLE_DEG` (5 deg).
+
+That score holds the map to its anchor. Where the map itself (or the ground truth) is off,
+a fix can be the right place *in the map* and still score far off, and a frame that looks
+mostly past the map's edge cannot be fixed right at all: :func:`map_pose_of_truth` gives the
+pose the map itself gives a frame at its ground truth (registered from it by the
+localizer's tracking) and how much of the frame it explains, the reference a fix should be
+judged against when the targets are missed.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,7 +32,8 @@ from ..core import se3
 from ..localization.registration import pose_distance
 from . import metrics as M
 
-__all__ = ["localization_metrics", "unaligned_errors", "map_anchor", "is_false_fix", "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
+__all__ = ["localization_metrics", "unaligned_errors", "map_anchor", "is_false_fix", "map_pose_of_truth", "MapPose",
+           "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
 
 FALSE_FIX_DISTANCE = 0.10    #: a fix farther than this from ground truth is false (m) ...
 FALSE_FIX_ANGLE_DEG = 5.0    #: ... or rotated more than this (deg)
@@ -49,6 +59,53 @@ def map_anchor(estimate: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
     out[:3, :3] = rotation
     out[:3, 3] = (ground_truth[:, :3, 3] - estimate[:, :3, 3] @ rotation.T).mean(axis=0)
     return out
+
+
+@dataclass
+class MapPose:
+    """The pose a saved map gives a frame near its ground truth (:func:`map_pose_of_truth`).
+
+    Attributes:
+        pose: 4x4 ``map_T_sensor``, registered from the ground truth; ``valid``: the
+            registration converged (else ``pose`` is the ground truth in the map's frame).
+        fitness, violation: the fix verification's fraction of the frame's cells the map
+            explains and free-space violation at ``pose`` (a fix needs at least the
+            localizer's ``min_fitness``).
+        offset_m, offset_deg: ``pose`` against the ground truth put in the map's frame
+            through the anchor: where the map and the ground truth disagree.
+    """
+
+    pose: np.ndarray
+    valid: bool
+    fitness: float
+    violation: float
+    offset_m: float
+    offset_deg: float
+
+
+def map_pose_of_truth(localizer, frame, world_T_sensor: np.ndarray) -> MapPose:
+    """The right fix of ``frame`` as the map sees it: its ground truth ``world_T_sensor`` put
+    in the map's frame through the package's anchor (``localizer.package.world_T_map``), then
+    registered there against the tracking map by the localizer's own odometry (a
+    :class:`~voxslam.relocalization.MapLocalizer`), and verified as a fix is. A frame whose
+    :class:`MapPose` explains less than the localizer's ``min_fitness`` cannot get a right
+    fix; a fix near ``pose`` is the map's right place even when it scores false against the
+    ground truth (then ``offset_m`` says by how much map and ground truth disagree there).
+    Raises ``ValueError`` for a package without an anchor (no ground truth in its mapping run)."""
+    from ..relocalization.relocalize import verify_pose
+    from ..relocalization.visibility import RangeImage
+
+    anchor = localizer.package.world_T_map
+    if anchor is None or not np.isfinite(anchor).all():
+        raise ValueError(f"map package of {localizer.package.source!r} has no anchor to a ground truth")
+    odometry = localizer.odometry
+    truth = se3.inverse(anchor) @ np.asarray(world_T_sensor, dtype=np.float64)
+    points, luma = odometry.preprocess(frame)
+    reg = odometry.register(points, truth, luma)
+    pose = reg.transformation if reg.valid else truth
+    fitness, _, _, violation = verify_pose(odometry, points, pose, RangeImage(frame.points, odometry.local_map.voxel_size))
+    distance, angle = pose_distance(truth, pose)
+    return MapPose(pose, bool(reg.valid), fitness, violation, float(distance), float(angle))
 
 
 def unaligned_errors(result) -> tuple[np.ndarray, np.ndarray]:
