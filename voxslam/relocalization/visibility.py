@@ -20,6 +20,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from ..core.errors import InputError
+
 __all__ = ["RangeImage", "BIN_DEG", "MAX_OFF_AXIS_DEG", "MARGIN_CELLS", "MARGIN_FRACTION"]
 
 BIN_DEG = 1.0              #: angular size of a direction bin (deg)
@@ -114,13 +116,20 @@ class RangeImage:
     Args:
         points: (N, 3) sensor-frame points of the frame (m), e.g. ``Frame.points``.
         cell: the map's cell size (m), for the margin.
+
+    Attributes:
+        axes: (3, 3) rotation sensor -> bin frame (third row: the rays' mean direction).
+        nearest: (2 H, 2 H) nearest range per direction bin (m; inf where no ray falls), the
+            bins :data:`BIN_DEG` apart in each angle about ``axes``, H = 90 deg / BIN_DEG.
     """
 
     def __init__(self, points: np.ndarray, cell: float) -> None:
         points = np.asarray(points)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise InputError(f"a range image needs (N, 3) sensor-frame points, got shape {points.shape}")
         rows = (np.linspace(0, len(points) - 1, MAX_RAYS).astype(np.int64) if len(points) > MAX_RAYS
                 else np.arange(len(points)))
-        rays, ranges, direction_sum = _rays(points.reshape(-1, 3), rows)
+        rays, ranges, direction_sum = _rays(points, rows)
         self.cell = float(cell)
         self.axes = _frame_axes(direction_sum)
         self.nearest = _nearest_per_bin(np.ascontiguousarray(rays @ self.axes.T), ranges, *_bin_args())

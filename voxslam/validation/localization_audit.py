@@ -30,6 +30,8 @@ import numpy as np
 
 from ..core import se3
 from ..localization.registration import pose_distance
+from ..relocalization.relocalize import verify_pose
+from ..relocalization.visibility import RangeImage
 from . import metrics as M
 
 __all__ = ["localization_metrics", "unaligned_errors", "map_anchor", "is_false_fix", "map_pose_of_truth", "MapPose",
@@ -92,9 +94,6 @@ def map_pose_of_truth(localizer, frame, world_T_sensor: np.ndarray) -> MapPose:
     fix; a fix near ``pose`` is the map's right place even when it scores false against the
     ground truth (then ``offset_m`` says by how much map and ground truth disagree there).
     Raises ``ValueError`` for a package without an anchor (no ground truth in its mapping run)."""
-    from ..relocalization.relocalize import verify_pose
-    from ..relocalization.visibility import RangeImage
-
     anchor = localizer.package.world_T_map
     if anchor is None or not np.isfinite(anchor).all():
         raise ValueError(f"map package of {localizer.package.source!r} has no anchor to a ground truth")
