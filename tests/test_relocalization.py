@@ -21,6 +21,7 @@ from voxslam.localization.base import Branch
 from voxslam.relocalization import (FORMAT_VERSION, PACKAGE_FILE, MapLocalizer, MapPackage, load_package,
                                     save_package)
 from voxslam.relocalization.localizer import TRACKING_PRIOR_WEIGHT
+from voxslam.relocalization.relocalize import check_tracked
 from voxslam.relocalization.visibility import RangeImage
 from voxslam.validation.localization_audit import (FALSE_FIX_ANGLE_DEG, FALSE_FIX_DISTANCE, map_anchor,
                                                   map_pose_of_truth)
@@ -200,20 +201,31 @@ def test_free_space_check_counts_map_cells_in_front_of_the_measured_surface():
     assert rays.violation(wall[::7] + [0.5, 0, 0], shifted, 5.0)[0] == 0.0
 
 
-def test_free_space_check_agrees_with_a_direct_count():
+@pytest.mark.parametrize("n_rays, dtype, max_range", [(5000, np.float64, 2.0), (5000, np.float32, 0.0),
+                                                      (70000, np.float64, 2.0)])
+def test_free_space_check_agrees_with_a_direct_count(n_rays, dtype, max_range):
     """The compiled range image and count give what the definition gives, computed directly:
-    every ray binned by its two angles about the mean viewing direction, the nearest range per
-    bin, and the map cells in front of it (or within the margin) counted among those in a bin
-    with a measurement; rays past MAX_OFF_AXIS_DEG and non-finite points left out."""
+    the rays (thinned evenly to MAX_RAYS) binned by their two angles about the mean viewing
+    direction, the nearest range per bin, and the map cells within max_range (0: any) in front
+    of it or within the margin counted among those in a bin with a measurement; rays past
+    MAX_OFF_AXIS_DEG and non-finite points left out; float32 points as float64 ones."""
     from voxslam.relocalization import visibility as vis
     rng = np.random.default_rng(3)
-    rays = rng.normal([0.1, -0.2, 1.0], [0.5, 0.4, 0.1], (5000, 3))
+    rays = rng.normal([0.1, -0.2, 1.0], [2.0, 1.6, 0.1], (n_rays, 3))   # some past 75 deg off the axis
     rays *= rng.uniform(0.5, 4.0, (len(rays), 1)) / np.linalg.norm(rays, axis=1, keepdims=True)
     rays[::97] = np.nan
+    rays[5::89] = np.inf
+    rays = rays.astype(dtype)
     image = RangeImage(rays, cell=0.05)
-    finite = rays[np.isfinite(rays).all(axis=1)]
-    ranges = np.linalg.norm(finite, axis=1)
-    axes = vis._frame_axes((finite / ranges[:, None]).sum(axis=0))
+    used = rays[np.linspace(0, len(rays) - 1, vis.MAX_RAYS).astype(np.int64)] if len(rays) > vis.MAX_RAYS else rays
+    used = used.astype(np.float64)
+    used = used[np.isfinite(used).all(axis=1)]
+    ranges = np.linalg.norm(used, axis=1)
+    z = (used / ranges[:, None]).mean(axis=0)
+    z /= np.linalg.norm(z)
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    axes = np.stack([x, np.cross(z, x), z])
 
     def bins(points, r):
         local = points @ axes.T
@@ -223,7 +235,8 @@ def test_free_space_check_agrees_with_a_direct_count():
         b = np.floor(np.arctan2(local[:, 1], local[:, 2]) / step).astype(int)
         return inside, list(zip(a, b))
 
-    inside, keys = bins(finite, ranges)
+    inside, keys = bins(used, ranges)
+    assert 0.01 < 1 - inside.mean() < 0.5   # the off-axis cut is exercised
     nearest = {}
     for key, r, ok in zip(keys, ranges, inside):
         if ok:
@@ -237,12 +250,25 @@ def test_free_space_check_agrees_with_a_direct_count():
     inside, keys = bins(local, r)
     front = compared = 0
     for key, rc, ok in zip(keys, r, inside):
-        if ok and rc < 4.0 and key in nearest:
+        if ok and (max_range <= 0 or rc < max_range) and key in nearest:
             margin = vis.MARGIN_CELLS * 0.05 + vis.MARGIN_FRACTION * nearest[key]
             front += rc < nearest[key] - margin
             compared += rc < nearest[key] - margin or abs(rc - nearest[key]) <= margin
-    fraction, n = image.violation(cells, pose, 4.0)
+    fraction, n = image.violation(cells, pose, max_range)
     assert n == compared > 100 and fraction == pytest.approx(front / compared)
+
+
+def test_tracking_leaves_the_frames_cells_for_the_probation_check(scene_bags, scene_map):
+    """check_tracked reuses the odometry's cells of the frame it just stepped: they are the
+    frame's own (what preprocess gives it), and the check says the same with them or without."""
+    localizer = MapLocalizer(scene_map[1], Config())
+    frames = list(FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 3))
+    for frame in frames:
+        step = localizer.step(frame)
+    cells = localizer.odometry.details["cells"]
+    np.testing.assert_array_equal(cells, localizer.odometry.preprocess(frames[-1])[0])
+    assert (check_tracked(frames[-1], localizer.odometry, step.pose, cells=cells)
+            == check_tracked(frames[-1], localizer.odometry, step.pose))
 
 
 # ------------------------------------------------------------------ the built-in scene
@@ -329,7 +355,7 @@ def test_the_pose_the_map_gives_a_frame_shows_where_map_and_truth_disagree(scene
     assert off.offset_m == pytest.approx(0.04, abs=0.01)
     assert np.linalg.norm(off.pose[:3, 3] - own.pose[:3, 3]) < 0.005
     localizer.package = dataclasses.replace(scene_map[1], world_T_map=None)
-    with pytest.raises(ValueError, match="anchor"):
+    with pytest.raises(InputError, match="anchor"):
         map_pose_of_truth(localizer, frame, frame.gt_pose)
 
 

@@ -397,9 +397,9 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
             :data:`READ_AHEAD_FRAMES`; 0 reads each frame inline, between steps). Reading
             ahead hides the decoding, but where the method's parallel kernels have no core to
             spare (2 cores) the reader takes time from them: ``timings["method"]`` and the
-            steps' timings then include it (7-Scenes, AMD EPYC, 2 cores: 52-58 frames/s of the
-            method with reading ahead, 71-104 read inline, the same wall time within the
-            machine's noise). Benchmarks of the method's rate read inline.
+            steps' timings then include it (AMD EPYC, 2 cores: tracking 7-Scenes in a saved
+            map 58.8 frames/s with reading ahead, 120.1 read inline; the simulator's mapping
+            44.0 and 46.6; about the same wall time). Benchmarks of the method's rate read inline.
 
     numpy's BLAS runs one thread during the run (restored afterwards): its products here are
     small ((N, 3) @ (3, 3) per frame), where extra BLAS threads only spin and take the core

@@ -29,9 +29,6 @@ MAX_OFF_AXIS_DEG = 75.0    #: rays farther than this from the mean viewing direc
 MARGIN_CELLS = 2.0         #: a map cell is "in front" beyond this many cells ...
 MARGIN_FRACTION = 0.02     #: ... plus this fraction of the measured range (depth noise grows with range)
 MAX_RAYS = 60000           #: the frame's points are thinned (evenly) to at most this many rays
-#: bins per half turn of each bin angle: a ray within MAX_OFF_AXIS_DEG of the axis lies within
-#: 90 deg of it along either tangent direction
-_HALF_BINS = int(np.ceil(90.0 / BIN_DEG))
 
 
 def _frame_axes(direction_sum: np.ndarray) -> np.ndarray:
@@ -67,21 +64,25 @@ def _rays(points: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray,
 
 
 @nb.njit(cache=True, inline="always")
-def _bin(x: float, y: float, z: float, r: float, cos_max: float, step: float) -> tuple[int, int]:
-    """The direction bin ``(row, column)`` of the ray ``(x, y, z)`` (axes frame, range ``r``),
-    ``(-1, -1)`` past :data:`MAX_OFF_AXIS_DEG`."""
+def _bin(x: float, y: float, z: float, r: float, cos_max: float, step: float, half: int) -> tuple[int, int]:
+    """The direction bin ``(row, column)`` of the ray ``(x, y, z)`` (axes frame, range ``r``)
+    in a grid of ``2 half`` x ``2 half`` bins, ``(-1, -1)`` past :data:`MAX_OFF_AXIS_DEG` (or
+    outside the grid: never for an angle below 90 deg)."""
     if not z > cos_max * r:
         return -1, -1
-    return (int(np.floor(np.arctan2(x, z) / step)) + _HALF_BINS,
-            int(np.floor(np.arctan2(y, z) / step)) + _HALF_BINS)
+    a = int(np.floor(np.arctan2(x, z) / step)) + half
+    b = int(np.floor(np.arctan2(y, z) / step)) + half
+    if a < 0 or b < 0 or a >= 2 * half or b >= 2 * half:
+        return -1, -1
+    return a, b
 
 
 @nb.njit(cache=True)
-def _nearest_per_bin(local: np.ndarray, ranges: np.ndarray, cos_max: float, step: float) -> np.ndarray:
-    """(2 H, 2 H) nearest range per direction bin (inf: no ray), H = :data:`_HALF_BINS`."""
-    grid = np.full((2 * _HALF_BINS, 2 * _HALF_BINS), np.inf)
+def _nearest_per_bin(local: np.ndarray, ranges: np.ndarray, cos_max: float, step: float, half: int) -> np.ndarray:
+    """(2 half, 2 half) nearest range per direction bin (inf: no ray)."""
+    grid = np.full((2 * half, 2 * half), np.inf)
     for i in range(len(ranges)):
-        a, b = _bin(local[i, 0], local[i, 1], local[i, 2], ranges[i], cos_max, step)
+        a, b = _bin(local[i, 0], local[i, 1], local[i, 2], ranges[i], cos_max, step, half)
         if a >= 0 and ranges[i] < grid[a, b]:
             grid[a, b] = ranges[i]
     return grid
@@ -89,7 +90,7 @@ def _nearest_per_bin(local: np.ndarray, ranges: np.ndarray, cos_max: float, step
 
 @nb.njit(cache=True)
 def _count_in_front(grid: np.ndarray, local: np.ndarray, max_range: float, cos_max: float, step: float,
-                    margin_fixed: float, margin_fraction: float) -> tuple[int, int]:
+                    half: int, margin_fixed: float, margin_fraction: float) -> tuple[int, int]:
     """``(in front, compared)`` of the map cells ``local`` (axes frame) against ``grid``."""
     front = compared = 0
     for i in range(len(local)):
@@ -97,7 +98,7 @@ def _count_in_front(grid: np.ndarray, local: np.ndarray, max_range: float, cos_m
         r = np.sqrt(x * x + y * y + z * z)
         if max_range > 0 and not r < max_range:
             continue
-        a, b = _bin(x, y, z, r, cos_max, step)
+        a, b = _bin(x, y, z, r, cos_max, step, half)
         if a < 0 or not np.isfinite(grid[a, b]):
             continue
         measured = grid[a, b]
@@ -120,23 +121,28 @@ class RangeImage:
     Attributes:
         axes: (3, 3) rotation sensor -> bin frame (third row: the rays' mean direction).
         nearest: (2 H, 2 H) nearest range per direction bin (m; inf where no ray falls), the
-            bins :data:`BIN_DEG` apart in each angle about ``axes``, H = 90 deg / BIN_DEG.
+            bins :data:`BIN_DEG` apart in each of the two angles about ``axes``' third row,
+            H = ceil(90 deg / BIN_DEG).
     """
 
     def __init__(self, points: np.ndarray, cell: float) -> None:
         points = np.asarray(points)
         if points.ndim != 2 or points.shape[1] != 3:
             raise InputError(f"a range image needs (N, 3) sensor-frame points, got shape {points.shape}")
+        if points.dtype not in (np.float32, np.float64):
+            points = points.astype(np.float64)
         rows = (np.linspace(0, len(points) - 1, MAX_RAYS).astype(np.int64) if len(points) > MAX_RAYS
                 else np.arange(len(points)))
         rays, ranges, direction_sum = _rays(points, rows)
         self.cell = float(cell)
         self.axes = _frame_axes(direction_sum)
-        self.nearest = _nearest_per_bin(np.ascontiguousarray(rays @ self.axes.T), ranges, *_bin_args())
+        self._bins = _bin_args()   # the binning it was built with, for violation()
+        self.nearest = _nearest_per_bin(np.ascontiguousarray(rays @ self.axes.T), ranges, *self._bins)
+        self._measured = int(np.count_nonzero(np.isfinite(self.nearest)))
 
     def __len__(self) -> int:
         """Direction bins holding a measurement."""
-        return int(np.count_nonzero(np.isfinite(self.nearest)))
+        return self._measured
 
     def violation(self, map_points: np.ndarray, pose: np.ndarray, max_range: float) -> tuple[float, int]:
         """``(fraction, compared)``: of the map cells (``map_points`` (M, 3), map frame) within
@@ -150,11 +156,15 @@ class RangeImage:
         # map -> sensor -> the bins' axes in one rotation (ranges do not change under it)
         rotation = self.axes @ inverse[:3, :3]
         local = np.ascontiguousarray(map_points @ rotation.T + self.axes @ inverse[:3, 3])
-        front, compared = _count_in_front(self.nearest, local, float(max_range), *_bin_args(),
+        front, compared = _count_in_front(self.nearest, local, float(max_range), *self._bins,
                                           MARGIN_CELLS * self.cell, MARGIN_FRACTION)
         return (front / compared if compared else 0.0), int(compared)
 
 
-def _bin_args() -> tuple[float, float]:
-    """``(cos of MAX_OFF_AXIS_DEG, BIN_DEG in rad)`` for the kernels."""
-    return float(np.cos(np.deg2rad(MAX_OFF_AXIS_DEG))), float(np.deg2rad(BIN_DEG))
+def _bin_args() -> tuple[float, float, int]:
+    """``(cos of MAX_OFF_AXIS_DEG, BIN_DEG in rad, H)`` for the kernels, H = ceil(90 deg / BIN_DEG)."""
+    if not (0.0 < MAX_OFF_AXIS_DEG < 90.0 and 0.0 < BIN_DEG <= 90.0):
+        raise InputError(f"visibility: MAX_OFF_AXIS_DEG must lie in (0, 90) and BIN_DEG in (0, 90], got "
+                         f"{MAX_OFF_AXIS_DEG} and {BIN_DEG}")
+    half = int(np.ceil(90.0 / BIN_DEG))
+    return float(np.cos(np.deg2rad(MAX_OFF_AXIS_DEG))), float(np.deg2rad(BIN_DEG)), half

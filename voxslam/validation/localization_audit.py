@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import se3
+from ..core.errors import InputError
 from ..localization.registration import pose_distance
 from ..relocalization.relocalize import verify_pose
 from ..relocalization.visibility import RangeImage
@@ -88,15 +89,20 @@ class MapPose:
 def map_pose_of_truth(localizer, frame, world_T_sensor: np.ndarray) -> MapPose:
     """The right fix of ``frame`` as the map sees it: its ground truth ``world_T_sensor`` put
     in the map's frame through the package's anchor (``localizer.package.world_T_map``), then
-    registered there against the tracking map by the localizer's own odometry (a
-    :class:`~voxslam.relocalization.MapLocalizer`), and verified as a fix is. A frame whose
+    registered there against the tracking map with the localizer's odometry (a
+    :class:`~voxslam.relocalization.MapLocalizer`; every frame cell, the coarse and fine
+    stages, the soft prior centred on the ground truth: the map's best pose near the truth,
+    not a replay of tracking, which registers a third of the cells from its own prediction),
+    and verified as a fix is. A frame whose
     :class:`MapPose` explains less than the localizer's ``min_fitness`` cannot get a right
     fix; a fix near ``pose`` is the map's right place even when it scores false against the
     ground truth (then ``offset_m`` says by how much map and ground truth disagree there).
-    Raises ``ValueError`` for a package without an anchor (no ground truth in its mapping run)."""
+    Raises :class:`~voxslam.core.errors.InputError` for a package without an anchor (no
+    ground truth in its mapping run)."""
     anchor = localizer.package.world_T_map
     if anchor is None or not np.isfinite(anchor).all():
-        raise ValueError(f"map package of {localizer.package.source!r} has no anchor to a ground truth")
+        raise InputError(f"map package of {localizer.package.source!r} has no anchor to a ground truth "
+                         "(its mapping run had none): nothing to compare a pose in it with")
     odometry = localizer.odometry
     truth = se3.inverse(anchor) @ np.asarray(world_T_sensor, dtype=np.float64)
     points, luma = odometry.preprocess(frame)
