@@ -96,6 +96,22 @@ class ReferenceImage:
     frame: FrameImage
 
 
+def _even_sample(points: np.ndarray, pixels: np.ndarray, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """An even stride of about ``samples`` of an organized cloud's points and their pixels."""
+    sel = np.arange(0, len(points), max(1, len(points) // samples))
+    return points[sel], pixels[sel]
+
+
+def _reprojection_px(points: np.ndarray, pixels: np.ndarray, width: int, pinhole) -> np.ndarray:
+    """(N,) the larger of the column and row offsets (px) of each point (sensor frame, in
+    front of the camera) from its pixel (flat ``row * width + col``) under ``pinhole``
+    ``(fx, fy, cx, cy)``."""
+    fx, fy, cx, cy = pinhole
+    du = fx * (points[:, 0] / points[:, 2]) + cx - pixels % width
+    dv = fy * (points[:, 1] / points[:, 2]) + cy - pixels // width
+    return np.maximum(np.abs(du), np.abs(dv))
+
+
 def pinhole_from_cloud(points: np.ndarray, pixels: np.ndarray, width: int,
                        samples: int = 2000) -> tuple[float, float, float, float] | None:
     """``(fx, fy, cx, cy)`` (px) of the pinhole camera that produced an organized cloud
@@ -105,8 +121,7 @@ def pinhole_from_cloud(points: np.ndarray, pixels: np.ndarray, width: int,
     :data:`MAX_REPROJECTION_PX` (a point moved off its ray, e.g. by the thesis's noise, is
     left out). ``None`` when the cloud is not a pinhole image (fewer than
     :data:`MIN_PINHOLE_SHARE` of the points reproject that close)."""
-    sel = np.arange(0, len(points), max(1, len(points) // samples))
-    pts, pix = points[sel], pixels[sel]
+    pts, pix = _even_sample(points, pixels, samples)
     ok = pts[:, 2] > 1e-6
     if ok.sum() < 100:
         return None
@@ -124,25 +139,21 @@ def pinhole_from_cloud(points: np.ndarray, pixels: np.ndarray, width: int,
             model.append((float(f), float(c)))
         if not all(np.isfinite(f) and f > 0 for f, _ in model):
             return None
-        off = np.abs(ray * [model[0][0], model[1][0]] + [model[0][1], model[1][1]] - target).max(axis=1)
-        use = off <= MAX_REPROJECTION_PX
+        pinhole = (model[0][0], model[1][0], model[0][1], model[1][1])
+        use = _reprojection_px(pts, pix, width, pinhole) <= MAX_REPROJECTION_PX
     if use.mean() < MIN_PINHOLE_SHARE:
         return None
-    return model[0][0], model[1][0], model[0][1], model[1][1]
+    return pinhole
 
 
 def _reprojects(points: np.ndarray, pixels: np.ndarray, width: int, pinhole, samples: int = 64) -> bool:
     """Whether at least :data:`MIN_PINHOLE_SHARE` of an even stride of about ``samples``
     points of an organized cloud lie within :data:`MAX_REPROJECTION_PX` of their pixels under
     ``pinhole`` (a cheap check that the last frame's camera is still this one's)."""
-    sel = np.arange(0, len(points), max(1, len(points) // samples))
-    pts, pix = points[sel], pixels[sel]
+    pts, pix = _even_sample(points, pixels, samples)
     if len(pts) == 0 or (pts[:, 2] <= 1e-6).any():
         return False
-    fx, fy, cx, cy = pinhole
-    du = fx * pts[:, 0] / pts[:, 2] + cx - pix % width
-    dv = fy * pts[:, 1] / pts[:, 2] + cy - pix // width
-    return bool(np.mean((np.abs(du) <= MAX_REPROJECTION_PX) & (np.abs(dv) <= MAX_REPROJECTION_PX)) >= MIN_PINHOLE_SHARE)
+    return bool(np.mean(_reprojection_px(pts, pix, width, pinhole) <= MAX_REPROJECTION_PX) >= MIN_PINHOLE_SHARE)
 
 
 @nb.njit(cache=True)
