@@ -354,6 +354,8 @@ def test_the_pose_the_map_gives_a_frame_shows_where_map_and_truth_disagree(scene
     off = map_pose_of_truth(localizer, frame, frame.gt_pose)
     assert off.offset_m == pytest.approx(0.04, abs=0.01)
     assert np.linalg.norm(off.pose[:3, 3] - own.pose[:3, 3]) < 0.005
+    with pytest.raises(InputError, match="finite 4x4"):
+        map_pose_of_truth(localizer, frame, None)
     localizer.package = dataclasses.replace(scene_map[1], world_T_map=None)
     with pytest.raises(InputError, match="anchor"):
         map_pose_of_truth(localizer, frame, frame.gt_pose)

@@ -103,8 +103,12 @@ def map_pose_of_truth(localizer, frame, world_T_sensor: np.ndarray) -> MapPose:
     if anchor is None or not np.isfinite(anchor).all():
         raise InputError(f"map package of {localizer.package.source!r} has no anchor to a ground truth "
                          "(its mapping run had none): nothing to compare a pose in it with")
+    world_T_sensor = None if world_T_sensor is None else np.asarray(world_T_sensor, dtype=np.float64)
+    if world_T_sensor is None or world_T_sensor.shape != (4, 4) or not np.isfinite(world_T_sensor).all():
+        raise InputError(f"frame {frame.index}: the ground truth to start from must be a finite 4x4 world_T_sensor, "
+                         f"got {None if world_T_sensor is None else world_T_sensor.shape}")
     odometry = localizer.odometry
-    truth = se3.inverse(anchor) @ np.asarray(world_T_sensor, dtype=np.float64)
+    truth = se3.inverse(anchor) @ world_T_sensor
     points, luma = odometry.preprocess(frame)
     reg = odometry.register(points, truth, luma)
     pose = reg.transformation if reg.valid else truth
