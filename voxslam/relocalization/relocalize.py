@@ -42,7 +42,8 @@ from ..loops.verification import (COARSE_DISTANCE_FACTOR, FINE_DISTANCE_FACTOR, 
 from .place import CANDIDATES, PlaceIndex
 from .visibility import RangeImage
 
-__all__ = ["Fix", "Hypothesis", "find_fix", "decide", "check_tracked", "verify_pose", "FIX_MIN_FITNESS", "FIX_MAX_VIOLATION"]
+__all__ = ["Fix", "Hypothesis", "find_fix", "decide", "check_tracked", "verify_pose", "frame_rays", "FIX_MIN_FITNESS",
+           "FIX_MAX_VIOLATION"]
 
 FIX_MIN_FITNESS = 0.6         #: verification threshold: fraction of the frame's cells explained by the map
 FIX_DISTANCE_FACTOR = 1.5     #: a frame cell is explained by a map cell within factor x the odometry cell
@@ -101,6 +102,12 @@ class Fix:
     time_s: float = 0.0
 
 
+def frame_rays(frame: Frame, odometry) -> RangeImage:
+    """The free-space test's :class:`RangeImage` of ``frame`` for ``odometry``'s tracking map
+    (its margin in that map's cells), as :func:`verify_pose` takes it."""
+    return RangeImage(frame.points, odometry.local_map.voxel_size)
+
+
 def verify_pose(odometry, points: np.ndarray, pose: np.ndarray,
                 rays: RangeImage | None = None) -> tuple[float, float, float, float]:
     """``(fitness, rmse m, conditioning, violation)`` of the frame cells ``points`` (sensor
@@ -130,7 +137,7 @@ def check_tracked(frame: Frame, odometry, pose: np.ndarray, *, min_fitness: floa
     the frame's cells when the caller has them (``odometry.preprocess(frame)[0]``, which
     the odometry's step leaves in ``details["cells"]``)."""
     points = odometry.preprocess(frame)[0] if cells is None else cells
-    fitness, rmse, _, violation = verify_pose(odometry, points, pose, RangeImage(frame.points, odometry.local_map.voxel_size))
+    fitness, rmse, _, violation = verify_pose(odometry, points, pose, frame_rays(frame, odometry))
     # not the conditioning test: tracking holds weak axes by its prior; one pose, no rivals to be unique among
     probe = Hypothesis(-1, 0.0, pose, fitness, rmse, FIX_MIN_CONDITIONING, violation)
     return _rejection(probe, [], min_fitness, max_violation, odometry.local_map.voxel_size)
@@ -153,7 +160,7 @@ def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = 
     voxel = index.voxel_size
     points, intensities = odometry.preprocess(frame)
     query = index.cloud(points, frame.index)   # the frame's cells, as the keyframes' clouds are
-    rays = RangeImage(frame.points, odometry.local_map.voxel_size)
+    rays = frame_rays(frame, odometry)
     hypotheses = []
     for k, similarity in index.rank(query, candidates):
         h = Hypothesis(k, similarity)

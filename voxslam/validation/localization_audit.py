@@ -17,9 +17,9 @@ A fix is *false* when its pose is off by more than :data:`FALSE_FIX_DISTANCE` (1
 That score holds the map to its anchor. Where the map itself (or the ground truth) is off,
 a fix can be the right place *in the map* and still score far off, and a frame that looks
 mostly past the map's edge cannot be fixed right at all: :func:`map_pose_of_truth` gives the
-pose the map itself gives a frame at its ground truth (registered from it by the
-localizer's tracking) and how much of the frame it explains, the reference a fix should be
-judged against when the targets are missed.
+pose the map itself gives a frame near its ground truth (registered against the saved map
+from it, with every frame cell) and how much of the frame it explains, the reference a fix
+should be judged against when the targets are missed.
 """
 
 from __future__ import annotations
@@ -31,8 +31,7 @@ import numpy as np
 from ..core import se3
 from ..core.errors import InputError
 from ..localization.registration import pose_distance
-from ..relocalization.relocalize import verify_pose
-from ..relocalization.visibility import RangeImage
+from ..relocalization.relocalize import frame_rays, verify_pose
 from . import metrics as M
 
 __all__ = ["localization_metrics", "unaligned_errors", "map_anchor", "is_false_fix", "map_pose_of_truth", "MapPose",
@@ -112,7 +111,7 @@ def map_pose_of_truth(localizer, frame, world_T_sensor: np.ndarray) -> MapPose:
     points, luma = odometry.preprocess(frame)
     reg = odometry.register(points, truth, luma)
     pose = reg.transformation if reg.valid else truth
-    fitness, _, _, violation = verify_pose(odometry, points, pose, RangeImage(frame.points, odometry.local_map.voxel_size))
+    fitness, _, _, violation = verify_pose(odometry, points, pose, frame_rays(frame, odometry))
     distance, angle = pose_distance(truth, pose)
     return MapPose(pose, bool(reg.valid), fitness, violation, float(distance), float(angle))
 
