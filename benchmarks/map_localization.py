@@ -46,10 +46,10 @@ import voxslam
 from voxslam import pipeline
 from voxslam.core.config import Config
 from voxslam.data import FrameWindow, drop_frames
-from voxslam.localization.base import Branch
 from voxslam.localization.registration import pose_distance
 from voxslam.relocalization import MapLocalizer
-from voxslam.validation.localization_audit import is_false_fix, map_pose_of_truth
+from voxslam.validation.localization_audit import against_map as audit_against_map
+from voxslam.validation.localization_audit import is_false_fix, map_pose_of_truth, tracking_rate
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
@@ -75,13 +75,6 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
-
-
-def tracking_rate(result) -> float:
-    """Frames tracked in the map per second of their steps (global searches excluded)."""
-    tracked = [s for s in result.steps if s.branch not in (Branch.LOST, Branch.RELOCALIZED)]
-    seconds = sum(sum(v for k, v in s.timings.items() if k != "map_insert") for s in tracked)
-    return len(tracked) / seconds if seconds > 0 else float("nan")
 
 
 def mapping_rate(result) -> float:
@@ -134,21 +127,9 @@ def starts_row(real, package, config: Config, count: int = 20, frames: int = 20,
 
 
 def against_map(result, data, package, config: Config, every: int = 10) -> dict:
-    """Every ``every``-th frame with a verified pose, against the pose the map itself gives it
-    (:func:`~voxslam.validation.localization_audit.map_pose_of_truth`): the RMSE of that pose's
-    offset from the ground truth (what the map's frame and the ground truth disagree by: the
-    error in the map's frame cannot be far below it) and of the run's estimate from it (m)."""
-    audit = MapLocalizer(package, config)
-    lost = result.localization.lost
-    offsets, misses = [], []
-    for position, frame in enumerate(data):
-        if position % every or lost[position] or frame.gt_pose is None:
-            continue
-        own = map_pose_of_truth(audit, frame, frame.gt_pose)
-        offsets.append(own.offset_m)
-        misses.append(np.linalg.norm(result.trajectory.poses[position][:3, 3] - own.pose[:3, 3]))
-    rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
-    return {"map vs truth": rms(offsets), "est vs map": rms(misses)}
+    """:func:`~voxslam.validation.localization_audit.against_map` of every ``every``-th frame,
+    as the table's two RMSE columns (m)."""
+    return audit_against_map(result, data, MapLocalizer(package, config), every).rmse()
 
 
 def row(name: str, result, reference_rate: float | None = None) -> dict:

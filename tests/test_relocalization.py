@@ -23,8 +23,8 @@ from voxslam.relocalization import (FORMAT_VERSION, PACKAGE_FILE, MapLocalizer, 
 from voxslam.relocalization.localizer import TRACKING_PRIOR_WEIGHT
 from voxslam.relocalization.relocalize import check_tracked
 from voxslam.relocalization.visibility import RangeImage
-from voxslam.validation.localization_audit import (FALSE_FIX_ANGLE_DEG, FALSE_FIX_DISTANCE, map_anchor,
-                                                  map_pose_of_truth)
+from voxslam.validation.localization_audit import (FALSE_FIX_ANGLE_DEG, FALSE_FIX_DISTANCE, against_map, map_anchor,
+                                                  map_pose_of_truth, tracking_rate, unaligned_errors)
 
 LOCALIZATION_KEYS = {"first_fix_frame", "relocalizations", "frames_without_fix", "false_fixes",
                      "ate_rmse_unaligned_m", "error_first_100_m", "error_last_100_m"}
@@ -377,6 +377,18 @@ def test_cold_start_in_a_map_of_another_path(scene_bags, scene_map):
     assert m["ate_rmse_unaligned_m"] <= 0.03
     assert result.steps[m["first_fix_frame"]].branch == Branch.RELOCALIZED
     assert m["map_updates"] == 0  # without update_map the saved map stays as it was
+    # the error in the map's frame, split: the map's own pose of each audited frame against the
+    # truth, and the estimate against that pose; both parts of the same few centimetres
+    data = voxslam.open_dataset(scene_bags[1])
+    audit = against_map(result, data, MapLocalizer(scene_map[1], Config()), every=25)
+    assert len(audit.positions) >= 5 and not result.localization.lost[audit.positions].any()
+    positions, errors = unaligned_errors(result)
+    total = errors[np.searchsorted(positions, audit.positions)]
+    np.testing.assert_array_less(total, audit.map_vs_truth + audit.estimate_vs_map + 1e-9)  # triangle inequality
+    assert audit.rmse()["est vs map"] < 0.02
+    assert tracking_rate(result) > 0
+    with pytest.raises(InputError, match="every"):
+        against_map(result, data, MapLocalizer(scene_map[1], Config()), every=0)
 
 
 def test_kidnapping_is_detected_and_relocalized(scene_bags, scene_map):

@@ -152,10 +152,12 @@ class LocalizationReport:
 
     @property
     def relocalizations(self) -> int:
+        """Fixes that stand found after a loss (the run's first fix is not one)."""
         return sum(f.relocalization for f in self.fixes)
 
     @property
     def frames_without_fix(self) -> int:
+        """Frames without a verified pose in the map (:attr:`lost`)."""
         return int(np.count_nonzero(self.lost))
 
 

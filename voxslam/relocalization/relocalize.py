@@ -61,10 +61,13 @@ class Hypothesis:
 
     Attributes:
         keyframe: index of the candidate in the package.
-        similarity: its bag-of-words similarity with the frame.
+        similarity: its bag-of-words similarity with the frame (cosine of the two idf-weighted
+            word histograms, in [0, 1]; 1 = the same words in the same proportions).
         pose: 4x4 ``map_T_sensor`` (``None`` when the registration failed).
         fitness, rmse, conditioning, violation: the verification's measures (see the module
-            docstring).
+            docstring): fraction of the frame's cells explained, RMSE of their matches (m),
+            smallest eigenvalue of the matched normals' mean ``n n^T`` (0..1/3), fraction of the
+            visible map cells in front of the frame's surfaces.
     """
 
     keyframe: int
@@ -83,7 +86,8 @@ class Fix:
     Attributes:
         accepted: every test passed; ``pose`` is then the frame's ``map_T_sensor``.
         pose: the best hypothesis's pose (``None`` if none registered).
-        fitness, rmse, conditioning, violation: its verification measures.
+        fitness, rmse, conditioning, violation: its verification measures (as
+            :class:`Hypothesis`; ``rmse`` in m).
         keyframe: the package keyframe it came from (-1 if none).
         reason: why it was rejected (empty when accepted).
         hypotheses: every candidate tried, best ranked first (for display).
@@ -144,7 +148,7 @@ def check_tracked(frame: Frame, odometry, pose: np.ndarray, *, min_fitness: floa
 
 
 def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = FIX_MIN_FITNESS,
-             candidates: int = CANDIDATES, seed: int = 0) -> Fix:
+             max_violation: float = FIX_MAX_VIOLATION, candidates: int = CANDIDATES, seed: int = 0) -> Fix:
     """Search the map for ``frame`` (see the module docstring).
 
     Args:
@@ -153,8 +157,12 @@ def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = 
             the tracking map (its :meth:`preprocess` and :meth:`register` are used).
         index: the map's :class:`~voxslam.relocalization.place.PlaceIndex`.
         min_fitness: the verification threshold (fraction of the frame's cells explained).
+        max_violation: the free-space threshold (fraction of the visible map cells in front of
+            the frame's surfaces).
         candidates: keyframes to register at most.
         seed: seed of the RANSAC stages (with the keyframe: a fix repeats itself).
+    Returns:
+        The :class:`Fix` (``accepted`` or not, with every hypothesis tried and ``time_s``).
     """
     t0 = time.perf_counter()
     voxel = index.voxel_size
@@ -176,7 +184,7 @@ def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = 
             continue
         h.pose = reg.transformation
         h.fitness, h.rmse, h.conditioning, h.violation = verify_pose(odometry, points, h.pose, rays)
-    fix = decide(hypotheses, odometry.local_map.voxel_size, min_fitness=min_fitness)
+    fix = decide(hypotheses, odometry.local_map.voxel_size, min_fitness=min_fitness, max_violation=max_violation)
     fix.time_s = time.perf_counter() - t0
     return fix
 

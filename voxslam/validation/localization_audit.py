@@ -30,12 +30,13 @@ import numpy as np
 
 from ..core import se3
 from ..core.errors import InputError
+from ..localization.base import Branch
 from ..localization.registration import pose_distance
 from ..relocalization.relocalize import frame_rays, verify_pose
 from . import metrics as M
 
 __all__ = ["localization_metrics", "unaligned_errors", "map_anchor", "is_false_fix", "map_pose_of_truth", "MapPose",
-           "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
+           "against_map", "MapAudit", "tracking_rate", "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
 
 FALSE_FIX_DISTANCE = 0.10    #: a fix farther than this from ground truth is false (m) ...
 FALSE_FIX_ANGLE_DEG = 5.0    #: ... or rotated more than this (deg)
@@ -114,6 +115,57 @@ def map_pose_of_truth(localizer, frame, world_T_sensor: np.ndarray) -> MapPose:
     fitness, _, _, violation = verify_pose(odometry, points, pose, frame_rays(frame, odometry))
     distance, angle = pose_distance(truth, pose)
     return MapPose(pose, bool(reg.valid), fitness, violation, float(distance), float(angle))
+
+
+@dataclass
+class MapAudit:
+    """A run in a saved map against the poses the map itself gives its frames (:func:`against_map`).
+
+    Attributes:
+        positions: (K,) the audited positions in the run.
+        map_vs_truth: (K,) m, each frame's :class:`MapPose` against its ground truth (through
+            the anchor): where the map and the ground truth disagree; the error in the map's
+            frame cannot be expected far below it.
+        estimate_vs_map: (K,) m, the run's estimate against that pose: the localization's own error.
+    """
+
+    positions: np.ndarray
+    map_vs_truth: np.ndarray
+    estimate_vs_map: np.ndarray
+
+    def rmse(self) -> dict:
+        """``{"map vs truth": m, "est vs map": m}``, the RMSE of each (NaN when nothing was audited)."""
+        return {"map vs truth": _rmse(self.map_vs_truth), "est vs map": _rmse(self.estimate_vs_map)}
+
+
+def against_map(result, frames, localizer, every: int = 10) -> MapAudit:
+    """Every ``every``-th frame of a run in a saved map (``result``, of ``frames``: the same
+    sequence, by position) that has a verified pose and a ground truth, against
+    :func:`map_pose_of_truth` in ``localizer`` (a :class:`~voxslam.relocalization.MapLocalizer`
+    of the same package, not the one that ran: this one only registers). Separates the error
+    in the map's frame into the map's own part and the localization's."""
+    if every < 1:
+        raise InputError(f"against_map: every must be >= 1 frame, got {every}")
+    lost = result.localization.lost
+    positions, offsets, misses = [], [], []
+    for position in range(0, len(lost), int(every)):
+        frame = frames[position]
+        if lost[position] or frame.gt_pose is None:
+            continue
+        own = map_pose_of_truth(localizer, frame, frame.gt_pose)
+        positions.append(position)
+        offsets.append(own.offset_m)
+        misses.append(float(np.linalg.norm(result.trajectory.poses[position][:3, 3] - own.pose[:3, 3])))
+    return MapAudit(np.array(positions, dtype=np.int64), np.array(offsets), np.array(misses))
+
+
+def tracking_rate(result) -> float:
+    """Frames tracked in the map per second of their steps (frames/s): the global searches
+    (branches ``lost`` and ``relocalized``) and the voxel map's insertions (``--update-map``)
+    left out, so it compares with a mapping run's registration rate."""
+    tracked = [s for s in result.steps if s.branch not in (Branch.LOST, Branch.RELOCALIZED)]
+    seconds = sum(sum(v for k, v in s.timings.items() if k != "map_insert") for s in tracked)
+    return len(tracked) / seconds if seconds > 0 else float("nan")
 
 
 def unaligned_errors(result) -> tuple[np.ndarray, np.ndarray]:

@@ -42,7 +42,8 @@ def plot_global_search(map_points: np.ndarray, keyframes: np.ndarray, candidates
     pts = subsample(np.asarray(map_points), max_points, 0)
     ax.scatter(pts[:, i], pts[:, j], s=0.3, color=PALETTE["reference"], alpha=0.4, label="map", rasterized=True)
     kf = np.asarray(keyframes)
-    ax.scatter(kf[:, i], kf[:, j], s=6, color=PALETTE["keyframes"], alpha=0.5, label="map keyframes")
+    # keyframes in a neutral grey here: red means a wrong hypothesis in this plot
+    ax.scatter(kf[:, i], kf[:, j], s=6, color="0.35", alpha=0.6, label="map keyframes")
     for n, (k, position, right) in enumerate(candidates):
         color = PALETTE["loop"] if right else "tab:red"
         ax.scatter(kf[k, i], kf[k, j], s=90, facecolor="none", edgecolor="tab:purple", lw=1.2,
@@ -67,20 +68,28 @@ def plot_global_search(map_points: np.ndarray, keyframes: np.ndarray, candidates
 
 def plot_map_error_over_time(positions: np.ndarray, errors: np.ndarray, ax=None, *, lost: np.ndarray | None = None,
                              fixes: list[tuple[int, bool]] | None = None, odometry: tuple[np.ndarray, np.ndarray] | None = None,
-                             false_fix_m: float | None = None, title: str = "error in the map's frame"):
+                             false_fix_m: float | None = None, map_own: tuple[np.ndarray, np.ndarray] | None = None,
+                             title: str = "error in the map's frame"):
     """Position error (m) per frame position of a run in a saved map.
 
     Args:
-        positions, errors: (F,) frame positions with a verified pose and their error (m).
+        positions, errors: (F,) frame positions (in the run, 0 = its first frame) with a
+            verified pose and their error (m).
         lost: (T,) bool per frame position: no verified pose (shaded).
         fixes: ``(position, relocalization)`` of each fix (first fix green, relocalizations orange).
         odometry: ``(positions, errors)`` of the same frames tracked by odometry alone (drift).
-        false_fix_m: draw the false-fix distance.
+        false_fix_m: draw the false-fix distance (it judges fixes, not tracked frames).
+        map_own: ``(positions, errors)``: the pose the map itself gives those frames against
+            their ground truth (:func:`voxslam.validation.localization_audit.against_map`):
+            where the map and the ground truth disagree.
     """
     ax = _axes(ax, (9, 3.5))
     if odometry is not None:
         ax.plot(odometry[0], odometry[1], color=PALETTE["odometry"], lw=1.2, label="odometry alone (no map)")
     ax.plot(positions, errors, ".", ms=2.5, color=PALETTE["estimate"], label="in the saved map")
+    if map_own is not None:
+        ax.plot(map_own[0], map_own[1], "x", ms=5, color=PALETTE["ground truth"],
+                label="the map's own pose of the frame, against the truth")
     if lost is not None and np.any(lost):
         lost = np.asarray(lost, dtype=bool)
         edges = np.flatnonzero(np.diff(np.r_[0, lost.astype(int), 0]))
@@ -90,8 +99,9 @@ def plot_map_error_over_time(positions: np.ndarray, errors: np.ndarray, ax=None,
         ax.axvline(position, color="tab:orange" if relocalization else PALETTE["loop"], lw=1, ls="--",
                    label=("relocalization" if relocalization else "first fix") if n < 2 else None)
     if false_fix_m is not None:
-        ax.axhline(false_fix_m, color=PALETTE["threshold"], lw=0.8, ls=":", label=f"false-fix distance {false_fix_m} m")
-    ax.set_xlabel("frame")
+        ax.axhline(false_fix_m, color=PALETTE["threshold"], lw=0.8, ls=":",
+                   label=f"false-fix distance {false_fix_m} m (for fixes)")
+    ax.set_xlabel("position in the run [frames]")
     ax.set_ylabel("position error [m]")
     ax.set_yscale("log")
     ax.grid(True, alpha=0.3, which="both")
