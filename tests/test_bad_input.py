@@ -69,6 +69,8 @@ def test_out_that_is_a_file_fails_before_any_work(tmp_path, capsys):
     assert target.read_text() == "keep me"
     assert main(["run", "--out", str(target / "sub"), "--quiet"]) == 2
     assert "is a file, not a folder" in capsys.readouterr().err
+    assert main(["run", "--out", "", "--quiet"]) == 2   # not the current folder by accident
+    assert "--out is empty" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")

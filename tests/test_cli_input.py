@@ -95,3 +95,27 @@ def test_evaluate_t_offset_and_association_flags(tmp_path, capsys):
     short = _write_tum(tmp_path / "short.txt", np.arange(5) * 0.1)
     assert main(["evaluate", short, ref, "--association", "index"]) == 2
     assert "--association stamps (Python: association='stamps')" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("where", ["python", "compiled kernel"])
+def test_ctrl_c_is_an_interruption_also_inside_a_compiled_kernel(monkeypatch, tmp_path, capsys, where):
+    """Ctrl-C in Python code raises KeyboardInterrupt; inside a numba kernel CPython reports
+    it as a SystemError ("returned a result with an exception set") with the interrupt as its
+    cause. Both end in one line and exit status 130, not a traceback; another SystemError is
+    not swallowed."""
+    def interrupted(args):
+        if where == "python":
+            raise KeyboardInterrupt
+        raise SystemError("CPUDispatcher(<function _plane_field_system>) returned a result with an exception set") \
+            from KeyboardInterrupt()
+
+    monkeypatch.setattr(cli, "_cmd_info", interrupted)
+    assert main(["info", str(tmp_path)]) == 130
+    assert capsys.readouterr().err.strip() == "voxslam info: interrupted"
+
+    def broken(args):
+        raise SystemError("a real bug")
+
+    monkeypatch.setattr(cli, "_cmd_info", broken)
+    with pytest.raises(SystemError, match="a real bug"):
+        main(["info", str(tmp_path)])

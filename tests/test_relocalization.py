@@ -88,7 +88,7 @@ def _rewrite(path, **changes):
 
 
 @pytest.mark.parametrize("damage", ["truncated", "garbage", "version", "foreign", "sizes", "pose", "reflection",
-                                    "empty"])
+                                    "empty", "no_points", "anchor", "text", "zero_bytes"])
 def test_bad_package_files_raise_a_map_error_naming_the_file(tmp_path, damage):
     path = save_package(_small_package(), tmp_path / PACKAGE_FILE)
     if damage == "truncated":
@@ -113,11 +113,23 @@ def test_bad_package_files_raise_a_map_error_naming_the_file(tmp_path, damage):
         _rewrite(path, poses=poses)
     elif damage == "empty":
         save_package(MapPackage(0.05, 0.05, np.zeros(0, np.int64), np.zeros((0, 4, 4)), [], None, None), path)
+    elif damage == "no_points":   # keyframes, but their clouds are empty: the search would crash in FPFH
+        save_package(MapPackage(0.05, 0.05, np.arange(2), np.tile(np.eye(4), (2, 1, 1)),
+                                [np.zeros((0, 3), np.float32)] * 2, None, np.eye(4)), path)
+    elif damage == "anchor":      # a scaled anchor would scale every error in the map's frame
+        _rewrite(path, world_T_map=np.diag([2.0, 2.0, 2.0, 1.0]))
+    elif damage == "text":
+        path.write_text("map:\n  voxel_size: 0.05\n")
+    elif damage == "zero_bytes":
+        path.write_bytes(b"")
     with pytest.raises(MapError) as err:
         load_package(path)
     assert str(path) in str(err.value)
+    assert "allow_pickle" not in str(err.value)   # no advice to unpickle an unknown file
     if damage == "version":
         assert f"version {FORMAT_VERSION + 1}" in str(err.value)
+    if damage in ("no_points", "anchor"):
+        assert {"no_points": "no points", "anchor": "anchor"}[damage] in str(err.value)
 
 
 def test_flipped_bytes_give_the_same_package_or_a_map_error(tmp_path):
@@ -292,9 +304,32 @@ def test_only_the_default_odometry_makes_a_package_and_run_refuses_mixed_argumen
     with pytest.raises(InputError, match="local_map"):
         thesis.map_package()
     for bad in ({"voxel_map": scene_map[0].map}, {"update_map": True},
-                {"map_package": scene_map[1], "localizer": MapLocalizer(scene_map[1])}):
+                {"map_package": scene_map[1], "localizer": MapLocalizer(scene_map[1])}, {"map_package": 42}):
         with pytest.raises(InputError):
             pipeline.run(frames, Config(), progress=False, with_reference=False, **bad)
+    with pytest.raises(InputError, match="default odometry"):   # the tracker is the default odometry, whatever the config says
+        pipeline.run(frames, voxslam.load_config("thesis"), map_package=scene_map[1], progress=False)
+    with pytest.raises(MapError, match="no such map package"):   # a path is read as `voxslam run --map` reads it
+        pipeline.run(frames, Config(), map_package="nowhere/at/all", progress=False)
+
+
+def test_a_voxel_map_of_another_run_is_refused_beside_a_package(scene_bags, scene_map):
+    """The saved map.vxm must be the package's own: its occupied cells hold the keyframes'
+    surfaces. A map of another run (here: an empty one, and one of another place) or of
+    another voxel size is refused by the API and by `voxslam run --map` alike."""
+    from voxslam.mapping.voxelmap import VoxelMap
+    result, package = scene_map
+    package.check_voxel_map(result.map)   # its own map
+    other_place = VoxelMap(result.map.voxel_size)
+    other_place.insert(np.random.default_rng(0).uniform(20.0, 21.0, (5000, 3)), np.array([20.5, 20.5, 25.0]))
+    for foreign in (VoxelMap(result.map.voxel_size), other_place):
+        with pytest.raises(MapError, match="not from the same run"):
+            package.check_voxel_map(foreign, where="map.vxm")
+    with pytest.raises(MapError, match="voxel map beside a map package"):
+        package.check_voxel_map(VoxelMap(2 * result.map.voxel_size))
+    frames = FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 5)
+    with pytest.raises(MapError, match="not from the same run"):
+        pipeline.run(frames, Config(), map_package=package, voxel_map=other_place, progress=False)
 
 
 def test_tracking_without_a_sliding_window_keeps_the_saved_map(scene_bags, scene_map):

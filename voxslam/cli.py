@@ -14,8 +14,6 @@ import sys
 import time
 import warnings
 
-import numpy as np
-
 from . import IMPORT_STARTED, pipeline
 from .core.config import load_config
 from .core.errors import DatasetError, InputError, MapError, VoxslamError, VoxslamWarning
@@ -118,9 +116,7 @@ def _open_saved_map(path: str, config, update_map: bool = False) -> dict:
                            f"the map package; pass the whole results folder of the mapping run")
         return {"map_package": package, "voxel_map": None}
     voxel_map = VoxelMap.load(vxm)
-    if not np.isclose(voxel_map.voxel_size, package.voxel_size):
-        raise MapError(f"{vxm}: a {voxel_map.voxel_size:g} m voxel map beside a map package of {package.voxel_size:g} m "
-                       f"({package_path}): they are not from the same run")
+    package.check_voxel_map(voxel_map, where=f"{vxm} (beside {package_path})")
     return {"map_package": package, "voxel_map": voxel_map}
 
 
@@ -130,9 +126,12 @@ def _report_map_localization(all_metrics: dict, map_path: str) -> int:
     for name, m in all_metrics.items():
         if m.get("first_fix_frame") is None:
             withdrawn = m.get("fixes_withdrawn", 0)
+            hint = ("every fix found was withdrawn on probation (the next frames did not agree with it: the camera "
+                    "left the map, or the place only looked alike)" if withdrawn else
+                    "is it a map of this place, built with this configuration?")
             print(f"{name}: no fix in the map {map_path} ({m.get('relocalization_attempts', 0)} global searches"
                   + (f", {withdrawn} fixes withdrawn on probation" if withdrawn else "")
-                  + ", every frame unlocalized): is it a map of this place, built with this configuration?")
+                  + f", every frame unlocalized): {hint}")
             status = 1
             continue
         line = (f"{name}: first fix at frame {m['first_fix_frame']}, {m['relocalizations']} relocalizations, "
@@ -338,6 +337,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"voxslam {args.command}: interrupted", file=sys.stderr)
         return 130
+    except SystemError as exc:
+        # Ctrl-C inside a compiled (numba) kernel surfaces as "returned a result with an
+        # exception set", the KeyboardInterrupt chained to it
+        if isinstance(exc.__cause__, KeyboardInterrupt) or isinstance(exc.__context__, KeyboardInterrupt):
+            print(f"voxslam {args.command}: interrupted", file=sys.stderr)
+            return 130
+        raise
 
 
 def console_main() -> int:

@@ -20,6 +20,7 @@ closure: corrected poses and a map rebuilt from the kept map updates). Use a
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Iterable
 
@@ -40,7 +41,7 @@ from .loops.correction import rebuild_map
 from .mapping.known_poses import build_map
 from .mapping.voxelmap import MapView, VoxelMap
 from .noise import apply_noise
-from .relocalization import LocalizationReport, MapLocalizer, MapPackage
+from .relocalization import PACKAGE_FILE, LocalizationReport, MapLocalizer, MapPackage, load_package
 from .validation import metrics as M
 from .validation import reference as refcache
 from .validation.evaluation import evaluate_result
@@ -363,7 +364,7 @@ class Session:
 
 def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int | None = None,
         max_frames: int | None = None, progress: bool = True, with_reference: bool = True,
-        localizer=None, reference: np.ndarray | None = None, map_package: MapPackage | None = None,
+        localizer=None, reference: np.ndarray | None = None, map_package: MapPackage | str | Path | None = None,
         voxel_map: VoxelMap | None = None, update_map: bool = False, read_ahead: int | None = None) -> Result:
     """Run localization and mapping over ``dataset`` and return a :class:`Result`.
 
@@ -384,10 +385,12 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         localizer: an already constructed localizer (default ``make_localizer(config)``).
         reference: precomputed reference points for map metrics (e.g. from an earlier run
             on the same frames); skips :func:`reference_points`.
-        map_package: localize in this saved map
-            (:class:`~voxslam.relocalization.MapLocalizer`: a global fix from a cold start,
-            tracking against the fixed map, relocalization when lost) instead of building a
-            new one; ``Result.localization`` reports it.
+        map_package: localize in this saved map (a
+            :class:`~voxslam.relocalization.MapPackage`, or the path of a results folder or its
+            package file) with a :class:`~voxslam.relocalization.MapLocalizer` (a global fix from
+            a cold start, tracking against the fixed map, relocalization when lost) instead of
+            building a new one; ``Result.localization`` reports it. Needs the default
+            ``localization.method`` (the tracker is the default odometry).
         voxel_map: the saved voxel map (``map.vxm``) that goes with ``map_package``: the
             run's map starts from a copy of it. A run in a saved map computes no map metrics
             (its map is the saved one; ``with_reference`` is ignored).
@@ -416,10 +419,21 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
 def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference,
          map_package, voxel_map, update_map, read_ahead) -> Result:
     config = config or Config()
+    if isinstance(map_package, (str, Path)):   # a results folder or a package file, as `voxslam run --map` takes
+        map_package = load_package(map_package)
     if map_package is not None:
+        if not isinstance(map_package, MapPackage):
+            raise InputError(f"run(): map_package must be a MapPackage (voxslam.relocalization.load_package(path)) "
+                             f"or the path of a results folder / {PACKAGE_FILE}, got {type(map_package).__name__}")
+        if config.localization.method != "local_map":
+            raise InputError(f"run(): localization in a saved map tracks with the default odometry (localization.method "
+                             f"'local_map'); the configuration selects {config.localization.method!r}. Use the "
+                             "default method with --map / map_package=")
         if localizer is not None:
             raise InputError("run(): map_package= localizes with its own MapLocalizer; pass localizer= or "
                              "map_package=, not both")
+        if voxel_map is not None:
+            map_package.check_voxel_map(voxel_map, where="run(): voxel_map")
         localizer = MapLocalizer(map_package, config, update_map=update_map)
         with_reference = False  # the run's map is the saved one: the map metrics of this run say nothing
     elif voxel_map is not None:

@@ -122,6 +122,14 @@ def read_npz(path: Path, what: str, expected: str) -> dict[str, np.ndarray]:
     "voxslam map file") for an unreadable, truncated or non-``.npz`` file (``expected`` says
     what it should have been)."""
     try:
+        with open(path, "rb") as head:
+            magic = head.read(4)
+    except OSError as exc:
+        raise MapError(f"{path}: cannot read this {what}: {exc.strerror or exc}") from None
+    if magic != b"PK\x03\x04":  # every .npz is a zip archive: anything else is another kind of file
+        raise MapError(f"{path}: not a {what} ({'an empty file' if not magic else 'not a .npz archive'}; "
+                       f"expected {expected})")
+    try:
         archive = np.load(path, allow_pickle=False)
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, NotImplementedError, zlib.error) as exc:
         raise MapError(f"{path}: not a readable {what} (corrupted or truncated?): {exc}") from None

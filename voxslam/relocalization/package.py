@@ -37,6 +37,8 @@ __all__ = ["MapPackage", "PACKAGE_FILE", "FORMAT_NAME", "FORMAT_VERSION", "save_
            "resolve_package_path"]
 
 FORMAT_NAME = "voxslam.MapPackage"
+MIN_SHARED_SURFACE = 0.5       #: a voxel map beside a package must hold this fraction of its keyframe points
+SHARED_SURFACE_SAMPLE = 20000  #: ... checked on about this many of them
 FORMAT_VERSION = 1
 PACKAGE_FILE = "localization_map.npz"   #: the package's name in a results folder
 
@@ -115,6 +117,26 @@ class MapPackage:
                            f"and {cell:g} m; localize with the configuration that built the map (its config.yaml, "
                            "--config) or build a new map")
 
+    def check_voxel_map(self, voxel_map, where: str = "") -> None:
+        """Raise :class:`MapError` when ``voxel_map`` (a :class:`~voxslam.mapping.voxelmap.VoxelMap`)
+        is not this package's map: another voxel size, or fewer than
+        :data:`MIN_SHARED_SURFACE` of an even sample of the keyframes' points (put at their poses)
+        in its occupied cells. The map and the package of one run share their surfaces (0.97 and
+        more on the built-in sequence and 7-Scenes); a map of another run or place holds almost
+        none of them (below 0.03 both ways)."""
+        label = where or "voxel map"
+        if not np.isclose(voxel_map.voxel_size, self.voxel_size):
+            raise MapError(f"{label}: a {voxel_map.voxel_size:g} m voxel map beside a map package of "
+                           f"{self.voxel_size:g} m: they are not from the same run")
+        step = max(1, self.points // SHARED_SURFACE_SAMPLE)
+        world = np.concatenate([np.asarray(c[::step], dtype=np.float64) @ p[:3, :3].T + p[:3, 3]
+                                for c, p in zip(self.clouds, self.poses)])
+        shared = float(np.mean(voxel_map.state(world) == 1)) if len(world) else 0.0
+        if shared < MIN_SHARED_SURFACE:
+            raise MapError(f"{label}: only {100 * shared:.0f} % of the map package's keyframe points lie in this voxel "
+                           f"map's occupied cells (a map and package of one run share {100 * MIN_SHARED_SURFACE:.0f} % "
+                           "or more): they are not from the same run; pass the results folder the mapping run wrote")
+
 
 def save_package(package: MapPackage, path) -> Path:
     """Write ``package`` to ``path`` atomically (an existing file is replaced only on success)."""
@@ -162,6 +184,13 @@ def _entry(arrays: dict, name: str, path: Path, dtype_kind: str, ndim: int) -> n
     return value
 
 
+def _rigid(poses: np.ndarray) -> bool:
+    """(K, 4, 4) all rotations orthonormal with determinant +1 and last rows (0, 0, 0, 1)."""
+    rot = poses[:, :3, :3]
+    return bool(np.abs(np.einsum("kij,kil->kjl", rot, rot) - np.eye(3)).max() <= 1e-6 and np.all(np.linalg.det(rot) > 0)
+                and np.abs(poses[:, 3] - [0, 0, 0, 1]).max() <= 1e-9)
+
+
 def load_package(path) -> MapPackage:
     """Read and validate a package written by :func:`save_package` (``path``: the file, or a
     results folder holding it). Raises :class:`~voxslam.core.errors.MapError` for a missing,
@@ -193,12 +222,16 @@ def load_package(path) -> MapPackage:
     if k == 0:
         raise MapError(f"{path}: the map package holds no keyframe (the mapping run inserted nothing); "
                        "rebuild the map from a run that tracked")
+    if len(points) == 0:
+        raise MapError(f"{path}: the map package's {k} keyframes hold no points (nothing to localize against); "
+                       "rebuild the map from a run whose frames had depth")
     if not np.all(np.isfinite(poses)) or not np.all(np.isfinite(points)):
         raise MapError(f"{path}: corrupted map package: non-finite poses or points")
-    rot = poses[:, :3, :3]
-    if (np.abs(np.einsum("kij,kil->kjl", rot, rot) - np.eye(3)).max() > 1e-6 or np.any(np.linalg.det(rot) <= 0)
-            or np.abs(poses[:, 3] - [0, 0, 0, 1]).max() > 1e-9):
+    if not _rigid(poses):
         raise MapError(f"{path}: corrupted map package: a keyframe pose is not a rigid transform")
+    if np.all(np.isfinite(anchor)) and not _rigid(anchor[None]):
+        raise MapError(f"{path}: corrupted map package: its anchor world_T_map is not a rigid transform "
+                       "(errors in the map's frame would be scaled or sheared)")
     if bool(coloured) and np.any((luma < 0) | (luma > 1)):  # NaN (unknown) passes
         raise MapError(f"{path}: corrupted map package: luma outside [0, 1]")
     split = np.cumsum(cloud_sizes)[:-1]

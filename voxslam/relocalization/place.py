@@ -18,6 +18,8 @@ Frames: keyframe clouds are in their own sensor frames; poses are the package's
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.cluster.vq import kmeans2
 from scipy.spatial import cKDTree
@@ -65,7 +67,9 @@ class PlaceIndex:
             stacked = stacked[np.sort(rng.choice(len(stacked), VOCABULARY_SAMPLE, replace=False))]
         words = min(WORDS, max(len(stacked) // 4, 1))
         if len(stacked):
-            centroids, _ = kmeans2(stacked, words, iter=KMEANS_ITERATIONS, minit="++", seed=rng)
+            with warnings.catch_warnings():  # "one of the clusters is empty": a word fewer, nothing for the user to do
+                warnings.simplefilter("ignore", UserWarning)
+                centroids, _ = kmeans2(stacked, words, iter=KMEANS_ITERATIONS, minit="++", seed=rng)
         else:
             centroids = np.zeros((1, 33))
         self._vocabulary = cKDTree(centroids)

@@ -81,6 +81,8 @@ def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
     ``out_root/latest`` exists and is not a symlink (it would have to be replaced).
     ``option`` is what the user sets to choose another folder (named in the message).
     """
+    if not str(out_root).strip():
+        raise ResultsError(f"{option} is empty: give the folder the run folders go to (e.g. {option} results)")
     out_root = Path(out_root)
     for parent in [out_root, *out_root.parents]:
         if parent.exists() and not parent.is_dir():
