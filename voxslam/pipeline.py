@@ -19,6 +19,7 @@ closure: corrected poses and a map rebuilt from the kept map updates). Use a
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from dataclasses import dataclass, field
@@ -49,8 +50,22 @@ from .validation.localization_audit import map_anchor
 
 __all__ = ["Result", "Session", "run", "make_localizer", "anchor_to_ground_truth", "add_frame_noise", "reference_points"]
 
-#: frames the reader thread of :func:`run` decodes ahead of the method (0 = read inline)
+#: frames the reader thread of :func:`run` decodes ahead of the method where it has a core of
+#: its own (:func:`default_read_ahead`)
 READ_AHEAD_FRAMES = 4
+#: the reader thread runs by default only when the process may use at least this many cores:
+#: with two, it takes them from the method's two-thread kernels (AMD EPYC, 2 cores, the
+#: built-in sequence: the method 28.2 s reading ahead vs 21.3-22.6 s inline, wall 28.4 vs
+#: 24.9-26.5 s; with the thesis noise, which the reader also applies, wall 30.8-41.7 vs
+#: 33.8-41.4 s), so its frames/s would no longer be the method's
+MIN_CORES_TO_READ_AHEAD = 3
+
+
+def default_read_ahead() -> int:
+    """:data:`READ_AHEAD_FRAMES` when this process may use at least :data:`MIN_CORES_TO_READ_AHEAD`
+    cores, else 0 (read inline)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return READ_AHEAD_FRAMES if cores >= MIN_CORES_TO_READ_AHEAD else 0
 
 
 @dataclass
@@ -397,12 +412,13 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         update_map: with ``map_package``: keep mapping (novel keyframes extend the tracking
             map and the voxel map).
         read_ahead: frames a reader thread decodes ahead of the method (default
-            :data:`READ_AHEAD_FRAMES`; 0 reads each frame inline, between steps). Reading
-            ahead hides the decoding, but where the method's parallel kernels have no core to
-            spare (2 cores) the reader takes time from them: ``timings["method"]`` and the
-            steps' timings then include it (AMD EPYC, 2 cores: tracking 7-Scenes in a saved
-            map 58.8 frames/s with reading ahead, 120.1 read inline; the simulator's mapping
-            44.0 and 46.6; about the same wall time). Benchmarks of the method's rate read inline.
+            :func:`default_read_ahead`: :data:`READ_AHEAD_FRAMES` with 3 cores or more, else
+            0, which reads each frame inline, between steps). Reading ahead hides the
+            decoding, but where the method's parallel kernels have no core to spare (2 cores)
+            the reader takes time from them: ``timings["method"]`` and the steps' timings then
+            include it (AMD EPYC, 2 cores: tracking 7-Scenes in a saved map 58.8 frames/s with
+            reading ahead, 120.1 read inline; the simulator's mapping 44.0 and 46.6; about the
+            same wall time). Benchmarks of the method's rate read inline.
 
     numpy's BLAS runs one thread during the run (restored afterwards): its products here are
     small ((N, 3) @ (3, 3) per frame), where extra BLAS threads only spin and take the core
@@ -413,7 +429,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         return _run(dataset, config, noise=noise, seed=seed, max_frames=max_frames, progress=progress,
                     with_reference=with_reference, localizer=localizer, reference=reference,
                     map_package=map_package, voxel_map=voxel_map, update_map=update_map,
-                    read_ahead=READ_AHEAD_FRAMES if read_ahead is None else int(read_ahead))
+                    read_ahead=default_read_ahead() if read_ahead is None else int(read_ahead))
 
 
 def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference,
