@@ -228,3 +228,25 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
     with pytest.raises(TrajectoryError):
         voxslam.Trajectory.read_tum(bad)
+
+
+def test_warm_up_runs_once_per_method_and_changes_no_result(tiny_bag):
+    """warm_up runs the method over synthetic frames before a run is timed (the first run on a
+    fresh clone compiles its kernels there, reported as timings["compile"]); once per method
+    and process, and a run after it gives the same poses, bit for bit."""
+    from voxslam.core.config import Config
+    from voxslam.data.synthetic import ROOM_SIZE, box_room_frames
+
+    frames = box_room_frames()
+    assert len(frames) == 5 and all(f.image_shape == (60, 80) and len(f.pixels) == len(f.points) for f in frames)
+    for f in frames:   # every ray ends on a wall of the room, in front of the camera
+        world = f.points @ f.gt_pose[:3, :3].T + f.gt_pose[:3, 3]
+        assert (f.points[:, 2] > 0).all() and (world > -1e-9).all() and (world < np.array(ROOM_SIZE) + 1e-9).all()
+    data = voxslam.open_dataset(tiny_bag)
+    first = pipeline.run(data, Config(), max_frames=12, progress=False, with_reference=False)
+    assert "compile" in first.timings and pipeline.warm_up(Config()) == 0.0
+    pipeline._WARMED.discard(Config().localization.method)
+    assert pipeline.warm_up(Config()) > 0.0
+    again = pipeline.run(data, Config(), max_frames=12, progress=False, with_reference=False)
+    assert again.timings["compile"] == 0.0
+    np.testing.assert_array_equal(first.trajectory.poses, again.trajectory.poses)

@@ -35,6 +35,7 @@ from .core.errors import DatasetError, InputError
 from .core.frame import Frame
 from .core.trajectory import Trajectory, anchor_to_ground_truth
 from .data.prefetch import read_ahead as read_frames_ahead
+from .data.synthetic import box_room_frames
 from .localization import LocalMapOdometry, Localizer, make_base_localizer
 from .localization.base import FinishResult, StepResult
 from .loops import LoopClosingLocalizer, LoopClosureReport
@@ -48,7 +49,8 @@ from .validation import reference as refcache
 from .validation.evaluation import evaluate_result
 from .validation.localization_audit import map_anchor
 
-__all__ = ["Result", "Session", "run", "make_localizer", "anchor_to_ground_truth", "add_frame_noise", "reference_points"]
+__all__ = ["Result", "Session", "run", "make_localizer", "warm_up", "anchor_to_ground_truth", "add_frame_noise",
+           "reference_points"]
 
 #: frames the reader thread of :func:`run` decodes ahead of the method where it has a core of
 #: its own (:func:`default_read_ahead`)
@@ -278,6 +280,29 @@ class Result:
         return evaluate_result(self, **kwargs)
 
 
+_WARMED: set[str] = set()   # localization methods whose kernels this process has run (warm_up)
+
+
+def warm_up(config: Config | None = None) -> float:
+    """Run ``config``'s method once over a few synthetic frames
+    (:func:`voxslam.data.synthetic.box_room_frames`, no file read, results discarded) so that
+    its compiled kernels are compiled, or loaded from numba's on-disk cache, before a run is
+    timed: the first run on a fresh clone spends about 20 s compiling (AMD EPYC, 2 cores), which
+    is not the method's time per frame. Once per localization method and process; returns the
+    seconds it took (0.0 when already warm)."""
+    config = config or Config()
+    method = config.localization.method
+    if method in _WARMED:
+        return 0.0
+    started = time.perf_counter()
+    session = Session(make_localizer(config), config)
+    for frame in box_room_frames():
+        session.step(frame)
+    session.finish()
+    _WARMED.add(method)
+    return time.perf_counter() - started
+
+
 def make_localizer(config: Config | None = None) -> Localizer:
     """The localizer selected by ``config.localization.method``, wrapped in loop closure
     (:class:`voxslam.loops.LoopClosingLocalizer`) when ``config.loop_closure.enabled``."""
@@ -458,7 +483,7 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     elif update_map:
         raise InputError("run(): update_map=True needs map_package= (the saved map to keep mapping in)")
     seed = config.seed if seed is None else int(seed)
-    timings = {"load": 0.0, "method": 0.0, "reference": 0.0}
+    timings = {"compile": warm_up(config), "load": 0.0, "method": 0.0, "reference": 0.0}
     key, cache_file, source, build_reference = None, None, "none", False
     if reference is not None:
         source = "given"

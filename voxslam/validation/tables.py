@@ -58,6 +58,7 @@ _ROWS = [
 #: seconds per stage of the whole run (metrics["timing"]); shown when a run has them
 _TIME_ROWS = [
     ("time: start-up (imports) [s]", "startup_s"),
+    ("time: compile (first run) [s]", "compile_s"),
     ("time: load + decode [s]", "load_s"),
     ("time: method (loc+map) [s]", "method_s"),
     ("time: reference map [s]", "reference_s"),
