@@ -245,7 +245,7 @@ def test_warm_up_runs_once_per_method_and_changes_no_result(tiny_bag):
     data = voxslam.open_dataset(tiny_bag)
     first = pipeline.run(data, Config(), max_frames=12, progress=False, with_reference=False)
     assert "compile" in first.timings and pipeline.warm_up(Config()) == 0.0
-    pipeline._WARMED.discard(Config().localization.method)
+    pipeline._WARMED.discard((Config().localization.method, Config().odometry.weak_axes))
     assert pipeline.warm_up(Config()) > 0.0
     again = pipeline.run(data, Config(), max_frames=12, progress=False, with_reference=False)
     assert again.timings["compile"] == 0.0

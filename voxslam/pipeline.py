@@ -280,7 +280,7 @@ class Result:
         return evaluate_result(self, **kwargs)
 
 
-_WARMED: set[str] = set()   # localization methods whose kernels this process has run (warm_up)
+_WARMED: set[tuple[str, str]] = set()   # (localization method, odometry.weak_axes) this process has run (warm_up)
 
 
 def warm_up(config: Config | None = None) -> float:
@@ -288,10 +288,10 @@ def warm_up(config: Config | None = None) -> float:
     (:func:`voxslam.data.synthetic.box_room_frames`, no file read, results discarded) so that
     its compiled kernels are compiled, or loaded from numba's on-disk cache, before a run is
     timed: the first run on a fresh clone spends about 20 s compiling (AMD EPYC, 2 cores), which
-    is not the method's time per frame. Once per localization method and process; returns the
-    seconds it took (0.0 when already warm)."""
+    is not the method's time per frame. Once per localization method (and odometry variant,
+    ``odometry.weak_axes``) and process; returns the seconds it took (0.0 when already warm)."""
     config = config or Config()
-    method = config.localization.method
+    method = (config.localization.method, config.odometry.weak_axes)
     if method in _WARMED:
         return 0.0
     started = time.perf_counter()
