@@ -111,11 +111,12 @@ def test_reading_inline_gives_the_same_run_on_the_callers_thread(tiny_bag):
 
 
 def test_the_reader_thread_is_the_default_only_with_a_core_to_spare(monkeypatch):
-    """With 2 cores the reader would take time from the method's two-thread kernels: reading
-    is inline unless the process may use 3 cores or more."""
+    """With 2 cores the reader (and the reference map's workers) would take time from the
+    method's two-thread kernels: reading is inline unless the process may use 3 cores or more."""
     for cores, expected in ((1, 0), (2, 0), (3, pipeline.READ_AHEAD_FRAMES), (16, pipeline.READ_AHEAD_FRAMES)):
         monkeypatch.setattr(pipeline.os, "sched_getaffinity", lambda pid, n=cores: set(range(n)))
         assert pipeline.default_read_ahead() == expected
+        assert pipeline._spare_cores() == (expected > 0)
 
 
 def test_results_folder_is_complete_and_never_overwritten(thesis_result, tmp_path):

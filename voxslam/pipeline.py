@@ -55,19 +55,24 @@ __all__ = ["Result", "Session", "run", "make_localizer", "warm_up", "anchor_to_g
 #: frames the reader thread of :func:`run` decodes ahead of the method where it has a core of
 #: its own (:func:`default_read_ahead`)
 READ_AHEAD_FRAMES = 4
-#: the reader thread runs by default only when the process may use at least this many cores:
-#: with two, it takes them from the method's two-thread kernels (AMD EPYC, 2 cores, the
-#: built-in sequence: the method 28.2 s reading ahead vs 21.3-22.6 s inline, wall 28.4 vs
-#: 24.9-26.5 s; with the thesis noise, which the reader also applies, wall 30.8-41.7 vs
-#: 33.8-41.4 s), so its frames/s would no longer be the method's
-MIN_CORES_TO_READ_AHEAD = 3
+#: the reader thread and the reference map's workers run beside the method only when the
+#: process may use at least this many cores: with two, they take them from the method's
+#: two-thread kernels (AMD EPYC, 2 cores, the built-in sequence: the method 28.2 s reading
+#: ahead vs 21.3-22.6 s inline, wall 28.4 vs 24.9-26.5 s; with the thesis noise, which the
+#: reader also applies, wall 30.8-41.7 vs 33.8-41.4 s), so its frames/s would no longer be the method's
+MIN_CORES_FOR_HELPER_THREADS = 3
+
+
+def _spare_cores() -> bool:
+    """Whether this process may use at least :data:`MIN_CORES_FOR_HELPER_THREADS` cores."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores >= MIN_CORES_FOR_HELPER_THREADS
 
 
 def default_read_ahead() -> int:
-    """:data:`READ_AHEAD_FRAMES` when this process may use at least :data:`MIN_CORES_TO_READ_AHEAD`
-    cores, else 0 (read inline)."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return READ_AHEAD_FRAMES if cores >= MIN_CORES_TO_READ_AHEAD else 0
+    """:data:`READ_AHEAD_FRAMES` when this process may use at least
+    :data:`MIN_CORES_FOR_HELPER_THREADS` cores, else 0 (read inline)."""
+    return READ_AHEAD_FRAMES if _spare_cores() else 0
 
 
 @dataclass
@@ -419,9 +424,11 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
         with_reference: also compute the reference map points for map metrics: taken from
             the cache (:mod:`voxslam.validation.reference`) when it holds this dataset's
             reference for these map parameters and frames, else built from the same frames
-            the method reads (clean, before noise) by a worker thread while the method runs
-            (on 2 cores the method's own timings are then slower than on a cached run), and
-            cached; ``timings["reference"]`` is then the time the run waited for it.
+            the method reads (clean, before noise), and cached: by worker threads while the
+            method runs where the process has cores to spare (3 or more;
+            ``timings["reference"]`` is then the time the run waited for them), else between
+            the steps (``timings["reference"]`` is then the time it took), so that on 2 cores
+            the method's own timings are not slowed by it.
         localizer: an already constructed localizer (default ``make_localizer(config)``).
         reference: precomputed reference points for map metrics (e.g. from an earlier run
             on the same frames); skips :func:`reference_points`.
@@ -508,8 +515,8 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     stamps, poses, gt_poses = [], [], []
     keyframes, updates = [], []
     wall = 0.0
-    # the reference from the clean frames, read once for both, ray-cast by a worker thread beside the method
-    builder = refcache.ReferenceBuilder(config, background=True) if build_reference else None
+    # the reference from the clean frames, read once for both, ray-cast beside the method (cores to spare) or between steps
+    builder = refcache.ReferenceBuilder(config, background=_spare_cores()) if build_reference else None
     # frames decoded (and noised) by a reader thread a few frames ahead; "load" is the time the
     # loop waited for the next one
     pairs = read_frames_ahead(_clean_and_input(_limited(dataset, max_frames), config, seed, noise),
