@@ -503,7 +503,7 @@ def test_cli_bad_map_arguments(scene_bags, tmp_path, capsys):
     err = capsys.readouterr().err
     assert str(broken) in err and "corrupted or truncated" in err
     written = tmp_path / "r"
-    assert not written.exists() or not any(written.iterdir())   # no results for a run that could not start
+    assert not written.exists()   # no results folder, not even an empty one, for a run that could not start
 
 
 # ------------------------------------------------------------------ real data

@@ -66,7 +66,6 @@ def _open_data(path: str | None, args: argparse.Namespace):
 
 def _cmd_run(args: argparse.Namespace) -> int:
     started_s = time.perf_counter() - IMPORT_STARTED  # imports, parsing: counted in the first run
-    check_output_root(args.out)  # a bad --out fails now, not after the whole run
     config = load_config(args.config)
     if args.no_loops and hasattr(config, "loop_closure"):
         config = config.with_overrides({"loop_closure.enabled": False}, source="--no-loops")
@@ -74,6 +73,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise VoxslamError("--update-map needs --map PATH (the saved map to keep mapping in)")
     t0 = time.perf_counter()
     saved = _open_saved_map(args.map, config, args.update_map) if args.map is not None else {}
+    # a bad --out fails now, not after the whole run (nor after simulating the built-in
+    # sequence); after the config and the map, so that a bad one leaves no empty results folder
+    check_output_root(args.out)
     dataset = _open_data(args.data, args)
     if args.first_frame:
         if args.first_frame >= len(dataset):
