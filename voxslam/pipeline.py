@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import os
 import time
-from pathlib import Path
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Iterable
 
 import numpy as np
@@ -292,8 +292,8 @@ def warm_up(config: Config | None = None) -> float:
     """Run ``config``'s method once over a few synthetic frames
     (:func:`voxslam.data.synthetic.box_room_frames`, no file read, results discarded) so that
     its compiled kernels are compiled, or loaded from numba's on-disk cache, before a run is
-    timed: the first run on a fresh clone spends about 20 s compiling (AMD EPYC, 2 cores), which
-    is not the method's time per frame. Once per localization method (and odometry variant,
+    timed: the first run on a fresh clone spends about 60-70 s compiling (AMD EPYC, 2 cores),
+    which is not the method's time per frame. Once per localization method (and odometry variant,
     ``odometry.weak_axes``) and process; returns the seconds it took (0.0 when already warm)."""
     config = config or Config()
     method = (config.localization.method, config.odometry.weak_axes)
