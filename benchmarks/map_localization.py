@@ -49,7 +49,7 @@ from voxslam.data import FrameWindow, drop_frames
 from voxslam.localization.registration import pose_distance
 from voxslam.relocalization import MapLocalizer
 from voxslam.validation.localization_audit import against_map as audit_against_map
-from voxslam.validation.localization_audit import is_false_fix, map_pose_of_truth, tracking_rate
+from voxslam.validation.localization_audit import is_false_fix, map_pose_of_truth, steps_rate, tracking_rate
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
@@ -79,8 +79,7 @@ def cpu_model() -> str:
 
 def mapping_rate(result) -> float:
     """Frames per second of a mapping run's steps (the same sum as :func:`tracking_rate`)."""
-    seconds = sum(sum(v for k, v in s.timings.items() if k != "map_insert") for s in result.steps)
-    return len(result.steps) / seconds
+    return steps_rate(result.steps)
 
 
 def _right(fix_errors: list) -> int:

@@ -36,7 +36,7 @@ from ..relocalization.relocalize import frame_rays, verify_pose
 from . import metrics as M
 
 __all__ = ["localization_metrics", "unaligned_errors", "map_anchor", "is_false_fix", "map_pose_of_truth", "MapPose",
-           "against_map", "MapAudit", "tracking_rate", "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
+           "against_map", "MapAudit", "steps_rate", "tracking_rate", "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
 
 FALSE_FIX_DISTANCE = 0.10    #: a fix farther than this from ground truth is false (m) ...
 FALSE_FIX_ANGLE_DEG = 5.0    #: ... or rotated more than this (deg)
@@ -159,13 +159,19 @@ def against_map(result, frames, localizer, every: int = 10) -> MapAudit:
     return MapAudit(np.array(positions, dtype=np.int64), np.array(offsets), np.array(misses))
 
 
+def steps_rate(steps) -> float:
+    """Steps per second of their own timings (frames/s), the voxel map's insertions left out:
+    the localizer's rate, of a mapping run (all its steps) or of tracking (:func:`tracking_rate`)."""
+    steps = list(steps)
+    seconds = sum(sum(v for k, v in s.timings.items() if k != "map_insert") for s in steps)
+    return len(steps) / seconds if seconds > 0 else float("nan")
+
+
 def tracking_rate(result) -> float:
     """Frames tracked in the map per second of their steps (frames/s): the global searches
     (branches ``lost`` and ``relocalized``) and the voxel map's insertions (``--update-map``)
-    left out, so it compares with a mapping run's registration rate."""
-    tracked = [s for s in result.steps if s.branch not in (Branch.LOST, Branch.RELOCALIZED)]
-    seconds = sum(sum(v for k, v in s.timings.items() if k != "map_insert") for s in tracked)
-    return len(tracked) / seconds if seconds > 0 else float("nan")
+    left out, so it compares with a mapping run's :func:`steps_rate`."""
+    return steps_rate(s for s in result.steps if s.branch not in (Branch.LOST, Branch.RELOCALIZED))
 
 
 def unaligned_errors(result) -> tuple[np.ndarray, np.ndarray]:
