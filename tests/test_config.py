@@ -157,3 +157,22 @@ def test_describe_lists_every_field_with_doc():
     rows = Config.describe()
     assert all(r["doc"] for r in rows)
     assert any(r["key"] == "map.prob_hit" for r in rows)
+
+
+def test_exponent_without_a_dot_is_a_number(tmp_path):
+    """YAML 1.1 (PyYAML) reads ``5e-2`` as text; a config file means the number."""
+    path = tmp_path / "c.yaml"
+    path.write_text("map:\n  voxel_size: 5e-2\nsensor:\n  max_range: 4E0\nseed: 1e1\n")
+    cfg = load_config(path)
+    assert cfg.map.voxel_size == 0.05 and cfg.sensor.max_range == 4.0 and cfg.seed == 10
+    assert isinstance(cfg.seed, int)
+
+
+def test_quoted_number_names_key_and_suggests_the_number(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text('map:\n  voxel_size: "0.05"\n')
+    with pytest.raises(ConfigError, match=r"c.yaml: map.voxel_size = '0.05'.*write it as the number 0.05"):
+        load_config(path)
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({"map": {"voxel_size": "big"}}, source="t.yaml")
+    assert "write it as the number" not in str(info.value)

@@ -88,7 +88,7 @@ def _rewrite(path, **changes):
 
 
 @pytest.mark.parametrize("damage", ["truncated", "garbage", "version", "foreign", "sizes", "pose", "reflection",
-                                    "empty", "no_points", "anchor", "text", "zero_bytes"])
+                                    "empty", "no_points", "anchor", "text", "zero_bytes", "far", "negative_frame"])
 def test_bad_package_files_raise_a_map_error_naming_the_file(tmp_path, damage):
     path = save_package(_small_package(), tmp_path / PACKAGE_FILE)
     if damage == "truncated":
@@ -118,6 +118,16 @@ def test_bad_package_files_raise_a_map_error_naming_the_file(tmp_path, damage):
                                 [np.zeros((0, 3), np.float32)] * 2, None, np.eye(4)), path)
     elif damage == "anchor":      # a scaled anchor would scale every error in the map's frame
         _rewrite(path, world_T_map=np.diag([2.0, 2.0, 2.0, 1.0]))
+    elif damage == "far":         # beyond the tracking map's grid (21-bit cell keys): keys would wrap
+        with np.load(path) as archive:
+            poses = archive["poses"].copy()
+        poses[1, 0, 3] = 1e12
+        _rewrite(path, poses=poses)
+    elif damage == "negative_frame":
+        with np.load(path) as archive:
+            frames = archive["frames"].copy()
+        frames[0] = -4
+        _rewrite(path, frames=frames)
     elif damage == "text":
         path.write_text("map:\n  voxel_size: 0.05\n")
     elif damage == "zero_bytes":
@@ -128,8 +138,9 @@ def test_bad_package_files_raise_a_map_error_naming_the_file(tmp_path, damage):
     assert "allow_pickle" not in str(err.value)   # no advice to unpickle an unknown file
     if damage == "version":
         assert f"version {FORMAT_VERSION + 1}" in str(err.value)
-    if damage in ("no_points", "anchor"):
-        assert {"no_points": "no points", "anchor": "anchor"}[damage] in str(err.value)
+    expected = {"no_points": "no points", "anchor": "anchor", "far": "beyond", "negative_frame": "negative"}
+    if damage in expected:
+        assert expected[damage] in str(err.value)
 
 
 def test_flipped_bytes_give_the_same_package_or_a_map_error(tmp_path):

@@ -481,7 +481,7 @@ def _check_value(key: str, f: dataclasses.Field, value, source: str):
         return value
     if typ in (int, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} has the wrong type; allowed: {allowed}")
+            raise ConfigError(f"{where} has the wrong type; allowed: {allowed}{_quoted_number_hint(value)}")
         if typ is int:
             if isinstance(value, float) and not value.is_integer():
                 raise ConfigError(f"{where} is not an integer; allowed: {allowed}")
@@ -503,6 +503,17 @@ def _check_value(key: str, f: dataclasses.Field, value, source: str):
             raise ConfigError(f"{where} is not allowed; allowed: {allowed}")
         return value
     return value
+
+
+def _quoted_number_hint(value) -> str:
+    """A hint when a number arrived as text (quoted in YAML): empty otherwise."""
+    if not isinstance(value, str):
+        return ""
+    try:
+        number = float(value.replace("_", ""))
+    except ValueError:
+        return ""
+    return f" (the value is text: write it as the number {number!r}, without quotes)"
 
 
 def _build(cls, data: Any, source: str, prefix: str):

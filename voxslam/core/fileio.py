@@ -11,6 +11,8 @@ import zipfile
 import zlib
 from pathlib import Path
 
+import re
+
 import numpy as np
 import yaml
 
@@ -86,6 +88,22 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, comment: str = "point
     return path
 
 
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2's floats: ``5e-2`` and ``1e3`` are numbers (YAML
+    1.1, which PyYAML follows, reads an exponent without a dot as a string)."""
+
+
+_Loader.yaml_implicit_resolvers = {key: list(resolvers) for key, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                   |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                   |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                   |[-+]?\.(?:inf|Inf|INF)
+                   |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
 def read_yaml(path: str | os.PathLike, what: str = "config file"):
     """The parsed contents of a YAML file (``None`` when empty); a :class:`ConfigError` that
     names the file when it is missing, unreadable, not UTF-8 text or not valid YAML."""
@@ -93,7 +111,7 @@ def read_yaml(path: str | os.PathLike, what: str = "config file"):
     if not path.is_file():
         raise ConfigError(f"{path}: {what} not found")
     try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
+        return yaml.load(path.read_text(encoding="utf-8"), Loader=_Loader)   # noqa: S506 (a safe loader)
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start}); "
                           f"save the {what} as UTF-8 YAML") from None

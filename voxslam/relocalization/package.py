@@ -32,6 +32,7 @@ import numpy as np
 
 from ..core.errors import MapError
 from ..core.fileio import atomic_write, read_npz
+from ..localization.odometry.local_map import GRID_EXTENT_CELLS
 
 __all__ = ["MapPackage", "PACKAGE_FILE", "FORMAT_NAME", "FORMAT_VERSION", "save_package", "load_package",
            "resolve_package_path"]
@@ -191,6 +192,14 @@ def _rigid(poses: np.ndarray) -> bool:
                 and np.abs(poses[:, 3] - [0, 0, 0, 1]).max() <= 1e-9)
 
 
+def _reach(poses: np.ndarray, clouds: list[np.ndarray]) -> float:
+    """The largest distance (m) of a keyframe point from the map's origin, bounded above by
+    each keyframe's position plus its cloud's largest range (rotations keep ranges)."""
+    ranges = np.array([float(np.sqrt((np.asarray(c, np.float64) ** 2).sum(axis=1).max())) if len(c) else 0.0
+                       for c in clouds])
+    return float(np.max(np.linalg.norm(poses[:, :3, 3], axis=1) + ranges))
+
+
 def load_package(path) -> MapPackage:
     """Read and validate a package written by :func:`save_package` (``path``: the file, or a
     results folder holding it). Raises :class:`~voxslam.core.errors.MapError` for a missing,
@@ -229,13 +238,20 @@ def load_package(path) -> MapPackage:
         raise MapError(f"{path}: corrupted map package: non-finite poses or points")
     if not _rigid(poses):
         raise MapError(f"{path}: corrupted map package: a keyframe pose is not a rigid transform")
+    if np.any(frames < 0):
+        raise MapError(f"{path}: corrupted map package: negative keyframe frame indices")
+    split = np.cumsum(cloud_sizes)[:-1]
+    clouds = np.split(points, split)
+    reach = _reach(poses, clouds)
+    limit = (GRID_EXTENT_CELLS - 2) * float(sizes_m[1])
+    if not reach < limit:
+        raise MapError(f"{path}: corrupted map package: a keyframe point lies {reach:.3g} m from the map's origin, "
+                       f"beyond the {limit:.3g} m a map of {float(sizes_m[1]):g} m cells can hold")
     if np.all(np.isfinite(anchor)) and not _rigid(anchor[None]):
         raise MapError(f"{path}: corrupted map package: its anchor world_T_map is not a rigid transform "
                        "(errors in the map's frame would be scaled or sheared)")
     if bool(coloured) and np.any((luma < 0) | (luma > 1)):  # NaN (unknown) passes
         raise MapError(f"{path}: corrupted map package: luma outside [0, 1]")
-    split = np.cumsum(cloud_sizes)[:-1]
-    clouds = np.split(points, split)
     lumas = np.split(luma, split) if bool(coloured) else None
     world_T_map = anchor if np.all(np.isfinite(anchor)) else None
     return MapPackage(float(sizes_m[0]), float(sizes_m[1]), frames.astype(np.int64), poses.astype(np.float64),

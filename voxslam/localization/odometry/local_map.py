@@ -57,6 +57,7 @@ __all__ = [
     "plane_field_system",
     "KERNELS",
     "GRID_OFFSET",
+    "GRID_EXTENT_CELLS",
     "CellCache",
 ]
 
@@ -77,6 +78,9 @@ CHUNK = 256
 
 _EMPTY = np.int64(-9223372036854775807)
 _OFFSET = 1 << 20  # cell coordinates in [-2^20, 2^20) are packed into 21 bits each
+#: the local map's cell coordinates must lie in [-GRID_EXTENT_CELLS, GRID_EXTENT_CELLS) on every
+#: axis (21 bits each in a key: +-52 km at 5 cm cells)
+GRID_EXTENT_CELLS = _OFFSET
 
 
 # ---------------------------------------------------------------------- hashing kernels
