@@ -19,7 +19,7 @@ from voxslam.data import FrameWindow, drop_frames
 from voxslam.data.simulator import simulate
 from voxslam.localization.base import Branch
 from voxslam.relocalization import (FORMAT_VERSION, PACKAGE_FILE, MapLocalizer, MapPackage, load_package,
-                                    save_package)
+                                    open_saved_map, save_package)
 from voxslam.relocalization.localizer import TRACKING_PRIOR_WEIGHT
 from voxslam.relocalization.relocalize import check_tracked
 from voxslam.relocalization.visibility import RangeImage
@@ -341,6 +341,50 @@ def test_a_voxel_map_of_another_run_is_refused_beside_a_package(scene_bags, scen
     frames = FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 5)
     with pytest.raises(MapError, match="not from the same run"):
         pipeline.run(frames, Config(), map_package=package, voxel_map=other_place, progress=False)
+
+
+def test_a_results_folder_opens_the_same_way_from_the_api_and_the_cli(scene_bags, scene_map, tmp_path):
+    """run(map_package=FOLDER) opens what `voxslam run --map FOLDER` opens: the package and the
+    map.vxm beside it (the run's map starts from it), each checked; a foreign map.vxm there is
+    refused, and keeping on mapping needs one."""
+    from voxslam.mapping.voxelmap import VoxelMap
+    result, package = scene_map
+    folder = tmp_path / "run"
+    folder.mkdir()
+    save_package(package, folder / PACKAGE_FILE)
+    saved = open_saved_map(folder, Config())
+    assert saved.voxel_map is None and saved.path == folder / PACKAGE_FILE and len(saved.package) == len(package)
+    with pytest.raises(MapError, match="--update-map"):
+        open_saved_map(folder, Config(), update_map=True)
+    result.map.save(folder / "map.vxm")
+    saved = open_saved_map(folder, Config())
+    assert saved.voxel_map is not None and len(saved.voxel_map.occupied_centers()) == len(result.map.occupied_centers())
+    frames = FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 3)
+    in_map = pipeline.run(frames, Config(), map_package=str(folder), progress=False)
+    np.testing.assert_array_equal(in_map.map.occupied_centers(), result.map.occupied_centers())
+    foreign = VoxelMap(result.map.voxel_size)
+    foreign.insert(np.random.default_rng(0).uniform(20.0, 21.0, (5000, 3)), np.array([20.5, 20.5, 25.0]))
+    foreign.save(folder / "map.vxm")
+    with pytest.raises(MapError, match="not from the same run"):
+        pipeline.run(frames, Config(), map_package=folder, progress=False)
+    with pytest.raises(MapError, match="map.voxel_size"):
+        open_saved_map(folder, Config().with_overrides({"map.voxel_size": 0.1}))
+
+
+def test_warm_up_in_a_saved_map_runs_once_and_changes_no_result(scene_bags, scene_map):
+    """A run in a saved map warms its own kernels too (tracking map, place index, a global
+    search, on the synthetic run's package) before it builds the real ones: once per process,
+    and a run after it gives the same poses, bit for bit."""
+    frames = FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 8)
+    first = pipeline.run(frames, Config(), map_package=scene_map[1], progress=False)
+    assert "compile" in first.timings
+    pipeline._WARMED.discard((Config().localization.method, Config().odometry.weak_axes, "in map"))
+    assert pipeline.warm_up(Config(), in_map=True) > 0.0
+    assert pipeline.warm_up(Config(), in_map=True) == 0.0 and pipeline.warm_up(Config()) == 0.0
+    again = pipeline.run(frames, Config(), map_package=scene_map[1], progress=False)
+    assert again.timings["compile"] == 0.0
+    np.testing.assert_array_equal(first.trajectory.poses, again.trajectory.poses)
+    assert again.localization.first_fix_frame == first.localization.first_fix_frame
 
 
 def test_tracking_without_a_sliding_window_keeps_the_saved_map(scene_bags, scene_map):

@@ -20,8 +20,7 @@ from .core.errors import DatasetError, InputError, MapError, VoxslamError, Voxsl
 from .data import FrameWindow, default_dataset, describe, open_dataset
 from .data.checks import ON_EMPTY
 from .data.simulator import simulate_default
-from .mapping.voxelmap import VoxelMap
-from .relocalization import load_package, resolve_package_path
+from .relocalization import open_saved_map
 from .validation.evaluation import evaluate_files
 from .validation.results import check_output_root, report_folder, write_results
 from .validation.tables import format_trajectory_metrics, summary_table
@@ -106,20 +105,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _open_saved_map(path: str, config, update_map: bool = False) -> dict:
-    """``run(...)``'s ``map_package`` (checked against ``config``) and ``voxel_map`` (the
-    ``map.vxm`` beside it, if any) of ``--map PATH``."""
-    package_path = resolve_package_path(path)
-    package = load_package(package_path)
-    package.check_config(config, where=str(package_path))
-    vxm = package_path.parent / "map.vxm"
-    if not vxm.is_file():
-        if update_map:
-            raise MapError(f"{vxm}: --update-map keeps mapping in the saved voxel map, and there is none beside "
-                           f"the map package; pass the whole results folder of the mapping run")
-        return {"map_package": package, "voxel_map": None}
-    voxel_map = VoxelMap.load(vxm)
-    package.check_voxel_map(voxel_map, where=f"{vxm} (beside {package_path})")
-    return {"map_package": package, "voxel_map": voxel_map}
+    """``run(...)``'s ``map_package`` and ``voxel_map`` (the ``map.vxm`` beside it, if any) of
+    ``--map PATH``, checked (:func:`~voxslam.relocalization.open_saved_map`)."""
+    saved = open_saved_map(path, config, update_map=update_map)
+    return {"map_package": saved.package, "voxel_map": saved.voxel_map}
 
 
 def _report_map_localization(all_metrics: dict, map_path: str) -> int:

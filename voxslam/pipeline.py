@@ -43,7 +43,7 @@ from .loops.correction import rebuild_map
 from .mapping.known_poses import build_map
 from .mapping.voxelmap import MapView, VoxelMap
 from .noise import apply_noise
-from .relocalization import PACKAGE_FILE, LocalizationReport, MapLocalizer, MapPackage, load_package
+from .relocalization import PACKAGE_FILE, LocalizationReport, MapLocalizer, MapPackage, open_saved_map
 from .validation import metrics as M
 from .validation import reference as refcache
 from .validation.evaluation import evaluate_result
@@ -285,27 +285,41 @@ class Result:
         return evaluate_result(self, **kwargs)
 
 
-_WARMED: set[tuple[str, str]] = set()   # (localization method, odometry.weak_axes) this process has run (warm_up)
+_WARMED: set[tuple] = set()   # (localization method, odometry.weak_axes[, "in map"]) this process has run (warm_up)
 
 
-def warm_up(config: Config | None = None) -> float:
+def warm_up(config: Config | None = None, *, in_map: bool = False) -> float:
     """Run ``config``'s method once over a few synthetic frames
     (:func:`voxslam.data.synthetic.box_room_frames`, no file read, results discarded) so that
     its compiled kernels are compiled, or loaded from numba's on-disk cache, before a run is
     timed: the first run on a fresh clone spends about 60-70 s compiling (AMD EPYC, 2 cores),
-    which is not the method's time per frame. Once per localization method (and odometry variant,
-    ``odometry.weak_axes``) and process; returns the seconds it took (0.0 when already warm)."""
+    which is not the method's time per frame. With ``in_map`` also localization in a saved map
+    (the synthetic run's own map package: building the tracking map and place index, a global
+    search, tracking), whose own kernels took about 13 s more to compile in the first
+    ``--map`` run of a fresh clone. Once per localization method (and odometry variant,
+    ``odometry.weak_axes``, and ``in_map``) and process; returns the seconds it took (0.0 when
+    already warm)."""
     config = config or Config()
     method = (config.localization.method, config.odometry.weak_axes)
-    if method in _WARMED:
-        return 0.0
     started = time.perf_counter()
-    session = Session(make_localizer(config), config)
-    for frame in box_room_frames():
-        session.step(frame)
-    session.finish()
-    _WARMED.add(method)
-    return time.perf_counter() - started
+    session = None
+    if method not in _WARMED or (in_map and method + ("in map",) not in _WARMED):
+        session = Session(make_localizer(config), config)
+        frames = box_room_frames()
+        poses = [session.step(frame).pose for frame in frames]
+        finished = session.finish()
+        _WARMED.add(method)
+        if in_map and method + ("in map",) not in _WARMED:
+            package = MapPackage.from_updates(session.keyframes(), finished.poses if finished.poses is not None
+                                              else np.array(poses), [f.index for f in frames],
+                                              voxel_size=config.map.voxel_size,
+                                              cell=config.odometry.voxel_factor * config.map.voxel_size,
+                                              world_T_map=None)
+            in_saved = MapLocalizer(package, config)
+            for frame in frames[:3]:
+                in_saved.step(frame)
+            _WARMED.add(method + ("in map",))
+    return 0.0 if session is None else time.perf_counter() - started
 
 
 def make_localizer(config: Config | None = None) -> Localizer:
@@ -434,9 +448,10 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
             on the same frames); skips :func:`reference_points`.
         map_package: localize in this saved map (a
             :class:`~voxslam.relocalization.MapPackage`, or the path of a results folder or its
-            package file) with a :class:`~voxslam.relocalization.MapLocalizer` (a global fix from
-            a cold start, tracking against the fixed map, relocalization when lost) instead of
-            building a new one; ``Result.localization`` reports it. Needs the default
+            package file, opened as ``voxslam run --map`` opens it, with the ``map.vxm`` beside it
+            as ``voxel_map`` unless one is given: :func:`~voxslam.relocalization.open_saved_map`)
+            with a :class:`~voxslam.relocalization.MapLocalizer` (a global fix from a cold start,
+            tracking against the fixed map, relocalization when lost) instead of building a new one; ``Result.localization`` reports it. Needs the default
             ``localization.method`` (the tracker is the default odometry).
         voxel_map: the saved voxel map (``map.vxm``) that goes with ``map_package``: the
             run's map starts from a copy of it. A run in a saved map computes no map metrics
@@ -467,8 +482,10 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
 def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference,
          map_package, voxel_map, update_map, read_ahead) -> Result:
     config = config or Config()
+    compile_s = 0.0
     if isinstance(map_package, (str, Path)):   # a results folder or a package file, as `voxslam run --map` takes
-        map_package = load_package(map_package)
+        saved = open_saved_map(map_package, config, update_map=update_map and voxel_map is None)
+        map_package, voxel_map = saved.package, saved.voxel_map if voxel_map is None else voxel_map
     if map_package is not None:
         if not isinstance(map_package, MapPackage):
             raise InputError(f"run(): map_package must be a MapPackage (voxslam.relocalization.load_package(path)) "
@@ -482,6 +499,7 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
                              "map_package=, not both")
         if voxel_map is not None:
             map_package.check_voxel_map(voxel_map, where="run(): voxel_map")
+        compile_s = warm_up(config, in_map=True)   # before the tracking map and place index are built
         localizer = MapLocalizer(map_package, config, update_map=update_map)
         with_reference = False  # the run's map is the saved one: the map metrics of this run say nothing
     elif voxel_map is not None:
@@ -490,7 +508,7 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     elif update_map:
         raise InputError("run(): update_map=True needs map_package= (the saved map to keep mapping in)")
     seed = config.seed if seed is None else int(seed)
-    timings = {"compile": warm_up(config), "load": 0.0, "method": 0.0, "reference": 0.0}
+    timings = {"compile": compile_s + warm_up(config), "load": 0.0, "method": 0.0, "reference": 0.0}
     key, cache_file, source, build_reference = None, None, "none", False
     if reference is not None:
         source = "given"

@@ -33,15 +33,17 @@ import numpy as np
 from ..core.errors import MapError
 from ..core.fileio import atomic_write, read_npz
 from ..localization.odometry.local_map import GRID_EXTENT_CELLS
+from ..mapping.voxelmap import VoxelMap
 
-__all__ = ["MapPackage", "PACKAGE_FILE", "FORMAT_NAME", "FORMAT_VERSION", "save_package", "load_package",
-           "resolve_package_path"]
+__all__ = ["MapPackage", "SavedMap", "PACKAGE_FILE", "VOXEL_MAP_FILE", "FORMAT_NAME", "FORMAT_VERSION", "save_package",
+           "load_package", "open_saved_map", "resolve_package_path"]
 
 FORMAT_NAME = "voxslam.MapPackage"
 MIN_SHARED_SURFACE = 0.5       #: a voxel map beside a package must hold this fraction of its keyframe points
 SHARED_SURFACE_SAMPLE = 20000  #: ... checked on about this many of them
 FORMAT_VERSION = 1
 PACKAGE_FILE = "localization_map.npz"   #: the package's name in a results folder
+VOXEL_MAP_FILE = "map.vxm"              #: the voxel map's name beside it
 
 
 @dataclass
@@ -256,3 +258,41 @@ def load_package(path) -> MapPackage:
     world_T_map = anchor if np.all(np.isfinite(anchor)) else None
     return MapPackage(float(sizes_m[0]), float(sizes_m[1]), frames.astype(np.int64), poses.astype(np.float64),
                       clouds, lumas, world_T_map, str(source))
+
+
+@dataclass
+class SavedMap:
+    """A saved map as localization opens it (:func:`open_saved_map`).
+
+    Attributes:
+        package: the :class:`MapPackage`; path: its file.
+        voxel_map: the :data:`VOXEL_MAP_FILE` beside it (checked to be the package's own), or
+            ``None`` when there is none.
+    """
+
+    package: MapPackage
+    path: Path
+    voxel_map: VoxelMap | None = None
+
+
+def open_saved_map(path, config=None, *, update_map: bool = False) -> SavedMap:
+    """The map package at ``path`` (a results folder, its ``latest`` link, or the package file)
+    and the voxel map beside it, each checked: the package against ``config``'s sizes (when
+    given), the voxel map against the package (:meth:`MapPackage.check_voxel_map`). What
+    ``voxslam run --map PATH`` and ``pipeline.run(map_package=PATH)`` open. Raises
+    :class:`~voxslam.core.errors.MapError` naming the file for a missing, corrupt or
+    mismatched one, and when ``update_map`` (keep mapping in the saved voxel map) finds no
+    voxel map beside the package."""
+    package_path = resolve_package_path(path)
+    package = load_package(package_path)
+    if config is not None:
+        package.check_config(config, where=str(package_path))
+    vxm = package_path.parent / VOXEL_MAP_FILE
+    if not vxm.is_file():
+        if update_map:
+            raise MapError(f"{vxm}: --update-map keeps mapping in the saved voxel map, and there is none beside "
+                           f"the map package; pass the whole results folder of the mapping run")
+        return SavedMap(package, package_path)
+    voxel_map = VoxelMap.load(vxm)
+    package.check_voxel_map(voxel_map, where=f"{vxm} (beside {package_path})")
+    return SavedMap(package, package_path, voxel_map)
