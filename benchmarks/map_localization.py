@@ -37,7 +37,6 @@ Usage (from the project root)::
 from __future__ import annotations
 
 import argparse
-import platform
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +49,8 @@ from voxslam.localization.registration import pose_distance
 from voxslam.relocalization import MapLocalizer
 from voxslam.validation.localization_audit import against_map as audit_against_map
 from voxslam.validation.localization_audit import is_false_fix, map_pose_of_truth, steps_rate, tracking_rate
+
+from machine import cpu_model   # benchmarks/machine.py (the script's folder is on sys.path)
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
@@ -64,17 +65,6 @@ READ_AHEAD = 0
 def run(data, config: Config, **kwargs):
     """``pipeline.run`` as every case here runs it: no progress bar, :data:`READ_AHEAD`."""
     return pipeline.run(data, config, progress=False, read_ahead=READ_AHEAD, **kwargs)
-
-
-def cpu_model() -> str:
-    """The CPU's model name (Linux), else what ``platform`` knows."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def mapping_rate(result) -> float:

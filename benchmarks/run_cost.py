@@ -29,12 +29,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from machine import cpu_model   # benchmarks/machine.py (the script's folder is on sys.path)
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
@@ -110,7 +111,7 @@ def main() -> None:
             runs, wall = run_command(["--noise", "both", *limit], tmp / "cache-main", tmp / "out")
             rows.append(summarize("main job", runs, wall))
 
-    print(f"\nvoxslam run, whole command vs its loop ({platform.processor() or platform.machine()}, "
+    print(f"\nvoxslam run, whole command vs its loop ({cpu_model()}, "
           f"{os.cpu_count()} cores; load {os.getloadavg()[0]:.1f})\n")
     head = ("case", "loop [s]", "total [s]", "wall [s]", "total/loop", "wall/loop", "target", "met",
             "reference", "metrics vs cold")

@@ -18,13 +18,14 @@ Usage (from the project root)::
 from __future__ import annotations
 
 import argparse
-import platform
 from pathlib import Path
 
 import voxslam
 from voxslam import pipeline
 from voxslam.core.config import Config
 from voxslam.validation import metrics
+
+from machine import cpu_model   # benchmarks/machine.py (the script's folder is on sys.path)
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
@@ -56,16 +57,6 @@ VARIATIONS = [
     ("loop drift 0.02 / m", {"loop_closure.drift_per_m": 0.02}),
     ("optimize at the end", {"loop_closure.optimize": "end"}),
 ]
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def main() -> None:
