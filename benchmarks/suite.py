@@ -111,6 +111,7 @@ from voxslam.validation.evaluation import INDOOR_DRIFT_LENGTHS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling benchmark script
 from odometry_vs_kiss_icp import ROOT, SEVEN_SCENES, KissRunner, VoxslamRunner, indoor_settings
+from machine import cpu_model
 
 PEER_VOXELS = (0.05, 0.1)
 PEER_FAMILIES = ("kiss-icp", "genz-icp", "kiss-slam")
@@ -691,7 +692,8 @@ def main(argv=None) -> None:
     header = (f"voxslam benchmark suite: systems {', '.join(names)}; "
               f"{'all frames' if args.max_frames is None else f'at most {args.max_frames} frames'} per sequence; "
               f"{'threads: library defaults' if args.threads == 0 else f'{args.threads} thread(s) per system'}; "
-              f"peers shown at their best voxel size (suite.csv has every row)")
+              f"peers shown at their best voxel size (suite.csv has every row); {cpu_model()}, "
+              f"{len(os.sched_getaffinity(0))} cores")
     print(header, flush=True)
     rows: list[dict] = []
     blocks: list[str] = []
