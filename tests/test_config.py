@@ -176,3 +176,46 @@ def test_quoted_number_names_key_and_suggests_the_number(tmp_path):
     with pytest.raises(ConfigError) as info:
         config_from_dict({"map": {"voxel_size": "big"}}, source="t.yaml")
     assert "write it as the number" not in str(info.value)
+
+
+@pytest.mark.parametrize("text, key, value", [
+    ("noise:\n  mean: -.5\n", "noise.mean", -0.5),
+    ("noise:\n  mean: +.5\n", "noise.mean", 0.5),
+    ("seed: 010\n", "seed", 10),          # YAML 1.1 would read octal 8
+    ("seed: 0o10\n", "seed", 8),
+    ("seed: 0x10\n", "seed", 16),
+    ("seed: 1_000\n", "seed", 1000),
+    ("map:\n  voxel_size: 1.0e-1\n", "map.voxel_size", 0.1),
+])
+def test_yaml_numbers_are_yaml_1_2s(tmp_path, text, key, value):
+    path = tmp_path / "c.yaml"
+    path.write_text(text)
+    section, _, name = key.rpartition(".")
+    cfg = load_config(path)
+    got = getattr(getattr(cfg, section), name) if section else getattr(cfg, name)
+    assert got == value and type(got) is type(value)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("seed: 1:30\n", "seed = '1:30' has the wrong type"),       # YAML 1.1 would read base 60: 90
+    ("sensor:\n  max_range: inf\n", "YAML spells infinity .inf"),
+    ("seed: '3'\n", "write it as the number 3, without quotes"),
+    ("loop_closure:\n  optimize: off\n", "quote the word"),
+    ("seed: 1\nseed: 2\n", "found the key 'seed' twice (lines 1 and 2)"),
+    ("map:\n  voxel_size: 0.1\nmap:\n  prob_hit: 0.8\n", "found the key 'map' twice"),
+    ("0\n", "the top level must be a mapping"),
+    ("[]\n", "the top level must be a mapping"),
+])
+def test_yaml_surprises_are_errors_naming_the_key(tmp_path, text, message):
+    path = tmp_path / "c.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert message in str(info.value) and str(path) in str(info.value)
+
+
+def test_an_empty_or_comment_only_config_is_the_default(tmp_path):
+    for text in ("", "# nothing set\n", "map:\n"):
+        path = tmp_path / "c.yaml"
+        path.write_text(text)
+        assert load_config(path) == Config()

@@ -481,7 +481,7 @@ def _check_value(key: str, f: dataclasses.Field, value, source: str):
         return value
     if typ in (int, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} has the wrong type; allowed: {allowed}{_quoted_number_hint(value)}")
+            raise ConfigError(f"{where} has the wrong type; allowed: {allowed}{_number_text_hint(value, typ is int)}")
         if typ is int:
             if isinstance(value, float) and not value.is_integer():
                 raise ConfigError(f"{where} is not an integer; allowed: {allowed}")
@@ -498,22 +498,34 @@ def _check_value(key: str, f: dataclasses.Field, value, source: str):
         return value
     if typ is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where} has the wrong type; allowed: {allowed}")
+            raise ConfigError(f"{where} has the wrong type; allowed: {allowed}{_boolean_word_hint(value)}")
         if meta.get("choices") and value not in meta["choices"]:
             raise ConfigError(f"{where} is not allowed; allowed: {allowed}")
         return value
     return value
 
 
-def _quoted_number_hint(value) -> str:
-    """A hint when a number arrived as text (quoted in YAML): empty otherwise."""
+def _number_text_hint(value, integer: bool) -> str:
+    """A hint when a number arrived as text: empty otherwise. With YAML 1.2's numbers
+    (:func:`~voxslam.core.fileio.read_yaml`) text that Python reads as a number was quoted, or
+    is a bare ``inf`` / ``nan``, which YAML spells ``.inf`` / ``.nan``."""
     if not isinstance(value, str):
         return ""
     try:
         number = float(value.replace("_", ""))
     except ValueError:
         return ""
-    return f" (the value is text: write it as the number {number!r}, without quotes)"
+    if not math.isfinite(number):
+        return " (YAML spells infinity .inf and not-a-number .nan)"
+    shown = int(number) if integer and number.is_integer() else number
+    return f" (the value is text: write it as the number {shown!r}, without quotes)"
+
+
+def _boolean_word_hint(value) -> str:
+    """A hint when a word YAML reads as a boolean (yes/no/on/off/true/false) reached a text key."""
+    if not isinstance(value, bool):
+        return ""
+    return " (YAML reads yes / no / on / off / true / false as a boolean: quote the word, e.g. 'off')"
 
 
 def _build(cls, data: Any, source: str, prefix: str):
@@ -585,7 +597,8 @@ def load_config(path_or_name: str | Path | None = None) -> Config:
             raise ConfigError(f"no config file {path} and no shipped config named {path_or_name!r}; "
                               f"shipped: {', '.join(names)}")
         path = shipped
-    return config_from_dict(read_yaml(path) or {}, source=str(path))
+    data = read_yaml(path)
+    return config_from_dict({} if data is None else data, source=str(path))
 
 
 def _index_field_types(cls, out: dict) -> dict:

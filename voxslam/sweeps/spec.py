@@ -451,4 +451,5 @@ def load_spec(spec: str | Path | dict | SweepSpec) -> SweepSpec:
     if isinstance(spec, dict):
         return spec_from_dict(spec)
     path = Path(spec)
-    return spec_from_dict(read_yaml(path, "sweep spec file") or {}, source=str(path))
+    data = read_yaml(path, "sweep spec file")
+    return spec_from_dict({} if data is None else data, source=str(path))
