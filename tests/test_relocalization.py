@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ import voxslam
 from voxslam import pipeline
 from voxslam.cli import main
 from voxslam.core.config import Config
-from voxslam.core.errors import DatasetError, InputError, MapError
+from voxslam.core.errors import DatasetError, InputError, MapError, VoxslamWarning
 from voxslam.data import FrameWindow, drop_frames
 from voxslam.data.simulator import simulate
 from voxslam.localization.base import Branch
@@ -334,7 +335,7 @@ def test_a_voxel_map_of_another_run_is_refused_beside_a_package(scene_bags, scen
     other_place = VoxelMap(result.map.voxel_size)
     other_place.insert(np.random.default_rng(0).uniform(20.0, 21.0, (5000, 3)), np.array([20.5, 20.5, 25.0]))
     for foreign in (VoxelMap(result.map.voxel_size), other_place):
-        with pytest.raises(MapError, match="not from the same run"):
+        with pytest.raises(MapError, match="not from the same run|the voxel map is empty"):
             package.check_voxel_map(foreign, where="map.vxm")
     with pytest.raises(MapError, match="voxel map beside a map package"):
         package.check_voxel_map(VoxelMap(2 * result.map.voxel_size))
@@ -352,7 +353,8 @@ def test_a_results_folder_opens_the_same_way_from_the_api_and_the_cli(scene_bags
     folder = tmp_path / "run"
     folder.mkdir()
     save_package(package, folder / PACKAGE_FILE)
-    saved = open_saved_map(folder, Config())
+    with pytest.warns(VoxslamWarning, match="localizing in the map package alone"):
+        saved = open_saved_map(folder, Config())
     assert saved.voxel_map is None and saved.path == folder / PACKAGE_FILE and len(saved.package) == len(package)
     with pytest.raises(MapError, match="--update-map"):
         open_saved_map(folder, Config(), update_map=True)
@@ -369,6 +371,73 @@ def test_a_results_folder_opens_the_same_way_from_the_api_and_the_cli(scene_bags
         pipeline.run(frames, Config(), map_package=folder, progress=False)
     with pytest.raises(MapError, match="map.voxel_size"):
         open_saved_map(folder, Config().with_overrides({"map.voxel_size": 0.1}))
+
+
+def test_saved_map_paths_that_are_not_a_package_say_what_they_are(tmp_path, monkeypatch):
+    folder = tmp_path / "run"
+    folder.mkdir()
+    for bad in (None, 123):
+        with pytest.raises(InputError, match="path of a results folder"):
+            open_saved_map(bad)
+    (folder / "map.vxm").write_bytes(b"x")
+    with pytest.raises(MapError, match="this is a voxel map; pass its results folder"):
+        open_saved_map(folder / "map.vxm")
+    (folder / PACKAGE_FILE).mkdir()
+    with pytest.raises(MapError, match="is a folder, not the map package file"):
+        open_saved_map(folder)
+    link = tmp_path / "latest"
+    link.symlink_to(tmp_path / "gone")
+    with pytest.raises(MapError, match="a link to .*gone, which does not exist"):
+        open_saved_map(link)
+    np.savez(tmp_path / "other.npz", data=np.zeros(3))
+    with pytest.raises(MapError, match="without a 'format' entry"):
+        open_saved_map(tmp_path / "other.npz")
+
+    def unreadable(self):
+        raise PermissionError(13, "Permission denied")
+    monkeypatch.setattr(Path, "is_dir", unreadable)
+    with pytest.raises(MapError, match="cannot read this map folder: Permission denied"):
+        open_saved_map(folder)
+
+
+def test_a_package_without_its_voxel_map_warns_and_an_empty_one_counts_as_none(scene_bags, scene_map, tmp_path):
+    """Localizing in a package alone works, with a warning that the run's own map starts
+    empty; the empty map.vxm such a run writes counts as no voxel map when its folder is used
+    as a map in turn (it is not "another run's"), and a map.vxm that is a folder is an error."""
+    from voxslam.mapping.voxelmap import VoxelMap
+    result, package = scene_map
+    folder = tmp_path / "only_package"
+    folder.mkdir()
+    save_package(package, folder / PACKAGE_FILE)
+    with pytest.warns(VoxslamWarning, match="localizing in the map package alone"):
+        assert open_saved_map(folder, Config()).voxel_map is None
+    VoxelMap(result.map.voxel_size).save(folder / "map.vxm")
+    with pytest.warns(VoxslamWarning, match="holds no occupied cell"):
+        assert open_saved_map(folder, Config()).voxel_map is None
+    with pytest.raises(MapError, match="holds no occupied cell: --update-map"):
+        open_saved_map(folder, Config(), update_map=True)
+    with pytest.raises(MapError, match="the voxel map is empty"):
+        package.check_voxel_map(VoxelMap(result.map.voxel_size))
+    with pytest.raises(InputError, match="a voxel map is a VoxelMap"):
+        package.check_voxel_map("map.vxm")
+    (folder / "map.vxm").unlink()
+    (folder / "map.vxm").mkdir()
+    with pytest.raises(MapError, match="is not a file"):
+        open_saved_map(folder, Config())
+    # a voxel map given beside a path: the folder's own map.vxm is not even read
+    frames = FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 3)
+    in_map = pipeline.run(frames, Config(), map_package=folder, voxel_map=result.map, progress=False)
+    assert len(in_map.map.occupied_centers()) == len(result.map.occupied_centers())
+
+
+def test_a_voxel_map_of_another_run_along_the_same_path_is_refused(scene_bags, scene_map):
+    """Two runs of nearly the same path share most surfaces, but not as a run's own pair does."""
+    result, package = scene_map
+    other = pipeline.run(FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 150), Config(), progress=False,
+                         with_reference=False)
+    with pytest.raises(MapError, match="not from the same run"):
+        package.check_voxel_map(other.map)
+    other.map_package().check_voxel_map(other.map)
 
 
 def test_warm_up_in_a_saved_map_runs_once_and_changes_no_result(scene_bags, scene_map):
@@ -559,6 +628,18 @@ def test_cli_bad_map_arguments(scene_bags, tmp_path, capsys):
     assert str(broken) in err and "corrupted or truncated" in err
     written = tmp_path / "r"
     assert not written.exists()   # no results folder, not even an empty one, for a run that could not start
+    folder = tmp_path / "map"
+    folder.mkdir()
+    save_package(_small_package(), folder / PACKAGE_FILE)
+    assert main(["run", bag, "--map", str(folder), "--config", "thesis", "--out", str(written)]) != 0
+    assert "drop --config" in capsys.readouterr().err and not written.exists()
+    for args in (["run", str(tmp_path / "no_data_here")], ["run", bag, "--first-frame", "100000"]):
+        assert main([*args, "--out", str(tmp_path / "r" / "deeper")]) != 0
+        assert not (tmp_path / "r").exists()   # the folders --out would have created are gone again
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    assert main(["run", str(tmp_path / "no_data_here"), "--out", str(kept)]) != 0
+    assert kept.is_dir()   # a folder that was there stays
 
 
 # ------------------------------------------------------------------ real data

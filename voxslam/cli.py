@@ -22,7 +22,7 @@ from .data.checks import ON_EMPTY
 from .data.simulator import simulate_default
 from .relocalization import open_saved_map
 from .validation.evaluation import evaluate_files
-from .validation.results import check_output_root, report_folder, write_results
+from .validation.results import prepared_output_root, report_folder, write_results
 from .validation.tables import format_trajectory_metrics, summary_table
 from .viz.validation import save_run_plots
 
@@ -74,31 +74,33 @@ def _cmd_run(args: argparse.Namespace) -> int:
     saved = _open_saved_map(args.map, config, args.update_map) if args.map is not None else {}
     # a bad --out fails now, not after the whole run (nor after simulating the built-in
     # sequence); after the config and the map, so that a bad one leaves no empty results folder
-    check_output_root(args.out)
-    dataset = _open_data(args.data, args)
-    if args.first_frame:
-        if args.first_frame >= len(dataset):
-            raise InputError(f"--first-frame {args.first_frame}: {dataset.name} has {len(dataset)} frames "
-                             f"(after --stride); the first frame must be 0 .. {len(dataset) - 1}")
-        dataset = FrameWindow(dataset, args.first_frame)
-    opened_s = time.perf_counter() - t0  # counted in the first run's load time
-    variants = {"off": [False], "on": [True], "both": [False, True]}[args.noise]
-    all_metrics, folders = {}, []
-    reference = None  # the map reference depends on the frames only: compute it once
-    for noisy in variants:
-        result = pipeline.run(dataset, config, noise=noisy, seed=args.seed, max_frames=args.max_frames,
-                              progress=not args.quiet, reference=reference, update_map=args.update_map, **saved)
-        result.timings = {"startup": started_s, **result.timings}
-        result.timings["load"] = result.timings.get("load", 0.0) + opened_s
-        started_s = opened_s = 0.0
-        reference = result.reference_points
-        metrics = result.metrics()
-        folder = write_results(result, args.out, metrics=metrics, plots=None if args.no_plots else save_run_plots)
-        all_metrics[result.name] = metrics
-        folders.append(folder)
-    print(summary_table(all_metrics, thesis=args.noise == "both"))
-    for folder in folders:
-        print(f"results: {folder}")
+    # (an empty one it created is removed again if the run cannot start)
+    with prepared_output_root(args.out):
+        dataset = _open_data(args.data, args)
+        if args.first_frame:
+            if args.first_frame >= len(dataset):
+                raise InputError(f"--first-frame {args.first_frame}: {dataset.name} has {len(dataset)} frames "
+                                 f"(after --stride); the first frame must be 0 .. {len(dataset) - 1}")
+            dataset = FrameWindow(dataset, args.first_frame)
+        opened_s = time.perf_counter() - t0  # counted in the first run's load time
+        variants = {"off": [False], "on": [True], "both": [False, True]}[args.noise]
+        all_metrics, folders = {}, []
+        reference = None  # the map reference depends on the frames only: compute it once
+        for noisy in variants:
+            result = pipeline.run(dataset, config, noise=noisy, seed=args.seed, max_frames=args.max_frames,
+                                  progress=not args.quiet, reference=reference, update_map=args.update_map, **saved)
+            result.timings = {"startup": started_s, **result.timings}
+            result.timings["load"] = result.timings.get("load", 0.0) + opened_s
+            started_s = opened_s = 0.0
+            reference = result.reference_points
+            metrics = result.metrics()
+            folder = write_results(result, args.out, metrics=metrics,
+                                   plots=None if args.no_plots else save_run_plots)
+            all_metrics[result.name] = metrics
+            folders.append(folder)
+        print(summary_table(all_metrics, thesis=args.noise == "both"))
+        for folder in folders:
+            print(f"results: {folder}")
     if saved:
         return _report_map_localization(all_metrics, args.map)
     return 0
@@ -107,6 +109,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _open_saved_map(path: str, config, update_map: bool = False) -> dict:
     """``run(...)``'s ``map_package`` and ``voxel_map`` (the ``map.vxm`` beside it, if any) of
     ``--map PATH``, checked (:func:`~voxslam.relocalization.open_saved_map`)."""
+    if config.localization.method != "local_map":
+        raise InputError(f"--map tracks with the default odometry (localization.method: local_map), and the "
+                         f"configuration selects {config.localization.method!r}: drop --config, or use a config with "
+                         "localization.method: local_map (e.g. the mapping run's config.yaml)")
     saved = open_saved_map(path, config, update_map=update_map)
     return {"map_package": saved.package, "voxel_map": saved.voxel_map}
 

@@ -484,7 +484,7 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     config = config or Config()
     compile_s = 0.0
     if isinstance(map_package, (str, Path)):   # a results folder or a package file, as `voxslam run --map` takes
-        saved = open_saved_map(map_package, config, update_map=update_map and voxel_map is None)
+        saved = open_saved_map(map_package, config, update_map=update_map, with_voxel_map=voxel_map is None)
         map_package, voxel_map = saved.package, saved.voxel_map if voxel_map is None else voxel_map
     if map_package is not None:
         if not isinstance(map_package, MapPackage):

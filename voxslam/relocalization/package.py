@@ -25,12 +25,13 @@ is built, so a corrupt, truncated or foreign file raises
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import MapError
+from ..core.errors import InputError, MapError, VoxslamWarning
 from ..core.fileio import atomic_write, read_npz
 from ..localization.odometry.local_map import GRID_EXTENT_CELLS
 from ..mapping.voxelmap import VoxelMap
@@ -39,7 +40,11 @@ __all__ = ["MapPackage", "SavedMap", "PACKAGE_FILE", "VOXEL_MAP_FILE", "FORMAT_N
            "load_package", "open_saved_map", "resolve_package_path"]
 
 FORMAT_NAME = "voxslam.MapPackage"
-MIN_SHARED_SURFACE = 0.5       #: a voxel map beside a package must hold this fraction of its keyframe points
+#: a voxel map beside a package must hold this fraction of its keyframe points in its occupied
+#: cells: a run's own pair shares 0.97-0.999 (the built-in sequence, 7-Scenes), a map of another
+#: place under 0.03, and one of another run along nearly the same path (simulator seeds 0 and 2,
+#: 40 frames each, first frames 2.1 cm / 1.4 deg apart) 0.64
+MIN_SHARED_SURFACE = 0.85
 SHARED_SURFACE_SAMPLE = 20000  #: ... checked on about this many of them
 FORMAT_VERSION = 1
 PACKAGE_FILE = "localization_map.npz"   #: the package's name in a results folder
@@ -128,12 +133,17 @@ class MapPackage:
         more on the built-in sequence and 7-Scenes); a map of another run or place holds almost
         none of them (below 0.03 both ways)."""
         label = where or "voxel map"
+        if not isinstance(voxel_map, VoxelMap):
+            raise InputError(f"{label}: a voxel map is a VoxelMap (VoxelMap.load(path)), "
+                             f"got {type(voxel_map).__name__}")
         if not np.isclose(voxel_map.voxel_size, self.voxel_size):
             raise MapError(f"{label}: a {voxel_map.voxel_size:g} m voxel map beside a map package of "
                            f"{self.voxel_size:g} m: they are not from the same run")
         step = max(1, self.points // SHARED_SURFACE_SAMPLE)
         world = np.concatenate([np.asarray(c[::step], dtype=np.float64) @ p[:3, :3].T + p[:3, 3]
                                 for c, p in zip(self.clouds, self.poses)])
+        if voxel_map.counts().occupied == 0:
+            raise MapError(f"{label}: the voxel map is empty (no occupied cell): it cannot be the map package's own")
         shared = float(np.mean(voxel_map.state(world) == 1)) if len(world) else 0.0
         if shared < MIN_SHARED_SURFACE:
             raise MapError(f"{label}: only {100 * shared:.0f} % of the map package's keyframe points lie in this voxel "
@@ -160,16 +170,30 @@ def save_package(package: MapPackage, path) -> Path:
 
 def resolve_package_path(path) -> Path:
     """The package file of ``path``: a results folder (its :data:`PACKAGE_FILE`, also through
-    its ``latest`` link) or the file itself. Raises :class:`MapError` naming what is missing."""
+    its ``latest`` link) or the file itself. Raises :class:`MapError` naming what is missing
+    or unreadable (:class:`InputError` for a ``path`` that is not a path)."""
+    if not isinstance(path, (str, Path)):
+        raise InputError(f"a saved map is the path of a results folder or of its {PACKAGE_FILE}, "
+                         f"got {type(path).__name__}")
     path = Path(path)
-    if path.is_dir():
-        for candidate in (path / PACKAGE_FILE, path / "latest" / PACKAGE_FILE):
-            if candidate.is_file():
-                return candidate
-        raise MapError(f"{path}: no map package ({PACKAGE_FILE}) in this folder; pass a results folder of "
-                       "`voxslam run` (written since map packages exist) or the package file itself")
-    if not path.exists():
-        raise MapError(f"{path}: no such map package or results folder")
+    try:
+        if path.is_dir():
+            for candidate in (path / PACKAGE_FILE, path / "latest" / PACKAGE_FILE):
+                if candidate.is_file():
+                    return candidate
+                if candidate.is_dir():
+                    raise MapError(f"{candidate}: is a folder, not the map package file; pass the results folder "
+                                   "that `voxslam run` wrote")
+            raise MapError(f"{path}: no map package ({PACKAGE_FILE}) in this folder; pass a results folder of "
+                           "`voxslam run` (written since map packages exist) or the package file itself")
+        if path.is_symlink() and not path.exists():
+            raise MapError(f"{path}: a link to {path.readlink()}, which does not exist")
+        if not path.exists():
+            raise MapError(f"{path}: no such map package or results folder")
+    except OSError as exc:
+        raise MapError(f"{path}: cannot read this map folder: {exc.strerror or exc}") from None
+    if path.name == VOXEL_MAP_FILE or path.suffix == ".vxm":
+        raise MapError(f"{path}: this is a voxel map; pass its results folder, or the {PACKAGE_FILE} beside it")
     return path
 
 
@@ -209,7 +233,10 @@ def load_package(path) -> MapPackage:
     path = resolve_package_path(path)
     arrays = _read(path)
     fmt = arrays.get("format")
-    if fmt is None or fmt.shape != () or str(fmt) != FORMAT_NAME:
+    if fmt is None:
+        raise MapError(f"{path}: not a voxslam map package (an .npz archive without a 'format' entry); pass the "
+                       f"{PACKAGE_FILE} of a results folder")
+    if fmt.shape != () or str(fmt) != FORMAT_NAME:
         raise MapError(f"{path}: not a voxslam map package (format {fmt!s:.40} != {FORMAT_NAME!r})")
     version = _entry(arrays, "version", path, "iu", 0)
     if int(version) != FORMAT_VERSION:
@@ -275,24 +302,38 @@ class SavedMap:
     voxel_map: VoxelMap | None = None
 
 
-def open_saved_map(path, config=None, *, update_map: bool = False) -> SavedMap:
+def open_saved_map(path, config=None, *, update_map: bool = False, with_voxel_map: bool = True) -> SavedMap:
     """The map package at ``path`` (a results folder, its ``latest`` link, or the package file)
     and the voxel map beside it, each checked: the package against ``config``'s sizes (when
     given), the voxel map against the package (:meth:`MapPackage.check_voxel_map`). What
     ``voxslam run --map PATH`` and ``pipeline.run(map_package=PATH)`` open. Raises
     :class:`~voxslam.core.errors.MapError` naming the file for a missing, corrupt or
     mismatched one, and when ``update_map`` (keep mapping in the saved voxel map) finds no
-    voxel map beside the package."""
+    voxel map beside the package; without one (or with an empty one) it warns
+    (:class:`~voxslam.core.errors.VoxslamWarning`) that the run's map starts empty.
+    ``with_voxel_map=False``: the package only (the caller has the voxel map)."""
     package_path = resolve_package_path(path)
     package = load_package(package_path)
     if config is not None:
         package.check_config(config, where=str(package_path))
     vxm = package_path.parent / VOXEL_MAP_FILE
-    if not vxm.is_file():
-        if update_map:
-            raise MapError(f"{vxm}: --update-map keeps mapping in the saved voxel map, and there is none beside "
-                           f"the map package; pass the whole results folder of the mapping run")
+    if not with_voxel_map:
         return SavedMap(package, package_path)
-    voxel_map = VoxelMap.load(vxm)
+    if vxm.exists() and not vxm.is_file():
+        raise MapError(f"{vxm}: is not a file; the voxel map beside the map package must be the map.vxm "
+                       "`voxslam run` wrote")
+    voxel_map = VoxelMap.load(vxm) if vxm.is_file() else None
+    if voxel_map is not None and voxel_map.counts().occupied == 0:
+        voxel_map = None   # an empty map says nothing (a run in a map without one wrote it so)
+        missing = f"{vxm} holds no occupied cell"
+    else:
+        missing = f"no {VOXEL_MAP_FILE} beside {package_path}"
+    if voxel_map is None:
+        if update_map:
+            raise MapError(f"{missing}: --update-map (update_map=True) keeps mapping in the saved voxel map; pass "
+                           "the whole results folder of the mapping run, or the voxel map itself (voxel_map=)")
+        warnings.warn(f"{missing}: localizing in the map package alone; this run's map.vxm, map.ply and "
+                      "navigation grid start empty", VoxslamWarning, stacklevel=2)
+        return SavedMap(package, package_path)
     package.check_voxel_map(voxel_map, where=f"{vxm} (beside {package_path})")
     return SavedMap(package, package_path, voxel_map)

@@ -36,6 +36,7 @@ overwritten.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -58,8 +59,8 @@ from ..mapping.navgrid import navigation_grid, write_map_server
 from ..relocalization.package import PACKAGE_FILE, save_package
 from .tables import summary_table
 
-__all__ = ["write_results", "run_folder_name", "check_output_root", "resolve_run_dir", "update_latest_link",
-           "report_folder"]
+__all__ = ["write_results", "run_folder_name", "check_output_root", "prepared_output_root", "resolve_run_dir",
+           "update_latest_link", "report_folder"]
 
 LATEST = "latest"
 
@@ -99,6 +100,30 @@ def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
         raise ResultsError(f"{latest} exists and is not the symlink voxslam keeps there; move it away or set "
                            f"{option} to another folder")
     return out_root
+
+
+@contextlib.contextmanager
+def prepared_output_root(out_root: str | Path, option: str = "--out"):
+    """:func:`check_output_root` for the work of a ``with`` block; when the block fails, the
+    folders that the check created are removed again while they are still empty, so a run that
+    could not start (bad data, a wrong frame index) leaves no empty results folder behind. A
+    folder that existed before, or holds anything, stays. Yields the root (a :class:`Path`)."""
+    out_root = Path(out_root)
+    created = []
+    for folder in [out_root, *out_root.parents]:
+        if os.path.lexists(folder):
+            break
+        created.append(folder)
+    root = check_output_root(out_root, option)
+    try:
+        yield root
+    except BaseException:
+        for folder in created:   # deepest first
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+        raise
 
 
 def _claim_name(out_root: Path, name: str, tmp: Path) -> Path:
