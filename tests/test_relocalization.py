@@ -613,6 +613,13 @@ def test_cli_localizes_in_a_results_folder_and_reports(scene_bags, tmp_path, cap
     assert "first fix at frame" in text and "0 false fixes" in text
     metrics = json.loads((out / "loc" / "latest" / "metrics.json").read_text())
     assert metrics["first_fix_frame"] <= 15 and metrics["false_fixes"] == 0
+    # the summary table has the run's localization and the time the saved map took to open
+    summary = (out / "loc" / "latest" / "summary.txt").read_text()
+    row = next(line for line in summary.splitlines() if line.startswith("in the map: first fix (frame)"))
+    assert row.split()[-1] == str(metrics["first_fix_frame"])
+    assert "in the map: ATE in its frame (unaligned) [m]" in summary and "time: opening the saved map [s]" in summary
+    assert metrics["timing"]["map_open_s"] > 0
+    assert any("a run in a saved map: no map metrics" in w for w in metrics["warnings"])
 
 
 def test_cli_bad_map_arguments(scene_bags, tmp_path, capsys):

@@ -482,7 +482,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
 def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference,
          map_package, voxel_map, update_map, read_ahead) -> Result:
     config = config or Config()
-    compile_s = 0.0
+    compile_s = map_open_s = 0.0
     if isinstance(map_package, (str, Path)):   # a results folder or a package file, as `voxslam run --map` takes
         saved = open_saved_map(map_package, config, update_map=update_map, with_voxel_map=voxel_map is None)
         map_package, voxel_map = saved.package, saved.voxel_map if voxel_map is None else voxel_map
@@ -500,7 +500,9 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
         if voxel_map is not None:
             map_package.check_voxel_map(voxel_map, where="run(): voxel_map")
         compile_s = warm_up(config, in_map=True)   # before the tracking map and place index are built
+        opened = time.perf_counter()
         localizer = MapLocalizer(map_package, config, update_map=update_map)
+        map_open_s = time.perf_counter() - opened
         with_reference = False  # the run's map is the saved one: the map metrics of this run say nothing
     elif voxel_map is not None:
         raise InputError("run(): voxel_map= is the saved map that goes with map_package=; without the package "
@@ -509,6 +511,8 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
         raise InputError("run(): update_map=True needs map_package= (the saved map to keep mapping in)")
     seed = config.seed if seed is None else int(seed)
     timings = {"compile": compile_s + warm_up(config), "load": 0.0, "method": 0.0, "reference": 0.0}
+    if map_package is not None:
+        timings["map_open"] = map_open_s   # the tracking map and place index rebuilt from the package
     key, cache_file, source, build_reference = None, None, "none", False
     if reference is not None:
         source = "given"

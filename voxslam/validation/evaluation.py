@@ -107,6 +107,8 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
     map_errors = result.map_errors()
     if map_errors is not None:
         out.update(M.map_summary(map_errors, taus=taus))
+    elif result.localization is not None:
+        notes.append("a run in a saved map: no map metrics (its map is the saved one, not built from these frames)")
     else:
         notes.append("no reference map or empty estimated map: map metrics not computed")
     if result.loops is not None:  # loop closure ran: its counts and the odometry-alone numbers too

@@ -55,10 +55,21 @@ _ROWS = [
     ("loops accepted", "loops_accepted", 0),
 ]
 
+#: a run in a saved map (``--map``): shown when a column has them
+_MAP_ROWS = [
+    ("in the map: first fix (frame)", "first_fix_frame", 0),
+    ("in the map: relocalizations", "relocalizations", 0),
+    ("in the map: frames without a fix", "frames_without_fix", 0),
+    ("in the map: fixes withdrawn", "fixes_withdrawn", 0),
+    ("in the map: false fixes", "false_fixes", 0),
+    ("in the map: ATE in its frame (unaligned) [m]", "ate_rmse_unaligned_m", 3),
+]
+
 #: seconds per stage of the whole run (metrics["timing"]); shown when a run has them
 _TIME_ROWS = [
     ("time: start-up (imports) [s]", "startup_s"),
     ("time: compile (first run) [s]", "compile_s"),
+    ("time: opening the saved map [s]", "map_open_s"),
     ("time: load + decode [s]", "load_s"),
     ("time: method (loc+map) [s]", "method_s"),
     ("time: reference map [s]", "reference_s"),
@@ -94,6 +105,11 @@ def summary_table(metrics_by_run: dict[str, dict], *, thesis: bool = False) -> s
                 else:
                     cells.append(_fmt(pub.get(key), digits) if key in pub else "")
         rows.append([label, *cells])
+    if any("first_fix_frame" in m for m in columns.values()):
+        for label, key, digits in _MAP_ROWS:
+            if any(key in m for m in columns.values()):
+                rows.append([label, *[_fmt(m.get(key), digits) for m in columns.values()],
+                             *([""] * (2 if thesis else 0))])
     if any(isinstance(m.get("timing"), dict) for m in columns.values()):
         for label, key in _TIME_ROWS:
             if not any(key in (m.get("timing") or {}) for m in columns.values()):
