@@ -234,6 +234,14 @@ def _seq(tmp_path):
     return write_sequence_bag(tmp_path / "seq_small", sequence_records()[:2], storage="mcap")
 
 
+def test_a_bag_folder_named_bag_takes_its_parents_name(tmp_path):
+    """Run folders and tables name the data; 'bag' (as `voxslam simulate --out data/sim_seed1/bag`
+    writes it) says nothing, its parent does."""
+    assert BagDataset(_seq(tmp_path)).name == "seq_small"
+    generic = write_sequence_bag(tmp_path / "corridor" / "bag", sequence_records()[:2], storage="mcap")
+    assert BagDataset(generic).name == "corridor"
+
+
 # ------------------------------------------------------------------ errors
 def test_missing_path_and_non_bags(tmp_path):
     with pytest.raises(DatasetError, match="no such file"):

@@ -435,6 +435,17 @@ def _tf_trajectory(reader, world: str, sensor: str, display: Path) -> tuple[Traj
 
 
 # =========================================================================== dataset
+def _dataset_name(reader_path: Path) -> str:
+    """A bag's name in tables and run folders: its folder's (ROS2) or file's stem (ROS1), or
+    the parent folder's when the bag folder has the generic name ``bag`` (as ``voxslam
+    simulate --out data/sim_seed1/bag`` writes it: ``sim_seed1``)."""
+    if not reader_path.is_dir():
+        return reader_path.stem
+    if reader_path.name.lower() == "bag" and reader_path.resolve().parent.name:
+        return reader_path.resolve().parent.name
+    return reader_path.name
+
+
 class BagDataset(Dataset):
     """Frames from a rosbag: one PointCloud2 topic paired with ground-truth poses.
 
@@ -492,7 +503,7 @@ class BagDataset(Dataset):
         self._checked = False
         self.tf_frames = tuple(tf_frames) if tf_frames else None
         self.storage = _storage_format(self._reader_path, self.kind)
-        self.name = self._reader_path.name if self._reader_path.is_dir() else self._reader_path.stem
+        self.name = _dataset_name(self._reader_path)
 
         with _open_reader(self._reader_path, self.path) as reader:
             topics = _topic_table(reader)
