@@ -33,6 +33,9 @@ rebuilds it once (a miss, never a wrong hit). Only an edit that restores size an
 A cache file (``reference-<name>-<key>.npz``) stores the points with their key and a
 SHA-256 of their bytes; it is written atomically and checked on load: a file that cannot
 be read, is for another key or fails the checksum is a miss and is rebuilt and replaced.
+The cache keeps the :data:`KEEP_PER_DATASET` most recently used files of each dataset name
+(a hit counts as a use): each fresh copy of the data, frame count or code change makes a new
+key, and the old files would pile up (16 files, 670 MB seen after a few sessions).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ import json
 import os
 import queue
 import threading
+from glob import escape as glob_escape
 from pathlib import Path
 
 import numpy as np
@@ -64,13 +68,15 @@ try:  # advisory file locks (POSIX), so concurrent sweep workers build a referen
 except ImportError:  # pragma: no cover - not POSIX: no lock
     fcntl = None
 
-__all__ = ["CACHE_ENV", "FORMAT_VERSION", "ReferenceBuilder", "cache_dir", "cache_path", "dataset_fingerprint",
+__all__ = ["CACHE_ENV", "FORMAT_VERSION", "KEEP_PER_DATASET", "ReferenceBuilder", "cache_dir", "cache_path", "dataset_fingerprint",
            "load_reference", "locate", "reference_from_map", "reference_key", "reference_lock", "save_reference"]
 
 #: environment variable naming the cache folder ("off", "0" or "" = no cache)
 CACHE_ENV = "VOXSLAM_CACHE_DIR"
 #: bump when the cache file layout or the meaning of a reference changes
 FORMAT_VERSION = 1
+#: cache files kept per dataset name, the most recently used (written or hit) first
+KEEP_PER_DATASET = 6
 #: reader attributes that change which frames / points a dataset yields
 _READER_OPTIONS = ("layout", "stride", "limit", "min_depth", "max_depth", "max_time_diff", "intrinsics", "pairing",
                    "cloud_topic", "pose_topic", "tf_frames", "on_empty")
@@ -319,7 +325,24 @@ def save_reference(path: Path, key: str, points: np.ndarray | None) -> bool:
             np.savez(handle, points=pts, meta=np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8))
     except OSError:
         return False
+    _prune(path)
     return True
+
+
+def _prune(path: Path, keep: int = KEEP_PER_DATASET) -> None:
+    """Remove the cache files of ``path``'s dataset name beyond the ``keep`` most recently
+    used (modification time: written, or touched on a hit); best effort (a file another
+    process removed or holds is left alone)."""
+    prefix = path.name[: -len(path.name.rsplit("-", 1)[-1])]   # "reference-<name>-"
+    try:
+        files = [(f.stat().st_mtime_ns, f.name, f) for f in path.parent.glob(f"{glob_escape(prefix)}*.npz")
+                 if f.name.rsplit("-", 1)[0] + "-" == prefix]
+    except OSError:
+        return
+    for _, _, old in sorted(files, reverse=True)[keep:]:
+        with contextlib.suppress(OSError):
+            old.unlink()
+            old.with_name(old.name + ".lock").unlink(missing_ok=True)
 
 
 def load_reference(path: Path | None, key: str):
@@ -337,6 +360,8 @@ def load_reference(path: Path | None, key: str):
             return False, None
         if _digest(pts) != meta.get("sha256"):
             return False, None
+        with contextlib.suppress(OSError):
+            os.utime(path)   # used: kept by the pruning
         if not meta.get("present"):
             return True, None
         return True, np.asarray(pts, dtype=np.float64)
