@@ -71,6 +71,13 @@ def test_out_that_is_a_file_fails_before_any_work(tmp_path, capsys):
     assert "is a file, not a folder" in capsys.readouterr().err
     assert main(["run", "--out", "", "--quiet"]) == 2   # not the current folder by accident
     assert "--out is empty" in capsys.readouterr().err
+    run = tmp_path / "results" / "20261224-000000.000_sim"   # a run folder is not where run folders go
+    run.mkdir(parents=True)
+    (run / "metrics.json").write_text("{}")
+    (run / "config.yaml").write_text("seed: 0\n")
+    assert main(["run", "--out", str(run), "--quiet"]) == 2
+    assert "is the run folder of an earlier run" in capsys.readouterr().err
+    assert sorted(p.name for p in run.iterdir()) == ["config.yaml", "metrics.json"]
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")

@@ -219,3 +219,12 @@ def test_an_empty_or_comment_only_config_is_the_default(tmp_path):
         path = tmp_path / "c.yaml"
         path.write_text(text)
         assert load_config(path) == Config()
+
+
+def test_config_paths_and_keys_that_look_right_but_are_not(tmp_path):
+    with pytest.raises(ConfigError, match="is a folder, not a config file"):
+        load_config(tmp_path)
+    with pytest.raises(ConfigError, match="--config thesis"):
+        load_config("thesis.yaml")   # the shipped name with a suffix, from a folder without that file
+    with pytest.raises(ConfigError, match="in a file nest it: 'map:' then '  voxel_size: ...'"):
+        config_from_dict({"map.voxel_size": 0.1}, source="c.yaml")

@@ -549,6 +549,9 @@ def _build(cls, data: Any, source: str, prefix: str):
         key = unknown[0]
         hint = difflib.get_close_matches(str(key), list(known), n=1)
         did_you_mean = f" (did you mean '{prefix}{hint[0]}'?)" if hint else ""
+        section, _, name = str(key).partition(".")
+        if name and section in known and dataclasses.is_dataclass(_resolve(known[section])):
+            did_you_mean = f" (a dotted key is for overrides; in a file nest it: '{section}:' then '  {name}: ...')"
         raise ConfigError(f"{source}: unknown key '{prefix}{key}'{did_you_mean}; "
                           f"known keys here: {', '.join(known)}")
     kwargs = {}
@@ -590,6 +593,10 @@ def load_config(path_or_name: str | Path | None = None) -> Config:
     if path_or_name is None:
         return Config()
     path = Path(path_or_name)
+    if path.suffix in (".yaml", ".yml") and not path.exists() and (CONFIG_DIR / path.name).is_file() \
+            and path.parent == Path("."):
+        raise ConfigError(f"no config file {path} here; the shipped one is named without its suffix: "
+                          f"--config {path.stem} (or give its path, {CONFIG_DIR / path.name})")
     if not path.suffix and not path.exists():
         shipped = CONFIG_DIR / f"{path_or_name}.yaml"
         if not shipped.is_file():

@@ -147,6 +147,8 @@ def read_yaml(path: str | os.PathLike, what: str = "config file"):
     """The parsed contents of a YAML file (``None`` when empty); a :class:`ConfigError` that
     names the file when it is missing, unreadable, not UTF-8 text or not valid YAML."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a folder, not a {what}")
     if not path.is_file():
         raise ConfigError(f"{path}: {what} not found")
     try:

@@ -240,8 +240,10 @@ def load_package(path) -> MapPackage:
         raise MapError(f"{path}: not a voxslam map package (format {fmt!s:.40} != {FORMAT_NAME!r})")
     version = _entry(arrays, "version", path, "iu", 0)
     if int(version) != FORMAT_VERSION:
+        newer = int(version) > FORMAT_VERSION
         raise MapError(f"{path}: map package format version {int(version)}; this voxslam reads version "
-                       f"{FORMAT_VERSION} (rebuild the map with this voxslam: voxslam run DATA)")
+                       f"{FORMAT_VERSION} ({'written by a newer voxslam: upgrade voxslam, or ' if newer else ''}"
+                       "rebuild the map with this voxslam: voxslam run DATA)")
     sizes_m = _entry(arrays, "sizes_m", path, "f", 1)
     frames = _entry(arrays, "frames", path, "iu", 1)
     poses = _entry(arrays, "poses", path, "f", 3)

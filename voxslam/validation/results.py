@@ -89,6 +89,9 @@ def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
         if parent.exists() and not parent.is_dir():
             raise ResultsError(f"{out_root}: cannot write results there: {parent} is a file, not a folder; "
                                f"set {option} to a folder path")
+    if (out_root / "metrics.json").is_file() and (out_root / "config.yaml").is_file():
+        raise ResultsError(f"{out_root}: is the run folder of an earlier run; set {option} to the folder that holds "
+                           f"run folders (here {out_root.resolve().parent}), so that runs stay side by side")
     try:
         out_root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
