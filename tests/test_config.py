@@ -67,7 +67,11 @@ def test_unknown_key_names_key_and_file(tmp_path):
     ("icp:\n  nonsense: 1\n", "section 'icp' was removed"),
 ])
 def test_old_keys_name_their_new_key(tmp_path, text, expected):
-    path = tmp_path / "old.yaml"
+    _assert_refused(tmp_path / "old.yaml", text, expected)
+
+
+def _assert_refused(path, text: str, expected: str) -> None:
+    """Loading a config file holding ``text`` raises a ConfigError naming the file and saying ``expected``."""
     path.write_text(text)
     with pytest.raises(ConfigError) as err:
         load_config(path)
@@ -207,11 +211,7 @@ def test_yaml_numbers_are_yaml_1_2s(tmp_path, text, key, value):
     ("[]\n", "the top level must be a mapping"),
 ])
 def test_yaml_surprises_are_errors_naming_the_key(tmp_path, text, message):
-    path = tmp_path / "c.yaml"
-    path.write_text(text)
-    with pytest.raises(ConfigError) as info:
-        load_config(path)
-    assert message in str(info.value) and str(path) in str(info.value)
+    _assert_refused(tmp_path / "c.yaml", text, message)
 
 
 def test_an_empty_or_comment_only_config_is_the_default(tmp_path):
