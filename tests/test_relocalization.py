@@ -446,7 +446,7 @@ def test_warm_up_in_a_saved_map_runs_once_and_changes_no_result(scene_bags, scen
     and a run after it gives the same poses, bit for bit."""
     frames = FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 8)
     first = pipeline.run(frames, Config(), map_package=scene_map[1], progress=False)
-    assert "compile" in first.timings
+    assert "compile" in first.timings and first.timings["map_open"] > 0
     pipeline._WARMED.discard((Config().localization.method, Config().odometry.weak_axes, "in map"))
     assert pipeline.warm_up(Config(), in_map=True) > 0.0
     assert pipeline.warm_up(Config(), in_map=True) == 0.0 and pipeline.warm_up(Config()) == 0.0
@@ -518,6 +518,7 @@ def test_the_pose_the_map_gives_a_frame_shows_where_map_and_truth_disagree(scene
     localizer.package = dataclasses.replace(scene_map[1], world_T_map=None)
     with pytest.raises(InputError, match="anchor"):
         map_pose_of_truth(localizer, frame, frame.gt_pose)
+    assert localizer._index is None   # registering frames never builds the place index (only a search does)
 
 
 def _shift(x: float, y: float, z: float) -> np.ndarray:

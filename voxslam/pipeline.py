@@ -502,6 +502,7 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
         compile_s = warm_up(config, in_map=True)   # before the tracking map and place index are built
         opened = time.perf_counter()
         localizer = MapLocalizer(map_package, config, update_map=update_map)
+        localizer.index  # noqa: B018 (the place index built now, not in the first frame's search)
         map_open_s = time.perf_counter() - opened
         with_reference = False  # the run's map is the saved one: the map metrics of this run say nothing
     elif voxel_map is not None:

@@ -174,7 +174,8 @@ class MapLocalizer:
 
     Attributes:
         corrects_poses: ``False``.
-        odometry: the frozen odometry tracking in the map; index: the :class:`PlaceIndex`.
+        odometry: the frozen odometry tracking in the map; index: the :class:`PlaceIndex`
+            (built on first use).
         last_fix: the last search's :class:`~.relocalize.Fix` (``None`` before any).
     """
 
@@ -194,7 +195,7 @@ class MapLocalizer:
         self.update_map = bool(update_map)
         self._extend_above = self.config.keyframe.novelty_threshold if update_map else EXTEND_NOVELTY
         self._freeze(self._extend_above)
-        self.index = PlaceIndex(package, self.config.map.voxel_size, seed=self.config.seed)
+        self._index: PlaceIndex | None = None   # built on first use (a localizer that only registers never needs it)
         self.tracking = False
         self.last_fix: Fix | None = None
         self._fixes: list[FixRecord] = []
@@ -212,6 +213,15 @@ class MapLocalizer:
     @property
     def keyframes(self) -> list[int]:
         return self.odometry.keyframes
+
+    @property
+    def index(self) -> PlaceIndex:
+        """The package's :class:`PlaceIndex` for the global search, built on first use (the
+        keyframes' FPFH features and vocabulary: about 8 s for 194 keyframes, AMD EPYC);
+        ``pipeline.run`` builds it before the first frame, with the tracking map."""
+        if self._index is None:
+            self._index = PlaceIndex(self.package, self.config.map.voxel_size, seed=self.config.seed)
+        return self._index
 
     def _freeze(self, extend_above: float | None) -> None:
         """Track in the saved map as this localizer does (its stride and soft prior), extending
