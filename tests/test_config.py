@@ -205,7 +205,10 @@ def test_yaml_numbers_are_yaml_1_2s(tmp_path, text, key, value):
     ("sensor:\n  max_range: inf\n", "YAML spells infinity .inf"),
     ("seed: '3'\n", "write it as the number 3, without quotes"),
     ("loop_closure:\n  optimize: off\n", "quote the word"),
-    ("seed: 1\nseed: 2\n", "found the key 'seed' twice (lines 1 and 2)"),
+    ("seed: 1\nseed: 2\n", "found the key 'seed' twice (line 1 column 1 and line 2 column 1)"),
+    ("map: {voxel_size: 0.05, voxel_size: 0.1}\n", "found the key 'voxel_size' twice"),   # on one line
+    ("seed: 0o_\n", "seed = '0o_' has the wrong type"),    # no digits: text, not a crash
+    ("seed: !!int 0b1\n", "not valid YAML"),
     ("map:\n  voxel_size: 0.1\nmap:\n  prob_hit: 0.8\n", "found the key 'map' twice"),
     ("0\n", "the top level must be a mapping"),
     ("[]\n", "the top level must be a mapping"),
@@ -228,3 +231,16 @@ def test_config_paths_and_keys_that_look_right_but_are_not(tmp_path):
         load_config("thesis.yaml")   # the shipped name with a suffix, from a folder without that file
     with pytest.raises(ConfigError, match="in a file nest it: 'map:' then '  voxel_size: ...'"):
         config_from_dict({"map.voxel_size": 0.1}, source="c.yaml")
+
+
+def test_what_dump_yaml_writes_reads_back_the_same(tmp_path):
+    """Strings that look like YAML 1.2 numbers are quoted when written (PyYAML's dumper follows
+    YAML 1.1, which would write 08 or 1e3 bare), so saved specs and configs read back as written."""
+    from voxslam.core.fileio import dump_yaml, read_yaml
+    data = {"name": "08", "a": "1e3", "b": "+.5", "c": "0o17", "d": 8, "e": 0.05, "f": "online", "g": [1.5e-7, "010"]}
+    path = tmp_path / "d.yaml"
+    path.write_text(dump_yaml(data))
+    assert read_yaml(path) == data
+    cfg = Config().with_overrides({"seed": 8})
+    path.write_text(cfg.to_yaml())
+    assert load_config(path) == cfg

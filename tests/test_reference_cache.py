@@ -371,24 +371,27 @@ def test_max_frames_reads_no_frame_past_the_prefix(sim_dir, cache):
     assert result.reference_source == "built"  # not file-backed: no cache key, built from the run's frames
 
 
-def test_the_cache_keeps_the_most_recently_used_files_of_each_dataset(tmp_path):
-    """Old keys of a dataset (another copy of the data, another frame count, changed code)
-    do not pile up: the newest KEEP_PER_DATASET files of each name stay, a hit counts as a use,
-    and other datasets' files are not touched."""
-    keep = refcache.KEEP_PER_DATASET
+def test_the_cache_keeps_the_most_recently_used_files(tmp_path):
+    """Old keys (another copy of the data, another frame count or map setting, changed code)
+    do not pile up: the newest KEEP_FILES files stay, whatever their dataset names, a hit
+    counts as a use, and the file just written stays even when the others look newer."""
+    keep = refcache.KEEP_FILES
     points = np.zeros((4, 3))
     paths = []
     for i in range(keep + 3):
-        path = tmp_path / f"reference-sim_default-{i:024x}.npz"
+        path = tmp_path / f"reference-{'seq' if i % 2 else 'seq-01'}-{i:024x}.npz"
         assert refcache.save_reference(path, f"key{i}", points)
         os.utime(path, ns=(10**18 + i * 10**9, 10**18 + i * 10**9))   # written in this order
         paths.append(path)
-    other = tmp_path / "reference-sim_default_noise-0000.npz"
-    assert refcache.save_reference(other, "other", points)
     assert refcache.load_reference(paths[3], "key3")[0]   # a hit: used now, kept
-    newest = tmp_path / f"reference-sim_default-{99:024x}.npz"
+    newest = tmp_path / f"reference-seq-{99:024x}.npz"
     assert refcache.save_reference(newest, "key99", points)
-    left = sorted(p.name for p in tmp_path.glob("reference-sim_default-*.npz"))
+    left = {p.name for p in tmp_path.glob("reference-*.npz")}
     assert len(left) == keep and newest.name in left and paths[3].name in left
     assert paths[0].name not in left and paths[-1].name in left
-    assert other.is_file()
+    future = 2 * 10**18   # the others touched in the future (a clock put back): the new file still stays
+    for path in tmp_path.glob("reference-*.npz"):
+        os.utime(path, ns=(future, future))
+    again = tmp_path / f"reference-seq-{100:024x}.npz"
+    assert refcache.save_reference(again, "key100", points) and again.is_file()
+    assert len(list(tmp_path.glob("reference-*.npz"))) == keep

@@ -344,10 +344,11 @@ def test_a_voxel_map_of_another_run_is_refused_beside_a_package(scene_bags, scen
         pipeline.run(frames, Config(), map_package=package, voxel_map=other_place, progress=False)
 
 
-def test_a_results_folder_opens_the_same_way_from_the_api_and_the_cli(scene_bags, scene_map, tmp_path):
-    """run(map_package=FOLDER) opens what `voxslam run --map FOLDER` opens: the package and the
-    map.vxm beside it (the run's map starts from it), each checked; a foreign map.vxm there is
-    refused, and keeping on mapping needs one."""
+def test_a_results_folder_opens_with_its_package_and_map_vxm(scene_bags, scene_map, tmp_path):
+    """run(map_package=FOLDER) opens what `voxslam run --map FOLDER` opens (open_saved_map, which
+    the CLI calls; its own test is test_cli_localizes_in_a_results_folder_and_reports): the
+    package and the map.vxm beside it (the run's map starts from it), each checked; a foreign
+    map.vxm there is refused, and keeping on mapping needs one."""
     from voxslam.mapping.voxelmap import VoxelMap
     result, package = scene_map
     folder = tmp_path / "run"
@@ -440,12 +441,16 @@ def test_a_voxel_map_of_another_run_along_the_same_path_is_refused(scene_bags, s
     other.map_package().check_voxel_map(other.map)
 
 
-def test_warm_up_in_a_saved_map_runs_once_and_changes_no_result(scene_bags, scene_map):
+def test_warm_up_in_a_saved_map_runs_once_and_changes_no_result(scene_bags, scene_map, monkeypatch):
     """A run in a saved map warms its own kernels too (tracking map, place index, a global
     search, on the synthetic run's package) before it builds the real ones: once per process,
-    and a run after it gives the same poses, bit for bit."""
+    and the runs give the same poses, bit for bit, as one without any warm-up."""
     frames = FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 8)
+    with monkeypatch.context() as patch:
+        patch.setattr(pipeline, "warm_up", lambda *args, **kwargs: 0.0)
+        cold = pipeline.run(frames, Config(), map_package=scene_map[1], progress=False)
     first = pipeline.run(frames, Config(), map_package=scene_map[1], progress=False)
+    np.testing.assert_array_equal(cold.trajectory.poses, first.trajectory.poses)
     assert "compile" in first.timings and first.timings["map_open"] > 0
     pipeline._WARMED.discard((Config().localization.method, Config().odometry.weak_axes, "in map"))
     assert pipeline.warm_up(Config(), in_map=True) > 0.0

@@ -244,7 +244,14 @@ def test_warm_up_runs_once_per_method_and_changes_no_result(tiny_bag):
         world = f.points @ f.gt_pose[:3, :3].T + f.gt_pose[:3, 3]
         assert (f.points[:, 2] > 0).all() and (world > -1e-9).all() and (world < np.array(ROOM_SIZE) + 1e-9).all()
     data = voxslam.open_dataset(tiny_bag)
+    real_warm_up = pipeline.warm_up
+    pipeline.warm_up = lambda *args, **kwargs: 0.0
+    try:   # the same run without any warm-up
+        cold = pipeline.run(data, Config(), max_frames=12, progress=False, with_reference=False)
+    finally:
+        pipeline.warm_up = real_warm_up
     first = pipeline.run(data, Config(), max_frames=12, progress=False, with_reference=False)
+    np.testing.assert_array_equal(cold.trajectory.poses, first.trajectory.poses)
     assert "compile" in first.timings and pipeline.warm_up(Config()) == 0.0
     pipeline._WARMED.discard((Config().localization.method, Config().odometry.weak_axes))
     assert pipeline.warm_up(Config()) > 0.0

@@ -31,10 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from .errors import ConfigError
-from .fileio import atomic_write_text, read_yaml
+from .fileio import atomic_write_text, dump_yaml, read_yaml
 
 __all__ = [
     "Config",
@@ -296,7 +294,7 @@ class Config:
         return dataclasses.asdict(self)
 
     def to_yaml(self) -> str:
-        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+        return dump_yaml(self.to_dict())
 
     def save(self, path: str | Path) -> None:
         """Write the fully resolved config as YAML (atomically)."""

@@ -18,8 +18,8 @@ import yaml
 
 from .errors import ConfigError, MapError
 
-__all__ = ["read_npz", "atomic_write", "atomic_write_text", "current_umask", "jsonable", "read_yaml", "source_digest",
-           "write_ply"]
+__all__ = ["read_npz", "atomic_write", "atomic_write_text", "current_umask", "dump_yaml", "jsonable", "read_yaml",
+           "source_digest", "write_ply"]
 
 
 @contextlib.contextmanager
@@ -106,14 +106,17 @@ class _Loader(yaml.SafeLoader):
                     continue
                 key = self.construct_object(key_node, deep=deep)
                 try:
-                    first = seen.setdefault(key, key_node.start_mark.line)
+                    first = seen.get(key)
+                    seen.setdefault(key, key_node.start_mark)
                 except TypeError:   # an unhashable key: the base class says so
                     continue
-                if first != key_node.start_mark.line:
+                if first is not None:
+                    here = key_node.start_mark
                     raise yaml.constructor.ConstructorError(
                         "while reading a mapping", node.start_mark,
-                        f"found the key {key!r} twice (lines {first + 1} and {key_node.start_mark.line + 1}); "
-                        "keep one (a section given twice loses the first one's keys)", key_node.start_mark)
+                        f"found the key {key!r} twice (line {first.line + 1} column {first.column + 1} and line "
+                        f"{here.line + 1} column {here.column + 1}); keep one (a section given twice loses the "
+                        "first one's keys)", here)
         return super().construct_mapping(node, deep=deep)
 
     def construct_yaml_int(self, node):
@@ -130,7 +133,7 @@ _Loader.yaml_implicit_resolvers = {first: [(tag, regexp) for tag, regexp in reso
                                    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
 _Loader.add_implicit_resolver(   # before the floats: digits alone are an integer
     "tag:yaml.org,2002:int",
-    re.compile(r"^(?:[-+]?[0-9][0-9_]*|[-+]?0o[0-7_]+|[-+]?0x[0-9a-fA-F_]+)$"),
+    re.compile(r"^(?:[-+]?[0-9][0-9_]*|[-+]?0o[0-7][0-7_]*|[-+]?0x[0-9a-fA-F][0-9a-fA-F_]*)$"),
     list("-+0123456789"))
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
@@ -141,6 +144,20 @@ _Loader.add_implicit_resolver(
                    |\.(?:nan|NaN|NAN))$""", re.X),
     list("-+0123456789."))
 _Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_yaml_int)
+
+
+class _Dumper(yaml.SafeDumper):
+    """PyYAML's safe dumper deciding quotes by :class:`_Loader`'s number rules: a string that
+    reads as a number there (``"08"``, ``"1e3"``, ``"+.5"``) is written quoted, so what
+    :func:`dump_yaml` writes :func:`read_yaml` reads back the same."""
+
+
+_Dumper.yaml_implicit_resolvers = _Loader.yaml_implicit_resolvers
+
+
+def dump_yaml(data) -> str:
+    """``data`` as YAML text (keys in their order) that :func:`read_yaml` reads back unchanged."""
+    return yaml.dump(data, Dumper=_Dumper, sort_keys=False)
 
 
 def read_yaml(path: str | os.PathLike, what: str = "config file"):
@@ -159,6 +176,8 @@ def read_yaml(path: str | os.PathLike, what: str = "config file"):
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read the {what}: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    except ValueError as exc:   # a scalar its tag cannot hold (e.g. !!int 0b1)
         raise ConfigError(f"{path}: not valid YAML: {exc}") from None
 
 

@@ -21,12 +21,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
 from tqdm.auto import tqdm
 
 from .. import __version__
 from ..core.errors import ConfigError, VoxslamError
-from ..core.fileio import atomic_write_text
+from ..core.fileio import atomic_write_text, dump_yaml
 from ..validation.results import check_output_root
 from .cells import run_cell
 from .execute import run_dask, run_local, run_serial
@@ -245,4 +244,4 @@ def _bar(total: int, enabled: bool, name: str):
 
 def _spec_yaml(spec: SweepSpec) -> str:
     header = f"# sweep spec as run (from {spec.source}); relative paths are relative to the working directory\n"
-    return header + yaml.safe_dump(json.loads(json.dumps(spec.to_dict())), sort_keys=False)
+    return header + dump_yaml(json.loads(json.dumps(spec.to_dict())))

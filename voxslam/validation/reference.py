@@ -33,9 +33,10 @@ rebuilds it once (a miss, never a wrong hit). Only an edit that restores size an
 A cache file (``reference-<name>-<key>.npz``) stores the points with their key and a
 SHA-256 of their bytes; it is written atomically and checked on load: a file that cannot
 be read, is for another key or fails the checksum is a miss and is rebuilt and replaced.
-The cache keeps the :data:`KEEP_PER_DATASET` most recently used files of each dataset name
-(a hit counts as a use): each fresh copy of the data, frame count or code change makes a new
-key, and the old files would pile up (16 files, 670 MB seen after a few sessions).
+The cache keeps the :data:`KEEP_FILES` most recently used reference files (a hit counts as a
+use; the file just written always stays): each fresh copy of the data, frame count, map
+setting or code change makes a new key, and the old files would pile up (16 files, 670 MB seen
+after a few sessions). A sweep over more map settings than that rebuilds the oldest.
 """
 
 from __future__ import annotations
@@ -48,7 +49,6 @@ import json
 import os
 import queue
 import threading
-from glob import escape as glob_escape
 from pathlib import Path
 
 import numpy as np
@@ -68,15 +68,15 @@ try:  # advisory file locks (POSIX), so concurrent sweep workers build a referen
 except ImportError:  # pragma: no cover - not POSIX: no lock
     fcntl = None
 
-__all__ = ["CACHE_ENV", "FORMAT_VERSION", "KEEP_PER_DATASET", "ReferenceBuilder", "cache_dir", "cache_path", "dataset_fingerprint",
+__all__ = ["CACHE_ENV", "FORMAT_VERSION", "KEEP_FILES", "ReferenceBuilder", "cache_dir", "cache_path", "dataset_fingerprint",
            "load_reference", "locate", "reference_from_map", "reference_key", "reference_lock", "save_reference"]
 
 #: environment variable naming the cache folder ("off", "0" or "" = no cache)
 CACHE_ENV = "VOXSLAM_CACHE_DIR"
 #: bump when the cache file layout or the meaning of a reference changes
 FORMAT_VERSION = 1
-#: cache files kept per dataset name, the most recently used (written or hit) first
-KEEP_PER_DATASET = 6
+#: reference files the cache keeps, the most recently used (written or hit) first
+KEEP_FILES = 24
 #: reader attributes that change which frames / points a dataset yields
 _READER_OPTIONS = ("layout", "stride", "limit", "min_depth", "max_depth", "max_time_diff", "intrinsics", "pairing",
                    "cloud_topic", "pose_topic", "tf_frames", "on_empty")
@@ -329,17 +329,15 @@ def save_reference(path: Path, key: str, points: np.ndarray | None) -> bool:
     return True
 
 
-def _prune(path: Path, keep: int = KEEP_PER_DATASET) -> None:
-    """Remove the cache files of ``path``'s dataset name beyond the ``keep`` most recently
-    used (modification time: written, or touched on a hit); best effort (a file another
-    process removed or holds is left alone)."""
-    prefix = path.name[: -len(path.name.rsplit("-", 1)[-1])]   # "reference-<name>-"
+def _prune(path: Path, keep: int = KEEP_FILES) -> None:
+    """Remove the reference files in ``path``'s folder beyond the ``keep`` most recently used
+    (modification time: written, or touched on a hit), never ``path`` itself (just written);
+    best effort (a file another process removed or holds is left alone)."""
     try:
-        files = [(f.stat().st_mtime_ns, f.name, f) for f in path.parent.glob(f"{glob_escape(prefix)}*.npz")
-                 if f.name.rsplit("-", 1)[0] + "-" == prefix]
+        others = [(f.stat().st_mtime_ns, f.name, f) for f in path.parent.glob("reference-*.npz") if f.name != path.name]
     except OSError:
         return
-    for _, _, old in sorted(files, reverse=True)[keep:]:
+    for _, _, old in sorted(others, reverse=True)[max(keep - 1, 0):]:
         with contextlib.suppress(OSError):
             old.unlink()
             old.with_name(old.name + ".lock").unlink(missing_ok=True)
