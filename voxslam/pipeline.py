@@ -274,10 +274,8 @@ class Result:
             anchor = self.localization.world_T_map
         elif self.ground_truth is not None:
             anchor = map_anchor(self.estimate_at_ground_truth().poses, self.ground_truth.poses)
-        package = MapPackage.from_updates(self.map_keyframes, self.trajectory.poses,
-                                          [s.index for s in self.steps], voxel_size=self.config.map.voxel_size,
-                                          cell=self.config.odometry.voxel_factor * self.config.map.voxel_size,
-                                          world_T_map=anchor, source=self.name)
+        package = MapPackage.from_updates(self.map_keyframes, self.trajectory.poses, [s.index for s in self.steps],
+                                          self.config, world_T_map=anchor, source=self.name)
         return package if self.base_package is None else self.base_package.extended(package)
 
     def metrics(self, **kwargs) -> dict:
@@ -301,25 +299,23 @@ def warm_up(config: Config | None = None, *, in_map: bool = False) -> float:
     already warm)."""
     config = config or Config()
     method = (config.localization.method, config.odometry.weak_axes)
+    in_map_key = method + ("in map",)
+    if method in _WARMED and (not in_map or in_map_key in _WARMED):
+        return 0.0
     started = time.perf_counter()
-    session = None
-    if method not in _WARMED or (in_map and method + ("in map",) not in _WARMED):
-        session = Session(make_localizer(config), config)
-        frames = box_room_frames()
-        poses = [session.step(frame).pose for frame in frames]
-        finished = session.finish()
-        _WARMED.add(method)
-        if in_map and method + ("in map",) not in _WARMED:
-            package = MapPackage.from_updates(session.keyframes(), finished.poses if finished.poses is not None
-                                              else np.array(poses), [f.index for f in frames],
-                                              voxel_size=config.map.voxel_size,
-                                              cell=config.odometry.voxel_factor * config.map.voxel_size,
-                                              world_T_map=None)
-            in_saved = MapLocalizer(package, config)
-            for frame in frames[:3]:
-                in_saved.step(frame)
-            _WARMED.add(method + ("in map",))
-    return 0.0 if session is None else time.perf_counter() - started
+    session = Session(make_localizer(config), config)
+    frames = box_room_frames()
+    poses = [session.step(frame).pose for frame in frames]
+    finished = session.finish()
+    _WARMED.add(method)
+    if in_map and in_map_key not in _WARMED:
+        package = MapPackage.from_updates(session.keyframes(), np.array(poses) if finished.poses is None
+                                          else finished.poses, [f.index for f in frames], config, world_T_map=None)
+        in_saved = MapLocalizer(package, config)
+        for frame in frames[:3]:
+            in_saved.step(frame)
+        _WARMED.add(in_map_key)
+    return time.perf_counter() - started
 
 
 def make_localizer(config: Config | None = None) -> Localizer:
@@ -451,8 +447,9 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
             package file, opened as ``voxslam run --map`` opens it, with the ``map.vxm`` beside it
             as ``voxel_map`` unless one is given: :func:`~voxslam.relocalization.open_saved_map`)
             with a :class:`~voxslam.relocalization.MapLocalizer` (a global fix from a cold start,
-            tracking against the fixed map, relocalization when lost) instead of building a new one; ``Result.localization`` reports it. Needs the default
-            ``localization.method`` (the tracker is the default odometry).
+            tracking against the fixed map, relocalization when lost) instead of building a new
+            one; ``Result.localization`` reports it. Needs the default ``localization.method``
+            (the tracker is the default odometry).
         voxel_map: the saved voxel map (``map.vxm``) that goes with ``map_package``: the
             run's map starts from a copy of it. A run in a saved map computes no map metrics
             (its map is the saved one; ``with_reference`` is ignored).

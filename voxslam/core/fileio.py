@@ -6,12 +6,11 @@ import contextlib
 import hashlib
 import math
 import os
+import re
 import tempfile
 import zipfile
 import zlib
 from pathlib import Path
-
-import re
 
 import numpy as np
 import yaml

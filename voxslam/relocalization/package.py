@@ -37,7 +37,7 @@ from ..localization.odometry.local_map import GRID_EXTENT_CELLS
 from ..mapping.voxelmap import VoxelMap
 
 __all__ = ["MapPackage", "SavedMap", "PACKAGE_FILE", "VOXEL_MAP_FILE", "FORMAT_NAME", "FORMAT_VERSION", "save_package",
-           "load_package", "open_saved_map", "resolve_package_path"]
+           "load_package", "open_saved_map", "package_sizes", "resolve_package_path"]
 
 FORMAT_NAME = "voxslam.MapPackage"
 #: a voxel map beside a package must hold this fraction of its keyframe points in its occupied
@@ -85,11 +85,13 @@ class MapPackage:
         return int(sum(len(c) for c in self.clouds))
 
     @classmethod
-    def from_updates(cls, updates, poses: np.ndarray, frames, *, voxel_size: float, cell: float,
-                     world_T_map: np.ndarray | None, source: str = "") -> "MapPackage":
+    def from_updates(cls, updates, poses: np.ndarray, frames, config, *, world_T_map: np.ndarray | None,
+                     source: str = "") -> "MapPackage":
         """The package of a run: ``updates`` are ``(position, points_sensor, luma or None)`` of
         its map updates, ``poses`` (F, 4, 4) its final (loop-corrected) poses by position,
-        ``frames`` (F,) its frame indices by position."""
+        ``frames`` (F,) its frame indices by position; its sizes are ``config``'s
+        (:func:`package_sizes`)."""
+        voxel_size, cell = package_sizes(config)
         positions = [int(u[0]) for u in updates]
         clouds = [np.ascontiguousarray(u[1], dtype=np.float32) for u in updates]
         coloured = any(u[2] is not None for u in updates)   # an update without colour: NaN (unknown)
@@ -118,8 +120,8 @@ class MapPackage:
     def check_config(self, config, where: str = "") -> None:
         """Raise :class:`MapError` when ``config``'s map voxel or odometry cell differs from the
         package's (a map is tracked at the resolution it was built with)."""
-        cell = config.odometry.voxel_factor * config.map.voxel_size
-        if not (np.isclose(self.voxel_size, config.map.voxel_size) and np.isclose(self.cell, cell)):
+        voxel_size, cell = package_sizes(config)
+        if not (np.isclose(self.voxel_size, voxel_size) and np.isclose(self.cell, cell)):
             raise MapError(f"{where or 'map package'}: built with map.voxel_size {self.voxel_size:g} m and an "
                            f"odometry cell of {self.cell:g} m, but the configuration has {config.map.voxel_size:g} m "
                            f"and {cell:g} m; localize with the configuration that built the map (its config.yaml, "
@@ -139,16 +141,22 @@ class MapPackage:
         if not np.isclose(voxel_map.voxel_size, self.voxel_size):
             raise MapError(f"{label}: a {voxel_map.voxel_size:g} m voxel map beside a map package of "
                            f"{self.voxel_size:g} m: they are not from the same run")
+        if voxel_map.counts().occupied == 0:
+            raise MapError(f"{label}: the voxel map is empty (no occupied cell): it cannot be the map package's own")
         step = max(1, self.points // SHARED_SURFACE_SAMPLE)
         world = np.concatenate([np.asarray(c[::step], dtype=np.float64) @ p[:3, :3].T + p[:3, 3]
                                 for c, p in zip(self.clouds, self.poses)])
-        if voxel_map.counts().occupied == 0:
-            raise MapError(f"{label}: the voxel map is empty (no occupied cell): it cannot be the map package's own")
         shared = float(np.mean(voxel_map.state(world) == 1)) if len(world) else 0.0
         if shared < MIN_SHARED_SURFACE:
             raise MapError(f"{label}: only {100 * shared:.0f} % of the map package's keyframe points lie in this voxel "
                            f"map's occupied cells (a map and package of one run share {100 * MIN_SHARED_SURFACE:.0f} % "
                            "or more): they are not from the same run; pass the results folder the mapping run wrote")
+
+
+def package_sizes(config) -> tuple[float, float]:
+    """``(map voxel, odometry cell)`` (m) of the packages ``config`` builds and tracks in: the
+    package's clouds are the odometry's frame cells, ``odometry.voxel_factor x map.voxel_size``."""
+    return float(config.map.voxel_size), float(config.odometry.voxel_factor * config.map.voxel_size)
 
 
 def save_package(package: MapPackage, path) -> Path:

@@ -36,7 +36,8 @@ from ..relocalization.relocalize import frame_rays, verify_pose
 from . import metrics as M
 
 __all__ = ["localization_metrics", "unaligned_errors", "map_anchor", "is_false_fix", "map_pose_of_truth", "MapPose",
-           "against_map", "MapAudit", "steps_rate", "tracking_rate", "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG", "WINDOW_FRAMES"]
+           "against_map", "MapAudit", "steps_rate", "tracking_rate", "FALSE_FIX_DISTANCE", "FALSE_FIX_ANGLE_DEG",
+           "WINDOW_FRAMES"]
 
 FALSE_FIX_DISTANCE = 0.10    #: a fix farther than this from ground truth is false (m) ...
 FALSE_FIX_ANGLE_DEG = 5.0    #: ... or rotated more than this (deg)

@@ -68,8 +68,9 @@ try:  # advisory file locks (POSIX), so concurrent sweep workers build a referen
 except ImportError:  # pragma: no cover - not POSIX: no lock
     fcntl = None
 
-__all__ = ["CACHE_ENV", "FORMAT_VERSION", "KEEP_FILES", "ReferenceBuilder", "cache_dir", "cache_path", "dataset_fingerprint",
-           "load_reference", "locate", "reference_from_map", "reference_key", "reference_lock", "save_reference"]
+__all__ = ["CACHE_ENV", "FORMAT_VERSION", "KEEP_FILES", "ReferenceBuilder", "cache_dir", "cache_path",
+           "dataset_fingerprint", "load_reference", "locate", "reference_from_map", "reference_key", "reference_lock",
+           "save_reference"]
 
 #: environment variable naming the cache folder ("off", "0" or "" = no cache)
 CACHE_ENV = "VOXSLAM_CACHE_DIR"
