@@ -38,6 +38,8 @@ VARIATIONS = [
     ("map voxel 0.06 m", {"map.voxel_size": 0.06}),
     ("odometry cell x0.6", {"odometry.voxel_factor": 0.6}),
     ("odometry cell x0.8", {"odometry.voxel_factor": 0.8}),
+    ("local map 5 keyframes", {"odometry.local_map_keyframes": 5}),
+    ("local map 30 keyframes", {"odometry.local_map_keyframes": 30}),
     ("max range 4 m", {"sensor.max_range": 4.0}),
     ("max range 3 m", {"sensor.max_range": 3.0}),
     ("keyframe distance 0.05 m", {"keyframe.min_distance": 0.05}),

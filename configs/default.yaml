@@ -43,6 +43,7 @@ odometry:
   voxel_factor: 1.0
   motion_prior: true
   local_map: true
+  local_map_keyframes: 5
   coarse_to_fine: true
   robust_kernel: tukey
   depth_weighting: true

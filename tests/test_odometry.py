@@ -243,6 +243,19 @@ def test_local_map_window_drops_cells_no_recent_insert_saw():
     assert lmap.remove_unseen(0) == 0  # 0 keeps everything
 
 
+def test_local_map_keyframes_sets_the_window(room_sequence):
+    """``odometry.local_map_keyframes``: a window of one keyframe holds only what the last
+    keyframe saw; 0 keeps every cell the run's keyframes saw (within MAP_RADIUS)."""
+    sizes = {}
+    for window in (1, 5, 0):
+        odo, results, est, gt = _run(room_sequence, Config().with_overrides({"odometry.local_map_keyframes": window}))
+        assert len(odo.keyframes) >= 3 and _ate(est, gt) < 0.02, window
+        sizes[window] = len(odo.local_map)
+    assert sizes[1] < sizes[5] <= sizes[0]
+    with pytest.raises(voxslam.VoxslamError, match="odometry.local_map_keyframes"):
+        Config().with_overrides({"odometry.local_map_keyframes": -1})
+
+
 # ------------------------------------------------------------------- the localizer
 def test_tracks_a_synthetic_room(room_sequence):
     odo, results, est, gt = _run(room_sequence, Config())

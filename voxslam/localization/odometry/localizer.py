@@ -16,12 +16,23 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    later frame starts from (a runaway along an axis the geometry does not constrain).
 3. **Registration against the local map** (``odometry.local_map``): one averaged point and
    a normal per map cell, built from the keyframes. The map is a sliding window: it keeps
-   only the cells the last :data:`LOCAL_MAP_KEYFRAMES` keyframes observed (every keyframe
+   only the cells the last ``odometry.local_map_keyframes`` keyframes observed (every keyframe
    refreshes it; only the novel ones also go to the voxel map). An older map holds the
    same walls as seen from poses that have drifted since: registering to both copies at
    once pulls the pose between them and into wrong minima (measured with the odometry
-   alone on the clean built-in sequence, the window alone: ATE 0.196 -> 0.061 m; simulator
-   seed 1: 1.65 -> 0.026 m). With
+   alone on the clean built-in sequence, a window of 5 against none: ATE 0.196 -> 0.061 m;
+   simulator seed 1: 1.65 -> 0.026 m, at the time). Too short a window forgets what the
+   camera saw a few seconds ago, and a camera that keeps looking around one room (7-Scenes:
+   600 frames, 63 keyframes, all within 1.8 m) then tracks frame-to-recent-frames and random-walks.
+   Measured with ``benchmarks/suite.py --systems default`` (loop closure on, AMD EPYC, stop 36),
+   ATE for 5 / 15 / 20 / every keyframe: 7-Scenes 0.0290 / 0.0234 / 0.0225 / 0.0225 m (the
+   odometry alone at 5 / 20 / all: 0.0453 / 0.0286 / 0.0233); the nine simulator runs (seeds
+   0-2, clean, thesis noise, sensor noise) 0.0071-0.0150 / 0.0077-0.0145 / 0.0081-0.0177 m,
+   and with every keyframe up to 0.0455 m (seed 0, thesis noise: there drift does make old
+   copies disagree). The default stays 5: over the doorway prefix of ``tests/test_stability.py``
+   a run started one frame later moves the ATE by +2.8 % at 5, but by -10.8 % at 15 and -13.6 %
+   at 20 (10 um jitters: within 5.1 % at 15; the test allows 10 %), so a longer window is not yet
+   as stable; a camera that stays in one room can set ``local_map_keyframes: 15``. With
    ``local_map: false`` the map holds only the previous frame (frame-to-frame, for the
    ablation).
 4. **Robust, coarse-to-fine ICP**: Gauss-Newton on point-to-plane residuals with an IRLS
@@ -170,7 +181,6 @@ FRAME_RATE = 30.0  #: nominal frame rate (Hz) of the motion prior when stamps ar
 MAX_ACCELERATION = 3.0  #: motion prior: the velocity changes by at most this between frames (m/s^2; 0 = unbounded; hand-held cameras stay below ~1)
 MAX_ANGULAR_ACCELERATION_DEG = 300.0  #: ... and the angular velocity by at most this (deg/s^2)
 MAP_RADIUS = 10.0  #: local-map cells farther than this from the sensor are dropped (m)
-LOCAL_MAP_KEYFRAMES = 5  #: the local map keeps the cells the last this many keyframes observed (a sliding window; 0 = keep all)
 MAP_MAX_AVERAGED = 20  #: a local-map cell's point averages at most this many views
 NORMAL_RADIUS_FACTOR = 2.0  #: local-map normals from the map points within factor x map cell
 NOVELTY_MATCH_FACTOR = 1.0  #: novelty: a frame point is known within factor x map cell of the local map
@@ -501,7 +511,7 @@ class LocalMapOdometry:
     def _refresh(self, points: np.ndarray, timings: dict, intensities: np.ndarray | None = None) -> np.ndarray:
         """Insert a keyframe's sensor-frame cloud into the local map at the current pose and
         slide the window (cells farther than :data:`MAP_RADIUS` or unseen by the last
-        :data:`LOCAL_MAP_KEYFRAMES` keyframes go). Returns the world-frame points."""
+        ``local_map_keyframes`` keyframes go). Returns the world-frame points."""
         t0 = time.perf_counter()
         world = points @ self.pose[:3, :3].T + self.pose[:3, 3]
         origin = self.pose[:3, 3].copy()
@@ -513,7 +523,7 @@ class LocalMapOdometry:
         self.local_map.insert(world, origin, variances, intensities)
         if not self._fixed:
             self.local_map.remove_far(origin, MAP_RADIUS)
-            self.local_map.remove_unseen(LOCAL_MAP_KEYFRAMES)
+            self.local_map.remove_unseen(self.cfg.local_map_keyframes)
         timings["map_insert"] = time.perf_counter() - t0
         return world
 
