@@ -23,7 +23,7 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    alone on the clean built-in sequence, a window of 5 against none: ATE 0.196 -> 0.061 m;
    simulator seed 1: 1.65 -> 0.026 m, at the time). Too short a window forgets what the
    camera saw a few seconds ago, and a camera that keeps looking around one room (7-Scenes:
-   600 frames, 63 keyframes, all within 1.8 m) then tracks frame-to-recent-frames and random-walks.
+   600 frames, 63 keyframes along a path 1.8 m across) then tracks frame-to-recent-frames and random-walks.
    Measured with ``benchmarks/suite.py --systems default`` (loop closure on, AMD EPYC, stop 36),
    ATE for 5 / 15 / 20 / every keyframe: 7-Scenes 0.0290 / 0.0234 / 0.0225 / 0.0225 m (the
    odometry alone at 5 / 20 / all: 0.0453 / 0.0286 / 0.0233); the nine simulator runs (seeds
