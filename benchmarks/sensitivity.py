@@ -2,8 +2,8 @@
 
 On one sequence (``../shared/data/7scenes`` by default, or any dataset path given), the
 default configuration and a list of one-key variations of it (:data:`VARIATIONS`: the map
-and odometry cells, the sensor range, keyframe selection, the registration's weighting and
-kernel, loop closure), each run once on the same in-memory frames, in one process: ATE RMSE,
+and odometry cells, the local map's window, the sensor range, keyframe selection, the
+registration's weighting and kernel, loop closure), each run once on the same in-memory frames, in one process: ATE RMSE,
 loops accepted, keyframes, and the method's frames/s (loading excluded; a shared machine's
 rates vary by 10-20 %, read them side by side). A target that no single setting comes near
 is not a matter of tuning.
@@ -38,8 +38,8 @@ VARIATIONS = [
     ("map voxel 0.06 m", {"map.voxel_size": 0.06}),
     ("odometry cell x0.6", {"odometry.voxel_factor": 0.6}),
     ("odometry cell x0.8", {"odometry.voxel_factor": 0.8}),
-    ("local map 5 keyframes", {"odometry.local_map_keyframes": 5}),
-    ("local map 30 keyframes", {"odometry.local_map_keyframes": 30}),
+    ("local map 15 keyframes", {"odometry.local_map_keyframes": 15}),
+    ("local map 20 keyframes", {"odometry.local_map_keyframes": 20}),
     ("max range 4 m", {"sensor.max_range": 4.0}),
     ("max range 3 m", {"sensor.max_range": 3.0}),
     ("keyframe distance 0.05 m", {"keyframe.min_distance": 0.05}),

@@ -249,9 +249,9 @@ def test_local_map_keyframes_sets_the_window(room_sequence):
     sizes = {}
     for window in (1, 5, 0):
         odo, results, est, gt = _run(room_sequence, Config().with_overrides({"odometry.local_map_keyframes": window}))
-        assert len(odo.keyframes) >= 3 and _ate(est, gt) < 0.02, window
+        assert len(odo.keyframes) > 5 and _ate(est, gt) < 0.02, window
         sizes[window] = len(odo.local_map)
-    assert sizes[1] < sizes[5] <= sizes[0]
+    assert sizes[1] < sizes[5] < sizes[0]
     with pytest.raises(voxslam.VoxslamError, match="odometry.local_map_keyframes"):
         Config().with_overrides({"odometry.local_map_keyframes": -1})
 

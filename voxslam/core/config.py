@@ -182,9 +182,9 @@ class OdometryConfig:
                                 lo=0.1, hi=40.0)
     motion_prior: bool = param(True, "constant-velocity initial guess (False: the last pose, as the thesis)")
     local_map: bool = param(True, "register against the local map of keyframes (False: the previous frame only)")
-    local_map_keyframes: int = param(5, "the local map keeps the cells the last this many keyframes observed (a "
-                                     "sliding window; 0 = every cell within 10 m of the sensor; a camera that stays "
-                                     "in one room gains from 15)", lo=0, hi=100000)
+    local_map_keyframes: int = param(5, "with local_map, the local map keeps the cells seen by the last N keyframes "
+                                     "(a sliding window; 0 = every cell within 10 m of the last keyframe; a camera "
+                                     "that stays in one room gains from 15)", lo=0, hi=100000)
     coarse_to_fine: bool = param(True, "first align a coarser copy of the frame (fewer points, wider basin)")
     robust_kernel: str = param("tukey", "IRLS kernel of the point-to-plane residuals",
                                choices=("tukey", "huber", "cauchy", "none"))

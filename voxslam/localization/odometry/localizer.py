@@ -20,7 +20,7 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    refreshes it; only the novel ones also go to the voxel map). An older map holds the
    same walls as seen from poses that have drifted since: registering to both copies at
    once pulls the pose between them and into wrong minima (measured with the odometry
-   alone on the clean built-in sequence, a window of 5 against none: ATE 0.196 -> 0.061 m;
+   alone on the clean built-in sequence, a window of 5 against keeping every cell: ATE 0.196 -> 0.061 m;
    simulator seed 1: 1.65 -> 0.026 m, at the time). Too short a window forgets what the
    camera saw a few seconds ago, and a camera that keeps looking around one room (7-Scenes:
    600 frames, 63 keyframes along a path 1.8 m across) then tracks frame-to-recent-frames and random-walks.
@@ -32,7 +32,7 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    copies disagree). The default stays 5: over the doorway prefix of ``tests/test_stability.py``
    a run started one frame later moves the ATE by +2.8 % at 5, but by -10.8 % at 15 and -13.6 %
    at 20 (10 um jitters: within 5.1 % at 15; the test allows 10 %), so a longer window is not yet
-   as stable; a camera that stays in one room can set ``local_map_keyframes: 15``. With
+   as stable; a camera that stays in one room can set ``odometry.local_map_keyframes: 15``. With
    ``local_map: false`` the map holds only the previous frame (frame-to-frame, for the
    ablation).
 4. **Robust, coarse-to-fine ICP**: Gauss-Newton on point-to-plane residuals with an IRLS
