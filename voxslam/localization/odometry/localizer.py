@@ -26,7 +26,7 @@ RGB-D odometry needs (KISS-ICP, KinectFusion):
    600 frames, 63 keyframes along a path 1.8 m across) then tracks frame-to-recent-frames and random-walks.
    Measured with ``benchmarks/suite.py --systems default`` (loop closure on, AMD EPYC, stop 36),
    ATE for 5 / 15 / 20 / every keyframe: 7-Scenes 0.0290 / 0.0234 / 0.0225 / 0.0225 m (the
-   odometry alone at 5 / 20 / all: 0.0453 / 0.0286 / 0.0233); the nine simulator runs (seeds
+   odometry alone at 5 / 15 / 20 / all: 0.0453 / 0.0325 / 0.0286 / 0.0233); the nine simulator runs (seeds
    0-2, clean, thesis noise, sensor noise) 0.0071-0.0150 / 0.0077-0.0145 / 0.0081-0.0177 m,
    and with every keyframe up to 0.0455 m (seed 0, thesis noise: there drift does make old
    copies disagree). The default stays 5: over the doorway prefix of ``tests/test_stability.py``
