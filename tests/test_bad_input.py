@@ -60,8 +60,14 @@ def test_run_folder_names_are_unique_within_a_second_and_sort_by_time():
     assert a != b and sorted([c, b, a]) == [a, b, c]
 
 
-def test_out_that_is_a_file_fails_before_any_work(tmp_path, capsys):
-    """Before: the run computed everything, then a traceback (NotADirectoryError)."""
+def test_out_that_is_a_file_fails_before_any_work(tmp_path, capsys, monkeypatch):
+    """Before: the run computed everything, then a traceback (NotADirectoryError); an empty
+    --out ran the whole sequence (64 s) before its error (Path("") is the current folder)."""
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the run started before --out was checked")
+
+    monkeypatch.setattr(pipeline, "run", no_work)
     target = tmp_path / "notafolder"
     target.write_text("keep me")
     assert main(["run", "--out", str(target), "--quiet"]) == 2

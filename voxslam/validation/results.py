@@ -74,6 +74,12 @@ def run_folder_name(name: str, now: float | None = None) -> str:
     return f"{stamp}_{safe}"
 
 
+def _refuse_empty(out_root: str | Path, option: str) -> None:
+    """An empty ``out_root`` is an error (``Path("")`` would be the current folder)."""
+    if not str(out_root).strip():
+        raise ResultsError(f"{option} is empty: give the folder the run folders go to (e.g. {option} results)")
+
+
 def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
     """Make sure run folders can be written under ``out_root`` *before* any work is done.
 
@@ -82,8 +88,7 @@ def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
     ``out_root/latest`` exists and is not a symlink (it would have to be replaced).
     ``option`` is what the user sets to choose another folder (named in the message).
     """
-    if not str(out_root).strip():
-        raise ResultsError(f"{option} is empty: give the folder the run folders go to (e.g. {option} results)")
+    _refuse_empty(out_root, option)
     out_root = Path(out_root)
     for parent in [out_root, *out_root.parents]:
         if parent.exists() and not parent.is_dir():
@@ -111,6 +116,7 @@ def prepared_output_root(out_root: str | Path, option: str = "--out"):
     folders that the check created are removed again while they are still empty, so a run that
     could not start (bad data, a wrong frame index) leaves no empty results folder behind. A
     folder that existed before, or holds anything, stays. Yields the root (a :class:`Path`)."""
+    _refuse_empty(out_root, option)   # before Path(): an empty --out is not the current folder
     out_root = Path(out_root)
     created = []
     for folder in [out_root, *out_root.parents]:
