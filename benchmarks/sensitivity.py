@@ -3,8 +3,8 @@
 On one sequence (``../shared/data/7scenes`` by default, or any dataset path given), the
 default configuration and a list of one-key variations of it (:data:`VARIATIONS`: the map
 and odometry cells, the local map's window, the sensor range, keyframe selection, the
-registration's weighting and kernel, loop closure), each run once on the same in-memory frames, in one process: ATE RMSE,
-loops accepted, keyframes, and the method's frames/s (loading excluded; a shared machine's
+registration's weighting and kernel, loop closure), each run once on the same in-memory
+frames, in one process: ATE RMSE, loops accepted, keyframes, and the method's frames/s (loading excluded; a shared machine's
 rates vary by 10-20 %, read them side by side). A target that no single setting comes near
 is not a matter of tuning.
 

@@ -74,12 +74,6 @@ def run_folder_name(name: str, now: float | None = None) -> str:
     return f"{stamp}_{safe}"
 
 
-def _refuse_empty(out_root: str | Path, option: str) -> None:
-    """An empty ``out_root`` is an error (``Path("")`` would be the current folder)."""
-    if not str(out_root).strip():
-        raise ResultsError(f"{option} is empty: give the folder the run folders go to (e.g. {option} results)")
-
-
 def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
     """Make sure run folders can be written under ``out_root`` *before* any work is done.
 
@@ -88,7 +82,8 @@ def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
     ``out_root/latest`` exists and is not a symlink (it would have to be replaced).
     ``option`` is what the user sets to choose another folder (named in the message).
     """
-    _refuse_empty(out_root, option)
+    if not str(out_root).strip():
+        raise ResultsError(f"{option} is empty: give the folder the run folders go to (e.g. {option} results)")
     out_root = Path(out_root)
     for parent in [out_root, *out_root.parents]:
         if parent.exists() and not parent.is_dir():
@@ -116,14 +111,13 @@ def prepared_output_root(out_root: str | Path, option: str = "--out"):
     folders that the check created are removed again while they are still empty, so a run that
     could not start (bad data, a wrong frame index) leaves no empty results folder behind. A
     folder that existed before, or holds anything, stays. Yields the root (a :class:`Path`)."""
-    _refuse_empty(out_root, option)   # before Path(): an empty --out is not the current folder
-    out_root = Path(out_root)
+    path = Path(out_root)
     created = []
-    for folder in [out_root, *out_root.parents]:
+    for folder in [path, *path.parents]:
         if os.path.lexists(folder):
             break
         created.append(folder)
-    root = check_output_root(out_root, option)
+    root = check_output_root(out_root, option)   # the given value: Path("") would be the current folder
     try:
         yield root
     except BaseException:
