@@ -20,20 +20,18 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-import open3d
 import pytest
 
 import voxslam
 from voxslam.core.config import Config
 from voxslam.core.frame import Frame
-from voxslam.localization.sensitivity import jittered
-from voxslam.pipeline import Session, make_localizer, run
-from voxslam.validation import metrics
+from voxslam.pipeline import run
+from voxslam.data.synthetic import box_room_frames
+from voxslam.sweeps.stability import ISSUE_PERTURBATIONS, Perturbation, perturbed_run, stability_table
 
 pytestmark = pytest.mark.slow
 
 PREFIX = 330  #: frames 0..329: past the doorway (~270-300) and into room B
-JITTER_M = 10e-6  #: input perturbation: N(0, JITTER_M^2) on every coordinate
 TOLERANCE = 0.10  #: perturbed ATE within 10 % of the plain run's
 
 
@@ -45,34 +43,11 @@ def frames() -> list[Frame]:
 #: The default method, and its variant without the colour (odometry.weak_axes: smooth_prior).
 METHODS = {"default": {}, "smooth_prior": {"odometry.weak_axes": "smooth_prior"}}
 
-
-def _run(frames: list[Frame], threads: int = 1, method: str = "default") -> tuple[np.ndarray, float]:
+def _run(frames: list[Frame], method: str = "default", perturbation: str | None = None) -> tuple[np.ndarray, float]:
     """Poses (N, 4, 4) of ``method`` (loop closure included) and their ATE RMSE (m, SE(3)-aligned)."""
-    previous = numba.get_num_threads()
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    open3d.utility.set_max_threads(threads)
-    try:
-        config = Config().with_overrides(METHODS[method])
-        session = Session(make_localizer(config), config)
-        poses = []
-        for frame in frames:
-            result = session.step(frame)
-            result.map_update = None
-            poses.append(result.pose)
-        final = session.finish().poses
-    finally:
-        numba.set_num_threads(previous)
-        open3d.utility.set_max_threads(max(1, numba.config.NUMBA_NUM_THREADS))
-    est = np.asarray(poses if final is None else final)
-    gt = np.asarray([f.gt_pose for f in frames])
-    est = gt[0] @ est
-    ate = metrics.ate(voxslam.Trajectory.from_poses(est), voxslam.Trajectory.from_poses(gt), align="se3").rmse
-    return est, ate
-
-
-def _jittered(frames: list[Frame], sigma: float, seed: int = 13) -> list[Frame]:
-    rng = np.random.default_rng(seed)  # one stream over the frames, in order
-    return [jittered(f, sigma, rng) for f in frames]
+    config = Config().with_overrides(METHODS[method])
+    result = perturbed_run(frames, config, ISSUE_PERTURBATIONS[perturbation]) if perturbation else perturbed_run(frames, config)
+    return result.poses, result.ate
 
 
 _PLAIN: dict[str, tuple[np.ndarray, float]] = {}
@@ -112,21 +87,9 @@ def test_same_run_twice_is_identical(frames, method):
 #: (seeds 13, 14, 15) +3.1 / +6.7 / +5.7 %; one, two, three frames later -5.3 / +11.5 / +13.8 % (only
 #: the first of each is tested: without colour the variant is close to the limit; with the coarse
 #: stage at 5x the fine thresholds, as the default's, seed 13 gave +11.3 %, so it keeps 1x).
-@pytest.mark.parametrize("method, perturbation", [
-    ("default", "two_threads"),
-    ("default", "input_jitter_10um"),
-    ("default", "start_one_frame_later"),
-    ("smooth_prior", "two_threads"),
-    ("smooth_prior", "input_jitter_10um"),
-    ("smooth_prior", "start_one_frame_later"),
-])
+@pytest.mark.parametrize("method, perturbation", [(m, p) for m in METHODS for p in ISSUE_PERTURBATIONS])
 def test_tiny_perturbation_gives_tiny_change(frames, method, perturbation):
-    if perturbation == "two_threads":
-        _, ate = _run(frames, threads=2, method=method)
-    elif perturbation == "input_jitter_10um":
-        _, ate = _run(_jittered(frames, JITTER_M), method=method)
-    else:
-        _, ate = _run(frames[1:], method=method)
+    _, ate = _run(frames, method=method, perturbation=perturbation)
     base = _plain(frames, method)[1]
     assert base < 0.2, f"plain run ATE {base:.4f} m: the method lost the doorway prefix"
     assert abs(ate - base) <= TOLERANCE * base, (
@@ -145,3 +108,26 @@ def test_loop_closure_on_real_frames_repeats_itself(sevenscenes_dir):
     np.testing.assert_array_equal(runs[0].trajectory.poses, runs[1].trajectory.poses)
     assert [(r.status, r.fitness) for r in runs[0].loops.loops] == [(r.status, r.fitness) for r in runs[1].loops.loops]
     np.testing.assert_array_equal(runs[0].map.occupied_centers(), runs[1].map.occupied_centers())
+
+
+def test_perturbed_runs_on_the_box_room():
+    """The harness itself, on the synthetic box room (seconds): the plain run twice is identical,
+    each perturbation is applied (a jittered or later run differs, and a later start runs fewer
+    frames, anchored at its own first frame's ground truth), thread counts are restored, and a
+    start past the end is refused."""
+    room = box_room_frames(8)
+    threads = numba.get_num_threads()
+    plain, again = perturbed_run(room), perturbed_run(room)
+    np.testing.assert_array_equal(plain.poses, again.poses)
+    np.testing.assert_allclose(plain.poses[0], room[0].gt_pose, atol=1e-12)
+    later = perturbed_run(room, perturbation=Perturbation.later_start(2))
+    assert len(later.poses) == len(room) - 2
+    np.testing.assert_allclose(later.poses[0], room[2].gt_pose, atol=1e-12)
+    jittered = perturbed_run(room, perturbation=Perturbation.jitter(13, sigma=1e-3))
+    assert not np.array_equal(jittered.poses, plain.poses)
+    assert numba.get_num_threads() == threads
+    rows = stability_table(room, perturbations=[Perturbation("two_threads", threads=2)])
+    assert [r["perturbation"] for r in rows] == ["plain", "two_threads"] and rows[0]["ate_m"] == plain.ate
+    assert rows[0]["change"] == 0.0 and abs(rows[1]["change"]) < 0.5 and plain.ate < 0.05
+    with pytest.raises(ValueError, match="skips all 8 frames"):
+        perturbed_run(room, perturbation=Perturbation.later_start(8))
