@@ -386,3 +386,33 @@ def test_default_sequence_is_generated_once_then_cached(monkeypatch, tmp_path, c
     # an interrupted run (no sequence.yaml) counts as missing
     (tmp_path / "cli_bag" / generate.METADATA_FILE).unlink()
     assert not generate.is_current(tmp_path / "cli_bag", 0)
+
+
+def test_simulate_replaces_only_a_simulated_sequence(tmp_path, monkeypatch):
+    """Before: the sequence was written beside ``out`` and moved onto it, so a folder of the
+    user's (or a file) given as ``out`` was deleted. Now only an earlier simulated sequence, an
+    empty folder or a new path is written; anything else is refused before any rendering."""
+    user = tmp_path / "mine"
+    user.mkdir()
+    (user / "important.txt").write_text("precious")
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    link = tmp_path / "link"
+    link.symlink_to(user)
+    monkeypatch.setattr(generate, "Renderer", lambda *a, **k: pytest.fail("rendered before refusing"))
+    for out, words in ((user, "holds no simulated sequence"), (a_file, "is not a folder"), (link, "is not a folder"),
+                       ("", "output path is empty"), ("  ", "output path is empty")):
+        with pytest.raises(InputError, match=words):
+            generate.simulate(out, seed=0, n_frames=2, **TINY)
+        with pytest.raises(InputError, match=words):
+            generate.simulate_default(out=out, seed=0, force=True, progress=False)
+    with pytest.raises(InputError, match="non-negative integer"):
+        generate.simulate(tmp_path / "new", seed=-1, n_frames=2, **TINY)
+    assert (user / "important.txt").read_text() == "precious" and a_file.read_text() == "x"
+    monkeypatch.undo()
+    first = generate.simulate(tmp_path / "sim", seed=0, n_frames=2, **TINY)
+    again = generate.simulate(first, seed=1, n_frames=2, **TINY)   # an earlier simulated sequence: replaced
+    assert generate.read_metadata(again)["seed"] == 1
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert generate.read_metadata(generate.simulate(empty, seed=0, n_frames=2, **TINY))["seed"] == 0

@@ -127,6 +127,30 @@ def read_metadata(bag: str | Path) -> dict | None:
     return data if isinstance(data, dict) else None
 
 
+def checked_output(out) -> Path:
+    """``out`` as the folder :func:`simulate` may write: a new path, an empty folder, or a simulated
+    sequence (its ``sequence.yaml``) that the new one replaces once complete. Anything else there
+    (a file, a link, a recorded bag, a results folder) is refused, not replaced: the sequence is
+    written beside it and moved onto it at the end, which would delete what was there."""
+    if out is None or str(out).strip() == "":
+        raise InputError("the simulated sequence's output path is empty: give a folder, e.g. --out data/sim_seed3")
+    out = Path(out)
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise InputError(f"{out}: exists and is not a folder; a simulated sequence is written to a new folder, or "
+                         "over an earlier simulated one: choose another --out")
+    if out.is_dir() and read_metadata(out) is None and any(out.iterdir()):
+        raise InputError(f"{out}: is a folder that holds no simulated sequence (no {METADATA_FILE}); writing there "
+                         "would replace it and all it holds. Choose a new --out (or remove the folder yourself)")
+    parent = out.absolute().parent
+    while not parent.exists() and parent != parent.parent:  # missing folders are created: check the first that exists
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"{out}: {parent} is not a folder; choose another --out")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{out}: cannot write in {parent} (permission denied); choose another --out")
+    return out
+
+
 def _frame_stream(renderer, trajectory, intrinsics, noise_model, frame_seeds, stats, bar):
     """Yield bag records ``(stamp, points (H,W,3), colors (H,W,3), pose)`` one at a time."""
     rays = intrinsics.ray_directions()  # (H, W, 3), z = 1: point = ray * depth
@@ -175,7 +199,9 @@ def simulate(out, *, seed: int = 0, n_frames: int | None = None, duration: float
         The bag folder path (contains ``surface.npy`` and ``sequence.yaml`` too).
     """
     started = time.perf_counter()
-    out = Path(out)
+    out = checked_output(out)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"seed must be a non-negative integer (the simulator's random seed), got {seed!r}")
     if not (duration > 0 and np.isfinite(duration)):
         raise InputError(f"duration must be a positive number of seconds, got {duration!r}")
     if not (rate > 0 and np.isfinite(rate)):
@@ -281,7 +307,7 @@ def simulate_default(out=None, seed: int = 0, force: bool = False, progress: boo
     ``sequence.yaml`` matches the seed, :data:`DEFAULT_OPTIONS` and the generator
     version. Prints nothing itself (only the progress bar when ``progress``).
     """
-    bag = Path(out) if out is not None else default_sequence_path()
+    bag = checked_output(out) if out is not None else default_sequence_path()
     if force or not is_current(bag, seed):
         simulate(bag, seed=seed, progress=progress, **DEFAULT_OPTIONS)
     return bag
