@@ -16,8 +16,8 @@ from voxslam.core.trajectory import Trajectory
 
 @pytest.fixture()
 def mini_with_empty_frame(tmp_path):
-    folder = _mini_sevenscenes(tmp_path / "seq", n=5)
-    _write_png16(folder / "frame-000002.depth.png", np.zeros((6, 8), np.uint16))
+    folder = _mini_sevenscenes(tmp_path / "seq", n=5, shape=(48, 64))   # enough points to localize
+    _write_png16(folder / "frame-000002.depth.png", np.zeros((48, 64), np.uint16))
     return folder
 
 
@@ -31,6 +31,52 @@ def test_run_keeps_an_empty_frame_with_one_warning_line_or_refuses_it(mini_with_
     assert main(["run", str(mini_with_empty_frame), "--no-plots", "--quiet", "--out", out, "--on-empty", "error"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("voxslam run: error: ") and "frame 2 (frame-000002.depth.png) has no valid points" in err
+
+
+def test_run_refuses_a_sequence_of_which_no_frame_was_localized(tmp_path, capsys):
+    """Before: a range crop (or intrinsics) that left every frame too few points ran to the end
+    and printed an ATE of a trajectory that never moved, exit 0. Now: an error naming the crop,
+    exit 2, and no results folder; with most frames skipped, one warning line."""
+    folder = _mini_sevenscenes(tmp_path / "seq", n=4, shape=(48, 64))
+    config = tmp_path / "near.yaml"
+    config.write_text("sensor:\n  min_range: 0.0\n  max_range: 0.5\n")
+    out = tmp_path / "results"
+    assert main(["run", str(folder), "--no-plots", "--quiet", "--out", str(out), "--config", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert "none of its 4 frames was localized" in err and "0 .. 0.5 m" in err and not out.exists()
+    for name in ("frame-000001.depth.png", "frame-000002.depth.png", "frame-000003.depth.png"):
+        _write_png16(folder / name, np.zeros((48, 64), np.uint16))
+    assert main(["run", str(folder), "--no-plots", "--quiet", "--out", str(out)]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert any("3 of 4 frames were skipped" in line for line in err), err
+
+
+def test_impossible_intrinsics_are_refused_naming_their_source(tmp_path, capsys):
+    """Before: --intrinsics 0,0,0,0 (or a principal point off the image, a negative focal length)
+    ran with every frame skipped or mirrored, and a transposed camera-intrinsics.txt was read as
+    cx = cy = 0."""
+    folder = _mini_sevenscenes(tmp_path / "seq", n=2)
+    for values, words in (("0,0,0,0", "fx=0 fy=0"), ("10,10,500,-300", "outside the 8 x 6 depth image"),
+                          ("-10,10,4,3", "fx=-10"), ("1e-9,1e-9,4,3", "field of view of 180")):
+        assert main(["info", str(folder), f"--intrinsics={values}"]) == 2
+        err = capsys.readouterr().err
+        assert "--intrinsics" in err and words in err, err
+    (folder / "camera-intrinsics.txt").write_text("10 0 0\n0 10 0\n4 3 1\n")
+    assert main(["info", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert "camera-intrinsics.txt is not a camera matrix" in err and "looks transposed" in err
+    (folder / "camera-intrinsics.txt").write_text("10 2 4\n0 10 3\n0 0 1\n")
+    assert main(["info", str(folder)]) == 2
+    assert "skew" in capsys.readouterr().err
+
+
+def test_a_pose_without_its_depth_image_is_reported(tmp_path, capsys):
+    folder = _mini_sevenscenes(tmp_path / "seq", n=4)
+    (folder / "frame-000002.depth.png").unlink()
+    assert main(["info", str(folder)]) == 0
+    captured = capsys.readouterr()
+    assert "1 pose file(s) without a depth image (frame-000002.pose.txt)" in captured.err
+    assert "3 (of 3 depth images" in captured.out
 
 
 def test_info_takes_intrinsics_and_says_so_when_they_are_missing(tmp_path, capsys):

@@ -146,9 +146,11 @@ def test_sevenscenes_colors_optional(sevenscenes_dir):
 
 
 # ------------------------------------------------------------------- 7-Scenes error cases
-def _mini_sevenscenes(folder, n=3, with_intrinsics=True, depth_mm=1500):
+def _mini_sevenscenes(folder, n=3, with_intrinsics=True, depth_mm=1500, shape=(6, 8)):
+    """``n`` frames of a flat wall, ``shape`` (H, W) pixels (6 x 8: too few points to localize; 48 x 64
+    is enough), intrinsics with the 6 x 8 image's field of view."""
     folder.mkdir(parents=True, exist_ok=True)
-    raw = np.full((6, 8), depth_mm, np.uint16)
+    raw = np.full(shape, depth_mm, np.uint16)
     raw[0, 0] = 0
     raw[0, 1] = 65535
     for i in range(n):
@@ -156,7 +158,8 @@ def _mini_sevenscenes(folder, n=3, with_intrinsics=True, depth_mm=1500):
         pose = se3.make_pose(translation=[0.1 * i, 0, 0])
         np.savetxt(folder / f"frame-{i:06d}.pose.txt", pose)
     if with_intrinsics:
-        np.savetxt(folder / "camera-intrinsics.txt", [[10.0, 0, 4.0], [0, 10.0, 3.0], [0, 0, 1]])
+        f = 10.0 * shape[1] / 8
+        np.savetxt(folder / "camera-intrinsics.txt", [[f, 0, shape[1] / 2], [0, f, shape[0] / 2], [0, 0, 1]])
     return folder
 
 

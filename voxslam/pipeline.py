@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -31,13 +32,13 @@ from tqdm.auto import tqdm
 
 from .core import se3
 from .core.config import Config
-from .core.errors import DatasetError, InputError
+from .core.errors import DatasetError, DatasetWarning, InputError
 from .core.frame import Frame
 from .core.trajectory import Trajectory, anchor_to_ground_truth
 from .data.prefetch import read_ahead as read_frames_ahead
 from .data.synthetic import box_room_frames
 from .localization import LocalMapOdometry, Localizer, make_base_localizer
-from .localization.base import FinishResult, StepResult
+from .localization.base import Branch, FinishResult, StepResult
 from .loops import LoopClosingLocalizer, LoopClosureReport
 from .loops.correction import rebuild_map
 from .mapping.known_poses import build_map
@@ -567,6 +568,7 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
             mark = time.perf_counter()
         if not steps:
             raise DatasetError(f"{name}: the dataset yielded no frames")
+        _check_localized(name, steps, config)
         t0 = time.perf_counter()
         finished = session.finish()  # e.g. a final pose-graph optimisation; may correct poses and the map
         wall += time.perf_counter() - t0
@@ -602,6 +604,29 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     if reference is not None:
         result.reference_points = np.asarray(reference, dtype=np.float64)
     return result
+
+
+#: A run warns when more than this fraction of its frames was skipped (too few points to localize).
+MAX_SKIPPED_FRACTION = 0.5
+
+
+def _check_localized(name: str, steps: list[StepResult], config: Config) -> None:
+    """Refuse a run none of whose frames was localized (its trajectory never moved: an ATE of it
+    would be a number about nothing), and warn when most were skipped. Skipped frames are those
+    with too few points after the range crop and downsampling (branch ``"skipped"``)."""
+    skipped = [s for s in steps if s.branch == Branch.SKIPPED]
+    if not skipped or len(skipped) <= MAX_SKIPPED_FRACTION * len(steps):
+        return
+    crop = (f"sensor.min_range .. sensor.max_range = {config.sensor.min_range:g} .. {config.sensor.max_range:g} m")
+    first = skipped[0]
+    why = f"frame {first.index}: {first.message}" if first.message else f"frame {first.index}"
+    if len(skipped) == len(steps):
+        raise DatasetError(f"{name}: none of its {len(steps)} frames was localized, each had too few points after the "
+                           f"range crop ({crop}) and downsampling ({why}); check the configuration's sensor range, "
+                           "the depth's units and the camera intrinsics")
+    warnings.warn(f"{name}: {len(skipped)} of {len(steps)} frames were skipped, too few points after the range crop "
+                  f"({crop}) and downsampling ({why}); their poses are predicted, not measured",
+                  DatasetWarning, stacklevel=3)
 
 
 def _keeps_odometry_cells(localizer) -> bool:

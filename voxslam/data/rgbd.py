@@ -71,7 +71,7 @@ from PIL import Image
 
 from ..core import se3
 from ..core.camera import KINECT_V1, PinholeIntrinsics
-from ..core.errors import DatasetError, EmptyFramesWarning, InputError
+from ..core.errors import DatasetError, DatasetWarning, EmptyFramesWarning, InputError
 from ..core.frame import Frame
 from ..core.trajectory import Trajectory
 from .base import Dataset
@@ -345,12 +345,16 @@ def _pixel_frame(points, pixels, shape, *, index, stamp, gt_pose, color, meta) -
     )
 
 
-def resolve_intrinsics(value, width: int, height: int, source: str) -> PinholeIntrinsics:
+def resolve_intrinsics(value, width: int, height: int, source: str,
+                       origin: str = "the intrinsics (CLI: --intrinsics; Python: intrinsics=)") -> PinholeIntrinsics:
     """Turn an ``intrinsics=`` argument into :class:`PinholeIntrinsics` of a W x H image.
 
     Accepts a ``PinholeIntrinsics`` (its size must match), a 3x3 matrix K, a tuple
     ``(fx, fy, cx, cy)``, or a name from ``'fr1' 'fr2' 'fr3' 'ros' 'kinect'``. ``source``
-    names the dataset in error messages.
+    names the dataset in error messages, ``origin`` where the values came from. Refused (a
+    camera no depth image could come from, whose every point would be misplaced): focal lengths
+    that are not positive, a principal point outside the image, and a K whose last row is not
+    ``0 0 1`` or that has skew (a transposed K is the usual cause).
     """
     if isinstance(value, str):
         key = value.lower()
@@ -372,12 +376,46 @@ def resolve_intrinsics(value, width: int, height: int, source: str) -> PinholeIn
     if arr.shape in ((3, 3), (4,)) and not np.all(np.isfinite(arr)):
         raise DatasetError(f"{source}: intrinsics contain non-finite values: {value!r}")
     if arr.shape == (3, 3):
-        return PinholeIntrinsics.from_matrix(arr, width, height)
+        _check_camera_matrix(arr, source, origin)
+        return _checked(PinholeIntrinsics.from_matrix(arr, width, height), source, origin)
     if arr.shape == (4,):
-        return PinholeIntrinsics(width, height, *map(float, arr))
+        return _checked(PinholeIntrinsics(width, height, *map(float, arr)), source, origin)
     raise DatasetError(f"{source}: intrinsics must be a name ({', '.join(sorted(_NAMED_INTRINSICS))}), four "
                        "numbers fx, fy, cx, cy, a 3x3 matrix or PinholeIntrinsics (CLI: --intrinsics NAME or "
                        f"--intrinsics fx,fy,cx,cy), got {value!r}")
+
+
+#: Widest field of view (deg) accepted for a depth camera's intrinsics (focal lengths that give a
+#: wider one are a wrong number, e.g. in millimetres instead of pixels).
+MAX_FIELD_OF_VIEW_DEG = 170.0
+
+
+def _check_camera_matrix(k: np.ndarray, source: str, origin: str) -> None:
+    if not np.allclose(k[2], [0.0, 0.0, 1.0], atol=1e-9) or abs(k[1, 0]) > 1e-9:
+        transposed = np.allclose(k[:, 2], [0.0, 0.0, 1.0], atol=1e-9) and k[2, 0] > 0 and k[2, 1] > 0
+        raise DatasetError(f"{source}: {origin} is not a camera matrix K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]: "
+                           f"rows {k.tolist()}" + ("; it looks transposed (cx, cy in the last row): write it row by "
+                                                   "row" if transposed else ""))
+    if abs(k[0, 1]) > 1e-9:
+        raise DatasetError(f"{source}: {origin} has skew K[0][1] = {k[0, 1]:g}; voxslam models a pinhole camera "
+                           "without skew (a non-zero value there is usually a misplaced number)")
+
+
+def _checked(intrinsics: PinholeIntrinsics, source: str, origin: str) -> PinholeIntrinsics:
+    i = intrinsics
+    if not (i.fx > 0 and i.fy > 0):
+        raise DatasetError(f"{source}: {origin} gives fx={i.fx:g} fy={i.fy:g}; focal lengths are positive numbers of "
+                           "pixels (the 7-Scenes / TUM Kinect: about 525-585)")
+    fov = np.degrees(2.0 * np.arctan2(np.array([i.width, i.height]) / 2.0, [i.fx, i.fy]))
+    if fov.max() >= MAX_FIELD_OF_VIEW_DEG:
+        raise DatasetError(f"{source}: {origin} gives fx={i.fx:g} fy={i.fy:g}, a field of view of {fov[0]:.0f} x "
+                           f"{fov[1]:.0f} deg on the {i.width} x {i.height} depth image, wider than any depth camera "
+                           "(the 7-Scenes / TUM Kinect: fx about 525-585 at 640 x 480, 57 x 45 deg)")
+    if not (0.0 <= i.cx <= i.width and 0.0 <= i.cy <= i.height):
+        raise DatasetError(f"{source}: {origin} puts the principal point at cx={i.cx:g} cy={i.cy:g}, outside the "
+                           f"{i.width} x {i.height} depth image (it lies near the image centre, e.g. "
+                           f"{i.width / 2:g}, {i.height / 2:g})")
+    return i
 
 
 def _read_pose_matrix(path: Path) -> np.ndarray:
@@ -572,6 +610,13 @@ class SevenScenesDataset(_RgbdFolder):
             missing = self._stem(numbers[poses.index(False)]) + ".pose.txt"
             raise DatasetError(f"{self.folder / missing}: pose file missing while other frames have one; "
                                "restore it or delete the frame's depth image")
+        orphans = sorted(n for n in names if n.endswith(".pose.txt")
+                         and n[: -len(".pose.txt")] + ".depth.png" not in names)
+        if orphans:
+            warnings.warn(f"{self.folder}: {len(orphans)} pose file(s) without a depth image ({', '.join(orphans[:3])}"
+                          f"{', ...' if len(orphans) > 3 else ''}): those frames are not in the sequence (restore "
+                          "their depth.png, or delete the pose files to silence this)", DatasetWarning,
+                          stacklevel=2)
 
         header = png_header(self.folder / (self._stem(numbers[0]) + ".depth.png"))
         self.image_size = (header.width, header.height)
@@ -579,7 +624,10 @@ class SevenScenesDataset(_RgbdFolder):
         if intrinsics is None:
             intrinsics = self._read_intrinsics_file()
             self.intrinsics_source = "camera-intrinsics.txt"
-        self.intrinsics = resolve_intrinsics(intrinsics, header.width, header.height, str(self.folder))
+            self.intrinsics = resolve_intrinsics(intrinsics, header.width, header.height, str(self.folder),
+                                                 origin="camera-intrinsics.txt")
+        else:
+            self.intrinsics = resolve_intrinsics(intrinsics, header.width, header.height, str(self.folder))
 
     # -- file naming ----------------------------------------------------------------------
     def _stem(self, number: int) -> str:
