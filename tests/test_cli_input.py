@@ -3,6 +3,8 @@ warnings print as one line (``voxslam CMD: warning: ...``)."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from _bag_helpers import BagBuilder, pose_at, tiny_cloud
 from test_rgbd import _mini_sevenscenes, _write_png16
 from voxslam import cli
 from voxslam.cli import build_parser, main
+from voxslam.core.config import load_config
 from voxslam.core import se3
 from voxslam.core.trajectory import Trajectory
 
@@ -143,17 +146,26 @@ def test_evaluate_t_offset_and_association_flags(tmp_path, capsys):
     assert "--association stamps (Python: association='stamps')" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("where", ["python", "compiled kernel"])
+@pytest.mark.parametrize("where", ["python", "compiled kernel", "kernel loading from the cache"])
 def test_ctrl_c_is_an_interruption_also_inside_a_compiled_kernel(monkeypatch, tmp_path, capsys, where):
     """Ctrl-C in Python code raises KeyboardInterrupt; inside a numba kernel CPython reports
     it as a SystemError ("returned a result with an exception set") with the interrupt as its
-    cause. Both end in one line and exit status 130, not a traceback; another SystemError is
-    not swallowed."""
+    cause, and while numba unpickles a cached kernel two such errors deep (seen in the first
+    seconds of a run). Each ends in one line and exit status 130, not a traceback; another
+    SystemError is not swallowed."""
     def interrupted(args):
         if where == "python":
             raise KeyboardInterrupt
-        raise SystemError("CPUDispatcher(<function _plane_field_system>) returned a result with an exception set") \
-            from KeyboardInterrupt()
+        kernel = "CPUDispatcher(<function _plane_field_system>) returned a result with an exception set"
+        if where == "compiled kernel":
+            raise SystemError(kernel) from KeyboardInterrupt()
+        try:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt:
+                raise SystemError("<function _numba_unpickle> returned a result with an exception set")
+        except SystemError as unpickle:
+            raise SystemError(kernel) from unpickle
 
     monkeypatch.setattr(cli, "_cmd_info", interrupted)
     assert main(["info", str(tmp_path)]) == 130
@@ -165,3 +177,18 @@ def test_ctrl_c_is_an_interruption_also_inside_a_compiled_kernel(monkeypatch, tm
     monkeypatch.setattr(cli, "_cmd_info", broken)
     with pytest.raises(SystemError, match="a real bug"):
         main(["info", str(tmp_path)])
+
+
+def test_seed_is_kept_in_the_runs_config(tmp_path, capsys):
+    """Before: ``run --seed 7 --noise`` seeded the noise with 7 but wrote ``seed: 0`` in the run's
+    config.yaml, so a run from that file was another run; and ``--seed -1`` was a traceback."""
+    folder = _mini_sevenscenes(tmp_path / "seq", n=3, shape=(48, 64))
+    out = tmp_path / "results"
+    assert main(["run", str(folder), "--no-plots", "--quiet", "--out", str(out), "--seed", "7", "--noise"]) == 0
+    run_dir = (out / "latest").resolve()
+    assert load_config(run_dir / "config.yaml").seed == 7
+    assert json.loads((run_dir / "metrics.json").read_text())["seed"] == 7
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["run", str(folder), "--seed", "-1", "--noise"])
+    assert "argument --seed: must be at least 0, got -1" in capsys.readouterr().err

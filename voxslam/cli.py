@@ -68,6 +68,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     if args.no_loops and hasattr(config, "loop_closure"):
         config = config.with_overrides({"loop_closure.enabled": False}, source="--no-loops")
+    if args.seed is not None:  # the config's seed, so that the run's config.yaml repeats the run
+        config = config.with_overrides({"seed": args.seed}, source="--seed")
     if args.update_map and args.map is None:
         raise VoxslamError("--update-map needs --map PATH (the saved map to keep mapping in)")
     t0 = time.perf_counter()
@@ -87,7 +89,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         all_metrics, folders = {}, []
         reference = None  # the map reference depends on the frames only: compute it once
         for noisy in variants:
-            result = pipeline.run(dataset, config, noise=noisy, seed=args.seed, max_frames=args.max_frames,
+            result = pipeline.run(dataset, config, noise=noisy, max_frames=args.max_frames,
                                   progress=not args.quiet, reference=reference, update_map=args.update_map, **saved)
             result.timings = {"startup": started_s, **result.timings}
             result.timings["load"] = result.timings.get("load", 0.0) + opened_s
@@ -237,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="(re)generate the built-in simulated sequence")
     p.add_argument("--out", default=None, help="output bag folder (default: data/sim_default/bag)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=_counted(0), default=0, help="random seed, >= 0 (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_simulate)
 
@@ -247,7 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, help="YAML config file or shipped name (thesis, default)")
     p.add_argument("--noise", nargs="?", const="on", default="off", choices=("off", "on", "both"),
                    help="apply the configured synthetic noise: --noise (noisy run) or --noise both (clean and noisy)")
-    p.add_argument("--seed", type=int, default=None, help="noise seed (default: the config's seed)")
+    p.add_argument("--seed", type=_counted(0), default=None, help="seed of every random step (the config's seed: noise, sampling), >= 0 (default: the config's)")
     p.add_argument("--out", default="results", help="parent folder of the run folders (default: results/)")
     p.add_argument("--max-frames", type=_counted(1), default=None, help="stop after this many frames")
     p.add_argument("--stride", type=_counted(1), default=None, help="use every n-th frame")
@@ -335,12 +337,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"voxslam {args.command}: interrupted", file=sys.stderr)
         return 130
     except SystemError as exc:
-        # Ctrl-C inside a compiled (numba) kernel surfaces as "returned a result with an
-        # exception set", the KeyboardInterrupt chained to it
-        if isinstance(exc.__cause__, KeyboardInterrupt) or isinstance(exc.__context__, KeyboardInterrupt):
+        # Ctrl-C inside a compiled (numba) kernel, or while numba loads one from its cache,
+        # surfaces as "returned a result with an exception set", the KeyboardInterrupt chained
+        # to it one or more levels down
+        if _interrupted(exc):
             print(f"voxslam {args.command}: interrupted", file=sys.stderr)
             return 130
         raise
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is anywhere in ``exc``'s chain of causes / contexts."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def console_main() -> int:
