@@ -22,7 +22,7 @@ from voxslam.data.rgbd import (
     depth_image_to_frame,
     read_depth_png,
 )
-from voxslam.core.errors import DatasetError, EmptyFramesWarning, VoxslamWarning
+from voxslam.core.errors import DatasetError, DatasetWarning, EmptyFramesWarning, VoxslamWarning
 
 
 def _write_png16(path, raw):
@@ -487,3 +487,24 @@ def test_real_sevenscenes_frames_are_unchanged_and_silent(sevenscenes_dir):
         warnings.simplefilter("error", VoxslamWarning)
         frames = list(data)
     assert len(frames) == 6 and not data.empty_frames and min(len(f) for f in frames) > 100_000
+
+
+def test_tum_repeated_depth_stamps_are_refused(tmp_path):
+    """Before: a repeated line (or stamp) in depth.txt was read as another frame with the same
+    stamp, taking another image's ground truth and writing repeated stamps to the trajectory."""
+    folder = _make_tum(tmp_path / "seq", n=4)
+    lines = (folder / "depth.txt").read_text().splitlines()
+    (folder / "depth.txt").write_text("\n".join(lines + [lines[-1]]) + "\n")
+    with pytest.raises(DatasetError, match=r"depth\.txt: stamp .* does not follow .*remove the repeated lines"):
+        open_dataset(folder, intrinsics=K_TEST)
+
+
+def test_tum_ground_truth_that_pairs_with_no_frame_warns(tmp_path):
+    """Before: a groundtruth.txt on another clock gave a run without any metric, silently."""
+    folder = _make_tum(tmp_path / "seq", n=4)
+    gt = folder / "groundtruth.txt"
+    gt.write_text("\n".join(f"{float(line.split()[0]) + 100.0:.4f} {line.split(' ', 1)[1]}" if line[0] != "#" else line
+                            for line in gt.read_text().splitlines()) + "\n")   # another clock: 100 s later
+    with pytest.warns(DatasetWarning, match=r"groundtruth\.txt: none of its \d+ poses pairs with a depth image"):
+        data = open_dataset(folder, intrinsics=K_TEST)
+    assert data.gt_trajectory() is None

@@ -818,6 +818,13 @@ class TumRgbdDataset(_RgbdFolder):
         depth_stamps, depth_files = _read_file_list(self.folder / "depth.txt")
         if not depth_files:
             raise DatasetError(f"{self.folder / 'depth.txt'}: lists no depth images")
+        repeated = np.flatnonzero(np.diff(depth_stamps) <= 0) if len(depth_stamps) > 1 else []
+        if len(repeated):
+            j = int(repeated[0])
+            raise DatasetError(f"{self.folder / 'depth.txt'}: stamp {depth_stamps[j + 1]:.6f} of {depth_files[j + 1]} "
+                               f"does not follow {depth_stamps[j]:.6f} of {depth_files[j]} ({len(repeated)} such "
+                               "line(s)): each depth image needs its own, later stamp (its ground-truth pose and "
+                               "the trajectory files are looked up by it); remove the repeated lines")
         self.n_depth_images = len(depth_files)
 
         rgb_path = self.folder / "rgb.txt"
@@ -849,6 +856,14 @@ class TumRgbdDataset(_RgbdFolder):
             order = np.argsort(self.groundtruth.stamps, kind="stable")
             self.groundtruth = Trajectory(self.groundtruth.stamps[order], self.groundtruth.poses[order])
         self._gt_poses, self._gt_dt = self._associate_gt()
+        if self.groundtruth is not None and len(self.groundtruth) and len(self) and not any(
+                p is not None for p in self._gt_poses):
+            gt_t = self.groundtruth.stamps
+            warnings.warn(f"{gt_path}: none of its {len(gt_t)} poses pairs with a depth image (both neighbours "
+                          f"within {self.max_time_diff:g} s): it spans {gt_t[0]:.3f} .. {gt_t[-1]:.3f} s, the depth "
+                          f"images {self._stamps[0]:.3f} .. {self._stamps[-1]:.3f} s. The run has no trajectory "
+                          "metrics; is it another recording's ground truth, or on another clock?",
+                          DatasetWarning, stacklevel=2)
 
         header = png_header(self.folder / depth_files[0])
         self.image_size = (header.width, header.height)
