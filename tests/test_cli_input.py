@@ -4,6 +4,10 @@ warnings print as one line (``voxslam CMD: warning: ...``)."""
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -192,3 +196,20 @@ def test_seed_is_kept_in_the_runs_config(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["run", str(folder), "--seed", "-1", "--noise"])
     assert "argument --seed: must be at least 0, got -1" in capsys.readouterr().err
+
+
+def test_sigterm_removes_the_half_written_sequence(tmp_path):
+    """Before: SIGTERM during ``voxslam simulate`` ended the process at once, leaving its hidden
+    temporary bag (about 100 MB) beside the output. Now the command stops with status 143 and
+    its clean-up runs."""
+    out = tmp_path / "sim"
+    proc = subprocess.Popen([sys.executable, "-m", "voxslam.cli", "simulate", "--out", str(out), "--quiet"],
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not any(tmp_path.glob(".sim.writing-*")) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    assert any(tmp_path.glob(".sim.writing-*")), "the simulation never started writing"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143 and err.strip().endswith("voxslam simulate: terminated"), err
+    assert list(tmp_path.iterdir()) == []

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import signal
 import sys
 import time
 import warnings
@@ -333,28 +334,45 @@ def main(argv: list[str] | None = None) -> int:
     except VoxslamError as exc:
         print(f"voxslam {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"voxslam {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except (KeyboardInterrupt, Terminated) as exc:
+        return _stopped(args.command, exc)
     except SystemError as exc:
         # Ctrl-C inside a compiled (numba) kernel, or while numba loads one from its cache,
         # surfaces as "returned a result with an exception set", the KeyboardInterrupt chained
         # to it one or more levels down
-        if _interrupted(exc):
-            print(f"voxslam {args.command}: interrupted", file=sys.stderr)
-            return 130
+        signal_exc = _signal_in_chain(exc)
+        if signal_exc is not None:
+            return _stopped(args.command, signal_exc)
         raise
 
 
-def _interrupted(exc: BaseException) -> bool:
-    """Whether a KeyboardInterrupt is anywhere in ``exc``'s chain of causes / contexts."""
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread by :func:`console_main`'s handler, so that the
+    ``finally`` blocks remove what a command was writing (a simulated bag's temporary folder, a
+    partial results folder) before the process ends with status 143."""
+
+
+def _raise_terminated(signum, frame) -> None:
+    raise Terminated()
+
+
+def _stopped(command: str, exc: BaseException) -> int:
+    """One line and the shell's status for a signal: 130 (Ctrl-C) or 143 (SIGTERM)."""
+    terminated = isinstance(exc, Terminated)
+    print(f"voxslam {command}: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
+    return 143 if terminated else 130
+
+
+def _signal_in_chain(exc: BaseException) -> BaseException | None:
+    """The KeyboardInterrupt or :class:`Terminated` anywhere in ``exc``'s chain of causes /
+    contexts, else ``None``."""
     seen: set[int] = set()
     while exc is not None and id(exc) not in seen:
-        if isinstance(exc, KeyboardInterrupt):
-            return True
+        if isinstance(exc, (KeyboardInterrupt, Terminated)):
+            return exc
         seen.add(id(exc))
         exc = exc.__cause__ or exc.__context__
-    return False
+    return None
 
 
 def console_main() -> int:
@@ -362,7 +380,9 @@ def console_main() -> int:
     :func:`gc.freeze` so that the interpreter's exit skips its final garbage collections over
     the run's millions of objects (0.4 s after a 7-Scenes run, 3 % of a cached run's wall
     time; measured 0.45 -> 0.07 s). Every file is closed by then; the memory goes back with
-    the process. Not in :func:`main`, which tests and notebooks call in a living process."""
+    the process. Not in :func:`main`, which tests and notebooks call in a living process; nor
+    the SIGTERM handler (:class:`Terminated`), which is the process's to set."""
+    signal.signal(signal.SIGTERM, _raise_terminated)
     code = main()
     gc.freeze()
     return code
