@@ -145,6 +145,12 @@ def test_evaluate_t_offset_and_association_flags(tmp_path, capsys):
     assert "20" in capsys.readouterr().out
     assert main(["evaluate", est, ref, "--association", "index"]) == 0
     capsys.readouterr()
+    # Before: a missing file alone said "evaluate needs a reference trajectory file"
+    assert main(["evaluate", str(tmp_path / "missing.txt")]) == 2
+    assert "missing.txt: no such trajectory file or results folder" in capsys.readouterr().err
+    assert main(["evaluate", est]) == 2
+    assert "voxslam evaluate EST REF" in capsys.readouterr().err
+    capsys.readouterr()
     short = _write_tum(tmp_path / "short.txt", np.arange(5) * 0.1)
     assert main(["evaluate", short, ref, "--association", "index"]) == 2
     assert "--association stamps (Python: association='stamps')" in capsys.readouterr().err

@@ -160,7 +160,10 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
                 raise DatasetError(f"{run_dir}: the run has no ground truth (groundtruth_tum.txt); "
                                    "pass a reference file")
     if reference is None:
-        raise TrajectoryError("evaluate needs a reference trajectory file (or a results folder)")
+        if not est_path.exists():
+            raise TrajectoryError(f"{est_path}: no such trajectory file or results folder")
+        raise TrajectoryError(f"{est_path}: a trajectory file is evaluated against a reference one: voxslam "
+                              "evaluate EST REF (or give a results folder, which holds both)")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", TrajectoryOrderWarning)
         est, ref = _read_any(est_path), _read_any(Path(reference))
