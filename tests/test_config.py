@@ -244,3 +244,18 @@ def test_what_dump_yaml_writes_reads_back_the_same(tmp_path):
     cfg = Config().with_overrides({"seed": 8})
     path.write_text(cfg.to_yaml())
     assert load_config(path) == cfg
+
+
+def test_a_section_override_merges_into_the_base_section():
+    """Before: ``{"loop_closure": {"optimize": "online"}}`` replaced the whole section, so the
+    thesis config's ``loop_closure.enabled: false`` silently became the default ``true`` (in
+    sweep grids too)."""
+    thesis = load_config("thesis")
+    assert thesis.loop_closure.enabled is False
+    merged = thesis.with_overrides({"loop_closure": {"optimize": "end"}})
+    assert merged.loop_closure.enabled is False and merged.loop_closure.optimize == "end"
+    assert thesis.with_overrides({"localization": {}}).localization.method == thesis.localization.method
+    for bad, words in (({"loop_closure": None}, "is a config section"), ({1: 5}, "is not a string"),
+                       ([("seed", 1)], "must be a dict")):
+        with pytest.raises(ConfigError, match=words):
+            thesis.with_overrides(bad)

@@ -304,9 +304,17 @@ class Config:
         atomic_write_text(path, self.to_yaml())
 
     def with_overrides(self, overrides: dict[str, Any], source: str = "overrides") -> "Config":
-        """A validated copy with dotted-key overrides, e.g. ``{"keyframe.min_distance": 0.2}``."""
+        """A validated copy with dotted-key overrides, e.g. ``{"keyframe.min_distance": 0.2}``.
+        A section given as a dict (``{"loop_closure": {"optimize": "end"}}``) changes the keys
+        it names and keeps the rest of this config's section."""
+        if not isinstance(overrides, dict):
+            raise ConfigError(f"{source}: overrides must be a dict of dotted keys to values, e.g. "
+                              f"{{'keyframe.min_distance': 0.2}}, got {type(overrides).__name__}")
         nested: dict = self.to_dict()
         for dotted, value in overrides.items():
+            if not isinstance(dotted, str):
+                raise ConfigError(f"{source}: override key {dotted!r} is not a string; keys are dotted names "
+                                  "such as 'keyframe.min_distance'")
             if dotted in MOVED_KEYS:
                 raise _moved_error(source, dotted)
             node = nested
@@ -316,7 +324,14 @@ class Config:
                     raise ConfigError(f"{source}: unknown config section {part!r} in key {dotted!r}; "
                                       f"known sections: {', '.join(_section_names())}")
                 node = node[part]
-            node[parts[-1]] = value
+            if isinstance(node.get(parts[-1]), dict):   # a whole section: merge, do not reset its other keys
+                if not isinstance(value, dict):
+                    raise ConfigError(f"{source}: {dotted!r} is a config section; give its keys as a dict "
+                                      f"({{'{dotted}': {{'key': value}}}}) or as dotted keys ('{dotted}.key'), "
+                                      f"got {value!r}")
+                _merge_section(node[parts[-1]], value)
+            else:
+                node[parts[-1]] = value
         return config_from_dict(nested, source=source)
 
     @staticmethod
@@ -327,6 +342,15 @@ class Config:
             rows.append({"key": key, "default": default, "doc": f.metadata.get("doc", ""),
                          "allowed": _allowed_text(f)})
         return rows
+
+
+def _merge_section(section: dict, values: dict) -> None:
+    """Update ``section`` (nested dicts) with ``values`` in place, recursing into sub-dicts."""
+    for key, value in values.items():
+        if isinstance(section.get(key), dict) and isinstance(value, dict):
+            _merge_section(section[key], value)
+        else:
+            section[key] = value
 
 
 # ------------------------------------------------------------------ moved keys
