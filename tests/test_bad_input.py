@@ -10,13 +10,15 @@ import json
 import os
 import threading
 
+import numpy as np
 import pytest
 
 import voxslam
 from voxslam import pipeline
 from voxslam.cli import main
 from voxslam.core.config import load_config
-from voxslam.core.errors import DatasetWarning, ResultsError
+from voxslam.core.errors import DatasetWarning, InputError, ResultsError
+from voxslam.core.frame import Frame
 from voxslam.validation import results
 
 
@@ -190,3 +192,23 @@ def test_one_unpaired_frame_keeps_every_metric(partly_paired_bag, tmp_path, caps
     assert not (run / "groundtruth_kitti.txt").exists()  # KITTI pairs by line: not written when frames lack one
     saved = json.loads((run / "metrics.json").read_text())
     assert saved["ate_rmse_m"] is not None and saved["frames_without_ground_truth"] == 1
+
+
+def test_a_frame_refuses_8_bit_colours_a_nan_stamp_and_a_transposed_pose():
+    """Before: uint8 colours (0-255) made the default's trajectory about 29x worse, a NaN stamp
+    failed only when the results were written, and a transposed gt_pose gave a wrong ATE."""
+    frame = voxslam.default_dataset(progress=False, limit=2)[1]
+
+    def rebuilt(**changes):
+        args = dict(index=frame.index, stamp=frame.stamp, points=frame.points, colors=frame.colors,
+                    gt_pose=frame.gt_pose)
+        args.update(changes)
+        return Frame(**args)
+
+    for changes, words in ((dict(colors=(frame.colors * 255).astype(np.uint8)), "divide 8-bit colours by 255"),
+                           (dict(colors=frame.colors * 255), "colors must be RGB in"),
+                           (dict(stamp=float("nan")), "stamp must be a finite"),
+                           (dict(gt_pose=frame.gt_pose.T), "looks transposed")):
+        with pytest.raises(InputError, match=words):
+            rebuilt(**changes)
+    assert rebuilt(colors=np.clip(frame.colors * 1.05, 0, 1.05)).colors is not None   # a slight overshoot is kept

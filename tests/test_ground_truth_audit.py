@@ -82,7 +82,7 @@ def test_a_frame_the_crop_leaves_empty_is_not_tested_rather_than_agreed(frames):
 def test_frames_without_ground_truth_or_too_few_frames_are_refused(frames):
     with pytest.raises(InputError, match="no ground-truth pose"):
         audit_ground_truth([frames[0], dataclasses.replace(frames[1], gt_pose=None)])
-    with pytest.raises(InputError, match="finite 4x4"):
+    with pytest.raises(InputError, match="gt_pose is not a rigid"):   # the frame itself refuses it now
         audit_ground_truth([frames[0], dataclasses.replace(frames[1], gt_pose=np.full((4, 4), np.nan))])
     with pytest.raises(InputError, match="at least two frames"):
         audit_ground_truth(frames[:1])

@@ -530,3 +530,17 @@ def test_evaluate_trajectory_bad_association():
     with pytest.raises(MetricsError, match="no matching timestamps"):
         far = Trajectory(ref.stamps + 50.0, ref.poses)
         metrics.evaluate_trajectory(far, ref)
+
+
+def test_poses_that_are_not_rigid_are_refused_by_name():
+    """Before: transposed poses gave ATE 0 (their translations read as zero) and a rotation
+    block scaled by 2 gave 52 % of 'drift' on identical positions, without a word."""
+    poses = np.array([se3.make_pose(se3.rotvec_to_matrix([0, 0, 0.1 * i]), [0.1 * i, 0.02 * i * i, 0.0])
+                      for i in range(20)])
+    with pytest.raises(MetricsError, match="estimate: pose 1 is not a rigid transform.*looks transposed"):
+        metrics.ate(poses.transpose(0, 2, 1), poses)
+    scaled = poses.copy()
+    scaled[:, :3, :3] *= 2.0
+    with pytest.raises(MetricsError, match="reference: pose 0 is not a rigid transform"):
+        metrics.rpe(poses, scaled)
+    assert metrics.ate(poses, poses).rmse < 1e-12

@@ -100,7 +100,8 @@ def test_background_builder_gives_the_same_map_and_raises_worker_errors(sim_dir)
     assert threaded._worker is None  # finish stopped the thread
 
     f = frames[1]
-    bad_pose = Frame(f.index, f.stamp, f.points, f.colors, np.full((4, 4), np.nan), f.pixels, f.image_shape, f.meta)
+    bad_pose = Frame(f.index, f.stamp, f.points, f.colors, f.gt_pose, f.pixels, f.image_shape, f.meta)
+    bad_pose.gt_pose = np.full((4, 4), np.nan)   # set after the frame's own check, which refuses it
     checked = refcache.ReferenceBuilder(cfg, background=True)
     checked.add(frames[0])
     with pytest.raises(InputError, match="not finite"):  # a bad pose is reported by its own add

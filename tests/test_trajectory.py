@@ -113,3 +113,48 @@ def test_evaluate_shuffled_real_estimate_gives_the_sorted_numbers(tmp_path):
     for key in ("ate_rmse_m", "rpe_trans_rmse_m", "path_length_m", "drift_trans_pct"):
         assert mixed[key] == pytest.approx(plain[key], rel=1e-9, nan_ok=True), key
     assert any("not in time order" in w for w in mixed["warnings"])
+
+
+def _moving(n=6):
+    return np.array([se3.make_pose(se3.rotvec_to_matrix([0, 0, 0.1 * i]), [0.1 * i, 0.01 * i * i, 0.0])
+                     for i in range(n)])
+
+
+def test_poses_of_another_shape_are_refused_not_reshaped():
+    """Before: (N, 3, 4) KITTI-style poses or (N, 12) rows were reshaped into fewer,
+    scrambled 4x4 poses."""
+    kitti = _moving(4)[:, :3, :]
+    for bad in (kitti, kitti.reshape(4, 12)):
+        with pytest.raises(TrajectoryError, match="last row 0 0 0 1 appended"):
+            Trajectory.from_poses(bad)
+    with pytest.raises(TrajectoryError, match=r"got shape \(5, 4\)"):
+        Trajectory(np.arange(5.0), np.zeros((5, 4)))
+    assert len(Trajectory.from_poses(np.eye(4))) == 1 and len(Trajectory.from_poses([])) == 0
+
+
+def test_stamps_must_be_finite_and_in_order_and_indexing_stays_in_range():
+    poses = _moving(4)
+    with pytest.raises(TrajectoryError, match="stamp 2 is nan"):
+        Trajectory(np.array([0.0, 1.0, np.nan, 3.0]), poses)
+    with pytest.raises(TrajectoryError, match="go backwards at pose 2"):
+        Trajectory(np.array([0.0, 2.0, 1.0, 3.0]), poses)   # interpolation would bracket the wrong pair
+    t = Trajectory(np.arange(4.0), poses)
+    assert len(t[3]) == 1 and np.array_equal(t[-1].poses, t[3].poses)
+    with pytest.raises(IndexError):
+        t[4]
+
+
+def test_writers_refuse_what_the_readers_refuse_and_keep_the_old_file(tmp_path):
+    """Before: NaN or non-rigid poses were written over an existing file, which read_tum then
+    refused (NaN) or read back as other poses (a scaled rotation)."""
+    target = tmp_path / "est.txt"
+    target.write_text("0 0 0 0 0 0 0 1\n")
+    nan = _moving(4)
+    nan[2, 0, 3] = np.nan
+    scaled = _moving(4)
+    scaled[1, :3, :3] *= 2.0
+    for poses, words in ((nan, "pose 2 holds NaN"), (scaled, "pose 1 is not a rigid")):
+        for write in ("write_tum", "write_kitti"):
+            with pytest.raises(TrajectoryError, match=words):
+                getattr(Trajectory(np.arange(4.0), poses), write)(target)
+    assert target.read_text() == "0 0 0 0 0 0 0 1\n"

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import se3
 from .errors import InputError
 
 __all__ = ["Frame"]
@@ -48,11 +49,22 @@ class Frame:
                 raise InputError(
                     f"frame {self.index}: colors shape {col.shape} does not match points {pts.shape}"
                 )
+            if np.asarray(self.colors).dtype.kind in "iub" or _outside_unit_range(col):
+                raise InputError(f"frame {self.index}: colors must be RGB in [0, 1] (float), got "
+                                 f"{np.asarray(self.colors).dtype} values up to {np.nanmax(col) if col.size else 0:g}; "
+                                 "divide 8-bit colours by 255")
             self.colors = col
+        if not np.isfinite(self.stamp):
+            raise InputError(f"frame {self.index}: stamp must be a finite number of seconds, got {self.stamp!r}")
         if self.gt_pose is not None:
             pose = np.asarray(self.gt_pose, dtype=np.float64)
             if pose.shape != (4, 4):
                 raise InputError(f"frame {self.index}: gt_pose must be 4x4, got {pose.shape}")
+            if not np.isfinite(pose).all() or se3.first_non_rigid(pose, rotation_tol=1e-4) is not None:
+                transposed = np.abs(pose[3, :3]).max() > 0 and np.abs(pose[:3, 3]).max() == 0
+                raise InputError(f"frame {self.index}: gt_pose is not a rigid world_T_sensor transform "
+                                 f"[[R, t], [0, 0, 0, 1]] (R orthonormal, det +1): {np.round(pose, 6).tolist()}"
+                                 + ("; it looks transposed" if transposed else ""))
             self.gt_pose = pose
 
     def __len__(self) -> int:
@@ -62,3 +74,12 @@ class Frame:
         extras = ", colors" if self.colors is not None else ""
         extras += ", gt_pose" if self.gt_pose is not None else ""
         return f"Frame(index={self.index}, stamp={self.stamp:.3f}, points={len(self.points)}{extras})"
+
+
+def _outside_unit_range(colors: np.ndarray) -> bool:
+    """Whether a sample of ``colors`` (every 97th value: 8-bit colours fail on almost every
+    one) lies clearly outside [0, 1] (above 1.5 or below -0.5: a texture or noise that overshoots
+    a little is not refused; NaN ignored)."""
+    sample = colors.reshape(-1)[::97]
+    sample = sample[np.isfinite(sample)]
+    return bool(len(sample) and (sample.max() > 1.5 or sample.min() < -0.5))

@@ -166,6 +166,19 @@ def slerp_rotation(rot_a: np.ndarray, rot_b: np.ndarray, alpha: np.ndarray | flo
     return rot_a @ rotvec_to_matrix(matrix_to_rotvec(delta) * alpha[..., None])
 
 
+def first_non_rigid(poses: np.ndarray, rotation_tol: float = 1e-6, row_tol: float = 1e-9) -> int | None:
+    """Index of the first of (K, 4, 4) ``poses`` that is not a rigid transform, else ``None``:
+    its rotation block must be orthonormal (``|R^T R - I|`` at most ``rotation_tol``) with
+    determinant +1, and its last row ``(0, 0, 0, 1)`` to ``row_tol``. A transposed pose (the
+    translation in the last row) fails the last test."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    rot = poses[:, :3, :3]
+    bad = ((np.abs(np.einsum("kij,kil->kjl", rot, rot) - np.eye(3)).reshape(len(poses), -1).max(axis=1) > rotation_tol)
+           | ~(np.linalg.det(rot) > 0) | (np.abs(poses[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > row_tol))
+    hits = np.flatnonzero(bad)
+    return int(hits[0]) if len(hits) else None
+
+
 def orthonormalize(rotation: np.ndarray) -> np.ndarray:
     """Closest rotation matrix (SVD projection), det = +1."""
     u, _, vt = np.linalg.svd(np.asarray(rotation, dtype=np.float64))

@@ -42,11 +42,19 @@ class Trajectory:
 
     def __post_init__(self) -> None:
         self.stamps = np.asarray(self.stamps, dtype=np.float64).reshape(-1)
-        self.poses = np.asarray(self.poses, dtype=np.float64).reshape(-1, 4, 4)
+        self.poses = _pose_stack(self.poses)
         if len(self.stamps) != len(self.poses):
             raise TrajectoryError(
                 f"trajectory has {len(self.stamps)} stamps but {len(self.poses)} poses"
             )
+        if not np.isfinite(self.stamps).all():
+            bad = int(np.flatnonzero(~np.isfinite(self.stamps))[0])
+            raise TrajectoryError(f"trajectory stamp {bad} is {self.stamps[bad]}: stamps are finite seconds")
+        if len(self.stamps) > 1 and np.any(np.diff(self.stamps) < 0):
+            bad = int(np.flatnonzero(np.diff(self.stamps) < 0)[0])
+            raise TrajectoryError(f"trajectory stamps go backwards at pose {bad + 1} ({self.stamps[bad]:.6f} -> "
+                                  f"{self.stamps[bad + 1]:.6f} s): a trajectory's stamps are non-decreasing; sort "
+                                  "the poses by time first (Trajectory.read_tum sorts a file's lines)")
 
     # ------------------------------------------------------------------ basics
     def __len__(self) -> int:
@@ -54,7 +62,10 @@ class Trajectory:
 
     def __getitem__(self, item) -> "Trajectory":
         if isinstance(item, (int, np.integer)):
-            item = slice(int(item), int(item) + 1 or None)
+            index = int(item) + len(self) if item < 0 else int(item)
+            if not 0 <= index < len(self):
+                raise IndexError(f"pose {int(item)} of a trajectory of {len(self)}")
+            item = slice(index, index + 1)
         return Trajectory(self.stamps[item], self.poses[item])
 
     @property
@@ -80,7 +91,7 @@ class Trajectory:
     @classmethod
     def from_poses(cls, poses, stamps=None) -> "Trajectory":
         """Build from a list/array of 4x4 poses; stamps default to 0, 1, 2, ..."""
-        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+        poses = _pose_stack(poses)
         if stamps is None:
             stamps = np.arange(len(poses), dtype=np.float64)
         return cls(np.asarray(stamps, dtype=np.float64), poses)
@@ -160,8 +171,19 @@ class Trajectory:
         return "\n".join(lines) + ("\n" if lines else "")
 
     def write_tum(self, path: str | Path) -> None:
-        """Write in TUM format (atomically)."""
+        """Write in TUM format (atomically); refuses, before touching ``path``, poses that
+        :meth:`read_tum` would refuse (non-finite) or could not give back (not rigid)."""
+        self._check_writable(path)
         atomic_write_text(path, self.to_tum_string())
+
+    def _check_writable(self, path) -> None:
+        if not np.isfinite(self.poses).all():
+            bad = int(np.flatnonzero(~np.isfinite(self.poses.reshape(len(self), -1)).all(axis=1))[0])
+            raise TrajectoryError(f"{path}: not written: pose {bad} holds NaN or infinite values")
+        bad = se3.first_non_rigid(self.poses, rotation_tol=1e-4)
+        if bad is not None:
+            raise TrajectoryError(f"{path}: not written: pose {bad} is not a rigid transform (orthonormal rotation, "
+                                  f"det +1, last row 0 0 0 1): {np.round(self.poses[bad], 6).tolist()}")
 
     # ---------------------------------------------------------------- KITTI I/O
     @classmethod
@@ -186,7 +208,9 @@ class Trajectory:
         return "\n".join(lines) + ("\n" if lines else "")
 
     def write_kitti(self, path: str | Path) -> None:
-        """Write in KITTI format (atomically); stamps are not stored."""
+        """Write in KITTI format (atomically); stamps are not stored. Refuses what
+        :meth:`write_tum` refuses."""
+        self._check_writable(path)
         atomic_write_text(path, self.to_kitti_string())
 
     @classmethod
@@ -239,3 +263,18 @@ def anchor_to_ground_truth(estimate: Trajectory, ground_truth: Trajectory) -> np
     alignment (Umeyama, see :mod:`voxslam.validation.metrics`).
     """
     return ground_truth.poses[0] @ se3.inverse(estimate.poses[0])
+
+
+def _pose_stack(poses) -> np.ndarray:
+    """(N, 4, 4) float64 from (N, 4, 4), one (4, 4) pose or an empty sequence; any other shape is
+    refused (reshaping it would scramble the numbers into other poses)."""
+    arr = np.asarray(poses, dtype=np.float64)
+    if arr.size == 0:
+        return arr.reshape(0, 4, 4)
+    if arr.shape == (4, 4):
+        return arr[None]
+    if arr.ndim != 3 or arr.shape[1:] != (4, 4):
+        hint = (": 3x4 (KITTI) poses need their last row 0 0 0 1 appended (Trajectory.read_kitti reads such a file)"
+                if arr.shape[-2:] == (3, 4) or (arr.ndim == 2 and arr.shape[1] == 12) else "")
+        raise TrajectoryError(f"poses must be (N, 4, 4) world_T_sensor matrices, got shape {arr.shape}{hint}")
+    return arr

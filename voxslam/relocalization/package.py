@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core import se3
 from ..core.errors import InputError, MapError, VoxslamWarning
 from ..core.fileio import atomic_write, read_npz
 from ..localization.odometry.local_map import GRID_EXTENT_CELLS
@@ -221,9 +222,7 @@ def _entry(arrays: dict, name: str, path: Path, dtype_kind: str, ndim: int) -> n
 
 def _rigid(poses: np.ndarray) -> bool:
     """(K, 4, 4) all rotations orthonormal with determinant +1 and last rows (0, 0, 0, 1)."""
-    rot = poses[:, :3, :3]
-    return bool(np.abs(np.einsum("kij,kil->kjl", rot, rot) - np.eye(3)).max() <= 1e-6 and np.all(np.linalg.det(rot) > 0)
-                and np.abs(poses[:, 3] - [0, 0, 0, 1]).max() <= 1e-9)
+    return se3.first_non_rigid(poses) is None
 
 
 def _reach(poses: np.ndarray, clouds: list[np.ndarray]) -> float:

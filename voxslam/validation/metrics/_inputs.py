@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...core import se3
 from ...core.errors import MetricsError
 from ...core.trajectory import Trajectory
 
 __all__ = ["as_poses", "as_positions", "as_points", "check_same_length", "check_align"]
 
 ALIGN_MODES = ("se3", "sim3", "none")
+#: Largest |R^T R - I| of a pose's rotation (files written with 5-6 decimals stay far below it).
+RIGID_ROTATION_TOL = 1e-4
+#: Largest deviation of a pose's last row from (0, 0, 0, 1).
+RIGID_ROW_TOL = 1e-9
 
 
 def _first_bad(values: np.ndarray) -> int:
@@ -35,6 +40,13 @@ def as_poses(value, name: str) -> np.ndarray:
             f"{name}: pose {_first_bad(poses)} holds NaN or infinite values; "
             "drop or repair non-finite poses before computing metrics"
         )
+    bad = se3.first_non_rigid(poses, rotation_tol=RIGID_ROTATION_TOL, row_tol=RIGID_ROW_TOL)
+    if bad is not None:
+        hint = ("; it looks transposed (the translation in its last row): give world_T_sensor as "
+                "[[R, t], [0, 0, 0, 1]]" if np.abs(poses[bad, :3, 3]).max() <= RIGID_ROW_TOL
+                and np.abs(poses[bad, 3, :3]).max() > RIGID_ROW_TOL else "")
+        raise MetricsError(f"{name}: pose {bad} is not a rigid transform (orthonormal rotation with determinant "
+                           f"+1, last row 0 0 0 1): {np.round(poses[bad], 6).tolist()}{hint}")
     return poses
 
 
