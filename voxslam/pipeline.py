@@ -31,7 +31,7 @@ from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from .core import se3
-from .core.config import Config
+from .core.config import Config, load_config
 from .core.errors import DatasetError, DatasetWarning, InputError
 from .core.frame import Frame
 from .core.trajectory import Trajectory, anchor_to_ground_truth
@@ -330,10 +330,20 @@ def make_localizer(config: Config | None = None) -> Localizer:
 
 
 def _limited(frames: Iterable[Frame], max_frames: int | None):
-    """The first ``max_frames`` frames (all with ``None``), without reading one more."""
+    """The first ``max_frames`` frames (all with ``None``), without reading one more; each a
+    :class:`Frame`, their stamps never going backwards (a trajectory's order)."""
     if max_frames is not None and max_frames <= 0:
         return
+    previous = None
     for i, frame in enumerate(frames):
+        if not isinstance(frame, Frame):
+            raise InputError(f"run(): item {i} of the dataset is a {type(frame).__name__}, not a voxslam Frame "
+                             "(voxslam.Frame(index, stamp, points, ...), or open a recording with voxslam.open_dataset)")
+        if previous is not None and frame.stamp < previous.stamp:
+            raise DatasetError(f"frame {frame.index} (stamp {frame.stamp:.6f} s) comes after frame {previous.index} "
+                               f"(stamp {previous.stamp:.6f} s): a sequence's stamps never go backwards; sort the "
+                               "frames by time")
+        previous = frame
         yield frame
         if max_frames is not None and i + 1 >= max_frames:
             return
@@ -479,7 +489,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
 
 def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference,
          map_package, voxel_map, update_map, read_ahead) -> Result:
-    config = config or Config()
+    config = _checked_run_arguments(config, seed, max_frames)
     compile_s = map_open_s = 0.0
     if isinstance(map_package, (str, Path)):   # a results folder or a package file, as `voxslam run --map` takes
         saved = open_saved_map(map_package, config, update_map=update_map, with_voxel_map=voxel_map is None)
@@ -604,6 +614,23 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     if reference is not None:
         result.reference_points = np.asarray(reference, dtype=np.float64)
     return result
+
+
+def _checked_run_arguments(config, seed, max_frames) -> Config:
+    """``run()``'s configuration (a :class:`Config`, a shipped name or a YAML path, as ``--config``
+    takes; ``None``: the default), with ``seed`` and ``max_frames`` checked by name."""
+    if config is None:
+        config = Config()
+    elif isinstance(config, (str, Path)):
+        config = load_config(config)
+    elif not isinstance(config, Config):
+        raise InputError(f"run(): config must be a Config, a shipped name ('default', 'thesis') or a YAML path, "
+                         f"got {type(config).__name__}")
+    for name, value, lowest in (("seed", config.seed if seed is None else seed, 0), ("max_frames", max_frames, 1)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer))
+                                  or value < lowest):
+            raise InputError(f"run(): {name} must be a whole number >= {lowest} (or None), got {value!r}")
+    return config
 
 
 #: A run warns when more than this fraction of its frames was skipped (too few points to localize).
