@@ -259,3 +259,11 @@ def test_a_section_override_merges_into_the_base_section():
                        ([("seed", 1)], "must be a dict")):
         with pytest.raises(ConfigError, match=words):
             thesis.with_overrides(bad)
+
+
+def test_load_config_names_what_it_takes():
+    with pytest.raises(ConfigError, match="takes a YAML path or a shipped name.*got int"):
+        load_config(5)
+    with pytest.raises(ConfigError, match="for a dict use config_from_dict"):
+        load_config({"seed": 1})
+    assert load_config(Config()) == Config()

@@ -544,3 +544,15 @@ def test_poses_that_are_not_rigid_are_refused_by_name():
     with pytest.raises(MetricsError, match="reference: pose 0 is not a rigid transform"):
         metrics.rpe(poses, scaled)
     assert metrics.ate(poses, poses).rmse < 1e-12
+
+
+def test_bad_distances_and_alignment_arguments_are_refused():
+    eye = np.tile(np.eye(4), (5, 1, 1))
+    with pytest.raises(MetricsError, match="est_to_ref: distance 1 is nan"):
+        metrics.fscore_from_distances(np.r_[0.01, np.nan], np.r_[0.01], 0.05)
+    with pytest.raises(MetricsError, match="ref_to_est: distance 0 is -0.01"):
+        metrics.fscore_from_distances(np.r_[0.01], np.r_[-0.01], 0.05)
+    with pytest.raises(MetricsError, match="n_align must be a positive whole number"):
+        metrics.ate(eye, eye, n_align=2.5)
+    with pytest.raises(MetricsError, match=r"rel_tol must be a fraction of delta in \(0, 1\]"):
+        metrics.rpe(eye, eye, delta=0.1, unit="m", rel_tol=-1)

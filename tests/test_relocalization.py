@@ -720,3 +720,15 @@ def test_sevenscenes_random_cold_starts(sevenscenes_map):
         m = result.metrics()
         assert m["first_fix_frame"] is not None and m["first_fix_frame"] <= 15, start
         _check_fixes(m)
+
+
+def test_save_package_refuses_poses_load_package_would_refuse(tmp_path):
+    """Before: a package built in memory with non-rigid poses was written, and its own loader then
+    called the file corrupted."""
+    package = _small_package()
+    package.poses = np.asarray(package.poses).copy()
+    package.poses[0, :3, :3] *= 2.0
+    target = tmp_path / PACKAGE_FILE
+    with pytest.raises(MapError, match="not written: the package's keyframe poses must be finite rigid"):
+        save_package(package, target)
+    assert not target.exists()

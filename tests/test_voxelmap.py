@@ -557,3 +557,12 @@ def test_scan_cells_then_apply_equals_insert_on_real_7scenes_frames(sevenscenes_
         pts = transform_points(frame.gt_pose, frame.points)
         assert b.apply_cells(b.scan_cells(pts, frame.gt_pose[:3, 3])) == a.insert(pts, frame.gt_pose[:3, 3])
     _assert_same_maps(a, b)
+
+
+def test_a_query_far_outside_the_addressable_range_is_unknown():
+    """Before: a point ~1e18 m away overflowed int64 in the lookup and read as a free cell."""
+    m = VoxelMap(0.05)
+    m.insert(np.array([[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]), np.zeros(3))
+    q = np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [1e18, 0.0, 0.0], [-1e19, 0.0, 0.0], [0.0, 3e5, 0.0]])
+    assert m.state(q).tolist() == [1, 0, -1, -1, -1]
+    assert np.isnan(m.log_odds(q)[2:]).all() and np.isnan(m.probability(q)[2:]).all()

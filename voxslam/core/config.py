@@ -617,6 +617,12 @@ def load_config(path_or_name: str | Path | None = None) -> Config:
     """
     if path_or_name is None:
         return Config()
+    if isinstance(path_or_name, Config):
+        return path_or_name
+    if not isinstance(path_or_name, (str, Path)):
+        raise ConfigError(f"load_config() takes a YAML path or a shipped name ('default', 'thesis'), got "
+                          f"{type(path_or_name).__name__}" + ("; for a dict use config_from_dict() or "
+                                                             "Config().with_overrides()" if isinstance(path_or_name, dict) else ""))
     path = Path(path_or_name)
     if path.suffix in (".yaml", ".yml") and not path.exists() and (CONFIG_DIR / path.name).is_file() \
             and path.parent == Path("."):

@@ -172,6 +172,8 @@ def first_non_rigid(poses: np.ndarray, rotation_tol: float = 1e-6, row_tol: floa
     determinant +1, and its last row ``(0, 0, 0, 1)`` to ``row_tol``. A transposed pose (the
     translation in the last row) fails the last test."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    if len(poses) == 0:
+        return None
     rot = poses[:, :3, :3]
     bad = ((np.abs(np.einsum("kij,kil->kjl", rot, rot) - np.eye(3)).reshape(len(poses), -1).max(axis=1) > rotation_tol)
            | ~(np.linalg.det(rot) > 0) | (np.abs(poses[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > row_tol))

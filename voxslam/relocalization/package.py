@@ -163,6 +163,10 @@ def package_sizes(config) -> tuple[float, float]:
 def save_package(package: MapPackage, path) -> Path:
     """Write ``package`` to ``path`` atomically (an existing file is replaced only on success)."""
     path = Path(path)
+    poses = np.asarray(package.poses, np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or not np.isfinite(poses).all() or not _rigid(poses):
+        raise MapError(f"{path}: not written: the package's keyframe poses must be finite rigid (K, 4, 4) "
+                       "map_T_sensor transforms (load_package would refuse the file)")
     sizes = np.array([len(c) for c in package.clouds], dtype=np.int64)
     points = (np.concatenate(package.clouds) if len(package.clouds) else np.zeros((0, 3))).astype(np.float32)
     luma = (np.concatenate(package.luma).astype(np.float32) if package.luma is not None and len(package.luma)

@@ -507,12 +507,14 @@ def lookup(points, inv, tkeys, tvals, shift, values, flags, out_known, out_value
     b = np.int64(-1)
     lim = CELL_LIMIT - 1
     for i in range(points.shape[0]):
-        g0, g1, g2 = math.floor(points[i, 0] * inv), math.floor(points[i, 1] * inv), math.floor(points[i, 2] * inv)
-        if not (abs(g0) < lim and abs(g1) < lim and abs(g2) < lim):
+        v0, v1, v2 = points[i, 0] * inv, points[i, 1] * inv, points[i, 2] * inv
+        # range test on the floats: math.floor of a huge value overflows int64 (and wrapped to a
+        # negative key that passed, so a point ~1e18 m away read as a free cell)
+        if not (abs(v0) < lim and abs(v1) < lim and abs(v2) < lim):
             out_known[i] = False
             out_value[i] = 0.0
             continue
-        x, y, z = np.int64(g0), np.int64(g1), np.int64(g2)
+        x, y, z = np.int64(math.floor(v0)), np.int64(math.floor(v1)), np.int64(math.floor(v2))
         key = pack_block(x >> LEAF_BITS, y >> LEAF_BITS, z >> LEAF_BITS)
         if key != last_key:
             last_key = key

@@ -129,8 +129,8 @@ def _align(est_pos: np.ndarray, ref_pos: np.ndarray, mode: str, n_align: int | N
         return np.eye(3), np.zeros(3), 1.0
     src, dst = est_pos, ref_pos
     if n_align is not None:
-        if n_align < 1:
-            raise MetricsError(f"n_align must be a positive number of poses, got {n_align}")
+        if isinstance(n_align, bool) or not isinstance(n_align, (int, np.integer)) or n_align < 1:
+            raise MetricsError(f"n_align must be a positive whole number of poses, got {n_align!r}")
         src, dst = est_pos[:n_align], ref_pos[:n_align]
     return umeyama_alignment(src, dst, with_scale=(mode == "sim3"))
 
@@ -216,6 +216,8 @@ def rpe_pairs(poses, delta: float = 1, unit: str = "frames", all_pairs: bool = F
         return np.stack([ids[:-1], ids[1:]], axis=1).astype(np.intp)
     if not delta > 0:
         raise MetricsError(f"RPE delta in metres must be > 0, got {delta}")
+    if not (np.isfinite(rel_tol) and 0 < rel_tol <= 1):
+        raise MetricsError(f"rel_tol must be a fraction of delta in (0, 1], got {rel_tol!r}")
     if all_pairs:
         dist = accumulated_distances(pos)
         tol = delta * rel_tol
