@@ -217,7 +217,7 @@ def test_a_frame_refuses_8_bit_colours_a_nan_stamp_and_a_transposed_pose():
 def test_run_arguments_are_checked_by_name():
     """Before: seed=-1 failed deep in numpy, seed=1.7 ran as 1, max_frames=0 blamed the dataset,
     config='thesis' was an AttributeError, a list of arrays an AttributeError, and frames whose
-    stamps went backwards ran (their trajectory interpolated the wrong pairs)."""
+    stamps go backwards ran without a word (a trajectory file evaluated by time mis-associates)."""
     frames = list(voxslam.default_dataset(progress=False, limit=6))
     run = lambda data=frames, **kw: pipeline.run(data, with_reference=False, progress=False, **kw)  # noqa: E731
     for kw, words in ((dict(seed=-1, noise=True), "seed must be a whole number >= 0"),
@@ -230,6 +230,6 @@ def test_run_arguments_are_checked_by_name():
     with pytest.raises(InputError, match="item 0 of the dataset is a ndarray, not a voxslam Frame"):
         run([f.points for f in frames])
     backwards = frames[:3] + [frames[1]] + frames[4:]
-    with pytest.raises(voxslam.core.errors.DatasetError, match="stamps never go backwards"):
-        run(backwards)
+    with pytest.warns(DatasetWarning, match="the stamps go backwards"):
+        assert run(backwards).frames == len(backwards)
     assert run(frames, config="thesis").config.localization.method == "thesis"

@@ -136,9 +136,11 @@ def test_stamps_must_be_finite_and_in_order_and_indexing_stays_in_range():
     poses = _moving(4)
     with pytest.raises(TrajectoryError, match="stamp 2 is nan"):
         Trajectory(np.array([0.0, 1.0, np.nan, 3.0]), poses)
-    with pytest.raises(TrajectoryError, match="go backwards at pose 2"):
-        Trajectory(np.array([0.0, 2.0, 1.0, 3.0]), poses)   # interpolation would bracket the wrong pair
+    with pytest.raises(TrajectoryError, match="go backwards at pose 2"):   # it bracketed the wrong pair
+        Trajectory(np.array([0.0, 2.0, 1.0, 3.0]), poses).interpolate([1.5])
     t = Trajectory(np.arange(4.0), poses)
+    with pytest.raises(TrajectoryError, match="non-finite stamp"):
+        t.interpolate([np.nan])
     assert len(t[3]) == 1 and np.array_equal(t[-1].poses, t[3].poses)
     with pytest.raises(IndexError):
         t[4]

@@ -331,18 +331,21 @@ def make_localizer(config: Config | None = None) -> Localizer:
 
 def _limited(frames: Iterable[Frame], max_frames: int | None):
     """The first ``max_frames`` frames (all with ``None``), without reading one more; each a
-    :class:`Frame`, their stamps never going backwards (a trajectory's order)."""
+    :class:`Frame` (a warning, once, when their stamps go backwards)."""
     if max_frames is not None and max_frames <= 0:
         return
-    previous = None
+    previous, warned = None, False
     for i, frame in enumerate(frames):
         if not isinstance(frame, Frame):
             raise InputError(f"run(): item {i} of the dataset is a {type(frame).__name__}, not a voxslam Frame "
                              "(voxslam.Frame(index, stamp, points, ...), or open a recording with voxslam.open_dataset)")
-        if previous is not None and frame.stamp < previous.stamp:
-            raise DatasetError(f"frame {frame.index} (stamp {frame.stamp:.6f} s) comes after frame {previous.index} "
-                               f"(stamp {previous.stamp:.6f} s): a sequence's stamps never go backwards; sort the "
-                               "frames by time")
+        if previous is not None and frame.stamp < previous.stamp and not warned:
+            warnings.warn(f"frame {frame.index} (stamp {frame.stamp:.6f} s) comes after frame {previous.index} "
+                          f"(stamp {previous.stamp:.6f} s): the stamps go backwards. The run keeps the frames' "
+                          "order and its metrics pair frames by index, but a trajectory file evaluated by time "
+                          "(voxslam evaluate, evo) will be mis-associated; fix the stamps or sort the frames",
+                          DatasetWarning, stacklevel=3)
+            warned = True
         previous = frame
         yield frame
         if max_frames is not None and i + 1 >= max_frames:

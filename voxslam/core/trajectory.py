@@ -33,7 +33,7 @@ class Trajectory:
     """A sequence of timed poses.
 
     Attributes:
-        stamps: (N,) float64 seconds, non-decreasing.
+        stamps: (N,) float64 seconds, finite; non-decreasing for :meth:`interpolate`.
         poses: (N, 4, 4) float64 ``world_T_sensor``.
     """
 
@@ -50,11 +50,6 @@ class Trajectory:
         if not np.isfinite(self.stamps).all():
             bad = int(np.flatnonzero(~np.isfinite(self.stamps))[0])
             raise TrajectoryError(f"trajectory stamp {bad} is {self.stamps[bad]}: stamps are finite seconds")
-        if len(self.stamps) > 1 and np.any(np.diff(self.stamps) < 0):
-            bad = int(np.flatnonzero(np.diff(self.stamps) < 0)[0])
-            raise TrajectoryError(f"trajectory stamps go backwards at pose {bad + 1} ({self.stamps[bad]:.6f} -> "
-                                  f"{self.stamps[bad + 1]:.6f} s): a trajectory's stamps are non-decreasing; sort "
-                                  "the poses by time first (Trajectory.read_tum sorts a file's lines)")
 
     # ------------------------------------------------------------------ basics
     def __len__(self) -> int:
@@ -110,6 +105,13 @@ class Trajectory:
         query = np.asarray(stamps, dtype=np.float64).reshape(-1)
         if len(self) == 0:
             raise TrajectoryError("cannot interpolate an empty trajectory")
+        if len(self) > 1 and np.any(np.diff(self.stamps) < 0):
+            bad = int(np.flatnonzero(np.diff(self.stamps) < 0)[0])
+            raise TrajectoryError(f"cannot interpolate: the trajectory's stamps go backwards at pose {bad + 1} "
+                                  f"({self.stamps[bad]:.6f} -> {self.stamps[bad + 1]:.6f} s); sort the poses by "
+                                  "time first (Trajectory.read_tum sorts a file's lines)")
+        if not np.isfinite(query).all():
+            raise TrajectoryError("cannot interpolate at a non-finite stamp")
         lo, hi = self.stamps[0], self.stamps[-1]
         outside = (query < lo - 1e-9) | (query > hi + 1e-9)
         if np.any(outside) and not extrapolate:
