@@ -233,3 +233,9 @@ def test_run_arguments_are_checked_by_name():
     with pytest.warns(DatasetWarning, match="the stamps go backwards"):
         assert run(backwards).frames == len(backwards)
     assert run(frames, config="thesis").config.localization.method == "thesis"
+
+
+def test_default_dataset_names_an_option_it_does_not_take():
+    """Before: ``default_dataset(intrinsics=...)`` was a TypeError from BagDataset.__init__."""
+    with pytest.raises(voxslam.core.errors.DatasetError, match=r"--intrinsics \(intrinsics=\) does not apply"):
+        voxslam.default_dataset(intrinsics="kinect")

@@ -732,3 +732,14 @@ def test_save_package_refuses_poses_load_package_would_refuse(tmp_path):
     with pytest.raises(MapError, match="not written: the package's keyframe poses must be finite rigid"):
         save_package(package, target)
     assert not target.exists()
+
+
+def test_map_localizer_refuses_a_package_with_bad_poses_in_memory():
+    """Before: NaN (or transposed) keyframe poses built in memory gave a run that never fixed,
+    with NaN metrics and no word about the package."""
+    package = _small_package()
+    package.poses = np.asarray(package.poses).copy()
+    package.poses[0] = np.nan
+    with pytest.raises(MapError, match="keyframe poses must be finite rigid"):
+        MapLocalizer(package, Config())
+    assert MapLocalizer(_small_package(), "default").config == Config()

@@ -91,7 +91,9 @@ def _is_simulated(path: Path) -> bool:
 
 def default_dataset(seed: int = 0, **options) -> Dataset:
     """The built-in simulated sequence, simulating it first if it is not cached yet
-    (``seed`` > 0: the same scene along another hand-held path, cached beside it)."""
+    (``seed`` > 0: the same scene along another hand-held path, cached beside it). ``options``
+    as for a bag (:class:`BagDataset`; e.g. ``limit=``, ``stride=``)."""
+    _check_options("ros2", "the built-in simulated sequence", {k: v for k, v in options.items() if k not in ("progress", "name")})
     return default_sequence_dataset(seed, **options)
 
 
