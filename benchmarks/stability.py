@@ -69,6 +69,8 @@ def main() -> None:
     parser.add_argument("--tail-from", type=int, default=180, help="also score the frames from here on alone")
     parser.add_argument("--csv", type=Path, default=None, help="also write the table here")
     args = parser.parse_args()
+    if not 0 <= args.tail_from < args.frames - 2:
+        parser.error(f"--tail-from {args.tail_from} must leave at least 3 of the {args.frames} frames")
 
     variants = dict(DEFAULT_VARIANTS) if not (args.window or args.variant) else {}
     variants.update({f"window {w}": {"odometry.local_map_keyframes": w} for w in args.window})

@@ -556,3 +556,15 @@ def test_bad_distances_and_alignment_arguments_are_refused():
         metrics.ate(eye, eye, n_align=2.5)
     with pytest.raises(MetricsError, match=r"rel_tol must be a fraction of delta in \(0, 1\]"):
         metrics.rpe(eye, eye, delta=0.1, unit="m", rel_tol=-1)
+
+
+def test_rounded_poses_pass_and_an_inf_distance_is_a_miss():
+    """The rigidity check refuses transposed or scaled poses, not a file's rounding: rotations
+    written with 3 decimals deviate from orthonormal by about 1e-3. An infinite nearest distance
+    (none within a search bound, as cKDTree reports it) counts as a miss."""
+    poses = np.array([se3.make_pose(se3.rotvec_to_matrix([0.3, -0.2, 0.1 * i]), [0.1 * i, 0.0, 0.0]) for i in range(10)])
+    rounded = poses.copy()
+    rounded[:, :3, :3] = np.round(rounded[:, :3, :3], 3)
+    assert metrics.ate(rounded, poses).rmse < 1e-3
+    f = metrics.fscore_from_distances(np.r_[0.01, np.inf], np.r_[0.01, 0.01], 0.05)
+    assert f.precision == 0.5 and f.recall == 1.0

@@ -400,7 +400,7 @@ def test_simulate_replaces_only_a_simulated_sequence(tmp_path, monkeypatch):
     link = tmp_path / "link"
     link.symlink_to(user)
     monkeypatch.setattr(generate, "Renderer", lambda *a, **k: pytest.fail("rendered before refusing"))
-    for out, words in ((user, "holds no simulated sequence"), (a_file, "is not a folder"), (link, "is not a folder"),
+    for out, words in ((user, "holds no simulated sequence"), (a_file, "is not a folder"), (link, "is a symbolic link"),
                        ("", "output path is empty"), ("  ", "output path is empty")):
         with pytest.raises(InputError, match=words):
             generate.simulate(out, seed=0, n_frames=2, **TINY)

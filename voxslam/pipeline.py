@@ -439,10 +439,13 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
 
     Args:
         dataset: any sized iterable of :class:`~voxslam.core.frame.Frame` (see ``open_dataset``).
-        config: the configuration (default ``Config()``).
+        config: the configuration (default ``Config()``), or a shipped name / YAML path.
         noise: apply the configured synthetic noise (``config.noise``) to every cloud.
         seed: noise seed (default ``config.seed``); frame ``i`` uses ``rng([seed, i])`` so a
-            frame's noise does not depend on which frames ran before it.
+            frame's noise does not depend on which frames ran before it. Only the noise: the
+            method's own random steps (loop-closure RANSAC, the global search) use
+            ``config.seed``, so a sweep over noise seeds varies the noise alone. ``voxslam run
+            --seed N`` sets ``config.seed`` instead (both, and the run's config.yaml repeats it).
         max_frames: stop after this many frames.
         progress: show a tqdm progress bar (notebook-aware).
         with_reference: also compute the reference map points for map metrics: taken from

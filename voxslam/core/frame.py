@@ -54,13 +54,17 @@ class Frame:
                                  f"{np.asarray(self.colors).dtype} values up to {np.nanmax(col) if col.size else 0:g}; "
                                  "divide 8-bit colours by 255")
             self.colors = col
-        if not np.isfinite(self.stamp):
+        try:
+            finite = bool(np.isfinite(float(self.stamp)))
+        except (TypeError, ValueError):
+            finite = False
+        if not finite:
             raise InputError(f"frame {self.index}: stamp must be a finite number of seconds, got {self.stamp!r}")
         if self.gt_pose is not None:
             pose = np.asarray(self.gt_pose, dtype=np.float64)
             if pose.shape != (4, 4):
                 raise InputError(f"frame {self.index}: gt_pose must be 4x4, got {pose.shape}")
-            if not np.isfinite(pose).all() or se3.first_non_rigid(pose, rotation_tol=1e-4) is not None:
+            if not np.isfinite(pose).all() or se3.first_non_rigid(pose, rotation_tol=se3.USER_ROTATION_TOL) is not None:
                 transposed = np.abs(pose[3, :3]).max() > 0 and np.abs(pose[:3, 3]).max() == 0
                 raise InputError(f"frame {self.index}: gt_pose is not a rigid world_T_sensor transform "
                                  f"[[R, t], [0, 0, 0, 1]] (R orthonormal, det +1): {np.round(pose, 6).tolist()}"
@@ -80,6 +84,7 @@ def _outside_unit_range(colors: np.ndarray) -> bool:
     """Whether a sample of ``colors`` (every 97th value: 8-bit colours fail on almost every
     one) lies clearly outside [0, 1] (above 1.5 or below -0.5: a texture or noise that overshoots
     a little is not refused; NaN ignored)."""
-    sample = colors.reshape(-1)[::97]
+    values = colors.reshape(-1)
+    sample = values if len(values) < 10000 else values[::97]
     sample = sample[np.isfinite(sample)]
     return bool(len(sample) and (sample.max() > 1.5 or sample.min() < -0.5))

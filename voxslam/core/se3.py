@@ -166,6 +166,11 @@ def slerp_rotation(rot_a: np.ndarray, rot_b: np.ndarray, alpha: np.ndarray | flo
     return rot_a @ rotvec_to_matrix(matrix_to_rotvec(delta) * alpha[..., None])
 
 
+#: Largest |R^T R - I| accepted for a pose a user or a file gives (rotations written with 2-3
+#: decimals deviate by about 1e-3; a transposed, scaled or mirrored pose fails by far more).
+USER_ROTATION_TOL = 1e-2
+
+
 def first_non_rigid(poses: np.ndarray, rotation_tol: float = 1e-6, row_tol: float = 1e-9) -> int | None:
     """Index of the first of (K, 4, 4) ``poses`` that is not a rigid transform, else ``None``:
     its rotation block must be orthonormal (``|R^T R - I|`` at most ``rotation_tol``) with

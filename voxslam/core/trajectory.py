@@ -182,7 +182,7 @@ class Trajectory:
         if not np.isfinite(self.poses).all():
             bad = int(np.flatnonzero(~np.isfinite(self.poses.reshape(len(self), -1)).all(axis=1))[0])
             raise TrajectoryError(f"{path}: not written: pose {bad} holds NaN or infinite values")
-        bad = se3.first_non_rigid(self.poses, rotation_tol=1e-4)
+        bad = se3.first_non_rigid(self.poses, rotation_tol=se3.USER_ROTATION_TOL)
         if bad is not None:
             raise TrajectoryError(f"{path}: not written: pose {bad} is not a rigid transform (orthonormal rotation, "
                                   f"det +1, last row 0 0 0 1): {np.round(self.poses[bad], 6).tolist()}")

@@ -861,8 +861,9 @@ class TumRgbdDataset(_RgbdFolder):
             gt_t = self.groundtruth.stamps
             warnings.warn(f"{gt_path}: none of its {len(gt_t)} poses pairs with a depth image (both neighbours "
                           f"within {self.max_time_diff:g} s): it spans {gt_t[0]:.3f} .. {gt_t[-1]:.3f} s, the depth "
-                          f"images {self._stamps[0]:.3f} .. {self._stamps[-1]:.3f} s. The run has no trajectory "
-                          "metrics; is it another recording's ground truth, or on another clock?",
+                          f"images {self._stamps[0]:.3f} .. {self._stamps[-1]:.3f} s (the frames selected by stride / "
+                          "limit). The run has no trajectory metrics; is it another recording's ground truth, on "
+                          "another clock, or do the selected frames lie before or after it?",
                           DatasetWarning, stacklevel=2)
 
         header = png_header(self.folder / depth_files[0])

@@ -132,6 +132,16 @@ def _pool(workers: int, threads: int | None) -> ProcessPoolExecutor:
                                initializer=init_worker, initargs=(threads,))
 
 
+def _stop_workers(pool) -> None:
+    """Cancel what is queued and end the pool's worker processes now (an interrupted sweep
+    resumes from its table; the cells in flight are run again then)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())   # shutdown() forgets them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+
+
 def run_local(cells: Iterable[Cell], cell_fn, on_outcome: OnOutcome, *, workers: int,
               threads: int | None = None) -> None:
     """Run cells on a pool of ``workers`` spawned processes, ``on_outcome`` as each ends.
@@ -168,7 +178,7 @@ def run_local(cells: Iterable[Cell], cell_fn, on_outcome: OnOutcome, *, workers:
                 for future, cell in running.items():
                     _collect(future, cell, on_outcome, suspects)
         except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
+            _stop_workers(pool)   # a SIGTERM reaches this process only: its workers would run their cells out
             raise
         pool.shutdown(wait=not broken, cancel_futures=True)
     pool = None

@@ -23,6 +23,7 @@ import numpy as np
 import open3d
 
 from ..core.config import Config
+from ..core.errors import InputError
 from ..core.frame import Frame
 from ..core.trajectory import Trajectory
 from ..localization.sensitivity import jittered
@@ -95,13 +96,16 @@ def perturbed_run(frames: Sequence[Frame], config: Config | None = None,
     config = config or Config()
     frames = list(frames[perturbation.start:])
     if not frames:
-        raise ValueError(f"perturbation {perturbation.name!r} skips all {perturbation.start} frames")
+        raise InputError(f"perturbation {perturbation.name!r} skips all {perturbation.start} frames")
     if any(f.gt_pose is None for f in frames):
-        raise ValueError("perturbed_run() scores against ground truth: every frame needs gt_pose")
+        raise InputError("perturbed_run() scores against ground truth: every frame needs gt_pose")
     if perturbation.jitter_m > 0:
         frames = jittered_frames(frames, perturbation.jitter_m, perturbation.jitter_seed)
+    if perturbation.threads > numba.config.NUMBA_NUM_THREADS:
+        raise InputError(f"perturbation {perturbation.name!r} needs {perturbation.threads} threads, numba has "
+                         f"{numba.config.NUMBA_NUM_THREADS} (NUMBA_NUM_THREADS): the run would not be perturbed")
     previous = numba.get_num_threads()
-    numba.set_num_threads(min(perturbation.threads, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(perturbation.threads)
     open3d.utility.set_max_threads(perturbation.threads)
     try:
         session = Session(make_localizer(config), config)

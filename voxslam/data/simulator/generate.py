@@ -135,7 +135,10 @@ def checked_output(out) -> Path:
     if out is None or str(out).strip() == "":
         raise InputError("the simulated sequence's output path is empty: give a folder, e.g. --out data/sim_seed3")
     out = Path(out)
-    if out.is_symlink() or (out.exists() and not out.is_dir()):
+    if out.is_symlink():
+        raise InputError(f"{out}: is a symbolic link; writing there would replace the link, not what it points "
+                         f"to: give the folder itself ({out.resolve()}) or another --out")
+    if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder; a simulated sequence is written to a new folder, or "
                          "over an earlier simulated one: choose another --out")
     if out.is_dir() and read_metadata(out) is None and any(out.iterdir()):

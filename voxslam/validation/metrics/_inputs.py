@@ -11,8 +11,8 @@ from ...core.trajectory import Trajectory
 __all__ = ["as_poses", "as_positions", "as_points", "check_same_length", "check_align"]
 
 ALIGN_MODES = ("se3", "sim3", "none")
-#: Largest |R^T R - I| of a pose's rotation (files written with 5-6 decimals stay far below it).
-RIGID_ROTATION_TOL = 1e-4
+#: Largest |R^T R - I| of a pose's rotation (a file written with 3 decimals deviates by about 1e-3).
+RIGID_ROTATION_TOL = se3.USER_ROTATION_TOL
 #: Largest deviation of a pose's last row from (0, 0, 0, 1).
 RIGID_ROW_TOL = 1e-9
 

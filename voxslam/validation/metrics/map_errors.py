@@ -154,9 +154,10 @@ def fscore_from_distances(est_to_ref, ref_to_est, tau):
     if len(e2r) == 0 or len(r2e) == 0:
         raise MetricsError("F-score needs non-empty distance arrays in both directions")
     for name, d in (("est_to_ref", e2r), ("ref_to_est", r2e)):
-        if not (np.isfinite(d).all() and d.min() >= 0):
-            bad = int(np.flatnonzero(~(np.isfinite(d) & (d >= 0)))[0])
-            raise MetricsError(f"{name}: distance {bad} is {d[bad]}; nearest-neighbour distances are finite metres >= 0")
+        if np.isnan(d).any() or (d < 0).any():   # +inf is a miss (no neighbour within a search bound)
+            bad = int(np.flatnonzero(np.isnan(d) | (d < 0))[0])
+            raise MetricsError(f"{name}: distance {bad} is {d[bad]}; nearest-neighbour distances are metres >= 0 "
+                               "(inf for none within a search bound)")
     if np.ndim(tau) == 0:
         return _one_fscore(e2r, r2e, float(tau))
     return {float(t): _one_fscore(e2r, r2e, float(t)) for t in tau}
