@@ -625,13 +625,10 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
 def _checked_run_arguments(config, seed, max_frames) -> Config:
     """``run()``'s configuration (a :class:`Config`, a shipped name or a YAML path, as ``--config``
     takes; ``None``: the default), with ``seed`` and ``max_frames`` checked by name."""
-    if config is None:
-        config = Config()
-    elif isinstance(config, (str, Path)):
-        config = load_config(config)
-    elif not isinstance(config, Config):
+    if config is not None and not isinstance(config, (Config, str, Path)):
         raise InputError(f"run(): config must be a Config, a shipped name ('default', 'thesis') or a YAML path, "
                          f"got {type(config).__name__}")
+    config = load_config(config)
     for name, value, lowest in (("seed", config.seed if seed is None else seed, 0), ("max_frames", max_frames, 1)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer))
                                   or value < lowest):

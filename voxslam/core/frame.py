@@ -49,10 +49,10 @@ class Frame:
                 raise InputError(
                     f"frame {self.index}: colors shape {col.shape} does not match points {pts.shape}"
                 )
-            if np.asarray(self.colors).dtype.kind in "iub" or _outside_unit_range(col):
-                raise InputError(f"frame {self.index}: colors must be RGB in [0, 1] (float), got "
-                                 f"{np.asarray(self.colors).dtype} values up to {np.nanmax(col) if col.size else 0:g}; "
-                                 "divide 8-bit colours by 255")
+            given = np.asarray(self.colors).dtype
+            if given.kind in "iub" or _outside_unit_range(col):
+                raise InputError(f"frame {self.index}: colors must be RGB in [0, 1] (float), got {given} values up "
+                                 f"to {np.nanmax(col) if col.size else 0:g}; divide 8-bit colours by 255")
             self.colors = col
         try:
             finite = bool(np.isfinite(float(self.stamp)))
@@ -65,10 +65,9 @@ class Frame:
             if pose.shape != (4, 4):
                 raise InputError(f"frame {self.index}: gt_pose must be 4x4, got {pose.shape}")
             if not np.isfinite(pose).all() or se3.first_non_rigid(pose, rotation_tol=se3.USER_ROTATION_TOL) is not None:
-                transposed = np.abs(pose[3, :3]).max() > 0 and np.abs(pose[:3, 3]).max() == 0
                 raise InputError(f"frame {self.index}: gt_pose is not a rigid world_T_sensor transform "
                                  f"[[R, t], [0, 0, 0, 1]] (R orthonormal, det +1): {np.round(pose, 6).tolist()}"
-                                 + ("; it looks transposed" if transposed else ""))
+                                 + ("; it looks transposed" if se3.looks_transposed(pose) else ""))
             self.gt_pose = pose
 
     def __len__(self) -> int:

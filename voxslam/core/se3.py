@@ -186,6 +186,13 @@ def first_non_rigid(poses: np.ndarray, rotation_tol: float = 1e-6, row_tol: floa
     return int(hits[0]) if len(hits) else None
 
 
+def looks_transposed(pose: np.ndarray, tol: float = 1e-9) -> bool:
+    """Whether a 4x4 ``pose`` that is not rigid looks like a transposed one: its translation
+    column is zero while its last row holds what should be there (a row/column-major mix-up)."""
+    pose = np.asarray(pose, dtype=np.float64)
+    return bool(np.abs(pose[:3, 3]).max() <= tol and np.abs(pose[3, :3]).max() > tol)
+
+
 def orthonormalize(rotation: np.ndarray) -> np.ndarray:
     """Closest rotation matrix (SVD projection), det = +1."""
     u, _, vt = np.linalg.svd(np.asarray(rotation, dtype=np.float64))

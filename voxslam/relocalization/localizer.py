@@ -35,18 +35,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
-from ..core import se3
 from ..core.config import Config, load_config
-from ..core.errors import MapError
 from ..core.frame import Frame
 from ..localization.base import Branch, FinishResult, StepResult
 from ..localization.odometry import LocalMapOdometry
 from ..localization.registration import pose_distance
-from .package import MapPackage
+from .package import MapPackage, check_package_poses
 from .place import PlaceIndex
 from .relocalize import FIX_MIN_FITNESS, Fix, check_tracked, find_fix
 
@@ -186,13 +183,9 @@ class MapLocalizer:
 
     def __init__(self, package: MapPackage, config: Config | None = None, *, update_map: bool = False,
                  min_fitness: float = FIX_MIN_FITNESS) -> None:
-        self.config = load_config(config) if isinstance(config, (str, Path)) else (config or Config())
+        self.config = load_config(config)   # a Config, a shipped name or a YAML path; None: the default
         package.check_config(self.config)
-        poses = np.asarray(package.poses, dtype=np.float64)
-        if poses.ndim != 3 or poses.shape[1:] != (4, 4) or not np.isfinite(poses).all() \
-                or se3.first_non_rigid(poses) is not None:
-            raise MapError("MapLocalizer: the map package's keyframe poses must be finite rigid (K, 4, 4) map_T_sensor "
-                           "transforms (a package loaded with load_package always is)")
+        check_package_poses(package, "MapLocalizer")
         self.package = package
         self.min_fitness = float(min_fitness)
         self.odometry = LocalMapOdometry(self.config)

@@ -163,10 +163,7 @@ def package_sizes(config) -> tuple[float, float]:
 def save_package(package: MapPackage, path) -> Path:
     """Write ``package`` to ``path`` atomically (an existing file is replaced only on success)."""
     path = Path(path)
-    poses = np.asarray(package.poses, np.float64)
-    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or not np.isfinite(poses).all() or not _rigid(poses):
-        raise MapError(f"{path}: not written: the package's keyframe poses must be finite rigid (K, 4, 4) "
-                       "map_T_sensor transforms (load_package would refuse the file)")
+    check_package_poses(package, f"{path}: not written")
     sizes = np.array([len(c) for c in package.clouds], dtype=np.int64)
     points = (np.concatenate(package.clouds) if len(package.clouds) else np.zeros((0, 3))).astype(np.float32)
     luma = (np.concatenate(package.luma).astype(np.float32) if package.luma is not None and len(package.luma)
@@ -222,6 +219,15 @@ def _entry(arrays: dict, name: str, path: Path, dtype_kind: str, ndim: int) -> n
         raise MapError(f"{path}: corrupted map package: entry {name!r} has the wrong type or shape "
                        f"({value.dtype}, {value.shape})")
     return value
+
+
+def check_package_poses(package: MapPackage, where: str) -> None:
+    """Refuse a package (built in memory: a loaded one is checked by :func:`load_package`) whose
+    keyframe poses are not finite rigid (K, 4, 4) ``map_T_sensor`` transforms."""
+    poses = np.asarray(package.poses, np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or not _rigid(poses):   # NaN fails _rigid
+        raise MapError(f"{where}: the package's keyframe poses must be finite rigid (K, 4, 4) map_T_sensor "
+                       "transforms (load_package refuses any other)")
 
 
 def _rigid(poses: np.ndarray) -> bool:

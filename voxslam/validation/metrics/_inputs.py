@@ -43,8 +43,7 @@ def as_poses(value, name: str) -> np.ndarray:
     bad = se3.first_non_rigid(poses, rotation_tol=RIGID_ROTATION_TOL, row_tol=RIGID_ROW_TOL)
     if bad is not None:
         hint = ("; it looks transposed (the translation in its last row): give world_T_sensor as "
-                "[[R, t], [0, 0, 0, 1]]" if np.abs(poses[bad, :3, 3]).max() <= RIGID_ROW_TOL
-                and np.abs(poses[bad, 3, :3]).max() > RIGID_ROW_TOL else "")
+                "[[R, t], [0, 0, 0, 1]]" if se3.looks_transposed(poses[bad], RIGID_ROW_TOL) else "")
         raise MetricsError(f"{name}: pose {bad} is not a rigid transform (orthonormal rotation with determinant "
                            f"+1, last row 0 0 0 1): {np.round(poses[bad], 6).tolist()}{hint}")
     return poses
