@@ -206,6 +206,21 @@ def test_frame_window_and_dropped_frames_reindex_and_keep_stamps(scene_bags):
             bad()
 
 
+def test_a_slice_of_a_dataset_is_a_selection_of_its_frames(scene_bags):
+    data = voxslam.open_dataset(scene_bags[1])
+    window = data[100:]
+    assert isinstance(window, FrameWindow) and window.name == FrameWindow(data, 100).name and len(window) == 50
+    assert window[0].meta["source_index"] == 100 and window[-1].stamp == data[149].stamp
+    strided = data[10:20:3]
+    assert [f.meta["source_index"] for f in strided] == [10, 13, 16, 19] and [f.index for f in strided] == [0, 1, 2, 3]
+    assert np.array_equal(strided[1].points, data[13].points)
+    assert [f.meta["source_index"] for f in data[-3:]] == [147, 148, 149]
+    for bad, error, match in ((slice(None, None, -1), IndexError, "forwards"), (slice(60, 60), IndexError, "none of"),
+                              (1.0, TypeError, "integer position or a slice"), ("3", TypeError, "slice")):
+        with pytest.raises(error, match=match):
+            data[bad]
+
+
 # ------------------------------------------------------------------ the free-space check
 def test_free_space_check_counts_map_cells_in_front_of_the_measured_surface():
     """A frame sees a wall 2 m ahead: map cells on that wall agree, cells 1 m in front of it

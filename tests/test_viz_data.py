@@ -110,7 +110,7 @@ def test_frame_browser_redraws_on_slider_move():
         def __iter__(self):
             return iter(self.frames)
 
-        def __getitem__(self, i):
+        def frame_at(self, i):
             self.reads.append(i)
             return self.frames[i]
 

@@ -733,9 +733,8 @@ class BagDataset(Dataset):
         finally:  # also when the consumer stops early: the frames read so far
             warn_empty(self.path, empties, len(selected), "cloud all NaN/inf or empty")
 
-    def __getitem__(self, index: int) -> Frame:
-        """Frame ``index`` (negative counts from the end), decoding only that message."""
-        index = self.position(index)
+    def frame_at(self, index: int) -> Frame:
+        """Frame at position ``index`` (``dataset[index]``), decoding only that message."""
         message_index = self._selected()[index]
         log_times, _ = self._cloud_index()
         t = int(log_times[message_index])
@@ -751,7 +750,7 @@ class BagDataset(Dataset):
         raise DatasetError(f"{self.path}: cloud message {message_index} vanished while reading; the bag changed?")
 
     def _random_access_reader(self):
-        """A reader kept open between ``__getitem__`` calls (opening costs ~50 ms)."""
+        """A reader kept open between random accesses (``dataset[i]``; opening costs ~50 ms)."""
         if self._reader_stack is None:
             stack = contextlib.ExitStack()
             self._reader = stack.enter_context(_open_reader(self._reader_path, self.path))

@@ -520,8 +520,8 @@ class _RgbdFolder(Dataset):
         finally:  # also when the consumer stops early: the frames read so far
             warn_empty(self.folder, empties, len(self), self._empty_reason())
 
-    def __getitem__(self, index: int) -> Frame:
-        i = self.position(index)
+    def frame_at(self, i: int) -> Frame:
+        """Frame at position ``i`` (``dataset[i]``), loading only its images."""
         frame = self._checked_load(i)
         if not len(frame):
             warn_empty(self.folder, {i: self.empty_frames[i]}, len(self), self._empty_reason())
