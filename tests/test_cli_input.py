@@ -219,3 +219,11 @@ def test_sigterm_removes_the_half_written_sequence(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143 and err.strip().endswith("voxslam simulate: terminated"), err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_python_dash_m_voxslam_is_the_command_line_with_its_exit_status(tmp_path):
+    ok = subprocess.run([sys.executable, "-m", "voxslam", "--help"], capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0 and "localization + mapping + metrics" in ok.stdout
+    bad = subprocess.run([sys.executable, "-m", "voxslam", "run", str(tmp_path / "missing")], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "no such file or folder" in bad.stderr
