@@ -15,16 +15,20 @@ import pytest
 import yaml
 
 from voxslam.cli import main as cli_main
-from voxslam.core.errors import ConfigError, DatasetError
+from voxslam.core.errors import ConfigError, DatasetError, VoxslamError
 from voxslam.sweeps import (aggregate, cell_id, comparable, flatten_metrics, load_spec, noise_cell, plan,
                             read_table, run_cell, spec_from_dict, sweep)
+from voxslam.sweeps.spec import data_digest
 from voxslam.sweeps.table import make_row
 
 
 # ----------------------------------------------------------------- cell functions
+REFUSED_SIGMAS = [0.03]  #: probe_cell fails for these noise.std values (a test empties it in this process)
+
+
 def probe_cell(cell):
-    """noise_cell plus the worker's OpenMP setting; fails for noise.std == 0.03."""
-    if cell.params.get("noise.std") == 0.03:
+    """noise_cell plus the worker's OpenMP setting; fails for noise.std in REFUSED_SIGMAS."""
+    if cell.params.get("noise.std") in REFUSED_SIGMAS:
         raise ValueError(f"refusing sigma 0.03 in cell {cell.cell_id}")
     return {**noise_cell(cell), "omp_threads": os.environ.get("OMP_NUM_THREADS", "unset")}
 
@@ -84,9 +88,10 @@ def test_cells_product_order_and_stable_ids(tiny_bag, tmp_path):
     first = cells[0]
     assert first.config["noise"]["std"] == 0.0 and first.config["keyframe"]["min_distance"] == 0.1
     assert first.resolved_config().keyframe.min_distance == 0.1
-    assert first.cell_id == cell_id(first.config, str(tiny_bag), 0, True, 2)
-    assert cell_id(first.config, str(tiny_bag), 0, True, 3) != first.cell_id
-    assert cell_id(first.config, str(tiny_bag), 0, False, 2) != first.cell_id
+    data = data_digest(tiny_bag)
+    assert first.cell_id == cell_id(first.config, str(tiny_bag), 0, True, 2, data=data)
+    assert cell_id(first.config, str(tiny_bag), 0, True, 3, data=data) != first.cell_id
+    assert cell_id(first.config, str(tiny_bag), 0, False, 2, data=data) != first.cell_id
 
 
 def test_cell_ids_include_the_code_version(tiny_bag, tmp_path, monkeypatch):
@@ -99,12 +104,12 @@ def test_cell_ids_include_the_code_version(tiny_bag, tmp_path, monkeypatch):
     assert len(digest) == 16 and int(digest, 16) >= 0
     spec = _spec(tiny_bag, tmp_path / "sw")
     first = spec_from_dict(spec).cells()[0]
-    assert first.cell_id == cell_id(first.config, str(tiny_bag), 0, True, 2, digest)
-    assert cell_id(first.config, str(tiny_bag), 0, True, 2, code="edited") != first.cell_id
+    assert first.cell_id == cell_id(first.config, str(tiny_bag), 0, True, 2, digest, data_digest(tiny_bag))
+    assert cell_id(first.config, str(tiny_bag), 0, True, 2, code="edited", data=data_digest(tiny_bag)) != first.cell_id
     done = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
-    assert done.ran == 4 and plan(spec, progress=False)[2] == []
+    assert done.ran == 4 and plan(spec, progress=False, cell_fn=noise_cell)[2] == []
     monkeypatch.setattr(spec_module, "code_digest", lambda: "edited")  # as after an edit of the method
-    _, cells, todo = plan(spec, progress=False)
+    _, cells, todo = plan(spec, progress=False, cell_fn=noise_cell)
     assert len(todo) == len(cells) == 4 and not {c.cell_id for c in cells} & set(done.cell_ids)
     again = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
     assert (again.ran, again.skipped, len(again.table)) == (4, 0, 8)  # old rows kept, new ones added
@@ -213,7 +218,7 @@ def test_local_pool_table_resume_and_no_lost_rows(tiny_bag, tmp_path):
     assert (res.cells, res.ran, res.skipped, res.failed) == (4, 4, 0, 0)
     assert list(table.columns[:8]) == ["cell_id", "status", "base", "dataset", "noise", "seed", "max_frames",
                                        "noise.std"]
-    assert list(table.columns[-5:]) == ["error", "duration_s", "run_dir", "code_version", "config"]
+    assert list(table.columns[-6:]) == ["error", "duration_s", "run_dir", "code_version", "cell_fn", "config"]
     assert table.code_version.str.startswith("0.").all()
     assert (table.status == "ok").all() and (table.omp_threads == "1").all()  # one OpenMP thread per worker
     clean, noisy = table[table["noise.std"] == 0.0], table[table["noise.std"] == 0.02]
@@ -230,18 +235,18 @@ def test_local_pool_table_resume_and_no_lost_rows(tiny_bag, tmp_path):
     pd.testing.assert_frame_equal(again.table, table)
 
     # a grown spec runs only its new cells; a shrunk one keeps the earlier rows
-    grown = sweep({**spec, "seeds": [0, 1, 2]}, cell_fn=noise_cell, workers=0, progress=False)
+    grown = sweep({**spec, "seeds": [0, 1, 2]}, cell_fn=probe_cell, workers=0, progress=False)
     assert (grown.cells, grown.ran, grown.skipped) == (6, 2, 4)
-    shrunk = sweep({**spec, "grid": {"noise.std": [0.02]}}, cell_fn=noise_cell, workers=0, progress=False)
+    shrunk = sweep({**spec, "grid": {"noise.std": [0.02]}}, cell_fn=probe_cell, workers=0, progress=False)
     assert shrunk.ran == 0 and len(shrunk.table) == 6 and len(shrunk.spec_table) == 2
-    assert list(shrunk.table.cell_id[:2]) == [c.cell_id for c in plan({**spec, "grid": {"noise.std": [0.02]}})[1]]
+    assert list(shrunk.table.cell_id[:2]) == [c.cell_id for c in plan({**spec, "grid": {"noise.std": [0.02]}}, cell_fn=probe_cell)[1]]
 
     # the same cells in this process give the same table (ignoring timings)
     serial = sweep({**spec, "out": str(tmp_path / "serial")}, cell_fn=probe_cell, workers=0, progress=False).table
     pd.testing.assert_frame_equal(comparable(serial, drop=["omp_threads"]), comparable(table, drop=["omp_threads"]))
 
 
-def test_failed_cell_is_recorded_and_retried(tiny_bag, tmp_path):
+def test_failed_cell_is_recorded_and_retried(tiny_bag, tmp_path, monkeypatch):
     spec = _spec(tiny_bag, tmp_path / "sw", grid={"noise.std": [0.0, 0.03]}, table="sweep.csv")
     res = sweep(spec, cell_fn=probe_cell, workers=1, progress=False)
     assert res.failed == 2 and res.path.suffix == ".csv"
@@ -252,10 +257,65 @@ def test_failed_cell_is_recorded_and_retried(tiny_bag, tmp_path):
     ok = res.table[res.table.status == "ok"]
     assert len(ok) == 2 and ok.error.fillna("").eq("").all()
     assert ok.omp_threads.astype(float).eq(1).all()  # one OpenMP thread by default, also for one worker (CSV: 1.0)
-    # not retried when asked not to; retried (and fixed) by default
-    assert sweep(spec, cell_fn=noise_cell, workers=0, retry_failed=False, progress=False).ran == 0
-    fixed = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
+    # not retried when asked not to; retried (and fixed: the function no longer refuses) by default
+    assert sweep(spec, cell_fn=probe_cell, workers=0, retry_failed=False, progress=False).ran == 0
+    monkeypatch.setattr(__import__(__name__), "REFUSED_SIGMAS", [])
+    fixed = sweep(spec, cell_fn=probe_cell, workers=0, progress=False)
     assert (fixed.ran, fixed.failed) == (2, 0) and (fixed.table.status == "ok").all()
+
+
+def test_an_edited_dataset_runs_again(tiny_bag, tmp_path):
+    """Resume is keyed on the dataset's files too: the same path with other bytes (a pose file
+    rewritten, a bag re-recorded) is not the run the table holds."""
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_bag, copy)
+    spec = _spec(copy, tmp_path / "sw")
+    assert sweep(spec, cell_fn=noise_cell, workers=0, progress=False).ran == 4
+    assert plan(spec, progress=False, cell_fn=noise_cell)[2] == []
+    edited = next(p for p in sorted(copy.rglob("*")) if p.is_file())
+    stat = edited.stat()
+    os.utime(edited, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1_000_000_000))
+    assert len(plan(spec, progress=False, cell_fn=noise_cell)[2]) == 4
+
+
+def test_one_table_holds_one_cell_function(tiny_bag, tmp_path):
+    """Rows of another cell function are other columns: a sweep with a second function on the
+    same table would skip every cell (same ids) and report the first one's columns."""
+    spec = _spec(tiny_bag, tmp_path / "sw")
+    done = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
+    assert set(done.table["cell_fn"]) == {"voxslam.sweeps.cells:noise_cell"}
+    before = (tmp_path / "sw" / "sweep.parquet").read_bytes()
+    for attempt in (lambda: plan(spec, progress=False), lambda: sweep(spec, workers=0, progress=False),
+                    lambda: sweep(spec, cell_fn=probe_cell, workers=0, progress=False)):
+        with pytest.raises(VoxslamError, match="cell function voxslam.sweeps.cells:noise_cell"):
+            attempt()
+    assert (tmp_path / "sw" / "sweep.parquet").read_bytes() == before
+    assert sweep(spec, cell_fn=noise_cell, workers=0, progress=False).skipped == 4
+
+
+@pytest.mark.parametrize("text", ["a,b\n1,2\n", "garbage\n", "cell_id,sta"])
+def test_a_table_that_is_not_a_sweep_table_is_refused_not_replaced(tiny_bag, tmp_path, text):
+    spec = _spec(tiny_bag, tmp_path / "sw", table="sweep.csv")
+    table = tmp_path / "sw" / "sweep.csv"
+    table.parent.mkdir(parents=True)
+    table.write_text(text)
+    with pytest.raises(DatasetError, match="not a voxslam sweep table"):
+        sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
+    assert table.read_text() == text
+
+
+def test_cli_sweep_exits_1_while_cells_of_the_spec_have_failed(tiny_bag, tmp_path, capsys):
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump(_spec(tiny_bag, tmp_path / "sw", grid={"noise.std": [0.0, 0.03]})))
+    assert cli_main(["sweep", str(path), "--cell", "test_sweep:probe_cell", "--workers", "0", "--quiet"]) == 1
+    capsys.readouterr()
+    assert cli_main(["sweep", str(path), "--cell", "test_sweep:probe_cell", "--workers", "0", "--quiet",
+                     "--no-retry"]) == 1
+    out = capsys.readouterr().out
+    assert "0 ran, 4 skipped, 0 failed" in out and "2 failed before and were not retried" in out
+    assert out.count("failed ") >= 2 and "refusing sigma 0.03" in out
 
 
 @pytest.mark.slow  # restarts worker processes three times (~20 s on a loaded machine)
@@ -273,7 +333,7 @@ def test_interrupt_keeps_finished_rows(tiny_bag, tmp_path):
         sweep(spec, cell_fn=_Interrupt(at=3), workers=0, progress=False)
     table = read_table(tmp_path / "sw" / "sweep.parquet")
     assert len(table) == 2 and (table.status == "ok").all()
-    assert sweep(spec, cell_fn=noise_cell, workers=0, progress=False).ran == 2
+    assert sweep(spec, cell_fn=_Interrupt(at=0), workers=0, progress=False).ran == 2   # the same function, resumed
 
 
 def test_dask_local_cluster_matches_local_pool(tiny_bag, tmp_path):
@@ -356,7 +416,7 @@ def test_one_writer_per_table_and_bad_scheduler(tiny_bag, tmp_path, monkeypatch)
     lock.write_text("999999999")  # stale: no such process
     assert sweep(spec, cell_fn=noise_cell, workers=0, progress=False).ran == 4 and not lock.exists()
     with pytest.raises(VoxslamError, match="cannot connect to the Dask scheduler"):
-        sweep(spec, scheduler="tcp://127.0.0.1:9", progress=False)
+        sweep(spec, scheduler="tcp://127.0.0.1:9", cell_fn=noise_cell, progress=False)
 
 
 def test_plot_metric_vs_draws_means_and_bands():

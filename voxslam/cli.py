@@ -161,19 +161,21 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     cell_fn = resolve_cell_function(args.cell)
     if args.dry_run:
-        spec, cells, todo = plan(args.spec, retry_failed=not args.no_retry, progress=not args.quiet)
+        spec, cells, todo = plan(args.spec, retry_failed=not args.no_retry, progress=not args.quiet, cell_fn=cell_fn)
         print(f"sweep {spec.name}: {len(cells)} cells, {len(cells) - len(todo)} done, {len(todo)} to run; "
               f"table {spec.table_path}")
         return 0
     result = sweep(args.spec, workers=args.workers, scheduler=args.scheduler, cell_fn=cell_fn,
                    threads=args.threads, retry_failed=not args.no_retry, progress=not args.quiet)
+    failed = result.spec_table[result.spec_table["status"] != "ok"]   # this spec's cells: now or before
+    earlier = len(failed) - result.failed
     print(f"sweep: {result.cells} cells: {result.ran} ran, {result.skipped} skipped, {result.failed} failed "
-          f"in {result.elapsed_s:.1f} s")
+          f"in {result.elapsed_s:.1f} s" + (f"; {earlier} failed before and were not retried (--no-retry)"
+                                            if earlier > 0 else ""))
     print(f"table: {result.path}")
-    failed = result.table[result.table["status"] != "ok"]
     for _, row in failed.head(5).iterrows():
         print(f"failed {row['cell_id']}: {str(row['error']).splitlines()[0] if row['error'] else ''}")
-    return 1 if result.failed else 0
+    return 1 if len(failed) else 0
 
 
 def _counted(minimum: int):

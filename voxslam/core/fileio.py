@@ -18,7 +18,7 @@ import yaml
 from .errors import ConfigError, MapError
 
 __all__ = ["read_npz", "atomic_write", "atomic_write_text", "current_umask", "dump_yaml", "jsonable", "read_yaml",
-           "source_digest", "write_ply"]
+           "source_digest", "file_listing", "write_ply"]
 
 
 @contextlib.contextmanager
@@ -178,6 +178,31 @@ def read_yaml(path: str | os.PathLike, what: str = "config file"):
         raise ConfigError(f"{path}: not valid YAML: {exc}") from None
     except ValueError as exc:   # a scalar its tag cannot hold (e.g. !!int 0b1)
         raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+
+
+def file_listing(root: str | os.PathLike) -> list[list] | None:
+    """``[relative name, size, mtime_ns]`` of a file, or of every non-hidden file under a
+    folder (sorted, hidden folders skipped): what identifies a recording's bytes without
+    reading them. ``None`` when ``root`` is neither, or cannot be listed."""
+    root = Path(root)
+    try:
+        if root.is_file():
+            st = root.stat()
+            return [[root.name, st.st_size, st.st_mtime_ns]]
+        if not root.is_dir():
+            return None
+        files = []
+        for folder, dirs, names in os.walk(root):
+            dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+            for name in sorted(names):
+                if name.startswith("."):
+                    continue
+                path = Path(folder) / name
+                st = path.stat()
+                files.append([path.relative_to(root).as_posix(), st.st_size, st.st_mtime_ns])
+        return files
+    except OSError:
+        return None
 
 
 def source_digest(paths, root: str | os.PathLike | None = None) -> str:

@@ -24,7 +24,7 @@ from pathlib import Path
 from tqdm.auto import tqdm
 
 from .. import __version__
-from ..core.errors import ConfigError, VoxslamError
+from ..core.errors import ConfigError, DatasetError, VoxslamError
 from ..core.fileio import atomic_write_text, dump_yaml
 from ..validation.results import check_output_root
 from .cells import run_cell
@@ -32,7 +32,7 @@ from .execute import run_dask, run_local, run_serial
 from .spec import Cell, SweepSpec, load_spec
 from .table import make_row, read_table, rows_to_frame, write_table
 
-__all__ = ["sweep", "SweepResult", "plan", "code_version", "CONNECT_TIMEOUT"]
+__all__ = ["sweep", "SweepResult", "plan", "code_version", "cell_function_name", "CONNECT_TIMEOUT"]
 
 #: How long to try to reach a Dask scheduler given by address.
 CONNECT_TIMEOUT = "20s"
@@ -61,18 +61,41 @@ class SweepResult:
                 f"{self.elapsed_s:.1f} s; table {self.path})")
 
 
-def _previous_rows(path: Path) -> dict[str, dict]:
+def cell_function_name(cell_fn=None) -> str:
+    """The name a table's ``cell_fn`` column records for a cell function (``None``: the
+    default, :func:`~voxslam.sweeps.cells.run_cell`): ``module:qualified name``."""
+    cell_fn = cell_fn or run_cell
+    name = getattr(cell_fn, "__qualname__", None) or type(cell_fn).__qualname__   # a callable object: its class
+    return f"{getattr(cell_fn, '__module__', None) or type(cell_fn).__module__}:{name}"
+
+
+def _previous_rows(path: Path, cell_fn_name: str) -> dict[str, dict]:
+    """The rows of an existing table by cell id. A table that is not a sweep table (no
+    ``cell_id`` / ``status`` columns), or whose rows another cell function computed (its
+    columns are other metrics), is refused: the sweep would skip cells it never ran or
+    overwrite the file."""
     if not path.is_file():
         return {}
     frame = read_table(path)
+    missing = [c for c in ("cell_id", "status") if c not in frame.columns]
+    if missing:
+        raise DatasetError(f"{path}: not a voxslam sweep table (no {' / '.join(missing)} column); move it away or "
+                           "set another 'table' (or 'out') in the spec")
+    if "cell_fn" in frame.columns:   # tables written before the column existed were run_cell's
+        others = sorted({str(v) for v in frame["cell_fn"].dropna()} - {cell_fn_name})
+        if others:
+            raise VoxslamError(f"{path}: its rows were computed by the cell function {others[0]}, this sweep runs "
+                               f"{cell_fn_name}; one table would mix their columns and skip cells the other "
+                               "function ran. Set another 'table' (or 'out') in the spec, or move the table away")
     return {row["cell_id"]: row for row in frame.to_dict("records")}
 
 
-def plan(spec, *, retry_failed: bool = True, progress: bool = True) -> tuple[SweepSpec, list[Cell], list[Cell]]:
-    """``(spec, all cells, cells still to run)`` without running anything."""
+def plan(spec, *, retry_failed: bool = True, progress: bool = True, cell_fn=None
+         ) -> tuple[SweepSpec, list[Cell], list[Cell]]:
+    """``(spec, all cells, cells still to run by cell_fn)`` without running anything."""
     spec = load_spec(spec)
     cells = spec.cells(progress=progress)
-    previous = _previous_rows(spec.table_path)
+    previous = _previous_rows(spec.table_path, cell_function_name(cell_fn))
     skip = {"ok"} if retry_failed else {"ok", "failed"}
     todo = [c for c in cells if previous.get(c.cell_id, {}).get("status") not in skip]
     return spec, cells, todo
@@ -162,11 +185,12 @@ def sweep(spec, *, workers: int | None = None, client=None, scheduler: str | Non
 
 def _sweep_locked(spec: SweepSpec, started: float, *, workers, client, scheduler, cell_fn, threads, retry_failed,
                   progress, flush_every_s) -> SweepResult:
-    spec, cells, todo = plan(spec, retry_failed=retry_failed, progress=progress)
+    spec, cells, todo = plan(spec, retry_failed=retry_failed, progress=progress, cell_fn=cell_fn)
+    fn_name = cell_function_name(cell_fn)
     cell_fn = cell_fn or run_cell
     out_dir = spec.out_dir
     atomic_write_text(out_dir / "spec.yaml", _spec_yaml(spec))
-    rows = _previous_rows(spec.table_path)
+    rows = _previous_rows(spec.table_path, fn_name)
     order = [c.cell_id for c in cells]
     in_order = set(order)
     param_keys = spec.swept_keys
@@ -184,7 +208,7 @@ def _sweep_locked(spec: SweepSpec, started: float, *, workers, client, scheduler
 
     def on_outcome(cell: Cell, outcome: dict) -> None:
         rows[cell.cell_id] = {**make_row(cell.columns(), outcome, config=cell.config, out_dir=out_dir),
-                              "code_version": code}
+                              "code_version": code, "cell_fn": fn_name}
         state["dirty"] = True
         if outcome["status"] != "ok":
             state["failed"] += 1

@@ -48,17 +48,17 @@ import numpy as np
 
 from ..core.config import CONFIG_DIR, Config, config_from_dict, load_config
 from ..core.errors import ConfigError, DatasetError
-from ..core.fileio import read_yaml, source_digest
+from ..core.fileio import file_listing, read_yaml, source_digest
 from ..data.simulator import simulate_default
 
-__all__ = ["SweepSpec", "RandomSpec", "Cell", "load_spec", "spec_from_dict", "cell_id", "code_digest",
+__all__ = ["SweepSpec", "RandomSpec", "Cell", "load_spec", "spec_from_dict", "cell_id", "code_digest", "data_digest",
            "DISTRIBUTIONS", "DEFAULT_DATASET", "RESERVED_COLUMNS", "PRESENTATION_CODE"]
 
 #: The dataset entry that means the built-in simulated sequence.
 DEFAULT_DATASET = "default"
 #: Columns every table row has besides the swept keys and metrics.
 RESERVED_COLUMNS = ("cell_id", "status", "base", "dataset", "noise", "seed", "max_frames", "sample",
-                    "error", "duration_s", "run_dir", "code_version", "config")
+                    "error", "duration_s", "run_dir", "code_version", "cell_fn", "config")
 #: Random-sample distributions: name -> what its two-element (or list) argument means.
 DISTRIBUTIONS = {
     "uniform": "[low, high]: uniform real in [low, high)",
@@ -155,19 +155,32 @@ def code_digest() -> str:
 
 
 def cell_id(config: dict, dataset: str, seed: int, noise: bool, max_frames: int | None,
-            code: str | None = None) -> str:
+            code: str | None = None, data: str = "") -> str:
     """A stable 16-hex-digit id of a run: SHA-256 of its canonical JSON description.
 
     ``dataset`` is the dataset entry as written in the spec (not the absolute path it
     resolves to), so the id does not depend on the machine or working directory. ``code``
     is the code version (default :func:`code_digest`): after an edit of the method the
-    cells get new ids and run again instead of reusing results of the old code.
+    cells get new ids and run again instead of reusing results of the old code. ``data``
+    identifies the dataset's files (:func:`data_digest`): an edited recording (a pose file
+    rewritten, a bag re-recorded under the same name) runs again too.
     """
     text = json.dumps({"config": config, "dataset": dataset, "seed": int(seed), "noise": bool(noise),
                        "max_frames": None if max_frames is None else int(max_frames),
-                       "code": code_digest() if code is None else str(code)},
+                       "code": code_digest() if code is None else str(code), "data": str(data)},
                       sort_keys=True, separators=(",", ":"), allow_nan=True)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def data_digest(path: str | Path) -> str:
+    """16 hex digits identifying a dataset's files: the SHA-256 of the name, size and
+    modification time of the file, or of every non-hidden file under the folder (read from
+    the file system, not the bytes; as the reference-map cache keys them). ``""`` when the
+    path cannot be listed."""
+    files = file_listing(path)
+    if files is None:
+        return ""
+    return hashlib.sha256(json.dumps(files, separators=(",", ":")).encode("utf-8")).hexdigest()[:16]
 
 
 @dataclass
@@ -254,13 +267,14 @@ class SweepSpec:
         run_root = self.out_dir / "runs" if self.run_folders else None
         cells: list[Cell] = []
         code = code_digest()  # once per expansion: every cell of a sweep has the same code version
+        data = {label: data_digest(path) if resolve_datasets else "" for label, (path, _) in datasets.items()}
         seen: dict[str, int] = {}
         same: set[tuple[str, str]] = set()
         for base, combo, config_dict in resolved:
             for label, (path, name) in datasets.items():
                 for noise in self.noise:
                     for seed in self.seeds:
-                        cid = cell_id(config_dict, self.datasets[label], seed, noise, self.max_frames, code)
+                        cid = cell_id(config_dict, self.datasets[label], seed, noise, self.max_frames, code, data[label])
                         if cid in seen:  # e.g. two base entries resolving to the same config
                             same.add((cells[seen[cid]].base, base))
                             continue

@@ -11,8 +11,9 @@ Columns, in order:
   that clash with the columns above get a ``result.`` prefix (``result.dataset``);
 - ``error`` (exception type, message and the last traceback lines), ``duration_s``
   (wall time of the cell), ``run_dir`` (results folder, relative to the sweep folder),
-  ``code_version`` (voxslam version + git commit) and ``config`` (the resolved
-  configuration as JSON).
+  ``code_version`` (voxslam version + git commit), ``cell_fn`` (the cell function that
+  computed the row, ``module:name``; one table holds one function's rows) and ``config``
+  (the resolved configuration as JSON).
 
 Timing columns (``duration_s``, ``fps``, ``wall_time_s``, ``stage_ms_per_frame.*``, ``timing.*``) and
 ``run_dir`` differ between otherwise identical runs; :func:`comparable` drops them.
@@ -36,7 +37,7 @@ __all__ = ["flatten_metrics", "make_row", "rows_to_frame", "read_table", "write_
            "TIMING_COLUMNS", "LEADING_COLUMNS", "TRAILING_COLUMNS"]
 
 LEADING_COLUMNS = ("cell_id", "status", "base", "dataset", "noise", "seed", "max_frames")
-TRAILING_COLUMNS = ("error", "duration_s", "run_dir", "code_version", "config")
+TRAILING_COLUMNS = ("error", "duration_s", "run_dir", "code_version", "cell_fn", "config")
 #: Columns that measure time (or name a timestamped folder): equal runs still differ here.
 TIMING_COLUMNS = ("duration_s", "fps", "wall_time_s", "run_dir")
 TIMING_PREFIXES = ("stage_ms_per_frame.", "timing.")

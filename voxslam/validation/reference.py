@@ -54,7 +54,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..core.fileio import atomic_write, source_digest
+from ..core.fileio import atomic_write, file_listing, source_digest
 from ..core.frame import Frame
 from ..data.window import FrameSelection, FrameWindow
 from ..mapping import known_poses
@@ -231,24 +231,8 @@ def dataset_fingerprint(dataset) -> dict | None:
     root = getattr(dataset, "folder", None) or getattr(dataset, "path", None)
     if root is None:
         return None
-    root = Path(root)
-    try:
-        if root.is_file():
-            st = root.stat()
-            files = [[root.name, st.st_size, st.st_mtime_ns]]
-        elif root.is_dir():
-            files = []
-            for folder, dirs, names in os.walk(root):
-                dirs[:] = sorted(d for d in dirs if not d.startswith("."))
-                for name in sorted(names):
-                    if name.startswith("."):
-                        continue
-                    path = Path(folder) / name
-                    st = path.stat()
-                    files.append([path.relative_to(root).as_posix(), st.st_size, st.st_mtime_ns])
-        else:
-            return None
-    except OSError:
+    files = file_listing(root)
+    if files is None:
         return None
     options = {}
     for attr in _READER_OPTIONS:
