@@ -35,7 +35,7 @@ LAYERS = [
     {"viz"},
     {"sweeps"},
     {"widgets"},
-    {"cli"},
+    {"cli", "__main__"},   # python -m voxslam: the command line
 ]
 #: Optional dependencies a function may import lazily (everything else is imported at module level).
 OPTIONAL_IMPORTS = {"dask", "distributed", "pyarrow", "plotly", "IPython", "ipywidgets", "cloudpickle",

@@ -17,8 +17,9 @@ import voxslam
 from voxslam import pipeline
 from voxslam.cli import main
 from voxslam.core.config import load_config
-from voxslam.core.errors import DatasetWarning, InputError, ResultsError
+from voxslam.core.errors import ConfigError, DatasetError, DatasetWarning, InputError, ResultsError, TrajectoryError
 from voxslam.core.frame import Frame
+from voxslam.core.trajectory import Trajectory
 from voxslam.validation import results
 
 
@@ -224,7 +225,8 @@ def test_run_arguments_are_checked_by_name():
                       (dict(seed=1.7), "seed must be a whole number"),
                       (dict(max_frames=0), "max_frames must be a whole number >= 1"),
                       (dict(max_frames="5"), "max_frames must be"),
-                      (dict(config=5), "config must be a Config, a shipped name")):
+                      (dict(config=5), "config must be a Config, a shipped name"),
+                      (dict(noise="off"), "noise must be True or False")):   # "off" was true: the run was noisy
         with pytest.raises(InputError, match=words):
             run(**kw)
     with pytest.raises(InputError, match="item 0 of the dataset is a ndarray, not a voxslam Frame"):
@@ -239,3 +241,23 @@ def test_default_dataset_names_an_option_it_does_not_take():
     """Before: ``default_dataset(intrinsics=...)`` was a TypeError from BagDataset.__init__."""
     with pytest.raises(voxslam.core.errors.DatasetError, match=r"--intrinsics \(intrinsics=\) does not apply"):
         voxslam.default_dataset(intrinsics="kinect")
+
+
+def test_python_values_that_lose_their_meaning_silently_are_refused():
+    """Found by a bad-input probe (stop 38): each of these ran, read or scored something else."""
+    with pytest.raises(ConfigError, match=r"Config\(map=...\) must be a MapConfig"):
+        voxslam.Config(map=5)              # ran until asdict() failed mid-run
+    with pytest.raises(ConfigError, match="seed = -1 is out of range"):
+        voxslam.Config(seed=-1)
+    assert voxslam.Config(seed=np.int64(3)).seed == 3
+    with pytest.raises(TrajectoryError, match="poses must be numbers, got NoneType None"):
+        Trajectory([0.0], np.array([[None] * 4] * 4))   # became all-NaN poses
+    with pytest.raises(TrajectoryError, match="stamps must be numbers"):
+        Trajectory(["x"], np.eye(4))
+    with pytest.raises(TrajectoryError, match="4x4 new_world_T_world"):
+        Trajectory([0.0], np.eye(4)).transformed(np.eye(3))
+    with pytest.raises(DatasetError, match="takes the path of a bag or RGB-D folder"):
+        voxslam.open_dataset(None)
+    data = voxslam.default_dataset(progress=False, limit=5)
+    with pytest.raises(IndexError, match=r"frame -6 out of range \(dataset has 5 frames"):
+        data[-6]                          # said "frame -1"

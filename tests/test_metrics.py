@@ -568,3 +568,20 @@ def test_rounded_poses_pass_and_an_inf_distance_is_a_miss():
     assert metrics.ate(rounded, poses).rmse < 1e-3
     f = metrics.fscore_from_distances(np.r_[0.01, np.inf], np.r_[0.01, 0.01], 0.05)
     assert f.precision == 0.5 and f.recall == 1.0
+
+
+def test_sim3_against_a_reference_that_never_moves_is_refused_not_perfect():
+    """The best scale onto a motionless reference is 0: every error would vanish (ATE 0.0000)."""
+    stamps = np.arange(20) / 10.0
+    moving = np.tile(np.eye(4), (20, 1, 1))
+    moving[:, 0, 3] = np.linspace(0.0, 2.0, 20)
+    moving[:, 1, 3] = np.sin(stamps)
+    still = np.tile(np.eye(4), (20, 1, 1))
+    still[:, :3, 3] = (1.0, 2.0, 3.0)
+    est, ref = Trajectory(stamps, moving), Trajectory(stamps, still)
+    with pytest.raises(MetricsError, match="target .*identical"):
+        metrics.ate(est, ref, align="sim3")
+    assert metrics.ate(est, ref, align="se3").rmse > 0.5
+    mirrored = moving.copy()
+    mirrored[:, :3, 3] *= -1.0   # the planar path turned by 180 deg about z: scale 1 after a rotation
+    assert metrics.ate(Trajectory(stamps, mirrored), est, align="sim3").rmse < 1e-9

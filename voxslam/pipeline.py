@@ -495,7 +495,7 @@ def run(dataset, config: Config | None = None, *, noise: bool = False, seed: int
 
 def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, localizer, reference,
          map_package, voxel_map, update_map, read_ahead) -> Result:
-    config = _checked_run_arguments(config, seed, max_frames)
+    config = _checked_run_arguments(config, seed, max_frames, noise)
     compile_s = map_open_s = 0.0
     if isinstance(map_package, (str, Path)):   # a results folder or a package file, as `voxslam run --map` takes
         saved = open_saved_map(map_package, config, update_map=update_map, with_voxel_map=voxel_map is None)
@@ -622,9 +622,11 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
     return result
 
 
-def _checked_run_arguments(config, seed, max_frames) -> Config:
+def _checked_run_arguments(config, seed, max_frames, noise=False) -> Config:
     """``run()``'s configuration (a :class:`Config`, a shipped name or a YAML path, as ``--config``
-    takes; ``None``: the default), with ``seed`` and ``max_frames`` checked by name."""
+    takes; ``None``: the default), with ``seed``, ``max_frames`` and ``noise`` checked by name."""
+    if not isinstance(noise, (bool, np.bool_)):   # "off" or "false" would be true
+        raise InputError(f"run(): noise must be True or False (apply config.noise or not), got {noise!r}")
     if config is not None and not isinstance(config, (Config, str, Path)):
         raise InputError(f"run(): config must be a Config, a shipped name ('default', 'thesis') or a YAML path, "
                          f"got {type(config).__name__}")

@@ -292,6 +292,20 @@ class Config:
     loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
     nav_grid: NavGridConfig = field(default_factory=NavGridConfig)
 
+    def __post_init__(self) -> None:
+        # Config(map=5) or Config(seed=-1) typed in Python: refused here, not deep in a run
+        for f in dataclasses.fields(self):
+            typ = _resolve(f)
+            value = getattr(self, f.name)
+            if dataclasses.is_dataclass(typ):
+                if not isinstance(value, typ):
+                    raise ConfigError(f"Config({f.name}=...) must be a {typ.__name__}, got {type(value).__name__} "
+                                      f"{value!r}; change single values with Config().with_overrides("
+                                      f"{{'{f.name}.KEY': VALUE}})")
+            else:   # a numpy scalar (np.int64 from an array) as the Python number it holds
+                value = value.item() if hasattr(value, "item") and hasattr(value, "dtype") else value
+                setattr(self, f.name, _check_value(f.name, f, value, "Config()"))
+
     # ---------------------------------------------------------------- helpers
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

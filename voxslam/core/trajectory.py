@@ -41,7 +41,7 @@ class Trajectory:
     poses: np.ndarray
 
     def __post_init__(self) -> None:
-        self.stamps = np.asarray(self.stamps, dtype=np.float64).reshape(-1)
+        self.stamps = _numbers(self.stamps, "stamps").reshape(-1)
         self.poses = _pose_stack(self.poses)
         if len(self.stamps) != len(self.poses):
             raise TrajectoryError(
@@ -92,8 +92,11 @@ class Trajectory:
         return cls(np.asarray(stamps, dtype=np.float64), poses)
 
     def transformed(self, transform: np.ndarray) -> "Trajectory":
-        """Left-multiply every pose by ``transform`` (change of world frame)."""
-        return Trajectory(self.stamps.copy(), np.asarray(transform) @ self.poses)
+        """Left-multiply every pose by ``transform`` (a 4x4 ``new_world_T_world``: change of world frame)."""
+        transform = _numbers(transform, "transform")
+        if transform.shape != (4, 4):
+            raise TrajectoryError(f"transformed() takes a 4x4 new_world_T_world matrix, got shape {transform.shape}")
+        return Trajectory(self.stamps.copy(), transform @ self.poses)
 
     # ----------------------------------------------------------- interpolation
     def interpolate(self, stamps: np.ndarray, *, extrapolate: bool = False) -> "Trajectory":
@@ -267,10 +270,24 @@ def anchor_to_ground_truth(estimate: Trajectory, ground_truth: Trajectory) -> np
     return ground_truth.poses[0] @ se3.inverse(estimate.poses[0])
 
 
+def _numbers(values, what: str) -> np.ndarray:
+    """``values`` as a float64 array; text or ``None`` (an object array: numpy turns ``None``
+    into NaN without a word) is a :class:`TrajectoryError` naming ``what``."""
+    raw = np.asarray(values)
+    if raw.dtype == object or raw.dtype.kind in "USV":
+        bad = next((v for v in raw.ravel() if not isinstance(v, (int, float, np.number)) or isinstance(v, bool)), None)
+        bad = bad.item() if isinstance(bad, np.generic) else bad
+        raise TrajectoryError(f"{what} must be numbers, got {type(bad).__name__} {bad!r} among them")
+    try:
+        return np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TrajectoryError(f"{what} must be numbers ({exc})") from None
+
+
 def _pose_stack(poses) -> np.ndarray:
     """(N, 4, 4) float64 from (N, 4, 4), one (4, 4) pose or an empty sequence; any other shape is
     refused (reshaping it would scramble the numbers into other poses)."""
-    arr = np.asarray(poses, dtype=np.float64)
+    arr = _numbers(poses, "poses")
     if arr.size == 0:
         return arr.reshape(0, 4, 4)
     if arr.shape == (4, 4):

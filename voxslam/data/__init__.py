@@ -7,6 +7,7 @@ simulated sequence (generated on first use and cached under ``data/``).
 from __future__ import annotations
 
 import inspect
+import os
 from pathlib import Path
 
 from ..core.errors import DatasetError
@@ -56,6 +57,9 @@ def open_dataset(path: str | Path, **options) -> Dataset:
     default, or ``"error"``; see :mod:`voxslam.data.checks`). An option the reader does not
     take raises :class:`DatasetError` naming the ones it does.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise DatasetError(f"open_dataset() takes the path of a bag or RGB-D folder (str or Path), got "
+                           f"{type(path).__name__} {path!r}")
     kind = detect_kind(path)
     _check_options(kind, path, options)
     if kind == "ros2" and _is_simulated(Path(path)):

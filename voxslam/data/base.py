@@ -41,11 +41,11 @@ class Dataset:
         if isinstance(index, (bool, np.bool_)) or not isinstance(index, (int, np.integer)):
             raise TypeError(f"{self.name}: frames are indexed by an integer position or a slice "
                             f"(data[10], data[100:200]), not {type(index).__name__} {index!r}")
-        index = int(index)
-        if index < 0:
-            index += n
+        given = int(index)
+        index = given + n if given < 0 else given
         if not 0 <= index < n:
-            raise IndexError(f"{self.name}: frame {index} out of range (dataset has {n} frames)")
+            raise IndexError(f"{self.name}: frame {given} out of range (dataset has {n} frames: 0 .. {n - 1}, "
+                             f"or -{n} .. -1 from the end)")
         return index
 
     def __getitem__(self, index: int | slice) -> "Frame | FrameSelection":

@@ -29,8 +29,8 @@ def umeyama_alignment(src, dst, with_scale: bool = False) -> tuple[np.ndarray, n
         that ``dst ~ s * src @ R.T + t``.
 
     Raises:
-        MetricsError: fewer than 3 points, shape mismatch, or (with scale) identical source
-        points.
+        MetricsError: fewer than 3 points, shape mismatch, or (with scale) identical source or
+            identical target points, or no positive scale.
 
     Unlike evo, which refuses a covariance of rank < 2, collinear or motionless positions
     are accepted: Umeyama's formula still returns *a* least-squares minimiser (the rotation
@@ -57,11 +57,22 @@ def umeyama_alignment(src, dst, with_scale: bool = False) -> tuple[np.ndarray, n
             f"Sim(3) alignment is degenerate: all {n} source positions are identical, so the "
             "scale is not determined; use align='se3' or 'none'"
         )
+    if with_scale and not np.linalg.norm(yc) > 0.0:
+        raise MetricsError(
+            f"Sim(3) alignment is degenerate: all {n} target (reference) positions are identical, so the "
+            "best scale is 0 and every error would vanish; a reference that never moves cannot score a "
+            "trajectory's shape: use align='se3' or 'none'"
+        )
     sign = np.eye(3)
     if np.linalg.det(u) * np.linalg.det(vt) < 0.0:
         sign[2, 2] = -1.0  # keep a right-handed rotation (eq. 43)
     rot = u @ sign @ vt  # eq. 40
     scale = float(np.trace(np.diag(d) @ sign) / sigma_x) if with_scale else 1.0  # eq. 42
+    if not scale > 0.0:
+        raise MetricsError(
+            f"Sim(3) alignment found no positive scale (s = {scale:.3g}): the two trajectories' positions do not "
+            "correspond (another sequence, or poses paired wrongly); use align='se3' to see the error"
+        )
     trans = mean_y - scale * rot @ mean_x  # eq. 41
     return rot, trans, scale
 
