@@ -3,6 +3,7 @@ warnings print as one line (``voxslam CMD: warning: ...``)."""
 
 from __future__ import annotations
 
+import errno as errno_codes
 import json
 import signal
 import subprocess
@@ -227,3 +228,20 @@ def test_python_dash_m_voxslam_is_the_command_line_with_its_exit_status(tmp_path
     bad = subprocess.run([sys.executable, "-m", "voxslam", "run", str(tmp_path / "missing")], capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "no such file or folder" in bad.stderr
+
+
+def test_a_full_disk_is_one_line_and_status_1_not_a_traceback(tmp_path, monkeypatch, capsys):
+    def full(*_, **__):
+        raise OSError(errno_codes.ENOSPC, "No space left on device", str(tmp_path / "res" / "map.vxm"))
+
+    monkeypatch.setattr(cli, "describe", full)
+    assert main(["info", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("voxslam info: error: No space left on device") and "map.vxm" in err and "--out" in err
+
+    def bug(*_, **__):
+        raise FileNotFoundError(errno_codes.ENOENT, "No such file or directory", "internal")
+
+    monkeypatch.setattr(cli, "describe", bug)   # not a write error of the user's: a traceback for the report
+    with pytest.raises(FileNotFoundError):
+        main(["info", str(tmp_path)])

@@ -9,6 +9,7 @@ identical stamps, poses on another clock) print one line each, ``voxslam CMD: wa
 from __future__ import annotations
 
 import argparse
+import errno
 import gc
 import signal
 import sys
@@ -325,6 +326,11 @@ def _warning_printer(command: str):
     return show
 
 
+#: errors of the file system, not of the input or the method: one line, status 1 (a full disk while
+#: writing a results folder ended in a PIL / numpy traceback)
+WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG, errno.EIO}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -338,6 +344,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except (KeyboardInterrupt, Terminated) as exc:
         return _stopped(args.command, exc)
+    except OSError as exc:
+        if exc.errno not in WRITE_ERRNOS:
+            raise
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"voxslam {args.command}: error: {exc.strerror or exc}{where}; the command stopped there. Free some "
+              "space or write elsewhere (--out), check the permissions, and run it again", file=sys.stderr)
+        return 1
     except SystemError as exc:
         # Ctrl-C inside a compiled (numba) kernel, or while numba loads one from its cache,
         # surfaces as "returned a result with an exception set", the KeyboardInterrupt chained
