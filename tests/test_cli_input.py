@@ -155,6 +155,25 @@ def test_evaluate_t_offset_and_association_flags(tmp_path, capsys):
     short = _write_tum(tmp_path / "short.txt", np.arange(5) * 0.1)
     assert main(["evaluate", short, ref, "--association", "index"]) == 2
     assert "--association stamps (Python: association='stamps')" in capsys.readouterr().err
+    # Before (stop 38's probe): a KITTI estimate against a TUM reference was told to pair by stamp, which
+    # compared line numbers with times; --t-offset on line-paired files changed nothing without a word;
+    # 11 numbers a line were "expected 8 numbers for TUM"
+    kitti = tmp_path / "est_kitti.txt"
+    Trajectory.read_tum(est).write_kitti(kitti)
+    assert main(["evaluate", str(kitti), short]) == 2   # 20 and 5 poses: not by line either
+    err = capsys.readouterr().err
+    assert "is KITTI and the reference" in err and "(20 and 5 poses)" in err
+    assert main(["evaluate", str(kitti), ref, "--association", "stamps"]) == 2
+    assert "a KITTI file has no timestamps" in capsys.readouterr().err
+    assert main(["evaluate", str(kitti), est, "--association", "index"]) == 0   # the same frames in order
+    capsys.readouterr()
+    assert main(["evaluate", str(kitti), str(kitti), "--t-offset", "2"]) == 2
+    assert "it would change nothing" in capsys.readouterr().err
+    eleven = tmp_path / "eleven.txt"
+    eleven.write_text("\n".join(" ".join(["0"] * 11) for _ in range(5)) + "\n")
+    assert main(["evaluate", str(eleven), ref]) == 2
+    err = capsys.readouterr().err
+    assert "first pose line has 11 numbers" in err and "KITTI (12 a line" in err
 
 
 @pytest.mark.parametrize("where", ["python", "compiled kernel", "kernel loading from the cache"])

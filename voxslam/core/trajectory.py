@@ -230,7 +230,11 @@ class Trajectory:
                 if parts and not line.lstrip().startswith("#"):
                     if len(parts) == 12:
                         return cls.read_kitti(path)
-                    return cls.read_tum(path)
+                    if len(parts) == 8:
+                        return cls.read_tum(path)
+                    raise TrajectoryError(f"{path}: its first pose line has {len(parts)} numbers; a trajectory file is "
+                                          "TUM (8 a line: timestamp tx ty tz qx qy qz qw) or KITTI (12 a line: a "
+                                          f"row-major 3x4 world_T_sensor): {line.strip()[:80]!r}")
         raise TrajectoryError(f"{path}: file holds no poses")
 
 

@@ -167,13 +167,25 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", TrajectoryOrderWarning)
         est, ref = _read_any(est_path), _read_any(Path(reference))
-    kitti = _is_kitti(est_path) or _is_kitti(Path(reference))
+    formats = ["KITTI" if _is_kitti(p) else "TUM" for p in (est_path, Path(reference))]
+    kitti = "KITTI" in formats
+    if association == "auto":
+        association = "index" if kitti else "stamps"
+    if formats[0] != formats[1] and (association == "stamps" or len(est) != len(ref)):
+        # KITTI has no stamps: its "times" would be line numbers, and by line the counts must agree
+        raise TrajectoryError(
+            f"the estimate {est_path} is {formats[0]} and the reference {reference} is {formats[1]} "
+            f"({len(est)} and {len(ref)} poses): a KITTI file has no timestamps, so they can be paired by line only "
+            "when both hold the same frames in order (--association index). Otherwise write the KITTI poses as TUM "
+            "with their times (KITTI's times.txt) and evaluate two TUM files")
+    if association == "index" and offset != 0.0:
+        raise TrajectoryError(f"--t-offset {offset:g} s shifts timestamps, but these poses are paired by line "
+                              f"({'a KITTI file' if kitti else '--association index'}): it would change nothing; "
+                              "drop it, or pair TUM files by stamp (--association stamps)")
     lengths = drift_lengths
     if lengths is None:
         path_length = ref.path_length()
         lengths = M.KITTI_LENGTHS if path_length > 1000 else INDOOR_DRIFT_LENGTHS
-    if association == "auto":
-        association = "index" if kitti else "stamps"
     out = M.evaluate_trajectory(est, ref, association=association, max_diff=max_diff, offset=offset,
                                 align=align, rpe_delta=rpe_delta, rpe_unit=rpe_unit, drift_lengths=lengths)
     out["estimate"], out["reference"] = str(est_path), str(reference)
