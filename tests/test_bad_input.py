@@ -87,6 +87,10 @@ def test_out_that_is_a_file_fails_before_any_work(tmp_path, capsys, monkeypatch)
     assert main(["run", "--out", str(run), "--quiet"]) == 2
     assert "is the run folder of an earlier run" in capsys.readouterr().err
     assert sorted(p.name for p in run.iterdir()) == ["config.yaml", "metrics.json"]
+    dangling = tmp_path / "to_a_disk_not_mounted"
+    dangling.symlink_to(tmp_path / "mnt" / "results")   # was "cannot create the results folder: File exists"
+    assert main(["run", "--out", str(dangling), "--quiet"]) == 2
+    assert "is a symbolic link to" in capsys.readouterr().err and not (tmp_path / "mnt").exists()
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
@@ -141,6 +145,22 @@ def test_report_of_a_metrics_file_that_is_not_an_object(tmp_path, capsys):
     (run / "metrics.json").write_text("[1, 2, 3]\n")
     assert main(["report", str(run)]) == 2
     assert "expected a JSON object of metrics" in capsys.readouterr().err
+
+
+def test_report_of_many_runs_skips_a_damaged_one_and_names_a_missing_folder(tmp_path, capsys):
+    """Before: one bad metrics.json failed the report of every run; a path that does not exist
+    said 'no results folders found'."""
+    for name, text in (("a_good", '{"frames": 10, "ate_rmse_m": 0.05}'), ("b_broken", "{not json"),
+                       ("c_good", '{"frames": 12, "ate_rmse_m": 0.07}')):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.json").write_text(text)
+    assert main(["report", str(tmp_path)]) == 0
+    captured = capsys.readouterr()
+    assert "a_good" in captured.out and "c_good" in captured.out and "b_broken" not in captured.out
+    assert "b_broken" in captured.err and "not valid JSON" in captured.err and "left out of the table" in captured.err
+    assert main(["report", str(tmp_path / "b_broken")]) == 2   # that run alone: an error, as before
+    assert main(["report", str(tmp_path / "nowhere")]) == 2
+    assert "no such folder" in capsys.readouterr().err
 
 
 def test_sweep_whose_out_is_a_file(tmp_path, capsys):

@@ -203,6 +203,12 @@ def test_sevenscenes_garbled_or_missing_pose(tmp_path):
     (folder / "frame-000001.pose.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 0\n")
     with pytest.raises(DatasetError, match=r"frame-000001\.pose\.txt.*12 numbers, expected 16"):
         data[1]
+    for text, why in (("-1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "mirror image"),
+                      ("2 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "not orthonormal"),
+                      ("1 0 0 0\n0 1 0 0\n0 0 1 0\n0.5 0 0 1\n", "transposed")):
+        (folder / "frame-000001.pose.txt").write_text(text)
+        with pytest.raises(DatasetError, match=r"frame-000001\.pose\.txt: pose is not a rigid .*" + why):
+            data[1]
     (folder / "frame-000001.pose.txt").unlink()
     with pytest.raises(DatasetError, match=r"frame-000001\.pose\.txt.*missing"):
         SevenScenesDataset(folder)

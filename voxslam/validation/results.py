@@ -43,10 +43,11 @@ import os
 import shutil
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Callable
 
-from ..core.errors import DatasetError, MetricsError, ResultsError
+from ..core.errors import DatasetError, MetricsError, ResultsError, VoxslamWarning
 from ..core.fileio import (
     atomic_write,
     atomic_write_text,
@@ -86,6 +87,10 @@ def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
         raise ResultsError(f"{option} is empty: give the folder the run folders go to (e.g. {option} results)")
     out_root = Path(out_root)
     for parent in [out_root, *out_root.parents]:
+        if parent.is_symlink() and not parent.exists():
+            raise ResultsError(f"{out_root}: cannot write results there: {parent} is a symbolic link to "
+                               f"{os.readlink(parent)}, which does not exist; create that folder, remove the link, "
+                               f"or set {option} to another folder")
         if parent.exists() and not parent.is_dir():
             raise ResultsError(f"{out_root}: cannot write results there: {parent} is a file, not a folder; "
                                f"set {option} to a folder path")
@@ -270,7 +275,10 @@ def write_results(result, out_root: str | Path, *, metrics: dict | None = None, 
 def report_folder(path: str | Path, *, thesis: bool = False) -> str:
     """Summary table of every run folder in ``path`` (or of ``path`` itself)."""
     path = Path(path)
-    if (path / "metrics.json").is_file():
+    if not path.exists():
+        raise DatasetError(f"{path}: no such folder (give a results folder, or the folder holding them, e.g. results/)")
+    single = (path / "metrics.json").is_file()
+    if single:
         runs = [path]
     else:
         runs = sorted(p for p in path.iterdir() if p.is_dir() and not p.is_symlink() and not p.name.startswith(".")
@@ -280,11 +288,23 @@ def report_folder(path: str | Path, *, thesis: bool = False) -> str:
     table = {}
     for run in runs:
         try:
-            metrics = json.loads((run / "metrics.json").read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise MetricsError(f"{run / 'metrics.json'}: not valid JSON ({exc})") from None
-        if not isinstance(metrics, dict):
-            raise MetricsError(f"{run / 'metrics.json'}: expected a JSON object of metrics, got a JSON "
-                               f"{type(metrics).__name__}; is this a voxslam results folder?")
-        table[run.name] = metrics
+            table[run.name] = _read_metrics(run / "metrics.json")
+        except MetricsError as exc:
+            if single:
+                raise
+            # one damaged run among many: the others are still reported
+            warnings.warn(f"{exc}; that run is left out of the table", VoxslamWarning, stacklevel=2)
+    if not table:
+        raise MetricsError(f"{path}: none of its {len(runs)} results folders has readable metrics.json")
     return summary_table(table, thesis=thesis)
+
+
+def _read_metrics(path: Path) -> dict:
+    try:
+        metrics = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MetricsError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(metrics, dict):
+        raise MetricsError(f"{path}: expected a JSON object of metrics, got a JSON "
+                           f"{type(metrics).__name__}; is this a voxslam results folder?")
+    return metrics
