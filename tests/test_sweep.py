@@ -390,6 +390,22 @@ def test_cli_sweep(tiny_bag, tmp_path, capsys):
     assert "bad.yaml" in err and "noise.std" in err and "out of range" in err
 
 
+def test_a_dry_run_does_not_generate_the_built_in_sequence(tmp_path, monkeypatch, capsys):
+    """Counting cells generated the 320 MB built-in sequence on a fresh clone (150 s)."""
+    import voxslam.sweeps.spec as spec_module
+
+    def no_simulation(**_):
+        raise AssertionError("a dry run simulated the built-in sequence")
+
+    monkeypatch.setattr(spec_module, "simulate_default", no_simulation)
+    monkeypatch.setattr(spec_module, "default_sequence_path", lambda: tmp_path / "not_generated")
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump({"datasets": ["default"], "seeds": [0, 1], "out": str(tmp_path / "sw")}))
+    assert cli_main(["sweep", str(path), "--dry-run", "--quiet"]) == 0
+    assert "2 cells, 0 done, 2 to run" in capsys.readouterr().out
+    assert not (tmp_path / "not_generated").exists()
+
+
 @pytest.mark.filterwarnings("ignore:.*same resolved config")  # while default.yaml equals thesis.yaml
 @pytest.mark.parametrize("name", ["noise_sigma", "mapping_random", "smoke"])
 def test_shipped_example_specs_are_valid(name):

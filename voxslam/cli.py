@@ -162,7 +162,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     cell_fn = resolve_cell_function(args.cell)
     if args.dry_run:
-        spec, cells, todo = plan(args.spec, retry_failed=not args.no_retry, progress=not args.quiet, cell_fn=cell_fn)
+        spec, cells, todo = plan(args.spec, retry_failed=not args.no_retry, progress=not args.quiet, cell_fn=cell_fn,
+                                 simulate=False)
         print(f"sweep {spec.name}: {len(cells)} cells, {len(cells) - len(todo)} done, {len(todo)} to run; "
               f"table {spec.table_path}")
         return 0

@@ -90,11 +90,12 @@ def _previous_rows(path: Path, cell_fn_name: str) -> dict[str, dict]:
     return {row["cell_id"]: row for row in frame.to_dict("records")}
 
 
-def plan(spec, *, retry_failed: bool = True, progress: bool = True, cell_fn=None
+def plan(spec, *, retry_failed: bool = True, progress: bool = True, cell_fn=None, simulate: bool = True
          ) -> tuple[SweepSpec, list[Cell], list[Cell]]:
-    """``(spec, all cells, cells still to run by cell_fn)`` without running anything."""
+    """``(spec, all cells, cells still to run by cell_fn)`` without running anything (with
+    ``simulate=False`` not even generating the built-in sequence: its cells are then to run)."""
     spec = load_spec(spec)
-    cells = spec.cells(progress=progress)
+    cells = spec.cells(progress=progress, simulate=simulate)
     previous = _previous_rows(spec.table_path, cell_function_name(cell_fn))
     skip = {"ok"} if retry_failed else {"ok", "failed"}
     todo = [c for c in cells if previous.get(c.cell_id, {}).get("status") not in skip]

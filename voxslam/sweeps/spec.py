@@ -49,7 +49,8 @@ import numpy as np
 from ..core.config import CONFIG_DIR, Config, config_from_dict, load_config
 from ..core.errors import ConfigError, DatasetError
 from ..core.fileio import file_listing, read_yaml, source_digest
-from ..data.simulator import simulate_default
+from ..data.simulator import default_sequence_path, simulate_default
+from ..data.simulator.generate import is_current
 
 __all__ = ["SweepSpec", "RandomSpec", "Cell", "load_spec", "spec_from_dict", "cell_id", "code_digest", "data_digest",
            "DISTRIBUTIONS", "DEFAULT_DATASET", "RESERVED_COLUMNS", "PRESENTATION_CODE"]
@@ -250,11 +251,13 @@ class SweepSpec:
         samples = self.random.draw()
         return [{**combo, "sample": i, **sample} for combo in combos for i, sample in enumerate(samples)]
 
-    def cells(self, *, progress: bool = True, resolve_datasets: bool = True) -> list[Cell]:
+    def cells(self, *, progress: bool = True, resolve_datasets: bool = True, simulate: bool = True) -> list[Cell]:
         """All cells, validated, in spec order.
 
         With ``resolve_datasets`` the ``"default"`` dataset is simulated now if it is not
-        cached yet (once, here, rather than in every worker) and paths must exist.
+        cached yet (once, here, rather than in every worker; with ``simulate=False`` it is
+        not, and its cells, which no table can hold yet, get the ids of its missing files)
+        and paths must exist.
         """
         resolved = []  # validate every config before touching any dataset
         for base, config in self.base_configs().items():
@@ -262,7 +265,7 @@ class SweepSpec:
                 keys = {k: v for k, v in combo.items() if k != "sample"}
                 source = f"{self.source} (grid/random values, base {base!r})"
                 resolved.append((base, combo, config.with_overrides(keys, source=source).to_dict()))
-        datasets = self._resolved_datasets(progress) if resolve_datasets else {
+        datasets = self._resolved_datasets(progress, simulate) if resolve_datasets else {
             label: (path, None) for label, path in self.datasets.items()}
         run_root = self.out_dir / "runs" if self.run_folders else None
         cells: list[Cell] = []
@@ -289,11 +292,13 @@ class SweepSpec:
                           f"cells; those run once and their rows say base {first!r}", stacklevel=2)
         return cells
 
-    def _resolved_datasets(self, progress: bool) -> dict[str, tuple[str, str | None]]:
+    def _resolved_datasets(self, progress: bool, simulate: bool = True) -> dict[str, tuple[str, str | None]]:
         out = {}
         for i, (label, entry) in enumerate(self.datasets.items()):
             if entry == DEFAULT_DATASET:
-                out[label] = (str(Path(simulate_default(progress=progress)).absolute()), "sim_default")
+                bag = (simulate_default(progress=progress) if simulate or is_current(default_sequence_path(), 0)
+                       else default_sequence_path())   # a dry run does not generate 320 MB to count cells
+                out[label] = (str(Path(bag).absolute()), "sim_default")
                 continue
             path = Path(entry).absolute()
             if not path.exists():
