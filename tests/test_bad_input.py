@@ -281,3 +281,21 @@ def test_python_values_that_lose_their_meaning_silently_are_refused():
     data = voxslam.default_dataset(progress=False, limit=5)
     with pytest.raises(IndexError, match=r"frame -6 out of range \(dataset has 5 frames"):
         data[-6]                          # said "frame -1"
+    assert data[np.array(3)].index == 3 and len(Trajectory(np.array([0.0, 1.0], dtype=object), np.eye(4)[None].repeat(2, 0))) == 2
+    with pytest.raises(TypeError, match="integer positions"):
+        data[1.5:3]
+
+    class OldStyle(voxslam.data.Dataset):   # random access the way the contract said before frame_at
+        name = "old"
+
+        def __len__(self):
+            return 5
+
+        def __iter__(self):
+            return iter(data)
+
+        def __getitem__(self, i):
+            return data[self.position(i)]
+
+    with pytest.raises(TypeError, match="overrides __getitem__, which takes no slices; give its random access as frame_at"):
+        OldStyle()[1:3]

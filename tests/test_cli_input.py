@@ -169,6 +169,10 @@ def test_evaluate_t_offset_and_association_flags(tmp_path, capsys):
     capsys.readouterr()
     assert main(["evaluate", str(kitti), str(kitti), "--t-offset", "2"]) == 2
     assert "it would change nothing" in capsys.readouterr().err
+    commas = tmp_path / "est_kitti_commas.txt"   # read as KITTI (commas are separators) and now labelled so
+    commas.write_text(kitti.read_text().replace(" ", ","))
+    assert main(["evaluate", str(commas), short]) == 2
+    assert "is KITTI and the reference" in capsys.readouterr().err
     eleven = tmp_path / "eleven.txt"
     eleven.write_text("\n".join(" ".join(["0"] * 11) for _ in range(5)) + "\n")
     assert main(["evaluate", str(eleven), ref]) == 2
@@ -256,7 +260,19 @@ def test_a_full_disk_is_one_line_and_status_1_not_a_traceback(tmp_path, monkeypa
     monkeypatch.setattr(cli, "describe", full)
     assert main(["info", str(tmp_path)]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("voxslam info: error: No space left on device") and "map.vxm" in err and "--out" in err
+    assert err.startswith("voxslam info: error: No space left on device") and "map.vxm" in err
+    assert "free some space" in err and "--out" not in err   # info writes nothing: it has no --out
+    monkeypatch.setattr(cli, "_cmd_run", full)
+    assert main(["run", str(tmp_path), "--quiet"]) == 1
+    assert "free some space or write elsewhere (--out)" in capsys.readouterr().err
+
+    def denied(*_, **__):
+        raise PermissionError(errno_codes.EACCES, "Permission denied", str(tmp_path / "bag.db3"))
+
+    monkeypatch.setattr(cli, "describe", denied)
+    assert main(["info", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert "Permission denied" in err and "bag.db3" in err and "check the permissions" in err
 
     def bug(*_, **__):
         raise FileNotFoundError(errno_codes.ENOENT, "No such file or directory", "internal")

@@ -581,6 +581,10 @@ def test_sim3_against_a_reference_that_never_moves_is_refused_not_perfect():
     est, ref = Trajectory(stamps, moving), Trajectory(stamps, still)
     with pytest.raises(MetricsError, match="target .*identical"):
         metrics.ate(est, ref, align="sim3")
+    inexact = still[:7].copy()
+    inexact[:, :3, 3] = (0.1, 0.7, 1.3)   # its mean is not exact: ~1e-16 of spread remains
+    with pytest.raises(MetricsError, match="target .*identical"):
+        metrics.ate(Trajectory(stamps[:7], moving[:7]), Trajectory(stamps[:7], inexact), align="sim3")
     assert metrics.ate(est, ref, align="se3").rmse > 0.5
     mirrored = moving.copy()
     mirrored[:, :3, 3] *= -1.0   # the planar path turned by 180 deg about z: scale 1 after a rotation

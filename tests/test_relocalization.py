@@ -17,6 +17,7 @@ from voxslam.cli import main
 from voxslam.core.config import Config
 from voxslam.core.errors import DatasetError, InputError, MapError, VoxslamWarning
 from voxslam.data import FrameWindow, drop_frames
+from voxslam.validation.reference import dataset_fingerprint
 from voxslam.data.simulator import simulate
 from voxslam.localization.base import Branch
 from voxslam.relocalization import (FORMAT_VERSION, PACKAGE_FILE, MapLocalizer, MapPackage, load_package,
@@ -215,6 +216,10 @@ def test_a_slice_of_a_dataset_is_a_selection_of_its_frames(scene_bags):
     assert [f.meta["source_index"] for f in strided] == [10, 13, 16, 19] and [f.index for f in strided] == [0, 1, 2, 3]
     assert np.array_equal(strided[1].points, data[13].points)
     assert [f.meta["source_index"] for f in data[-3:]] == [147, 148, 149]
+    # nested slices read other frames and must not share a cached reference (both looked like "[0, 3, 6, 9]")
+    assert dataset_fingerprint(data[:24:2][::3])["selection"] == [0, 6, 12, 18]
+    assert dataset_fingerprint(data[:24:2][::3]) != dataset_fingerprint(data[::4][::3])
+    assert dataset_fingerprint(data[100:][10:20])["window"] == [110, 120]
     for bad, error, match in ((slice(None, None, -1), IndexError, "forwards"), (slice(60, 60), IndexError, "none of"),
                               (1.0, TypeError, "integer position or a slice"), ("3", TypeError, "slice")):
         with pytest.raises(error, match=match):

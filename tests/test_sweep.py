@@ -6,6 +6,7 @@ stage on a tiny simulated bag); the end-to-end pipeline check on Dask is marked 
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 
@@ -293,6 +294,7 @@ def test_one_table_holds_one_cell_function(tiny_bag, tmp_path):
             attempt()
     assert (tmp_path / "sw" / "sweep.parquet").read_bytes() == before
     assert sweep(spec, cell_fn=noise_cell, workers=0, progress=False).skipped == 4
+    assert sweep(spec, cell_fn=functools.partial(noise_cell), workers=0, progress=False).skipped == 4   # the same one
 
 
 @pytest.mark.parametrize("text", ["a,b\n1,2\n", "garbage\n", "cell_id,sta"])

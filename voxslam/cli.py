@@ -328,7 +328,7 @@ def _warning_printer(command: str):
 
 
 #: errors of the file system, not of the input or the method: one line, status 1 (a full disk while
-#: writing a results folder ended in a PIL / numpy traceback)
+#: writing a results folder ended in a PIL / numpy traceback); the advice follows the errno
 WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG, errno.EIO}
 
 
@@ -348,9 +348,14 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         if exc.errno not in WRITE_ERRNOS:
             raise
-        where = f" ({exc.filename})" if exc.filename else ""
-        print(f"voxslam {args.command}: error: {exc.strerror or exc}{where}; the command stopped there. Free some "
-              "space or write elsewhere (--out), check the permissions, and run it again", file=sys.stderr)
+        files = [f for f in (exc.filename, exc.filename2) if f]
+        where = f" ({' -> '.join(map(str, files))})" if files else ""
+        elsewhere = " or write elsewhere (--out)" if hasattr(args, "out") else ""
+        what = (f"free some space{elsewhere}" if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG) else
+                f"check the permissions of that file or folder{elsewhere}" if exc.errno != errno.EIO else
+                "check the disk (an input/output error)")
+        print(f"voxslam {args.command}: error: {exc.strerror or exc}{where}; the command stopped there: {what}, and "
+              "run it again", file=sys.stderr)
         return 1
     except SystemError as exc:
         # Ctrl-C inside a compiled (numba) kernel, or while numba loads one from its cache,

@@ -278,10 +278,12 @@ def _numbers(values, what: str) -> np.ndarray:
     """``values`` as a float64 array; text or ``None`` (an object array: numpy turns ``None``
     into NaN without a word) is a :class:`TrajectoryError` naming ``what``."""
     raw = np.asarray(values)
-    if raw.dtype == object or raw.dtype.kind in "USV":
-        bad = next((v for v in raw.ravel() if not isinstance(v, (int, float, np.number)) or isinstance(v, bool)), None)
-        bad = bad.item() if isinstance(bad, np.generic) else bad
-        raise TrajectoryError(f"{what} must be numbers, got {type(bad).__name__} {bad!r} among them")
+    if raw.dtype.kind in "USV":
+        raise TrajectoryError(f"{what} must be numbers, got text ({raw.ravel()[0]!r} among them)")
+    if raw.dtype == object:   # numbers held as objects are fine; None (numpy: NaN), text or a bool is not
+        bad = next((v for v in raw.ravel() if v is None or isinstance(v, (str, bytes, bool, np.bool_))), None)
+        if bad is not None or any(v is None for v in raw.ravel()):
+            raise TrajectoryError(f"{what} must be numbers, got {type(bad).__name__} {bad!r} among them")
     try:
         return np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError) as exc:

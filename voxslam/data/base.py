@@ -4,6 +4,7 @@ indexed by position (``data[i]``: one frame) or by a slice (``data[300:600]``,
 
 from __future__ import annotations
 
+import operator
 from typing import Iterator
 
 import numpy as np
@@ -38,10 +39,16 @@ class Dataset:
         """``index`` as a position in ``0..len-1`` (negative counts from the end); an
         IndexError naming the dataset when out of range, a TypeError when not an integer."""
         n = len(self)
-        if isinstance(index, (bool, np.bool_)) or not isinstance(index, (int, np.integer)):
+        if isinstance(index, slice):   # reached only through a subclass's own __getitem__ (the old contract)
+            raise TypeError(f"{self.name}: {type(self).__name__} overrides __getitem__, which takes no slices; give "
+                            "its random access as frame_at(position) instead, and Dataset.__getitem__ slices it")
+        try:
+            if isinstance(index, (bool, np.bool_)):
+                raise TypeError
+            given = operator.index(index)   # int, numpy integers, a 0-d integer array
+        except TypeError:
             raise TypeError(f"{self.name}: frames are indexed by an integer position or a slice "
-                            f"(data[10], data[100:200]), not {type(index).__name__} {index!r}")
-        given = int(index)
+                            f"(data[10], data[100:200]), not {type(index).__name__} {index!r}") from None
         index = given + n if given < 0 else given
         if not 0 <= index < n:
             raise IndexError(f"{self.name}: frame {given} out of range (dataset has {n} frames: 0 .. {n - 1}, "
@@ -67,7 +74,10 @@ class Dataset:
         if key.step is not None and (not isinstance(key.step, (int, np.integer)) or key.step < 1):
             raise IndexError(f"{self.name}: a slice of frames runs forwards (step >= 1), got step {key.step!r}; "
                              "a sequence played backwards is not a recording")
-        positions = range(n)[key]
+        try:
+            positions = range(n)[key]
+        except TypeError:
+            raise TypeError(f"{self.name}: a slice of frames takes integer positions, got [{_slice_text(key)}]") from None
         if len(positions) == 0:
             raise IndexError(f"{self.name}: the slice [{_slice_text(key)}] selects none of its {n} frames")
         if positions.step == 1:

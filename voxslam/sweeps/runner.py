@@ -14,6 +14,7 @@ again; each row also records ``code_version`` (package version and git commit) t
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import subprocess
@@ -65,6 +66,8 @@ def cell_function_name(cell_fn=None) -> str:
     """The name a table's ``cell_fn`` column records for a cell function (``None``: the
     default, :func:`~voxslam.sweeps.cells.run_cell`): ``module:qualified name``."""
     cell_fn = cell_fn or run_cell
+    while isinstance(cell_fn, functools.partial):   # the function it wraps (every partial is "functools:partial")
+        cell_fn = cell_fn.func
     name = getattr(cell_fn, "__qualname__", None) or type(cell_fn).__qualname__   # a callable object: its class
     return f"{getattr(cell_fn, '__module__', None) or type(cell_fn).__module__}:{name}"
 
@@ -86,7 +89,8 @@ def _previous_rows(path: Path, cell_fn_name: str) -> dict[str, dict]:
         if others:
             raise VoxslamError(f"{path}: its rows were computed by the cell function {others[0]}, this sweep runs "
                                f"{cell_fn_name}; one table would mix their columns and skip cells the other "
-                               "function ran. Set another 'table' (or 'out') in the spec, or move the table away")
+                               "function ran. Pass that function (Python: cell_fn= to plan() / sweep(); CLI: --cell), "
+                               "or set another 'table' (or 'out') in the spec, or move the table away")
     return {row["cell_id"]: row for row in frame.to_dict("records")}
 
 

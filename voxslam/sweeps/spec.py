@@ -160,11 +160,13 @@ def cell_id(config: dict, dataset: str, seed: int, noise: bool, max_frames: int 
     """A stable 16-hex-digit id of a run: SHA-256 of its canonical JSON description.
 
     ``dataset`` is the dataset entry as written in the spec (not the absolute path it
-    resolves to), so the id does not depend on the machine or working directory. ``code``
+    resolves to), so the id does not depend on the working directory. ``code``
     is the code version (default :func:`code_digest`): after an edit of the method the
     cells get new ids and run again instead of reusing results of the old code. ``data``
     identifies the dataset's files (:func:`data_digest`): an edited recording (a pose file
-    rewritten, a bag re-recorded under the same name) runs again too.
+    rewritten, a bag re-recorded under the same name) runs again too, and so does a copy that
+    did not keep the files' modification times (``cp -p`` / ``rsync -t`` keep them) or a
+    regenerated built-in sequence.
     """
     text = json.dumps({"config": config, "dataset": dataset, "seed": int(seed), "noise": bool(noise),
                        "max_frames": None if max_frames is None else int(max_frames),

@@ -171,13 +171,13 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
     kitti = "KITTI" in formats
     if association == "auto":
         association = "index" if kitti else "stamps"
-    if formats[0] != formats[1] and (association == "stamps" or len(est) != len(ref)):
+    if kitti and association == "stamps" or formats[0] != formats[1] and len(est) != len(ref):
         # KITTI has no stamps: its "times" would be line numbers, and by line the counts must agree
         raise TrajectoryError(
             f"the estimate {est_path} is {formats[0]} and the reference {reference} is {formats[1]} "
-            f"({len(est)} and {len(ref)} poses): a KITTI file has no timestamps, so they can be paired by line only "
-            "when both hold the same frames in order (--association index). Otherwise write the KITTI poses as TUM "
-            "with their times (KITTI's times.txt) and evaluate two TUM files")
+            f"({len(est)} and {len(ref)} poses): a KITTI file has no timestamps (its 'stamps' are line numbers), so "
+            "they can be paired by line only, when both hold the same frames in order (--association index). "
+            "Otherwise write the KITTI poses as TUM with their times (KITTI's times.txt) and evaluate TUM files")
     if association == "index" and offset != 0.0:
         raise TrajectoryError(f"--t-offset {offset:g} s shifts timestamps, but these poses are paired by line "
                               f"({'a KITTI file' if kitti else '--association index'}): it would change nothing; "
@@ -197,7 +197,7 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
 def _is_kitti(path: Path) -> bool:
     with open(path, encoding="utf-8", errors="replace") as handle:
         for line in handle:
-            parts = line.split()
+            parts = line.replace(",", " ").split()   # as Trajectory.read splits
             if parts and not line.lstrip().startswith("#"):
                 return len(parts) == 12
     return False

@@ -56,7 +56,7 @@ from scipy.spatial import cKDTree
 
 from ..core.fileio import atomic_write, file_listing, source_digest
 from ..core.frame import Frame
-from ..data.window import FrameSelection, FrameWindow
+from ..data.window import FrameSelection
 from ..mapping import known_poses
 from ..mapping import voxelmap as _voxelmap_pkg
 from ..mapping.known_poses import frame_pose, integrate_frame, world_scan
@@ -222,12 +222,16 @@ def dataset_fingerprint(dataset) -> dict | None:
     if callable(own):
         return own()
     if isinstance(dataset, FrameSelection):  # some frames of a file-backed dataset: that one and which
-        inner = dataset_fingerprint(dataset.inner)
+        root, positions = dataset, np.arange(len(dataset))
+        while isinstance(root, FrameSelection):   # a selection of a selection (data[:24:2][::3]): compose
+            positions, root = root.indices[positions], root.inner
+        inner = dataset_fingerprint(root)
         if inner is None:
             return None
-        if isinstance(dataset, FrameWindow):
-            return {**inner, "frames": len(dataset), "window": [dataset.start, dataset.stop]}
-        return {**inner, "frames": len(dataset), "selection": dataset.indices.tolist()}
+        contiguous = len(positions) and np.array_equal(positions, np.arange(positions[0], positions[0] + len(positions)))
+        if contiguous:
+            return {**inner, "frames": len(positions), "window": [int(positions[0]), int(positions[-1]) + 1]}
+        return {**inner, "frames": len(positions), "selection": positions.tolist()}
     root = getattr(dataset, "folder", None) or getattr(dataset, "path", None)
     if root is None:
         return None

@@ -52,12 +52,14 @@ def umeyama_alignment(src, dst, with_scale: bool = False) -> tuple[np.ndarray, n
     sigma_x = np.linalg.norm(xc) ** 2 / n  # eq. 36
     cov = yc.T @ xc / n  # eq. 38
     u, d, vt = np.linalg.svd(cov)
-    if with_scale and not sigma_x > 0.0:
+    # "identical" to round-off: a mean is not exact, so a motionless cloud keeps ~1e-16 of spread
+    spread_tol = 1e-9 * max(1.0, float(np.abs(x).max(initial=0.0)), float(np.abs(y).max(initial=0.0)))
+    if with_scale and not np.sqrt(sigma_x) > spread_tol:
         raise MetricsError(
             f"Sim(3) alignment is degenerate: all {n} source positions are identical, so the "
             "scale is not determined; use align='se3' or 'none'"
         )
-    if with_scale and not np.linalg.norm(yc) > 0.0:
+    if with_scale and not np.linalg.norm(yc) / np.sqrt(n) > spread_tol:
         raise MetricsError(
             f"Sim(3) alignment is degenerate: all {n} target (reference) positions are identical, so the "
             "best scale is 0 and every error would vanish; a reference that never moves cannot score a "
