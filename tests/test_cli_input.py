@@ -36,6 +36,9 @@ def test_run_keeps_an_empty_frame_with_one_warning_line_or_refuses_it(mini_with_
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("voxslam run: warning: ")  # once, though the run reads twice
     assert "1 of 5 frames had no valid points" in err[0] and "frame 2 (frame-000002.depth.png)" in err[0]
+    assert main(["run", str(mini_with_empty_frame), "--no-plots", "--quiet", "--out", out, "--max-frames", "3"]) == 0
+    err = capsys.readouterr().err
+    assert "1 of 3 frames had no valid points" in err   # of the frames read, not of the folder's 5
     assert main(["run", str(mini_with_empty_frame), "--no-plots", "--quiet", "--out", out, "--on-empty", "error"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("voxslam run: error: ") and "frame 2 (frame-000002.depth.png) has no valid points" in err

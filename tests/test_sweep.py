@@ -167,6 +167,8 @@ def test_identical_base_configs_run_once(tiny_bag, tmp_path):
     ("noise: maybe\n", "noise"),
     ("table: out.xlsx\n", "table"),
     ("base: nosuchconfig\n", "base[0]"),
+    ("out: ''\n", "out"),                                        # was the working directory
+    ("datasets: [some/recording, some/recording/]\n", "datasets[1]"),  # one dataset twice: ran twice
 ])
 def test_spec_errors_name_the_key_and_the_file(tmp_path, text, key):
     path = tmp_path / "bad_spec.yaml"

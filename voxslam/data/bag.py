@@ -717,21 +717,21 @@ class BagDataset(Dataset):
         last = selected[-1]
         self._load_poses()
         empties: dict[int, str] = {}
+        read = 0
         try:
             with _open_reader(self._reader_path, self.path) as reader:
                 conns = [c for c in reader.connections if c.topic == self.cloud_topic]
-                index = 0
                 for message_index, (conn, _, raw) in enumerate(_iter_messages(reader, conns, self.path)):
                     if message_index in wanted:
-                        frame = self._make_frame(reader, conn, raw, index, message_index)
+                        frame = self._make_frame(reader, conn, raw, read, message_index)
                         if not len(frame):
-                            empties[index] = self.empty_frames[index]
+                            empties[read] = self.empty_frames[read]
+                        read += 1
                         yield frame
-                        index += 1
                     if message_index >= last:
                         break
-        finally:  # also when the consumer stops early: the frames read so far
-            warn_empty(self.path, empties, len(selected), "cloud all NaN/inf or empty")
+        finally:  # also when the consumer stops early: of the frames read so far
+            warn_empty(self.path, empties, read, "cloud all NaN/inf or empty")
 
     def frame_at(self, index: int) -> Frame:
         """Frame at position ``index`` (``dataset[index]``), decoding only that message."""

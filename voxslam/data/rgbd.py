@@ -515,14 +515,16 @@ class _RgbdFolder(Dataset):
 
     def __iter__(self) -> Iterator[Frame]:
         empties: dict[int, str] = {}
+        read = 0
         try:
             for i in range(len(self)):
                 frame = self._checked_load(i)
+                read += 1
                 if not len(frame):
                     empties[i] = self.empty_frames[i]
                 yield frame
-        finally:  # also when the consumer stops early: the frames read so far
-            warn_empty(self.folder, empties, len(self), self._empty_reason())
+        finally:  # also when the consumer stops early: of the frames read so far
+            warn_empty(self.folder, empties, read, self._empty_reason())
 
     def frame_at(self, i: int) -> Frame:
         """Frame at position ``i`` (``dataset[i]``), loading only its images."""

@@ -391,13 +391,17 @@ def _parse_datasets(source: str, value) -> dict[str, str]:
             _fail(source, "datasets", "must not be empty")
     else:
         items = [(v, v) for v in _as_list(source, "datasets", value, allow_scalar=True)]
-    out = {}
+    out, where = {}, {}
     for i, (label, path) in enumerate(items):
         if not isinstance(path, str) or not path or not isinstance(label, str):
             _fail(source, f"datasets[{i}]", f"must be a path string or 'default', got {path!r}")
         if label in out:
             _fail(source, f"datasets[{i}]", f"duplicate dataset {label!r}")
-        out[label] = path
+        same = path if path == DEFAULT_DATASET else str(Path(path).absolute().resolve())   # "s7" and "s7/"
+        if same in where:
+            _fail(source, f"datasets[{i}]", f"{path!r} is the same dataset as {where[same]!r}: its cells would run "
+                                            "twice; list it once")
+        out[label], where[same] = path, path
     return out
 
 
@@ -447,8 +451,8 @@ def spec_from_dict(data: dict, source: str = "<dict>") -> SweepSpec:
     if data.get("max_frames") is not None:
         spec.max_frames = _check_int(source, "max_frames", data["max_frames"], lo=1)
     if data.get("out") is not None:
-        if not isinstance(data["out"], (str, Path)):
-            _fail(source, "out", f"must be a folder path, got {data['out']!r}")
+        if not isinstance(data["out"], (str, Path)) or not str(data["out"]).strip():
+            _fail(source, "out", f"must be a folder path (leave it out for results/sweeps/<name>), got {data['out']!r}")
         spec.out = str(data["out"])
     if "table" in data:
         table = data["table"]
