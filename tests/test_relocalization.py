@@ -762,4 +762,8 @@ def test_map_localizer_refuses_a_package_with_bad_poses_in_memory():
     package.poses[0] = np.nan
     with pytest.raises(MapError, match="keyframe poses must be finite rigid"):
         MapLocalizer(package, Config())
+    package.poses = np.asarray(_small_package().poses).copy()
+    package.poses[0, 0, 3] = np.nan   # NaN in the translation alone passed the rigidity test
+    with pytest.raises(MapError, match="keyframe poses must be finite rigid"):
+        MapLocalizer(package, Config())
     assert MapLocalizer(_small_package(), "default").config == Config()

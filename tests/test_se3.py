@@ -59,3 +59,15 @@ def test_slerp_halfway():
 def test_transform_points():
     pose = se3.make_pose(se3.rotvec_to_matrix([0, 0, np.pi / 2]), [1, 0, 0])
     np.testing.assert_allclose(se3.transform_points(pose, [[1, 0, 0]]), [[1, 1, 0]], atol=1e-12)
+
+
+def test_first_non_rigid_finds_each_kind_of_broken_pose():
+    good = np.tile(np.eye(4), (5, 1, 1))
+    assert se3.first_non_rigid(good) is None
+    for k, broken in ((1, lambda p: p.__setitem__((0, 3), np.nan)),        # NaN in the translation only
+                      (2, lambda p: p.__setitem__((slice(0, 3), slice(0, 3)), 2 * np.eye(3))),   # scaled
+                      (3, lambda p: p.__setitem__((0, 0), -1.0)),           # mirrored (det -1)
+                      (4, lambda p: p.__setitem__((3, 0), 0.5))):           # transposed translation
+        poses = good.copy()
+        broken(poses[k])
+        assert se3.first_non_rigid(poses) == k

@@ -64,7 +64,7 @@ class Frame:
             pose = np.asarray(self.gt_pose, dtype=np.float64)
             if pose.shape != (4, 4):
                 raise InputError(f"frame {self.index}: gt_pose must be 4x4, got {pose.shape}")
-            if not np.isfinite(pose).all() or se3.first_non_rigid(pose, rotation_tol=se3.USER_ROTATION_TOL) is not None:
+            if se3.first_non_rigid(pose, rotation_tol=se3.USER_ROTATION_TOL) is not None:   # NaN included
                 raise InputError(f"frame {self.index}: gt_pose is not a rigid world_T_sensor transform "
                                  f"[[R, t], [0, 0, 0, 1]] (R orthonormal, det +1): {np.round(pose, 6).tolist()}"
                                  + ("; it looks transposed" if se3.looks_transposed(pose) else ""))

@@ -172,15 +172,17 @@ USER_ROTATION_TOL = 1e-2
 
 
 def first_non_rigid(poses: np.ndarray, rotation_tol: float = 1e-6, row_tol: float = 1e-9) -> int | None:
-    """Index of the first of (K, 4, 4) ``poses`` that is not a rigid transform, else ``None``:
-    its rotation block must be orthonormal (``|R^T R - I|`` at most ``rotation_tol``) with
-    determinant +1, and its last row ``(0, 0, 0, 1)`` to ``row_tol``. A transposed pose (the
-    translation in the last row) fails the last test."""
+    """Index of the first of (K, 4, 4) ``poses`` that is not a finite rigid transform, else
+    ``None``: every entry finite (a NaN translation is not a pose either), its rotation block
+    orthonormal (``|R^T R - I|`` at most ``rotation_tol``) with determinant +1, and its last
+    row ``(0, 0, 0, 1)`` to ``row_tol``. A transposed pose (the translation in the last row)
+    fails the last test."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     if len(poses) == 0:
         return None
     rot = poses[:, :3, :3]
-    bad = ((np.abs(np.einsum("kij,kil->kjl", rot, rot) - np.eye(3)).reshape(len(poses), -1).max(axis=1) > rotation_tol)
+    bad = (~np.isfinite(poses).reshape(len(poses), -1).all(axis=1)
+           | (np.abs(np.einsum("kij,kil->kjl", rot, rot) - np.eye(3)).reshape(len(poses), -1).max(axis=1) > rotation_tol)
            | ~(np.linalg.det(rot) > 0) | (np.abs(poses[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > row_tol))
     hits = np.flatnonzero(bad)
     return int(hits[0]) if len(hits) else None

@@ -281,9 +281,9 @@ def _numbers(values, what: str) -> np.ndarray:
     if raw.dtype.kind in "USV":
         raise TrajectoryError(f"{what} must be numbers, got text ({raw.ravel()[0]!r} among them)")
     if raw.dtype == object:   # numbers held as objects are fine; None (numpy: NaN), text or a bool is not
-        bad = next((v for v in raw.ravel() if v is None or isinstance(v, (str, bytes, bool, np.bool_))), None)
-        if bad is not None or any(v is None for v in raw.ravel()):
-            raise TrajectoryError(f"{what} must be numbers, got {type(bad).__name__} {bad!r} among them")
+        for v in raw.ravel():
+            if v is None or isinstance(v, (str, bytes, bool, np.bool_)):
+                raise TrajectoryError(f"{what} must be numbers, got {type(v).__name__} {v!r} among them")
     try:
         return np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError) as exc:

@@ -437,12 +437,15 @@ def _read_pose_matrix(path: Path) -> np.ndarray:
     if not np.all(np.isfinite(pose)):
         raise DatasetError(f"{path}: pose matrix has non-finite values")
     rot = pose[:3, :3]
-    why = ("its last row is not 0 0 0 1" + (" (transposed? the translation is in the last row)"
-                                            if se3.looks_transposed(pose) else "")
-           if np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6 else
-           "its rotation block is not orthonormal" if np.abs(rot.T @ rot - np.eye(3)).max() > 1e-2 else
-           "its rotation block is a mirror image (determinant -1: a left-handed frame)" if np.linalg.det(rot) <= 0
-           else "")
+    if np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6:
+        why = "its last row is not 0 0 0 1" + (" (transposed? the translation is in the last row)"
+                                               if se3.looks_transposed(pose) else "")
+    elif np.abs(rot.T @ rot - np.eye(3)).max() > 1e-2:
+        why = "its rotation block is not orthonormal"
+    elif np.linalg.det(rot) <= 0:
+        why = "its rotation block is a mirror image (determinant -1: a left-handed frame)"
+    else:
+        why = ""
     if why:
         raise DatasetError(f"{path}: pose is not a rigid world_T_camera transform: {why}")
     pose[:3, :3] = se3.orthonormalize(rot)

@@ -225,13 +225,13 @@ def check_package_poses(package: MapPackage, where: str) -> None:
     """Refuse a package (built in memory: a loaded one is checked by :func:`load_package`) whose
     keyframe poses are not finite rigid (K, 4, 4) ``map_T_sensor`` transforms."""
     poses = np.asarray(package.poses, np.float64)
-    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or not _rigid(poses):   # NaN fails _rigid
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or not _rigid(poses):   # a NaN anywhere fails _rigid
         raise MapError(f"{where}: the package's keyframe poses must be finite rigid (K, 4, 4) map_T_sensor "
                        "transforms (load_package refuses any other)")
 
 
 def _rigid(poses: np.ndarray) -> bool:
-    """(K, 4, 4) all rotations orthonormal with determinant +1 and last rows (0, 0, 0, 1)."""
+    """(K, 4, 4) all finite, rotations orthonormal with determinant +1, last rows (0, 0, 0, 1)."""
     return se3.first_non_rigid(poses) is None
 
 

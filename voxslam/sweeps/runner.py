@@ -98,12 +98,19 @@ def plan(spec, *, retry_failed: bool = True, progress: bool = True, cell_fn=None
          ) -> tuple[SweepSpec, list[Cell], list[Cell]]:
     """``(spec, all cells, cells still to run by cell_fn)`` without running anything (with
     ``simulate=False`` not even generating the built-in sequence: its cells are then to run)."""
+    spec, cells, todo, _ = _plan(spec, retry_failed=retry_failed, progress=progress, cell_fn=cell_fn,
+                                 simulate=simulate)
+    return spec, cells, todo
+
+
+def _plan(spec, *, retry_failed: bool, progress: bool, cell_fn, simulate: bool = True):
+    """:func:`plan` and the table's rows it read (by cell id), so a sweep reads the table once."""
     spec = load_spec(spec)
     cells = spec.cells(progress=progress, simulate=simulate)
     previous = _previous_rows(spec.table_path, cell_function_name(cell_fn))
     skip = {"ok"} if retry_failed else {"ok", "failed"}
     todo = [c for c in cells if previous.get(c.cell_id, {}).get("status") not in skip]
-    return spec, cells, todo
+    return spec, cells, todo, previous
 
 
 def _client_for(client, scheduler):
@@ -190,12 +197,11 @@ def sweep(spec, *, workers: int | None = None, client=None, scheduler: str | Non
 
 def _sweep_locked(spec: SweepSpec, started: float, *, workers, client, scheduler, cell_fn, threads, retry_failed,
                   progress, flush_every_s) -> SweepResult:
-    spec, cells, todo = plan(spec, retry_failed=retry_failed, progress=progress, cell_fn=cell_fn)
+    spec, cells, todo, rows = _plan(spec, retry_failed=retry_failed, progress=progress, cell_fn=cell_fn)
     fn_name = cell_function_name(cell_fn)
     cell_fn = cell_fn or run_cell
     out_dir = spec.out_dir
     atomic_write_text(out_dir / "spec.yaml", _spec_yaml(spec))
-    rows = _previous_rows(spec.table_path, fn_name)
     order = [c.cell_id for c in cells]
     in_order = set(order)
     param_keys = spec.swept_keys

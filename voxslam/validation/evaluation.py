@@ -171,7 +171,7 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
     kitti = "KITTI" in formats
     if association == "auto":
         association = "index" if kitti else "stamps"
-    if kitti and association == "stamps" or formats[0] != formats[1] and len(est) != len(ref):
+    if (kitti and association == "stamps") or (formats[0] != formats[1] and len(est) != len(ref)):
         # KITTI has no stamps: its "times" would be line numbers, and by line the counts must agree
         raise TrajectoryError(
             f"the estimate {est_path} is {formats[0]} and the reference {reference} is {formats[1]} "
