@@ -180,8 +180,9 @@ def first_non_rigid(poses: np.ndarray, rotation_tol: float = 1e-6, row_tol: floa
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     if len(poses) == 0:
         return None
-    rot = poses[:, :3, :3]
-    bad = (~np.isfinite(poses).reshape(len(poses), -1).all(axis=1)
+    finite = np.isfinite(poses).reshape(len(poses), -1).all(axis=1)
+    rot = np.where(finite[:, None, None], poses[:, :3, :3], 0.0)   # no NaN into det (its RuntimeWarning)
+    bad = (~finite
            | (np.abs(np.einsum("kij,kil->kjl", rot, rot) - np.eye(3)).reshape(len(poses), -1).max(axis=1) > rotation_tol)
            | ~(np.linalg.det(rot) > 0) | (np.abs(poses[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > row_tol))
     hits = np.flatnonzero(bad)
