@@ -164,6 +164,7 @@ def test_identical_base_configs_run_once(tiny_bag, tmp_path):
     ("random:\n  samples: 2\n  params:\n    map.voxel_size: {uniform: [0.1, 0.01]}\n", "map.voxel_size.uniform"),
     ("random:\n  samples: 0\n  params:\n    map.voxel_size: {uniform: [0.01, 0.1]}\n", "random.samples"),
     ("seeds: [0, -1]\n", "seeds[1]"),
+    ("seeds: 3\n", "[0, 1, 2] for 3 seeds"),                   # a count or the seed 3? ran the seed 3
     ("noise: maybe\n", "noise"),
     ("table: out.xlsx\n", "table"),
     ("base: nosuchconfig\n", "base[0]"),
@@ -177,6 +178,15 @@ def test_spec_errors_name_the_key_and_the_file(tmp_path, text, key):
         load_spec(path).cells(resolve_datasets=False)
     message = str(info.value)
     assert str(path) in message and key in message, message
+
+
+@pytest.mark.parametrize("text", ["", "# nothing yet\n", "---\n"])
+def test_empty_spec_file_is_refused(tmp_path, text):
+    path = tmp_path / "spec.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match="empty") as info:   # it ran one cell of the defaults
+        load_spec(path)
+    assert str(path) in str(info.value)
 
 
 def test_missing_dataset_names_the_entry_and_the_file(tmp_path):

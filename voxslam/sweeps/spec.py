@@ -439,6 +439,11 @@ def spec_from_dict(data: dict, source: str = "<dict>") -> SweepSpec:
     if "datasets" in data:
         spec.datasets = _parse_datasets(source, data["datasets"])
     if "seeds" in data:
+        if isinstance(data["seeds"], (int, np.integer)) and not isinstance(data["seeds"], bool):
+            n = int(data["seeds"])
+            several = f", or [{', '.join(map(str, range(n)))}] for {n} seeds" if 2 <= n <= 10 else ""
+            _fail(source, "seeds", f"is a list of noise seeds, got the number {n}: write [{n}] for the one "
+                                   f"seed {n}{several}")
         seeds = _as_list(source, "seeds", data["seeds"], allow_scalar=True)
         spec.seeds = [_check_int(source, f"seeds[{i}]", s, lo=0) for i, s in enumerate(seeds)]
         if len(set(spec.seeds)) != len(spec.seeds):
@@ -477,4 +482,7 @@ def load_spec(spec: str | Path | dict | SweepSpec) -> SweepSpec:
         return spec_from_dict(spec)
     path = Path(spec)
     data = read_yaml(path, "sweep spec file")
-    return spec_from_dict({} if data is None else data, source=str(path))
+    if data is None:  # an empty file is a spec not written yet, not a sweep of the defaults
+        raise ConfigError(f"{path}: the sweep spec file is empty: give at least 'datasets' and a 'grid' or "
+                          f"'random' block (examples in configs/sweeps/)")
+    return spec_from_dict(data, source=str(path))
