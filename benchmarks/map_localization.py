@@ -32,6 +32,7 @@ Usage (from the project root)::
     python benchmarks/map_localization.py                # every case
     python benchmarks/map_localization.py --only sim     # cases whose name contains "sim"
     python benchmarks/map_localization.py --only other --other-frames 0   # whole sequences
+    python benchmarks/map_localization.py --only 7scenes --set odometry.local_map_keyframes=15
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 import voxslam
 from voxslam import pipeline
@@ -160,13 +162,23 @@ def main() -> None:
     parser.add_argument("--read-ahead", type=int, default=0,
                         help="frames a reader thread decodes ahead of the method (default 0: inline, so the rates "
                              "are the method's own; pipeline.run's default is 4)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config override for the mapping and localization runs, e.g. "
+                             "odometry.local_map_keyframes=15 (repeatable; values read as YAML scalars)")
     args = parser.parse_args()
     global READ_AHEAD
     READ_AHEAD = args.read_ahead
-    config = Config()
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set {item!r}: expected KEY=VALUE, e.g. odometry.local_map_keyframes=15")
+        overrides[key.strip()] = yaml.safe_load(value)
+    config = Config().with_overrides(overrides, source="--set")
     rows = []
     want = lambda name: args.only in name  # noqa: E731
-    print(f"machine: {cpu_model()}, numpy {np.__version__}, frames read ahead: {READ_AHEAD}")
+    print(f"machine: {cpu_model()}, numpy {np.__version__}, frames read ahead: {READ_AHEAD}"
+          + (f", config overrides {overrides}" if overrides else ""))
 
     sim_map = run(voxslam.default_dataset(progress=False), config, with_reference=False)
     sim_package = sim_map.map_package()

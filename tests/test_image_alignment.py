@@ -11,6 +11,7 @@ from voxslam.core.frame import Frame
 from voxslam.localization.odometry.image_alignment import (ReferenceImage, edge_points, frame_image, image_system,
                                                            pinhole_from_cloud)
 from voxslam.localization.odometry.gauss_newton import left_update
+from voxslam.localization.odometry.localizer import discounted_by_reference, reference_covariance
 
 CAMERA = PinholeIntrinsics(320, 240, 292.0, 290.0, 159.3, 120.2)  # the built-in camera, principal point off-centre
 
@@ -164,3 +165,44 @@ def test_many_edge_pixels_are_thinned_to_about_the_cap(monkeypatch):
     thinned, luma = edge_points(frame, image, 0.0, 10.0)
     assert 300 < len(thinned) < 500 < len(every)
     assert np.isin(thinned, every).all(axis=1).all() and len(luma) == len(thinned)
+
+
+def _spd(rng, scales):
+    """A random 6x6 symmetric positive definite matrix with eigenvalues ``scales``."""
+    q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    return q @ np.diag(scales) @ q.T
+
+
+def test_an_uncertain_reference_keeps_the_image_minimum_and_lowers_its_information():
+    rng = np.random.default_rng(3)
+    hess = _spd(rng, [1e6, 3e5, 1e5, 2e4, 5e3, 10.0])      # one direction the image barely sees
+    grad = rng.normal(size=6) * 1e3
+    cov = _spd(rng, [1e-6, 1e-6, 4e-6, 1e-5, 1e-5, 1e-4])
+    h, g = discounted_by_reference(hess, grad, cov)
+    np.testing.assert_allclose(h, np.linalg.inv(np.linalg.inv(hess) + cov), rtol=1e-8)
+    np.testing.assert_allclose(np.linalg.solve(h, -g), np.linalg.solve(hess, -grad), rtol=1e-8)
+    assert np.linalg.eigvalsh(hess - h).min() > -1e-6 * np.abs(hess).max()   # never more certain
+    exact = discounted_by_reference(hess, grad, None)                         # an exact reference
+    assert exact[0] is hess and exact[1] is grad
+    h0, g0 = discounted_by_reference(hess, grad, np.zeros((6, 6)))
+    np.testing.assert_allclose(h0, hess), np.testing.assert_allclose(g0, grad)
+
+
+def test_a_singular_image_term_stays_finite_under_an_uncertain_reference():
+    """Edge pixels along one line constrain fewer than six directions: H is singular, and the
+    discount needs no inverse of it."""
+    direction = np.zeros(6)
+    direction[4] = 1.0
+    hess = 1e4 * np.outer(direction, direction)
+    h, g = discounted_by_reference(hess, 2.0 * direction, np.eye(6) * 1e-4)
+    assert np.isfinite(h).all() and np.isfinite(g).all()
+    assert h[4, 4] == pytest.approx(1e4 / (1 + 1e4 * 1e-4)) and g[4] == pytest.approx(2.0 / (1 + 1.0))
+
+
+def test_the_reference_covariance_is_the_inverse_information_and_finite_when_singular():
+    rng = np.random.default_rng(4)
+    info = _spd(rng, [1e6, 1e5, 1e4, 1e4, 1e3, 1e2])
+    np.testing.assert_allclose(reference_covariance(info), np.linalg.inv(info), rtol=1e-4)   # the ridge: 1e-9 trace
+    free = np.diag([1e6, 1e6, 1e6, 1e5, 1e5, 0.0])          # a wall: one translation free
+    cov = reference_covariance(free)
+    assert np.isfinite(cov).all() and cov[5, 5] > 1e3 * cov[3, 3]

@@ -523,6 +523,26 @@ def test_tracking_in_a_saved_map_takes_a_lighter_soft_prior(scene_bags, scene_ma
         tracking.odometry.freeze(None, prior_weight=-1.0)
 
 
+def test_tracking_in_a_saved_map_discounts_the_image_reference_by_its_uncertainty(scene_bags, scene_map):
+    """In a saved map the photometric reference (the last tracked frame) carries its pose's
+    covariance, the inverse of that registration's information (discounted_by_reference);
+    while mapping it is taken as exact."""
+    frames = list(FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 12))
+    tracking = MapLocalizer(scene_map[1], Config())
+    for frame in frames:
+        tracking.step(frame)
+    assert tracking.tracking
+    reference = tracking.odometry.reference
+    assert reference is not None, "the simulated frames are coloured and organized: an image reference"
+    cov = reference.covariance
+    assert cov.shape == (6, 6) and np.isfinite(cov).all() and np.linalg.eigvalsh(cov).min() > 0
+    assert np.sqrt(np.diag(cov)[3:]).max() < 0.01     # a frame in a complete map: known to well under 1 cm
+    mapping = pipeline.make_localizer(Config())
+    for frame in frames:
+        mapping.step(frame)
+    assert mapping.reference is not None and mapping.reference.covariance is None
+
+
 def test_the_pose_the_map_gives_a_frame_shows_where_map_and_truth_disagree(scene_bags, scene_map):
     """map_pose_of_truth registers a frame from its ground truth in the map's frame: it lands
     where the map puts the frame whatever the anchor says, so an anchor moved 4 cm is found

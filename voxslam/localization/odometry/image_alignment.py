@@ -89,11 +89,13 @@ class FrameImage:
 
 @dataclass(frozen=True)
 class ReferenceImage:
-    """A registered frame as the photometric reference: its :class:`FrameImage` and ``pose``
-    (4x4 ``world_T_sensor``)."""
+    """A registered frame as the photometric reference: its :class:`FrameImage`, ``pose``
+    (4x4 ``world_T_sensor``) and the ``covariance`` of that pose (6x6, the left increments
+    ``(omega, v)`` of the odometry's Gauss-Newton; ``None``: taken as exact)."""
 
     pose: np.ndarray
     frame: FrameImage
+    covariance: np.ndarray | None = None
 
 
 def _even_sample(points: np.ndarray, pixels: np.ndarray, samples: int) -> tuple[np.ndarray, np.ndarray]:

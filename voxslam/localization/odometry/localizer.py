@@ -225,12 +225,16 @@ class MapRegistration(RegistrationResult):
             normals in the last stage (1/3 isotropic, 0 = all normals parallel).
         translation_eigenvalues, translation_axes: all three eigenvalues (ascending) and
             the eigenvectors (columns, world frame) of that matrix.
+        information: the last stage's 6x6 information of the data at the result (the map's
+            and, with an image, the image term's as used, without the soft prior), in the
+            left increments ``(omega, v)`` of :mod:`.gauss_newton`; ``None`` when not valid.
     """
 
     iterations: int = 0
     conditioning: float = float("nan")
     translation_axes: np.ndarray | None = None
     translation_eigenvalues: np.ndarray | None = None
+    information: np.ndarray | None = None
 
 
 def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: str = "tukey",
@@ -270,7 +274,9 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
         image: with ``plane_field``, ``(points (K, 3), luma (K,), reference)``: adds the
             photometric residuals of those sensor-frame edge pixels against the reference
             frame's image (:func:`~voxslam.localization.odometry.image_alignment.image_system`,
-            weights :data:`IMAGE_SIGMA`, :data:`IMAGE_SCALE`).
+            weights :data:`IMAGE_SIGMA`, :data:`IMAGE_SCALE`), discounted by the reference
+            pose's uncertainty (:func:`discounted_by_reference`, the reference's
+            ``covariance``).
     Returns:
         A :class:`MapRegistration` whose ``transformation`` is the estimated
         ``world_T_sensor`` (not a correction); fitness and RMSE refer to the last stage.
@@ -300,6 +306,7 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
                                                              cells)
                 if image is not None:
                     h_img, g_img = image_system(image[0], image[1], pose, image[2], IMAGE_SIGMA, IMAGE_SCALE)[:2]
+                    h_img, g_img = discounted_by_reference(h_img, g_img, image[2].covariance)
                     hess, grad = hess + h_img, grad + g_img
             else:
                 query = points @ pose[:3, :3].T + pose[:3, 3]
@@ -335,7 +342,48 @@ def register_to_map(stages, local_map: LocalMap, init: np.ndarray, *, kernel: st
         eig_w, eig_v = np.linalg.eigh(trans_block)
         cond = float(eig_w[0])
     pose[:3, :3] = se3.orthonormalize(pose[:3, :3])
-    return MapRegistration(pose, fitness, rmse, n_in, True, "", iterations, cond, eig_v, eig_w)
+    return MapRegistration(pose, fitness, rmse, n_in, True, "", iterations, cond, eig_v, eig_w, hess)
+
+
+def discounted_by_reference(hess: np.ndarray, grad: np.ndarray,
+                            covariance: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The image term's normal equations ``(H, g)`` (6x6, 6) with the reference pose's
+    uncertainty ``covariance`` ``P`` (6x6, the same left increments; ``None``: exact) added
+    to the measurement's: the image residuals compare this frame with a frame whose pose is
+    itself an estimate, so they measure this pose no better than that one is known. With the
+    term's minimum ``xi* = -H^-1 g`` kept, its information becomes ``(H^-1 + P)^-1 = (I + H
+    P)^-1 H`` and ``g`` becomes ``(I + H P)^-1 g`` (no inverse of a possibly singular ``H``).
+
+    Taken as exact, the previous frame's error is handed on whole wherever the image is the
+    strongest term (along a wall the geometry leaves free, past the pillar of the built-in
+    sequence), and frame after frame the errors add up: on its first 330 frames, with the
+    local map built at the true poses (a perfect map), every frame tracked from its
+    predecessor's estimate errs 5.5 mm RMSE (9.3 mm over frames 120-149 at the radiator,
+    9.1 mm over 180-209); with the reference's uncertainty 3.9 mm (6.0, 4.6), against 3.8 mm
+    with the reference put at its true pose (AMD EPYC, stop 39).
+
+    :class:`LocalMapOdometry` applies it when tracking in a saved map (:meth:`~LocalMapOdometry.freeze`),
+    where a complete map anchors every frame: simulator seed 1 in the map of seed 0 errs 0.0106
+    m (0.0107 without), its last 100 frames 0.0128 m (0.0136). Not while mapping: there the
+    sliding window's own error is what the image chain holds still, and the nine simulator runs
+    of ``benchmarks/suite.py`` moved both ways (seed 0 clean 0.0095 -> 0.0115 m, seed 1 clean
+    0.0098 -> 0.0068 m; mean 0.0110 -> 0.0103 m), while on the doorway prefix of
+    ``tests/test_stability.py`` the ATE of 13 perturbed runs spread over 6.6-12.9 mm, against
+    7.6-12.4 mm without (a jitter and the one-frame-later start both off by more than the
+    test's 10 %)."""
+    if covariance is None:
+        return hess, grad
+    m = np.linalg.inv(np.eye(6) + hess @ covariance)
+    h = m @ hess
+    return 0.5 * (h + h.T), m @ grad
+
+
+def reference_covariance(information: np.ndarray) -> np.ndarray:
+    """The 6x6 covariance of a registered pose from its data ``information``
+    (:attr:`MapRegistration.information`): its inverse, with a ``1e-9 trace`` ridge so that a
+    direction the data left free comes out very uncertain instead of singular."""
+    info = np.asarray(information, dtype=np.float64)
+    return np.linalg.inv(info + 1e-9 * np.trace(info) * np.eye(6))
 
 
 def weak_translation_axes(reg: MapRegistration, min_conditioning: float) -> np.ndarray:
@@ -543,11 +591,14 @@ class LocalMapOdometry:
         if self.cfg.weak_axes == "colour" and self.cfg.failure_checks and frame.colors is not None:
             self.color_keyframes.add(frame.points, frame.colors, self.pose)
 
-    def _remember_image(self, image) -> None:
+    def _remember_image(self, image, information: np.ndarray | None = None) -> None:
         """A registered frame's (or the first's, or a reset's at its predicted pose)
         :class:`~voxslam.localization.odometry.image_alignment.FrameImage` (or ``None``)
-        becomes the photometric reference, at the frame's pose."""
-        self.reference = None if image is None else ReferenceImage(self.pose.copy(), image)
+        becomes the photometric reference, at the frame's pose, with the covariance of that
+        pose: the inverse of its registration's ``information`` (``None``: taken as exact,
+        the first frame, which defines the frame of the run)."""
+        covariance = None if information is None else reference_covariance(information)
+        self.reference = None if image is None else ReferenceImage(self.pose.copy(), image, covariance)
 
     def _photometric(self, frame: Frame, estimate: np.ndarray, weak: np.ndarray, timings: dict):
         """Align ``estimate`` along the weak axes by colour; returns (pose, moved, message)."""
@@ -747,7 +798,9 @@ class LocalMapOdometry:
         diagnostics = dict(degenerate_axes=n_weak, color_moved=moved, message=message)
         self.pose = estimate
         self.motion.update(self.pose, frame.stamp, unobserved=None if self._smooth or not n_weak else weak)
-        self._remember_image(image)  # the next frame's photometric reference
+        # the next frame's photometric reference; in a saved map with its pose's uncertainty
+        # (discounted_by_reference: not while mapping, where it made runs less stable)
+        self._remember_image(image, reg.information if self._fixed else None)
 
         if self._fixed and self._extend_above is None:  # tracking in a saved map: no keyframe to decide
             return self._result(frame, Branch.TRACKING, timings, fitness=reg.fitness, rmse=reg.inlier_rmse,
