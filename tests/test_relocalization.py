@@ -22,6 +22,7 @@ from voxslam.data.simulator import simulate
 from voxslam.localization.base import Branch
 from voxslam.relocalization import (FORMAT_VERSION, PACKAGE_FILE, MapLocalizer, MapPackage, load_package,
                                     open_saved_map, save_package)
+from voxslam.relocalization import place
 from voxslam.relocalization.localizer import TRACKING_PRIOR_WEIGHT
 from voxslam.relocalization.relocalize import check_tracked
 from voxslam.relocalization.visibility import RangeImage
@@ -787,3 +788,19 @@ def test_map_localizer_refuses_a_package_with_bad_poses_in_memory():
     with pytest.raises(MapError, match="keyframe poses must be finite rigid"):
         MapLocalizer(package, Config())
     assert MapLocalizer(_small_package(), "default").config == Config()
+
+
+def test_localizers_in_one_map_share_its_place_index(scene_map):
+    """The place index is built once per process for the same keyframes, voxel and seed; a
+    copy of the package with one point moved, another seed or another voxel gets its own."""
+    package = scene_map[1]
+    first = MapLocalizer(package, Config()).index
+    assert MapLocalizer(package, Config()).index is first
+    moved = dataclasses.replace(package, clouds=[c.copy() for c in package.clouds])
+    moved.clouds[0][0, 0] += np.float32(1e-3)
+    assert place.place_index(moved, package.voxel_size, seed=0) is not first
+    assert place.place_index(package, package.voxel_size, seed=1) is not first
+    assert len(place._cache) <= place.CACHED_INDEXES
+    fresh = place.PlaceIndex(package, package.voxel_size, seed=0)         # the shared one is what a new one is
+    query = fresh.cloud(np.asarray(package.clouds[3], dtype=np.float64), 3)
+    assert first.rank(query) == fresh.rank(query)

@@ -44,7 +44,7 @@ from ..localization.base import Branch, FinishResult, StepResult
 from ..localization.odometry import LocalMapOdometry
 from ..localization.registration import pose_distance
 from .package import MapPackage, check_package_poses
-from .place import PlaceIndex
+from .place import PlaceIndex, place_index
 from .relocalize import FIX_MIN_FITNESS, Fix, check_tracked, find_fix
 
 __all__ = ["MapLocalizer", "LocalizationReport", "FixRecord", "LOST_AFTER_FRAMES", "CONFIRM_FRAMES",
@@ -218,10 +218,11 @@ class MapLocalizer:
     @property
     def index(self) -> PlaceIndex:
         """The package's :class:`PlaceIndex` for the global search, built on first use (the
-        keyframes' FPFH features and vocabulary: about 8 s for 194 keyframes, AMD EPYC);
+        keyframes' FPFH features and vocabulary: about 8 s for 194 keyframes, AMD EPYC), or
+        the one an earlier localizer in the same keyframes built (:func:`.place.place_index`);
         ``pipeline.run`` builds it before the first frame, with the tracking map."""
         if self._index is None:
-            self._index = PlaceIndex(self.package, self.config.map.voxel_size, seed=self.config.seed)
+            self._index = place_index(self.package, self.config.map.voxel_size, seed=self.config.seed)
         return self._index
 
     def _freeze(self, extend_above: float | None) -> None:

@@ -18,7 +18,9 @@ Frames: keyframe clouds are in their own sensor frames; poses are the package's
 
 from __future__ import annotations
 
+import hashlib
 import warnings
+from collections import OrderedDict
 
 import numpy as np
 from scipy.cluster.vq import kmeans2
@@ -27,13 +29,16 @@ from scipy.spatial import cKDTree
 from ..loops.verification import FPFH_RADIUS_FACTOR, NodeCloud, make_node_cloud
 from .package import MapPackage
 
-__all__ = ["PlaceIndex", "WORDS", "CANDIDATES", "MAX_NODE_POINTS"]
+__all__ = ["PlaceIndex", "place_index", "WORDS", "CANDIDATES", "MAX_NODE_POINTS"]
 
 WORDS = 64                  #: vocabulary size (k-means clusters of FPFH features)
 VOCABULARY_SAMPLE = 20000   #: features the vocabulary is learnt from at most
 CANDIDATES = 6              #: keyframes verified per relocalization attempt, best ranked first
 MAX_NODE_POINTS = 6000      #: keyframe / query clouds are thinned to at most this many points (seeded)
 KMEANS_ITERATIONS = 20
+CACHED_INDEXES = 3          #: place_index keeps the indexes of this many packages (the most recently used)
+
+_cache: "OrderedDict[tuple, PlaceIndex]" = OrderedDict()
 
 
 def _seed(seed: int, index: int) -> int:
@@ -111,3 +116,35 @@ class PlaceIndex:
         scores = self._descriptors @ descriptor
         order = np.lexsort((np.arange(len(scores)), -scores))[:int(limit)]
         return [(int(k), float(scores[k])) for k in order]
+
+
+def _package_digest(package: MapPackage) -> str:
+    """A digest of what a :class:`PlaceIndex` is built from: the keyframes' clouds, frame
+    indices (their thinning seeds) and poses."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(np.ascontiguousarray(package.frames, dtype=np.int64).tobytes())
+    h.update(np.ascontiguousarray(package.poses, dtype=np.float64).tobytes())
+    for cloud in package.clouds:
+        cloud = np.ascontiguousarray(cloud)
+        h.update(str((cloud.dtype.str, cloud.shape)).encode())
+        h.update(cloud.tobytes())
+    return h.hexdigest()
+
+
+def place_index(package: MapPackage, voxel_size: float, seed: int = 0) -> PlaceIndex:
+    """The :class:`PlaceIndex` of ``package``, built once per process for the same keyframes,
+    voxel and seed (the :data:`CACHED_INDEXES` most recently used are kept). Building one
+    costs seconds (7-10 s for the 191 keyframes of the built-in sequence's map on 2 cores:
+    a keyframe cloud, normals and FPFH features each, then the vocabulary), and a notebook or
+    a test localizes in the same map many times; the index is read-only once built, so every
+    localizer in the map can share it (the same object, the same results)."""
+    key = (_package_digest(package), float(voxel_size), int(seed),
+           WORDS, VOCABULARY_SAMPLE, MAX_NODE_POINTS, KMEANS_ITERATIONS)   # the settings, should one be changed
+    index = _cache.pop(key, None)
+    if index is None:
+        index = PlaceIndex(package, voxel_size, seed=seed)
+    _cache[key] = index
+    while len(_cache) > CACHED_INDEXES:
+        _cache.popitem(last=False)
+    return index
+
