@@ -46,6 +46,7 @@ import yaml
 import voxslam
 from voxslam import pipeline
 from voxslam.core.config import Config
+from voxslam.core.errors import ConfigError
 from voxslam.data import FrameWindow, drop_frames
 from voxslam.localization.registration import pose_distance
 from voxslam.relocalization import MapLocalizer
@@ -173,8 +174,13 @@ def main() -> None:
         key, sep, value = item.partition("=")
         if not sep:
             parser.error(f"--set {item!r}: expected KEY=VALUE, e.g. odometry.local_map_keyframes=15")
+        if key.strip() in overrides:
+            parser.error(f"--set {key.strip()} is given twice")
         overrides[key.strip()] = yaml.safe_load(value)
-    config = Config().with_overrides(overrides, source="--set")
+    try:
+        config = Config().with_overrides(overrides, source="--set")
+    except ConfigError as error:
+        parser.error(str(error))
     rows = []
     want = lambda name: args.only in name  # noqa: E731
     print(f"machine: {cpu_model()}, numpy {np.__version__}, frames read ahead: {READ_AHEAD}"

@@ -64,7 +64,8 @@ def main() -> None:
     config = Config()
     print(f"machine: {cpu_model()}; {data.name}, frames 0-{len(frames) - 1}; translation error per frame (mm), "
           f"RMSE over the run and per block of {args.block}")
-    print(f"the default odometry (its map at its estimates, no loop closure): ATE {1000 * run_ate(frames, config):.2f}")
+    print(f"the default odometry (its map at its estimates, no loop closure): ATE {1000 * run_ate(frames, config):.2f} "
+          f"(SE(3)-aligned RMSE, mm; the oracle rows below are unaligned: the run's first frame is the truth's)")
     starts = range(0, len(frames), args.block)
     print(" | ".join(["variant", "RMSE"] + [f"{a}-{min(a + args.block, len(frames)) - 1}" for a in starts]))
     for name, switches in VARIANTS.items():

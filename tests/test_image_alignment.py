@@ -11,7 +11,8 @@ from voxslam.core.frame import Frame
 from voxslam.localization.odometry.image_alignment import (ReferenceImage, edge_points, frame_image, image_system,
                                                            pinhole_from_cloud)
 from voxslam.localization.odometry.gauss_newton import left_update
-from voxslam.localization.odometry.localizer import discounted_by_reference, reference_covariance
+from voxslam.localization.odometry.local_map import LocalMap
+from voxslam.localization.odometry.localizer import discounted_by_reference, reference_covariance, register_to_map
 
 CAMERA = PinholeIntrinsics(320, 240, 292.0, 290.0, 159.3, 120.2)  # the built-in camera, principal point off-centre
 
@@ -206,3 +207,33 @@ def test_the_reference_covariance_is_the_inverse_information_and_finite_when_sin
     free = np.diag([1e6, 1e6, 1e6, 1e5, 1e5, 0.0])          # a wall: one translation free
     cov = reference_covariance(free)
     assert np.isfinite(cov).all() and cov[5, 5] > 1e3 * cov[3, 3]
+
+
+def _registration_with_reference(covariance):
+    """The scene's frame registered onto a local map of itself from 1 cm off, with its own
+    image as the reference at the true pose carrying ``covariance`` (``"none"``: no image term)."""
+    frame = _scene()
+    luma = frame.colors[:, 0]
+    local_map = LocalMap(0.05, 0.1)
+    local_map.insert(frame.points, np.zeros(3), np.full(len(frame.points), 1e-6), luma)
+    points, variances = frame.points[::7], np.full(len(frame.points[::7]), 1e-6)
+    image = None if isinstance(covariance, str) else (
+        *edge_points(frame, frame_image(frame, luma), 0.1, 10.0),
+        ReferenceImage(np.eye(4), frame_image(frame, luma), covariance))
+    start = se3.make_pose(np.eye(3), [0.01, -0.005, 0.0])
+    return register_to_map([(points, variances, 0.15, 0.05)], local_map, start, kernel="cauchy", plane_field=True,
+                           prior=start, prior_weight=0.01, intensities=luma[::7], image=image).transformation
+
+
+def test_the_reference_covariance_is_applied_in_the_registration():
+    """A zero covariance is the exact reference (the same pose, bit for bit); a huge one takes
+    the image term out (the pose without it); a moderate one lands in between."""
+    exact = _registration_with_reference(None)
+    np.testing.assert_array_equal(_registration_with_reference(np.zeros((6, 6))), exact)
+    without = _registration_with_reference("none")
+    gone = _registration_with_reference(np.eye(6) * 1e6)
+    np.testing.assert_allclose(gone, without, atol=1e-6)
+    assert np.abs(exact[:3, 3] - without[:3, 3]).max() > 1e-5, "the image term must move this pose"
+    middle = _registration_with_reference(np.eye(6) * 1e-6)
+    assert (np.linalg.norm(middle[:3, 3] - exact[:3, 3]) > 1e-7
+            and np.linalg.norm(middle[:3, 3] - without[:3, 3]) > 1e-7)

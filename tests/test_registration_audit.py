@@ -35,7 +35,8 @@ def test_the_oracle_builds_its_map_at_the_truth_and_reports_the_registration(fra
         if k and step.keyframe:
             keyframes.append(k)
     assert keyframes, "40 frames of the built-in sequence hold keyframes"
-    assert not np.array_equal(step.pose, oracle.truth)
+    error = np.linalg.norm(step.pose[:3, 3] - oracle.truth[:3, 3])
+    assert 1e-5 < error < 0.02, error        # the registration's own pose: near the truth, not it
     np.testing.assert_array_equal(oracle.reference.pose, step.pose)
     assert oracle.reference.covariance is None
     # the last keyframe's cells, put at its true pose, lie on the oracle's map and less so on the ordinary one
@@ -63,7 +64,9 @@ def test_oracle_map_errors_are_millimetres_on_an_easy_start(frames):
     assert np.isfinite(errors).all() and np.sqrt(np.mean(errors ** 2)) < 0.005
 
 
-def test_frames_without_ground_truth_are_refused(frames):
+def test_frames_without_ground_truth_and_both_switches_are_refused(frames):
     bare = dataclasses.replace(frames[0], gt_pose=None)
     with pytest.raises(InputError, match="ground truth"):
         OracleMapOdometry().step(bare)
+    with pytest.raises(InputError, match="one of"):
+        OracleMapOdometry(reference_at_truth=True, discount_reference=True)

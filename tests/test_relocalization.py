@@ -542,6 +542,11 @@ def test_tracking_in_a_saved_map_discounts_the_image_reference_by_its_uncertaint
     for frame in frames:
         mapping.step(frame)
     assert mapping.reference is not None and mapping.reference.covariance is None
+    extending = MapLocalizer(scene_map[1], Config(), update_map=True)   # mapping on in the saved map, once confirmed
+    for frame in FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 60):
+        extending.step(frame)
+    assert extending.tracking and extending.odometry._extend_above is not None, "the fix is confirmed by frame 60"
+    assert extending.odometry.reference.covariance is None
 
 
 def test_the_pose_the_map_gives_a_frame_shows_where_map_and_truth_disagree(scene_bags, scene_map):

@@ -165,6 +165,8 @@ def test_identical_base_configs_run_once(tiny_bag, tmp_path):
     ("random:\n  samples: 0\n  params:\n    map.voxel_size: {uniform: [0.01, 0.1]}\n", "random.samples"),
     ("seeds: [0, -1]\n", "seeds[1]"),
     ("seeds: 3\n", "[0, 1, 2] for 3 seeds"),                   # a count or the seed 3? ran the seed 3
+    ("seeds: 1\n", "[0] for 1 seed"),
+    ("seeds: -2\n", "integer >= 0"),
     ("noise: maybe\n", "noise"),
     ("table: out.xlsx\n", "table"),
     ("base: nosuchconfig\n", "base[0]"),

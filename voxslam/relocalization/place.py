@@ -19,6 +19,7 @@ Frames: keyframe clouds are in their own sensor frames; poses are the package's
 from __future__ import annotations
 
 import hashlib
+import threading
 import warnings
 from collections import OrderedDict
 
@@ -29,7 +30,7 @@ from scipy.spatial import cKDTree
 from ..loops.verification import FPFH_RADIUS_FACTOR, NodeCloud, make_node_cloud
 from .package import MapPackage
 
-__all__ = ["PlaceIndex", "place_index", "WORDS", "CANDIDATES", "MAX_NODE_POINTS"]
+__all__ = ["PlaceIndex", "place_index", "clear_place_indexes", "WORDS", "CANDIDATES", "MAX_NODE_POINTS"]
 
 WORDS = 64                  #: vocabulary size (k-means clusters of FPFH features)
 VOCABULARY_SAMPLE = 20000   #: features the vocabulary is learnt from at most
@@ -39,6 +40,7 @@ KMEANS_ITERATIONS = 20
 CACHED_INDEXES = 3          #: place_index keeps the indexes of this many packages (the most recently used)
 
 _cache: "OrderedDict[tuple, PlaceIndex]" = OrderedDict()
+_cache_lock = threading.Lock()
 
 
 def _seed(seed: int, index: int) -> int:
@@ -62,7 +64,8 @@ class PlaceIndex:
     def __init__(self, package: MapPackage, voxel_size: float, seed: int = 0) -> None:
         self.voxel_size = float(voxel_size)
         self.seed = int(seed)
-        self.poses = np.asarray(package.poses, dtype=np.float64)
+        self.poses = np.array(package.poses, dtype=np.float64)   # a copy: the index may outlive the package's arrays
+        self.poses.setflags(write=False)
         self.nodes = [self.cloud(np.asarray(c, dtype=np.float64), int(f)) for c, f in
                       zip(package.clouds, package.frames)]
         features = [self._features(n) for n in self.nodes]
@@ -137,14 +140,24 @@ def place_index(package: MapPackage, voxel_size: float, seed: int = 0) -> PlaceI
     costs seconds (7-10 s for the 191 keyframes of the built-in sequence's map on 2 cores:
     a keyframe cloud, normals and FPFH features each, then the vocabulary), and a notebook or
     a test localizes in the same map many times; the index is read-only once built, so every
-    localizer in the map can share it (the same object, the same results)."""
+    localizer in the map can share it (the same object, the same results). An index holds its
+    keyframes' clouds, normals and features, about 1 MB a keyframe: :func:`clear_place_indexes`
+    frees them."""
     key = (_package_digest(package), float(voxel_size), int(seed),
            WORDS, VOCABULARY_SAMPLE, MAX_NODE_POINTS, KMEANS_ITERATIONS)   # the settings, should one be changed
-    index = _cache.pop(key, None)
-    if index is None:
-        index = PlaceIndex(package, voxel_size, seed=seed)
-    _cache[key] = index
-    while len(_cache) > CACHED_INDEXES:
-        _cache.popitem(last=False)
+    with _cache_lock:   # one build per key, also from threads
+        index = _cache.pop(key, None)
+        if index is None:
+            index = PlaceIndex(package, voxel_size, seed=seed)
+        _cache[key] = index
+        while len(_cache) > CACHED_INDEXES:
+            _cache.popitem(last=False)
     return index
+
+
+def clear_place_indexes() -> None:
+    """Forget the place indexes :func:`place_index` keeps (their memory goes with the last
+    localizer that holds one)."""
+    with _cache_lock:
+        _cache.clear()
 

@@ -440,10 +440,10 @@ def spec_from_dict(data: dict, source: str = "<dict>") -> SweepSpec:
         spec.datasets = _parse_datasets(source, data["datasets"])
     if "seeds" in data:
         if isinstance(data["seeds"], (int, np.integer)) and not isinstance(data["seeds"], bool):
-            n = int(data["seeds"])
-            several = f", or [{', '.join(map(str, range(n)))}] for {n} seeds" if 2 <= n <= 10 else ""
-            _fail(source, "seeds", f"is a list of noise seeds, got the number {n}: write [{n}] for the one "
-                                   f"seed {n}{several}")
+            n = _check_int(source, "seeds", data["seeds"], lo=0)
+            count = (f"[{', '.join(map(str, range(n)))}]" if n <= 5 else f"[0, 1, ..., {n - 1}]") if n else ""
+            _fail(source, "seeds", f"is a list of noise seeds, got the number {n}: write [{n}] for the one seed {n}"
+                                   + (f", or {count} for {n} seed{'s' if n > 1 else ''}" if n else ""))
         seeds = _as_list(source, "seeds", data["seeds"], allow_scalar=True)
         spec.seeds = [_check_int(source, f"seeds[{i}]", s, lo=0) for i, s in enumerate(seeds)]
         if len(set(spec.seeds)) != len(spec.seeds):

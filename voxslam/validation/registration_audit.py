@@ -52,6 +52,9 @@ class OracleMapOdometry(LocalMapOdometry):
 
     def __init__(self, config: Config | None = None, *, reference_at_truth: bool = False,
                  discount_reference: bool = False) -> None:
+        if reference_at_truth and discount_reference:
+            raise InputError("OracleMapOdometry: reference_at_truth puts the reference at its true pose, which has "
+                             "no uncertainty to discount; pass one of reference_at_truth / discount_reference")
         super().__init__(config)
         self.reference_at_truth = bool(reference_at_truth)
         self.discount_reference = bool(discount_reference)

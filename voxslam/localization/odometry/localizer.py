@@ -225,9 +225,10 @@ class MapRegistration(RegistrationResult):
             normals in the last stage (1/3 isotropic, 0 = all normals parallel).
         translation_eigenvalues, translation_axes: all three eigenvalues (ascending) and
             the eigenvectors (columns, world frame) of that matrix.
-        information: the last stage's 6x6 information of the data at the result (the map's
-            and, with an image, the image term's as used, without the soft prior), in the
-            left increments ``(omega, v)`` of :mod:`.gauss_newton`; ``None`` when not valid.
+        information: the last stage's 6x6 information of the data (the map's and, with an
+            image, the image term's as used, without the soft prior) at its last iteration's
+            linearization, the result to within the convergence thresholds; in the left
+            increments ``(omega, v)`` of :mod:`.gauss_newton`; ``None`` when not valid.
     """
 
     iterations: int = 0
@@ -362,9 +363,10 @@ def discounted_by_reference(hess: np.ndarray, grad: np.ndarray,
     9.1 mm over 180-209); with the reference's uncertainty 3.9 mm (6.0, 4.6), against 3.8 mm
     with the reference put at its true pose (AMD EPYC, stop 39).
 
-    :class:`LocalMapOdometry` applies it when tracking in a saved map (:meth:`~LocalMapOdometry.freeze`),
-    where a complete map anchors every frame: simulator seed 1 in the map of seed 0 errs 0.0106
-    m (0.0107 without), its last 100 frames 0.0128 m (0.0136). Not while mapping: there the
+    :class:`LocalMapOdometry` applies it when tracking in a saved map (:meth:`~LocalMapOdometry.freeze`
+    without ``extend_above``), where a complete map anchors every frame: simulator seed 1 in the
+    map of seed 0 errs 0.0106 m (0.0107 without: no measurable change), its last 100 frames
+    0.0128 m (0.0136, -6 %; one run each). Not while mapping: there the
     sliding window's own error is what the image chain holds still, and the nine simulator runs
     of ``benchmarks/suite.py`` moved both ways (seed 0 clean 0.0095 -> 0.0115 m, seed 1 clean
     0.0098 -> 0.0068 m; mean 0.0110 -> 0.0103 m), while on the doorway prefix of
@@ -798,9 +800,11 @@ class LocalMapOdometry:
         diagnostics = dict(degenerate_axes=n_weak, color_moved=moved, message=message)
         self.pose = estimate
         self.motion.update(self.pose, frame.stamp, unobserved=None if self._smooth or not n_weak else weak)
-        # the next frame's photometric reference; in a saved map with its pose's uncertainty
-        # (discounted_by_reference: not while mapping, where it made runs less stable)
-        self._remember_image(image, reg.information if self._fixed else None)
+        # the next frame's photometric reference; when tracking in a saved map with its pose's
+        # uncertainty (discounted_by_reference: not while mapping, --update-map included,
+        # where it made runs less stable)
+        tracking_only = self._fixed and self._extend_above is None
+        self._remember_image(image, reg.information if tracking_only else None)
 
         if self._fixed and self._extend_above is None:  # tracking in a saved map: no keyframe to decide
             return self._result(frame, Branch.TRACKING, timings, fitness=reg.fitness, rmse=reg.inlier_rmse,
