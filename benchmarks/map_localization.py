@@ -41,7 +41,6 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 import voxslam
 from voxslam import pipeline
@@ -54,6 +53,7 @@ from voxslam.validation.localization_audit import against_map as audit_against_m
 from voxslam.validation.localization_audit import is_false_fix, map_pose_of_truth, steps_rate, tracking_rate
 
 from machine import cpu_model   # benchmarks/machine.py (the script's folder is on sys.path)
+from overrides import parse_assignment
 
 ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
@@ -171,12 +171,13 @@ def main() -> None:
     READ_AHEAD = args.read_ahead
     overrides = {}
     for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep:
+        try:
+            key, value = parse_assignment(item)
+        except ValueError:
             parser.error(f"--set {item!r}: expected KEY=VALUE, e.g. odometry.local_map_keyframes=15")
-        if key.strip() in overrides:
-            parser.error(f"--set {key.strip()} is given twice")
-        overrides[key.strip()] = yaml.safe_load(value)
+        if key in overrides:
+            parser.error(f"--set {key} is given twice")
+        overrides[key] = value
     try:
         config = Config().with_overrides(overrides, source="--set")
     except ConfigError as error:

@@ -25,9 +25,7 @@ import open3d
 
 import voxslam
 from voxslam.core.config import Config
-from voxslam.core.trajectory import Trajectory
-from voxslam.localization.odometry.localizer import LocalMapOdometry
-from voxslam.validation import metrics
+from voxslam.sweeps.stability import Perturbation, perturbed_run
 from voxslam.validation.registration_audit import oracle_map_errors
 
 from machine import cpu_model   # benchmarks/machine.py (the script's folder is on sys.path)
@@ -37,14 +35,6 @@ VARIANTS = {
     "oracle map, reference at truth": {"reference_at_truth": True},
     "oracle map, discounted reference": {"discount_reference": True},
 }
-
-
-def run_ate(frames, config: Config) -> float:
-    """ATE (m, SE(3)-aligned) of the ordinary default odometry (no loop closure) on ``frames``."""
-    odometry = LocalMapOdometry(config)
-    est = np.asarray([odometry.step(f).pose for f in frames])
-    gt = np.asarray([f.gt_pose for f in frames])
-    return metrics.ate(Trajectory.from_poses(gt[0] @ est), Trajectory.from_poses(gt), align="se3").rmse
 
 
 def main() -> None:
@@ -64,7 +54,9 @@ def main() -> None:
     config = Config()
     print(f"machine: {cpu_model()}; {data.name}, frames 0-{len(frames) - 1}; translation error per frame (mm), "
           f"RMSE over the run and per block of {args.block}")
-    print(f"the default odometry (its map at its estimates, no loop closure): ATE {1000 * run_ate(frames, config):.2f} "
+    ordinary = perturbed_run(frames, config.with_overrides({"loop_closure.enabled": False}),
+                             Perturbation("plain", threads=args.threads))
+    print(f"the default odometry (its map at its estimates, no loop closure): ATE {1000 * ordinary.ate:.2f} "
           f"(SE(3)-aligned RMSE, mm; the oracle rows below are unaligned: the run's first frame is the truth's)")
     starts = range(0, len(frames), args.block)
     print(" | ".join(["variant", "RMSE"] + [f"{a}-{min(a + args.block, len(frames)) - 1}" for a in starts]))

@@ -24,7 +24,6 @@ import csv
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 import voxslam
 from voxslam.core.config import Config
@@ -33,6 +32,7 @@ from voxslam.sweeps.stability import PLAIN, Perturbation, perturbed_run
 from voxslam.validation import metrics
 
 from machine import cpu_model   # benchmarks/machine.py (the script's folder is on sys.path)
+from overrides import parse_assignment
 
 DEFAULT_VARIANTS = {"default": {}, "smooth_prior": {"odometry.weak_axes": "smooth_prior"}}
 
@@ -42,10 +42,11 @@ def parse_variant(text: str) -> tuple[str, dict]:
     name, _, assignments = text.partition(":")
     overrides = {}
     for item in filter(None, assignments.split(",")):
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--variant {text!r}: expected NAME:key=value[,key=value...], got {item!r}")
-        overrides[key.strip()] = yaml.safe_load(value)
+        try:
+            key, value = parse_assignment(item)
+        except ValueError:
+            raise SystemExit(f"--variant {text!r}: expected NAME:key=value[,key=value...], got {item!r}") from None
+        overrides[key] = value
     return name.strip(), overrides
 
 

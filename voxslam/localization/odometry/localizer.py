@@ -806,7 +806,7 @@ class LocalMapOdometry:
         tracking_only = self._fixed and self._extend_above is None
         self._remember_image(image, reg.information if tracking_only else None)
 
-        if self._fixed and self._extend_above is None:  # tracking in a saved map: no keyframe to decide
+        if tracking_only:  # tracking in a saved map: no keyframe to decide
             return self._result(frame, Branch.TRACKING, timings, fitness=reg.fitness, rmse=reg.inlier_rmse,
                                 **diagnostics)
         kcfg = self.config.keyframe
