@@ -2,8 +2,9 @@
 
 Runs :func:`voxslam.validation.registration_audit.oracle_map_errors` (the default odometry with
 its keyframes entering the local map at their ground truth) on the first ``--frames`` frames of
-a sequence, plain and with the image residual's reference at its true pose and discounted by
-its uncertainty, and prints each variant's RMSE over the run and per block of ``--block``
+a sequence, plain, with the image residual's reference at its true pose or discounted by
+its uncertainty, and with a lighter soft motion prior (``--prior-weight``, alone and with the
+reference at truth), and prints each variant's RMSE over the run and per block of ``--block``
 frames (mm), next to the ATE of the ordinary odometry (the map at its estimates) on the same
 frames. Where the oracle's error is small and the run's large, the local map's drift is to
 blame; where both are large, the registration itself.
@@ -37,6 +38,13 @@ VARIANTS = {
 }
 
 
+def variants(prior_weight: float) -> dict[str, dict]:
+    """:data:`VARIANTS` plus the soft prior at ``prior_weight``, alone and with the reference at truth."""
+    return {**VARIANTS, f"oracle map, prior weight {prior_weight:g}": {"prior_weight": prior_weight},
+            f"oracle map, prior weight {prior_weight:g}, reference at truth": {"prior_weight": prior_weight,
+                                                                               "reference_at_truth": True}}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("data", nargs="?", default=None, help="a dataset with ground truth (default: the built-in "
@@ -44,6 +52,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=330, help="frames from the start (default 330)")
     parser.add_argument("--block", type=int, default=30, help="frames per block of the table (default 30)")
     parser.add_argument("--threads", type=int, default=1, help="numba / Open3D threads (default 1)")
+    parser.add_argument("--prior-weight", type=float, default=1e-3,
+                        help="the lighter soft motion prior of the last two rows (default 1e-3; the method's: 0.01)")
     args = parser.parse_args()
     numba.set_num_threads(args.threads)
     open3d.utility.set_max_threads(args.threads)
@@ -60,7 +70,7 @@ def main() -> None:
           f"(SE(3)-aligned RMSE, mm; the oracle rows below are unaligned: the run's first frame is the truth's)")
     starts = range(0, len(frames), args.block)
     print(" | ".join(["variant", "RMSE"] + [f"{a}-{min(a + args.block, len(frames)) - 1}" for a in starts]))
-    for name, switches in VARIANTS.items():
+    for name, switches in variants(args.prior_weight).items():
         err = 1000 * oracle_map_errors(frames, config, **switches)
         blocks = [np.sqrt(np.mean(err[a:a + args.block] ** 2)) for a in starts]
         print(" | ".join([name, f"{np.sqrt(np.mean(err ** 2)):.2f}"] + [f"{b:.1f}" for b in blocks]), flush=True)

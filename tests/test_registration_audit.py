@@ -10,7 +10,7 @@ import pytest
 import voxslam
 from voxslam.core.config import Config
 from voxslam.core.errors import InputError
-from voxslam.localization.odometry.localizer import LocalMapOdometry
+from voxslam.localization.odometry.localizer import SMOOTH_PRIOR_WEIGHT, LocalMapOdometry
 from voxslam.validation.registration_audit import OracleMapOdometry, oracle_map_errors
 
 
@@ -70,3 +70,13 @@ def test_frames_without_ground_truth_and_both_switches_are_refused(frames):
         OracleMapOdometry().step(bare)
     with pytest.raises(InputError, match="one of"):
         OracleMapOdometry(reference_at_truth=True, discount_reference=True)
+
+
+def test_prior_weight_replaces_the_soft_priors_weight(frames):
+    default = oracle_map_errors(frames[:15], Config())
+    np.testing.assert_array_equal(oracle_map_errors(frames[:15], Config(), prior_weight=SMOOTH_PRIOR_WEIGHT), default)
+    without = oracle_map_errors(frames[:15], Config(), prior_weight=0.0)
+    assert np.isfinite(without).all() and not np.array_equal(without, default)
+    for bad in (-1e-3, float("nan"), float("inf")):
+        with pytest.raises(InputError, match="prior_weight"):
+            OracleMapOdometry(prior_weight=bad)

@@ -20,9 +20,19 @@ previous one at its estimated pose:
   (:func:`~voxslam.localization.odometry.localizer.discounted_by_reference`), as tracking in a
   saved map does.
 
+A third names the other term with a memory of the previous frames: ``prior_weight`` replaces the
+soft motion prior's weight (:data:`~voxslam.localization.odometry.localizer.SMOOTH_PRIOR_WEIGHT`,
+0.01 of the data's information). The prior is the last estimate moved by the velocity, so
+along the directions the data constrains weakly it hands the previous frames' error on.
+
 Measured on the built-in sequence's first 330 frames (``benchmarks/registration_audit.py``, AMD
 EPYC, stop 39): 5.5 mm RMSE, 3.8 mm with the reference at its true pose, 3.9 mm with the
-discounted reference.
+discounted reference. Stop 40, frames 0-229: 5.3 mm RMSE, 8.0 mm over frames 170-219 (the
+fast turn past the pillar); the prior at weight 1e-3 4.2 mm (the turn 4.5), the reference at
+truth 2.4 (4.2), both 1.7 (1.9); the prior at 1e-3 with the discounted reference 3.1 (3.3). There the prior's own error (the
+constant-velocity prediction against the truth) is 9-13 mm and the registration lands 7-12 mm
+off: the data leaves a direction to the prior. In whole runs a lighter prior is less stable
+(README, "The soft prior's weight").
 """
 
 from __future__ import annotations
@@ -46,18 +56,24 @@ class OracleMapOdometry(LocalMapOdometry):
         config: the configuration (default ``Config()``; its ``odometry`` section).
         reference_at_truth: put the image residual's reference frame at its true pose.
         discount_reference: discount the image term by the reference pose's uncertainty.
+        prior_weight: the soft motion prior's weight instead of the configured method's
+            (``None``: unchanged; a finite number >= 0; 0 = no prior).
 
     Frames must carry ``gt_pose``; poses are reported in the first frame's frame, as
     :class:`LocalMapOdometry` reports them."""
 
     def __init__(self, config: Config | None = None, *, reference_at_truth: bool = False,
-                 discount_reference: bool = False) -> None:
+                 discount_reference: bool = False, prior_weight: float | None = None) -> None:
+        if prior_weight is not None and not (np.isfinite(prior_weight) and prior_weight >= 0):
+            raise InputError(f"OracleMapOdometry: prior_weight must be a finite number >= 0, got {prior_weight}")
         if reference_at_truth and discount_reference:
             raise InputError("OracleMapOdometry: reference_at_truth puts the reference at its true pose, which has "
                              "no uncertainty to discount; pass one of reference_at_truth / discount_reference")
         super().__init__(config)
         self.reference_at_truth = bool(reference_at_truth)
         self.discount_reference = bool(discount_reference)
+        if prior_weight is not None:
+            self._prior_weight = self._registration_prior_weight = float(prior_weight)
         self._world_T_first: np.ndarray | None = None
         self._truth: np.ndarray | None = None
 
@@ -101,7 +117,7 @@ class OracleMapOdometry(LocalMapOdometry):
 def oracle_map_errors(frames: Sequence[Frame], config: Config | None = None, **switches) -> np.ndarray:
     """(N,) translation error (m) of each frame's pose from :class:`OracleMapOdometry` against
     its ground truth (both in the first frame's frame; 0 for the first). ``switches``:
-    ``reference_at_truth``, ``discount_reference``."""
+    ``reference_at_truth``, ``discount_reference``, ``prior_weight``."""
     odometry = OracleMapOdometry(config, **switches)
     errors = []
     for frame in frames:
