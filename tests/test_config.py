@@ -1,6 +1,6 @@
 import pytest
 
-from voxslam.core.config import CONFIG_DIR, MOVED_KEYS, Config, config_from_dict, load_config
+from voxslam.core.config import CONFIG_DIR, MOVED_KEYS, Config, config_from_dict, load_config, unused_settings
 from voxslam.core.errors import ConfigError
 
 
@@ -267,3 +267,17 @@ def test_load_config_names_what_it_takes():
     with pytest.raises(ConfigError, match="for a dict use config_from_dict"):
         load_config({"seed": 1})
     assert load_config(Config()) == Config()
+
+
+def test_unused_settings_name_the_keys_that_do_nothing_in_the_run():
+    assert unused_settings(Config(), noise=False) == [] and unused_settings(load_config("thesis"), noise=False) == []
+    noisy = Config().with_overrides({"noise.std": 0.05, "noise.probability": 1.0})
+    (line,) = unused_settings(noisy, noise=False)
+    assert line.startswith("noise.std, noise.probability set but unused") and "--noise" in line
+    assert unused_settings(noisy, noise=True) == []
+    thesis = load_config("thesis").with_overrides({"odometry.local_map_keyframes": 9, "loop_closure.node_distance": 0.5})
+    lines = unused_settings(thesis, noise=True)
+    assert len(lines) == 2 and "odometry.local_map_keyframes" in lines[0] and "uses thesis" in lines[0]
+    assert "loop_closure.node_distance" in lines[1] and "enabled is false" in lines[1]
+    (line,) = unused_settings(Config().with_overrides({"thesis.check_every": 5}), noise=False)
+    assert "thesis.check_every" in line and "uses local_map" in line

@@ -674,6 +674,46 @@ def test_cli_localizes_in_a_results_folder_and_reports(scene_bags, tmp_path, cap
     assert any("a run in a saved map: no map metrics" in w for w in metrics["warnings"])
 
 
+def _results_folder(folder: Path, verified: list[int], off: np.ndarray) -> tuple:
+    """A results folder of a run in a saved map, as write_results lays it out: its frames with
+    ``verified`` 0 hold a pose ``off`` (m) away from the truth; returns (estimate, truth)."""
+    from voxslam.core.trajectory import Trajectory
+    folder.mkdir()
+    n = len(verified)
+    stamps = np.arange(n) / 15.0
+    truth = np.tile(np.eye(4), (n, 1, 1))
+    truth[:, 0, 3] = np.linspace(0.0, 1.0, n)
+    truth[:, 1, 3] = 0.2 * np.sin(np.arange(n) / 3.0)
+    est = truth.copy()
+    est[:, :3, 3] += 0.003 * np.cos(np.arange(n))[:, None]
+    est[np.asarray(verified) == 0, :3, 3] += off
+    Trajectory(stamps, est).write_tum(folder / "trajectory_tum.txt")
+    Trajectory(stamps, truth).write_tum(folder / "groundtruth_tum.txt")
+    (folder / "metrics.json").write_text("{}")
+    rows = ["index,stamp,branch,keyframe,flagged,verified,fitness,rmse_m,novelty,message"]
+    rows += [f"{i},{stamps[i]:.6f},{'tracking' if v else 'lost'},0,{1 - v},{v},0.9,0.01,0.0," for i, v in enumerate(verified)]
+    (folder / "steps.csv").write_text("\n".join(rows) + "\n")
+    return Trajectory(stamps, est), Trajectory(stamps, truth)
+
+
+def test_evaluate_leaves_out_the_frames_without_a_verified_pose(tmp_path, capsys):
+    from voxslam.validation.evaluation import evaluate_files
+    from voxslam.validation import metrics as M
+    verified = [0] * 5 + [1] * 20 + [0] * 4 + [1] * 11
+    est, truth = _results_folder(tmp_path / "run", verified, np.array([0.5, -0.3, 0.2]))
+    keep = np.flatnonzero(verified)
+    scored = evaluate_files(tmp_path / "run")
+    expected = M.ate(est[keep], truth[keep], align="se3").rmse
+    assert scored["ate_rmse_m"] == pytest.approx(expected, abs=1e-9)
+    assert expected < 0.01 < M.ate(est, truth, align="se3").rmse   # the held poses would have counted
+    _results_folder(tmp_path / "none", [0] * 12, np.zeros(3))
+    assert main(["evaluate", str(tmp_path / "none")]) != 0
+    assert "no frame of this run has a verified pose" in capsys.readouterr().err
+    (tmp_path / "run" / "steps.csv").write_text((tmp_path / "run" / "steps.csv").read_text().rsplit("\n", 2)[0] + "\n")
+    assert main(["evaluate", str(tmp_path / "run")]) != 0
+    assert "39 frames, but" in capsys.readouterr().err
+
+
 def test_cli_bad_map_arguments(scene_bags, tmp_path, capsys):
     bag = str(scene_bags[1])
     assert main(["run", bag, "--update-map", "--out", str(tmp_path)]) != 0
@@ -712,6 +752,8 @@ def test_a_map_of_another_scene_gives_no_fix_and_exit_1(sevenscenes_dir, scene_b
     assert "no fix in the map" in capsys.readouterr().out
     metrics = json.loads((out / "loc" / "latest" / "metrics.json").read_text())
     assert metrics["first_fix_frame"] is None and metrics["frames_without_fix"] == 8
+    assert main(["evaluate", str(out / "loc")]) != 0   # its held poses are not scored either
+    assert "no frame of this run has a verified pose" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")

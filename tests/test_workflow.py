@@ -258,3 +258,15 @@ def test_warm_up_runs_once_per_method_and_changes_no_result(tiny_bag):
     again = pipeline.run(data, Config(), max_frames=12, progress=False, with_reference=False)
     assert again.timings["compile"] == 0.0
     np.testing.assert_array_equal(first.trajectory.poses, again.trajectory.poses)
+
+
+def test_run_warns_of_settings_it_does_not_use(tiny_bag, tmp_path, capsys):
+    config = tmp_path / "clean.yaml"
+    config.write_text("noise:\n  std: 0.05\n")
+    assert main(["run", str(tiny_bag), "--config", str(config), "--max-frames", "3", "--out", str(tmp_path / "r"),
+                 "--quiet", "--no-plots"]) == 0
+    err = capsys.readouterr().err
+    assert f"{config}: noise.std set but unused: the run is clean" in err
+    assert main(["run", str(tiny_bag), "--config", str(config), "--noise", "--max-frames", "3", "--out",
+                 str(tmp_path / "r"), "--quiet", "--no-plots"]) == 0
+    assert "unused" not in capsys.readouterr().err

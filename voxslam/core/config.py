@@ -39,6 +39,7 @@ __all__ = [
     "MOVED_KEYS",
     "load_config",
     "config_from_dict",
+    "unused_settings",
     "CONFIG_DIR",
 ]
 
@@ -356,6 +357,28 @@ class Config:
             rows.append({"key": key, "default": default, "doc": f.metadata.get("doc", ""),
                          "allowed": _allowed_text(f)})
         return rows
+
+
+def unused_settings(config: Config, noise: bool) -> list[str]:
+    """One line per section whose settings differ from ``Config()``'s yet do nothing in a run
+    of ``config`` (``noise``: whether the run applies the synthetic noise): ``noise`` on a
+    clean run, the section of the method not selected (``odometry`` under ``thesis``,
+    ``thesis`` under ``local_map``), ``loop_closure`` with ``enabled: false``. Each names the
+    keys and what would use them; the run's config.yaml records them all the same."""
+    default, given = Config().to_dict(), config.to_dict()
+
+    def changed(section: str, skip: tuple[str, ...] = ()) -> list[str]:
+        return [f"{section}.{k}" for k, v in given[section].items() if k not in skip and v != default[section][k]]
+
+    method = config.localization.method
+    other = "odometry" if method == "thesis" else "thesis"
+    checks = [(not noise, changed("noise"), "the run is clean: --noise applies them (--noise both: a clean and a "
+                                            "noisy run; Python: pipeline.run(..., noise=True))"),
+              (True, changed(other), f"they belong to localization.method: {'local_map' if method == 'thesis' else 'thesis'}, "
+                                     f"and this run uses {method}"),
+              (not config.loop_closure.enabled, changed("loop_closure", ("enabled",)),
+               "loop_closure.enabled is false (or --no-loops)")]
+    return [f"{', '.join(keys)} set but unused: {why}" for active, keys, why in checks if active and keys]
 
 
 def _merge_section(section: dict, values: dict) -> None:

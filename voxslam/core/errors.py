@@ -46,6 +46,10 @@ class VoxslamWarning(UserWarning):
     """Base class of every warning voxslam issues on purpose (the CLI prints each as one line)."""
 
 
+class ConfigWarning(VoxslamWarning):
+    """Settings that the run does not use (a section of the other method, noise on a clean run)."""
+
+
 class DatasetWarning(VoxslamWarning):
     """Input that can be read but will give empty or meaningless results (identical stamps,
     poses on another clock, frames without points)."""

@@ -18,6 +18,7 @@ Conventions of the numbers:
 
 from __future__ import annotations
 
+import csv
 import time
 import warnings
 from pathlib import Path
@@ -97,6 +98,10 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
                                      rpe_delta=rpe_delta, drift_lengths=drift_lengths, drift_step=drift_step)
         notes += traj.pop("warnings", [])
         out.update(traj)
+        gap_note = _rpe_gap_note(result, rpe_delta)
+        if gap_note:
+            notes.append(gap_note)
+            warnings.warn(f"{result.name}: {gap_note}", DatasetWarning, stacklevel=2)
     else:
         notes.append("no ground truth (or fewer than 3 frames with a pose): trajectory metrics not computed")
     if result.localization is not None:  # a run in a saved map: its fixes and the error in the map's frame
@@ -135,6 +140,23 @@ def _paired(result) -> tuple[Trajectory | None, Trajectory | None]:
     return result.trajectory[fixed], result.ground_truth[np.flatnonzero(keep)]
 
 
+def _rpe_gap_note(result, rpe_delta: float) -> str:
+    """A warning when the RPE's pairs (every ``rpe_delta``-th scored frame) span frames left
+    out (no ground truth, or no verified pose): such a pair is further apart than its
+    ``rpe_delta`` frames, and its error counts as one step's. Empty when none does."""
+    positions = result.fixed_positions()
+    if positions is None or len(positions) < 2 or float(rpe_delta) != int(rpe_delta):
+        return ""
+    d = int(rpe_delta)
+    spans = np.diff(np.asarray(positions)[::d])
+    long = spans > d
+    if not long.any():
+        return ""
+    return (f"{int(long.sum())} of the RPE's {len(spans)} pairs span frames without a scored pose (up to "
+            f"{int(spans.max())} frames apart instead of {d}): their errors are those of longer steps; RPE and "
+            "drift include them")
+
+
 # ----------------------------------------------------------------------- files
 def _read_any(path: Path) -> Trajectory:
     return Trajectory.read(path)
@@ -151,6 +173,7 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
         raise TrajectoryError(f"association={association!r}: use 'auto', 'stamps' or 'index' "
                               "(CLI: --association auto|stamps|index)")
     est_path = Path(estimate)
+    run_dir = None
     if est_path.is_dir():
         run_dir = resolve_run_dir(est_path)
         est_path = run_dir / "trajectory_tum.txt"
@@ -167,6 +190,8 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", TrajectoryOrderWarning)
         est, ref = _read_any(est_path), _read_any(Path(reference))
+    if run_dir is not None:
+        est = _verified_only(est, run_dir)
     formats = ["KITTI" if _is_kitti(p) else "TUM" for p in (est_path, Path(reference))]
     kitti = "KITTI" in formats
     if association == "auto":
@@ -192,6 +217,28 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
     out["warnings"] = [str(w.message) for w in caught if issubclass(w.category, TrajectoryOrderWarning)] + \
         list(out.get("warnings", []))
     return out
+
+
+def _verified_only(est: Trajectory, run_dir: Path) -> Trajectory:
+    """A results folder's estimate without the frames that had no pose of their own (a run in a
+    saved map: ``verified`` 0 in its ``steps.csv``, one row per line of ``trajectory_tum.txt``),
+    as the run's own metrics leave them out. Folders written before that column: unchanged."""
+    steps = run_dir / "steps.csv"
+    if not steps.is_file():
+        return est
+    with open(steps, newline="", encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    if not rows or "verified" not in rows[0]:
+        return est
+    if len(rows) != len(est):
+        raise TrajectoryError(f"{steps}: {len(rows)} frames, but {run_dir / 'trajectory_tum.txt'} holds {len(est)} "
+                           "poses: the folder is not one run's; evaluate its trajectory file against a reference file")
+    keep = np.flatnonzero([row["verified"] == "1" for row in rows])
+    if len(keep) == 0:
+        raise TrajectoryError(f"{run_dir}: no frame of this run has a verified pose (steps.csv: verified 0 on every "
+                           f"one of {len(rows)} frames; a run in a saved map that found no fix): there is nothing "
+                           "to score")
+    return est[keep]
 
 
 def _is_kitti(path: Path) -> bool:

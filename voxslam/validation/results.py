@@ -10,7 +10,8 @@ at the newest complete run)::
     trajectory_kitti.txt   the same in KITTI format (3x4 row-major per line)
     groundtruth_tum.txt    ground truth of the same frames (TUM), if known
     groundtruth_kitti.txt
-    steps.csv              per-frame branch, fitness, RMSE, novelty, timings
+    steps.csv              per-frame branch, flags (``verified``: 0 for a frame without a pose of
+                           its own in a saved map), fitness, RMSE, novelty, timings
     map.ply                occupied voxel centres (ground-truth world frame)
     map.vxm                the saved voxel map (localizer frame; VoxelMap.load)
     localization_map.npz   the map package: keyframe clouds, luma and poses (localizer frame)
@@ -26,8 +27,9 @@ at the newest complete run)::
 The trajectory, map.ply, the grid's pose and the bag are in the ground-truth world frame
 when the run has ground truth (the estimate anchored at its first ground-truth pose; a run in
 a saved map through the map's anchor), else in the localizer's frame. A run in a saved map
-keeps one line per frame: a frame without a verified pose (``lost`` in steps.csv) holds the
-last verified one.
+keeps one line per frame: a frame without a verified pose (``verified`` 0 in steps.csv) holds
+the last verified one; ``voxslam evaluate FOLDER`` leaves those frames out, as the run's own
+metrics do (another tool given trajectory_tum.txt would score them too).
 
 The folder is assembled under a hidden temporary name and renamed when complete, so an
 interrupted run never leaves a folder that looks finished, and an existing run is never
@@ -178,12 +180,14 @@ def resolve_run_dir(path: str | Path) -> Path:
 
 def _write_steps_csv(path: Path, result) -> None:
     stage_keys = sorted({k for s in result.steps for k in s.timings})
+    own = set(result.verified_positions().tolist())  # frames with a pose of their own
+    verified = [i in own for i in range(len(result.steps))]
     with atomic_write(path, "w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["index", "stamp", "branch", "keyframe", "flagged", "fitness", "rmse_m", "novelty",
-                         *[f"t_{k}_s" for k in stage_keys], "message"])
-        for s in result.steps:
-            writer.writerow([s.index, f"{s.stamp:.6f}", s.branch, int(s.keyframe), int(s.flagged),
+        writer.writerow(["index", "stamp", "branch", "keyframe", "flagged", "verified", "fitness", "rmse_m",
+                         "novelty", *[f"t_{k}_s" for k in stage_keys], "message"])
+        for s, ok in zip(result.steps, verified):
+            writer.writerow([s.index, f"{s.stamp:.6f}", s.branch, int(s.keyframe), int(s.flagged), int(ok),
                              f"{s.fitness:.6f}", f"{s.rmse:.6f}", f"{s.novelty:.6f}",
                              *[f"{s.timings.get(k, 0.0):.6f}" for k in stage_keys], s.message])
 
