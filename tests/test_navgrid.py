@@ -13,7 +13,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from voxslam.core import se3
 from voxslam.data.bag import write_trajectory_bag
-from voxslam.mapping.navgrid import (FREE, OCCUPIED, UNKNOWN, camera_up, navigation_grid, pgm_bytes,
+from voxslam.mapping.navgrid import (FREE, OCCUPIED, UNKNOWN, camera_up, navigation_grid, pgm_bytes, rasterize,
                                      write_map_server)
 from voxslam.mapping.voxelmap import VoxelMap
 
@@ -225,3 +225,24 @@ def test_empty_map_gives_one_unknown_cell(tmp_path):
     write_map_server(grid, tmp_path / "grid")
     assert _read_pgm(tmp_path / "grid.pgm")[3].tolist() == [[205]]
     write_trajectory_bag(tmp_path / "bag", [0.0], np.eye(4)[None], np.empty((0, 3)), grid=grid)
+
+
+def test_the_grid_built_chunk_by_chunk_is_the_grid_of_all_cells(room, monkeypatch):
+    """navigation_grid takes the map's cells a chunk of blocks at a time (a fine map's free
+    cells need not fit in memory twice): the same grid as rasterizing every cell at once."""
+    vmap, poses, _ = room
+    whole = navigation_grid(vmap, poses)
+    cells = vmap.cells()
+    data, origin = rasterize(cells.centers, cells.states, whole.map_T_grid, voxel_size=vmap.voxel_size,
+                             resolution=whole.resolution, min_height=whole.min_height, max_height=whole.max_height)
+    np.testing.assert_array_equal(whole.data, data)
+    np.testing.assert_array_equal(whole.origin_xy, origin)
+    chunks = list(vmap.iter_cells(blocks_per_chunk=3))
+    assert len(chunks) > 9   # more chunks than the lists are kept before merging
+    np.testing.assert_array_equal(np.concatenate([c.keys for c in chunks]), cells.keys)
+    np.testing.assert_array_equal(np.concatenate([c.states for c in chunks]), cells.states)
+    original = VoxelMap.iter_cells
+    monkeypatch.setattr(VoxelMap, "iter_cells", lambda self, blocks_per_chunk=3: original(self, blocks_per_chunk))
+    chunked = navigation_grid(vmap, poses)
+    np.testing.assert_array_equal(chunked.data, whole.data)
+    np.testing.assert_array_equal(chunked.origin_xy, whole.origin_xy)

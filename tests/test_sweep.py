@@ -481,3 +481,43 @@ def test_open3d_thread_limit_applies():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "1"
+
+
+def test_a_dataset_entry_takes_reader_options(tiny_bag, tmp_path):
+    """A bag with two PointCloud2 topics (or an RGB-D folder without its camera file) needs a
+    reader option, as the CLI's --cloud-topic / --intrinsics: a dataset entry given as a
+    mapping passes them, and they are part of the cell id."""
+    import voxslam
+    from _bag_helpers import BagBuilder
+
+    builder = BagBuilder("mcap")
+    for frame in voxslam.open_dataset(tiny_bag):
+        builder.cloud("/cloud_a", frame.stamp, frame.points)
+        builder.cloud("/cloud_b", frame.stamp, frame.points[::2])
+        builder.pose_stamped("/pose", frame.stamp, frame.gt_pose)
+    two = builder.write(tmp_path / "two")
+    base = _spec(tiny_bag, tmp_path / "sw", grid={"noise.std": [0.02]}, seeds=[0])
+    with pytest.raises(DatasetError, match="cloud"):   # without the option every cell would fail
+        voxslam.open_dataset(two)
+    points = {}
+    for topic in ("/cloud_a", "/cloud_b"):
+        spec = spec_from_dict({**base, "datasets": {"two": {"path": str(two), "cloud_topic": topic}},
+                               "out": str(tmp_path / topic.strip("/"))})
+        (cell,) = spec.cells()
+        assert cell.dataset_options == {"cloud_topic": topic}
+        assert spec_from_dict(spec.to_dict()).cells()[0].cell_id == cell.cell_id   # to_dict reads back
+        done = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
+        assert done.ran == 1 and done.failed == 0
+        points[topic] = int(done.table["points"].iloc[0])
+    assert points["/cloud_a"] > 1.9 * points["/cloud_b"] > 0
+    listed = spec_from_dict({**base, "datasets": [{"path": str(two), "cloud_topic": "/cloud_a"}, str(tiny_bag)]})
+    assert [c.dataset_options for c in listed.cells()] == [{"cloud_topic": "/cloud_a"}, {}]
+    plain = spec_from_dict(base).cells()[0].cell_id
+    assert plain == cell_id(spec_from_dict(base).cells()[0].config, str(tiny_bag), 0, True, 2,
+                            data=data_digest(tiny_bag))   # entries without options keep their ids
+    for entry, message in (({"path": str(two), "topic": "/a"}, "unknown key"), ({"cloud_topic": "/a"}, "needs its 'path'"),
+                           ({"path": "default", "stride": 2}, "takes no reader options"),
+                           ({"path": str(two), "tf_frames": "map"}, r"\[WORLD, SENSOR\]"),
+                           ({"path": str(two), "cloud_topic": 3.5}, "must be a string")):
+        with pytest.raises(ConfigError, match=message):
+            spec_from_dict({**base, "datasets": {"x": entry}})

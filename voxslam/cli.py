@@ -19,7 +19,7 @@ import warnings
 from . import IMPORT_STARTED, pipeline
 from .core.config import load_config, unused_settings
 from .core.errors import ConfigWarning, DatasetError, InputError, MapError, VoxslamError, VoxslamWarning
-from .data import FrameWindow, default_dataset, describe, open_dataset
+from .data import READER_OPTIONS, FrameWindow, default_dataset, describe, open_dataset
 from .data.checks import ON_EMPTY
 from .data.simulator import simulate_default
 from .relocalization import open_saved_map
@@ -44,7 +44,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 #: reader options that have a CLI flag of the same name; only those given on the command line
 #: are passed (``--pose-topic none`` is understood by the bag reader itself)
-_DATA_OPTIONS = ("stride", "cloud_topic", "pose_topic", "tf_frames", "pairing", "intrinsics", "on_empty")
+_DATA_OPTIONS = READER_OPTIONS
 
 
 def _data_options(args: argparse.Namespace) -> dict:

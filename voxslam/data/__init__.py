@@ -19,7 +19,7 @@ from .simulator.dataset import open_simulated
 from .window import FrameSelection, FrameWindow, drop_frames
 
 __all__ = ["Dataset", "FrameSelection", "FrameWindow", "drop_frames", "open_dataset", "default_dataset", "detect_kind",
-           "describe"]
+           "describe", "READER_OPTIONS"]
 
 
 def detect_kind(path: str | Path) -> str:
@@ -46,6 +46,11 @@ def detect_kind(path: str | Path) -> str:
         return "7scenes"
     raise DatasetError(f"{path}: folder is neither a ROS2 bag (metadata.yaml / .db3 / .mcap) nor an "
                        "RGB-D folder (7-Scenes 'frame-NNNNNN.depth.png' or TUM 'rgb.txt'/'depth.txt')")
+
+
+#: reader options a user picks per recording (CLI flags of the same names; a sweep spec's
+#: dataset entries): which topics, the camera of an RGB-D folder, a stride, empty frames
+READER_OPTIONS = ("stride", "cloud_topic", "pose_topic", "tf_frames", "pairing", "intrinsics", "on_empty")
 
 
 def open_dataset(path: str | Path, **options) -> Dataset:

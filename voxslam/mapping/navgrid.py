@@ -50,7 +50,7 @@ from ..core.errors import InputError
 from ..core.fileio import atomic_write, atomic_write_text
 
 __all__ = ["OccupancyGrid2D", "navigation_grid", "camera_up", "refine_up", "floor_height", "grid_frame",
-           "rasterize", "write_map_server", "pgm_bytes", "map_server_yaml", "UNKNOWN", "FREE", "OCCUPIED"]
+           "rasterize", "grid_cells", "paint", "write_map_server", "pgm_bytes", "map_server_yaml", "UNKNOWN", "FREE", "OCCUPIED"]
 
 #: ROS ``nav_msgs/OccupancyGrid`` cell values
 UNKNOWN, FREE, OCCUPIED = -1, 0, 100
@@ -274,6 +274,16 @@ def rasterize(centers, states, map_T_grid, *, voxel_size: float, resolution: flo
     few grid cells empty. The grid spans the cells that got a state; with none, one unknown
     cell at the origin.
     """
+    free_cells, occupied_cells = grid_cells(centers, states, map_T_grid, voxel_size=voxel_size,
+                                            resolution=resolution, min_height=min_height, max_height=max_height)
+    return paint(free_cells, occupied_cells, resolution)
+
+
+def grid_cells(centers, states, map_T_grid, *, voxel_size: float, resolution: float, min_height: float,
+               max_height: float) -> tuple[np.ndarray, np.ndarray]:
+    """The grid cells ``(free, occupied)`` ((K, 2) int64 each, unique) that voxels give, as
+    :func:`rasterize` counts them (arguments as there); :func:`paint` makes the grid. Chunks of
+    a map's voxels may be taken one at a time and their cells concatenated."""
     centers = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
     states = np.asarray(states).reshape(-1)
     rotation = map_T_grid[:3, :3]
@@ -287,6 +297,15 @@ def rasterize(centers, states, map_T_grid, *, voxel_size: float, resolution: flo
         free_parts.append(sample[(sample[:, 2] >= -voxel_size) & (sample[:, 2] < min_height)])  # the floor
     free_cells = np.floor(np.concatenate(free_parts)[:, :2] / resolution).astype(np.int64)
     occupied_cells = np.floor(np.concatenate(occupied_parts)[:, :2] / resolution).astype(np.int64)
+    return np.unique(free_cells, axis=0), np.unique(occupied_cells, axis=0)
+
+
+def paint(free_cells: np.ndarray, occupied_cells: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(data (H, W) int8, origin_xy (2,) m)`` of the grid spanning ``free_cells`` and
+    ``occupied_cells`` ((K, 2) int64 grid cell indices; occupied wins); with none, one unknown
+    cell at the origin."""
+    free_cells = np.asarray(free_cells, dtype=np.int64).reshape(-1, 2)
+    occupied_cells = np.asarray(occupied_cells, dtype=np.int64).reshape(-1, 2)
     known = np.concatenate([free_cells, occupied_cells])
     if len(known) == 0:
         return np.full((1, 1), UNKNOWN, dtype=np.int8), np.zeros(2)
@@ -326,8 +345,7 @@ def navigation_grid(vmap, poses=None, *, min_height: float = NAV_GRID_MIN_HEIGHT
         raise InputError(f"navigation_grid: resolution must be at least the voxel size {vmap.voxel_size} m "
                          f"(finer cells would leave holes between voxel centres), got {resolution}")
     poses = np.eye(4)[None] if poses is None or len(poses) == 0 else np.asarray(poses, dtype=np.float64)
-    cells = vmap.cells()
-    occupied = cells.centers[cells.states == 1]
+    occupied = vmap.occupied_centers()
     if up is None:
         up = refine_up(occupied, camera_up(poses), vmap.voxel_size)
     up = np.asarray(up, dtype=np.float64).reshape(3)
@@ -338,8 +356,16 @@ def navigation_grid(vmap, poses=None, *, min_height: float = NAV_GRID_MIN_HEIGHT
     if not math.isfinite(floor):  # nothing occupied: the floor through the first camera
         floor = float(poses[0, :3, 3] @ up)
     map_T_grid = grid_frame(up, floor, poses[0])
-    data, origin_xy = rasterize(cells.centers, cells.states, map_T_grid, voxel_size=vmap.voxel_size,
-                                resolution=resolution, min_height=min_height, max_height=max_height)
+    free, occupied_cells = [np.zeros((0, 2), np.int64)], [np.zeros((0, 2), np.int64)]
+    for chunk in vmap.iter_cells():   # chunk by chunk: a fine map's free cells need not fit in memory twice
+        f, o = grid_cells(chunk.centers, chunk.states, map_T_grid, voxel_size=vmap.voxel_size,
+                          resolution=resolution, min_height=min_height, max_height=max_height)
+        free.append(f)
+        occupied_cells.append(o)
+        if len(free) > 8:   # keep the lists short: cells repeat across chunks
+            free = [np.unique(np.concatenate(free), axis=0)]
+            occupied_cells = [np.unique(np.concatenate(occupied_cells), axis=0)]
+    data, origin_xy = paint(np.concatenate(free), np.concatenate(occupied_cells), resolution)
     return OccupancyGrid2D(data, resolution, origin_xy, map_T_grid, float(min_height), float(max_height))
 
 

@@ -45,7 +45,8 @@ def open_cell_dataset(cell: Cell):
     :class:`~voxslam.data.simulator.SimulatedDataset` (it knows its ground-truth surface);
     anything else through :func:`voxslam.open_dataset`.
     """
-    key = (cell.dataset_path, cell.dataset_name)
+    reader = dict(cell.dataset_options)
+    key = (cell.dataset_path, cell.dataset_name, tuple(sorted(reader.items())))
     if key in _DATASETS:
         _DATASETS.move_to_end(key)
         return _DATASETS[key]
@@ -53,9 +54,9 @@ def open_cell_dataset(cell: Cell):
     path = Path(cell.dataset_path)
     options = {} if cell.dataset_name is None else {"name": cell.dataset_name}
     if path.is_dir() and read_metadata(path) is not None:
-        data = open_simulated(path, **options)
+        data = open_simulated(path, **options, **reader)
     else:
-        data = open_dataset(path)
+        data = open_dataset(path, **reader)
         if cell.dataset_name is not None:
             data.name = cell.dataset_name
     _DATASETS[key] = data

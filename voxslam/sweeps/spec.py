@@ -15,6 +15,8 @@ A spec names what varies and what stays fixed::
         keyframe.novelty_threshold: {loguniform: [0.01, 0.2]}
         thesis.icp_method: {choice: [point_to_plane, point_to_point]}
     datasets: [default]              # "default" (the built-in sequence) or paths; or {label: path}
+                                     # or {label: {path: P, cloud_topic: /a, intrinsics: kinect}}:
+                                     # reader options as the CLI flags (voxslam.data.READER_OPTIONS)
     seeds: [0, 1, 2]                 # noise seeds (pipeline.run(seed=...))
     noise: true                      # or false, or [false, true] (an axis)
     max_frames: 150                  # null = every frame
@@ -49,6 +51,7 @@ import numpy as np
 from ..core.config import CONFIG_DIR, Config, config_from_dict, load_config
 from ..core.errors import ConfigError, DatasetError
 from ..core.fileio import file_listing, read_yaml, source_digest
+from ..data import READER_OPTIONS
 from ..data.simulator import default_sequence_path, simulate_default
 from ..data.simulator.generate import is_current
 
@@ -109,6 +112,7 @@ class Cell:
         dataset: the dataset label (as written in the spec; ``"default"`` = built-in).
         dataset_path: the absolute path the worker opens.
         dataset_name: name given to the opened dataset (``None``: the reader's own).
+        dataset_options: reader options of the dataset (``open_dataset(path, **options)``).
         seed: noise seed passed to ``pipeline.run``.
         noise: whether synthetic noise is applied.
         max_frames: frames processed (``None`` = all).
@@ -131,6 +135,7 @@ class Cell:
     config: dict
     run_root: str | None = None
     plots: bool = False
+    dataset_options: dict[str, Any] = field(default_factory=dict)
 
     def resolved_config(self) -> Config:
         """The cell's :class:`~voxslam.core.config.Config` (validated again from the dict)."""
@@ -195,6 +200,8 @@ class SweepSpec:
     grid: dict[str, list] = field(default_factory=dict)
     random: RandomSpec | None = None
     datasets: dict[str, str] = field(default_factory=lambda: {DEFAULT_DATASET: DEFAULT_DATASET})
+    #: label -> reader options of that dataset (labels without options are absent)
+    dataset_options: dict[str, dict] = field(default_factory=dict)
     seeds: list[int] = field(default_factory=lambda: [0])
     noise: list[bool] = field(default_factory=lambda: [True])
     max_frames: int | None = None
@@ -228,6 +235,11 @@ class SweepSpec:
         out = {k: v for k, v in dataclasses.asdict(self).items() if k != "source"}
         if self.random is None:
             out.pop("random")
+        options = out.pop("dataset_options")
+        if options:   # the entries with reader options as mappings, as a spec file writes them
+            out["datasets"] = {label: {"path": path, **{k: list(v) if isinstance(v, tuple) else v
+                                                        for k, v in options.get(label, {}).items()}}
+                               if label in options else path for label, path in self.datasets.items()}
         return out
 
     # ------------------------------------------------------------------ cells
@@ -279,7 +291,9 @@ class SweepSpec:
             for label, (path, name) in datasets.items():
                 for noise in self.noise:
                     for seed in self.seeds:
-                        cid = cell_id(config_dict, self.datasets[label], seed, noise, self.max_frames, code, data[label])
+                        options = self.dataset_options.get(label, {})
+                        entry = self.datasets[label] if not options else {"path": self.datasets[label], **options}
+                        cid = cell_id(config_dict, entry, seed, noise, self.max_frames, code, data[label])
                         if cid in seen:  # e.g. two base entries resolving to the same config
                             same.add((cells[seen[cid]].base, base))
                             continue
@@ -288,7 +302,8 @@ class SweepSpec:
                             cell_id=cid, base=base, dataset=label, dataset_path=path, dataset_name=name,
                             seed=int(seed), noise=bool(noise), max_frames=self.max_frames,
                             params=dict(combo), config=config_dict,
-                            run_root=None if run_root is None else str(run_root / cid), plots=self.plots))
+                            run_root=None if run_root is None else str(run_root / cid), plots=self.plots,
+                            dataset_options=dict(options)))
         for first, dup in sorted(same):
             warnings.warn(f"{self.source}: base {dup!r} gives the same resolved config as {first!r} for some "
                           f"cells; those run once and their rows say base {first!r}", stacklevel=2)
@@ -311,7 +326,7 @@ class SweepSpec:
 
 
 # ------------------------------------------------------------------ parsing
-_KEYS = {f.name for f in dataclasses.fields(SweepSpec)} - {"source"}
+_KEYS = {f.name for f in dataclasses.fields(SweepSpec)} - {"source", "dataset_options"}
 
 
 def _fail(source: str, key: str, what: str):
@@ -384,15 +399,44 @@ def _parse_random(source: str, value) -> RandomSpec | None:
                                       for k, v in params.items()})
 
 
-def _parse_datasets(source: str, value) -> dict[str, str]:
+def _dataset_entry(source: str, key: str, entry) -> tuple[Any, dict]:
+    """``(path, reader options)`` of one dataset entry: a path string, or a mapping with
+    ``path`` and reader options (:data:`voxslam.data.READER_OPTIONS`)."""
+    if not isinstance(entry, dict):
+        return entry, {}
+    unknown = sorted(set(entry) - {"path", *READER_OPTIONS})
+    if unknown:
+        _fail(source, key, f"unknown key(s) {', '.join(map(repr, unknown))}: a dataset entry takes 'path' and "
+                           f"the reader options {', '.join(READER_OPTIONS)}")
+    if "path" not in entry:
+        _fail(source, key, f"a dataset given as a mapping needs its 'path' (and reader options such as "
+                           f"cloud_topic or intrinsics), got {entry!r}")
+    options = {k: v for k, v in entry.items() if k != "path"}
+    if entry["path"] == DEFAULT_DATASET and options:
+        _fail(source, key, "the built-in sequence ('default') takes no reader options; give its bag folder's path "
+                           "to pass some")
+    for k, v in options.items():
+        if k == "tf_frames":
+            if not (isinstance(v, list) and len(v) == 2 and all(isinstance(f, str) and f for f in v)):
+                _fail(source, f"{key}.tf_frames", f"must be [WORLD, SENSOR] (two frame names), got {v!r}")
+            options[k] = tuple(v)
+        elif not isinstance(v, (str, int)) or isinstance(v, bool):
+            _fail(source, f"{key}.{k}", f"must be a string{' or an integer' if k == 'stride' else ''}, got {v!r}")
+    return entry["path"], options
+
+
+def _parse_datasets(source: str, value) -> tuple[dict[str, str], dict[str, dict]]:
     if isinstance(value, dict):
-        items = list(value.items())
+        items = [(label, *_dataset_entry(source, f"datasets.{label}", entry)) for label, entry in value.items()]
         if not items:
             _fail(source, "datasets", "must not be empty")
     else:
-        items = [(v, v) for v in _as_list(source, "datasets", value, allow_scalar=True)]
-    out, where = {}, {}
-    for i, (label, path) in enumerate(items):
+        items = []
+        for i, entry in enumerate(_as_list(source, "datasets", value, allow_scalar=True)):
+            path, options = _dataset_entry(source, f"datasets[{i}]", entry)
+            items.append((path, path, options))
+    out, where, reader_options = {}, {}, {}
+    for i, (label, path, options) in enumerate(items):
         if not isinstance(path, str) or not path or not isinstance(label, str):
             _fail(source, f"datasets[{i}]", f"must be a path string or 'default', got {path!r}")
         if label in out:
@@ -402,7 +446,9 @@ def _parse_datasets(source: str, value) -> dict[str, str]:
             _fail(source, f"datasets[{i}]", f"{path!r} is the same dataset as {where[same]!r}: its cells would run "
                                             "twice; list it once")
         out[label], where[same] = path, path
-    return out
+        if options:
+            reader_options[label] = options
+    return out, reader_options
 
 
 def spec_from_dict(data: dict, source: str = "<dict>") -> SweepSpec:
@@ -437,7 +483,7 @@ def spec_from_dict(data: dict, source: str = "<dict>") -> SweepSpec:
         if both:
             _fail(source, f"random.params.{sorted(both)[0]}", "is also in grid; sweep each key in one place")
     if "datasets" in data:
-        spec.datasets = _parse_datasets(source, data["datasets"])
+        spec.datasets, spec.dataset_options = _parse_datasets(source, data["datasets"])
     if "seeds" in data:
         if isinstance(data["seeds"], (int, np.integer)) and not isinstance(data["seeds"], bool):
             n = _check_int(source, "seeds", data["seeds"], lo=0)

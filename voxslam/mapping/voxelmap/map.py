@@ -610,6 +610,19 @@ class VoxelMap:
         keys, states, log_odds = self._collect(2, bbox_min, bbox_max)
         return MapCells(keys=keys, states=states, log_odds=log_odds, centers=self.centers(keys))
 
+    def iter_cells(self, blocks_per_chunk: int = 16384):
+        """:meth:`cells` in chunks of at most ``blocks_per_chunk`` 8^3 blocks (storage order),
+        a :class:`MapCells` each: the whole map's cells without holding them all at once
+        (at 16384 blocks, at most 8.4 M cells, ~0.45 GB, a chunk)."""
+        if blocks_per_chunk < 1:
+            raise InputError(f"iter_cells: blocks_per_chunk must be >= 1, got {blocks_per_chunk}")
+        _, lo, hi = self._blocks_in(None, None)
+        s = self._store
+        for start in range(0, s.n_blocks, int(blocks_per_chunk)):
+            blocks = np.arange(start, min(s.n_blocks, start + int(blocks_per_chunk)), dtype=np.int64)
+            keys, states, log_odds = K.collect(blocks, s.bkeys, s.values, s.flags, self._l_thr, 2, lo, hi)
+            yield MapCells(keys=keys, states=states, log_odds=log_odds, centers=self.centers(keys))
+
     def counts(self) -> MapCounts:
         """Occupied / free / known cell counts."""
         s = self._store
