@@ -607,3 +607,25 @@ def test_a_run_warns_when_its_rpe_pairs_span_frames_left_out():
     note = _rpe_gap_note(run([0, 1, 2, 25, 26, 27, 28]), 1)
     assert note.startswith("1 of the RPE's 6 pairs") and "up to 23 frames apart instead of 1" in note
     assert _rpe_gap_note(run(range(20)), 2) == "" and "3 of the RPE's 3" in _rpe_gap_note(run([0, 2, 4, 6]), 1)
+
+
+def test_a_run_warns_when_the_ground_truths_scale_is_not_the_estimates():
+    """Poses in millimetres (or a depth scale off) gave an ATE of metres without a word."""
+    from voxslam.core.trajectory import Trajectory
+    from voxslam.validation.evaluation import _scale_note
+
+    t = np.linspace(0.0, 4.0, 60)
+    poses = np.tile(np.eye(4), (60, 1, 1))
+    poses[:, 0, 3], poses[:, 1, 3] = np.cos(t), np.sin(t)
+    est = Trajectory(t, poses)
+    assert _scale_note(est, est) == ""
+    in_mm = poses.copy()
+    in_mm[:, :3, 3] *= 1000.0
+    note = _scale_note(est, Trajectory(t, in_mm))
+    assert "1e+03 times the estimate's" in note and "are both in metres?" in note
+    depth_off = poses.copy()
+    depth_off[:, :3, 3] /= 5.0    # TUM depth read in mm: the estimate 5x the truth
+    assert "0.2 times" in _scale_note(est, Trajectory(t, depth_off))
+    still = np.tile(np.eye(4), (60, 1, 1))
+    still[:, 0, 3] = 0.001 * np.sin(np.arange(60))   # a camera that hardly moves: no scale to compare
+    assert _scale_note(Trajectory(t, still), Trajectory(t, np.tile(np.eye(4), (60, 1, 1)))) == ""

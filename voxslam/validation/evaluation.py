@@ -98,10 +98,10 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
                                      rpe_delta=rpe_delta, drift_lengths=drift_lengths, drift_step=drift_step)
         notes += traj.pop("warnings", [])
         out.update(traj)
-        gap_note = _rpe_gap_note(result, rpe_delta)
-        if gap_note:
-            notes.append(gap_note)
-            warnings.warn(f"{result.name}: {gap_note}", DatasetWarning, stacklevel=2)
+        for note in (_rpe_gap_note(result, rpe_delta), _scale_note(estimate, truth)):
+            if note:
+                notes.append(note)
+                warnings.warn(f"{result.name}: {note}", DatasetWarning, stacklevel=2)
     else:
         notes.append("no ground truth (or fewer than 3 frames with a pose): trajectory metrics not computed")
     if result.localization is not None:  # a run in a saved map: its fixes and the error in the map's frame
@@ -155,6 +155,27 @@ def _rpe_gap_note(result, rpe_delta: float) -> str:
     return (f"{int(long.sum())} of the RPE's {len(spans)} pairs span frames without a scored pose (up to "
             f"{int(spans.max())} frames apart instead of {d}): their errors are those of longer steps; RPE and "
             "drift include them")
+
+
+#: :func:`_scale_note`: the ground truth's and the estimate's path lengths differ by more than
+#: this factor (either way) ...
+SCALE_WARNING_FACTOR = 2.0
+#: ... and the longer one is at least this long (m): a camera that hardly moves has no scale
+SCALE_WARNING_MIN_PATH = 0.2
+
+
+def _scale_note(estimate: Trajectory, truth: Trajectory) -> str:
+    """A warning when the ground truth's path is more than :data:`SCALE_WARNING_FACTOR` times
+    longer or shorter than the estimate's (the frames both have): poses in millimetres, a
+    depth scale off (TUM depth PNGs are 1/5000 m), or a run that lost its way; empty otherwise."""
+    est_m, gt_m = estimate.path_length(), truth.path_length()
+    if max(est_m, gt_m) < SCALE_WARNING_MIN_PATH or (est_m > 0 and 1 / SCALE_WARNING_FACTOR <= gt_m / est_m
+                                                      <= SCALE_WARNING_FACTOR):
+        return ""
+    ratio = f"{gt_m / est_m:.3g} times" if est_m > 0 else "infinitely longer than"
+    return (f"the ground truth's path ({gt_m:.3g} m) is {ratio} the estimate's ({est_m:.3g} m) over the same "
+            "frames: are both in metres? (poses in mm, a depth scale off, e.g. TUM depth is 1/5000 m, or a run "
+            "that lost its way); the trajectory metrics compare them as given")
 
 
 # ----------------------------------------------------------------------- files
