@@ -33,8 +33,11 @@ def test_run_keeps_an_empty_frame_with_one_warning_line_or_refuses_it(mini_with_
     # Before: the 7-Scenes reader yielded the all-zero frame silently and --on-empty did not exist.
     out = str(tmp_path / "results")
     assert main(["run", str(mini_with_empty_frame), "--no-plots", "--quiet", "--out", out]) == 0
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("voxslam run: warning: ")  # once, though the run reads twice
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert all(line.startswith("voxslam run: warning: ") for line in lines)
+    # (its flat wall does not move while its poses do: the ground truth's scale warning is the other line)
+    err = [line for line in lines if "no valid points" in line]
+    assert len(err) == 1  # once, though the run reads twice
     assert "1 of 5 frames had no valid points" in err[0] and "frame 2 (frame-000002.depth.png)" in err[0]
     assert main(["run", str(mini_with_empty_frame), "--no-plots", "--quiet", "--out", out, "--max-frames", "3"]) == 0
     err = capsys.readouterr().err

@@ -281,3 +281,6 @@ def test_unused_settings_name_the_keys_that_do_nothing_in_the_run():
     assert "loop_closure.node_distance" in lines[1] and "enabled is false" in lines[1]
     (line,) = unused_settings(Config().with_overrides({"thesis.check_every": 5}), noise=False)
     assert "thesis.check_every" in line and "uses local_map" in line
+    (line,) = unused_settings(Config().with_overrides({"loop_closure.node_distance": 0.5}), noise=False, in_map=True)
+    assert "loop_closure.node_distance" in line and "saved map" in line
+    assert unused_settings(Config().with_overrides({"loop_closure.node_distance": 0.5}), noise=False) == []

@@ -594,19 +594,14 @@ def test_sim3_against_a_reference_that_never_moves_is_refused_not_perfect():
 def test_a_run_warns_when_its_rpe_pairs_span_frames_left_out():
     """The RPE pairs every rpe_delta-th scored frame; frames without ground truth (or a
     verified pose) in between make a pair a longer step: the run's metrics say so."""
-    from types import SimpleNamespace
-
     from voxslam.validation.evaluation import _rpe_gap_note
 
-    def run(positions):
-        return SimpleNamespace(fixed_positions=lambda: None if positions is None else np.asarray(positions))
-
-    assert _rpe_gap_note(run(range(20)), 1) == ""
-    assert _rpe_gap_note(run(range(3, 20)), 1) == ""          # frames left out at the start only
-    assert _rpe_gap_note(run(None), 1) == ""                   # no ground truth
-    note = _rpe_gap_note(run([0, 1, 2, 25, 26, 27, 28]), 1)
+    assert _rpe_gap_note(np.arange(20), 1) == ""
+    assert _rpe_gap_note(np.arange(3, 20), 1) == ""          # frames left out at the start only
+    assert _rpe_gap_note(None, 1) == ""                      # no ground truth
+    note = _rpe_gap_note(np.array([0, 1, 2, 25, 26, 27, 28]), 1)
     assert note.startswith("1 of the RPE's 6 pairs") and "up to 23 frames apart instead of 1" in note
-    assert _rpe_gap_note(run(range(20)), 2) == "" and "3 of the RPE's 3" in _rpe_gap_note(run([0, 2, 4, 6]), 1)
+    assert _rpe_gap_note(np.arange(20), 2) == "" and "3 of the RPE's 3" in _rpe_gap_note(np.array([0, 2, 4, 6]), 1)
 
 
 def test_a_run_warns_when_the_ground_truths_scale_is_not_the_estimates():
@@ -622,7 +617,7 @@ def test_a_run_warns_when_the_ground_truths_scale_is_not_the_estimates():
     in_mm = poses.copy()
     in_mm[:, :3, 3] *= 1000.0
     note = _scale_note(est, Trajectory(t, in_mm))
-    assert "1e+03 times the estimate's" in note and "are both in metres?" in note
+    assert "1,000 times the estimate's" in note and "are both in metres?" in note
     depth_off = poses.copy()
     depth_off[:, :3, 3] /= 5.0    # TUM depth read in mm: the estimate 5x the truth
     assert "0.2 times" in _scale_note(est, Trajectory(t, depth_off))

@@ -80,3 +80,5 @@ def test_prior_weight_replaces_the_soft_priors_weight(frames):
     for bad in (-1e-3, float("nan"), float("inf")):
         with pytest.raises(InputError, match="prior_weight"):
             OracleMapOdometry(prior_weight=bad)
+    with pytest.raises(InputError, match="has none"):
+        OracleMapOdometry(Config().with_overrides({"odometry.weak_axes": "colour"}), prior_weight=1e-3)

@@ -705,6 +705,14 @@ def test_evaluate_leaves_out_the_frames_without_a_verified_pose(tmp_path, capsys
     scored = evaluate_files(tmp_path / "run")
     expected = M.ate(est[keep], truth[keep], align="se3").rmse
     assert scored["ate_rmse_m"] == pytest.approx(expected, abs=1e-9)
+    # its RPE pairs now span the 4 frames left out in the middle: evaluate says so
+    assert any("1 of the RPE's 30 pairs span frames" in w for w in scored["warnings"])
+    mm = truth.poses.copy()
+    mm[:, :3, 3] *= 1000.0
+    from voxslam.core.trajectory import Trajectory
+    Trajectory(truth.stamps, mm).write_tum(tmp_path / "gt_mm.txt")
+    in_mm = evaluate_files(tmp_path / "run", tmp_path / "gt_mm.txt")
+    assert any("are both in metres?" in w for w in in_mm["warnings"])
     assert expected < 0.01 < M.ate(est, truth, align="se3").rmse   # the held poses would have counted
     _results_folder(tmp_path / "none", [0] * 12, np.zeros(3))
     assert main(["evaluate", str(tmp_path / "none")]) != 0

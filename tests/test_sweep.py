@@ -499,17 +499,14 @@ def test_a_dataset_entry_takes_reader_options(tiny_bag, tmp_path):
     base = _spec(tiny_bag, tmp_path / "sw", grid={"noise.std": [0.02]}, seeds=[0])
     with pytest.raises(DatasetError, match="cloud"):   # without the option every cell would fail
         voxslam.open_dataset(two)
-    points = {}
-    for topic in ("/cloud_a", "/cloud_b"):
-        spec = spec_from_dict({**base, "datasets": {"two": {"path": str(two), "cloud_topic": topic}},
-                               "out": str(tmp_path / topic.strip("/"))})
-        (cell,) = spec.cells()
-        assert cell.dataset_options == {"cloud_topic": topic}
-        assert spec_from_dict(spec.to_dict()).cells()[0].cell_id == cell.cell_id   # to_dict reads back
-        done = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
-        assert done.ran == 1 and done.failed == 0
-        points[topic] = int(done.table["points"].iloc[0])
-    assert points["/cloud_a"] > 1.9 * points["/cloud_b"] > 0
+    spec = spec_from_dict({**base, "datasets": {t: {"path": str(two), "cloud_topic": f"/cloud_{t}"} for t in "ab"}})
+    cells = spec.cells()
+    assert [c.dataset_options for c in cells] == [{"cloud_topic": "/cloud_a"}, {"cloud_topic": "/cloud_b"}]
+    assert [c.cell_id for c in spec_from_dict(spec.to_dict()).cells()] == [c.cell_id for c in cells]  # reads back
+    done = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
+    assert done.ran == 2 and done.failed == 0
+    points = dict(zip(done.table["dataset"], done.table["points"]))
+    assert points["a"] > 1.9 * points["b"] > 0
     listed = spec_from_dict({**base, "datasets": [{"path": str(two), "cloud_topic": "/cloud_a"}, str(tiny_bag)]})
     assert [c.dataset_options for c in listed.cells()] == [{"cloud_topic": "/cloud_a"}, {}]
     plain = spec_from_dict(base).cells()[0].cell_id
@@ -518,6 +515,16 @@ def test_a_dataset_entry_takes_reader_options(tiny_bag, tmp_path):
     for entry, message in (({"path": str(two), "topic": "/a"}, "unknown key"), ({"cloud_topic": "/a"}, "needs its 'path'"),
                            ({"path": "default", "stride": 2}, "takes no reader options"),
                            ({"path": str(two), "tf_frames": "map"}, r"\[WORLD, SENSOR\]"),
-                           ({"path": str(two), "cloud_topic": 3.5}, "must be a string")):
+                           ({"path": str(two), "cloud_topic": 3.5}, "must be a topic name"),
+                           ({"path": str(two), "stride": 0}, "integer >= 1"), ({"path": str(two), "stride": "2"}, "integer"),
+                           ({"path": str(two), "pairing": "nearest"}, "latest, interpolate"),
+                           ({"path": str(two), "intrinsics": [525, 525, 320]}, r"\[fx, fy, cx, cy\]"),
+                           ({"path": str(two), "intrinsics": "525,x,1,2"}, "four numbers")):
         with pytest.raises(ConfigError, match=message):
             spec_from_dict({**base, "datasets": {"x": entry}})
+    for written in ("525,525,319.5,239.5", [525, 525, 319.5, 239.5]):   # as --intrinsics takes it, or a list
+        entry = spec_from_dict({**base, "datasets": {"x": {"path": str(two), "intrinsics": written}}})
+        assert entry.dataset_options == {"x": {"intrinsics": (525.0, 525.0, 319.5, 239.5)}}
+    assert spec_from_dict({**base, "datasets": {"x": {"path": str(two), "pose_topic": False}}}).dataset_options
+    with pytest.raises(ConfigError, match="same reader options"):
+        spec_from_dict({**base, "datasets": {k: {"path": str(two), "cloud_topic": "/cloud_a"} for k in "xy"}})

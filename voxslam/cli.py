@@ -74,7 +74,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         config = config.with_overrides({"seed": args.seed}, source="--seed")
     if args.update_map and args.map is None:
         raise VoxslamError("--update-map needs --map PATH (the saved map to keep mapping in)")
-    for line in unused_settings(config, noise=args.noise != "off"):
+    for line in unused_settings(config, noise=args.noise != "off", in_map=args.map is not None):
         warnings.warn(f"{args.config or 'config'}: {line}", ConfigWarning, stacklevel=2)
     t0 = time.perf_counter()
     saved = _open_saved_map(args.map, config, args.update_map) if args.map is not None else {}

@@ -359,12 +359,13 @@ class Config:
         return rows
 
 
-def unused_settings(config: Config, noise: bool) -> list[str]:
+def unused_settings(config: Config, noise: bool, in_map: bool = False) -> list[str]:
     """One line per section whose settings differ from ``Config()``'s yet do nothing in a run
-    of ``config`` (``noise``: whether the run applies the synthetic noise): ``noise`` on a
-    clean run, the section of the method not selected (``odometry`` under ``thesis``,
-    ``thesis`` under ``local_map``), ``loop_closure`` with ``enabled: false``. Each names the
-    keys and what would use them; the run's config.yaml records them all the same."""
+    of ``config`` (``noise``: whether the run applies the synthetic noise; ``in_map``: a run
+    in a saved map, which closes no loops): ``noise`` on a clean run, the section of the method
+    not selected (``odometry`` under ``thesis``, ``thesis`` under ``local_map``),
+    ``loop_closure`` with ``enabled: false`` or in a saved map. Each names the keys and what
+    would use them; the run's config.yaml records them all the same."""
     default, given = Config().to_dict(), config.to_dict()
 
     def changed(section: str, skip: tuple[str, ...] = ()) -> list[str]:
@@ -376,7 +377,8 @@ def unused_settings(config: Config, noise: bool) -> list[str]:
                                             "noisy run; Python: pipeline.run(..., noise=True))"),
               (True, changed(other), f"they belong to localization.method: {'local_map' if method == 'thesis' else 'thesis'}, "
                                      f"and this run uses {method}"),
-              (not config.loop_closure.enabled, changed("loop_closure", ("enabled",)),
+              (in_map, changed("loop_closure", ("enabled",)), "a run in a saved map (--map) closes no loops"),
+              (not config.loop_closure.enabled and not in_map, changed("loop_closure", ("enabled",)),
                "loop_closure.enabled is false (or --no-loops)")]
     return [f"{', '.join(keys)} set but unused: {why}" for active, keys, why in checks if active and keys]
 

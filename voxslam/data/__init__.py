@@ -79,8 +79,7 @@ def open_dataset(path: str | Path, **options) -> Dataset:
 
 _READERS = {"ros1": BagDataset, "ros2": BagDataset, "7scenes": SevenScenesDataset, "tum": TumRgbdDataset}
 #: the command-line flag of each option, for messages
-_FLAGS = {"cloud_topic": "--cloud-topic", "pose_topic": "--pose-topic", "tf_frames": "--tf-frames",
-          "pairing": "--pairing", "intrinsics": "--intrinsics", "stride": "--stride", "on_empty": "--on-empty"}
+_FLAGS = {name: "--" + name.replace("_", "-") for name in READER_OPTIONS}
 
 
 def _check_options(kind: str, path, options: dict) -> None:

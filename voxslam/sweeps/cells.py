@@ -46,16 +46,16 @@ def open_cell_dataset(cell: Cell):
     anything else through :func:`voxslam.open_dataset`.
     """
     reader = dict(cell.dataset_options)
-    key = (cell.dataset_path, cell.dataset_name, tuple(sorted(reader.items())))
+    key = (cell.dataset_path, cell.dataset_name, repr(sorted(reader.items())))
     if key in _DATASETS:
         _DATASETS.move_to_end(key)
         return _DATASETS[key]
 
     path = Path(cell.dataset_path)
     options = {} if cell.dataset_name is None else {"name": cell.dataset_name}
-    if path.is_dir() and read_metadata(path) is not None:
-        data = open_simulated(path, **options, **reader)
-    else:
+    if path.is_dir() and read_metadata(path) is not None and not reader:
+        data = open_simulated(path, **options)
+    else:   # reader options: checked against the reader of the dataset's kind (a simulated folder is a bag)
         data = open_dataset(path, **reader)
         if cell.dataset_name is not None:
             data.name = cell.dataset_name

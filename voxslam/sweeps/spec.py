@@ -52,6 +52,8 @@ from ..core.config import CONFIG_DIR, Config, config_from_dict, load_config
 from ..core.errors import ConfigError, DatasetError
 from ..core.fileio import file_listing, read_yaml, source_digest
 from ..data import READER_OPTIONS
+from ..data.bag import PAIRING_MODES
+from ..data.checks import ON_EMPTY
 from ..data.simulator import default_sequence_path, simulate_default
 from ..data.simulator.generate import is_current
 
@@ -237,9 +239,8 @@ class SweepSpec:
             out.pop("random")
         options = out.pop("dataset_options")
         if options:   # the entries with reader options as mappings, as a spec file writes them
-            out["datasets"] = {label: {"path": path, **{k: list(v) if isinstance(v, tuple) else v
-                                                        for k, v in options.get(label, {}).items()}}
-                               if label in options else path for label, path in self.datasets.items()}
+            out["datasets"] = {label: {"path": path, **_jsonable(options[label])} if label in options else path
+                               for label, path in self.datasets.items()}
         return out
 
     # ------------------------------------------------------------------ cells
@@ -292,7 +293,8 @@ class SweepSpec:
                 for noise in self.noise:
                     for seed in self.seeds:
                         options = self.dataset_options.get(label, {})
-                        entry = self.datasets[label] if not options else {"path": self.datasets[label], **options}
+                        entry = self.datasets[label] if not options else {"path": self.datasets[label],
+                                                                          **_jsonable(options)}
                         cid = cell_id(config_dict, entry, seed, noise, self.max_frames, code, data[label])
                         if cid in seen:  # e.g. two base entries resolving to the same config
                             same.add((cells[seen[cid]].base, base))
@@ -416,13 +418,48 @@ def _dataset_entry(source: str, key: str, entry) -> tuple[Any, dict]:
         _fail(source, key, "the built-in sequence ('default') takes no reader options; give its bag folder's path "
                            "to pass some")
     for k, v in options.items():
-        if k == "tf_frames":
-            if not (isinstance(v, list) and len(v) == 2 and all(isinstance(f, str) and f for f in v)):
-                _fail(source, f"{key}.tf_frames", f"must be [WORLD, SENSOR] (two frame names), got {v!r}")
-            options[k] = tuple(v)
-        elif not isinstance(v, (str, int)) or isinstance(v, bool):
-            _fail(source, f"{key}.{k}", f"must be a string{' or an integer' if k == 'stride' else ''}, got {v!r}")
+        options[k] = _reader_option(source, f"{key}.{k}", k, v)
     return entry["path"], options
+
+
+def _reader_option(source: str, key: str, name: str, value):
+    """One reader option of a dataset entry, checked as its CLI flag checks it (a tuple where
+    the reader takes one: ``tf_frames``, numeric ``intrinsics``)."""
+    text = isinstance(value, str) and value != ""
+    if name == "stride":
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            _fail(source, key, f"must be an integer >= 1 (every n-th frame), got {value!r}")
+    elif name == "tf_frames":
+        if not (isinstance(value, (list, tuple)) and len(value) == 2 and all(isinstance(f, str) and f for f in value)):
+            _fail(source, key, f"must be [WORLD, SENSOR] (two frame names), got {value!r}")
+        value = tuple(value)
+    elif name == "intrinsics":
+        if isinstance(value, str) and "," in value:   # "fx,fy,cx,cy", as --intrinsics takes it
+            try:
+                value = [float(v) for v in value.split(",")]
+            except ValueError:
+                _fail(source, key, f"must be a camera name or four numbers fx,fy,cx,cy, got {value!r}")
+        if isinstance(value, (list, tuple)):
+            if not (len(value) == 4 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+                _fail(source, key, f"must be a camera name (kinect, ros, fr1, fr2, fr3) or [fx, fy, cx, cy], got {value!r}")
+            value = tuple(float(v) for v in value)
+        elif not text:
+            _fail(source, key, f"must be a camera name (kinect, ros, fr1, fr2, fr3) or [fx, fy, cx, cy], got {value!r}")
+    elif name == "pose_topic":
+        if not (text or value is False):
+            _fail(source, key, f"must be a topic name, or false / 'none' for no ground truth, got {value!r}")
+    elif name in ("pairing", "on_empty"):
+        choices = PAIRING_MODES if name == "pairing" else ON_EMPTY
+        if value not in choices:
+            _fail(source, key, f"must be one of {', '.join(choices)}, got {value!r}")
+    elif not text:   # cloud_topic
+        _fail(source, key, f"must be a topic name (a string), got {value!r}")
+    return value
+
+
+def _jsonable(options: dict) -> dict:
+    """Reader options as plain data (tuples as lists): for YAML, JSON and hashing."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}
 
 
 def _parse_datasets(source: str, value) -> tuple[dict[str, str], dict[str, dict]]:
@@ -434,18 +471,22 @@ def _parse_datasets(source: str, value) -> tuple[dict[str, str], dict[str, dict]
         items = []
         for i, entry in enumerate(_as_list(source, "datasets", value, allow_scalar=True)):
             path, options = _dataset_entry(source, f"datasets[{i}]", entry)
-            items.append((path, path, options))
+            label = path if not options or not isinstance(path, str) else \
+                f"{path} ({', '.join(f'{k}={v}' for k, v in sorted(_jsonable(options).items()))})"
+            items.append((label, path, options))
     out, where, reader_options = {}, {}, {}
     for i, (label, path, options) in enumerate(items):
         if not isinstance(path, str) or not path or not isinstance(label, str):
             _fail(source, f"datasets[{i}]", f"must be a path string or 'default', got {path!r}")
         if label in out:
             _fail(source, f"datasets[{i}]", f"duplicate dataset {label!r}")
-        same = path if path == DEFAULT_DATASET else str(Path(path).absolute().resolve())   # "s7" and "s7/"
+        same = (path if path == DEFAULT_DATASET else str(Path(path).absolute().resolve()),   # "s7" and "s7/"
+                json.dumps(_jsonable(options), sort_keys=True))   # one bag, two topics: two datasets
         if same in where:
-            _fail(source, f"datasets[{i}]", f"{path!r} is the same dataset as {where[same]!r}: its cells would run "
-                                            "twice; list it once")
-        out[label], where[same] = path, path
+            _fail(source, f"datasets[{i}]", f"{path!r} is the same dataset as {where[same]!r}"
+                                            f"{' with the same reader options' if options else ''}: its cells would "
+                                            "run twice; list it once")
+        out[label], where[same] = path, label
         if options:
             reader_options[label] = options
     return out, reader_options

@@ -98,7 +98,7 @@ def evaluate_result(result, *, drift_lengths=INDOOR_DRIFT_LENGTHS, drift_step: i
                                      rpe_delta=rpe_delta, drift_lengths=drift_lengths, drift_step=drift_step)
         notes += traj.pop("warnings", [])
         out.update(traj)
-        for note in (_rpe_gap_note(result, rpe_delta), _scale_note(estimate, truth)):
+        for note in (_rpe_gap_note(result.fixed_positions(), rpe_delta), _scale_note(estimate, truth)):
             if note:
                 notes.append(note)
                 warnings.warn(f"{result.name}: {note}", DatasetWarning, stacklevel=2)
@@ -140,11 +140,11 @@ def _paired(result) -> tuple[Trajectory | None, Trajectory | None]:
     return result.trajectory[fixed], result.ground_truth[np.flatnonzero(keep)]
 
 
-def _rpe_gap_note(result, rpe_delta: float) -> str:
-    """A warning when the RPE's pairs (every ``rpe_delta``-th scored frame) span frames left
-    out (no ground truth, or no verified pose): such a pair is further apart than its
-    ``rpe_delta`` frames, and its error counts as one step's. Empty when none does."""
-    positions = result.fixed_positions()
+def _rpe_gap_note(positions, rpe_delta: float) -> str:
+    """A warning when the RPE's pairs (every ``rpe_delta``-th scored frame; ``positions``: the
+    scored frames' indices into the run, ``None`` for none) span frames left out (no ground
+    truth, or no verified pose): such a pair is further apart than its ``rpe_delta`` frames,
+    and its error counts as one step's. Empty when none does."""
     if positions is None or len(positions) < 2 or float(rpe_delta) != int(rpe_delta):
         return ""
     d = int(rpe_delta)
@@ -172,7 +172,7 @@ def _scale_note(estimate: Trajectory, truth: Trajectory) -> str:
     if max(est_m, gt_m) < SCALE_WARNING_MIN_PATH or (est_m > 0 and 1 / SCALE_WARNING_FACTOR <= gt_m / est_m
                                                       <= SCALE_WARNING_FACTOR):
         return ""
-    ratio = f"{gt_m / est_m:.3g} times" if est_m > 0 else "infinitely longer than"
+    ratio = f"{gt_m / est_m:,.4g} times" if est_m > 0 else "infinitely longer than"
     return (f"the ground truth's path ({gt_m:.3g} m) is {ratio} the estimate's ({est_m:.3g} m) over the same "
             "frames: are both in metres? (poses in mm, a depth scale off, e.g. TUM depth is 1/5000 m, or a run "
             "that lost its way); the trajectory metrics compare them as given")
@@ -211,8 +211,9 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", TrajectoryOrderWarning)
         est, ref = _read_any(est_path), _read_any(Path(reference))
+    kept = None   # a results folder's frames with a pose of their own (indices into its trajectory)
     if run_dir is not None:
-        est = _verified_only(est, run_dir)
+        est, kept = _verified_only(est, run_dir)
     formats = ["KITTI" if _is_kitti(p) else "TUM" for p in (est_path, Path(reference))]
     kitti = "KITTI" in formats
     if association == "auto":
@@ -235,22 +236,28 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
     out = M.evaluate_trajectory(est, ref, association=association, max_diff=max_diff, offset=offset,
                                 align=align, rpe_delta=rpe_delta, rpe_unit=rpe_unit, drift_lengths=lengths)
     out["estimate"], out["reference"] = str(est_path), str(reference)
+    idx_est, idx_ref = (M.associate(est.stamps, ref.stamps, max_diff=max_diff, offset=offset)
+                        if association == "stamps" else (np.arange(len(est)),) * 2)
+    positions = idx_est if kept is None else kept[idx_est]
+    notes = [_rpe_gap_note(positions, rpe_delta) if rpe_unit == "frames" and kept is not None else "",
+             _scale_note(est[idx_est], ref[idx_ref])]
     out["warnings"] = [str(w.message) for w in caught if issubclass(w.category, TrajectoryOrderWarning)] + \
-        list(out.get("warnings", []))
+        list(out.get("warnings", [])) + [n for n in notes if n]
     return out
 
 
 def _verified_only(est: Trajectory, run_dir: Path) -> Trajectory:
     """A results folder's estimate without the frames that had no pose of their own (a run in a
     saved map: ``verified`` 0 in its ``steps.csv``, one row per line of ``trajectory_tum.txt``),
-    as the run's own metrics leave them out. Folders written before that column: unchanged."""
+    as the run's own metrics leave them out, and the indices kept. Folders written before that
+    column: unchanged (indices ``None``)."""
     steps = run_dir / "steps.csv"
     if not steps.is_file():
-        return est
+        return est, None
     with open(steps, newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
     if not rows or "verified" not in rows[0]:
-        return est
+        return est, None
     if len(rows) != len(est):
         raise TrajectoryError(f"{steps}: {len(rows)} frames, but {run_dir / 'trajectory_tum.txt'} holds {len(est)} "
                            "poses: the folder is not one run's; evaluate its trajectory file against a reference file")
@@ -259,7 +266,7 @@ def _verified_only(est: Trajectory, run_dir: Path) -> Trajectory:
         raise TrajectoryError(f"{run_dir}: no frame of this run has a verified pose (steps.csv: verified 0 on every "
                            f"one of {len(rows)} frames; a run in a saved map that found no fix): there is nothing "
                            "to score")
-    return est[keep]
+    return est[keep], keep
 
 
 def _is_kitti(path: Path) -> bool:

@@ -29,7 +29,9 @@ Measured on the built-in sequence's first 330 frames (``benchmarks/registration_
 EPYC, stop 39): 5.5 mm RMSE, 3.8 mm with the reference at its true pose, 3.9 mm with the
 discounted reference. Stop 40, frames 0-229: 5.3 mm RMSE, 8.0 mm over frames 170-219 (the
 fast turn past the pillar); the prior at weight 1e-3 4.2 mm (the turn 4.5), the reference at
-truth 2.4 (4.2), both 1.7 (1.9); the prior at 1e-3 with the discounted reference 3.1 (3.3). There the prior's own error (the
+truth 2.4 (4.2), both 1.7 (1.9); the prior at 1e-3 with the discounted reference 3.1 (3.3)
+(``oracle_map_errors(frames, prior_weight=1e-3, discount_reference=True)``; the benchmark's
+``--frames 230 --block 10`` gives the rest). There the prior's own error (the
 constant-velocity prediction against the truth) is 9-13 mm and the registration lands 7-12 mm
 off: the data leaves a direction to the prior. In whole runs a lighter prior is less stable
 (README, "The soft prior's weight").
@@ -73,6 +75,9 @@ class OracleMapOdometry(LocalMapOdometry):
         self.reference_at_truth = bool(reference_at_truth)
         self.discount_reference = bool(discount_reference)
         if prior_weight is not None:
+            if not self._smooth:
+                raise InputError(f"OracleMapOdometry: prior_weight sets the soft prior of odometry.weak_axes smooth / "
+                                 f"smooth_prior; {self.cfg.weak_axes!r} has none")
             self._prior_weight = self._registration_prior_weight = float(prior_weight)
         self._world_T_first: np.ndarray | None = None
         self._truth: np.ndarray | None = None
