@@ -624,3 +624,6 @@ def test_a_run_warns_when_the_ground_truths_scale_is_not_the_estimates():
     still = np.tile(np.eye(4), (60, 1, 1))
     still[:, 0, 3] = 0.001 * np.sin(np.arange(60))   # a camera that hardly moves: no scale to compare
     assert _scale_note(Trajectory(t, still), Trajectory(t, np.tile(np.eye(4), (60, 1, 1)))) == ""
+    jittery = poses.copy()   # jitter that doubles the path length leaves the extent as it was
+    jittery[:, :3, 3] += 0.06 * np.random.default_rng(0).standard_normal((60, 3))
+    assert Trajectory(t, jittery).path_length() > 2 * est.path_length() and _scale_note(Trajectory(t, jittery), est) == ""

@@ -157,25 +157,32 @@ def _rpe_gap_note(positions, rpe_delta: float) -> str:
             "drift include them")
 
 
-#: :func:`_scale_note`: the ground truth's and the estimate's path lengths differ by more than
-#: this factor (either way) ...
+#: :func:`_scale_note`: the ground truth's and the estimate's spread differ by more than this
+#: factor (either way) ...
 SCALE_WARNING_FACTOR = 2.0
-#: ... and the longer one is at least this long (m): a camera that hardly moves has no scale
-SCALE_WARNING_MIN_PATH = 0.2
+#: ... and the larger one is at least this (m): a camera that hardly moves has no scale to compare
+SCALE_WARNING_MIN_SPREAD = 0.1
+
+
+def _spread(trajectory: Trajectory) -> float:
+    """RMS distance (m) of the positions from their mean: the trajectory's extent, independent
+    of its frame and, unlike the path length, hardly moved by frame-to-frame jitter."""
+    positions = trajectory.positions
+    return float(np.sqrt(np.mean(np.sum((positions - positions.mean(axis=0)) ** 2, axis=1)))) if len(positions) else 0.0
 
 
 def _scale_note(estimate: Trajectory, truth: Trajectory) -> str:
-    """A warning when the ground truth's path is more than :data:`SCALE_WARNING_FACTOR` times
-    longer or shorter than the estimate's (the frames both have): poses in millimetres, a
+    """A warning when the ground truth's positions spread more than :data:`SCALE_WARNING_FACTOR`
+    times more or less than the estimate's (the frames both have): poses in millimetres, a
     depth scale off (TUM depth PNGs are 1/5000 m), or a run that lost its way; empty otherwise."""
-    est_m, gt_m = estimate.path_length(), truth.path_length()
-    if max(est_m, gt_m) < SCALE_WARNING_MIN_PATH or (est_m > 0 and 1 / SCALE_WARNING_FACTOR <= gt_m / est_m
-                                                      <= SCALE_WARNING_FACTOR):
+    est_m, gt_m = _spread(estimate), _spread(truth)
+    if max(est_m, gt_m) < SCALE_WARNING_MIN_SPREAD or (est_m > 0 and 1 / SCALE_WARNING_FACTOR <= gt_m / est_m
+                                                        <= SCALE_WARNING_FACTOR):
         return ""
-    ratio = f"{gt_m / est_m:,.4g} times" if est_m > 0 else "infinitely longer than"
-    return (f"the ground truth's path ({gt_m:.3g} m) is {ratio} the estimate's ({est_m:.3g} m) over the same "
-            "frames: are both in metres? (poses in mm, a depth scale off, e.g. TUM depth is 1/5000 m, or a run "
-            "that lost its way); the trajectory metrics compare them as given")
+    ratio = f"{gt_m / est_m:,.4g} times" if est_m > 0 else "infinitely larger than"
+    return (f"the ground truth spreads over {gt_m:.3g} m (RMS about its mean), {ratio} the estimate's {est_m:.3g} m "
+            "over the same frames: are both in metres? (poses in mm, a depth scale off, e.g. TUM depth is 1/5000 m, "
+            "or a run that lost its way); the trajectory metrics compare them as given")
 
 
 # ----------------------------------------------------------------------- files
