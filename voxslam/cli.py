@@ -21,6 +21,7 @@ from .core.config import load_config, unused_settings
 from .core.errors import ConfigWarning, DatasetError, InputError, MapError, VoxslamError, VoxslamWarning
 from .data import READER_OPTIONS, FrameWindow, default_dataset, describe, open_dataset
 from .data.checks import ON_EMPTY
+from .data.rgbd import parse_intrinsics_text
 from .data.simulator import simulate_default
 from .relocalization import open_saved_map
 from .validation.evaluation import evaluate_files
@@ -42,14 +43,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-#: reader options that have a CLI flag of the same name; only those given on the command line
-#: are passed (``--pose-topic none`` is understood by the bag reader itself)
-_DATA_OPTIONS = READER_OPTIONS
-
-
 def _data_options(args: argparse.Namespace) -> dict:
+    """The reader options (each has a CLI flag of the same name) given on the command line;
+    ``--pose-topic none`` is understood by the bag reader itself."""
     options = {}
-    for option in _DATA_OPTIONS:
+    for option in READER_OPTIONS:
         value = getattr(args, option, None)
         if value is not None:
             options[option] = tuple(value) if option == "tf_frames" else value
@@ -198,16 +196,10 @@ def _counted(minimum: int):
 
 def _intrinsics(text: str):
     """argparse type of --intrinsics: a name (kinect, ros, fr1..fr3) or fx,fy,cx,cy."""
-    if "," not in text:
-        return text.strip()
     try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 4:
-        raise argparse.ArgumentTypeError(f"expected a name (kinect, ros, fr1, fr2, fr3) or four numbers "
-                                         f"fx,fy,cx,cy, got {text!r}")
-    return values
+        return parse_intrinsics_text(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _add_data_options(p: argparse.ArgumentParser) -> None:

@@ -377,8 +377,8 @@ def unused_settings(config: Config, noise: bool, in_map: bool = False) -> list[s
                                             "noisy run; Python: pipeline.run(..., noise=True))"),
               (True, changed(other), f"they belong to localization.method: {'local_map' if method == 'thesis' else 'thesis'}, "
                                      f"and this run uses {method}"),
-              (in_map, changed("loop_closure", ("enabled",)), "a run in a saved map (--map) closes no loops"),
-              (not config.loop_closure.enabled and not in_map, changed("loop_closure", ("enabled",)),
+              (in_map or not config.loop_closure.enabled, changed("loop_closure", ("enabled",)),
+               "a run in a saved map (--map) closes no loops" if in_map else
                "loop_closure.enabled is false (or --no-loops)")]
     return [f"{', '.join(keys)} set but unused: {why}" for active, keys, why in checks if active and keys]
 

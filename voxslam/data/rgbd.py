@@ -87,6 +87,7 @@ __all__ = [
     "png_header",
     "nearest_stamps",
     "resolve_intrinsics",
+    "parse_intrinsics_text",
     "DEFAULT_MIN_DEPTH",
     "DEFAULT_MAX_DEPTH",
     "TUM_INTRINSICS",
@@ -343,6 +344,21 @@ def _pixel_frame(points, pixels, shape, *, index, stamp, gt_pose, color, meta) -
         image_shape=(int(shape[0]), int(shape[1])),
         meta=dict(meta or {}),
     )
+
+
+def parse_intrinsics_text(text: str) -> str | tuple[float, float, float, float]:
+    """The written form of ``intrinsics`` (``--intrinsics``, a sweep spec): a camera name as
+    given (stripped), or ``"fx,fy,cx,cy"`` as four floats. ValueError for a comma-separated
+    text that is not four numbers (:func:`resolve_intrinsics` checks the name and the values)."""
+    if "," not in text:
+        return text.strip()
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise ValueError(f"expected a name (kinect, ros, fr1, fr2, fr3) or four numbers fx,fy,cx,cy, got {text!r}")
+    return values
 
 
 def resolve_intrinsics(value, width: int, height: int, source: str,

@@ -54,6 +54,7 @@ from ..core.fileio import file_listing, read_yaml, source_digest
 from ..data import READER_OPTIONS
 from ..data.bag import PAIRING_MODES
 from ..data.checks import ON_EMPTY
+from ..data.rgbd import parse_intrinsics_text
 from ..data.simulator import default_sequence_path, simulate_default
 from ..data.simulator.generate import is_current
 
@@ -434,11 +435,12 @@ def _reader_option(source: str, key: str, name: str, value):
             _fail(source, key, f"must be [WORLD, SENSOR] (two frame names), got {value!r}")
         value = tuple(value)
     elif name == "intrinsics":
-        if isinstance(value, str) and "," in value:   # "fx,fy,cx,cy", as --intrinsics takes it
+        if isinstance(value, str):   # a name or "fx,fy,cx,cy", as --intrinsics takes it
             try:
-                value = [float(v) for v in value.split(",")]
+                value = parse_intrinsics_text(value)
             except ValueError:
                 _fail(source, key, f"must be a camera name or four numbers fx,fy,cx,cy, got {value!r}")
+            text = isinstance(value, str) and value != ""
         if isinstance(value, (list, tuple)):
             if not (len(value) == 4 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
                 _fail(source, key, f"must be a camera name (kinect, ros, fr1, fr2, fr3) or [fx, fy, cx, cy], got {value!r}")

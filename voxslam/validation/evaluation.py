@@ -240,20 +240,23 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
     if lengths is None:
         path_length = ref.path_length()
         lengths = M.KITTI_LENGTHS if path_length > 1000 else INDOOR_DRIFT_LENGTHS
+    if association == "stamps":   # paired here once: the notes below need the pairs too
+        idx_est, idx_ref = M.associate(est.stamps, ref.stamps, max_diff=max_diff, offset=offset)
+        est, ref, association = est[idx_est], ref[idx_ref], "index"
+    else:
+        idx_est = np.arange(len(est))
     out = M.evaluate_trajectory(est, ref, association=association, max_diff=max_diff, offset=offset,
                                 align=align, rpe_delta=rpe_delta, rpe_unit=rpe_unit, drift_lengths=lengths)
     out["estimate"], out["reference"] = str(est_path), str(reference)
-    idx_est, idx_ref = (M.associate(est.stamps, ref.stamps, max_diff=max_diff, offset=offset)
-                        if association == "stamps" else (np.arange(len(est)),) * 2)
     positions = idx_est if kept is None else kept[idx_est]
     notes = [_rpe_gap_note(positions, rpe_delta) if rpe_unit == "frames" and kept is not None else "",
-             _scale_note(est[idx_est], ref[idx_ref])]
+             _scale_note(est, ref)]
     out["warnings"] = [str(w.message) for w in caught if issubclass(w.category, TrajectoryOrderWarning)] + \
         list(out.get("warnings", [])) + [n for n in notes if n]
     return out
 
 
-def _verified_only(est: Trajectory, run_dir: Path) -> Trajectory:
+def _verified_only(est: Trajectory, run_dir: Path) -> tuple[Trajectory, np.ndarray | None]:
     """A results folder's estimate without the frames that had no pose of their own (a run in a
     saved map: ``verified`` 0 in its ``steps.csv``, one row per line of ``trajectory_tum.txt``),
     as the run's own metrics leave them out, and the indices kept. Folders written before that
