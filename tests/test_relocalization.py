@@ -705,6 +705,8 @@ def test_evaluate_leaves_out_the_frames_without_a_verified_pose(tmp_path, capsys
     scored = evaluate_files(tmp_path / "run")
     expected = M.ate(est[keep], truth[keep], align="se3").rmse
     assert scored["ate_rmse_m"] == pytest.approx(expected, abs=1e-9)
+    # paired by line (--association index), the folder's ground truth keeps the same frames
+    assert evaluate_files(tmp_path / "run", association="index")["ate_rmse_m"] == pytest.approx(expected, abs=1e-9)
     # its RPE pairs now span the 4 frames left out in the middle: evaluate says so
     assert any("1 of the RPE's 30 pairs span frames" in w for w in scored["warnings"])
     mm = truth.poses.copy()

@@ -220,7 +220,10 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
         est, ref = _read_any(est_path), _read_any(Path(reference))
     kept = None   # a results folder's frames with a pose of their own (indices into its trajectory)
     if run_dir is not None:
+        frames = len(est)
         est, kept = _verified_only(est, run_dir)
+        if kept is not None and association == "index" and len(ref) == frames:
+            ref = ref[kept]   # paired by line, the ground truth's line i is the run's frame i: keep the same frames
     formats = ["KITTI" if _is_kitti(p) else "TUM" for p in (est_path, Path(reference))]
     kitti = "KITTI" in formats
     if association == "auto":
