@@ -14,11 +14,21 @@ frame from position SPLIT on against the frame before SPLIT (every third) it ove
 what a localization of the second part in a map of the first part is compared with (issue 16's
 7-Scenes cases: ``--revisits 300``).
 
+With ``--pose-graph STEP`` it asks the depth for its own trajectory over every baseline at once
+(:func:`~voxslam.validation.ground_truth_audit.depth_pose_graph`): every STEP-th frame a node,
+every pair of nodes within 0.5 m and 30 deg an ICP edge, the robust pose graph optimised, from
+the ground truth and again from the default method's estimate. It prints how far the edges are
+from the ground truth and from the optimum, the optimum's ATE against the ground truth (SE(3),
+and Sim(3) with its scale), how far the two starts' optima are apart, and the default's ATE
+at the nodes against the ground truth and against the optimum (7-Scenes: ``--pose-graph 10``,
+about 10 minutes on 2 cores).
+
 Usage (from the project root)::
 
     python benchmarks/ground_truth_audit.py                  # ../shared/data/7scenes
     python benchmarks/ground_truth_audit.py PATH --top 10    # any TUM RGB-D / 7-Scenes folder
     python benchmarks/ground_truth_audit.py --revisits 300   # also frames 300.. against 0-299
+    python benchmarks/ground_truth_audit.py --pose-graph 10  # also the depth's own trajectory
 """
 
 from __future__ import annotations
@@ -35,7 +45,7 @@ from voxslam import pipeline
 from voxslam.core.config import Config
 from voxslam.validation import metrics
 from voxslam.validation.ground_truth_audit import (audit_ground_truth, audit_revisits, corrected_ground_truth,
-                                                   suspect_steps)
+                                                   depth_pose_graph, suspect_steps)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from map_localization import cpu_model  # noqa: E402
@@ -44,9 +54,29 @@ ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
 
 
-def ate(est: np.ndarray, gt: np.ndarray) -> float:
-    """ATE RMSE (m, SE(3)-aligned) of (N, 4, 4) poses against (N, 4, 4) ground truth."""
-    return metrics.ate(voxslam.Trajectory.from_poses(est), voxslam.Trajectory.from_poses(gt), align="se3").rmse
+def ate(est: np.ndarray, gt: np.ndarray, align: str = "se3"):
+    """ATE RMSE (m, ``align``-aligned) of (N, 4, 4) poses against (N, 4, 4) ground truth."""
+    return metrics.ate(voxslam.Trajectory.from_poses(est), voxslam.Trajectory.from_poses(gt), align=align).rmse
+
+
+def print_pose_graph(frames: list, step: int, est: np.ndarray) -> None:
+    """The depth's own trajectory at every ``step``-th frame, from the ground truth and from ``est``."""
+    nodes = frames[::step]
+    t0 = time.perf_counter()
+    graphs = {"ground truth": depth_pose_graph(nodes), "default's estimate": depth_pose_graph(nodes, initial=est[::step])}
+    print(f"depth pose graph: every {step}th frame, {len(nodes)} nodes, in {time.perf_counter() - t0:.0f} s")
+    for start, g in graphs.items():
+        gt_res, opt_res = 1000 * np.percentile(g.residual_gt_m, [50, 90]), 1000 * np.percentile(g.residual_m, [50, 90])
+        sim3 = metrics.ate(voxslam.Trajectory.from_poses(g.poses), voxslam.Trajectory.from_poses(g.ground_truth),
+                           align="sim3")
+        print(f"  from the {start}: {len(g.edges)} edges ({int(g.kept.sum())} kept); the ground truth is "
+              f"{gt_res[0]:.1f} mm from them (median; 90th percentile {gt_res[1]:.1f}), the optimum "
+              f"{opt_res[0]:.1f} mm ({opt_res[1]:.1f}); the optimum's ATE vs the ground truth "
+              f"{ate(g.poses, g.ground_truth):.4f} m (Sim(3) {sim3.rmse:.4f} m at scale {sim3.scale:.4f})")
+    first, second = graphs.values()
+    gt = first.ground_truth
+    print(f"  the two optima are {ate(second.poses, first.poses):.4f} m apart; the default at the nodes: "
+          f"{ate(est[::step], gt):.4f} m vs the ground truth, {ate(est[::step], first.poses):.4f} m vs the optimum")
 
 
 def print_revisits(frames: list, split: int, stride: int, top: int) -> None:
@@ -73,11 +103,15 @@ def main() -> None:
     parser.add_argument("--revisits", type=int, default=None, metavar="SPLIT",
                         help="also audit frames from position SPLIT on against the earlier frames they see again")
     parser.add_argument("--revisit-stride", type=int, default=10, help="every this-many-th frame after SPLIT")
+    parser.add_argument("--pose-graph", type=int, default=None, metavar="STEP",
+                        help="also optimise the depth's own trajectory over every STEP-th frame (a pose graph)")
     args = parser.parse_args()
     if not Path(args.folder).exists():
         raise SystemExit(f"{args.folder} is absent: give a TUM RGB-D or 7-Scenes folder")
     print(f"machine: {cpu_model()}, 1 run")
     frames = list(voxslam.open_dataset(args.folder))
+    if args.pose_graph is not None and not 1 <= args.pose_graph <= len(frames) // 2:
+        raise SystemExit(f"--pose-graph {args.pose_graph}: give a step between 1 and {len(frames) // 2}")
     if args.revisits is not None and not 0 < args.revisits < len(frames):
         raise SystemExit(f"--revisits {args.revisits}: give a position between 1 and {len(frames) - 1}")
     t0 = time.perf_counter()
@@ -106,6 +140,8 @@ def main() -> None:
         print_revisits(frames, args.revisits, args.revisit_stride, args.top)
     print(f"ATE [m]: corrected ground truth vs as given {ate(corrected, gt):.4f}; default method (loop closure on) "
           f"vs as given {ate(est, gt):.4f}, vs corrected {ate(est, corrected):.4f}")
+    if args.pose_graph is not None:
+        print_pose_graph(frames, args.pose_graph, est)
 
 
 if __name__ == "__main__":

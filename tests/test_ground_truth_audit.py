@@ -12,8 +12,9 @@ import voxslam
 from voxslam.core import se3
 from voxslam.core.errors import InputError
 from voxslam.data import FrameWindow
+from voxslam.validation import metrics
 from voxslam.validation.ground_truth_audit import (audit_ground_truth, audit_revisits, corrected_ground_truth,
-                                                   jumped_ground_truth, suspect_steps)
+                                                   depth_pose_graph, jumped_ground_truth, suspect_steps)
 
 GLITCH_AT = 4  #: the ground truth of frames 5.. is moved: the step 4 -> 5 jumps
 
@@ -147,6 +148,31 @@ def test_the_seven_scenes_ground_truth_drifts_between_its_visits(sevenscenes_dir
     visit = audit_revisits(pair, [1], [0])[0]
     assert visit.valid and (visit.frame, visit.next_frame) == (288, 450)
     assert 0.05 < visit.correction_m < 0.08 and visit.fitness_depth > visit.fitness_gt + 0.02
+
+
+def _ate(poses: np.ndarray, reference: np.ndarray) -> float:
+    return metrics.ate(voxslam.Trajectory.from_poses(poses), voxslam.Trajectory.from_poses(reference), align="se3").rmse
+
+
+def test_the_depth_pose_graph_pulls_a_drifted_ground_truth_back_to_the_truth(frames):
+    """A ground truth that drifts 1 cm a frame from frame 4 on (4 cm at frame 7): every pair of
+    the 8 frames is an edge, the edges disagree with it by centimetres, and the optimum agrees
+    with them to millimetres, on the true path; from the true poses it reaches the same optimum."""
+    drifted = frames
+    for position in (4, 5, 6, 7):
+        drifted = jumped_ground_truth(drifted, position, se3.make_pose(None, [0.01, 0.0, 0.0]))
+    truth = np.asarray([f.gt_pose for f in frames])
+    graph = depth_pose_graph(drifted)
+    assert len(graph.edges) == 28 and graph.kept.all()             # 8 frames a few cm apart: every pair
+    assert list(graph.frames) == [f.index for f in frames]
+    np.testing.assert_allclose(graph.initial, graph.ground_truth, atol=1e-9)
+    assert graph.residual_gt_m.max() > 0.03 and np.median(graph.residual_m) < 0.004
+    assert _ate(graph.ground_truth, truth) > 0.01 > 0.004 > _ate(graph.poses, truth)
+    from_truth = depth_pose_graph(drifted, initial=truth)
+    assert _ate(from_truth.poses, graph.poses) < 0.002
+    np.testing.assert_allclose(from_truth.ground_truth, graph.ground_truth)   # scored against the given one
+    with pytest.raises(InputError, match="one 4x4 per frame"):
+        depth_pose_graph(frames, initial=truth[:5])
 
 
 def test_the_audit_plot_marks_the_suspect_steps(frames):

@@ -47,8 +47,10 @@ from ..core.errors import InputError
 from ..core.frame import Frame
 from ..localization.preprocess import downsample, estimate_normals, range_filter, to_open3d
 from ..localization.registration import pose_distance, register
+from ..loops.graph import PoseGraph, information_matrix, optimize
 
 __all__ = ["GroundTruthStep", "audit_ground_truth", "audit_revisits", "suspect_steps", "corrected_ground_truth", "jumped_ground_truth",
+           "DepthPoseGraph", "depth_pose_graph", "POSE_GRAPH_MAX_BASELINE", "POSE_GRAPH_MAX_ANGLE_DEG", "POSE_GRAPH_MIN_FITNESS",
            "AUDIT_VOXEL", "REVISIT_COARSE_DISTANCE", "REVISIT_MIN_OVERLAP",
            "AUDIT_MAX_DISTANCE", "AUDIT_MAX_RANGE", "SUSPECT_CORRECTION", "SUSPECT_CORRECTION_DEG"]
 
@@ -170,20 +172,24 @@ def _prepare(frames: Iterable[Frame], voxel: float, max_range: float) -> tuple[l
 
 
 def _audit_pair(clouds: list, poses: list, indices: list, first: int, second: int, voxel: float,
-                distances: tuple[float, ...], inlier: float) -> GroundTruthStep:
+                distances: tuple[float, ...], inlier: float, targets: dict | None = None,
+                criteria: IcpConfig | None = None) -> GroundTruthStep:
     """Register cloud ``second`` onto cloud ``first`` from the ground truth's relative pose, one
     point-to-plane ICP per correspondence distance of ``distances`` (m, widest first; none: the
-    pair is not tested), and compare; the fits are measured within ``inlier`` (m)."""
+    pair is not tested), and compare; the fits are measured within ``inlier`` (m). ``targets``
+    keeps each target's tree and normals for the next pair that uses it."""
     source, target = clouds[second], clouds[first]
     relative = _rigid(np.linalg.inv(poses[first]) @ poses[second])
-    tree = cKDTree(target) if len(target) else None
+    cache = {} if targets is None else targets
+    if first not in cache:
+        cache[first] = (cKDTree(target) if len(target) else None,
+                        to_open3d(target, estimate_normals(target, radius=3 * voxel)) if len(target) >= 3 else None)
+    tree, prepared = cache[first]
     valid = bool(distances) and len(source) >= 3 and len(target) >= 3
     depth = relative
     if valid:
-        normals = estimate_normals(target, radius=3 * voxel)
-        prepared = to_open3d(target, normals)
         for distance in distances:
-            result = register(source, prepared, depth, distance, _CRITERIA, "point_to_plane")
+            result = register(source, prepared, depth, distance, criteria or _CRITERIA, "point_to_plane")
             valid = valid and result.valid
             depth = result.transformation if result.valid else depth
     depth = depth if valid else relative
@@ -197,6 +203,8 @@ def _audit_pair(clouds: list, poses: list, indices: list, first: int, second: in
 
 
 _CRITERIA = IcpConfig(max_iterations=60, relative_fitness=1e-9, relative_rmse=1e-9)
+#: the pose graph's edges stop once converged (hundreds of pairs; the audits above run all 60 iterations)
+_GRAPH_CRITERIA = IcpConfig(max_iterations=60, relative_fitness=1e-6, relative_rmse=1e-6)
 
 
 def audit_revisits(frames: Iterable[Frame], queries, references, voxel: float = AUDIT_VOXEL,
@@ -227,14 +235,104 @@ def audit_revisits(frames: Iterable[Frame], queries, references, voxel: float = 
     if not references:
         raise InputError("revisit audit: give at least one reference position (the earlier visits)")
     trees = {r: cKDTree(clouds[r]) for r in references if len(clouds[r])}
-    out = []
+    out, targets = [], {}
     for q in queries:
         scored = [(_fit(clouds[q], trees.get(r), _rigid(np.linalg.inv(poses[r]) @ poses[q]),
                         REVISIT_COARSE_DISTANCE)[0], r) for r in references if r != q]
         overlap, best = max((s for s in scored if np.isfinite(s[0])), default=(0.0, scored[0][1] if scored else q))
         distances = (REVISIT_COARSE_DISTANCE, max_distance) if overlap >= min_overlap else ()   # () = untested
-        out.append(_audit_pair(clouds, poses, indices, best, q, voxel, distances, max_distance / 2))
+        out.append(_audit_pair(clouds, poses, indices, best, q, voxel, distances, max_distance / 2, targets))
     return out
+
+
+POSE_GRAPH_MAX_BASELINE = 0.5   #: depth pose graph: node pairs at most this far apart (m) ...
+POSE_GRAPH_MAX_ANGLE_DEG = 30.0  #: ... and turned at most this much (deg) at the start poses are registered ...
+POSE_GRAPH_MIN_FITNESS = 0.5     #: ... and kept as a loop edge when the depth then explains this share of the frame
+
+
+@dataclass(frozen=True)
+class DepthPoseGraph:
+    """The trajectory the depth alone holds together: :func:`depth_pose_graph`.
+
+    Attributes:
+        frames: the nodes' indices in their recording (as :class:`GroundTruthStep` names them).
+        initial: (N, 4, 4) ``world_T_sensor`` the graph started from (the ground truth by default).
+        poses: (N, 4, 4) the optimised ``world_T_sensor``; node 0 keeps its initial pose.
+        ground_truth: (N, 4, 4) the nodes' ground truth.
+        edges: the measured node pairs, one :class:`GroundTruthStep` each (positions are node
+            numbers; its correction is against ``initial``); consecutive nodes are odometry edges.
+        kept: per edge, whether the optimisation kept it (a loop edge the rest contradicts is pruned).
+        residual_gt_m: per edge, how far (m, translation) the ground truth's relative pose of
+            the pair is from the depth's.
+        residual_m: the same for the optimised poses.
+    """
+
+    frames: np.ndarray
+    initial: np.ndarray
+    poses: np.ndarray
+    ground_truth: np.ndarray
+    edges: list
+    kept: np.ndarray
+    residual_gt_m: np.ndarray
+    residual_m: np.ndarray
+
+
+def _edge_residuals(edges: list, poses: np.ndarray) -> np.ndarray:
+    """Per edge, the translation (m) of ``inv(depth first_T_second) @ inv(P_first) @ P_second``."""
+    return np.array([np.linalg.norm((se3.inverse(e.depth_relative) @ se3.inverse(poses[e.index])
+                                     @ poses[e.next_index])[:3, 3]) for e in edges])
+
+
+def depth_pose_graph(frames: Iterable[Frame], initial: np.ndarray | None = None,
+                     max_baseline: float = POSE_GRAPH_MAX_BASELINE, max_angle_deg: float = POSE_GRAPH_MAX_ANGLE_DEG,
+                     min_fitness: float = POSE_GRAPH_MIN_FITNESS, voxel: float = AUDIT_VOXEL,
+                     max_distance: float = AUDIT_MAX_DISTANCE, max_range: float = AUDIT_MAX_RANGE) -> DepthPoseGraph:
+    """The trajectory of ``frames`` (the nodes, e.g. every 10th frame of a sequence, each with
+    ``gt_pose``) that agrees best with their depth: every pair of nodes within
+    ``max_baseline`` (m) and ``max_angle_deg`` at the ``initial`` poses (default: the ground
+    truth) is registered by depth alone from its initial relative pose (point-to-plane ICP at
+    ``max_distance``, then at half of it), consecutive nodes always (odometry edges), other
+    pairs kept as loop edges when the depth then explains ``min_fitness`` of the frame; the
+    pose graph (:func:`voxslam.loops.graph.optimize`, robust: a loop edge the rest contradicts
+    is pruned) is optimised with node 0 held.
+
+    What it answers: how far a ground truth that came from another tracker is from what the
+    depth holds together over every baseline it overlaps. The same optimum reached from the
+    ground truth and from an estimate is a property of the depth (given the camera model), not
+    of either start. Not the truth: where geometry is degenerate (a bare wall) an ICP edge can
+    slide, and the sensor's own distortion is in every edge.
+
+    Raises:
+        InputError: a frame without a finite 4x4 ground-truth pose, fewer than two frames,
+            ``initial`` of another shape than (N, 4, 4) or non-finite.
+    """
+    clouds, truth, indices = _prepare(frames, voxel, max_range)
+    truth = np.asarray(truth)
+    start = truth.copy() if initial is None else np.asarray(initial, dtype=np.float64)
+    if start.shape != truth.shape or not np.isfinite(start).all():
+        raise InputError(f"depth pose graph: initial poses must be finite, one 4x4 per frame {truth.shape}, "
+                         f"got {start.shape}")
+    start = np.array([_rigid(p) for p in start])
+    graph = PoseGraph()
+    for pose in start:
+        graph.add_node(pose)
+    edges, targets = [], {}
+    for first in range(len(clouds)):
+        for second in range(first + 1, len(clouds)):
+            distance, angle = pose_distance(start[first], start[second])
+            odometry = second == first + 1
+            if not odometry and (distance > max_baseline or angle > max_angle_deg):
+                continue
+            step = _audit_pair(clouds, list(start), indices, first, second, voxel, (max_distance, max_distance / 2),
+                               max_distance / 2, targets, _GRAPH_CRITERIA)
+            if not step.valid or (not odometry and not step.fitness_depth >= min_fitness):
+                continue
+            info = information_matrix(clouds[second], clouds[first], step.depth_relative, max_distance / 2)
+            graph.add_edge(second, first, step.depth_relative, info, loop=not odometry)
+            edges.append(step)
+    result = optimize(graph, max_correspondence_distance=max_distance / 2, reference_node=0)
+    return DepthPoseGraph(np.asarray(indices), start, result.poses, truth, edges, result.kept,
+                          _edge_residuals(edges, truth), _edge_residuals(edges, result.poses))
 
 
 def suspect_steps(steps: list[GroundTruthStep], min_correction: float = SUSPECT_CORRECTION,
