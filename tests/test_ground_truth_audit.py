@@ -14,7 +14,8 @@ from voxslam.core.errors import InputError
 from voxslam.data import FrameWindow
 from voxslam.validation import metrics
 from voxslam.validation.ground_truth_audit import (audit_ground_truth, audit_revisits, corrected_ground_truth,
-                                                   depth_pose_graph, jumped_ground_truth, suspect_steps)
+                                                   depth_pose_graph, jumped_ground_truth, plane_information,
+                                                   suspect_steps)
 
 GLITCH_AT = 4  #: the ground truth of frames 5.. is moved: the step 4 -> 5 jumps
 
@@ -173,6 +174,29 @@ def test_the_depth_pose_graph_pulls_a_drifted_ground_truth_back_to_the_truth(fra
     np.testing.assert_allclose(from_truth.ground_truth, graph.ground_truth)   # scored against the given one
     with pytest.raises(InputError, match="one 4x4 per frame"):
         depth_pose_graph(frames, initial=truth[:5])
+
+
+def test_the_plane_information_of_a_bare_wall_leaves_its_slide_free():
+    """Points on the plane z = 1 with normals +z: the edge is held along z and in the two
+    tilts, not along the wall (x, y) nor about its normal."""
+    grid = np.stack(np.meshgrid(np.linspace(-1, 1, 21), np.linspace(-1, 1, 21)), -1).reshape(-1, 2)
+    wall = np.column_stack([grid, np.ones(len(grid))])
+    info = plane_information(wall, wall, np.tile([0.0, 0.0, 1.0], (len(wall), 1)), np.eye(4), 0.01)
+    assert info[5, 5] == pytest.approx(len(wall)) and info[3, 3] == info[4, 4] == 0.0
+    assert info[2, 2] == 0.0 and info[0, 0] > 0 and info[1, 1] > 0   # rotation about the normal: free
+    far = se3.make_pose(None, [0.0, 0.0, 0.5])
+    assert not plane_information(wall, wall, np.tile([0.0, 0.0, 1.0], (len(wall), 1)), far, 0.01).any()
+
+
+def test_the_seven_scenes_depth_holds_together_a_path_5_cm_from_its_ground_truth(sevenscenes_dir):
+    """Every 30th of the 600 frames a node: the depth's edges disagree with the ground truth by
+    ~1.7 cm (median), the optimum satisfies them to ~3 mm and lies ~5 cm (ATE) from the ground
+    truth: the 7-Scenes ATE target of 0.02 m (issue 13) is finer than this ground truth."""
+    real = voxslam.open_dataset(sevenscenes_dir)
+    graph = depth_pose_graph([real[i] for i in range(0, 600, 30)])
+    assert len(graph.edges) > 30 and graph.kept.all()
+    assert np.median(graph.residual_gt_m) > 0.01 > 0.005 > np.median(graph.residual_m)
+    assert 0.04 < _ate(graph.poses, graph.ground_truth) < 0.06
 
 
 def test_the_audit_plot_marks_the_suspect_steps(frames):

@@ -23,6 +23,12 @@ in a saved map, a closed loop) is also compared with that drift. On 7-Scenes
 third of 0-299) the depth moves the ground truth between the visits by centimetres where
 consecutive steps move by millimetres (frame 450 against 288: 6.5 cm, 1.2 deg).
 
+And over every baseline at once, :func:`depth_pose_graph`: nodes every few frames, an ICP edge
+between every pair that overlaps, the robust pose graph optimised. Its optimum is the trajectory
+the depth holds together; on 7-Scenes (``benchmarks/ground_truth_audit.py --pose-graph 10``) the
+ground truth disagrees with the edges by a median 1.8 cm, the optimum by 3 mm, and the optimum
+lies 4.9 cm (ATE) from the ground truth, reached alike from the ground truth and from an estimate.
+
 Example (``../shared/data/7scenes``: the step 121 -> 122 is corrected by 3.4 cm / 1.6 deg,
 fitness 0.67 -> 0.98, where the median step is corrected by a few millimetres)::
 
@@ -47,10 +53,10 @@ from ..core.errors import InputError
 from ..core.frame import Frame
 from ..localization.preprocess import downsample, estimate_normals, range_filter, to_open3d
 from ..localization.registration import pose_distance, register
-from ..loops.graph import PoseGraph, information_matrix, optimize
+from ..loops.graph import PoseGraph, optimize
 
 __all__ = ["GroundTruthStep", "audit_ground_truth", "audit_revisits", "suspect_steps", "corrected_ground_truth", "jumped_ground_truth",
-           "DepthPoseGraph", "depth_pose_graph", "POSE_GRAPH_MAX_BASELINE", "POSE_GRAPH_MAX_ANGLE_DEG", "POSE_GRAPH_MIN_FITNESS",
+           "DepthPoseGraph", "depth_pose_graph", "plane_information", "POSE_GRAPH_MAX_BASELINE", "POSE_GRAPH_MAX_ANGLE_DEG", "POSE_GRAPH_MIN_FITNESS",
            "AUDIT_VOXEL", "REVISIT_COARSE_DISTANCE", "REVISIT_MIN_OVERLAP",
            "AUDIT_MAX_DISTANCE", "AUDIT_MAX_RANGE", "SUSPECT_CORRECTION", "SUSPECT_CORRECTION_DEG"]
 
@@ -182,9 +188,10 @@ def _audit_pair(clouds: list, poses: list, indices: list, first: int, second: in
     relative = _rigid(np.linalg.inv(poses[first]) @ poses[second])
     cache = {} if targets is None else targets
     if first not in cache:
+        normals = estimate_normals(target, radius=3 * voxel) if len(target) >= 3 else None
         cache[first] = (cKDTree(target) if len(target) else None,
-                        to_open3d(target, estimate_normals(target, radius=3 * voxel)) if len(target) >= 3 else None)
-    tree, prepared = cache[first]
+                        None if normals is None else to_open3d(target, normals), normals)
+    tree, prepared, _ = cache[first]
     valid = bool(distances) and len(source) >= 3 and len(target) >= 3
     depth = relative
     if valid:
@@ -283,6 +290,22 @@ def _edge_residuals(edges: list, poses: np.ndarray) -> np.ndarray:
                                      @ poses[e.next_index])[:3, 3]) for e in edges])
 
 
+def plane_information(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray,
+                      target_T_source: np.ndarray, max_distance: float) -> np.ndarray:
+    """6x6 point-to-plane information of a relative pose (Open3D order: rotation, translation):
+    ``sum J^T J`` with ``J = [(p x n)^T, n^T]`` over the source points that land within
+    ``max_distance`` (m) of a target point ``p`` with normal ``n``. Unlike the point-to-point
+    information (:func:`voxslam.loops.graph.information_matrix`), a direction the matched planes
+    leave free (along a bare wall) gets no information, so the pose graph does not hold an
+    edge that slid there."""
+    moved = source @ target_T_source[:3, :3].T + target_T_source[:3, 3]
+    d, idx = cKDTree(target).query(moved, distance_upper_bound=float(max_distance))
+    hit = np.isfinite(d)
+    p, n = target[idx[hit]], target_normals[idx[hit]]
+    jac = np.hstack([np.cross(p, n), n])
+    return jac.T @ jac
+
+
 def depth_pose_graph(frames: Iterable[Frame], initial: np.ndarray | None = None,
                      max_baseline: float = POSE_GRAPH_MAX_BASELINE, max_angle_deg: float = POSE_GRAPH_MAX_ANGLE_DEG,
                      min_fitness: float = POSE_GRAPH_MIN_FITNESS, voxel: float = AUDIT_VOXEL,
@@ -292,8 +315,8 @@ def depth_pose_graph(frames: Iterable[Frame], initial: np.ndarray | None = None,
     ``max_baseline`` (m) and ``max_angle_deg`` at the ``initial`` poses (default: the ground
     truth) is registered by depth alone from its initial relative pose (point-to-plane ICP at
     ``max_distance``, then at half of it), consecutive nodes always (odometry edges), other
-    pairs kept as loop edges when the depth then explains ``min_fitness`` of the frame; the
-    pose graph (:func:`voxslam.loops.graph.optimize`, robust: a loop edge the rest contradicts
+    pairs kept as loop edges when the depth then explains ``min_fitness`` of the frame; each
+    edge weighted by its point-to-plane information (:func:`plane_information`); the pose graph (:func:`voxslam.loops.graph.optimize`, robust: a loop edge the rest contradicts
     is pruned) is optimised with node 0 held.
 
     What it answers: how far a ground truth that came from another tracker is from what the
@@ -327,7 +350,8 @@ def depth_pose_graph(frames: Iterable[Frame], initial: np.ndarray | None = None,
                                max_distance / 2, targets, _GRAPH_CRITERIA)
             if not step.valid or (not odometry and not step.fitness_depth >= min_fitness):
                 continue
-            info = information_matrix(clouds[second], clouds[first], step.depth_relative, max_distance / 2)
+            info = plane_information(clouds[second], clouds[first], targets[first][2], step.depth_relative,
+                                     max_distance / 2)
             graph.add_edge(second, first, step.depth_relative, info, loop=not odometry)
             edges.append(step)
     result = optimize(graph, max_correspondence_distance=max_distance / 2, reference_node=0)
