@@ -27,7 +27,7 @@ And over every baseline at once, :func:`depth_pose_graph`: nodes every few frame
 between every pair that overlaps, the robust pose graph optimised. Its optimum is the trajectory
 the depth holds together; on 7-Scenes (``benchmarks/ground_truth_audit.py --pose-graph 10``) the
 ground truth disagrees with the edges by a median 1.8 cm, the optimum by 3 mm, and the optimum
-lies 4.9 cm (ATE) from the ground truth, reached alike from the ground truth and from an estimate.
+lies 4.8 cm (ATE) from the ground truth, reached alike from the ground truth and from an estimate.
 
 Example (``../shared/data/7scenes``: the step 121 -> 122 is corrected by 3.4 cm / 1.6 deg,
 fitness 0.67 -> 0.98, where the median step is corrected by a few millimetres)::
