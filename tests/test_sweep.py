@@ -172,6 +172,8 @@ def test_identical_base_configs_run_once(tiny_bag, tmp_path):
     ("base: nosuchconfig\n", "base[0]"),
     ("out: ''\n", "out"),                                        # was the working directory
     ("datasets: [some/recording, some/recording/]\n", "datasets[1]"),  # one dataset twice: ran twice
+    ("datasets: {a: some/recording, b: some/recording/}\n", "datasets.b"),  # the mapping form names its label
+    ("datasets: {a: 3}\n", "datasets.a"),
 ])
 def test_spec_errors_name_the_key_and_the_file(tmp_path, text, key):
     path = tmp_path / "bad_spec.yaml"
@@ -197,6 +199,9 @@ def test_missing_dataset_names_the_entry_and_the_file(tmp_path):
     with pytest.raises(DatasetError) as info:
         load_spec(path).cells()
     assert "datasets[0]" in str(info.value) and "nope.bag" in str(info.value) and str(path) in str(info.value)
+    path.write_text(yaml.safe_dump({"datasets": {"lab": str(tmp_path / "nope.bag")}}))
+    with pytest.raises(DatasetError, match=r"datasets\.lab = "):
+        load_spec(path).cells()
 
 
 # ------------------------------------------------------------------------ table

@@ -322,7 +322,7 @@ class SweepSpec:
                 continue
             path = Path(entry).absolute()
             if not path.exists():
-                raise DatasetError(f"{self.source}: datasets[{i}] = {entry!r}: no such file or folder "
+                raise DatasetError(f"{self.source}: {_dataset_key(label, entry, i)} = {entry!r}: no such file or folder "
                                    f"({path}); paths are relative to the working directory")
             out[label] = (str(path), None)
         return out
@@ -464,9 +464,17 @@ def _jsonable(options: dict) -> dict:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}
 
 
+def _dataset_key(label: str, path, position: int) -> str:
+    """How an error names a dataset entry: ``datasets[i]`` in the list form (whose labels are
+    the paths, with their reader options), ``datasets.LABEL`` in the mapping form."""
+    listed = label == path or (isinstance(path, str) and label.startswith(f"{path} ("))
+    return f"datasets[{position}]" if listed else f"datasets.{label}"
+
+
 def _parse_datasets(source: str, value) -> tuple[dict[str, str], dict[str, dict]]:
     if isinstance(value, dict):
-        items = [(label, *_dataset_entry(source, f"datasets.{label}", entry)) for label, entry in value.items()]
+        items = [(label, *_dataset_entry(source, f"datasets.{label}", entry), f"datasets.{label}")
+                 for label, entry in value.items()]
         if not items:
             _fail(source, "datasets", "must not be empty")
     else:
@@ -475,17 +483,17 @@ def _parse_datasets(source: str, value) -> tuple[dict[str, str], dict[str, dict]
             path, options = _dataset_entry(source, f"datasets[{i}]", entry)
             label = path if not options or not isinstance(path, str) else \
                 f"{path} ({', '.join(f'{k}={v}' for k, v in sorted(_jsonable(options).items()))})"
-            items.append((label, path, options))
+            items.append((label, path, options, f"datasets[{i}]"))
     out, where, reader_options = {}, {}, {}
-    for i, (label, path, options) in enumerate(items):
+    for label, path, options, key in items:
         if not isinstance(path, str) or not path or not isinstance(label, str):
-            _fail(source, f"datasets[{i}]", f"must be a path string or 'default', got {path!r}")
+            _fail(source, key, f"must be a path string or 'default', got {path!r}")
         if label in out:
-            _fail(source, f"datasets[{i}]", f"duplicate dataset {label!r}")
+            _fail(source, key, f"duplicate dataset {label!r}")
         same = (path if path == DEFAULT_DATASET else str(Path(path).absolute().resolve()),   # "s7" and "s7/"
                 json.dumps(_jsonable(options), sort_keys=True))   # one bag, two topics: two datasets
         if same in where:
-            _fail(source, f"datasets[{i}]", f"{path!r} is the same dataset as {where[same]!r}"
+            _fail(source, key, f"{path!r} is the same dataset as {where[same]!r}"
                                             f"{' with the same reader options' if options else ''}: its cells would "
                                             "run twice; list it once")
         out[label], where[same] = path, label
