@@ -54,9 +54,9 @@ ROOT = Path(__file__).resolve().parent.parent
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes"
 
 
-def ate(est: np.ndarray, gt: np.ndarray, align: str = "se3"):
-    """ATE RMSE (m, ``align``-aligned) of (N, 4, 4) poses against (N, 4, 4) ground truth."""
-    return metrics.ate(voxslam.Trajectory.from_poses(est), voxslam.Trajectory.from_poses(gt), align=align).rmse
+def ate(est: np.ndarray, gt: np.ndarray) -> float:
+    """ATE RMSE (m, SE(3)-aligned) of (N, 4, 4) poses against (N, 4, 4) ground truth."""
+    return metrics.ate(voxslam.Trajectory.from_poses(est), voxslam.Trajectory.from_poses(gt), align="se3").rmse
 
 
 def print_pose_graph(frames: list, step: int, est: np.ndarray) -> None:

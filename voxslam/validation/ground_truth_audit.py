@@ -291,15 +291,15 @@ def _edge_residuals(edges: list, poses: np.ndarray) -> np.ndarray:
 
 
 def plane_information(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray,
-                      target_T_source: np.ndarray, max_distance: float) -> np.ndarray:
+                      target_T_source: np.ndarray, max_distance: float, tree: cKDTree | None = None) -> np.ndarray:
     """6x6 point-to-plane information of a relative pose (Open3D order: rotation, translation):
     ``sum J^T J`` with ``J = [(p x n)^T, n^T]`` over the source points that land within
     ``max_distance`` (m) of a target point ``p`` with normal ``n``. Unlike the point-to-point
     information (:func:`voxslam.loops.graph.information_matrix`), a direction the matched planes
     leave free (along a bare wall) gets no information, so the pose graph does not hold an
-    edge that slid there."""
+    edge that slid there. ``tree``: a ``cKDTree`` of ``target`` already built."""
     moved = source @ target_T_source[:3, :3].T + target_T_source[:3, 3]
-    d, idx = cKDTree(target).query(moved, distance_upper_bound=float(max_distance))
+    d, idx = (cKDTree(target) if tree is None else tree).query(moved, distance_upper_bound=float(max_distance))
     hit = np.isfinite(d)
     p, n = target[idx[hit]], target_normals[idx[hit]]
     jac = np.hstack([np.cross(p, n), n])
@@ -316,8 +316,9 @@ def depth_pose_graph(frames: Iterable[Frame], initial: np.ndarray | None = None,
     truth) is registered by depth alone from its initial relative pose (point-to-plane ICP at
     ``max_distance``, then at half of it), consecutive nodes always (odometry edges), other
     pairs kept as loop edges when the depth then explains ``min_fitness`` of the frame; each
-    edge weighted by its point-to-plane information (:func:`plane_information`); the pose graph (:func:`voxslam.loops.graph.optimize`, robust: a loop edge the rest contradicts
-    is pruned) is optimised with node 0 held.
+    edge weighted by its point-to-plane information (:func:`plane_information`); the pose graph
+    (:func:`voxslam.loops.graph.optimize`, robust: a loop edge the rest contradicts is pruned) is
+    optimised with node 0 held.
 
     What it answers: how far a ground truth that came from another tracker is from what the
     depth holds together over every baseline it overlaps. The same optimum reached from the
@@ -346,12 +347,12 @@ def depth_pose_graph(frames: Iterable[Frame], initial: np.ndarray | None = None,
             odometry = second == first + 1
             if not odometry and (distance > max_baseline or angle > max_angle_deg):
                 continue
-            step = _audit_pair(clouds, list(start), indices, first, second, voxel, (max_distance, max_distance / 2),
+            step = _audit_pair(clouds, start, indices, first, second, voxel, (max_distance, max_distance / 2),
                                max_distance / 2, targets, _GRAPH_CRITERIA)
             if not step.valid or (not odometry and not step.fitness_depth >= min_fitness):
                 continue
-            info = plane_information(clouds[second], clouds[first], targets[first][2], step.depth_relative,
-                                     max_distance / 2)
+            tree, _, normals = targets[first]   # _audit_pair's tree and normals of this target
+            info = plane_information(clouds[second], clouds[first], normals, step.depth_relative, max_distance / 2, tree)
             graph.add_edge(second, first, step.depth_relative, info, loop=not odometry)
             edges.append(step)
     result = optimize(graph, max_correspondence_distance=max_distance / 2, reference_node=0)
