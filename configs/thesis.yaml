@@ -23,6 +23,7 @@ map:
   clamp_max: 0.97
   occupancy_threshold: 0.5
   ray_casting: true
+  max_memory_gb: 0.0
 keyframe:
   min_distance: 0.10
   min_angle_deg: 3.0

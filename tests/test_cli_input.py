@@ -65,6 +65,19 @@ def test_run_refuses_a_sequence_of_which_no_frame_was_localized(tmp_path, capsys
     assert any("3 of 4 frames were skipped" in line for line in err), err
 
 
+def test_a_voxel_map_too_fine_for_memory_is_refused_in_one_line_without_a_results_folder(tmp_path, capsys):
+    """Before: a voxel size the config allows (down to 1 mm) ran until numpy failed to allocate
+    (a traceback) or the machine swapped; now one error line naming map.voxel_size, exit 2."""
+    folder = _mini_sevenscenes(tmp_path / "seq", n=3, shape=(48, 64))
+    config = tmp_path / "fine.yaml"
+    config.write_text("map:\n  voxel_size: 0.002\n  max_memory_gb: 0.01\n")
+    out = tmp_path / "results"
+    assert main(["run", str(folder), "--no-plots", "--quiet", "--out", str(out), "--config", str(config)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("voxslam run: error: VoxelMap: "), err
+    assert "voxel size 0.002 m" in err[0] and "map.voxel_size" in err[0] and not out.exists()
+
+
 def test_impossible_intrinsics_are_refused_naming_their_source(tmp_path, capsys):
     """Before: --intrinsics 0,0,0,0 (or a principal point off the image, a negative focal length)
     ran with every frame skipped or mirrored, and a transposed camera-intrinsics.txt was read as

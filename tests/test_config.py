@@ -41,7 +41,8 @@ def test_every_shipped_config_loads():
 
 def test_few_fields():
     rows = Config.describe()
-    assert len(rows) <= 55   # 55: odometry.local_map_keyframes (stop 36: 7-Scenes 0.029 -> 0.023 m at 15)
+    assert len(rows) <= 56   # 55: odometry.local_map_keyframes (stop 36: 7-Scenes 0.029 -> 0.023 m at 15);
+    # 56: map.max_memory_gb (stop 42: a 1 mm map is refused with its settings before it exhausts the RAM)
     assert {r["key"].split(".")[0] for r in rows} == {
         "seed", "localization", "sensor", "noise", "map", "keyframe", "thesis", "odometry", "loop_closure",
         "nav_grid"}

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from voxslam.core.config import MapConfig
-from voxslam.core.errors import InputError, MapError
+from voxslam.core.errors import InputError, MapError, MapMemoryError
 from voxslam.mapping.voxelmap import VoxelMap, logit
 from voxslam.mapping.voxelmap.compare import classification_agreement, map_cells, octree_cells
 
@@ -228,6 +228,48 @@ def test_ray_casting_off_in_config_inserts_endpoints_only():
     assert stats.cut == 1
     cfg_map = VoxelMap.from_config(MapConfig(), max_range=0.0)
     assert cfg_map.max_range is None and cfg_map.ray_casting
+
+
+def _fan(n: int = 2000, reach: float = 3.0) -> np.ndarray:
+    """``n`` ray endpoints ``reach`` m ahead of the origin, spread over a 60-degree cone."""
+    rng = np.random.default_rng(3)
+    d = np.column_stack([rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n), np.ones(n)])
+    return reach * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("two_step", [False, True])
+def test_a_map_refuses_to_grow_past_its_memory_limit_and_keeps_what_it_had(two_step):
+    """Before: map.voxel_size 0.001 (allowed by the config) asked numpy for 16 GiB at the first
+    frame (a traceback, or the machine's OOM killer). Now the growth is refused first, naming
+    the settings, and the scans inserted before stay as they were."""
+    vmap = VoxelMap(voxel_size=0.01, max_memory_gb=0.03)   # the fan needs ~41 MiB
+    first = _fan(50, reach=0.3)
+    vmap.insert(first, np.zeros(3))
+    before = vmap.counts()
+    assert before.free > 0
+    with pytest.raises(MapMemoryError) as info:
+        if two_step:
+            vmap.apply_cells(vmap.scan_cells(_fan(), np.zeros(3)))
+        else:
+            vmap.insert(_fan(), np.zeros(3))
+    message = str(info.value)
+    assert "voxel size 0.01 m" in message and "map.voxel_size" in message and "map.max_memory_gb" in message
+    assert "limit is 0.03 GiB" in message and vmap.memory_bytes() <= 0.03 * (1 << 30)
+    if two_step:   # the scan's cells were refused before any reached the map
+        assert vmap.counts() == before
+    roomy = VoxelMap(voxel_size=0.01, max_memory_gb=1.0)
+    roomy.insert(_fan(), np.zeros(3))   # the same scan within a larger limit
+    assert roomy.counts().free > 10 * before.free
+
+
+def test_the_memory_limit_comes_from_the_config_or_the_machine():
+    from voxslam.mapping.voxelmap.map import default_memory_limit
+    assert VoxelMap.from_config(MapConfig(max_memory_gb=2.0)).max_memory_bytes == 2 << 30
+    auto = VoxelMap.from_config(MapConfig()).max_memory_bytes
+    assert auto == default_memory_limit() and (auto is None or auto > 0)
+    for bad in (-1.0, float("nan"), "lots"):
+        with pytest.raises(InputError, match="max_memory_gb"):
+            VoxelMap(voxel_size=0.05, max_memory_gb=bad)
 
 
 def test_growth_during_a_scan_gives_the_same_map():

@@ -102,6 +102,8 @@ class MapConfig:
     clamp_max: float = param(0.97, "upper probability clamp", lo=0.5, hi=1.0, hi_open=True)
     occupancy_threshold: float = param(0.5, "a cell is occupied above this probability", lo=0.0, lo_open=True, hi=1.0, hi_open=True)
     ray_casting: bool = param(True, "clear free space along rays (False: endpoints only)")
+    max_memory_gb: float = param(0.0, "refuse to grow one voxel map past this many GiB (free space fills "
+                                 "1/voxel_size^3 cells); 0: a quarter of this machine's RAM", lo=0.0, hi=1e6)
 
 
 #: Default obstacle band of the navigation grid (m above the floor), see NavGridConfig.

@@ -34,6 +34,11 @@ class MapError(VoxslamError):
     """A voxel map file cannot be loaded or a map operation is invalid."""
 
 
+class MapMemoryError(MapError):
+    """A voxel map would grow past its memory limit (``map.max_memory_gb``): refused before
+    the machine runs out of memory, with the size that was asked for and what to change."""
+
+
 class MetricsError(VoxslamError, ValueError):
     """Metric inputs are inconsistent (length mismatch, too few poses, empty sets)."""
 

@@ -33,20 +33,21 @@ from __future__ import annotations
 
 import copy as _copy
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ...core.config import SENSOR_MAX_RANGE
-from ...core.errors import InputError
+from ...core.errors import InputError, MapMemoryError
 from ...core.fileio import write_ply
 from ...data.pointcloud2 import encode_pointcloud2
 from . import _kernels as K
 from .io import load_map, save_map
-from .storage import BlockStorage
+from .storage import BlockStorage, bytes_for_capacity
 
-__all__ = ["VoxelMap", "InsertStats", "ScanCells", "ScanScratch", "MapCounts", "MapCells", "MapSlice", "logit", "slice_from_cells"]
+__all__ = ["VoxelMap", "default_memory_limit", "InsertStats", "ScanCells", "ScanScratch", "MapCounts", "MapCells", "MapSlice", "logit", "slice_from_cells"]
 
 _AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
 
@@ -135,6 +136,21 @@ class MapSlice:
 
 #: at most this many blocks in the box of a scan computed by VoxelMap.scan_cells (8 MB of int32)
 _SCAN_BOX_MAX = 1 << 21
+#: without a limit of its own a map may take this fraction of the machine's RAM (a run can
+#: hold two or three maps at once: the reference map, the map, the map before loop closure)
+DEFAULT_MEMORY_FRACTION = 0.25
+_GIB = 1 << 30
+
+
+def default_memory_limit() -> int | None:
+    """Bytes one map may take when no ``max_memory_gb`` is given:
+    :data:`DEFAULT_MEMORY_FRACTION` of this machine's physical memory (``None``, no limit,
+    where the system does not tell)."""
+    try:
+        total = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):
+        return None
+    return int(total * DEFAULT_MEMORY_FRACTION) if total > 0 else None
 
 
 class ScanScratch:
@@ -155,6 +171,10 @@ class ScanScratch:
         dense = self.dense[:box_blocks]
         dense.fill(-1)
         return dense, self.order, self.marks
+
+    def bytes_after_grow(self) -> int:
+        """Bytes of the buffers after :meth:`grow` (keys and 512 marks per slot, and the box)."""
+        return 2 * len(self.order) * (8 + K.LEAF_CELLS) + self.dense.nbytes
 
     def grow(self) -> None:
         slots = 2 * len(self.order)
@@ -255,6 +275,12 @@ class VoxelMap:
         max_range: default ray cut (m) for :meth:`insert`; ``None`` or 0 = unlimited.
         ray_casting: when False, :meth:`insert` integrates endpoints only (like
             :meth:`insert_points`); mirrors ``MapConfig.ray_casting``.
+        max_memory_gb: the most memory (GiB) the map's cells may take; an insertion that would
+            grow it further raises :class:`~voxslam.core.errors.MapMemoryError` before
+            allocating (the scans inserted before stay). ``None`` or 0: a quarter
+            of this machine's RAM (:func:`default_memory_limit`). Free space fills
+            ``1 / voxel_size**3`` cells per cubic metre the rays cross: a 4 x 4 x 3 m room
+            holds 0.4 million cells at 5 cm, 48 million at 1 cm and 48 billion at 1 mm.
 
     Example::
 
@@ -266,7 +292,8 @@ class VoxelMap:
 
     def __init__(self, voxel_size: float = 0.05, prob_hit: float = 0.7, prob_miss: float = 0.4,
                  clamp_min: float = 0.12, clamp_max: float = 0.97, occupancy_threshold: float = 0.5,
-                 *, max_range: float | None = None, ray_casting: bool = True):
+                 *, max_range: float | None = None, ray_casting: bool = True,
+                 max_memory_gb: float | None = None):
         try:
             vs = float(voxel_size)
         except (TypeError, ValueError):
@@ -285,6 +312,14 @@ class VoxelMap:
                              f"{clamp_min} / {occupancy_threshold} / {clamp_max}")
         self.max_range = max_range
         self.ray_casting = bool(ray_casting)
+        try:
+            gb = 0.0 if max_memory_gb is None else float(max_memory_gb)
+        except (TypeError, ValueError):
+            raise InputError(f"VoxelMap: max_memory_gb must be a number of GiB >= 0, got {max_memory_gb!r}") from None
+        if not (math.isfinite(gb) and gb >= 0):
+            raise InputError(f"VoxelMap: max_memory_gb must be a finite number of GiB >= 0 (0: a quarter of "
+                             f"the RAM), got {max_memory_gb!r}")
+        self.max_memory_bytes = int(gb * _GIB) if gb > 0 else default_memory_limit()
         self._l_hit = logit(self._prob_hit)
         self._l_miss = logit(self._prob_miss)
         self._l_min = logit(self._clamp_min)
@@ -300,7 +335,7 @@ class VoxelMap:
         c = map_config
         max_range = SENSOR_MAX_RANGE if max_range is None else max_range
         return cls(c.voxel_size, c.prob_hit, c.prob_miss, c.clamp_min, c.clamp_max, c.occupancy_threshold,
-                   max_range=max_range or None, ray_casting=c.ray_casting)
+                   max_range=max_range or None, ray_casting=c.ray_casting, max_memory_gb=c.max_memory_gb)
 
     # ---------------------------------------------------------------- parameters
     @property
@@ -458,6 +493,7 @@ class VoxelMap:
             if used >= 0:
                 scratch.used = used
                 break
+            self._check_memory(scratch.bytes_after_grow(), "the scan's cells")
             scratch.grow()
         stats.update(hits=int(hits), misses=int(misses))
         return ScanCells(stats, cast, order, int(used), marks, None)
@@ -471,8 +507,8 @@ class VoxelMap:
         if cells.order is None:
             return InsertStats(**cells.stats)
         store = self._store
+        self._reserve(store.n_blocks + cells.used)
         store.scan += 1
-        store.reserve(store.n_blocks + cells.used)
         K.apply_cells(cells.order, cells.used, cells.marks, store.tkeys, store.tvals, store.shift, store.bkeys,
                       store.values, store.flags, store.stamp, store.nb, store.scan, self._l_hit, self._l_miss,
                       self._l_min, self._l_max)
@@ -491,8 +527,35 @@ class VoxelMap:
                 store.nb, store.scan, self._l_hit, self._l_miss, self._l_min, self._l_max, counters)
             if phase == 2:
                 break
-            store.reserve(2 * store.capacity)
+            self._reserve(2 * store.capacity)
         return int(counters[0]), int(counters[1])
+
+    def _reserve(self, n_blocks: int) -> None:
+        """Room for ``n_blocks`` blocks, within :attr:`max_memory_bytes` (the old and the
+        grown arrays live side by side while the cells are copied)."""
+        store = self._store
+        capacity = store.grown_capacity(n_blocks)
+        if capacity == store.capacity:
+            return
+        self._check_memory(store.memory_bytes() + bytes_for_capacity(capacity), f"{capacity:,} blocks of 8^3 cells")
+        try:
+            store.reserve(n_blocks)
+        except MemoryError:
+            raise self._memory_error(bytes_for_capacity(capacity), f"{capacity:,} blocks of 8^3 cells",
+                                     "the system refused the allocation") from None
+
+    def _check_memory(self, needed: int, what: str) -> None:
+        if self.max_memory_bytes is not None and needed > self.max_memory_bytes:
+            raise self._memory_error(needed, what, f"its limit is {self.max_memory_bytes / _GIB:.3g} GiB")
+
+    def _memory_error(self, needed: int, what: str, why: str) -> MapMemoryError:
+        room = 4.0 * 4.0 * 3.0 / self._voxel_size ** 3
+        return MapMemoryError(
+            f"VoxelMap: {what} at voxel size {self._voxel_size:g} m would take {needed / _GIB:.3g} GiB; {why} "
+            f"(map.max_memory_gb, 0: a quarter of this machine's RAM). Free space fills 1/voxel_size^3 cells: a "
+            f"4 x 4 x 3 m room is {room:.3g} cells at {self._voxel_size:g} m. Use a larger map.voxel_size (0.01 m "
+            "and up for a room), map.ray_casting: false (endpoints only, no free space), or raise "
+            "map.max_memory_gb. Nothing was allocated past the limit")
 
     def _as_origin(self, origin) -> np.ndarray:
         try:

@@ -11,11 +11,22 @@ import numpy as np
 
 from . import _kernels as K
 
-__all__ = ["BlockStorage"]
+__all__ = ["BlockStorage", "bytes_for_capacity"]
 
 _MIN_BLOCKS = 64
 #: at most this many entries in the per-scan dense block cache (int32, 8 MB)
 _DENSE_MAX = 1 << 21
+
+
+def bytes_for_capacity(capacity: int) -> int:
+    """Bytes :class:`BlockStorage` allocates for ``capacity`` blocks: per block 512 float32
+    log-odds, 512 flag bytes, a key and a stamp (int64), and the hash table (a power of two
+    of at least ``2 * capacity`` slots, an int64 key and an int32 value each)."""
+    size = 1
+    while size < 2 * capacity:
+        size *= 2
+    per_block = K.LEAF_CELLS * (np.dtype(np.float32).itemsize + np.dtype(np.uint8).itemsize) + 8 + 8
+    return int(capacity * per_block + size * (8 + 4))
 
 
 class BlockStorage:
@@ -48,13 +59,19 @@ class BlockStorage:
     def n_blocks(self) -> int:
         return int(self.nb[0])
 
+    def grown_capacity(self, n_blocks: int) -> int:
+        """The capacity :meth:`reserve` would allocate for ``n_blocks`` blocks (amortized
+        doubling; the current one when they fit)."""
+        capacity = self.capacity
+        while capacity < n_blocks:
+            capacity *= 2
+        return capacity
+
     def reserve(self, n_blocks: int) -> None:
         """Make room for at least ``n_blocks`` blocks in total (amortized doubling)."""
         if n_blocks <= self.capacity:
             return
-        capacity = self.capacity
-        while capacity < n_blocks:
-            capacity *= 2
+        capacity = self.grown_capacity(n_blocks)
         nb = self.n_blocks
         cells = nb * K.LEAF_CELLS
         old = (self.bkeys, self.values, self.flags, self.stamp)
