@@ -861,3 +861,16 @@ def test_localizers_in_one_map_share_its_place_index(scene_map):
     fresh = place.PlaceIndex(package, package.voxel_size, seed=0)         # the shared one is what a new one is
     query = fresh.cloud(np.asarray(package.clouds[3], dtype=np.float64), 3)
     assert first.rank(query) == fresh.rank(query)
+
+
+def test_a_rejection_reason_never_shows_the_value_equal_to_its_threshold():
+    """Before: a loop rejected at conditioning 0.0198 read "conditioning 0.020 < 0.02" (notebook
+    06's table), and a fix at fitness 0.598 "fitness 0.60 < 0.60"."""
+    from voxslam.core.numbers import beside
+    from voxslam.relocalization.relocalize import Hypothesis, _rejection
+    assert beside(0.0198, 0.02, 3) == "0.0198" and beside(0.5, 0.6) == "0.50" and beside(0.6, 0.6) == "0.60"
+    assert beside(float("nan"), 0.6) == "nan"
+    near = Hypothesis(0, 1.0, np.eye(4), fitness=0.598, rmse=0.001, conditioning=0.0199, violation=0.0805)
+    reason = _rejection(near, [], 0.6, 0.08, 0.05)
+    assert "fitness 0.598 < 0.60" in reason and "conditioning 0.0199 < 0.02" in reason
+    assert "0.081 of the visible map" in reason and "(> 0.08)" in reason

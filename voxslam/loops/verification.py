@@ -42,6 +42,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from ..core import se3
+from ..core.numbers import beside
 from ..core.config import IcpConfig, LoopClosureConfig
 from ..localization.odometry.local_map import voxel_centroids
 from ..localization.preprocess import finite_points, range_filter
@@ -272,14 +273,14 @@ def _evaluate(source: NodeCloud, target: NodeCloud, transformation: np.ndarray, 
     correction = pose_distance(guess, transformation)
     reasons = []
     if not fitness >= cfg.min_fitness:
-        reasons.append(f"fitness {fitness:.2f} < {cfg.min_fitness}")
+        reasons.append(f"fitness {beside(fitness, cfg.min_fitness)} < {cfg.min_fitness}")
     if not overlap >= cfg.min_overlap:
-        reasons.append(f"overlap {overlap:.2f} < {cfg.min_overlap}")
+        reasons.append(f"overlap {beside(overlap, cfg.min_overlap)} < {cfg.min_overlap}")
     max_rmse = MAX_RMSE_FACTOR * fine
     if not rmse <= max_rmse:
         reasons.append(f"rmse {rmse:.4f} m > {max_rmse:.4f}")
     if not cond >= MIN_CONDITIONING:
-        reasons.append(f"conditioning {cond:.3f} < {MIN_CONDITIONING}")
+        reasons.append(f"conditioning {beside(cond, MIN_CONDITIONING, 3)} < {MIN_CONDITIONING}")
     if not correction[0] <= allowance[0]:
         reasons.append(f"correction {correction[0]:.3f} m > allowed {allowance[0]:.3f}")
     if not correction[1] <= allowance[1]:

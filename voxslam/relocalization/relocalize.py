@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.frame import Frame
+from ..core.numbers import beside
 from ..localization.registration import pose_distance
 from ..loops.verification import (COARSE_DISTANCE_FACTOR, FINE_DISTANCE_FACTOR, conditioning, global_registration,
                                   refine_icp)
@@ -214,14 +215,14 @@ def _rejection(best: Hypothesis, rivals: list[Hypothesis], min_fitness: float, m
                cell: float) -> str:
     reasons = []
     if not best.fitness >= min_fitness:
-        reasons.append(f"fitness {best.fitness:.2f} < {min_fitness:.2f}")
+        reasons.append(f"fitness {beside(best.fitness, min_fitness)} < {min_fitness:.2f}")
     max_rmse = FIX_MAX_RMSE_FACTOR * FIX_DISTANCE_FACTOR * cell
     if not best.rmse <= max_rmse:
         reasons.append(f"rmse {best.rmse:.4f} m > {max_rmse:.4f}")
     if not best.conditioning >= FIX_MIN_CONDITIONING:
-        reasons.append(f"conditioning {best.conditioning:.3f} < {FIX_MIN_CONDITIONING}")
+        reasons.append(f"conditioning {beside(best.conditioning, FIX_MIN_CONDITIONING, 3)} < {FIX_MIN_CONDITIONING}")
     if not best.violation <= max_violation:
-        reasons.append(f"free space violated: {best.violation:.2f} of the visible map in front of the frame "
+        reasons.append(f"free space violated: {beside(best.violation, max_violation)} of the visible map in front of the frame "
                        f"(> {max_violation})")
     for h in rivals:
         if h is best or h.fitness < AMBIGUITY_RATIO * best.fitness:
