@@ -8,11 +8,17 @@ Quick start::
     cfg = voxslam.load_config("thesis")       # the thesis's values exactly
 """
 
+import os as _os
 import time as _time
 
 #: ``time.perf_counter()`` when the package began importing: the command line reports its
 #: start-up time (imports, Python to the first line of the command) from it
 IMPORT_STARTED = _time.perf_counter()
+
+# Open3D, imported in a Jupyter kernel, starts its WebRTC visualizer and prints a banner in
+# every notebook's first cell; voxslam draws with matplotlib and plotly and never uses it (a user
+# who does can set OPEN3D_DISABLE_WEB_VISUALIZER=false before importing voxslam)
+_os.environ.setdefault("OPEN3D_DISABLE_WEB_VISUALIZER", "true")
 
 from .core.config import Config, load_config  # noqa: E402 (after the clock starts)
 from .core.errors import VoxslamError  # noqa: E402

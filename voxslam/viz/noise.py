@@ -109,7 +109,7 @@ def plot_fraction_touched(probabilities: np.ndarray, fractions: np.ndarray, axes
         ax.axhline(100 * p_chosen, color="k", lw=0.8, ls=":", label=f"p = {p_chosen:g}")
         ax.plot(k, 100 * f, "o", ms=4, color=PALETTE["odometry"],
                 label=f"{len(f)} frames: mean {100 * f.mean():.2f} %, std {100 * f.std():.2f} pp")
-        ax.set_xlabel("frame (seed [SEED, frame index])")
+        ax.set_xlabel("frame (each drawn with its own seed: [seed, frame index])")
         ax.set_ylabel("points perturbed [%]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper right")

@@ -29,6 +29,7 @@ __all__ = [
     "plot_fscore_vs_tau",
     "plot_ground_truth_audit",
     "run_curves",
+    "keyframe_rows",
     "run_figures",
     "save_run_plots",
 ]
@@ -183,7 +184,7 @@ def plot_ground_truth_audit(steps, ax=None, *, suspects=(), title="the ground tr
                     bbox={"boxstyle": "round,pad=0.2", "facecolor": "white", "edgecolor": "none", "alpha": 0.8})
     ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     ax.set_xlabel("frame (its step to the next)")
-    ax.set_ylabel("cm")
+    ax.set_ylabel("step / correction [cm]")
     ax.set_title(title)
     ax.legend(fontsize=8, loc="upper left")
     return ax
@@ -237,7 +238,7 @@ def run_figures(result, curves: dict) -> list[FigureJob]:
     ate = curves["ate"]
     if ate is not None:
         figure("trajectory.png", (6, 6), lambda ax: plot_trajectory_overlay(
-            result.ground_truth.positions, ate.aligned_positions, ax, keyframes=_keyframe_rows(result),
+            result.ground_truth.positions, ate.aligned_positions, ax, keyframes=keyframe_rows(result),
             title=f"{result.name}: trajectory"))
         figure("ate_over_time.png", (7, 3.5), lambda ax: plot_ate_over_time(result.ground_truth.stamps, ate.errors, ax))
         figure("rpe_histograms.png", (9, 3.5), lambda axes: plot_rpe_histograms(curves["rpe"], axes), ncols=2)
@@ -249,7 +250,7 @@ def run_figures(result, curves: dict) -> list[FigureJob]:
     return jobs
 
 
-def _keyframe_rows(result) -> np.ndarray:
+def keyframe_rows(result) -> np.ndarray:
     """Rows of the keyframes among the frames with ground truth (the rows of the aligned estimate)."""
     row_of_position = {int(pos): row for row, pos in enumerate(result.gt_positions)}
     position_of_index = {s.index: i for i, s in enumerate(result.steps)}
