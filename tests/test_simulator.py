@@ -416,3 +416,15 @@ def test_simulate_replaces_only_a_simulated_sequence(tmp_path, monkeypatch):
     empty = tmp_path / "empty"
     empty.mkdir()
     assert generate.read_metadata(generate.simulate(empty, seed=0, n_frames=2, **TINY))["seed"] == 0
+    # Before: any folder whose sequence.yaml read as a mapping was replaced, with what else it held
+    # (a project folder with its own sequence.yaml; a simulated one the user put notes in)
+    project = tmp_path / "project"
+    (project / "recordings").mkdir(parents=True)
+    (project / "sequence.yaml").write_text("shots:\n  - intro\n")
+    (project / "recordings" / "take1.bag").write_text("x")
+    (first / "notes.txt").write_text("mine")
+    for out, words in ((project, "no sequence.yaml written by the simulator"), (first, "1 other file.*notes.txt")):
+        with pytest.raises(InputError, match=words):
+            generate.simulate(out, seed=2, n_frames=2, **TINY)
+    assert (project / "recordings" / "take1.bag").read_text() == "x" and (first / "notes.txt").read_text() == "mine"
+    assert generate.read_metadata(first)["seed"] == 1

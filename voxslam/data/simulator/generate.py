@@ -84,6 +84,7 @@ DEFAULT_DURATION = 60.0
 SURFACE_SPACING = 0.01
 SURFACE_FILE = "surface.npy"
 METADATA_FILE = "sequence.yaml"
+GENERATOR_NAME = "voxslam.data.simulator"   #: ``generator`` in every sequence.yaml the simulator writes
 CLOUD_TOPIC, POSE_TOPIC = "/cloud_in", "/gt_odom"
 CAMERA_FRAME, WORLD_FRAME = "camera_optical_frame", "map"
 #: A frame with fewer valid pixels than this means the path looks at nothing (a bug).
@@ -127,6 +128,13 @@ def read_metadata(bag: str | Path) -> dict | None:
     return data if isinstance(data, dict) else None
 
 
+def _simulator_file(path: Path) -> bool:
+    """Whether ``path`` in a simulated bag folder is one :func:`simulate` writes (the bag's
+    ``metadata.yaml`` and storage files, :data:`SURFACE_FILE`, :data:`METADATA_FILE`)."""
+    return path.is_file() and not path.is_symlink() and (
+        path.name in (METADATA_FILE, SURFACE_FILE, "metadata.yaml") or path.suffix in (".mcap", ".db3"))
+
+
 def checked_output(out) -> Path:
     """``out`` as the folder :func:`simulate` may write: a new path, an empty folder, or a simulated
     sequence (its ``sequence.yaml``) that the new one replaces once complete. Anything else there
@@ -141,9 +149,17 @@ def checked_output(out) -> Path:
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder; a simulated sequence is written to a new folder, or "
                          "over an earlier simulated one: choose another --out")
-    if out.is_dir() and read_metadata(out) is None and any(out.iterdir()):
-        raise InputError(f"{out}: is a folder that holds no simulated sequence (no {METADATA_FILE}); writing there "
-                         "would replace it and all it holds. Choose a new --out (or remove the folder yourself)")
+    if out.is_dir() and any(out.iterdir()):
+        meta = read_metadata(out)
+        if meta is None or meta.get("generator") != GENERATOR_NAME:
+            raise InputError(f"{out}: is a folder that holds no simulated sequence (no {METADATA_FILE} written by "
+                             "the simulator); writing there would replace it and all it holds. Choose a new --out "
+                             "(or remove the folder yourself)")
+        foreign = sorted(p.name + ("/" if p.is_dir() else "") for p in out.iterdir() if not _simulator_file(p))
+        if foreign:
+            raise InputError(f"{out}: holds a simulated sequence and {len(foreign)} other file(s) or folder(s) "
+                             f"({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}); replacing the "
+                             "sequence would delete them too. Move them out, or choose a new --out")
     parent = out.absolute().parent
     while not parent.exists() and parent != parent.parent:  # missing folders are created: check the first that exists
         parent = parent.parent
@@ -248,7 +264,7 @@ def simulate(out, *, seed: int = 0, n_frames: int | None = None, duration: float
     counts = np.array([s[1] for s in stats])
     motion = motion_statistics(trajectory) if total > 2 else {}
     meta = {
-        "generator": "voxslam.data.simulator",
+        "generator": GENERATOR_NAME,
         "generator_version": GENERATOR_VERSION,
         "seed": int(seed),
         "frames": int(total),
