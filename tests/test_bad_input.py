@@ -299,3 +299,18 @@ def test_python_values_that_lose_their_meaning_silently_are_refused():
 
     with pytest.raises(TypeError, match="overrides __getitem__, which takes no slices; give its random access as frame_at"):
         OldStyle()[1:3]
+
+
+@pytest.mark.parametrize("where", [0, 3])
+def test_a_coloured_frame_without_a_valid_point_is_skipped_not_a_crash(where):
+    """Before: a coloured organized frame with every pixel invalid (a covered sensor in an RGB-D
+    bag) crashed the default method in its preprocessing (``cannot reshape array of size 0``);
+    a frame without colour was skipped. Now it is skipped either way, first frame or later."""
+    from voxslam.data.synthetic import box_room_frames
+    frames = box_room_frames(6)
+    f = frames[where]
+    frames[where] = Frame(points=np.zeros((0, 3)), stamp=f.stamp, index=f.index, gt_pose=f.gt_pose,
+                          colors=np.zeros((0, 3)), pixels=np.zeros(0, dtype=np.int64), image_shape=f.image_shape)
+    result = pipeline.run(frames, voxslam.Config(), with_reference=False, progress=False)
+    assert result.steps[where].branch == "skipped" and result.steps[where].flagged
+    assert sum(s.branch == "skipped" for s in result.steps) == 1 and np.isfinite(result.trajectory.poses).all()

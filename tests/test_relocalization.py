@@ -874,3 +874,16 @@ def test_a_rejection_reason_never_shows_the_value_equal_to_its_threshold():
     reason = _rejection(near, [], 0.6, 0.08, 0.05)
     assert "fitness 0.598 < 0.60" in reason and "conditioning 0.0199 < 0.02" in reason
     assert "0.081 of the visible map" in reason and "(> 0.08)" in reason
+
+
+def test_a_frame_without_valid_points_while_lost_is_no_fix_not_a_crash(scene_bags, scene_map):
+    """Before: a frame with every pixel invalid (a covered sensor) at a cold start reached the
+    global search's FPFH features, which Open3D refuses for a cloud without normals (a traceback
+    of ``voxslam run --map``). Now the search says why there is no fix, and the next frame fixes."""
+    frames = list(FrameWindow(voxslam.open_dataset(scene_bags[1]), 0, 8))
+    f = frames[0]
+    frames[0] = voxslam.Frame(points=np.zeros((0, 3)), stamp=f.stamp, index=f.index, gt_pose=f.gt_pose,
+                              colors=np.zeros((0, 3)), pixels=np.zeros(0, dtype=np.int64), image_shape=f.image_shape)
+    result = pipeline.run(frames, Config(), map_package=scene_map[1], progress=False, with_reference=False)
+    assert result.steps[0].branch == Branch.LOST and "0 points after preprocessing" in result.steps[0].message
+    assert result.localization.first_fix_frame is not None and result.localization.first_fix_frame <= 5

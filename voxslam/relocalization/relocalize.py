@@ -37,6 +37,7 @@ import numpy as np
 
 from ..core.frame import Frame
 from ..core.numbers import beside
+from ..localization.odometry.localizer import MIN_POINTS
 from ..localization.registration import pose_distance
 from ..loops.verification import (COARSE_DISTANCE_FACTOR, FINE_DISTANCE_FACTOR, conditioning, global_registration,
                                   refine_icp)
@@ -168,6 +169,9 @@ def find_fix(frame: Frame, odometry, index: PlaceIndex, *, min_fitness: float = 
     t0 = time.perf_counter()
     voxel = index.voxel_size
     points, intensities = odometry.preprocess(frame)
+    if len(points) < MIN_POINTS:   # a covered sensor, an empty frame: nothing to search with
+        return Fix(False, reason=f"{len(points)} points after preprocessing (need {MIN_POINTS})",
+                   time_s=time.perf_counter() - t0)
     query = index.cloud(points, frame.index)   # the frame's cells, as the keyframes' clouds are
     rays = frame_rays(frame, odometry)
     hypotheses = []

@@ -843,7 +843,7 @@ def voxel_centroids(points: np.ndarray, voxel_size: float, min_range: float = 0.
         vals = np.asarray(values, dtype=np.float64)
         if vals.shape[:1] != (len(pts),) or vals.ndim > 2:
             raise InputError(f"values must have shape (N,) or (N, K) with N = {len(pts)} points, got {vals.shape}")
-        vals = np.ascontiguousarray(vals.reshape(len(pts), -1))
+        vals = np.ascontiguousarray(vals.reshape(len(pts), 1 if vals.ndim == 1 else vals.shape[1]))  # (0,) too
     cent, counts, means = _voxel_centroids(pts, float(voxel_size), float(min_range), float(max_range),
                                            _offset(offset), vals)
     if values is None:
