@@ -88,8 +88,11 @@ class BagBuilder:
         self.messages.append((topic, "std_msgs/msg/String", stamp, self.types["std_msgs/msg/String"](data=text)))
 
     # ------------------------------------------------------------ writing
-    def write(self, path: Path) -> Path:
+    def write(self, path: Path, damage=None) -> Path:
+        """Write the bag; ``damage(topic, k, raw) -> raw`` may rewrite the serialized bytes of the
+        k-th message of each topic (a corrupt message)."""
         path = Path(path)
+        counts: dict[str, int] = {}
         order = sorted(range(len(self.messages)), key=lambda i: self.messages[i][2])
         if self.ros1:
             from rosbags.rosbag1 import Writer
@@ -108,7 +111,11 @@ class BagBuilder:
                 topic, msgtype, stamp, msg = self.messages[i]
                 if topic not in conns:
                     conns[topic] = writer.add_connection(topic, msgtype, typestore=self.store)
-                writer.write(conns[topic], int(round(stamp * 1e9)), serialize(msg, msgtype))
+                raw = serialize(msg, msgtype)
+                if damage is not None:
+                    counts[topic] = counts.get(topic, -1) + 1
+                    raw = damage(topic, counts[topic], raw)
+                writer.write(conns[topic], int(round(stamp * 1e9)), raw)
         return path
 
 

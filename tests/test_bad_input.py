@@ -314,3 +314,30 @@ def test_a_coloured_frame_without_a_valid_point_is_skipped_not_a_crash(where):
     result = pipeline.run(frames, voxslam.Config(), with_reference=False, progress=False)
     assert result.steps[where].branch == "skipped" and result.steps[where].flagged
     assert sum(s.branch == "skipped" for s in result.steps) == 1 and np.isfinite(result.trajectory.poses).all()
+
+
+def test_a_run_whose_registrations_were_all_rejected_is_refused_naming_the_test():
+    """Before: ``odometry.min_fitness: 1.0`` (allowed) rejected 84 of 90 7-Scenes registrations and the
+    run exited 0 with an ATE of the motion prior's poses, without a word. Now a run with every
+    registration after the first rejected is refused, naming the test and its key."""
+    from voxslam.data.synthetic import box_room_frames
+    config = voxslam.Config().with_overrides({"odometry.min_fitness": 1.0, "odometry.max_correction": 1e-6})
+    with pytest.raises(DatasetError, match=r"5 of the 5 frames after the first had their registration rejected.*"
+                                           r"(odometry.min_fitness|odometry.max_correction)"):
+        pipeline.run(box_room_frames(6), config, with_reference=False, progress=False)
+
+
+def test_mostly_rejected_registrations_warn_with_the_most_frequent_test():
+    from voxslam.localization.base import Branch, StepResult
+    from voxslam.pipeline import _check_registered
+
+    def step(i, branch, rejection=""):
+        return StepResult(index=i, stamp=float(i), pose=np.eye(4), branch=branch, flagged=bool(rejection),
+                          rejection=rejection)
+
+    steps = [step(0, Branch.INIT), step(1, Branch.TRACKING)] + [
+        step(i, Branch.FALLBACK, "low fitness 0.50 < odometry.min_fitness 0.6") for i in range(2, 6)] + [
+        step(6, Branch.RESET, "high RMSE 0.100 m > 0.050 m (1 x map.voxel_size)")]
+    with pytest.warns(DatasetWarning, match=r"5 of the 6 frames after the first.*4 by 'low fitness', e\.g\. frame 2"):
+        _check_registered("seq", steps)
+    _check_registered("seq", steps[:2] + steps[6:] + [step(7, Branch.TRACKING)] * 2)   # a minority: no warning

@@ -495,3 +495,20 @@ def test_write_accepts_objects_unorganized_clouds_and_compression_choices(tmp_pa
     with pytest.raises(DatasetError, match="record 0: pose must be a finite 4x4"):
         write_sequence_bag(tmp_path / "x", bad_pose, storage="sqlite3")
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("topic, kind", [("/gt", "pose"), ("/tf", "tf")])
+def test_a_pose_or_tf_message_that_does_not_decode_is_named(tmp_path, topic, kind):
+    """Before: one truncated /gt_odom message (or a ROS1 bag holding another message definition)
+    gave rosbags' AnyReaderError as a traceback; a corrupt cloud already got a message naming it."""
+    b = BagBuilder()
+    for k in range(4):
+        b.cloud("/cloud", 0.1 * k, *tiny_cloud(k))
+        if kind == "pose":
+            b.odometry("/gt", 0.1 * k, pose_at(0.01 * k))
+        else:
+            b.tf("/tf", 0.1 * k, [("map", "cam", pose_at(0.01 * k))])
+    path = b.write(tmp_path / "bag", damage=lambda t, k, raw: raw[:30] if (t, k) == (topic, 2) else raw)
+    options = {} if kind == "pose" else {"tf_frames": ("map", "cam")}
+    with pytest.raises(DatasetError, match=f"topic {topic} message 2 .*cannot be deserialized.*--pose-topic none"):
+        list(open_dataset(path, **options))

@@ -22,6 +22,7 @@ from __future__ import annotations
 import os
 import time
 import warnings
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -646,6 +647,7 @@ def _check_localized(name: str, steps: list[StepResult], config: Config) -> None
     """Refuse a run none of whose frames was localized (its trajectory never moved: an ATE of it
     would be a number about nothing), and warn when most were skipped. Skipped frames are those
     with too few points after the range crop and downsampling (branch ``"skipped"``)."""
+    _check_registered(name, steps)
     skipped = [s for s in steps if s.branch == Branch.SKIPPED]
     if not skipped or len(skipped) <= MAX_SKIPPED_FRACTION * len(steps):
         return
@@ -659,6 +661,27 @@ def _check_localized(name: str, steps: list[StepResult], config: Config) -> None
     warnings.warn(f"{name}: {len(skipped)} of {len(steps)} frames were skipped, too few points after the range crop "
                   f"({crop}) and downsampling ({why}); their poses are predicted, not measured",
                   DatasetWarning, stacklevel=3)
+
+
+def _check_registered(name: str, steps: list[StepResult]) -> None:
+    """Refuse a run whose every registration after the first frame was rejected (branches
+    ``fallback`` / ``reset``: each pose is the motion prior's, so its trajectory and map describe
+    a prediction), and warn when more than :data:`MAX_SKIPPED_FRACTION` of them were, naming the
+    test that rejected them most often (a threshold set too tight, data the method cannot follow)."""
+    later = steps[1:]
+    rejected = [s for s in later if s.branch in (Branch.FALLBACK, Branch.RESET)]
+    if len(later) < 2 or len(rejected) <= MAX_SKIPPED_FRACTION * len(later):
+        return
+    test_of = {id(s): " ".join(s.rejection.split()[:2]) for s in rejected}   # "low fitness", "implausible jump"
+    test, count = Counter(test_of.values()).most_common(1)[0]
+    example = next(s for s in rejected if test_of[id(s)] == test)
+    what = (f"{len(rejected)} of the {len(later)} frames after the first had their registration rejected "
+            f"({count} by '{test}', e.g. frame {example.index}: {example.rejection})")
+    if len(rejected) == len(later):
+        raise DatasetError(f"{name}: {what}; every pose after the first is the motion prior's, so no metric of the "
+                           "run would measure anything. Check the thresholds the message names, or the data")
+    warnings.warn(f"{name}: {what}; their poses are the motion prior's, not measured, and the metrics describe "
+                  "mostly a prediction", DatasetWarning, stacklevel=4)
 
 
 def _keeps_odometry_cells(localizer) -> bool:

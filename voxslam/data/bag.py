@@ -347,6 +347,18 @@ def _strip(frame: str) -> str:
     return str(frame).lstrip("/")
 
 
+def _deserialize(reader, raw, conn, display, message_index: int):
+    """``reader.deserialize`` of one pose or TF message, a :class:`DatasetError` naming the bag,
+    the topic and the message when its bytes do not decode (as a cloud's do)."""
+    try:
+        return reader.deserialize(raw, conn.msgtype)
+    except Exception as exc:   # rosbags raises its own types, struct and index errors alike
+        raise DatasetError(f"{display}: topic {conn.topic} message {message_index} ({conn.msgtype}) cannot be "
+                           f"deserialized ({type(exc).__name__}: {exc}); the bag may be corrupt or hold another "
+                           "message definition. Skip its poses with --pose-topic none (Python: pose_topic=False), "
+                           "or repair the bag") from None
+
+
 def _tf_trajectory(reader, world: str, sensor: str, display: Path) -> tuple[Trajectory | None, np.ndarray | None]:
     """``world_T_sensor`` from the TF tree: ``(trajectory, None)`` if the chain has moving
     edges, ``(None, constant_pose)`` if every edge is static.
@@ -366,9 +378,11 @@ def _tf_trajectory(reader, world: str, sensor: str, display: Path) -> tuple[Traj
     parent: dict[str, str] = {}
     static: dict[str, np.ndarray] = {}
     dynamic: dict[str, tuple[list[float], list[np.ndarray]]] = {}
+    seen: dict[str, int] = {}
     for conn, _, raw in _iter_messages(reader, tf_conns, display):
         is_static = "static" in conn.topic
-        msg = reader.deserialize(raw, conn.msgtype)
+        seen[conn.topic] = seen.get(conn.topic, -1) + 1
+        msg = _deserialize(reader, raw, conn, display, seen[conn.topic])
         for tr in msg.transforms:
             child, par = _strip(tr.child_frame_id), _strip(tr.header.frame_id)
             if parent.setdefault(child, par) != par:
@@ -590,7 +604,7 @@ class BagDataset(Dataset):
                         log_times.append(log_time)
                         cloud_stamps.append(_header_stamp_from_raw(raw, ros1))
                     else:
-                        msg = reader.deserialize(raw, conn.msgtype)
+                        msg = _deserialize(reader, raw, conn, self.path, len(stamps))
                         stamps.append(stamp_from_header(msg.header))
                         poses.append(_pose_from_msg(msg, conn.msgtype))
         if stamps:

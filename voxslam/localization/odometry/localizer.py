@@ -160,6 +160,7 @@ from ...core import se3
 from ...core.config import Config
 from ...core.frame import Frame
 from ...core.errors import InputError
+from ...core.numbers import beside
 from ...core.sensor import axial_sigma, lateral_sigma
 from ..base import Branch, FinishResult, MapUpdate, StepResult
 from ..preprocess import downsample
@@ -641,16 +642,17 @@ class LocalMapOdometry:
         if not c.failure_checks:
             return ""
         if reg.fitness < c.min_fitness:
-            return f"low fitness {reg.fitness:.2f} < {c.min_fitness}"
+            return f"low fitness {beside(reg.fitness, c.min_fitness)} < odometry.min_fitness {c.min_fitness}"
         if reg.inlier_rmse > MAX_RMSE_FACTOR * self.map_voxel_size:
-            return f"high RMSE {reg.inlier_rmse:.3f} m > {MAX_RMSE_FACTOR * self.map_voxel_size:.3f} m"
+            return (f"high RMSE {reg.inlier_rmse:.3f} m > {MAX_RMSE_FACTOR * self.map_voxel_size:.3f} m "
+                    f"({MAX_RMSE_FACTOR:g} x map.voxel_size)")
         # the jump test ignores the unconstrained axes: there the registration slides freely
         # and the estimate keeps the motion prior anyway
         remapped, _ = keep_prior_along_degenerate_axes(reg.transformation, prior, reg, MIN_CONDITIONING)
         dist, angle = pose_distance(prior, remapped)
         if dist > c.max_correction or angle > c.max_correction_deg:
             return (f"implausible jump from the motion prior: {dist:.3f} m / {angle:.2f} deg "
-                    f"(max {c.max_correction} m / {c.max_correction_deg} deg)")
+                    f"(odometry.max_correction {c.max_correction} m / max_correction_deg {c.max_correction_deg} deg)")
         return ""
 
     # ------------------------------------------------------------ registration
