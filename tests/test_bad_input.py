@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import threading
+import warnings
 
 import numpy as np
 import pytest
@@ -311,7 +312,9 @@ def test_a_coloured_frame_without_a_valid_point_is_skipped_not_a_crash(where):
     f = frames[where]
     frames[where] = Frame(points=np.zeros((0, 3)), stamp=f.stamp, index=f.index, gt_pose=f.gt_pose,
                           colors=np.zeros((0, 3)), pixels=np.zeros(0, dtype=np.int64), image_shape=f.image_shape)
-    result = pipeline.run(frames, voxslam.Config(), with_reference=False, progress=False)
+    with warnings.catch_warnings():   # the synthetic room's low fitness after it is not the point here
+        warnings.simplefilter("ignore", DatasetWarning)
+        result = pipeline.run(frames, voxslam.Config(), with_reference=False, progress=False)
     assert result.steps[where].branch == "skipped" and result.steps[where].flagged
     assert sum(s.branch == "skipped" for s in result.steps) == 1 and np.isfinite(result.trajectory.poses).all()
 

@@ -514,3 +514,16 @@ def test_tum_ground_truth_that_pairs_with_no_frame_warns(tmp_path):
     with pytest.warns(DatasetWarning, match=r"groundtruth\.txt: none of its \d+ poses pairs with a depth image"):
         data = open_dataset(folder, intrinsics=K_TEST)
     assert data.gt_trajectory() is None
+
+
+@pytest.mark.parametrize("k, words", [
+    ("585 0 320\n0 585 240\n0 0 1\n", "on or outside the edge.*--intrinsics 292.5,292.5,160,120"),   # 640x480 K
+    ("146.25 0 80\n0 146.25 60\n0 0 1\n", "25 % of the image away.*--intrinsics 292.5,292.5,160,120"),  # 160x120 K
+])
+def test_intrinsics_of_another_image_size_are_refused_with_the_scaled_ones(tmp_path, k, words):
+    """Before: 7-Scenes depth decimated to 320x240 beside the original 640x480 camera-intrinsics.txt
+    ran without a word (principal point in the image's corner; ATE 0.031 against 0.008 m)."""
+    folder = _mini_sevenscenes(tmp_path / "seq", n=2, shape=(240, 320))
+    (folder / "camera-intrinsics.txt").write_text(k)
+    with pytest.raises(DatasetError, match=words):
+        open_dataset(folder)

@@ -427,11 +427,34 @@ def _checked(intrinsics: PinholeIntrinsics, source: str, origin: str) -> Pinhole
         raise DatasetError(f"{source}: {origin} gives fx={i.fx:g} fy={i.fy:g}, a field of view of {fov[0]:.0f} x "
                            f"{fov[1]:.0f} deg on the {i.width} x {i.height} depth image, wider than any depth camera "
                            "(the 7-Scenes / TUM Kinect: fx about 525-585 at 640 x 480, 57 x 45 deg)")
-    if not (0.0 <= i.cx <= i.width and 0.0 <= i.cy <= i.height):
-        raise DatasetError(f"{source}: {origin} puts the principal point at cx={i.cx:g} cy={i.cy:g}, outside the "
-                           f"{i.width} x {i.height} depth image (it lies near the image centre, e.g. "
-                           f"{i.width / 2:g}, {i.height / 2:g})")
+    if not (0.0 < i.cx < i.width and 0.0 < i.cy < i.height):
+        raise DatasetError(f"{source}: {origin} puts the principal point at cx={i.cx:g} cy={i.cy:g}, on or outside "
+                           f"the edge of the {i.width} x {i.height} depth image (it lies near the image centre, e.g. "
+                           f"{i.width / 2:g}, {i.height / 2:g}){_rescaled(i)}")
+    off = np.abs(np.array([i.cx / i.width, i.cy / i.height]) - 0.5)
+    if off.max() > MAX_PRINCIPAL_OFFSET:
+        raise DatasetError(f"{source}: {origin} puts the principal point at cx={i.cx:g} cy={i.cy:g}, "
+                           f"{100 * off.max():.0f} % of the image away from the centre of the {i.width} x {i.height} "
+                           "depth image (a depth camera's principal point lies within a few % of it): the intrinsics "
+                           f"look like those of another image size{_rescaled(i)}")
     return i
+
+
+#: A principal point farther than this fraction of the image size from its centre (along x or y)
+#: is refused: intrinsics of another resolution (a 640 x 480 camera matrix on 320 x 240 images puts
+#: it in the corner; real depth cameras are within a few per cent)
+MAX_PRINCIPAL_OFFSET = 0.2
+
+
+def _rescaled(i: PinholeIntrinsics) -> str:
+    """A hint: the intrinsics scaled to the depth image's size, when cx and cy agree on one scale."""
+    sx, sy = i.width / (2.0 * i.cx), i.height / (2.0 * i.cy)
+    if not (np.isfinite(sx) and np.isfinite(sy) and sx > 0 and abs(sx / sy - 1.0) < 0.05):
+        return ""
+    scale = (sx + sy) / 2.0
+    values = ",".join(f"{v * scale:g}" for v in (i.fx, i.fy, i.cx, i.cy))
+    return (f"; scaled by {scale:.3g} to these images they would be --intrinsics {values} "
+            f"(Python: intrinsics=({values.replace(',', ', ')}))")
 
 
 def _read_pose_matrix(path: Path) -> np.ndarray:
