@@ -512,3 +512,25 @@ def test_a_pose_or_tf_message_that_does_not_decode_is_named(tmp_path, topic, kin
     options = {} if kind == "pose" else {"tf_frames": ("map", "cam")}
     with pytest.raises(DatasetError, match=f"topic {topic} message 2 .*cannot be deserialized.*--pose-topic none"):
         list(open_dataset(path, **options))
+
+
+def test_latest_pairing_warns_about_a_pose_stream_that_stops_early(tmp_path):
+    """Before: /gt_odom ending after 10 of 60 clouds gave every later cloud the last pose (up to
+    3.3 s old) with no word: ATE 0.165 m against 0.002 m on the same frames."""
+    b = BagBuilder()
+    for k in range(20):
+        b.cloud("/cloud", 0.1 * k, *tiny_cloud(k))
+        if k < 5:
+            b.odometry("/gt", 0.1 * k, pose_at(0.01 * k))
+    path = b.write(tmp_path / "bag")
+    with pytest.warns(DatasetWarning, match=r"10 of 20 clouds on /cloud are paired with a pose more than 0\.5 s older "
+                                            r"\(up to 1\.50 s\).*--pairing interpolate"):
+        open_dataset(path).frame_stamps()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DatasetWarning)
+        open_dataset(path, pairing="interpolate").frame_stamps()   # interpolation pairs none of them
+        full = BagBuilder()
+        for k in range(20):
+            full.cloud("/cloud", 0.1 * k, *tiny_cloud(k))
+            full.odometry("/gt", 0.1 * k - 0.05, pose_at(0.01 * k))
+        open_dataset(full.write(tmp_path / "full")).frame_stamps()   # poses half a period older: fine

@@ -83,7 +83,7 @@ def test_impossible_intrinsics_are_refused_naming_their_source(tmp_path, capsys)
     ran with every frame skipped or mirrored, and a transposed camera-intrinsics.txt was read as
     cx = cy = 0."""
     folder = _mini_sevenscenes(tmp_path / "seq", n=2)
-    for values, words in (("0,0,0,0", "fx=0 fy=0"), ("10,10,500,-300", "outside the 8 x 6 depth image"),
+    for values, words in (("0,0,0,0", "fx=0 fy=0"), ("10,10,500,-300", "outside the edge of the 8 x 6 depth image"),
                           ("-10,10,4,3", "fx=-10"), ("1e-9,1e-9,4,3", "field of view of 180")):
         assert main(["info", str(folder), f"--intrinsics={values}"]) == 2
         err = capsys.readouterr().err

@@ -71,6 +71,9 @@ POSE_TYPES = (
 #: accepted when named explicitly as ``pose_topic`` (not auto-chosen)
 EXTRA_POSE_TYPES = ("geometry_msgs/msg/TransformStamped",)
 TF_TYPE = "tf2_msgs/msg/TFMessage"
+#: ``latest`` pairing warns about a cloud whose pose is older than this many pose periods ...
+STALE_POSE_PERIODS = 5.0
+STALE_POSE_MIN_S = 0.1   #: ... and than this (s)
 GRID_TYPE = "nav_msgs/msg/OccupancyGrid"
 PAIRING_MODES = ("latest", "interpolate")
 
@@ -658,6 +661,28 @@ class BagDataset(Dataset):
                 "(--pose-topic TOPIC or --tf-frames WORLD SENSOR; Python: pose_topic=, tf_frames=) or run without "
                 "ground truth (--pose-topic none; Python: pose_topic=False)",
                 DatasetWarning, stacklevel=4)
+        elif self.pairing == "latest":
+            self._check_stale_poses(cloud_stamps, traj)
+
+    def _check_stale_poses(self, cloud_stamps: np.ndarray, traj: Trajectory) -> None:
+        """Warn when ``latest`` pairing holds a pose for clouds long after it (a pose stream that
+        stops early or has gaps: their ground truth is one held pose, not a measurement). Stale:
+        older than :data:`STALE_POSE_PERIODS` pose periods and :data:`STALE_POSE_MIN_S`."""
+        paired, _, offsets = self._pair(cloud_stamps)
+        period = float(np.median(np.diff(traj.stamps))) if len(traj) > 1 else 0.0
+        limit = max(STALE_POSE_PERIODS * period, STALE_POSE_MIN_S)
+        stale = paired & (offsets > limit)
+        if not stale.any():
+            return
+        stream = (f"the poses come every {1e3 * period:.0f} ms and end at {traj.stamps[-1]:.3f} s or leave gaps"
+                  if period > 0 else f"the only pose is at {traj.stamps[-1]:.3f} s")
+        warnings.warn(
+            f"{self.path}: {int(stale.sum())} of {len(cloud_stamps)} clouds on {self.cloud_topic} are paired with a "
+            f"pose more than {limit:.2g} s older (up to {offsets[stale].max():.2f} s): {stream} "
+            f"({self.pose_source}). Their ground truth is a held pose, not a "
+            "measurement, and the metrics count them: use --pairing interpolate (Python: pairing='interpolate'; "
+            "then they have no ground truth) or check the recording",
+            DatasetWarning, stacklevel=5)
 
     @property
     def has_poses(self) -> bool:
