@@ -531,6 +531,6 @@ def test_latest_pairing_warns_about_a_pose_stream_that_stops_early(tmp_path):
         open_dataset(path, pairing="interpolate").frame_stamps()   # interpolation pairs none of them
         full = BagBuilder()
         for k in range(20):
-            full.cloud("/cloud", 0.1 * k, *tiny_cloud(k))
-            full.odometry("/gt", 0.1 * k - 0.05, pose_at(0.01 * k))
+            full.cloud("/cloud", 1.0 + 0.1 * k, *tiny_cloud(k))
+            full.odometry("/gt", 0.95 + 0.1 * k, pose_at(0.01 * k))
         open_dataset(full.write(tmp_path / "full")).frame_stamps()   # poses half a period older: fine
