@@ -106,21 +106,27 @@ def test_read_only_out_fails_before_any_work(tmp_path, capsys):
         ro.chmod(0o755)
 
 
-@pytest.mark.parametrize("kind", ["folder", "file"])
+@pytest.mark.parametrize("kind", ["folder", "file", "link"])
 def test_latest_that_is_not_our_symlink_is_never_replaced(tmp_path, kind, capsys, small_result):
     """Before: OUT/latest as a folder gave a traceback after the run (and a stray
-    .latest.<pid> link); as a regular file it was silently replaced."""
+    .latest.<pid> link); as a regular file it was silently replaced, and so was a link of the
+    user's to a file elsewhere (voxslam's own links name a run folder beside them)."""
     latest = tmp_path / "latest"
     if kind == "folder":
         latest.mkdir()
         (latest / "mine.txt").write_text("mine")
-    else:
+    elif kind == "file":
         latest.write_text("mine")
+    else:
+        elsewhere = tmp_path.parent / f"{tmp_path.name}-notes.txt"
+        elsewhere.write_text("mine")
+        latest.symlink_to(elsewhere)
     assert main(["run", "--out", str(tmp_path), "--quiet"]) == 2
     assert "is not the symlink voxslam keeps there" in capsys.readouterr().err
     with pytest.raises(ResultsError):
         results.write_results(small_result, tmp_path)
     assert (latest / "mine.txt" if kind == "folder" else latest).read_text() == "mine"
+    assert kind != "link" or latest.readlink() == elsewhere
     assert sorted(p.name for p in tmp_path.iterdir()) == ["latest"]  # nothing half-written left
 
 

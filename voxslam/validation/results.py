@@ -106,10 +106,20 @@ def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
     if not os.access(out_root, os.W_OK | os.X_OK):
         raise ResultsError(f"{out_root}: the results folder is not writable; set {option} to a writable folder")
     latest = out_root / LATEST
-    if os.path.lexists(latest) and not latest.is_symlink():
-        raise ResultsError(f"{latest} exists and is not the symlink voxslam keeps there; move it away or set "
-                           f"{option} to another folder")
+    if os.path.lexists(latest) and not _is_our_link(latest):
+        raise ResultsError(f"{latest} exists and is not the symlink voxslam keeps there (a link to a run folder "
+                           f"beside it){_target(latest)}; move it away or set {option} to another folder")
     return out_root
+
+
+def _is_our_link(link: Path) -> bool:
+    """Whether ``link`` is the ``latest`` symlink voxslam writes: a symlink to a bare folder name
+    beside it (:func:`update_latest_link`); a link elsewhere is the user's."""
+    return link.is_symlink() and "/" not in os.readlink(link) and os.readlink(link) not in ("", ".", "..")
+
+
+def _target(link: Path) -> str:
+    return f" (it links to {os.readlink(link)})" if link.is_symlink() else ""
 
 
 @contextlib.contextmanager
@@ -154,11 +164,11 @@ def _claim_name(out_root: Path, name: str, tmp: Path) -> Path:
 
 def update_latest_link(out_root: Path, run_dir: Path) -> None:
     """Point ``out_root/latest`` at ``run_dir`` (atomic replace of the symlink). Refuses to
-    replace a ``latest`` that is a file or a folder."""
+    replace a ``latest`` that is a file, a folder or a link of the user's (:func:`_is_our_link`)."""
     link = out_root / LATEST
-    if os.path.lexists(link) and not link.is_symlink():
-        raise ResultsError(f"{link} exists and is not the symlink voxslam keeps there; the run is complete in "
-                           f"{run_dir}, but {link} was left as it is")
+    if os.path.lexists(link) and not _is_our_link(link):
+        raise ResultsError(f"{link} exists and is not the symlink voxslam keeps there{_target(link)}; the run is "
+                           f"complete in {run_dir}, but {link} was left as it is")
     tmp = out_root / f".{LATEST}.{os.getpid()}.{time.monotonic_ns()}"
     os.symlink(run_dir.name, tmp)
     try:
