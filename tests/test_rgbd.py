@@ -527,3 +527,19 @@ def test_intrinsics_of_another_image_size_are_refused_with_the_scaled_ones(tmp_p
     (folder / "camera-intrinsics.txt").write_text(k)
     with pytest.raises(DatasetError, match=words):
         open_dataset(folder)
+
+
+def test_tum_ground_truth_at_30_hz_is_interpolated(tmp_path):
+    """Before: interpolation wanted both neighbours within max_time_diff (0.02 s), so ground
+    truth slower than 25 Hz never paired, even 2 ms from every depth stamp (and the warning
+    blamed another clock). Now the nearer within 0.02 s and the two within 1.5 periods."""
+    folder = _make_tum(tmp_path / "seq")
+    lines = ["# ground truth at 30 Hz, 2 ms before each depth image"]
+    for t in T0 - 0.002 + 0.0333 * np.arange(-1, 8):
+        p = _gt_pose(t)
+        lines.append(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in (*p[:3, 3], *se3.matrix_to_quat(p[:3, :3]))))
+    (folder / "groundtruth.txt").write_text("\n".join(lines) + "\n")
+    data = TumRgbdDataset(folder, intrinsics=K_TEST)
+    assert all(f.gt_pose is not None for f in data)
+    for f in data:   # the pose moves smoothly: interpolated over 33 ms to well under a millimetre
+        np.testing.assert_allclose(f.gt_pose[:3, 3], _gt_pose(f.stamp)[:3, 3], atol=5e-4)

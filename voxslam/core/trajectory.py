@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from . import se3
-from .errors import TrajectoryError
+from .errors import TrajectoryError, VoxslamWarning
 from .fileio import atomic_write_text
 
 
-class TrajectoryOrderWarning(UserWarning):
+class TrajectoryOrderWarning(VoxslamWarning):
     """A trajectory file's poses were not in time order (and were sorted), or a timestamp
-    appears on several lines."""
+    appears on several lines (a voxslam warning: the command line prints it as one line)."""
 
 __all__ = ["Trajectory", "TrajectoryOrderWarning", "anchor_to_ground_truth"]
 

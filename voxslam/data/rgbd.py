@@ -33,9 +33,12 @@ Association, with ``max_time_diff`` (default 0.02 s):
 - colour: the ``rgb.txt`` image with the nearest stamp; with ``with_color=True`` frames
   with no colour image within ``max_time_diff`` are dropped (as TUM's ``associate.py``).
 - ground truth: *interpolated* (linear in position, slerp in rotation) between the two
-  ``groundtruth.txt`` samples that bracket the depth stamp, when both lie within
-  ``max_time_diff`` of it (an exact stamp match is used as is); otherwise -- before the
-  first or after the last sample, or in a motion-capture gap -- ``gt_pose`` is ``None``.
+  ``groundtruth.txt`` samples that bracket the depth stamp, when the nearer lies within
+  ``max_time_diff`` of it and the two no farther apart than ``max_time_diff`` or
+  :data:`GT_BRACKET_PERIODS` of the stream's median period (an exact stamp match is used as is;
+  TUM's motion capture runs at 100 Hz, a 30 Hz ground truth pairs too);
+  otherwise -- before the first or after the last sample, or in a motion-capture gap --
+  ``gt_pose`` is ``None``.
 
 Intrinsics of TUM folders: the calibrated colour-camera values of freiburg 1/2/3
 (:data:`TUM_INTRINSICS`) when the folder name contains ``freiburg1``/``fr1`` (etc.), else
@@ -111,6 +114,10 @@ TUM_INTRINSICS = {
 
 _NAMED_INTRINSICS = {**TUM_INTRINSICS, "ros": ROS_DEFAULT_INTRINSICS, "kinect": KINECT_V1}
 
+#: TUM ground truth is interpolated between two samples at most this many of the stream's
+#: periods apart (or max_time_diff): a 30 Hz stream pairs, a gap in the motion capture leaves
+#: its frames without ground truth
+GT_BRACKET_PERIODS = 1.5
 SEVEN_SCENES_RATE_HZ = 30.0
 SEVEN_SCENES_DEPTH_SCALE = 1000.0  # raw units per metre (millimetres)
 TUM_DEPTH_SCALE = 5000.0
@@ -907,8 +914,9 @@ class TumRgbdDataset(_RgbdFolder):
         if self.groundtruth is not None and len(self.groundtruth) and len(self) and not any(
                 p is not None for p in self._gt_poses):
             gt_t = self.groundtruth.stamps
-            warnings.warn(f"{gt_path}: none of its {len(gt_t)} poses pairs with a depth image (both neighbours "
-                          f"within {self.max_time_diff:g} s): it spans {gt_t[0]:.3f} .. {gt_t[-1]:.3f} s, the depth "
+            warnings.warn(f"{gt_path}: none of its {len(gt_t)} poses pairs with a depth image (the nearer of the two "
+                          f"around a depth stamp within {self.max_time_diff:g} s, the two at most "
+                          f"{self._gt_bracket():.3g} s apart): it spans {gt_t[0]:.3f} .. {gt_t[-1]:.3f} s, the depth "
                           f"images {self._stamps[0]:.3f} .. {self._stamps[-1]:.3f} s (the frames selected by stride / "
                           "limit). The run has no trajectory metrics; is it another recording's ground truth, on "
                           "another clock, or do the selected frames lie before or after it?",
@@ -934,13 +942,14 @@ class TumRgbdDataset(_RgbdFolder):
         poses: list = [None] * n
         dts = np.full(n, np.inf)
         good = []
+        bracket = self._gt_bracket()
         for i, t in enumerate(self._stamps):
             j = bisect.bisect_right(gt_t, t) - 1  # gt_t[j] <= t < gt_t[j + 1]
             if j >= 0 and abs(gt_t[j] - t) <= 1e-9:
                 poses[i], dts[i] = self.groundtruth.poses[j], 0.0
             elif 0 <= j < len(gt_t) - 1:
                 before, after = t - gt_t[j], gt_t[j + 1] - t
-                if before <= self.max_time_diff and after <= self.max_time_diff:
+                if min(before, after) <= self.max_time_diff and before + after <= bracket:
                     good.append(i)
                     dts[i] = min(before, after)
         if good:
@@ -948,6 +957,13 @@ class TumRgbdDataset(_RgbdFolder):
             for i, pose in zip(good, interp):
                 poses[i] = pose
         return poses, dts
+
+    def _gt_bracket(self) -> float:
+        """The widest pair of ground-truth samples (s) a depth stamp is interpolated between."""
+        steps = np.diff(self.groundtruth.stamps)
+        steps = steps[steps > 0]
+        period = float(np.median(steps)) if len(steps) else 0.0
+        return max(self.max_time_diff, GT_BRACKET_PERIODS * period)
 
     @property
     def has_gt(self) -> bool:
@@ -1006,7 +1022,8 @@ class TumRgbdDataset(_RgbdFolder):
             "offset_mean_s": float(good.mean()) if have else math.nan,
             "offset_median_s": float(np.median(good)) if have else math.nan,
             "offset_max_s": float(good.max()) if have else math.nan,
-            "pairing": f"interpolate (both neighbours within {self.max_time_diff:g} s)",
+            "pairing": (f"interpolate (the nearer neighbour within {self.max_time_diff:g} s, the two within "
+                        f"{self._gt_bracket():.3g} s)"),
             "pose_source": "groundtruth.txt" if self.groundtruth is not None else "none",
             "poses": 0 if self.groundtruth is None else len(self.groundtruth),
         }
@@ -1017,7 +1034,8 @@ class TumRgbdDataset(_RgbdFolder):
             gt_text = "no (groundtruth.txt absent)"
         else:
             gt_text = (f"groundtruth.txt, {len(self.groundtruth)} poses; {n_gt} of {len(self)} frames "
-                       f"interpolated within {self.max_time_diff} s")
+                       f"interpolated (the nearer sample within {self.max_time_diff} s, the two within "
+                       f"{self._gt_bracket():.3g} s)")
         if self.n_rgb_images:
             good = np.isfinite(self.rgb_dt)
             rgb_text = (f"{self.n_rgb_images} images, nearest to depth: median {np.median(self.rgb_dt[good]):.4f} s, "
