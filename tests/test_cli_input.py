@@ -165,6 +165,9 @@ def test_evaluate_t_offset_and_association_flags(tmp_path, capsys):
     assert "20" in capsys.readouterr().out
     assert main(["evaluate", est, ref, "--association", "index"]) == 0
     capsys.readouterr()
+    for bad in ("nan", "inf"):   # before: accepted; inf leaked a numpy RuntimeWarning and paired nothing
+        assert main(["evaluate", est, ref, "--t-offset", bad]) == 2
+        assert "the time offset must be a finite number of seconds" in capsys.readouterr().err
     # Before: a missing file alone said "evaluate needs a reference trajectory file"
     assert main(["evaluate", str(tmp_path / "missing.txt")]) == 2
     assert "missing.txt: no such trajectory file or results folder" in capsys.readouterr().err

@@ -16,11 +16,11 @@ import pytest
 import yaml
 
 from voxslam.cli import main as cli_main
-from voxslam.core.errors import ConfigError, DatasetError, VoxslamError
+from voxslam.core.errors import ConfigError, DatasetError, DatasetWarning, VoxslamError
 from voxslam.sweeps import (aggregate, cell_id, comparable, flatten_metrics, load_spec, noise_cell, plan,
                             read_table, run_cell, spec_from_dict, sweep)
 from voxslam.sweeps.spec import data_digest
-from voxslam.sweeps.table import make_row
+from voxslam.sweeps.table import make_row, write_table
 
 
 # ----------------------------------------------------------------- cell functions
@@ -533,3 +533,23 @@ def test_a_dataset_entry_takes_reader_options(tiny_bag, tmp_path):
     assert spec_from_dict({**base, "datasets": {"x": {"path": str(two), "pose_topic": False}}}).dataset_options
     with pytest.raises(ConfigError, match="same reader options"):
         spec_from_dict({**base, "datasets": {k: {"path": str(two), "cloud_topic": "/cloud_a"} for k in "xy"}})
+
+
+def test_a_cell_on_two_rows_keeps_its_ok_row_and_two_ok_rows_that_differ_are_refused(tiny_bag, tmp_path):
+    """Before: resuming kept the last row of each cell id, so a table merged by hand with a
+    'failed' copy of an 'ok' row lost the result (and a bogus duplicate won over the real one)."""
+    spec = _spec(tiny_bag, tmp_path / "sw", seeds=[0])
+    done = sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
+    path = spec_from_dict(spec).table_path
+    table = read_table(path)
+    failed = table.iloc[[0]].assign(status="failed")
+    table_with_failed = pd.concat([table, failed], ignore_index=True)
+    write_table(table_with_failed, path)
+    with pytest.warns(DatasetWarning, match="1 cell id.*more than one row"):
+        again = sweep(spec, cell_fn=noise_cell, workers=0, progress=False, retry_failed=False)
+    assert again.ran == 0 and (read_table(path)["status"] == "ok").all() and len(read_table(path)) == len(table)
+    metric = next(c for c in table.columns if c.startswith("noise."))
+    write_table(pd.concat([table, table.iloc[[0]].assign(**{metric: 999.0})], ignore_index=True), path)
+    with pytest.raises(DatasetError, match=f"cell {table['cell_id'][0]} has 2 'ok' rows that differ"):
+        sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
+    assert done.ran == 2

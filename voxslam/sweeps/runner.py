@@ -19,19 +19,20 @@ import json
 import os
 import subprocess
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm.auto import tqdm
 
 from .. import __version__
-from ..core.errors import ConfigError, DatasetError, VoxslamError
+from ..core.errors import ConfigError, DatasetError, DatasetWarning, VoxslamError
 from ..core.fileio import atomic_write_text, dump_yaml
 from ..validation.results import check_output_root
 from .cells import run_cell
 from .execute import run_dask, run_local, run_serial
 from .spec import Cell, SweepSpec, load_spec
-from .table import make_row, read_table, rows_to_frame, write_table
+from .table import TIMING_COLUMNS, TIMING_PREFIXES, make_row, read_table, rows_to_frame, write_table
 
 __all__ = ["sweep", "SweepResult", "plan", "code_version", "cell_function_name", "CONNECT_TIMEOUT"]
 
@@ -91,7 +92,41 @@ def _previous_rows(path: Path, cell_fn_name: str) -> dict[str, dict]:
                                f"{cell_fn_name}; one table would mix their columns and skip cells the other "
                                "function ran. Pass that function (Python: cell_fn= to plan() / sweep(); CLI: --cell), "
                                "or set another 'table' (or 'out') in the spec, or move the table away")
-    return {row["cell_id"]: row for row in frame.to_dict("records")}
+    return _one_row_per_cell(path, frame.to_dict("records"))
+
+
+def _one_row_per_cell(path: Path, records: list[dict]) -> dict[str, dict]:
+    """The rows by cell id. A cell id on several lines (tables merged by hand: a sweep writes
+    one row per cell) keeps its ``ok`` row over ``failed`` ones, with a warning; two ``ok``
+    rows of one id that disagree are refused (which one is the result is not for the sweep to
+    guess)."""
+    rows: dict[str, list[dict]] = {}
+    for row in records:
+        rows.setdefault(row["cell_id"], []).append(row)
+    out, merged = {}, []
+    for cid, same in rows.items():
+        ok = [r for r in same if r.get("status") == "ok"]
+        if len(ok) > 1 and any(not _same_row(ok[0], r) for r in ok[1:]):
+            raise DatasetError(f"{path}: cell {cid} has {len(ok)} 'ok' rows that differ; a sweep writes one row "
+                               "per cell (the table looks merged by hand): keep one of them and run again")
+        out[cid] = ok[0] if ok else same[-1]
+        if len(same) > 1:
+            merged.append(cid)
+    if merged:
+        warnings.warn(f"{path}: {len(merged)} cell id(s) appear on more than one row (first: {merged[0]}); each "
+                      "keeps its 'ok' row (else its last), and the table is written back with one row per cell",
+                      DatasetWarning, stacklevel=3)
+    return out
+
+
+def _same_row(a: dict, b: dict) -> bool:
+    """Whether two table rows hold the same values (NaN equal to NaN; timing columns aside)."""
+    keys = {k for k in set(a) | set(b) if k not in TIMING_COLUMNS and not k.startswith(TIMING_PREFIXES)}
+    return all(a.get(k) == b.get(k) or (_is_nan(a.get(k)) and _is_nan(b.get(k))) for k in keys)
+
+
+def _is_nan(value) -> bool:
+    return isinstance(value, float) and value != value
 
 
 def plan(spec, *, retry_failed: bool = True, progress: bool = True, cell_fn=None, simulate: bool = True

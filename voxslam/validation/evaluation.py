@@ -19,6 +19,8 @@ Conventions of the numbers:
 from __future__ import annotations
 
 import csv
+import math
+import numbers
 import time
 import warnings
 from pathlib import Path
@@ -200,6 +202,9 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
     if association not in ("auto", "stamps", "index"):
         raise TrajectoryError(f"association={association!r}: use 'auto', 'stamps' or 'index' "
                               "(CLI: --association auto|stamps|index)")
+    if isinstance(offset, bool) or not isinstance(offset, numbers.Real) or not math.isfinite(offset):
+        raise TrajectoryError(f"the time offset must be a finite number of seconds (CLI: --t-offset S; Python: "
+                              f"offset=), got {offset!r}")
     est_path = Path(estimate)
     run_dir = None
     if est_path.is_dir():
