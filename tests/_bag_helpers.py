@@ -30,6 +30,11 @@ class BagBuilder:
                                                    "tf2_msgs/msg/TFMessage"))
         self.types = self.store.types
         self.messages: list[tuple[str, str, float, object]] = []
+        self.empty: list[tuple[str, str]] = []   # (topic, msgtype) of topics without a message
+
+    def empty_topic(self, topic: str, msgtype: str):
+        """A topic the bag lists but holds no message of."""
+        self.empty.append((topic, msgtype))
 
     # ------------------------------------------------------------ message builders
     def header(self, stamp: float, frame_id: str):
@@ -107,6 +112,8 @@ class BagBuilder:
             serialize = self.store.serialize_cdr
         conns = {}
         with writer:
+            for topic, msgtype in self.empty:
+                conns[topic] = writer.add_connection(topic, msgtype, typestore=self.store)
             for i in order:
                 topic, msgtype, stamp, msg = self.messages[i]
                 if topic not in conns:

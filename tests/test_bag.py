@@ -307,9 +307,9 @@ def _two_clouds_two_poses(tmp_path):
 
 def test_ambiguous_and_missing_cloud_topics(tmp_path):
     path = _two_clouds_two_poses(tmp_path)
-    with pytest.raises(DatasetError, match=r"several PointCloud2 topics \(/back, /front\)"):
+    with pytest.raises(DatasetError, match=r"several PointCloud2 topics \(/back \(1 message\), /front \(1 message\)\)"):
         BagDataset(path)
-    with pytest.raises(DatasetError, match=r"several pose topics \(/pose_a, /pose_b\)"):
+    with pytest.raises(DatasetError, match=r"several pose topics \(/pose_a \(1 message\), /pose_b \(1 message\)\)"):
         BagDataset(path, cloud_topic="/front")
     frame = BagDataset(path, cloud_topic="/back", pose_topic="/pose_b")[0]
     np.testing.assert_allclose(frame.gt_pose, pose_at(1.0), atol=1e-12)
@@ -534,3 +534,25 @@ def test_latest_pairing_warns_about_a_pose_stream_that_stops_early(tmp_path):
             full.cloud("/cloud", 1.0 + 0.1 * k, *tiny_cloud(k))
             full.odometry("/gt", 0.95 + 0.1 * k, pose_at(0.01 * k))
         open_dataset(full.write(tmp_path / "full")).frame_stamps()   # poses half a period older: fine
+
+
+def test_topics_without_messages_are_not_chosen_and_an_empty_pose_topic_is_said(tmp_path):
+    """Before: beside a full cloud topic, an empty one made the choice ambiguous and the message
+    suggested the empty one; a pose topic without messages gave no ground truth without a word."""
+    b = BagBuilder()
+    for k in range(3):
+        b.cloud("/cloud", 0.1 * k, *tiny_cloud(k))
+    b.empty_topic("/cloud_old", "sensor_msgs/msg/PointCloud2")
+    b.empty_topic("/gt", "nav_msgs/msg/Odometry")
+    path = b.write(tmp_path / "bag")
+    with pytest.warns(DatasetWarning, match="the pose topic /gt has no messages"):
+        data = open_dataset(path)
+    assert data.cloud_topic == "/cloud" and len(data) == 3 and all(f.gt_pose is None for f in data)
+    two = BagBuilder()
+    for k in range(3):
+        two.cloud("/a", 0.1 * k, *tiny_cloud(k))
+        two.cloud("/b", 0.1 * k, *tiny_cloud(k))
+    two.cloud("/b", 0.5, *tiny_cloud(9))
+    with pytest.raises(DatasetError, match=r"several PointCloud2 topics \(/a \(3 messages\), /b \(4 messages\)\).*"
+                                           r"cloud_topic='/b'"):
+        open_dataset(two.write(tmp_path / "two"))

@@ -584,7 +584,9 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
             gt_poses.append(frame.gt_pose)
             mark = time.perf_counter()
         if not steps:
-            raise DatasetError(f"{name}: the dataset yielded no frames")
+            topic = getattr(dataset, "cloud_topic", None)
+            raise DatasetError(f"{name}: the dataset yielded no frames"
+                               + (f" (no message on its cloud topic {topic} among the frames asked for)" if topic else ""))
         _check_localized(name, steps, config)
         t0 = time.perf_counter()
         finished = session.finish()  # e.g. a final pose-graph optimisation; may correct poses and the map

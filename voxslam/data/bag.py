@@ -350,6 +350,11 @@ def _strip(frame: str) -> str:
     return str(frame).lstrip("/")
 
 
+def _counted_topics(names, topics) -> str:
+    """``/a (120 messages), /b (0 messages)``: topics with their message counts."""
+    return ", ".join(f"{t} ({topics[t][1]} message{'s' if topics[t][1] != 1 else ''})" for t in names)
+
+
 def _deserialize(reader, raw, conn, display, message_index: int):
     """``reader.deserialize`` of one pose or TF message, a :class:`DatasetError` naming the bag,
     the topic and the message when its bytes do not decode (as a cloud's do)."""
@@ -528,6 +533,10 @@ class BagDataset(Dataset):
         self.cloud_topic = self._choose_cloud_topic(topics, cloud_topic)
         self.pose_topic = self._choose_pose_topic(topics, pose_topic)
         self._cloud_total = topics[self.cloud_topic][1]
+        if self.pose_topic is not None and topics[self.pose_topic][1] == 0:
+            warnings.warn(f"{self.path}: the pose topic {self.pose_topic} has no messages: the frames have no ground "
+                          "truth (take poses from TF with --tf-frames WORLD SENSOR, or say --pose-topic none)",
+                          DatasetWarning, stacklevel=2)
         self._poses_loaded = False
         self._pose_traj: Trajectory | None = None
         self._constant_pose: np.ndarray | None = None
@@ -545,12 +554,14 @@ class BagDataset(Dataset):
                 raise DatasetError(f"{self.path}: topic {requested!r} has type {topics[requested][0]}, expected "
                                    f"{CLOUD_TYPE}; PointCloud2 topics: {', '.join(clouds) or 'none'}")
             return requested
-        if len(clouds) == 1:
-            return clouds[0]
         if not clouds:
             raise DatasetError(f"{self.path}: no {CLOUD_TYPE} topic in the bag; topics: {_list_topics(topics)}")
-        raise DatasetError(f"{self.path}: several PointCloud2 topics ({', '.join(clouds)}); choose one with "
-                           f"--cloud-topic TOPIC (Python: cloud_topic={clouds[0]!r})")
+        full = [t for t in clouds if topics[t][1] > 0]   # a topic without messages holds no frames
+        if len(clouds) == 1 or len(full) == 1:
+            return clouds[0] if len(clouds) == 1 else full[0]
+        best = max(clouds, key=lambda t: topics[t][1])
+        raise DatasetError(f"{self.path}: several PointCloud2 topics ({_counted_topics(clouds, topics)}); choose one "
+                           f"with --cloud-topic TOPIC (Python: cloud_topic={best!r})")
 
     def _choose_pose_topic(self, topics, requested) -> str | None:
         if self.tf_frames is not None:
@@ -571,11 +582,13 @@ class BagDataset(Dataset):
                                    "none (Python: pose_topic=False)")
             return requested
         candidates = sorted(t for t, (typ, _) in topics.items() if typ in POSE_TYPES)
-        if len(candidates) > 1:
-            raise DatasetError(f"{self.path}: several pose topics ({', '.join(candidates)}); choose one with "
-                               f"--pose-topic TOPIC, or --pose-topic none for no ground truth (Python: "
-                               f"pose_topic={candidates[0]!r} or pose_topic=False)")
-        return candidates[0] if candidates else None
+        full = [t for t in candidates if topics[t][1] > 0]
+        if len(candidates) > 1 and len(full) != 1:
+            best = max(candidates, key=lambda t: topics[t][1])
+            raise DatasetError(f"{self.path}: several pose topics ({_counted_topics(candidates, topics)}); choose one "
+                               f"with --pose-topic TOPIC, or --pose-topic none for no ground truth (Python: "
+                               f"pose_topic={best!r} or pose_topic=False)")
+        return full[0] if len(candidates) > 1 else (candidates[0] if candidates else None)
 
     # ------------------------------------------------------------ poses
     def _load_poses(self) -> None:
