@@ -689,7 +689,7 @@ def _results_folder(folder: Path, verified: list[int], off: np.ndarray) -> tuple
     est[np.asarray(verified) == 0, :3, 3] += off
     Trajectory(stamps, est).write_tum(folder / "trajectory_tum.txt")
     Trajectory(stamps, truth).write_tum(folder / "groundtruth_tum.txt")
-    (folder / "metrics.json").write_text("{}")
+    (folder / "metrics.json").write_text(json.dumps({"frames_without_fix": n - int(sum(verified))}))
     rows = ["index,stamp,branch,keyframe,flagged,verified,fitness,rmse_m,novelty,message"]
     rows += [f"{i},{stamps[i]:.6f},{'tracking' if v else 'lost'},0,{1 - v},{v},0.9,0.01,0.0," for i, v in enumerate(verified)]
     (folder / "steps.csv").write_text("\n".join(rows) + "\n")
@@ -722,6 +722,11 @@ def test_evaluate_leaves_out_the_frames_without_a_verified_pose(tmp_path, capsys
     (tmp_path / "run" / "steps.csv").write_text((tmp_path / "run" / "steps.csv").read_text().rsplit("\n", 2)[0] + "\n")
     assert main(["evaluate", str(tmp_path / "run")]) != 0
     assert "39 frames, but" in capsys.readouterr().err
+    # before: without steps.csv every line was scored, the unverified poses too (ATE of held poses)
+    (tmp_path / "run" / "steps.csv").unlink()
+    assert main(["evaluate", str(tmp_path / "run")]) != 0
+    assert "counts 9 frames without a verified pose, but steps.csv, which says which, is missing" in \
+        capsys.readouterr().err
 
 
 def test_cli_bad_map_arguments(scene_bags, tmp_path, capsys):

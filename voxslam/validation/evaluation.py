@@ -19,6 +19,7 @@ Conventions of the numbers:
 from __future__ import annotations
 
 import csv
+import json
 import math
 import numbers
 import time
@@ -271,6 +272,12 @@ def _verified_only(est: Trajectory, run_dir: Path) -> tuple[Trajectory, np.ndarr
     column: unchanged (indices ``None``)."""
     steps = run_dir / "steps.csv"
     if not steps.is_file():
+        unverified = _frames_without_fix(run_dir)
+        if unverified:
+            raise TrajectoryError(f"{run_dir}: its metrics.json counts {unverified} frames without a verified pose, "
+                                  f"but {steps.name}, which says which, is missing: scoring every line of "
+                                  "trajectory_tum.txt would score poses the run never verified. Restore steps.csv, or "
+                                  "evaluate the trajectory file against a reference file yourself")
         return est, None
     with open(steps, newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
@@ -285,6 +292,17 @@ def _verified_only(est: Trajectory, run_dir: Path) -> tuple[Trajectory, np.ndarr
                            f"one of {len(rows)} frames; a run in a saved map that found no fix): there is nothing "
                            "to score")
     return est[keep], keep
+
+
+def _frames_without_fix(run_dir: Path) -> int:
+    """``frames_without_fix`` of a results folder's ``metrics.json`` (a run in a saved map), 0
+    when it has none or cannot be read (the folder's other checks name such files)."""
+    try:
+        with open(run_dir / "metrics.json", encoding="utf-8") as handle:
+            value = json.load(handle).get("frames_without_fix", 0)
+    except (OSError, ValueError, AttributeError):
+        return 0
+    return int(value) if isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0 else 0
 
 
 def _is_kitti(path: Path) -> bool:
