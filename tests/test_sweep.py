@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -16,7 +17,7 @@ import pytest
 import yaml
 
 from voxslam.cli import main as cli_main
-from voxslam.core.errors import ConfigError, DatasetError, DatasetWarning, VoxslamError
+from voxslam.core.errors import ConfigError, ConfigWarning, DatasetError, DatasetWarning, VoxslamError
 from voxslam.sweeps import (aggregate, cell_id, comparable, flatten_metrics, load_spec, noise_cell, plan,
                             read_table, run_cell, spec_from_dict, sweep)
 from voxslam.sweeps.spec import data_digest
@@ -553,3 +554,16 @@ def test_a_cell_on_two_rows_keeps_its_ok_row_and_two_ok_rows_that_differ_are_ref
     with pytest.raises(DatasetError, match=f"cell {table['cell_id'][0]} has 2 'ok' rows that differ"):
         sweep(spec, cell_fn=noise_cell, workers=0, progress=False)
     assert done.ran == 2
+
+
+def test_a_sweep_over_settings_its_method_ignores_says_so(tiny_bag, tmp_path):
+    """Before: a grid over thesis.* keys under the default method ran and gave identical rows
+    without a word (voxslam run warns about the same settings)."""
+    spec = _spec(tiny_bag, tmp_path / "sw", base="default", grid={"thesis.min_fitness": [0.5, 0.9]}, noise=False)
+    with pytest.warns(ConfigWarning, match="thesis.min_fitness set but unused: they belong to localization.method: "
+                                           "thesis"):
+        plan(spec, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConfigWarning)
+        plan(_spec(tiny_bag, tmp_path / "sw2", base="thesis", grid={"thesis.min_fitness": [0.5, 0.9]}, noise=False),
+             progress=False)

@@ -26,7 +26,8 @@ from pathlib import Path
 from tqdm.auto import tqdm
 
 from .. import __version__
-from ..core.errors import ConfigError, DatasetError, DatasetWarning, VoxslamError
+from ..core.config import unused_settings
+from ..core.errors import ConfigError, ConfigWarning, DatasetError, DatasetWarning, VoxslamError
 from ..core.fileio import atomic_write_text, dump_yaml
 from ..validation.results import check_output_root
 from .cells import run_cell
@@ -142,10 +143,24 @@ def _plan(spec, *, retry_failed: bool, progress: bool, cell_fn, simulate: bool =
     """:func:`plan` and the table's rows it read (by cell id), so a sweep reads the table once."""
     spec = load_spec(spec)
     cells = spec.cells(progress=progress, simulate=simulate)
+    if cell_fn is None or cell_fn is run_cell:   # the pipeline: settings the method ignores are said
+        _warn_unused_settings(spec, cells)
     previous = _previous_rows(spec.table_path, cell_function_name(cell_fn))
     skip = {"ok"} if retry_failed else {"ok", "failed"}
     todo = [c for c in cells if previous.get(c.cell_id, {}).get("status") not in skip]
     return spec, cells, todo, previous
+
+
+def _warn_unused_settings(spec: SweepSpec, cells: list[Cell]) -> None:
+    """A :class:`ConfigWarning` per setting the cells' method ignores (as ``voxslam run`` says
+    them, :func:`~voxslam.core.config.unused_settings`): a grid over ``thesis.*`` keys under the
+    default method would give identical rows."""
+    seen: set[str] = set()
+    for cell in cells:
+        for line in unused_settings(cell.resolved_config(), noise=cell.noise):
+            if line not in seen:
+                seen.add(line)
+                warnings.warn(f"{spec.source}: {line}", ConfigWarning, stacklevel=4)
 
 
 def _client_for(client, scheduler):
