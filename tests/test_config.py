@@ -285,3 +285,14 @@ def test_unused_settings_name_the_keys_that_do_nothing_in_the_run():
     (line,) = unused_settings(Config().with_overrides({"loop_closure.node_distance": 0.5}), noise=False, in_map=True)
     assert "loop_closure.node_distance" in line and "saved map" in line
     assert unused_settings(Config().with_overrides({"loop_closure.node_distance": 0.5}), noise=False) == []
+
+
+def test_a_navigation_band_reaching_into_the_floor_is_doubted():
+    """Before: nav_grid.min_height 0 (allowed) made the floor an obstacle without a word (occupied
+    columns 1152 -> 3770 on the built-in sequence)."""
+    from voxslam.core.config import doubtful_settings
+    assert doubtful_settings(Config()) == []
+    low = Config().with_overrides({"nav_grid.min_height": 0.05})
+    assert doubtful_settings(low) == ["nav_grid.min_height 0.05 m is below two voxels (2 x map.voxel_size = 0.1 m): "
+                                      "the floor's own voxels will be obstacles in the navigation grid"]
+    assert doubtful_settings(low.with_overrides({"map.voxel_size": 0.02})) == []

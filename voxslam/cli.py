@@ -17,7 +17,7 @@ import time
 import warnings
 
 from . import IMPORT_STARTED, pipeline
-from .core.config import load_config, unused_settings
+from .core.config import doubtful_settings, load_config, unused_settings
 from .core.errors import ConfigWarning, DatasetError, InputError, MapError, VoxslamError, VoxslamWarning
 from .data import READER_OPTIONS, FrameWindow, default_dataset, describe, open_dataset
 from .data.checks import ON_EMPTY
@@ -72,7 +72,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         config = config.with_overrides({"seed": args.seed}, source="--seed")
     if args.update_map and args.map is None:
         raise VoxslamError("--update-map needs --map PATH (the saved map to keep mapping in)")
-    for line in unused_settings(config, noise=args.noise != "off", in_map=args.map is not None):
+    for line in [*unused_settings(config, noise=args.noise != "off", in_map=args.map is not None),
+                 *doubtful_settings(config)]:
         warnings.warn(f"{args.config or 'config'}: {line}", ConfigWarning, stacklevel=2)
     t0 = time.perf_counter()
     saved = _open_saved_map(args.map, config, args.update_map) if args.map is not None else {}

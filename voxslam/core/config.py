@@ -40,6 +40,7 @@ __all__ = [
     "load_config",
     "config_from_dict",
     "unused_settings",
+    "doubtful_settings",
     "CONFIG_DIR",
 ]
 
@@ -383,6 +384,18 @@ def unused_settings(config: Config, noise: bool, in_map: bool = False) -> list[s
                "a run in a saved map (--map) closes no loops" if in_map else
                "loop_closure.enabled is false (or --no-loops)")]
     return [f"{', '.join(keys)} set but unused: {why}" for active, keys, why in checks if active and keys]
+
+
+def doubtful_settings(config: Config) -> list[str]:
+    """One line per value that is allowed but defeats its purpose in a run of ``config``:
+    ``nav_grid.min_height`` below two map voxels makes the floor's own voxels (its staircase and
+    the depth noise on it) obstacles in the navigation grid."""
+    lines = []
+    floor = 2.0 * config.map.voxel_size
+    if config.nav_grid.min_height < floor:
+        lines.append(f"nav_grid.min_height {config.nav_grid.min_height:g} m is below two voxels (2 x map.voxel_size "
+                     f"= {floor:g} m): the floor's own voxels will be obstacles in the navigation grid")
+    return lines
 
 
 def _merge_section(section: dict, values: dict) -> None:

@@ -26,7 +26,7 @@ from pathlib import Path
 from tqdm.auto import tqdm
 
 from .. import __version__
-from ..core.config import unused_settings
+from ..core.config import doubtful_settings, unused_settings
 from ..core.errors import ConfigError, ConfigWarning, DatasetError, DatasetWarning, VoxslamError
 from ..core.fileio import atomic_write_text, dump_yaml
 from ..validation.results import check_output_root
@@ -157,7 +157,8 @@ def _warn_unused_settings(spec: SweepSpec, cells: list[Cell]) -> None:
     default method would give identical rows."""
     seen: set[str] = set()
     for cell in cells:
-        for line in unused_settings(cell.resolved_config(), noise=cell.noise):
+        config = cell.resolved_config()
+        for line in [*unused_settings(config, noise=cell.noise), *doubtful_settings(config)]:
             if line not in seen:
                 seen.add(line)
                 warnings.warn(f"{spec.source}: {line}", ConfigWarning, stacklevel=4)
