@@ -212,7 +212,8 @@ def _add_data_options(p: argparse.ArgumentParser) -> None:
                    help="ground-truth pose topic, for bags with several; 'none' = no ground truth "
                         "(Python: pose_topic=, pose_topic=False)")
     g.add_argument("--tf-frames", nargs=2, default=None, metavar=("WORLD", "SENSOR"),
-                   help="take ground truth world_T_sensor from /tf + /tf_static (Python: tf_frames=(WORLD, SENSOR))")
+                   help="take ground truth world_T_sensor from /tf + /tf_static: WORLD is the fixed parent frame "
+                        "(e.g. map), SENSOR the camera's (Python: tf_frames=(WORLD, SENSOR))")
     g.add_argument("--pairing", default=None, choices=("latest", "interpolate"),
                    help="how clouds get a bag pose: latest at or before the cloud (default) or interpolated "
                         "(Python: pairing=)")
