@@ -168,6 +168,10 @@ def test_identical_base_configs_run_once(tiny_bag, tmp_path):
     ("seeds: 3\n", "[0, 1, 2] for 3 seeds"),                   # a count or the seed 3? ran the seed 3
     ("seeds: 1\n", "[0] for 1 seed"),
     ("seeds: -2\n", "integer >= 0"),
+    ("seeds: [99999999999]\n", "seeds[0]: must be an integer >= 0 and <= 4294967295"),   # run --seed refuses it
+    ("name: ../../..\n", "name: is a label"),                     # out defaulted to results/sweeps/../../..
+    ("random:\n  samples: 100000000\n  params:\n    map.voxel_size: {uniform: [0.01, 0.1]}\n",
+     "100,000,000 cells"),                                        # planned for minutes, then ran out of memory
     ("noise: maybe\n", "noise"),
     ("table: out.xlsx\n", "table"),
     ("base: nosuchconfig\n", "base[0]"),

@@ -267,6 +267,19 @@ class SweepSpec:
         samples = self.random.draw()
         return [{**combo, "sample": i, **sample} for combo in combos for i, sample in enumerate(samples)]
 
+    def _check_size(self) -> None:
+        """Refuse a spec of more than :data:`MAX_CELLS` cells before expanding it (a typo in
+        ``random.samples`` would otherwise plan for minutes and fill the memory)."""
+        factors = {"base": len(self.base), "datasets": len(self.datasets), "noise": len(self.noise),
+                   "seeds": len(self.seeds), **{f"grid.{k}": len(v) for k, v in self.grid.items()}}
+        if self.random is not None:
+            factors["random.samples"] = self.random.samples
+        total = math.prod(factors.values())
+        if total > MAX_CELLS:
+            product = " x ".join(f"{v:,} {k}" for k, v in factors.items())
+            raise ConfigError(f"{self.source}: the spec has {total:,} cells ({product}), more than {MAX_CELLS:,}: a "
+                              "sweep of that size is a typo or a job for several specs")
+
     def cells(self, *, progress: bool = True, resolve_datasets: bool = True, simulate: bool = True) -> list[Cell]:
         """All cells, validated, in spec order.
 
@@ -275,6 +288,7 @@ class SweepSpec:
         not, and its cells, which no table can hold yet, get the ids of its missing files)
         and paths must exist.
         """
+        self._check_size()
         resolved = []  # validate every config before touching any dataset
         for base, config in self.base_configs().items():
             for combo in self.overrides():
@@ -346,10 +360,16 @@ def _as_list(source: str, key: str, value, *, allow_scalar: bool) -> list:
     _fail(source, key, f"must be a non-empty list, got {value!r}")
 
 
-def _check_int(source: str, key: str, value, lo: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or (lo is not None and value < lo):
-        _fail(source, key, f"must be an integer{'' if lo is None else f' >= {lo}'}, got {value!r}")
+def _check_int(source: str, key: str, value, lo: int | None = None, hi: int | None = None) -> int:
+    if (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or (lo is not None and value < lo)
+            or (hi is not None and value > hi)):
+        bounds = "" if lo is None else f" >= {lo}" + ("" if hi is None else f" and <= {hi}")
+        _fail(source, key, f"must be an integer{bounds}, got {value!r}")
     return int(value)
+
+
+MAX_CELLS = 100_000   #: a spec with more cells is refused (planning 1e5 cells takes ~50 s and 0.8 GB)
+MAX_SEED = 2**32 - 1   #: the config's seed range (``voxslam run --seed``): numpy's seed sequences take more, runs do not
 
 
 def _check_key(source: str, where: str, key) -> str:
@@ -513,8 +533,11 @@ def spec_from_dict(data: dict, source: str = "<dict>") -> SweepSpec:
                   f"known keys: {', '.join(sorted(_KEYS))}")
     spec = SweepSpec(source=source)
     if "name" in data:
-        if not isinstance(data["name"], str) or not data["name"]:
+        if not isinstance(data["name"], str) or not data["name"].strip():
             _fail(source, "name", f"must be a non-empty string, got {data['name']!r}")
+        if "/" in data["name"] or "\\" in data["name"] or data["name"].strip() in (".", ".."):
+            _fail(source, "name", f"is a label and names the folder results/sweeps/<name>: no path separators, "
+                                  f"'.' or '..' (got {data['name']!r}); to write elsewhere set 'out'")
         spec.name = data["name"]
     if "base" in data:
         spec.base = [str(b) if isinstance(b, Path) else b for b in _as_list(source, "base", data["base"], allow_scalar=True)]
@@ -542,7 +565,7 @@ def spec_from_dict(data: dict, source: str = "<dict>") -> SweepSpec:
             _fail(source, "seeds", f"is a list of noise seeds, got the number {n}: write [{n}] for the one seed {n}"
                                    + (f", or {count} for {n} seed{'s' if n > 1 else ''}" if n else ""))
         seeds = _as_list(source, "seeds", data["seeds"], allow_scalar=True)
-        spec.seeds = [_check_int(source, f"seeds[{i}]", s, lo=0) for i, s in enumerate(seeds)]
+        spec.seeds = [_check_int(source, f"seeds[{i}]", s, lo=0, hi=MAX_SEED) for i, s in enumerate(seeds)]
         if len(set(spec.seeds)) != len(spec.seeds):
             _fail(source, "seeds", f"lists a seed twice: {spec.seeds}")
     if "noise" in data:
