@@ -350,3 +350,12 @@ def test_mostly_rejected_registrations_warn_with_the_most_frequent_test():
     with pytest.warns(DatasetWarning, match=r"5 of the 6 frames after the first.*4 by 'low fitness', e\.g\. frame 2"):
         _check_registered("seq", steps)
     _check_registered("seq", steps[:2] + steps[6:] + [step(7, Branch.TRACKING)] * 2)   # a minority: no warning
+
+
+def test_frames_the_outlier_filter_empties_name_its_settings():
+    """Before: thesis.outlier_nb_neighbors 1 (allowed) removed every point and the error blamed the
+    sensor range, the depth's units and the intrinsics."""
+    from voxslam.data.synthetic import box_room_frames
+    config = voxslam.load_config("thesis").with_overrides({"thesis.outlier_nb_neighbors": 1})
+    with pytest.raises(DatasetError, match=r"the outlier filter left 0 of \d+ \(thesis.outlier_nb_neighbors 1"):
+        pipeline.run(box_room_frames(4), config, with_reference=False, progress=False)

@@ -585,8 +585,8 @@ def _run(dataset, config, *, noise, seed, max_frames, progress, with_reference, 
             mark = time.perf_counter()
         if not steps:
             topic = getattr(dataset, "cloud_topic", None)
-            raise DatasetError(f"{name}: the dataset yielded no frames"
-                               + (f" (no message on its cloud topic {topic} among the frames asked for)" if topic else ""))
+            where = f" (no message on its cloud topic {topic} among the frames asked for)" if topic else ""
+            raise DatasetError(f"{name}: the dataset yielded no frames{where}")
         _check_localized(name, steps, config)
         t0 = time.perf_counter()
         finished = session.finish()  # e.g. a final pose-graph optimisation; may correct poses and the map
@@ -659,7 +659,8 @@ def _check_localized(name: str, steps: list[StepResult], config: Config) -> None
     if len(skipped) == len(steps):
         raise DatasetError(f"{name}: none of its {len(steps)} frames was localized, each had too few points after the "
                            f"range crop ({crop}) and downsampling ({why}); check the configuration's sensor range, "
-                           "the depth's units and the camera intrinsics")
+                           "the depth's units and the camera intrinsics"
+                           + (", and the settings the frame's message names" if "thesis." in why else ""))
     warnings.warn(f"{name}: {len(skipped)} of {len(steps)} frames were skipped, too few points after the range crop "
                   f"({crop}) and downsampling ({why}); their poses are predicted, not measured",
                   DatasetWarning, stacklevel=3)

@@ -257,8 +257,16 @@ class ThesisLocalizer:
         cloud = preprocess_frame(frame.points, self.pose, self._preprocess)
         timings["preprocess"] = time.perf_counter() - t0
         if len(cloud) < self.min_points:
+            counts = cloud.counts
+            culprit = ""
+            filtered = counts.get("inliers", self.min_points) < self.min_points
+            if filtered and counts.get("downsampled", 0) >= self.min_points:
+                t = cfg.thesis
+                culprit = (f"; the outlier filter left {counts['inliers']} of {counts['downsampled']} "
+                           f"(thesis.outlier_nb_neighbors {t.outlier_nb_neighbors}, thesis.outlier_std_ratio "
+                           f"{t.outlier_std_ratio:g})")
             return self._skip(frame, timings, f"too few points after preprocessing: {len(cloud)} < "
-                                              f"{self.min_points} ({cloud.counts})")
+                                              f"{self.min_points} ({counts}){culprit}")
         if not self.initialized:
             return self._initialize(frame, cloud, timings)
 
