@@ -62,6 +62,9 @@ def test_run_folder_names_are_unique_within_a_second_and_sort_by_time():
     b = results.run_folder_name("x", now=1_700_000_000.002)
     c = results.run_folder_name("x", now=1_700_000_001.0)
     assert a != b and sorted([c, b, a]) == [a, b, c]
+    # a window of frames reads as one (before: sim_seed1_10_901_ for --first-frame 10)
+    assert results.run_folder_name("sim_seed1[10:901]", 0).endswith("_sim_seed1_10-901")
+    assert results.run_folder_name("s[0:120][without 50:80]+noise", 0).endswith("_s_0-120_without_50-80_noise")
 
 
 def test_out_that_is_a_file_fails_before_any_work(tmp_path, capsys, monkeypatch):

@@ -42,6 +42,7 @@ import contextlib
 import csv
 import json
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -73,7 +74,9 @@ def run_folder_name(name: str, now: float | None = None) -> str:
     characters unsafe in paths replaced."""
     now = time.time() if now is None else float(now)
     stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now)) + f".{int(now * 1000) % 1000:03d}"
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name.replace("+", "_"))
+    readable = name.replace("+", "_").replace("[", "_").replace(":", "-").replace("]", "")   # sim[10:901] -> sim_10-901
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in readable)
+    safe = re.sub("_+", "_", safe).strip("_") or "run"
     return f"{stamp}_{safe}"
 
 
