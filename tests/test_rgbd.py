@@ -543,3 +543,16 @@ def test_tum_ground_truth_at_30_hz_is_interpolated(tmp_path):
     assert all(f.gt_pose is not None for f in data)
     for f in data:   # the pose moves smoothly: interpolated over 33 ms to well under a millimetre
         np.testing.assert_allclose(f.gt_pose[:3, 3], _gt_pose(f.stamp)[:3, 3], atol=5e-4)
+
+
+def test_camera_intrinsics_file_takes_comments_and_commas_and_names_what_it_found(tmp_path):
+    """Before: a '# K' comment line or commas were refused with "expected 9 numbers" without
+    saying what was found."""
+    folder = _mini_sevenscenes(tmp_path / "seq", n=2, shape=(48, 64))
+    (folder / "camera-intrinsics.txt").write_text("# K of the depth camera\n80, 0, 32\n0, 80, 24  # fy cy\n0, 0, 1\n")
+    assert open_dataset(folder).intrinsics.fx == 80.0
+    for text, words in (("80 0 32\n0 80 24\n", "found 6 numbers"), ("80 0 32\n0 f 24\n0 0 1\n", "found 'f'"),
+                        ("0 0 32\n0 80 24\n0 0 1\n", "found fx = 0, fy = 80")):
+        (folder / "camera-intrinsics.txt").write_text(text)
+        with pytest.raises(DatasetError, match=words):
+            open_dataset(folder)

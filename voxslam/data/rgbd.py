@@ -464,6 +464,14 @@ def _rescaled(i: PinholeIntrinsics) -> str:
             f"(Python: intrinsics=({values.replace(',', ', ')}))")
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _read_pose_matrix(path: Path) -> np.ndarray:
     """A 7-Scenes ``pose.txt``: 16 numbers, a 4x4 ``world_T_camera``; rotation re-orthonormalised."""
     try:
@@ -697,12 +705,17 @@ class SevenScenesDataset(_RgbdFolder):
                 "Kinect uses fx=fy=585, cx=320, cy=240, i.e. --intrinsics kinect (or --intrinsics "
                 "fx,fy,cx,cy; Python: intrinsics='kinect' or (fx, fy, cx, cy))"
             )
+        text = path.read_text(encoding="utf-8-sig", errors="replace")
+        tokens = [t for line in text.splitlines() for t in line.split("#", 1)[0].replace(",", " ").split()]
         try:
-            values = np.array([float(v) for v in path.read_text(encoding="utf-8", errors="replace").split()])
+            values = np.array([float(v) for v in tokens])
         except ValueError:
-            values = np.empty(0)
+            bad = next(t for t in tokens if not _is_number(t))
+            raise DatasetError(f"{path}: expected a 3x3 camera matrix K (9 numbers, fx and fy > 0), found "
+                               f"{bad!r}, which is not a number") from None
         if values.size != 9 or not np.all(np.isfinite(values)) or values[0] <= 0 or values[4] <= 0:
-            raise DatasetError(f"{path}: expected a 3x3 camera matrix K (9 numbers, fx and fy > 0)")
+            found = f"{values.size} numbers" if values.size != 9 else f"fx = {values[0]:g}, fy = {values[4]:g}"
+            raise DatasetError(f"{path}: expected a 3x3 camera matrix K (9 numbers, fx and fy > 0), found {found}")
         return values.reshape(3, 3)
 
     # -- frames ---------------------------------------------------------------------------
