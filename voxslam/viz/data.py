@@ -287,7 +287,8 @@ def plot_motion_profile(traj: Trajectory, axes=None, *, max_step_cm: float | Non
         if limit is not None and len(values):
             ax.axhline(limit, color=PALETTE["threshold"], ls="--", lw=1,
                        label=f"thesis threshold {limit:g} {unit}: {np.mean(values > limit):.0%} of steps above")
-            ax.set_ylim(0, max(ax.get_ylim()[1], 1.15 * limit))
+            top = max(float(np.nanmax(values)) if np.isfinite(values).any() else 0.0, limit)
+            ax.set_ylim(0, 1.35 * top)   # head room: the legend sits above the curve, not on it
             ax.legend(fontsize=8, loc="upper right")
     axes[0].set_title("motion between consecutive frames")
     return axes

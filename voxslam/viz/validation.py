@@ -61,7 +61,9 @@ def plot_trajectory_overlay(gt_positions, est_positions, ax=None, *, keyframes=N
                zorder=5, label="start")
     ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(alpha=0.3), ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    # below the axes: a path fills any corner of its own top view (the legend covered its end)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, frameon=False)
     ax.set_title(title or "trajectory (SE(3)-aligned)")
     return ax
 
