@@ -199,7 +199,9 @@ def test_tf_chain_composes_static_and_dynamic_transforms(tmp_path, storage):
     assert frames[0].gt_pose is None
     np.testing.assert_allclose(frames[1].gt_pose, map_T_odom @ odom_T_base[1.0] @ base_T_cam, atol=1e-12)
     np.testing.assert_allclose(frames[2].gt_pose, map_T_odom @ odom_T_base[2.0] @ base_T_cam, atol=1e-12)
-    inverse = list(BagDataset(path, tf_frames=("camera", "odom")))  # walks the chain the other way
+    # walks the chain the other way, and says that WORLD comes first (before: swapped frames, no word)
+    with pytest.warns(DatasetWarning, match=r"'odom' is a parent of 'camera'.*did you mean --tf-frames odom camera"):
+        inverse = list(BagDataset(path, tf_frames=("camera", "odom")))
     np.testing.assert_allclose(inverse[2].gt_pose, se3.inverse(odom_T_base[2.0] @ base_T_cam), atol=1e-12)
     static_only = BagDataset(path, tf_frames=("base_link", "camera"))
     np.testing.assert_allclose(static_only[0].gt_pose, base_T_cam, atol=1e-12)

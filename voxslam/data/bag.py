@@ -421,6 +421,11 @@ def _tf_trajectory(reader, world: str, sensor: str, display: Path) -> tuple[Traj
     if common is None:
         raise DatasetError(f"{display}: TF frames {world!r} and {sensor!r} are not connected in the TF tree "
                            f"(frames: {', '.join(known)})")
+    if common == sensor and sensor != world:   # the "sensor" is an ancestor of the "world": swapped, usually
+        warnings.warn(f"{display}: --tf-frames {world} {sensor}, but in the TF tree {sensor!r} is a parent of "
+                      f"{world!r} ({' -> '.join(reversed(up_world))}): WORLD comes first (the fixed parent frame, e.g. "
+                      f"map), then SENSOR (the camera's); did you mean --tf-frames {sensor} {world}? (Python: "
+                      f"tf_frames=({sensor!r}, {world!r}))", DatasetWarning, stacklevel=4)
     edges_sensor = up_sensor[: up_sensor.index(common)]  # children whose edge lies on the path
     edges_world = up_world[: up_world.index(common)]
     moving = [c for c in edges_sensor + edges_world if c in dynamic and c not in static]
