@@ -550,6 +550,7 @@ def test_topics_without_messages_are_not_chosen_and_an_empty_pose_topic_is_said(
     with pytest.warns(DatasetWarning, match="the pose topic /gt has no messages"):
         data = open_dataset(path)
     assert data.cloud_topic == "/cloud" and len(data) == 3 and all(f.gt_pose is None for f in data)
+    assert [line.split()[-1] for line in describe_bag(path).splitlines() if line.startswith("/gt")] == ["-"]  # not nan
     two = BagBuilder()
     for k in range(3):
         two.cloud("/a", 0.1 * k, *tiny_cloud(k))

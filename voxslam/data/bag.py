@@ -944,8 +944,8 @@ def describe_bag(path: str | Path) -> str:
     lines.append("")
     lines.append(f"{'topic':<{width}}  {'type':<{twidth}}  {'count':>7}  {'rate Hz':>8}")
     for name, (typ, n) in sorted(topics.items()):
-        rate = (n - 1) / duration if count and duration > 0 and n > 1 else math.nan
-        lines.append(f"{name:<{width}}  {typ:<{twidth}}  {n:>7d}  {rate:>8.2f}")
+        rate = f"{(n - 1) / duration:8.2f}" if count and duration > 0 and n > 1 else f"{'-':>8}"   # 0 or 1 message: no rate
+        lines.append(f"{name:<{width}}  {typ:<{twidth}}  {n:>7d}  {rate}")
     return "\n".join(lines)
 
 
