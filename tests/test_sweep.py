@@ -571,3 +571,10 @@ def test_a_sweep_over_settings_its_method_ignores_says_so(tiny_bag, tmp_path):
         warnings.simplefilter("error", ConfigWarning)
         plan(_spec(tiny_bag, tmp_path / "sw2", base="thesis", grid={"thesis.min_fitness": [0.5, 0.9]}, noise=False),
              progress=False)
+
+
+def test_a_dataset_path_with_a_tilde_is_the_home_folder(tiny_bag, tmp_path, monkeypatch):
+    """Before: '~/recordings/x' was looked up as a folder named '~' in the working directory."""
+    monkeypatch.setenv("HOME", str(tiny_bag.parent))
+    cells = spec_from_dict(_spec(tiny_bag, tmp_path / "sw", datasets=[f"~/{tiny_bag.name}"])).cells()
+    assert cells and cells[0].dataset_path == str(tiny_bag.absolute())

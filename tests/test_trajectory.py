@@ -160,3 +160,15 @@ def test_writers_refuse_what_the_readers_refuse_and_keep_the_old_file(tmp_path):
             with pytest.raises(TrajectoryError, match=words):
                 getattr(Trajectory(np.arange(4.0), poses), write)(target)
     assert target.read_text() == "0 0 0 0 0 0 0 1\n"
+
+
+def test_a_byte_order_mark_and_comments_after_the_numbers_are_read_as_evo_reads_them(tmp_path):
+    """Before: a UTF-8 BOM gave "not a number in '\\ufeff...'" and an inline '# note' "got 10 numbers"."""
+    path = tmp_path / "est.txt"
+    path.write_text("\ufeff# timestamp tx ty tz qx qy qz qw\n0.0 1 2 3 0 0 0 1  # start\n0.1 1 2 3.5 0 0 0 1\n",
+                    encoding="utf-8")
+    traj = Trajectory.read(path)
+    assert len(traj) == 2 and traj.positions[1, 2] == 3.5
+    kitti = tmp_path / "est_kitti.txt"
+    kitti.write_text("\ufeff1 0 0 0 0 1 0 0 0 0 1 0 # first\n1 0 0 1 0 1 0 0 0 0 1 0\n", encoding="utf-8")
+    assert len(Trajectory.read(kitti)) == 2

@@ -224,10 +224,10 @@ class Trajectory:
         path = Path(path)
         if not path.is_file():
             raise TrajectoryError(f"{path}: no such trajectory file")
-        with open(path, encoding="utf-8", errors="replace") as handle:
+        with open(path, encoding="utf-8-sig", errors="replace") as handle:   # -sig: a byte-order mark is no number
             for line in handle:
-                parts = line.replace(",", " ").split()
-                if parts and not line.lstrip().startswith("#"):
+                parts = line.split("#", 1)[0].replace(",", " ").split()   # "# ..." to the line's end is a comment
+                if parts:
                     if len(parts) == 12:
                         return cls.read_kitti(path)
                     if len(parts) == 8:
@@ -243,10 +243,10 @@ def _read_numeric_rows(path, expected: tuple[int, ...], fmt: str) -> list[list[f
     if not path.is_file():
         raise TrajectoryError(f"{path}: no such file")
     rows: list[list[float]] = []
-    with open(path, encoding="utf-8", errors="replace") as handle:
+    with open(path, encoding="utf-8-sig", errors="replace") as handle:
         for lineno, line in enumerate(handle, start=1):
-            text = line.strip()
-            if not text or text.startswith("#"):
+            text = line.split("#", 1)[0].strip()   # a comment line, or a comment after the numbers (as evo reads)
+            if not text:
                 continue
             parts = text.replace(",", " ").split()
             if len(parts) not in expected:

@@ -334,7 +334,7 @@ class SweepSpec:
                        else default_sequence_path())   # a dry run does not generate 320 MB to count cells
                 out[label] = (str(Path(bag).absolute()), "sim_default")
                 continue
-            path = Path(entry).absolute()
+            path = Path(entry).expanduser().absolute()   # ~/recordings/x.bag as a shell would read it
             if not path.exists():
                 raise DatasetError(f"{self.source}: {_dataset_key(label, entry, i)} = {entry!r}: no such file or folder "
                                    f"({path}); paths are relative to the working directory")

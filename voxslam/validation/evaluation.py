@@ -306,9 +306,9 @@ def _frames_without_fix(run_dir: Path) -> int:
 
 
 def _is_kitti(path: Path) -> bool:
-    with open(path, encoding="utf-8", errors="replace") as handle:
+    with open(path, encoding="utf-8-sig", errors="replace") as handle:
         for line in handle:
-            parts = line.replace(",", " ").split()   # as Trajectory.read splits
-            if parts and not line.lstrip().startswith("#"):
+            parts = line.split("#", 1)[0].replace(",", " ").split()   # as Trajectory.read splits
+            if parts:
                 return len(parts) == 12
     return False
