@@ -675,9 +675,9 @@ def _check_registered(name: str, steps: list[StepResult]) -> None:
     rejected = [s for s in later if s.branch in (Branch.FALLBACK, Branch.RESET)]
     if len(later) < 2 or len(rejected) <= MAX_SKIPPED_FRACTION * len(later):
         return
-    test_of = {id(s): " ".join(s.rejection.split()[:2]) for s in rejected}   # "low fitness", "implausible jump"
-    test, count = Counter(test_of.values()).most_common(1)[0]
-    example = next(s for s in rejected if test_of[id(s)] == test)
+    tests = [" ".join(s.rejection.split()[:2]) for s in rejected]   # "low fitness", "implausible jump"
+    test, count = Counter(tests).most_common(1)[0]
+    example = rejected[tests.index(test)]
     what = (f"{len(rejected)} of the {len(later)} frames after the first had their registration rejected "
             f"({count} by '{test}', e.g. frame {example.index}: {example.rejection})")
     if len(rejected) == len(later):

@@ -561,9 +561,11 @@ class BagDataset(Dataset):
             return requested
         if not clouds:
             raise DatasetError(f"{self.path}: no {CLOUD_TYPE} topic in the bag; topics: {_list_topics(topics)}")
+        if len(clouds) == 1:
+            return clouds[0]
         full = [t for t in clouds if topics[t][1] > 0]   # a topic without messages holds no frames
-        if len(clouds) == 1 or len(full) == 1:
-            return clouds[0] if len(clouds) == 1 else full[0]
+        if len(full) == 1:
+            return full[0]
         best = max(clouds, key=lambda t: topics[t][1])
         raise DatasetError(f"{self.path}: several PointCloud2 topics ({_counted_topics(clouds, topics)}); choose one "
                            f"with --cloud-topic TOPIC (Python: cloud_topic={best!r})")
@@ -587,13 +589,15 @@ class BagDataset(Dataset):
                                    "none (Python: pose_topic=False)")
             return requested
         candidates = sorted(t for t, (typ, _) in topics.items() if typ in POSE_TYPES)
-        full = [t for t in candidates if topics[t][1] > 0]
-        if len(candidates) > 1 and len(full) != 1:
-            best = max(candidates, key=lambda t: topics[t][1])
-            raise DatasetError(f"{self.path}: several pose topics ({_counted_topics(candidates, topics)}); choose one "
-                               f"with --pose-topic TOPIC, or --pose-topic none for no ground truth (Python: "
-                               f"pose_topic={best!r} or pose_topic=False)")
-        return full[0] if len(candidates) > 1 else (candidates[0] if candidates else None)
+        if len(candidates) <= 1:
+            return candidates[0] if candidates else None
+        full = [t for t in candidates if topics[t][1] > 0]   # a topic without messages holds no poses
+        if len(full) == 1:
+            return full[0]
+        best = max(candidates, key=lambda t: topics[t][1])
+        raise DatasetError(f"{self.path}: several pose topics ({_counted_topics(candidates, topics)}); choose one "
+                           f"with --pose-topic TOPIC, or --pose-topic none for no ground truth (Python: "
+                           f"pose_topic={best!r} or pose_topic=False)")
 
     # ------------------------------------------------------------ poses
     def _load_poses(self) -> None:
@@ -944,7 +948,7 @@ def describe_bag(path: str | Path) -> str:
     lines.append("")
     lines.append(f"{'topic':<{width}}  {'type':<{twidth}}  {'count':>7}  {'rate Hz':>8}")
     for name, (typ, n) in sorted(topics.items()):
-        rate = f"{(n - 1) / duration:8.2f}" if count and duration > 0 and n > 1 else f"{'-':>8}"   # 0 or 1 message: no rate
+        rate = f"{(n - 1) / duration:8.2f}" if count and duration > 0 and n > 1 else f"{'-':>8}"   # 0/1 message
         lines.append(f"{name:<{width}}  {typ:<{twidth}}  {n:>7d}  {rate}")
     return "\n".join(lines)
 

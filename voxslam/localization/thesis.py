@@ -259,8 +259,7 @@ class ThesisLocalizer:
         if len(cloud) < self.min_points:
             counts = cloud.counts
             culprit = ""
-            filtered = counts.get("inliers", self.min_points) < self.min_points
-            if filtered and counts.get("downsampled", 0) >= self.min_points:
+            if counts["inliers"] < self.min_points <= counts["downsampled"]:   # the outlier filter emptied it
                 t = cfg.thesis
                 culprit = (f"; the outlier filter left {counts['inliers']} of {counts['downsampled']} "
                            f"(thesis.outlier_nb_neighbors {t.outlier_nb_neighbors}, thesis.outlier_std_ratio "

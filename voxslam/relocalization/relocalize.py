@@ -226,8 +226,8 @@ def _rejection(best: Hypothesis, rivals: list[Hypothesis], min_fitness: float, m
     if not best.conditioning >= FIX_MIN_CONDITIONING:
         reasons.append(f"conditioning {beside(best.conditioning, FIX_MIN_CONDITIONING, 3)} < {FIX_MIN_CONDITIONING}")
     if not best.violation <= max_violation:
-        reasons.append(f"free space violated: {beside(best.violation, max_violation)} of the visible map in front of the frame "
-                       f"(> {max_violation})")
+        reasons.append(f"free space violated: {beside(best.violation, max_violation)} of the visible map in front of "
+                       f"the frame (> {max_violation})")
     for h in rivals:
         if h is best or h.fitness < AMBIGUITY_RATIO * best.fitness:
             continue

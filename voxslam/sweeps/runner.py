@@ -156,7 +156,12 @@ def _warn_unused_settings(spec: SweepSpec, cells: list[Cell]) -> None:
     them, :func:`~voxslam.core.config.unused_settings`): a grid over ``thesis.*`` keys under the
     default method would give identical rows."""
     seen: set[str] = set()
+    checked: set[tuple[str, bool]] = set()
     for cell in cells:
+        key = (json.dumps(cell.config, sort_keys=True), cell.noise)   # datasets and seeds share a config
+        if key in checked:
+            continue
+        checked.add(key)
         config = cell.resolved_config()
         for line in [*unused_settings(config, noise=cell.noise), *doubtful_settings(config)]:
             if line not in seen:

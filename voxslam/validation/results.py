@@ -118,7 +118,10 @@ def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
 def _is_our_link(link: Path) -> bool:
     """Whether ``link`` is the ``latest`` symlink voxslam writes: a symlink to a bare folder name
     beside it (:func:`update_latest_link`); a link elsewhere is the user's."""
-    return link.is_symlink() and "/" not in os.readlink(link) and os.readlink(link) not in ("", ".", "..")
+    if not link.is_symlink():
+        return False
+    target = os.readlink(link)
+    return "/" not in target and target not in ("", ".", "..")
 
 
 def _target(link: Path) -> str:

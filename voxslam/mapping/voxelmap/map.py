@@ -47,7 +47,8 @@ from . import _kernels as K
 from .io import load_map, save_map
 from .storage import BlockStorage, bytes_for_capacity
 
-__all__ = ["VoxelMap", "default_memory_limit", "InsertStats", "ScanCells", "ScanScratch", "MapCounts", "MapCells", "MapSlice", "logit", "slice_from_cells"]
+__all__ = ["VoxelMap", "default_memory_limit", "InsertStats", "ScanCells", "ScanScratch", "MapCounts", "MapCells",
+           "MapSlice", "logit", "slice_from_cells"]
 
 _AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
 
@@ -537,12 +538,12 @@ class VoxelMap:
         capacity = store.grown_capacity(n_blocks)
         if capacity == store.capacity:
             return
-        self._check_memory(store.memory_bytes() + bytes_for_capacity(capacity), f"{capacity:,} blocks of 8^3 cells")
+        grown, what = bytes_for_capacity(capacity), f"{capacity:,} blocks of 8^3 cells"
+        self._check_memory(store.memory_bytes() + grown, what)
         try:
             store.reserve(n_blocks)
         except MemoryError:
-            raise self._memory_error(bytes_for_capacity(capacity), f"{capacity:,} blocks of 8^3 cells",
-                                     "the system refused the allocation") from None
+            raise self._memory_error(grown, what, "the system refused the allocation") from None
 
     def _check_memory(self, needed: int, what: str) -> None:
         if self.max_memory_bytes is not None and needed > self.max_memory_bytes:

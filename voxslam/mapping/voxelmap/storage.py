@@ -11,22 +11,30 @@ import numpy as np
 
 from . import _kernels as K
 
-__all__ = ["BlockStorage", "bytes_for_capacity"]
+__all__ = ["BlockStorage", "bytes_for_capacity", "table_slots", "BLOCK_BYTES", "SLOT_BYTES"]
 
 _MIN_BLOCKS = 64
 #: at most this many entries in the per-scan dense block cache (int32, 8 MB)
 _DENSE_MAX = 1 << 21
 
 
-def bytes_for_capacity(capacity: int) -> int:
-    """Bytes :class:`BlockStorage` allocates for ``capacity`` blocks: per block 512 float32
-    log-odds, 512 flag bytes, a key and a stamp (int64), and the hash table (a power of two
-    of at least ``2 * capacity`` slots, an int64 key and an int32 value each)."""
+#: bytes of one block's arrays: 512 float32 log-odds, 512 flag bytes, an int64 key and stamp
+BLOCK_BYTES = K.LEAF_CELLS * (np.dtype(np.float32).itemsize + np.dtype(np.uint8).itemsize) + 8 + 8
+SLOT_BYTES = 8 + 4   #: bytes of one hash-table slot: an int64 key and an int32 value
+
+
+def table_slots(capacity: int) -> int:
+    """Slots of the hash table for ``capacity`` blocks: the power of two >= ``2 * capacity``."""
     size = 1
     while size < 2 * capacity:
         size *= 2
-    per_block = K.LEAF_CELLS * (np.dtype(np.float32).itemsize + np.dtype(np.uint8).itemsize) + 8 + 8
-    return int(capacity * per_block + size * (8 + 4))
+    return size
+
+
+def bytes_for_capacity(capacity: int) -> int:
+    """Bytes :class:`BlockStorage` allocates for ``capacity`` blocks (:data:`BLOCK_BYTES` each)
+    and their hash table (:func:`table_slots`, :data:`SLOT_BYTES` each)."""
+    return int(capacity * BLOCK_BYTES + table_slots(capacity) * SLOT_BYTES)
 
 
 class BlockStorage:
@@ -48,9 +56,7 @@ class BlockStorage:
         self._new_table(capacity)
 
     def _new_table(self, capacity: int) -> None:
-        size = 1
-        while size < 2 * capacity:
-            size *= 2
+        size = table_slots(capacity)
         self.tkeys = np.full(size, K.EMPTY, dtype=np.int64)
         self.tvals = np.zeros(size, dtype=np.int32)
         self.shift = 64 - int(size).bit_length() + 1
@@ -115,8 +121,7 @@ class BlockStorage:
         or with ``used`` only what the blocks in use need (cells, keys, stamps and a hash
         table at load 1/2)."""
         if used:
-            per_block = K.LEAF_CELLS * (self.values.itemsize + self.flags.itemsize) + 8 + 8
-            return int(self.n_blocks * (per_block + 2 * (8 + 4)))
+            return int(self.n_blocks * (BLOCK_BYTES + 2 * SLOT_BYTES))
         return int(sum(a.nbytes for a in (self.bkeys, self.values, self.flags, self.stamp,
                                           self.tkeys, self.tvals, self.nb, self._dense)))
 
