@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno as errno_codes
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -189,6 +190,11 @@ def test_evaluate_t_offset_and_association_flags(tmp_path, capsys):
     assert "a KITTI file has no timestamps" in capsys.readouterr().err
     assert main(["evaluate", str(kitti), est, "--association", "index"]) == 0   # the same frames in order
     capsys.readouterr()
+    short_kitti = tmp_path / "short_kitti.txt"   # before: told to pair by stamp, which KITTI refuses
+    Trajectory.read_tum(short).write_kitti(short_kitti)
+    assert main(["evaluate", str(kitti), str(short_kitti)]) == 2
+    err = capsys.readouterr().err
+    assert "has 20 poses and the reference" in err and "pairs only by line" in err and "--association" not in err
     assert main(["evaluate", str(kitti), str(kitti), "--t-offset", "2"]) == 2
     assert "it would change nothing" in capsys.readouterr().err
     commas = tmp_path / "est_kitti_commas.txt"   # read as KITTI (commas are separators) and now labelled so
@@ -302,3 +308,21 @@ def test_a_full_disk_is_one_line_and_status_1_not_a_traceback(tmp_path, monkeypa
     monkeypatch.setattr(cli, "describe", bug)   # not a write error of the user's: a traceback for the report
     with pytest.raises(FileNotFoundError):
         main(["info", str(tmp_path)])
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")
+def test_a_named_pipe_is_named_as_one_and_never_waited_on(tmp_path, capsys):
+    """Before: a FIFO given as data read 'folder is neither a ROS2 bag ...', as a config 'config
+    file not found', as a trajectory 'no such trajectory file', and as ``--map`` it blocked
+    forever waiting for a writer."""
+    pipe = tmp_path / "pipe"
+    os.mkfifo(pipe)
+    mini = _mini_sevenscenes(tmp_path / "mini", n=3)
+    for argv, what in ((["run", str(pipe)], "not a recording"),
+                       (["run", str(mini), "--config", str(pipe)], "not a config file"),
+                       (["run", str(mini), "--map", str(pipe)], "not a map package"),
+                       (["evaluate", str(pipe), str(pipe)], "not a trajectory file"),
+                       (["info", str(pipe)], "not a recording")):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert f"{pipe}: is a named pipe (FIFO), {what}" in err, (argv, err)

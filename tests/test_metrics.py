@@ -260,6 +260,18 @@ def test_rpe_rejects_bad_deltas():
         metrics.rpe(ref, ref, delta=1, unit="seconds")
 
 
+def test_rpe_without_pairs_names_the_path_its_pairs_are_chosen_on():
+    """The pairs walk the estimate's path (evo's default): the message gives that path's length,
+    not the reference's (a report printing the reference's 8.015 m beside '8.632 m of path')."""
+    ref = straight_line(5)                      # 4 m
+    est = ref.copy()
+    est[:, :3, 3] *= 1.5                        # 6 m
+    with pytest.raises(MetricsError, match="6.000 m of the estimated path"):
+        metrics.rpe(est, ref, delta=50.0, unit="m", align="none")
+    with pytest.raises(MetricsError, match="4.000 m of the reference path"):
+        metrics.rpe(est, ref, delta=50.0, unit="m", align="none", pairs_from="ref")
+
+
 # ------------------------------------------------------------------ KITTI drift
 def test_drift_of_a_scale_error_on_a_straight_line():
     ref = straight_line(101)  # 100 m, 1 m per frame

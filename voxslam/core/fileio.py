@@ -7,6 +7,7 @@ import hashlib
 import math
 import os
 import re
+import stat
 import tempfile
 import zipfile
 import zlib
@@ -18,7 +19,7 @@ import yaml
 from .errors import ConfigError, MapError
 
 __all__ = ["read_npz", "atomic_write", "atomic_write_text", "current_umask", "dump_yaml", "jsonable", "read_yaml",
-           "source_digest", "file_listing", "write_ply"]
+           "source_digest", "file_listing", "write_ply", "special_file_kind"]
 
 
 @contextlib.contextmanager
@@ -154,6 +155,21 @@ class _Dumper(yaml.SafeDumper):
 _Dumper.yaml_implicit_resolvers = _Loader.yaml_implicit_resolvers
 
 
+_SPECIAL_FILES = ((stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISSOCK, "a socket"),
+                  (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
+
+
+def special_file_kind(path: str | os.PathLike) -> str | None:
+    """What ``path`` is when it exists but is neither a regular file nor a folder (``"a named
+    pipe (FIFO)"``, ``"a socket"``, a device), else ``None``: such a path reads as "no such
+    file" to ``is_file()`` / ``is_dir()``, and the error should say what it is instead."""
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return None
+    return next((name for test, name in _SPECIAL_FILES if test(mode)), None)
+
+
 def dump_yaml(data) -> str:
     """``data`` as YAML text (keys in their order) that :func:`read_yaml` reads back unchanged."""
     return yaml.dump(data, Dumper=_Dumper, sort_keys=False)
@@ -165,6 +181,8 @@ def read_yaml(path: str | os.PathLike, what: str = "config file"):
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"{path}: is a folder, not a {what}")
+    if special_file_kind(path):
+        raise ConfigError(f"{path}: is {special_file_kind(path)}, not a {what}; write the {what} to a regular file")
     if not path.is_file():
         raise ConfigError(f"{path}: {what} not found")
     try:
@@ -223,6 +241,8 @@ def read_npz(path: Path, what: str, expected: str) -> dict[str, np.ndarray]:
     pickles. Raises :class:`~voxslam.core.errors.MapError` naming the file as ``what`` (e.g.
     "voxslam map file") for an unreadable, truncated or non-``.npz`` file (``expected`` says
     what it should have been)."""
+    if special_file_kind(path):   # opening a pipe would wait for a writer
+        raise MapError(f"{path}: is {special_file_kind(path)}, not a {what}; expected {expected} saved as a file")
     try:
         with open(path, "rb") as head:
             magic = head.read(4)

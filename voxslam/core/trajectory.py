@@ -18,7 +18,7 @@ import numpy as np
 
 from . import se3
 from .errors import TrajectoryError, VoxslamWarning
-from .fileio import atomic_write_text
+from .fileio import atomic_write_text, special_file_kind
 
 
 class TrajectoryOrderWarning(VoxslamWarning):
@@ -222,6 +222,9 @@ class Trajectory:
     def read(cls, path: str | Path) -> "Trajectory":
         """Read TUM or KITTI, decided by the number of columns of the first data line."""
         path = Path(path)
+        if special_file_kind(path):
+            raise TrajectoryError(f"{path}: is {special_file_kind(path)}, not a trajectory file; save the poses "
+                                  "as a TUM or KITTI text file")
         if not path.is_file():
             raise TrajectoryError(f"{path}: no such trajectory file")
         with open(path, encoding="utf-8-sig", errors="replace") as handle:   # -sig: a byte-order mark is no number

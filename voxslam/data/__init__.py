@@ -11,6 +11,7 @@ import os
 from pathlib import Path
 
 from ..core.errors import DatasetError
+from ..core.fileio import special_file_kind
 from .bag import BagDataset, describe_bag
 from .base import Dataset
 from .rgbd import SevenScenesDataset, TumRgbdDataset
@@ -31,6 +32,9 @@ def detect_kind(path: str | Path) -> str:
     if not path.exists():
         raise DatasetError(f"{path}: no such file or folder (expected a .bag file, a ROS2 bag "
                            "folder/.db3/.mcap, or an RGB-D folder in 7-Scenes or TUM layout)")
+    if special_file_kind(path):
+        raise DatasetError(f"{path}: is {special_file_kind(path)}, not a recording; give a .bag file, a ROS2 bag "
+                           "folder/.db3/.mcap, or an RGB-D folder (a bag read from a pipe: save it to a file first)")
     if path.is_file():
         if path.suffix == ".bag":
             return "ros1"

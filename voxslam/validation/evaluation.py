@@ -241,6 +241,12 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
             f"({len(est)} and {len(ref)} poses): a KITTI file has no timestamps (its 'stamps' are line numbers), so "
             "they can be paired by line only, when both hold the same frames in order (--association index). "
             "Otherwise write the KITTI poses as TUM with their times (KITTI's times.txt) and evaluate TUM files")
+    if association == "index" and len(est) != len(ref):
+        hint = ("a KITTI file has no timestamps, so it pairs only by line: give both files the same frames in "
+                "order, or write the poses as TUM with their times (KITTI's times.txt) and pair by stamp"
+                if kitti else "pair them by stamp with --association stamps (Python: association='stamps')")
+        raise TrajectoryError(f"pairing by line pairs pose i with pose i, but the estimate {est_path} has "
+                              f"{len(est)} poses and the reference {reference} {len(ref)}: {hint}")
     if association == "index" and offset != 0.0:
         raise TrajectoryError(f"--t-offset {offset:g} s shifts timestamps, but these poses are paired by line "
                               f"({'a KITTI file' if kitti else '--association index'}): it would change nothing; "

@@ -287,7 +287,8 @@ def rpe(
         path = accumulated_distances((est if pairs_from == "est" else ref)[:, :3, 3])[-1]
         raise MetricsError(
             f"RPE with delta={delta} {_unit(unit)} found no pose pairs in {len(est)} poses "
-            f"({path:.3f} m of path); use a smaller delta"
+            f"({path:.3f} m of the {'estimated' if pairs_from == 'est' else 'reference'} path, on which the "
+            f"pairs are chosen, as evo does); use a smaller delta"
         )
     i, j = pairs[:, 0], pairs[:, 1]
     ref_rel = se3.inverse(ref[i]) @ ref[j]
