@@ -285,6 +285,18 @@ def test_unused_settings_name_the_keys_that_do_nothing_in_the_run():
     (line,) = unused_settings(Config().with_overrides({"loop_closure.node_distance": 0.5}), noise=False, in_map=True)
     assert "loop_closure.node_distance" in line and "saved map" in line
     assert unused_settings(Config().with_overrides({"loop_closure.node_distance": 0.5}), noise=False) == []
+    # before: keys under an odometry switch that is off were not said unused (identical runs, no word)
+    off = Config().with_overrides({"odometry.depth_weighting": False, "odometry.map_variance": False,
+                                   "odometry.anisotropic_variance": False, "odometry.local_map": False,
+                                   "odometry.local_map_keyframes": 15, "odometry.failure_checks": False,
+                                   "odometry.max_correction": 0.2})
+    assert unused_settings(off, noise=False) == [
+        "odometry.map_variance, odometry.anisotropic_variance set but unused: they act only with "
+        "odometry.depth_weighting: true, and it is false",
+        "odometry.local_map_keyframes set but unused: it acts only with odometry.local_map: true, and it is false",
+        "odometry.max_correction set but unused: it acts only with odometry.failure_checks: true, and it is false"]
+    assert unused_settings(Config().with_overrides({"odometry.local_map_keyframes": 15}), noise=False) == []
+    assert unused_settings(Config().with_overrides({"odometry.depth_weighting": False}), noise=False) == []
 
 
 def test_a_navigation_band_reaching_into_the_floor_is_doubted():
@@ -296,3 +308,16 @@ def test_a_navigation_band_reaching_into_the_floor_is_doubted():
     assert doubtful_settings(low) == ["nav_grid.min_height 0.05 m is below two voxels (2 x map.voxel_size = 0.1 m): "
                                       "the floor's own voxels will be obstacles in the navigation grid"]
     assert doubtful_settings(low.with_overrides({"map.voxel_size": 0.02})) == []
+    # before: every frame a keyframe and a gap of one counted the previous keyframe as a loop without a word
+    near = Config().with_overrides({"loop_closure.min_node_gap": 1, "loop_closure.node_distance": 1e-6})
+    assert doubtful_settings(near) == ["loop_closure.min_node_gap 1 x node_distance 1e-06 m = 1e-06 m of path, less "
+                                       "than search_radius 0.75 m: keyframes just behind the camera will count as "
+                                       "loops; use min_node_gap >= 750000 or node_distance >= 0.75 m"]
+    assert doubtful_settings(near.with_overrides({"loop_closure.enabled": False})) == []
+    assert doubtful_settings(Config().with_overrides({"loop_closure.min_node_gap": 4})) == []   # 0.8 m of path
+    (line,) = doubtful_settings(Config().with_overrides({"odometry.coarse_to_fine": False}))
+    assert line.startswith("odometry.anisotropic_variance is on without odometry.coarse_to_fine")
+    assert doubtful_settings(Config().with_overrides({"odometry.coarse_to_fine": False,
+                                                      "odometry.anisotropic_variance": False})) == []
+    assert doubtful_settings(Config().with_overrides({"odometry.coarse_to_fine": False,
+                                                      "localization.method": "thesis"})) == []

@@ -265,6 +265,12 @@ def test_local_pool_table_resume_and_no_lost_rows(tiny_bag, tmp_path):
     shrunk = sweep({**spec, "grid": {"noise.std": [0.02]}}, cell_fn=probe_cell, workers=0, progress=False)
     assert shrunk.ran == 0 and len(shrunk.table) == 6 and len(shrunk.spec_table) == 2
     assert list(shrunk.table.cell_id[:2]) == [c.cell_id for c in plan({**spec, "grid": {"noise.std": [0.02]}}, cell_fn=probe_cell)[1]]
+    # the table holds rows of three specs: each one's copy stays (before: the last spec overwrote spec.yaml)
+    copies = sorted((tmp_path / "sw").glob("spec*.yaml"))
+    assert len(copies) == 3 and "0.02" in (tmp_path / "sw" / "spec.yaml").read_text()
+    assert sum("- 2" in c.read_text() for c in copies) == 1   # the grown spec's seeds 0, 1, 2
+    sweep({**spec, "grid": {"noise.std": [0.02]}}, cell_fn=probe_cell, workers=0, progress=False)
+    assert len(list((tmp_path / "sw").glob("spec*.yaml"))) == 3   # the same spec again: no new copy
 
     # the same cells in this process give the same table (ignoring timings)
     serial = sweep({**spec, "out": str(tmp_path / "serial")}, cell_fn=probe_cell, workers=0, progress=False).table
@@ -529,13 +535,15 @@ def test_a_dataset_entry_takes_reader_options(tiny_bag, tmp_path):
                            ({"path": str(two), "stride": 0}, "integer >= 1"), ({"path": str(two), "stride": "2"}, "integer"),
                            ({"path": str(two), "pairing": "nearest"}, "latest, interpolate"),
                            ({"path": str(two), "intrinsics": [525, 525, 320]}, r"\[fx, fy, cx, cy\]"),
-                           ({"path": str(two), "intrinsics": "525,x,1,2"}, "four numbers")):
+                           ({"path": str(two), "intrinsics": "525,x,1,2"}, "four numbers"),
+                           ({"path": str(two), "intrinsics": "bogus"}, "camera name .fr1, fr2, fr3, kinect, ros.")):
         with pytest.raises(ConfigError, match=message):
             spec_from_dict({**base, "datasets": {"x": entry}})
     for written in ("525,525,319.5,239.5", [525, 525, 319.5, 239.5]):   # as --intrinsics takes it, or a list
         entry = spec_from_dict({**base, "datasets": {"x": {"path": str(two), "intrinsics": written}}})
         assert entry.dataset_options == {"x": {"intrinsics": (525.0, 525.0, 319.5, 239.5)}}
     assert spec_from_dict({**base, "datasets": {"x": {"path": str(two), "pose_topic": False}}}).dataset_options
+    assert spec_from_dict({**base, "datasets": {"x": {"path": str(two), "intrinsics": "Kinect"}}}).dataset_options
     with pytest.raises(ConfigError, match="same reader options"):
         spec_from_dict({**base, "datasets": {k: {"path": str(two), "cloud_topic": "/cloud_a"} for k in "xy"}})
 

@@ -383,18 +383,47 @@ def unused_settings(config: Config, noise: bool, in_map: bool = False) -> list[s
               (in_map or not config.loop_closure.enabled, changed("loop_closure", ("enabled",)),
                "a run in a saved map (--map) closes no loops" if in_map else
                "loop_closure.enabled is false (or --no-loops)")]
+    if method == "local_map":   # keys of the odometry that only act under one of its switches
+        odometry = given["odometry"]
+        for switch, keys in _SWITCHED_KEYS:
+            set_keys = [f"odometry.{k}" for k in keys if odometry[k] != default["odometry"][k]]
+            checks.append((not odometry[switch], set_keys, f"{'they act' if len(set_keys) > 1 else 'it acts'} only "
+                                                           f"with odometry.{switch}: true, and it is false"))
     return [f"{', '.join(keys)} set but unused: {why}" for active, keys, why in checks if active and keys]
+
+
+#: odometry switches and the keys that do nothing while the switch is off
+_SWITCHED_KEYS = (("depth_weighting", ("map_variance", "anisotropic_variance")),
+                  ("local_map", ("local_map_keyframes",)),
+                  ("failure_checks", ("min_fitness", "max_correction", "max_correction_deg")))
 
 
 def doubtful_settings(config: Config) -> list[str]:
     """One line per value that is allowed but defeats its purpose in a run of ``config``:
     ``nav_grid.min_height`` below two map voxels makes the floor's own voxels (its staircase and
-    the depth noise on it) obstacles in the navigation grid."""
+    the depth noise on it) obstacles in the navigation grid; loop closure whose nearest candidate
+    (``min_node_gap`` keyframes of at least ``node_distance`` back) may lie less path behind than
+    ``search_radius`` counts the keyframes just behind the camera, which odometry already ties,
+    as loops; ``odometry.anisotropic_variance`` without ``coarse_to_fine`` (its weights narrow the
+    fine stage's basin, which the coarse stage would have widened)."""
     lines = []
     floor = 2.0 * config.map.voxel_size
     if config.nav_grid.min_height < floor:
         lines.append(f"nav_grid.min_height {config.nav_grid.min_height:g} m is below two voxels (2 x map.voxel_size "
                      f"= {floor:g} m): the floor's own voxels will be obstacles in the navigation grid")
+    odometry = config.odometry
+    if (config.localization.method == "local_map" and odometry.depth_weighting and odometry.anisotropic_variance
+            and not odometry.coarse_to_fine):
+        lines.append("odometry.anisotropic_variance is on without odometry.coarse_to_fine: the fine stage alone has a "
+                     "narrower basin with these weights; turn coarse_to_fine on, or anisotropic_variance off as well")
+    loops = config.loop_closure
+    behind = loops.min_node_gap * loops.node_distance
+    if loops.enabled and behind < loops.search_radius:
+        lines.append(f"loop_closure.min_node_gap {loops.min_node_gap} x node_distance {loops.node_distance:g} m = "
+                     f"{behind:g} m of path, less than search_radius {loops.search_radius:g} m: keyframes just behind "
+                     f"the camera will count as loops; use min_node_gap >= "
+                     f"{math.ceil(loops.search_radius / loops.node_distance)} or node_distance >= "
+                     f"{loops.search_radius / loops.min_node_gap:g} m")
     return lines
 
 

@@ -95,6 +95,7 @@ __all__ = [
     "DEFAULT_MAX_DEPTH",
     "TUM_INTRINSICS",
     "ROS_DEFAULT_INTRINSICS",
+    "INTRINSICS_NAMES",
 ]
 
 #: Default near limit of the depth range (m).
@@ -113,6 +114,7 @@ TUM_INTRINSICS = {
 }
 
 _NAMED_INTRINSICS = {**TUM_INTRINSICS, "ros": ROS_DEFAULT_INTRINSICS, "kinect": KINECT_V1}
+INTRINSICS_NAMES = tuple(sorted(_NAMED_INTRINSICS))   #: the camera names ``intrinsics=`` takes (any case)
 
 #: TUM ground truth is interpolated between two samples at most this many of the stream's
 #: periods apart (or max_time_diff): a 30 Hz stream pairs, a gap in the motion capture leaves
@@ -383,7 +385,7 @@ def resolve_intrinsics(value, width: int, height: int, source: str,
         key = value.lower()
         if key not in _NAMED_INTRINSICS:
             raise DatasetError(f"{source}: unknown intrinsics name {value!r}; use one of "
-                               f"{', '.join(sorted(_NAMED_INTRINSICS))} or fx,fy,cx,cy (CLI: --intrinsics kinect or "
+                               f"{', '.join(INTRINSICS_NAMES)} or fx,fy,cx,cy (CLI: --intrinsics kinect or "
                                "--intrinsics 585,585,320,240; Python: intrinsics='kinect', (fx, fy, cx, cy) or a "
                                "3x3 matrix)")
         value = _NAMED_INTRINSICS[key]
@@ -403,7 +405,7 @@ def resolve_intrinsics(value, width: int, height: int, source: str,
         return _checked(PinholeIntrinsics.from_matrix(arr, width, height), source, origin)
     if arr.shape == (4,):
         return _checked(PinholeIntrinsics(width, height, *map(float, arr)), source, origin)
-    raise DatasetError(f"{source}: intrinsics must be a name ({', '.join(sorted(_NAMED_INTRINSICS))}), four "
+    raise DatasetError(f"{source}: intrinsics must be a name ({', '.join(INTRINSICS_NAMES)}), four "
                        "numbers fx, fy, cx, cy, a 3x3 matrix or PinholeIntrinsics (CLI: --intrinsics NAME or "
                        f"--intrinsics fx,fy,cx,cy), got {value!r}")
 

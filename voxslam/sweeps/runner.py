@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import json
 import os
 import subprocess
@@ -257,7 +258,7 @@ def _sweep_locked(spec: SweepSpec, started: float, *, workers, client, scheduler
     fn_name = cell_function_name(cell_fn)
     cell_fn = cell_fn or run_cell
     out_dir = spec.out_dir
-    atomic_write_text(out_dir / "spec.yaml", _spec_yaml(spec))
+    _write_spec_copy(out_dir, spec)
     order = [c.cell_id for c in cells]
     in_order = set(order)
     param_keys = spec.swept_keys
@@ -331,6 +332,27 @@ def _bar(total: int, enabled: bool, name: str):
         return None
 
     return tqdm(total=total, desc=f"sweep {name}", unit="cell")
+
+
+SPEC_COPY = "spec.yaml"   #: the spec as last run, in the sweep's ``out`` folder
+
+
+def _write_spec_copy(out_dir: Path, spec: SweepSpec) -> Path:
+    """Write :data:`SPEC_COPY` in ``out_dir``; a different spec's copy already there (another
+    spec sharing ``out``, or this one edited: its rows stay in the table) is kept first as
+    ``spec-<its 8-hex digest>.yaml``, so every spec the table holds rows of stays on disk."""
+    path, text = out_dir / SPEC_COPY, _spec_yaml(spec)
+    try:
+        old = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        old = None
+    body = lambda t: t.split("\n", 1)[-1]   # noqa: E731 (the header names where the spec was read from)
+    if old is not None and body(old) != body(text):
+        keep = out_dir / f"spec-{hashlib.sha256(body(old).encode()).hexdigest()[:8]}.yaml"
+        if not keep.exists():
+            atomic_write_text(keep, old)
+    atomic_write_text(path, text)
+    return path
 
 
 def _spec_yaml(spec: SweepSpec) -> str:

@@ -54,7 +54,7 @@ from ..core.fileio import file_listing, read_yaml, source_digest
 from ..data import READER_OPTIONS
 from ..data.bag import PAIRING_MODES
 from ..data.checks import ON_EMPTY
-from ..data.rgbd import parse_intrinsics_text
+from ..data.rgbd import INTRINSICS_NAMES, parse_intrinsics_text
 from ..data.simulator import default_sequence_path, simulate_default
 from ..data.simulator.generate import is_current
 
@@ -465,8 +465,9 @@ def _reader_option(source: str, key: str, name: str, value):
             if not (len(value) == 4 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
                 _fail(source, key, f"must be a camera name (kinect, ros, fr1, fr2, fr3) or [fx, fy, cx, cy], got {value!r}")
             value = tuple(float(v) for v in value)
-        elif not text:
-            _fail(source, key, f"must be a camera name (kinect, ros, fr1, fr2, fr3) or [fx, fy, cx, cy], got {value!r}")
+        elif not text or value.lower() not in INTRINSICS_NAMES:   # before: caught only when the cell ran
+            _fail(source, key, f"must be a camera name ({', '.join(INTRINSICS_NAMES)}) or [fx, fy, cx, cy], "
+                  f"got {value!r}")
     elif name == "pose_topic":
         if not (text or value is False):
             _fail(source, key, f"must be a topic name, or false / 'none' for no ground truth, got {value!r}")
