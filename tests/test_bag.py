@@ -14,7 +14,7 @@ import pytest
 from _bag_helpers import BagBuilder, pose_at, tiny_cloud
 from voxslam.core import se3
 from voxslam.data import describe, open_dataset
-from voxslam.data.bag import BagDataset, describe_bag, pair_poses, write_sequence_bag
+from voxslam.data.bag import BagDataset, describe_bag, pair_poses, pairing_cost, write_sequence_bag
 from voxslam.core.errors import DatasetError, DatasetWarning, EmptyFramesWarning, VoxslamWarning
 
 STORAGES = ("mcap", "sqlite3", "ros1")
@@ -140,6 +140,26 @@ def test_pair_poses_latest_and_interpolate_by_hand():
     np.testing.assert_allclose(off[1:3], [0.0, 0.5])
     with pytest.raises(DatasetError, match="pairing must be one of"):
         pair_poses(clouds, pose_stamps, poses, "nearest")
+
+
+def test_pairing_cost_of_a_pose_stream_on_its_own_clock():
+    """Clouds at 30 Hz along a straight line at 1 m/s, poses at 100 Hz half a period off: the
+    latest pose is up to one pose period old, so up to 1 cm behind; interpolation is exact on a line."""
+    from voxslam.core.trajectory import Trajectory
+    stamps = np.arange(90) / 30.0
+    poses = np.stack([se3.make_pose(np.eye(3), [t, 0.0, 0.0]) for t in stamps])
+    truth = Trajectory(stamps, poses)
+    latest = pairing_cost(truth, 100.0, "latest")
+    assert latest["paired"] == 89   # the first cloud comes before the first pose sample
+    assert 0.005 < latest["offset_max_s"] < 0.01 and 0.0 < latest["offset_mean_s"] < latest["offset_max_s"]
+    assert latest["position_max_m"] == pytest.approx(latest["offset_max_s"], rel=1e-6)   # 1 m/s
+    assert latest["position_mean_m"] == pytest.approx(latest["offset_mean_s"], rel=1e-6)
+    assert latest["angle_max_deg"] == pytest.approx(0.0, abs=1e-9)
+    interpolated = pairing_cost(truth, 100.0, "interpolate")
+    assert interpolated["position_max_m"] < 1e-9 and interpolated["paired"] == 88   # nor the last after the last
+    for bad in (0.0, -5, float("nan"), "100"):
+        with pytest.raises(DatasetError, match="pose_rate_hz must be a positive number"):
+            pairing_cost(truth, bad)
 
 
 def _pairing_bag(tmp_path, storage, pose_kind):

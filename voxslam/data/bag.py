@@ -56,6 +56,7 @@ __all__ = [
     "write_sequence_bag",
     "write_trajectory_bag",
     "pair_poses",
+    "pairing_cost",
     "resolve_bag_path",
     "CLOUD_TYPE",
     "POSE_TYPES",
@@ -321,6 +322,39 @@ def pair_poses(cloud_stamps, pose_stamps, poses, pairing: str = "latest"):
         lo = np.clip(np.searchsorted(ps, cs[paired], side="right") - 1, 0, len(ps) - 1)
         offsets[paired] = np.minimum(np.abs(cs[paired] - ps[lo]), np.abs(ps[hi] - cs[paired]))
     return paired, out, offsets
+
+
+def pairing_cost(truth: Trajectory, pose_rate_hz: float, pairing: str = "latest", phase: float = 0.5) -> dict:
+    """What a pairing rule would cost if ``truth``'s poses had come from a separate pose stream.
+
+    The stream is ``truth`` interpolated at ``pose_rate_hz`` (Hz), its first sample ``phase``
+    (fraction of a period) after the first cloud stamp minus one period, as a motion-capture or
+    odometry topic on its own clock; every stamp of ``truth`` is then a cloud paired by
+    :func:`pair_poses`. Returns the offsets (``offset_mean_s``, ``offset_max_s``, s) and how
+    far each paired pose lies from the true one (``position_mean_m``, ``position_max_m`` m,
+    ``angle_max_deg`` deg): what the rule adds to every later error before any method runs.
+    Between its stamps the truth is itself interpolated, so for ``"interpolate"`` this is a
+    lower bound (the path's true curvature between frames is unknown).
+    """
+    if not (isinstance(pose_rate_hz, (int, float)) and math.isfinite(pose_rate_hz) and pose_rate_hz > 0):
+        raise DatasetError(f"pose_rate_hz must be a positive number of poses per second, got {pose_rate_hz!r}")
+    if len(truth) < 2:
+        raise DatasetError(f"pairing_cost needs a ground truth of at least 2 poses, got {len(truth)}")
+    period = 1.0 / float(pose_rate_hz)
+    start = truth.stamps[0] - period + (float(phase) % 1.0) * period
+    stream = np.arange(start, truth.stamps[-1] + period, period)
+    stream = stream[(stream >= truth.stamps[0]) & (stream <= truth.stamps[-1])]
+    samples = truth.interpolate(stream)
+    paired, poses, offsets = pair_poses(truth.stamps, samples.stamps, samples.poses, pairing)
+    if not paired.any():
+        raise DatasetError(f"pairing_cost: no cloud paired at {pose_rate_hz:g} Hz ({len(stream)} pose samples over "
+                           f"{truth.stamps[-1] - truth.stamps[0]:.3f} s)")
+    gap = se3.inverse(truth.poses[paired]) @ poses[paired]
+    position = np.linalg.norm(gap[:, :3, 3], axis=1)
+    return {"pairing": pairing, "pose_rate_hz": float(pose_rate_hz), "paired": int(paired.sum()),
+            "offset_mean_s": float(np.mean(offsets[paired])), "offset_max_s": float(np.max(offsets[paired])),
+            "position_mean_m": float(position.mean()), "position_max_m": float(position.max()),
+            "angle_max_deg": float(se3.rotation_angle_deg(gap[:, :3, :3]).max())}
 
 
 # =========================================================================== pose sources

@@ -26,6 +26,7 @@ __all__ = [
     "frame_statistics",
     "frame_stats_table",
     "pairing_table",
+    "pairing_cost_table",
     "topic_table",
     "top_view_plane",
     "plot_points_per_frame",
@@ -144,6 +145,16 @@ def pairing_table(pairing: dict):
         else:
             rows[key] = value
     return pd.DataFrame({"value": list(rows.values())}, index=list(rows.keys()))
+
+
+def pairing_cost_table(rows: list[dict]):
+    """Rows of :func:`voxslam.data.bag.pairing_cost` as a table: per pose rate and rule, how
+    old the paired pose is (ms) and how far it lies from the true one (mm, deg)."""
+    return pd.DataFrame([{"pose rate [Hz]": r["pose_rate_hz"], "rule": r["pairing"], "clouds paired": r["paired"],
+                          "offset mean [ms]": 1e3 * r["offset_mean_s"], "max [ms]": 1e3 * r["offset_max_s"],
+                          "position off mean [mm]": 1e3 * r["position_mean_m"],
+                          "max [mm]": 1e3 * r["position_max_m"], "rotation off max [deg]": r["angle_max_deg"]}
+                         for r in rows]).round(3)
 
 
 def topic_table(topics: dict, cloud_topic: str | None = None, pose_topic: str | None = None):
