@@ -20,6 +20,7 @@ closure: corrected poses and a map rebuilt from the kept map updates). Use a
 from __future__ import annotations
 
 import os
+import sys
 import time
 import warnings
 from collections import Counter
@@ -354,9 +355,32 @@ def _limited(frames: Iterable[Frame], max_frames: int | None):
 
 
 def _progress(iterable, total: int | None, enabled: bool, desc: str):
+    """``iterable`` with a tqdm bar (``tqdm.auto``: a widget in a notebook, text elsewhere).
+
+    A terminal's bar is erased when done (``leave=False``). A notebook's widget is replaced,
+    when the loop ends (or fails), by its last line as plain text: a saved notebook without
+    the widget's state (a static page, nbviewer, GitHub) would otherwise show the text the
+    widget was displayed with, "0%"."""
     if not enabled:
         return iterable
-    return tqdm(iterable, total=total, desc=desc, unit="frame", leave=False)
+    notebook = sys.modules.get("tqdm.notebook")   # loaded (by tqdm.auto) in a notebook kernel
+    if notebook is None or not issubclass(tqdm, notebook.tqdm_notebook):
+        return tqdm(iterable, total=total, desc=desc, unit="frame", leave=False)
+    return _notebook_progress(iterable, total, desc)
+
+
+def _notebook_progress(iterable, total: int | None, desc: str):
+    # IPython is loaded in a notebook kernel (tqdm.notebook imported it); looked up, not
+    # imported, as the layers below viz import no plotting or notebook package
+    display = sys.modules["IPython.display"].display
+    bar = tqdm(iterable, total=total, desc=desc, unit="frame", leave=False, display=False)
+    handle = display(bar.container, display_id=True)   # shown by us, to be updated in place
+    try:
+        yield from bar
+    finally:
+        line = bar.format_meter(**{**bar.format_dict, "rate": None})   # rate None: the average, not tqdm's smoothed one
+        bar.close()
+        handle.update({"text/plain": line}, raw=True)
 
 
 class Session:
