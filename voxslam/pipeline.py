@@ -20,7 +20,6 @@ closure: corrected poses and a map rebuilt from the kept map updates). Use a
 from __future__ import annotations
 
 import os
-import sys
 import time
 import warnings
 from collections import Counter
@@ -30,12 +29,12 @@ from typing import Iterable
 
 import numpy as np
 from threadpoolctl import threadpool_limits
-from tqdm.auto import tqdm
 
 from .core import se3
 from .core.config import Config, load_config
 from .core.errors import DatasetError, DatasetWarning, InputError
 from .core.frame import Frame
+from .core.progress import track
 from .core.trajectory import Trajectory, anchor_to_ground_truth
 from .data.prefetch import read_ahead as read_frames_ahead
 from .data.synthetic import box_room_frames
@@ -355,32 +354,9 @@ def _limited(frames: Iterable[Frame], max_frames: int | None):
 
 
 def _progress(iterable, total: int | None, enabled: bool, desc: str):
-    """``iterable`` with a tqdm bar (``tqdm.auto``: a widget in a notebook, text elsewhere).
-
-    A terminal's bar is erased when done (``leave=False``). A notebook's widget is replaced,
-    when the loop ends (or fails), by its last line as plain text: a saved notebook without
-    the widget's state (a static page, nbviewer, GitHub) would otherwise show the text the
-    widget was displayed with, "0%"."""
-    if not enabled:
-        return iterable
-    notebook = sys.modules.get("tqdm.notebook")   # loaded (by tqdm.auto) in a notebook kernel
-    if notebook is None or not issubclass(tqdm, notebook.tqdm_notebook):
-        return tqdm(iterable, total=total, desc=desc, unit="frame", leave=False)
-    return _notebook_progress(iterable, total, desc)
-
-
-def _notebook_progress(iterable, total: int | None, desc: str):
-    # IPython is loaded in a notebook kernel (tqdm.notebook imported it); looked up, not
-    # imported, as the layers below viz import no plotting or notebook package
-    display = sys.modules["IPython.display"].display
-    bar = tqdm(iterable, total=total, desc=desc, unit="frame", leave=False, display=False)
-    handle = display(bar.container, display_id=True)   # shown by us, to be updated in place
-    try:
-        yield from bar
-    finally:
-        line = bar.format_meter(**{**bar.format_dict, "rate": None})   # rate None: the average, not tqdm's smoothed one
-        bar.close()
-        handle.update({"text/plain": line}, raw=True)
+    """``iterable`` with a progress bar (:func:`voxslam.core.progress.track`: erased when done
+    in a terminal, its last line kept as text in a notebook)."""
+    return track(iterable, total, desc) if enabled else iterable
 
 
 class Session:

@@ -22,11 +22,11 @@ from dataclasses import dataclass
 from typing import Iterable
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from ..core.config import MapConfig
 from ..core.errors import DatasetError, InputError
 from ..core.frame import Frame
+from ..core.progress import ProgressBar
 from ..core.se3 import transform_points
 from .voxelmap import InsertStats, VoxelMap
 
@@ -118,7 +118,7 @@ def build_map(frames: Iterable[Frame], poses=None, map_config: MapConfig | None 
         n_expected = None if total is None else -(-total // stride)
         if max_frames is not None and n_expected is not None:
             n_expected = min(n_expected, max_frames)
-        bar = tqdm(total=n_expected, unit="frame", desc="mapping")
+        bar = ProgressBar(n_expected, "mapping", "frame")
     done = 0
     try:
         for position, frame in enumerate(frames):

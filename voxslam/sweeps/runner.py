@@ -24,12 +24,12 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from tqdm.auto import tqdm
 
 from .. import __version__
 from ..core.config import doubtful_settings, unused_settings
 from ..core.errors import ConfigError, ConfigWarning, DatasetError, DatasetWarning, VoxslamError
 from ..core.fileio import atomic_write_text, dump_yaml
+from ..core.progress import ProgressBar
 from ..validation.results import check_output_root
 from .cells import run_cell
 from .execute import run_dask, run_local, run_serial
@@ -331,7 +331,7 @@ def _bar(total: int, enabled: bool, name: str):
     if not enabled or total == 0:
         return None
 
-    return tqdm(total=total, desc=f"sweep {name}", unit="cell")
+    return ProgressBar(total, f"sweep {name}", "cell")
 
 
 SPEC_COPY = "spec.yaml"   #: the spec as last run, in the sweep's ``out`` folder

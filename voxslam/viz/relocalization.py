@@ -62,7 +62,9 @@ def plot_global_search(map_points: np.ndarray, keyframes: np.ndarray, candidates
     handles, labels = ax.get_legend_handles_labels()
     unique = dict(zip(labels, handles))
     finish_top_view(ax, plane, title)
-    ax.legend(unique.values(), unique.keys(), loc="best", fontsize=8)
+    # below the axes: inside ("best") it covered part of the map
+    ax.legend(unique.values(), unique.keys(), loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=4, fontsize=8,
+              frameon=False)
     return ax
 
 

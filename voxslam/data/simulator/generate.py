@@ -46,11 +46,11 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from tqdm.auto import tqdm
 
 from ...core.camera import KINECT_V1, PinholeIntrinsics
 from ...core.errors import DatasetError, InputError
 from ...core.fileio import atomic_write, atomic_write_text
+from ...core.progress import ProgressBar
 from ...core.sensor import DepthNoiseModel, apply_depth_noise
 from ..bag import write_sequence_bag
 from .path import HandheldJitter, hand_held_path, motion_statistics
@@ -245,7 +245,7 @@ def simulate(out, *, seed: int = 0, n_frames: int | None = None, duration: float
 
     bar = None
     if progress:
-        bar = tqdm(total=total, desc="simulating", unit="frame")
+        bar = ProgressBar(total, "simulating", "frame")
     stats: list[tuple[float, int]] = []
     try:
         write_sequence_bag(out, _frame_stream(renderer, trajectory, intrinsics, model, frame_seeds, stats, bar),
