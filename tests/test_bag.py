@@ -558,6 +558,42 @@ def test_latest_pairing_warns_about_a_pose_stream_that_stops_early(tmp_path):
         open_dataset(full.write(tmp_path / "full")).frame_stamps()   # poses half a period older: fine
 
 
+def test_interpolation_bridges_no_gap_in_the_pose_stream(tmp_path):
+    """Before: a pose stream with a 1 s hole had every cloud in it paired with a straight line
+    between the poses around the hole (probe: ATE 0.162 against 0.009 m, no word), and the
+    stale-pose warning of latest pairing recommended exactly that."""
+    b = BagBuilder()
+    for k in range(30):
+        b.cloud("/cloud", 0.1 * k, *tiny_cloud(k))
+        if not 10 <= k < 20:
+            b.odometry("/gt", 0.1 * k, pose_at(0.01 * k))
+    path = b.write(tmp_path / "bag")
+    with pytest.warns(DatasetWarning, match=r"5 of 30 clouds on /cloud are paired with a pose more than 0\.5 s older"
+                                            r".*bridges no gap wider than 0\.5 s"):
+        open_dataset(path).frame_stamps()
+    with pytest.warns(DatasetWarning, match=r"10 of 30 clouds on /cloud fall in gaps of the pose stream .* wider "
+                                            r"than 0\.5 s"):
+        data = open_dataset(path, pairing="interpolate")
+        data.frame_stamps()
+    truth = [f.gt_pose for f in data]
+    assert [k for k, pose in enumerate(truth) if pose is None] == list(range(10, 20))
+    # a short hole (3 poses missing at 10 Hz: 0.4 s < 5 periods) is still interpolated
+    b = BagBuilder()
+    for k in range(30):
+        b.cloud("/cloud", 0.1 * k, *tiny_cloud(k))
+        if not 10 <= k < 13:
+            b.odometry("/gt", 0.1 * k, pose_at(0.01 * k))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DatasetWarning)
+        short = open_dataset(b.write(tmp_path / "short"), pairing="interpolate")
+        assert all(f.gt_pose is not None for f in short)
+    stamps = np.arange(5.0)
+    poses = np.stack([pose_at(0.1 * k) for k in range(5)])
+    paired, _, _ = pair_poses([0.5, 2.0, 3.5], stamps[[0, 1, 2, 4]], poses[[0, 1, 2, 4]], "interpolate",
+                              max_bracket=1.5)
+    assert paired.tolist() == [True, True, False]   # 3.5 lies between poses 2 s apart; 2.0 is stamped exactly
+
+
 def test_topics_without_messages_are_not_chosen_and_an_empty_pose_topic_is_said(tmp_path):
     """Before: beside a full cloud topic, an empty one made the choice ambiguous and the message
     suggested the empty one; a pose topic without messages gave no ground truth without a word."""

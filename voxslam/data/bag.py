@@ -282,7 +282,7 @@ def _header_stamp_from_raw(raw: bytes, ros1: bool) -> float:
 
 
 # =========================================================================== pairing
-def pair_poses(cloud_stamps, pose_stamps, poses, pairing: str = "latest"):
+def pair_poses(cloud_stamps, pose_stamps, poses, pairing: str = "latest", max_bracket: float | None = None):
     """Pair cloud stamps with poses.
 
     Args:
@@ -291,6 +291,9 @@ def pair_poses(cloud_stamps, pose_stamps, poses, pairing: str = "latest"):
         poses: (K, 4, 4) ``world_T_sensor``.
         pairing: ``"latest"`` (latest pose at or before the cloud) or ``"interpolate"``
             (between the bracketing poses).
+        max_bracket: with ``"interpolate"``, a cloud whose two bracketing poses lie farther
+            apart than this (s) stays unpaired: a gap in the pose stream is not bridged by a
+            straight line (a pose stamped exactly at the cloud pairs always). ``None``: no limit.
 
     Returns:
         ``(paired, out_poses, offsets)``: (M,) bool, (M, 4, 4) poses (NaN where unpaired),
@@ -315,6 +318,11 @@ def pair_poses(cloud_stamps, pose_stamps, poses, pairing: str = "latest"):
         offsets[paired] = cs[paired] - ps[idx[paired]]
         return paired, out, offsets
     paired = (cs >= ps[0]) & (cs <= ps[-1])
+    if max_bracket is not None and paired.any():
+        after = np.clip(np.searchsorted(ps, cs, side="left"), 0, len(ps) - 1)
+        before = np.clip(np.searchsorted(ps, cs, side="right") - 1, 0, len(ps) - 1)
+        exact = ps[after] == cs
+        paired &= exact | (ps[after] - ps[before] <= float(max_bracket))
     if paired.any():
         traj = Trajectory(ps, poses)
         out[paired] = traj.interpolate(cs[paired]).poses
@@ -719,6 +727,21 @@ class BagDataset(Dataset):
                 DatasetWarning, stacklevel=4)
         elif self.pairing == "latest":
             self._check_stale_poses(cloud_stamps, traj)
+        else:
+            self._check_bridged_gaps(cloud_stamps, traj)
+
+    def _check_bridged_gaps(self, cloud_stamps: np.ndarray, traj: Trajectory) -> None:
+        """Warn when ``interpolate`` pairing leaves clouds inside the pose stream's time span
+        unpaired because they fall in a gap wider than :meth:`_gap_limit`."""
+        paired, _, _ = self._pair(cloud_stamps)
+        inside = (cloud_stamps >= traj.stamps[0]) & (cloud_stamps <= traj.stamps[-1])
+        gapped = inside & ~paired
+        if gapped.any():
+            warnings.warn(
+                f"{self.path}: {int(gapped.sum())} of {len(cloud_stamps)} clouds on {self.cloud_topic} fall in gaps of "
+                f"the pose stream ({self.pose_source}) wider than {self._gap_limit(traj):.2g} s: interpolation does not "
+                "bridge them, so these frames have no ground truth and the metrics leave them out",
+                DatasetWarning, stacklevel=5)
 
     def _check_stale_poses(self, cloud_stamps: np.ndarray, traj: Trajectory) -> None:
         """Warn when ``latest`` pairing holds a pose for clouds long after it (a pose stream that
@@ -726,7 +749,7 @@ class BagDataset(Dataset):
         older than :data:`STALE_POSE_PERIODS` pose periods and :data:`STALE_POSE_MIN_S`."""
         paired, _, offsets = self._pair(cloud_stamps)
         period = float(np.median(np.diff(traj.stamps))) if len(traj) > 1 else 0.0
-        limit = max(STALE_POSE_PERIODS * period, STALE_POSE_MIN_S)
+        limit = self._gap_limit(traj)
         stale = paired & (offsets > limit)
         if not stale.any():
             return
@@ -737,7 +760,8 @@ class BagDataset(Dataset):
             f"pose more than {limit:.2g} s older (up to {offsets[stale].max():.2f} s): {stream} "
             f"({self.pose_source}). Their ground truth is a held pose, not a "
             "measurement, and the metrics count them: use --pairing interpolate (Python: pairing='interpolate'; "
-            "then they have no ground truth) or check the recording",
+            f"it bridges no gap wider than {limit:.2g} s, so the clouds in one, and after the last pose, have no "
+            "ground truth) or check the recording",
             DatasetWarning, stacklevel=5)
 
     @property
@@ -760,7 +784,18 @@ class BagDataset(Dataset):
                     np.zeros(len(stamps)))
         if self._pose_traj is None:
             return np.zeros(len(stamps), bool), np.full((len(stamps), 4, 4), np.nan), np.full(len(stamps), np.nan)
-        return pair_poses(stamps, self._pose_traj.stamps, self._pose_traj.poses, self.pairing)
+        return pair_poses(stamps, self._pose_traj.stamps, self._pose_traj.poses, self.pairing,
+                          max_bracket=self._gap_limit(self._pose_traj))
+
+    @staticmethod
+    def _gap_limit(traj: Trajectory) -> float:
+        """A pose older than this (s) is stale under ``latest`` pairing, and ``interpolate``
+        bridges no gap between two poses wider than this: :data:`STALE_POSE_PERIODS` of the
+        stream's median period, at least :data:`STALE_POSE_MIN_S`."""
+        steps = np.diff(traj.stamps)
+        steps = steps[steps > 0]
+        period = float(np.median(steps)) if len(steps) else 0.0
+        return max(STALE_POSE_PERIODS * period, STALE_POSE_MIN_S)
 
     # ------------------------------------------------------------ selection
     def _selected(self) -> range:
