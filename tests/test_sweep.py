@@ -253,7 +253,7 @@ def test_local_pool_table_resume_and_no_lost_rows(tiny_bag, tmp_path):
     rms_touched = noisy.displacement_rms_m / np.sqrt(noisy.touched_fraction)
     assert rms_touched.to_numpy() == pytest.approx(0.02 * np.sqrt(3), rel=0.1)
     assert len(set(noisy.displacement_rms_m)) == 2  # the seeds differ
-    assert (tmp_path / "sw" / "spec.yaml").is_file()
+    assert (tmp_path / "sw" / "spec_as_run.yaml").is_file()
 
     again = sweep(spec, cell_fn=probe_cell, workers=2, progress=False)
     assert (again.ran, again.skipped) == (0, 4)
@@ -266,11 +266,18 @@ def test_local_pool_table_resume_and_no_lost_rows(tiny_bag, tmp_path):
     assert shrunk.ran == 0 and len(shrunk.table) == 6 and len(shrunk.spec_table) == 2
     assert list(shrunk.table.cell_id[:2]) == [c.cell_id for c in plan({**spec, "grid": {"noise.std": [0.02]}}, cell_fn=probe_cell)[1]]
     # the table holds rows of three specs: each one's copy stays (before: the last spec overwrote spec.yaml)
-    copies = sorted((tmp_path / "sw").glob("spec*.yaml"))
-    assert len(copies) == 3 and "0.02" in (tmp_path / "sw" / "spec.yaml").read_text()
+    copies = sorted((tmp_path / "sw").glob("spec_as_run*.yaml"))
+    assert len(copies) == 3 and "0.02" in (tmp_path / "sw" / "spec_as_run.yaml").read_text()
     assert sum("- 2" in c.read_text() for c in copies) == 1   # the grown spec's seeds 0, 1, 2
     sweep({**spec, "grid": {"noise.std": [0.02]}}, cell_fn=probe_cell, workers=0, progress=False)
-    assert len(list((tmp_path / "sw").glob("spec*.yaml"))) == 3   # the same spec again: no new copy
+    assert len(list((tmp_path / "sw").glob("spec_as_run*.yaml"))) == 3   # the same spec again: no new copy
+    # a user's spec.yaml in its own out folder (out: .) stays as written (before: replaced by the copy)
+    own = tmp_path / "own"
+    own.mkdir()
+    text = "# my comments\n" + yaml.safe_dump({**spec, "out": str(own)})
+    (own / "spec.yaml").write_text(text)
+    sweep(str(own / "spec.yaml"), cell_fn=probe_cell, workers=0, progress=False)
+    assert (own / "spec.yaml").read_text() == text and (own / "spec_as_run.yaml").is_file()
 
     # the same cells in this process give the same table (ignoring timings)
     serial = sweep({**spec, "out": str(tmp_path / "serial")}, cell_fn=probe_cell, workers=0, progress=False).table

@@ -334,13 +334,15 @@ def _bar(total: int, enabled: bool, name: str):
     return ProgressBar(total, f"sweep {name}", "cell")
 
 
-SPEC_COPY = "spec.yaml"   #: the spec as last run, in the sweep's ``out`` folder
+#: the spec as last run, in the sweep's ``out`` folder (not ``spec.yaml``: a user's own spec kept
+#: in its ``out`` folder, e.g. with ``out: .``, is never written over)
+SPEC_COPY = "spec_as_run.yaml"
 
 
 def _write_spec_copy(out_dir: Path, spec: SweepSpec) -> Path:
     """Write :data:`SPEC_COPY` in ``out_dir``; a different spec's copy already there (another
     spec sharing ``out``, or this one edited: its rows stay in the table) is kept first as
-    ``spec-<its 8-hex digest>.yaml``, so every spec the table holds rows of stays on disk."""
+    ``spec_as_run-<its 8-hex digest>.yaml``, so every spec the table holds rows of stays on disk."""
     path, text = out_dir / SPEC_COPY, _spec_yaml(spec)
     try:
         old = path.read_text(encoding="utf-8")
@@ -348,7 +350,7 @@ def _write_spec_copy(out_dir: Path, spec: SweepSpec) -> Path:
         old = None
     body = lambda t: t.split("\n", 1)[-1]   # noqa: E731 (the header names where the spec was read from)
     if old is not None and body(old) != body(text):
-        keep = out_dir / f"spec-{hashlib.sha256(body(old).encode()).hexdigest()[:8]}.yaml"
+        keep = path.with_name(f"{path.stem}-{hashlib.sha256(body(old).encode()).hexdigest()[:8]}.yaml")
         if not keep.exists():
             atomic_write_text(keep, old)
     atomic_write_text(path, text)
