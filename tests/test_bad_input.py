@@ -67,6 +67,21 @@ def test_run_folder_names_are_unique_within_a_second_and_sort_by_time():
     assert results.run_folder_name("s[0:120][without 50:80]+noise", 0).endswith("_s_0-120_without_50-80_noise")
 
 
+def test_names_longer_than_the_file_system_takes(tmp_path):
+    """Before: a dataset named by 250 characters ran every frame, then the results folder's
+    temporary name was too long (a traceback, the results lost); an --out component of 300
+    characters was a raw OSError."""
+    long = "b" * 250
+    name = results.run_folder_name(long, 0)
+    assert len(name) < 160 and name.endswith(name[-8:]) and name != results.run_folder_name("b" * 249, 0)
+    assert results.run_folder_name("short", 0).endswith("_short")
+    folder = tmp_path / name
+    folder.mkdir()   # the temporary '.partial-<name>-XXXXXXXX' fits too
+    (tmp_path / f".partial-{name}-abcdefgh").mkdir()
+    with pytest.raises(ResultsError, match="cannot write results there: File name too long; set --out"):
+        results.check_output_root(tmp_path / ("a" * 300))
+
+
 def test_out_that_is_a_file_fails_before_any_work(tmp_path, capsys, monkeypatch):
     """Before: the run computed everything, then a traceback (NotADirectoryError); an empty
     --out ran the whole sequence (64 s) before its error (Path("") is the current folder)."""

@@ -325,7 +325,8 @@ def _warning_printer(command: str):
 
 #: errors of the file system, not of the input or the method: one line, status 1 (a full disk while
 #: writing a results folder ended in a PIL / numpy traceback); the advice follows the errno
-WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG, errno.EIO}
+WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG, errno.EIO,
+                errno.ENAMETOOLONG}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -348,8 +349,9 @@ def main(argv: list[str] | None = None) -> int:
         where = f" ({' -> '.join(map(str, files))})" if files else ""
         elsewhere = " or write elsewhere (--out)" if hasattr(args, "out") else ""
         what = (f"free some space{elsewhere}" if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG) else
-                f"check the permissions of that file or folder{elsewhere}" if exc.errno != errno.EIO else
-                "check the disk (an input/output error)")
+                "check the disk (an input/output error)" if exc.errno == errno.EIO else
+                f"choose a shorter name{elsewhere}" if exc.errno == errno.ENAMETOOLONG else
+                f"check the permissions of that file or folder{elsewhere}")
         print(f"voxslam {args.command}: error: {exc.strerror or exc}{where}; the command stopped there: {what}, and "
               "run it again", file=sys.stderr)
         return 1

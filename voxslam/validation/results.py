@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import json
 import os
 import re
@@ -67,6 +68,7 @@ __all__ = ["write_results", "run_folder_name", "check_output_root", "prepared_ou
            "update_latest_link", "report_folder"]
 
 LATEST = "latest"
+MAX_NAME_CHARS = 120   #: a run folder's dataset part is cut to this many characters (a digest of the whole at its end)
 
 
 def run_folder_name(name: str, now: float | None = None) -> str:
@@ -77,6 +79,9 @@ def run_folder_name(name: str, now: float | None = None) -> str:
     readable = name.replace("+", "_").replace("[", "_").replace(":", "-").replace("]", "")   # sim[10:901] -> sim_10-901
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in readable)
     safe = re.sub("_+", "_", safe).strip("_") or "run"
+    if len(safe) > MAX_NAME_CHARS:   # a folder name has 255 bytes at most, and ".partial-" + 8 go around it
+        digest = hashlib.sha256(name.encode("utf-8", "surrogateescape")).hexdigest()[:8]
+        safe = f"{safe[:MAX_NAME_CHARS - 9]}_{digest}"
     return f"{stamp}_{safe}"
 
 
@@ -91,15 +96,20 @@ def check_output_root(out_root: str | Path, option: str = "--out") -> Path:
     if not str(out_root).strip():
         raise ResultsError(f"{option} is empty: give the folder the run folders go to (e.g. {option} results)")
     out_root = Path(out_root)
-    for parent in [out_root, *out_root.parents]:
-        if parent.is_symlink() and not parent.exists():
-            raise ResultsError(f"{out_root}: cannot write results there: {parent} is a symbolic link to "
-                               f"{os.readlink(parent)}, which does not exist; create that folder, remove the link, "
-                               f"or set {option} to another folder")
-        if parent.exists() and not parent.is_dir():
-            raise ResultsError(f"{out_root}: cannot write results there: {parent} is a file, not a folder; "
-                               f"set {option} to a folder path")
-    if (out_root / "metrics.json").is_file() and (out_root / "config.yaml").is_file():
+    try:
+        for parent in [out_root, *out_root.parents]:
+            if parent.is_symlink() and not parent.exists():
+                raise ResultsError(f"{out_root}: cannot write results there: {parent} is a symbolic link to "
+                                   f"{os.readlink(parent)}, which does not exist; create that folder, remove the "
+                                   f"link, or set {option} to another folder")
+            if parent.exists() and not parent.is_dir():
+                raise ResultsError(f"{out_root}: cannot write results there: {parent} is a file, not a folder; "
+                                   f"set {option} to a folder path")
+        earlier_run = (out_root / "metrics.json").is_file() and (out_root / "config.yaml").is_file()
+    except OSError as exc:   # a name longer than the file system takes, a loop of links
+        raise ResultsError(f"{out_root}: cannot write results there: {exc.strerror or exc}; set {option} to "
+                           "another folder") from None
+    if earlier_run:
         raise ResultsError(f"{out_root}: is the run folder of an earlier run; set {option} to the folder that holds "
                            f"run folders (here {out_root.resolve().parent}), so that runs stay side by side")
     try:
