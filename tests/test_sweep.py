@@ -472,6 +472,29 @@ def test_one_writer_per_table_and_bad_scheduler(tiny_bag, tmp_path, monkeypatch)
     assert sweep(spec, cell_fn=noise_cell, workers=0, progress=False).ran == 4 and not lock.exists()
     with pytest.raises(VoxslamError, match="cannot connect to the Dask scheduler"):
         sweep(spec, scheduler="tcp://127.0.0.1:9", cell_fn=noise_cell, progress=False)
+    # before: a server that never answers the handshake (the dashboard's HTTP port) hung for ever, and
+    # one answering in another protocol crashed on an allocation of 3 EiB
+    import socket
+    import threading
+    monkeypatch.setattr(runner, "GREETING_TIMEOUT_S", 0.5)
+    for greeting, said in ((None, "said nothing in 0.5 s"),
+                           (b"HTTP/1.1 400 Bad Request\r\n\r\n", "answered in another protocol")):
+        server = socket.create_server(("127.0.0.1", 0))
+        port = server.getsockname()[1]
+
+        def serve(server=server, greeting=greeting):
+            conn, _ = server.accept()
+            if greeting:
+                conn.sendall(greeting)
+            threading.Event().wait(1.5)
+            conn.close()
+
+        thread = threading.Thread(target=serve, daemon=True)
+        thread.start()
+        with pytest.raises(VoxslamError, match=f"is not a Dask scheduler: it {said}.*dashboard"):
+            sweep(spec, scheduler=f"tcp://127.0.0.1:{port}", cell_fn=noise_cell, progress=False)
+        thread.join(3)
+        server.close()
 
 
 def test_plot_metric_vs_draws_means_and_bands():

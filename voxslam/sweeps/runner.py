@@ -18,6 +18,8 @@ import functools
 import hashlib
 import json
 import os
+import socket
+import struct
 import subprocess
 import time
 import warnings
@@ -40,6 +42,10 @@ __all__ = ["sweep", "SweepResult", "plan", "code_version", "cell_function_name",
 
 #: How long to try to reach a Dask scheduler given by address.
 CONNECT_TIMEOUT = "20s"
+#: A Dask scheduler greets a new connection first (its handshake's 8-byte frame length); a
+#: server that stays silent this long (s), or greets with another protocol, is not one
+GREETING_TIMEOUT_S = 10.0
+MAX_GREETING_BYTES = 1 << 20   #: a handshake frame longer than this is not Dask's
 
 
 @dataclass
@@ -177,11 +183,47 @@ def _client_for(client, scheduler):
         return client, False
     from distributed import Client
 
+    hint = "check the address (tcp://HOST:8786) or start one with `dask scheduler`"
     try:
+        _check_greeting(scheduler)
         return Client(scheduler, timeout=CONNECT_TIMEOUT), True
     except (OSError, TimeoutError, ValueError) as exc:
         raise VoxslamError(f"cannot connect to the Dask scheduler {scheduler!r} ({type(exc).__name__}: {exc}); "
-                           "check the address (tcp://HOST:8786) or start one with `dask scheduler`") from None
+                           f"{hint}") from None
+    except _NotDask as exc:
+        raise VoxslamError(f"{scheduler!r} is not a Dask scheduler: {exc} (the dashboard's port, 8787, or another "
+                           f"service?); {hint}") from None
+
+
+class _NotDask(Exception):
+    pass
+
+
+def _check_greeting(scheduler: str) -> None:
+    """Before ``distributed.Client`` (which waits for ever on a server that never answers its
+    handshake, and fails on an allocation of exabytes when one answers in another protocol):
+    a plain ``tcp://`` address must greet a new connection as a Dask scheduler does. Raises
+    :class:`_NotDask`, or the ``OSError`` of a failed connection; other protocols pass."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    protocol, location = parse_address(scheduler)
+    if protocol != "tcp":
+        return
+    host, port = parse_host_port(location)
+    with socket.create_connection((host, port), timeout=GREETING_TIMEOUT_S) as sock:
+        sock.settimeout(GREETING_TIMEOUT_S)
+        head = b""
+        try:
+            while len(head) < 8:
+                chunk = sock.recv(8 - len(head))
+                if not chunk:
+                    raise _NotDask("it closed the connection without a word")
+                head += chunk
+        except socket.timeout:
+            raise _NotDask(f"it said nothing in {GREETING_TIMEOUT_S:g} s") from None
+    length = struct.unpack("<Q", head)[0]
+    if not 0 < length <= MAX_GREETING_BYTES:
+        raise _NotDask(f"it answered in another protocol ({head!r})")
 
 
 @contextlib.contextmanager
