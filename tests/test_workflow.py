@@ -217,6 +217,21 @@ def test_cli_evaluate_matches_metrics_on_real_tum(trajectories_dir, capsys):
     assert m["ate_rmse_m"] == pytest.approx(0.013470089, abs=1e-8)  # evo_ape --align on these files
     assert main(["evaluate", str(est), str(ref)]) == 0
     assert "0.0135" in capsys.readouterr().out
+    assert not any("only" in w for w in m["warnings"])
+
+
+def test_evaluate_says_when_the_reference_covers_little_of_the_estimate(trajectories_dir, tmp_path):
+    """Before (probe): a reference covering 48 of the estimate's 788 poses, or every 50th line of
+    it, was scored without a word (the 1-frame RPE then over ~1 s steps: 0.0192 against 0.0058 m)."""
+    from voxslam.validation.evaluation import evaluate_files
+
+    est = trajectories_dir / "freiburg1_xyz-rgbdslam.txt"
+    lines = (trajectories_dir / "freiburg1_xyz-groundtruth.txt").read_text().splitlines()
+    sparse = tmp_path / "sparse.txt"
+    sparse.write_text("\n".join(line for k, line in enumerate(lines) if k % 50 == 1 or line.startswith("#")) + "\n")
+    notes = evaluate_files(est, sparse)["warnings"]
+    assert any(n.startswith("only 32 of the estimate's 788 poses have a reference pose within 0.01 s") for n in notes)
+    assert any("31 of the RPE's 31 pairs span frames without a scored pose" in n for n in notes)
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):

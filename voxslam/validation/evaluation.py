@@ -160,6 +160,21 @@ def _rpe_gap_note(positions, rpe_delta: float) -> str:
             "drift include them")
 
 
+#: :func:`_coverage_note`: fewer than this fraction of the estimate's poses paired by stamp is said
+MIN_ASSOCIATED_FRACTION = 0.5
+
+
+def _coverage_note(associated: int, poses: int, max_diff: float) -> str:
+    """A warning when stamp association scores under :data:`MIN_ASSOCIATED_FRACTION` of the
+    estimate's ``poses`` (a reference that covers part of the run, or is sparser than it):
+    the metrics then describe those ``associated`` poses alone; empty otherwise."""
+    if poses == 0 or associated >= MIN_ASSOCIATED_FRACTION * poses:
+        return ""
+    return (f"only {associated} of the estimate's {poses} poses have a reference pose within {max_diff:g} s: the "
+            "metrics describe those alone (a reference covering part of the run, or sparser than it; --max-diff "
+            "sets the window)")
+
+
 #: :func:`_scale_note`: the ground truth's and the estimate's spread differ by more than this
 #: factor (either way) ...
 SCALE_WARNING_FACTOR = 2.0
@@ -255,6 +270,7 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
     if lengths is None:
         path_length = ref.path_length()
         lengths = M.KITTI_LENGTHS if path_length > 1000 else INDOOR_DRIFT_LENGTHS
+    frames_read, association_used = len(est), association
     if association == "stamps":   # paired here once: the notes below need the pairs too
         idx_est, idx_ref = M.associate(est.stamps, ref.stamps, max_diff=max_diff, offset=offset)
         est, ref, association = est[idx_est], ref[idx_ref], "index"
@@ -264,7 +280,8 @@ def evaluate_files(estimate: str | Path, reference: str | Path | None = None, *,
                                 align=align, rpe_delta=rpe_delta, rpe_unit=rpe_unit, drift_lengths=lengths)
     out["estimate"], out["reference"] = str(est_path), str(reference)
     positions = idx_est if kept is None else kept[idx_est]
-    notes = [_rpe_gap_note(positions, rpe_delta) if rpe_unit == "frames" and kept is not None else "",
+    notes = [_coverage_note(len(idx_est), frames_read, max_diff) if association_used == "stamps" else "",
+             _rpe_gap_note(positions, rpe_delta) if rpe_unit == "frames" else "",
              _scale_note(est, ref)]
     out["warnings"] = [str(w.message) for w in caught if issubclass(w.category, TrajectoryOrderWarning)] + \
         list(out.get("warnings", [])) + [n for n in notes if n]
