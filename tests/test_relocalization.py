@@ -170,6 +170,34 @@ def test_missing_package_and_folder_without_one(tmp_path):
         load_package(tmp_path / "nowhere")
     with pytest.raises(MapError, match=PACKAGE_FILE):
         load_package(tmp_path)
+    # before: a thesis run's folder was said to be older than map packages; it never writes one
+    thesis = tmp_path / "thesis_run"
+    thesis.mkdir()
+    (thesis / "config.yaml").write_text("localization:\n  method: thesis\n")
+    with pytest.raises(MapError, match="a run of the thesis method, which writes none"):
+        load_package(thesis)
+    (thesis / "config.yaml").write_text("localization:\n  method: local_map\n")
+    with pytest.raises(MapError) as err:
+        load_package(thesis)
+    assert "thesis method" not in str(err.value)
+
+
+def test_a_folder_that_holds_the_recording_or_a_run_is_named_as_such(tmp_path):
+    """Before: the parent of a bag folder, or a results folder given as data, got the generic
+    'neither a ROS2 bag nor an RGB-D folder'."""
+    from voxslam.data import detect_kind
+    (tmp_path / "seq" / "bag").mkdir(parents=True)
+    (tmp_path / "seq" / "bag" / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    with pytest.raises(DatasetError, match=r"the recording in it is .*seq/bag: give that"):
+        detect_kind(tmp_path / "seq")
+    run = tmp_path / "results" / "20260101-000000.000_x"
+    run.mkdir(parents=True)
+    (run / "metrics.json").write_text("{}")
+    with pytest.raises(DatasetError, match="a results folder of `voxslam run`: to localize in its map, give it as --map"):
+        detect_kind(run)
+    with pytest.raises(DatasetError) as err:
+        detect_kind(tmp_path / "results")
+    assert "recording" not in str(err.value) and "results folder" not in str(err.value)
 
 
 def test_a_failed_save_keeps_the_existing_package(tmp_path, monkeypatch):

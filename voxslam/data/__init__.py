@@ -49,7 +49,30 @@ def detect_kind(path: str | Path) -> str:
     if any(path.glob("frame-*.depth.png")):
         return "7scenes"
     raise DatasetError(f"{path}: folder is neither a ROS2 bag (metadata.yaml / .db3 / .mcap) nor an "
-                       "RGB-D folder (7-Scenes 'frame-NNNNNN.depth.png' or TUM 'rgb.txt'/'depth.txt')")
+                       "RGB-D folder (7-Scenes 'frame-NNNNNN.depth.png' or TUM 'rgb.txt'/'depth.txt')"
+                       f"{_folder_hint(path)}")
+
+
+def _folder_hint(path: Path) -> str:
+    """What the folder a user gave as data may be instead: a results folder (its map is for
+    ``--map``) or the parent of one recording (named)."""
+    if (path / "metrics.json").is_file() or (path / "latest" / "metrics.json").is_file():
+        return ("; it is a results folder of `voxslam run`: to localize in its map, give it as --map and the "
+                "recording as data")
+    inner = []
+    try:
+        for child in sorted(path.iterdir())[:200]:
+            if child.is_dir() and ((child / "metadata.yaml").is_file() or any(child.glob("frame-*.depth.png"))
+                                   or (child / "rgb.txt").is_file() or (child / "depth.txt").is_file()):
+                inner.append(child)
+    except OSError:
+        return ""
+    if len(inner) == 1:
+        return f"; the recording in it is {inner[0]}: give that"
+    if inner:
+        names = ", ".join(c.name for c in inner[:5]) + (", ..." if len(inner) > 5 else "")
+        return f"; it holds {len(inner)} recordings ({names}): give one of them"
+    return ""
 
 
 #: reader options a user picks per recording (CLI flags of the same names; a sweep spec's

@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from ..core import se3
-from ..core.errors import InputError, MapError, VoxslamWarning
-from ..core.fileio import atomic_write, read_npz
+from ..core.errors import ConfigError, InputError, MapError, VoxslamWarning
+from ..core.fileio import atomic_write, read_npz, read_yaml
 from ..localization.odometry.local_map import GRID_EXTENT_CELLS
 from ..mapping.voxelmap import VoxelMap
 
@@ -194,8 +194,9 @@ def resolve_package_path(path) -> Path:
                 if candidate.is_dir():
                     raise MapError(f"{candidate}: is a folder, not the map package file; pass the results folder "
                                    "that `voxslam run` wrote")
-            raise MapError(f"{path}: no map package ({PACKAGE_FILE}) in this folder; pass a results folder of "
-                           "`voxslam run` (written since map packages exist) or the package file itself")
+            raise MapError(f"{path}: no map package ({PACKAGE_FILE}) in this folder{_why_no_package(path)}; pass a "
+                           "results folder of `voxslam run` (written since map packages exist) or the package file "
+                           "itself")
         if path.is_symlink() and not path.exists():
             raise MapError(f"{path}: a link to {path.readlink()}, which does not exist")
         if not path.exists():
@@ -205,6 +206,23 @@ def resolve_package_path(path) -> Path:
     if path.name == VOXEL_MAP_FILE or path.suffix == ".vxm":
         raise MapError(f"{path}: this is a voxel map; pass its results folder, or the {PACKAGE_FILE} beside it")
     return path
+
+
+def _why_no_package(folder: Path) -> str:
+    """Why a results folder has no map package, when its config says (the thesis method keeps
+    no keyframe clouds to localize in: only the local_map method writes one)."""
+    for run in (folder, folder / "latest"):
+        config = run / "config.yaml"
+        if config.is_file():
+            try:
+                method = (read_yaml(config) or {}).get("localization", {}).get("method")
+            except (ConfigError, AttributeError):
+                return ""
+            if method == "thesis":
+                return (": it is a run of the thesis method, which writes none (only localization.method: local_map, "
+                        "the default, does); build the map with the default method")
+            return ""
+    return ""
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:
