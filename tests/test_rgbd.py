@@ -172,6 +172,16 @@ def test_sevenscenes_invalid_values_dropped(tmp_path):
     np.testing.assert_allclose(frame.gt_pose[:3, 3], [0.1, 0, 0])
 
 
+def test_sevenscenes_two_files_of_one_frame_number_are_refused(tmp_path):
+    """Before (probe): frame-3.depth.png beside frame-000003.depth.png counted 15 of 16 images and
+    dropped one without a word."""
+    import shutil
+    folder = _mini_sevenscenes(tmp_path / "seq", n=4)
+    shutil.copy(folder / "frame-000003.depth.png", folder / "frame-3.depth.png")
+    with pytest.raises(DatasetError, match=r"frame-000003.depth.png and frame-3.depth.png are the same frame number 3"):
+        SevenScenesDataset(folder)
+
+
 def test_sevenscenes_missing_intrinsics_is_clear(tmp_path):
     folder = _mini_sevenscenes(tmp_path / "seq", with_intrinsics=False)
     with pytest.raises(DatasetError, match=r"camera-intrinsics\.txt.*missing.*fx=fy=585"):

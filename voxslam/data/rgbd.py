@@ -664,6 +664,13 @@ class SevenScenesDataset(_RgbdFolder):
             raise DatasetError(f"{self.folder}: no frame-NNNNNN.depth.png files found; is this a 7-Scenes "
                                "sequence folder (e.g. chess/seq-01)?")
         matches = [m for m in map(_FRAME_RE.match, sorted(names)) if m]
+        if len(matches) > len(numbers):   # frame-3 beside frame-000003: one would be dropped silently
+            seen: dict[int, str] = {}
+            for m in matches:
+                if int(m.group(1)) in seen:
+                    raise DatasetError(f"{self.folder}: {seen[int(m.group(1))]} and {m.string} are the same frame number "
+                                       f"{int(m.group(1))}; keep one of them (7-Scenes names frames frame-NNNNNN)")
+                seen[int(m.group(1))] = m.string
         self._stems = {int(m.group(1)): m.string[: -len(".depth.png")] for m in matches}
         self._numbers = numbers
         self._selected = _frame_slice(len(numbers), stride, limit, str(self.folder))
