@@ -148,6 +148,11 @@ def test_height_band_is_configurable(room):
     assert (_values_at(low, world_T_map, inner) == FREE).all()
     fine, coarse = navigation_grid(vmap, poses), navigation_grid(vmap, poses, resolution=0.1)
     assert coarse.resolution == 0.1 and abs(coarse.width - fine.width / 2) <= 1
+    # before (probe): a band above every surface gave a grid without one obstacle, said nowhere
+    from voxslam.core.errors import ConfigWarning
+    with pytest.warns(ConfigWarning, match=r"min_height 9 m above the floor .* highest occupied voxel is 2\.\d\d m"):
+        empty = navigation_grid(vmap, poses, min_height=9.0, max_height=10.0)
+    assert not (empty.data == OCCUPIED).any()
     # an explicit up is used as given
     true_up = world_T_map[:3, :3].T @ np.array([0.0, 0.0, 1.0])
     np.testing.assert_allclose(navigation_grid(vmap, poses, up=2 * true_up).up, true_up, atol=1e-12)

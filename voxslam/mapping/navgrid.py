@@ -40,13 +40,14 @@ from __future__ import annotations
 
 import itertools
 import math
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..core.config import NAV_GRID_MAX_HEIGHT, NAV_GRID_MIN_HEIGHT
-from ..core.errors import InputError
+from ..core.errors import ConfigWarning, InputError
 from ..core.fileio import atomic_write, atomic_write_text
 
 __all__ = ["OccupancyGrid2D", "navigation_grid", "camera_up", "refine_up", "floor_height", "grid_frame",
@@ -355,6 +356,13 @@ def navigation_grid(vmap, poses=None, *, min_height: float = NAV_GRID_MIN_HEIGHT
     floor = floor_height(occupied @ up, vmap.voxel_size)
     if not math.isfinite(floor):  # nothing occupied: the floor through the first camera
         floor = float(poses[0, :3, 3] @ up)
+    if len(occupied):
+        top = float((occupied @ up).max()) - floor
+        if top < min_height:   # before: a grid without one obstacle, said nowhere
+            warnings.warn(f"navigation grid: the obstacle band starts at min_height {min_height:g} m above the floor "
+                          f"(nav_grid.min_height), above everything the map holds (its highest occupied voxel is "
+                          f"{top:.2f} m above the floor): the grid has no obstacle; lower the band",
+                          ConfigWarning, stacklevel=2)
     map_T_grid = grid_frame(up, floor, poses[0])
     free, occupied_cells = [np.zeros((0, 2), np.int64)], [np.zeros((0, 2), np.int64)]
     for chunk in vmap.iter_cells():   # chunk by chunk: a fine map's free cells need not fit in memory twice
