@@ -199,6 +199,8 @@ def test_cli_run_evaluate_report(tiny_bag, tmp_path, capsys):
     assert "ATE RMSE" in printed and "results:" in printed
     metrics = json.loads((out / "latest" / "metrics.json").read_text())
     assert metrics["frames"] == 15
+    # which frames were read (before: --stride / --first-frame / --max-frames recorded nowhere)
+    assert metrics["data_selection"] == {"path": str(tiny_bag), "stride": 1, "first_frame": 0, "max_frames": 15}
     timing = metrics["timing"]  # the whole command by stage, its start-up included
     assert timing["startup_s"] > 0.0 and "time: start-up (imports) [s]" in printed
     assert timing["total_s"] == pytest.approx(sum(v for k, v in timing.items() if k.endswith("_s") and k != "total_s"))

@@ -63,6 +63,15 @@ def _open_data(path: str | None, args: argparse.Namespace):
     return open_dataset(path, **options)
 
 
+def _data_selection(args: argparse.Namespace) -> dict:
+    """Which frames of the data a run read (metrics.json ``data_selection``): its path, the
+    reader options given and ``--stride``, ``--first-frame`` (counted after the stride) and
+    ``--max-frames``, so a run's folder tells how to repeat it."""
+    options = {k: list(v) if isinstance(v, tuple) else v for k, v in _data_options(args).items() if k != "stride"}
+    return {"path": "default" if args.data is None else str(args.data), "stride": args.stride or 1,
+            "first_frame": args.first_frame or 0, "max_frames": args.max_frames, **options}
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     started_s = time.perf_counter() - IMPORT_STARTED  # imports, parsing: counted in the first run
     config = load_config(args.config)
@@ -99,6 +108,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             started_s = opened_s = 0.0
             reference = result.reference_points
             metrics = result.metrics()
+            metrics["data_selection"] = _data_selection(args)
             folder = write_results(result, args.out, metrics=metrics,
                                    plots=None if args.no_plots else save_run_plots)
             all_metrics[result.name] = metrics
