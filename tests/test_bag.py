@@ -577,6 +577,13 @@ def test_interpolation_bridges_no_gap_in_the_pose_stream(tmp_path):
         data.frame_stamps()
     truth = [f.gt_pose for f in data]
     assert [k for k, pose in enumerate(truth) if pose is None] == list(range(10, 20))
+    # `voxslam info` with reader options says what the reader takes (before: the options were ignored)
+    with pytest.warns(DatasetWarning, match="fall in gaps"):
+        text = describe(path, pairing="interpolate")
+    assert "read as: 30 frames from /cloud, poses: topic /gt (20 samples); 20 of 30 clouds paired (interpolate)" in text
+    with pytest.raises(DatasetError, match="no topic '/nope'"):
+        describe(path, cloud_topic="/nope")
+    assert "read as" not in describe(path)   # without options: the index alone, as before
     # a short hole (3 poses missing at 10 Hz: 0.4 s < 5 periods) is still interpolated
     b = BagBuilder()
     for k in range(30):

@@ -135,11 +135,13 @@ def default_dataset(seed: int = 0, **options) -> Dataset:
 def describe(path: str | Path, **options) -> str:
     """Text for ``voxslam info PATH``: topics/types/counts/duration or RGB-D layout.
 
-    ``options`` as for :func:`open_dataset`; a bag's description comes from its index
-    (no cloud is decoded), so for bags they are only checked, not used.
+    ``options`` as for :func:`open_dataset`. A bag's description comes from its index (no cloud
+    is decoded); with options it adds what the reader takes with them (topics, pose source,
+    pairing: a topic that does not exist is then the reader's error, as for a run).
     """
     kind = detect_kind(path)
     if kind in ("ros1", "ros2"):
         _check_options(kind, path, options)
-        return describe_bag(path)
+        if not options:
+            return describe_bag(path)
     return open_dataset(path, **options).describe()

@@ -956,7 +956,14 @@ class BagDataset(Dataset):
         return f"topic {self.pose_topic}" if self.pose_topic else "none"
 
     def describe(self) -> str:
-        return describe_bag(self.path)
+        """:func:`describe_bag`, and what this reader takes from it: the cloud topic, the pose
+        source and how its clouds pair with poses (decodes the poses, no cloud)."""
+        stats = self.pairing_stats()
+        pairing = (f"{stats['paired']} of {stats['frames']} clouds paired ({self.pairing})"
+                   + (f", pose offsets mean {1e3 * stats['offset_mean_s']:.1f} ms, max "
+                      f"{1e3 * stats['offset_max_s']:.1f} ms" if stats["paired"] else ""))
+        return (f"{describe_bag(self.path)}\nread as: {len(self)} frames from {self.cloud_topic}, poses: "
+                f"{self.pose_source} ({stats['poses']} samples); {pairing}")
 
     def __repr__(self) -> str:
         return (f"<BagDataset {self.name!r} ({self.storage}): {len(self)} frames from {self.cloud_topic}, "
