@@ -153,6 +153,13 @@ def test_identical_base_configs_run_once(tiny_bag, tmp_path):
     with pytest.warns(UserWarning, match="same resolved config"):
         cells = spec.cells()
     assert len(cells) == 4 and {c.base for c in cells} == {"thesis"}
+    # before (probe): one value written twice in the grid was blamed on 'base', not on the grid
+    from voxslam.core.errors import ConfigWarning
+    twice = spec_from_dict(_spec(tiny_bag, tmp_path, grid={"noise.std": [0.01, 0.010, 0.02]}))
+    with pytest.warns(ConfigWarning, match=r"grid values noise.std=0.01 give the same config as noise.std=0.01 "
+                                           r"\(the same value written twice\?\)") as caught:
+        cells = twice.cells()
+    assert len(cells) == 4 and not any("base" in str(w.message) for w in caught)
 
 
 @pytest.mark.parametrize("text, key", [

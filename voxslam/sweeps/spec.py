@@ -49,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from ..core.config import CONFIG_DIR, Config, config_from_dict, load_config
-from ..core.errors import ConfigError, DatasetError
+from ..core.errors import ConfigError, ConfigWarning, DatasetError
 from ..core.fileio import file_listing, read_yaml, source_digest
 from ..data import READER_OPTIONS
 from ..data.bag import PAIRING_MODES
@@ -311,8 +311,15 @@ class SweepSpec:
                         entry = self.datasets[label] if not options else {"path": self.datasets[label],
                                                                           **_jsonable(options)}
                         cid = cell_id(config_dict, entry, seed, noise, self.max_frames, code, data[label])
-                        if cid in seen:  # e.g. two base entries resolving to the same config
-                            same.add((cells[seen[cid]].base, base))
+                        if cid in seen:  # two base entries, or two grid values, resolving to one config
+                            first = cells[seen[cid]]
+                            if first.base != base:
+                                same.add(f"base {base!r} gives the same resolved config as {first.base!r} for some "
+                                         f"cells; those run once and their rows say base {first.base!r}")
+                            else:
+                                same.add(f"grid values {_params_text(combo)} give the same config as "
+                                         f"{_params_text(first.params)} (the same value written twice?); those "
+                                         "cells run once, under the first")
                             continue
                         seen[cid] = len(cells)
                         cells.append(Cell(
@@ -321,9 +328,8 @@ class SweepSpec:
                             params=dict(combo), config=config_dict,
                             run_root=None if run_root is None else str(run_root / cid), plots=self.plots,
                             dataset_options=dict(options)))
-        for first, dup in sorted(same):
-            warnings.warn(f"{self.source}: base {dup!r} gives the same resolved config as {first!r} for some "
-                          f"cells; those run once and their rows say base {first!r}", stacklevel=2)
+        for text in sorted(same):
+            warnings.warn(f"{self.source}: {text}", ConfigWarning, stacklevel=2)
         return cells
 
     def _resolved_datasets(self, progress: bool, simulate: bool = True) -> dict[str, tuple[str, str | None]]:
@@ -593,6 +599,10 @@ def spec_from_dict(data: dict, source: str = "<dict>") -> SweepSpec:
     if data.get("workers") is not None:
         spec.workers = _check_int(source, "workers", data["workers"], lo=0)
     return spec
+
+
+def _params_text(params: dict) -> str:
+    return ", ".join(f"{k}={v!r}" for k, v in params.items()) or "(none)"
 
 
 def load_spec(spec: str | Path | dict | SweepSpec) -> SweepSpec:
