@@ -186,6 +186,16 @@ def test_report_of_many_runs_skips_a_damaged_one_and_names_a_missing_folder(tmp_
     assert main(["report", str(tmp_path / "b_broken")]) == 2   # that run alone: an error, as before
     assert main(["report", str(tmp_path / "nowhere")]) == 2
     assert "no such folder" in capsys.readouterr().err
+    # a sweep's out folder: its run folders sit one level deeper (before: only 'no results folders')
+    sweep_out = tmp_path / "sweep"
+    run = sweep_out / "runs" / "0123abcd" / "20260101-000000.000_x"
+    run.mkdir(parents=True)
+    (run / "metrics.json").write_text('{"frames": 3}')
+    (run.parent / "latest").symlink_to(run.name)
+    (sweep_out / "sweep.parquet").write_bytes(b"")
+    assert main(["report", str(sweep_out)]) == 2
+    err = capsys.readouterr().err
+    assert "it is a sweep's folder: its table (sweep.parquet)" in err and "runs/0123abcd" in err
 
 
 def test_sweep_whose_out_is_a_file(tmp_path, capsys):

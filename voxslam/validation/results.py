@@ -314,7 +314,15 @@ def report_folder(path: str | Path, *, thesis: bool = False) -> str:
         runs = sorted(p for p in path.iterdir() if p.is_dir() and not p.is_symlink() and not p.name.startswith(".")
                       and (p / "metrics.json").is_file()) if path.is_dir() else []
     if not runs:
-        raise DatasetError(f"{path}: no results folders (folders with metrics.json) found")
+        hint = ""
+        if path.is_dir() and (path / "runs").is_dir():   # a sweep's out: runs/<cell id>/<run folder>
+            cells = sorted(p.name for p in (path / "runs").iterdir() if (p / LATEST / "metrics.json").is_file())
+            tables = sorted(p.name for p in path.iterdir() if p.suffix in (".parquet", ".csv"))
+            if cells:
+                hint = (f"; it is a sweep's folder: its table ({', '.join(tables) or 'sweep.parquet'}) holds every "
+                        f"cell's metrics, and each cell's run folders are under runs/<cell id>/ (e.g. voxslam report "
+                        f"{path / 'runs' / cells[0]})")
+        raise DatasetError(f"{path}: no results folders (folders with metrics.json) found{hint}")
     table = {}
     for run in runs:
         try:
