@@ -8,5 +8,5 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh --test
 export MPLBACKEND=Agg
 started=$(date +%s)
-.venv/bin/python -m pytest -q "$@"
+.venv/bin/python -m pytest -q --durations=15 "$@"   # the slowest 15 listed: the suite must stay well under 20 min
 .venv/bin/python scripts/book.py --from-executed notebooks/_executed --since "$started"
