@@ -75,6 +75,8 @@ def test_names_longer_than_the_file_system_takes(tmp_path):
     name = results.run_folder_name(long, 0)
     assert len(name) < 160 and name.endswith(name[-8:]) and name != results.run_folder_name("b" * 249, 0)
     assert results.run_folder_name("short", 0).endswith("_short")
+    wide = results.run_folder_name("é" * 200, 0)   # two bytes a character: the limit is in bytes
+    assert len(wide.encode()) < 160 and wide.split("_", 1)[1].startswith("é" * 55)
     folder = tmp_path / name
     folder.mkdir()   # the temporary '.partial-<name>-XXXXXXXX' fits too
     (tmp_path / f".partial-{name}-abcdefgh").mkdir()

@@ -68,7 +68,7 @@ __all__ = ["write_results", "run_folder_name", "check_output_root", "prepared_ou
            "update_latest_link", "report_folder"]
 
 LATEST = "latest"
-MAX_NAME_CHARS = 120   #: a run folder's dataset part is cut to this many characters (a digest of the whole at its end)
+MAX_NAME_BYTES = 120   #: a run folder's dataset part is cut to this many UTF-8 bytes (a digest of the whole at its end)
 
 
 def run_folder_name(name: str, now: float | None = None) -> str:
@@ -79,9 +79,10 @@ def run_folder_name(name: str, now: float | None = None) -> str:
     readable = name.replace("+", "_").replace("[", "_").replace(":", "-").replace("]", "")   # sim[10:901] -> sim_10-901
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in readable)
     safe = re.sub("_+", "_", safe).strip("_") or "run"
-    if len(safe) > MAX_NAME_CHARS:   # a folder name has 255 bytes at most, and ".partial-" + 8 go around it
-        digest = hashlib.sha256(name.encode("utf-8", "surrogateescape")).hexdigest()[:8]
-        safe = f"{safe[:MAX_NAME_CHARS - 9]}_{digest}"
+    if len(safe.encode("utf-8", "surrogateescape")) > MAX_NAME_BYTES:   # a folder name has 255 bytes at most,
+        digest = hashlib.sha256(name.encode("utf-8", "surrogateescape")).hexdigest()[:8]   # ".partial-" + 8 around it
+        head = safe.encode("utf-8", "surrogateescape")[:MAX_NAME_BYTES - 9].decode("utf-8", "ignore")
+        safe = f"{head}_{digest}"
     return f"{stamp}_{safe}"
 
 
