@@ -157,9 +157,12 @@ def test_pairing_cost_of_a_pose_stream_on_its_own_clock():
     assert latest["angle_max_deg"] == pytest.approx(0.0, abs=1e-9)
     interpolated = pairing_cost(truth, 100.0, "interpolate")
     assert interpolated["position_max_m"] < 1e-9 and interpolated["paired"] == 88   # nor the last after the last
-    for bad in (0.0, -5, float("nan"), "100"):
+    for bad in (0.0, -5, float("nan"), "100", True):
         with pytest.raises(DatasetError, match="pose_rate_hz must be a positive number"):
             pairing_cost(truth, bad)
+    assert pairing_cost(truth, np.int64(100))["paired"] == 89
+    with pytest.raises(DatasetError, match="phase must be a finite fraction"):
+        pairing_cost(truth, 100.0, phase=float("nan"))
 
 
 def _pairing_bag(tmp_path, storage, pose_kind):
@@ -599,6 +602,9 @@ def test_interpolation_bridges_no_gap_in_the_pose_stream(tmp_path):
     paired, _, _ = pair_poses([0.5, 2.0, 3.5], stamps[[0, 1, 2, 4]], poses[[0, 1, 2, 4]], "interpolate",
                               max_bracket=1.5)
     assert paired.tolist() == [True, True, False]   # 3.5 lies between poses 2 s apart; 2.0 is stamped exactly
+    for bad in (-1.0, float("nan"), "1"):
+        with pytest.raises(DatasetError, match="max_bracket must be a time >= 0"):
+            pair_poses([0.5], stamps, poses, "interpolate", max_bracket=bad)
 
 
 def test_topics_without_messages_are_not_chosen_and_an_empty_pose_topic_is_said(tmp_path):

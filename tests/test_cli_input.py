@@ -326,3 +326,14 @@ def test_a_named_pipe_is_named_as_one_and_never_waited_on(tmp_path, capsys):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert f"{pipe}: is a named pipe (FIFO), {what}" in err, (argv, err)
+
+
+def test_a_path_too_long_for_the_file_system_is_one_line(tmp_path, capsys):
+    """Before: a data, trajectory or config path with a 300-character name ended in a traceback
+    (or the advice for a full disk and --out, exit 1)."""
+    long = str(tmp_path / ("a" * 300))
+    for argv in (["run", long], ["evaluate", long, long], ["run", str(tmp_path), "--config", long + ".yaml"],
+                 ["run", str(tmp_path), "--map", long]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and "too long" in err and "--out" not in err, (argv, err)

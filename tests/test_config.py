@@ -315,6 +315,8 @@ def test_a_navigation_band_reaching_into_the_floor_is_doubted():
                                        "loops; use min_node_gap >= 750000 or node_distance >= 0.75 m"]
     assert doubtful_settings(near.with_overrides({"loop_closure.enabled": False})) == []
     assert doubtful_settings(Config().with_overrides({"loop_closure.min_node_gap": 4})) == []   # 0.8 m of path
+    assert doubtful_settings(Config().with_overrides({"loop_closure.min_node_gap": 3, "loop_closure.node_distance": 0.3,
+                                                      "loop_closure.search_radius": 0.9})) == []   # 0.8999... m
     (line,) = doubtful_settings(Config().with_overrides({"odometry.coarse_to_fine": False}))
     assert line.startswith("odometry.anisotropic_variance is on without odometry.coarse_to_fine")
     assert doubtful_settings(Config().with_overrides({"odometry.coarse_to_fine": False,

@@ -4,6 +4,7 @@ map frame, the map_server pair read back as map_server reads it, the grid in the
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -150,9 +151,13 @@ def test_height_band_is_configurable(room):
     assert coarse.resolution == 0.1 and abs(coarse.width - fine.width / 2) <= 1
     # before (probe): a band above every surface gave a grid without one obstacle, said nowhere
     from voxslam.core.errors import ConfigWarning
-    with pytest.warns(ConfigWarning, match=r"min_height 9 m above the floor .* highest occupied voxel is 2\.\d\d m"):
+    with pytest.warns(ConfigWarning, match=r"no obstacle in the band nav_grid.min_height 9 .. max_height 10 m .* "
+                                           r"highest occupied voxel is 2\.\d\d m above the floor: lower"):
         empty = navigation_grid(vmap, poses, min_height=9.0, max_height=10.0)
     assert not (empty.data == OCCUPIED).any()
+    with warnings.catch_warnings():   # a band that meets the geometry: no warning
+        warnings.simplefilter("error", ConfigWarning)
+        assert (navigation_grid(vmap, poses, min_height=0.1, max_height=2.5).data == OCCUPIED).any()
     # an explicit up is used as given
     true_up = world_T_map[:3, :3].T @ np.array([0.0, 0.0, 1.0])
     np.testing.assert_allclose(navigation_grid(vmap, poses, up=2 * true_up).up, true_up, atol=1e-12)

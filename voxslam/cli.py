@@ -335,8 +335,7 @@ def _warning_printer(command: str):
 
 #: errors of the file system, not of the input or the method: one line, status 1 (a full disk while
 #: writing a results folder ended in a PIL / numpy traceback); the advice follows the errno
-WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG, errno.EIO,
-                errno.ENAMETOOLONG}
+WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG, errno.EIO}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -353,6 +352,10 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, Terminated) as exc:
         return _stopped(args.command, exc)
     except OSError as exc:
+        if exc.errno == errno.ENAMETOOLONG:   # a path given (data, config, --out, --map) the file system cannot take
+            print(f"voxslam {args.command}: error: {exc.filename}: {exc.strerror}: give a shorter path",
+                  file=sys.stderr)
+            return 2
         if exc.errno not in WRITE_ERRNOS:
             raise
         files = [f for f in (exc.filename, exc.filename2) if f]
@@ -360,7 +363,6 @@ def main(argv: list[str] | None = None) -> int:
         elsewhere = " or write elsewhere (--out)" if hasattr(args, "out") else ""
         what = (f"free some space{elsewhere}" if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG) else
                 "check the disk (an input/output error)" if exc.errno == errno.EIO else
-                f"choose a shorter name{elsewhere}" if exc.errno == errno.ENAMETOOLONG else
                 f"check the permissions of that file or folder{elsewhere}")
         print(f"voxslam {args.command}: error: {exc.strerror or exc}{where}; the command stopped there: {what}, and "
               "run it again", file=sys.stderr)

@@ -418,11 +418,11 @@ def doubtful_settings(config: Config) -> list[str]:
                      "narrower basin with these weights; turn coarse_to_fine on, or anisotropic_variance off as well")
     loops = config.loop_closure
     behind = loops.min_node_gap * loops.node_distance
-    if loops.enabled and behind < loops.search_radius:
+    if loops.enabled and behind < loops.search_radius * (1 - 1e-9):   # 3 x 0.3 m is 0.8999... m, not less than 0.9
         lines.append(f"loop_closure.min_node_gap {loops.min_node_gap} x node_distance {loops.node_distance:g} m = "
                      f"{behind:g} m of path, less than search_radius {loops.search_radius:g} m: keyframes just behind "
                      f"the camera will count as loops; use min_node_gap >= "
-                     f"{math.ceil(loops.search_radius / loops.node_distance)} or node_distance >= "
+                     f"{math.ceil(loops.search_radius / loops.node_distance - 1e-9)} or node_distance >= "
                      f"{loops.search_radius / loops.min_node_gap:g} m")
     return lines
 

@@ -179,11 +179,15 @@ def read_yaml(path: str | os.PathLike, what: str = "config file"):
     """The parsed contents of a YAML file (``None`` when empty); a :class:`ConfigError` that
     names the file when it is missing, unreadable, not UTF-8 text or not valid YAML."""
     path = Path(path)
-    if path.is_dir():
+    try:
+        is_dir, is_file = path.is_dir(), path.is_file()
+    except OSError as exc:   # a name longer than the file system takes
+        raise ConfigError(f"{path}: cannot read the {what}: {exc.strerror or exc}") from None
+    if is_dir:
         raise ConfigError(f"{path}: is a folder, not a {what}")
-    if special_file_kind(path):
-        raise ConfigError(f"{path}: is {special_file_kind(path)}, not a {what}; write the {what} to a regular file")
-    if not path.is_file():
+    if kind := special_file_kind(path):
+        raise ConfigError(f"{path}: is {kind}, not a {what}; write the {what} to a regular file")
+    if not is_file:
         raise ConfigError(f"{path}: {what} not found")
     try:
         return yaml.load(path.read_text(encoding="utf-8"), Loader=_Loader)   # noqa: S506 (a safe loader)
@@ -241,8 +245,8 @@ def read_npz(path: Path, what: str, expected: str) -> dict[str, np.ndarray]:
     pickles. Raises :class:`~voxslam.core.errors.MapError` naming the file as ``what`` (e.g.
     "voxslam map file") for an unreadable, truncated or non-``.npz`` file (``expected`` says
     what it should have been)."""
-    if special_file_kind(path):   # opening a pipe would wait for a writer
-        raise MapError(f"{path}: is {special_file_kind(path)}, not a {what}; expected {expected} saved as a file")
+    if kind := special_file_kind(path):   # opening a pipe would wait for a writer
+        raise MapError(f"{path}: is {kind}, not a {what}; expected {expected} saved as a file")
     try:
         with open(path, "rb") as head:
             magic = head.read(4)

@@ -33,7 +33,8 @@ def _notebook_display():
 
 class ProgressBar:
     """A tqdm bar of ``total`` steps (``None``: unknown) named ``desc``, counted in ``unit``;
-    ``leave``: a terminal bar stays on screen when closed. Use :meth:`update`,
+    ``leave``: a terminal bar stays on screen when closed (a notebook's always leaves its last
+    line). Use :meth:`update`,
     :meth:`set_postfix_str` and :meth:`close` (or ``with``) as tqdm's."""
 
     def __init__(self, total: int | None, desc: str, unit: str, leave: bool = True) -> None:
@@ -69,8 +70,9 @@ class ProgressBar:
 
 
 def track(iterable: Iterable, total: int | None, desc: str, unit: str = "frame", leave: bool = False) -> Iterator:
-    """``iterable``'s items, counted on a :class:`ProgressBar` (closed when the loop ends,
-    fails or is abandoned)."""
+    """``iterable``'s items, counted on a :class:`ProgressBar`, closed when the loop ends or
+    fails (a loop abandoned half-way closes it when the generator is collected: until then a
+    notebook shows the live widget)."""
     with ProgressBar(total, desc, unit, leave=leave) as bar:
         for item in iterable:
             yield item

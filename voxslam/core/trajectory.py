@@ -79,6 +79,13 @@ class Trajectory:
             return 0.0
         return float(np.linalg.norm(np.diff(self.positions, axis=0), axis=1).sum())
 
+    def median_period(self) -> float:
+        """The median time between successive poses (s), repeated stamps left out; 0 for
+        fewer than two distinct stamps."""
+        steps = np.diff(self.stamps)
+        steps = steps[steps > 0]
+        return float(np.median(steps)) if len(steps) else 0.0
+
     def duration(self) -> float:
         """Time between the first and last stamp in seconds."""
         return float(self.stamps[-1] - self.stamps[0]) if len(self) else 0.0
@@ -222,10 +229,14 @@ class Trajectory:
     def read(cls, path: str | Path) -> "Trajectory":
         """Read TUM or KITTI, decided by the number of columns of the first data line."""
         path = Path(path)
-        if special_file_kind(path):
-            raise TrajectoryError(f"{path}: is {special_file_kind(path)}, not a trajectory file; save the poses "
-                                  "as a TUM or KITTI text file")
-        if not path.is_file():
+        if kind := special_file_kind(path):
+            raise TrajectoryError(f"{path}: is {kind}, not a trajectory file; save the poses as a TUM or KITTI "
+                                  "text file")
+        try:
+            is_file = path.is_file()
+        except OSError as exc:   # a name longer than the file system takes
+            raise TrajectoryError(f"{path}: cannot read this path: {exc.strerror or exc}") from None
+        if not is_file:
             raise TrajectoryError(f"{path}: no such trajectory file")
         with open(path, encoding="utf-8-sig", errors="replace") as handle:   # -sig: a byte-order mark is no number
             for line in handle:

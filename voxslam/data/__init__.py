@@ -29,28 +29,42 @@ def detect_kind(path: str | Path) -> str:
     Raises :class:`DatasetError` naming the path and the accepted layouts otherwise.
     """
     path = Path(path)
-    if not path.exists():
+    try:
+        exists = path.exists()
+    except OSError as exc:   # a name longer than the file system takes, a loop of links
+        raise DatasetError(f"{path}: cannot read this path: {exc.strerror or exc}") from None
+    if not exists:
         raise DatasetError(f"{path}: no such file or folder (expected a .bag file, a ROS2 bag "
                            "folder/.db3/.mcap, or an RGB-D folder in 7-Scenes or TUM layout)")
-    if special_file_kind(path):
-        raise DatasetError(f"{path}: is {special_file_kind(path)}, not a recording; give a .bag file, a ROS2 bag "
+    if kind := special_file_kind(path):
+        raise DatasetError(f"{path}: is {kind}, not a recording; give a .bag file, a ROS2 bag "
                            "folder/.db3/.mcap, or an RGB-D folder (a bag read from a pipe: save it to a file first)")
+    kind = _recording_kind(path)
+    if kind is not None:
+        return kind
+    if path.is_file():
+        raise DatasetError(f"{path}: not a recognised recording; expected a ROS1 .bag file, a ROS2 "
+                           ".db3/.mcap file or bag folder, or an RGB-D folder")
+    raise DatasetError(f"{path}: folder is neither a ROS2 bag (metadata.yaml / .db3 / .mcap) nor an "
+                       "RGB-D folder (7-Scenes 'frame-NNNNNN.depth.png' or TUM 'rgb.txt'/'depth.txt')"
+                       f"{_folder_hint(path)}")
+
+
+def _recording_kind(path: Path) -> str | None:
+    """The reader of an existing file or folder (as :func:`detect_kind`), ``None`` if none."""
     if path.is_file():
         if path.suffix == ".bag":
             return "ros1"
         if path.suffix in (".db3", ".mcap") or path.name == "metadata.yaml":
             return "ros2"
-        raise DatasetError(f"{path}: not a recognised recording; expected a ROS1 .bag file, a ROS2 "
-                           ".db3/.mcap file or bag folder, or an RGB-D folder")
+        return None
     if (path / "metadata.yaml").is_file() or any(path.glob("*.db3")) or any(path.glob("*.mcap")):
         return "ros2"
     if (path / "rgb.txt").is_file() or (path / "depth.txt").is_file():
         return "tum"
     if any(path.glob("frame-*.depth.png")):
         return "7scenes"
-    raise DatasetError(f"{path}: folder is neither a ROS2 bag (metadata.yaml / .db3 / .mcap) nor an "
-                       "RGB-D folder (7-Scenes 'frame-NNNNNN.depth.png' or TUM 'rgb.txt'/'depth.txt')"
-                       f"{_folder_hint(path)}")
+    return None
 
 
 def _folder_hint(path: Path) -> str:
@@ -59,12 +73,8 @@ def _folder_hint(path: Path) -> str:
     if (path / "metrics.json").is_file() or (path / "latest" / "metrics.json").is_file():
         return ("; it is a results folder of `voxslam run`: to localize in its map, give it as --map and the "
                 "recording as data")
-    inner = []
     try:
-        for child in sorted(path.iterdir())[:200]:
-            if child.is_dir() and ((child / "metadata.yaml").is_file() or any(child.glob("frame-*.depth.png"))
-                                   or (child / "rgb.txt").is_file() or (child / "depth.txt").is_file()):
-                inner.append(child)
+        inner = [child for child in sorted(path.iterdir())[:200] if _recording_kind(child) is not None]
     except OSError:
         return ""
     if len(inner) == 1:

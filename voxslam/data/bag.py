@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import numbers
 import os
 import shutil
 import struct
@@ -318,11 +319,12 @@ def pair_poses(cloud_stamps, pose_stamps, poses, pairing: str = "latest", max_br
         offsets[paired] = cs[paired] - ps[idx[paired]]
         return paired, out, offsets
     paired = (cs >= ps[0]) & (cs <= ps[-1])
-    if max_bracket is not None and paired.any():
+    if max_bracket is not None:
+        if not (isinstance(max_bracket, numbers.Real) and float(max_bracket) >= 0):   # NaN fails too
+            raise DatasetError(f"max_bracket must be a time >= 0 (s) or None, got {max_bracket!r}")
         after = np.clip(np.searchsorted(ps, cs, side="left"), 0, len(ps) - 1)
         before = np.clip(np.searchsorted(ps, cs, side="right") - 1, 0, len(ps) - 1)
-        exact = ps[after] == cs
-        paired &= exact | (ps[after] - ps[before] <= float(max_bracket))
+        paired &= ps[after] - ps[before] <= float(max_bracket)   # 0 for a pose stamped at the cloud
     if paired.any():
         traj = Trajectory(ps, poses)
         out[paired] = traj.interpolate(cs[paired]).poses
@@ -330,6 +332,10 @@ def pair_poses(cloud_stamps, pose_stamps, poses, pairing: str = "latest", max_br
         lo = np.clip(np.searchsorted(ps, cs[paired], side="right") - 1, 0, len(ps) - 1)
         offsets[paired] = np.minimum(np.abs(cs[paired] - ps[lo]), np.abs(ps[hi] - cs[paired]))
     return paired, out, offsets
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 def pairing_cost(truth: Trajectory, pose_rate_hz: float, pairing: str = "latest", phase: float = 0.5) -> dict:
@@ -344,8 +350,10 @@ def pairing_cost(truth: Trajectory, pose_rate_hz: float, pairing: str = "latest"
     Between its stamps the truth is itself interpolated, so for ``"interpolate"`` this is a
     lower bound (the path's true curvature between frames is unknown).
     """
-    if not (isinstance(pose_rate_hz, (int, float)) and math.isfinite(pose_rate_hz) and pose_rate_hz > 0):
+    if not (_is_real(pose_rate_hz) and math.isfinite(pose_rate_hz) and pose_rate_hz > 0):
         raise DatasetError(f"pose_rate_hz must be a positive number of poses per second, got {pose_rate_hz!r}")
+    if not (_is_real(phase) and math.isfinite(phase)):
+        raise DatasetError(f"phase must be a finite fraction of a pose period, got {phase!r}")
     if len(truth) < 2:
         raise DatasetError(f"pairing_cost needs a ground truth of at least 2 poses, got {len(truth)}")
     period = 1.0 / float(pose_rate_hz)
@@ -748,8 +756,7 @@ class BagDataset(Dataset):
         stops early or has gaps: their ground truth is one held pose, not a measurement). Stale:
         older than :data:`STALE_POSE_PERIODS` pose periods and :data:`STALE_POSE_MIN_S`."""
         paired, _, offsets = self._pair(cloud_stamps)
-        period = float(np.median(np.diff(traj.stamps))) if len(traj) > 1 else 0.0
-        limit = self._gap_limit(traj)
+        period, limit = traj.median_period(), self._gap_limit(traj)
         stale = paired & (offsets > limit)
         if not stale.any():
             return
@@ -792,10 +799,7 @@ class BagDataset(Dataset):
         """A pose older than this (s) is stale under ``latest`` pairing, and ``interpolate``
         bridges no gap between two poses wider than this: :data:`STALE_POSE_PERIODS` of the
         stream's median period, at least :data:`STALE_POSE_MIN_S`."""
-        steps = np.diff(traj.stamps)
-        steps = steps[steps > 0]
-        period = float(np.median(steps)) if len(steps) else 0.0
-        return max(STALE_POSE_PERIODS * period, STALE_POSE_MIN_S)
+        return max(STALE_POSE_PERIODS * traj.median_period(), STALE_POSE_MIN_S)
 
     # ------------------------------------------------------------ selection
     def _selected(self) -> range:

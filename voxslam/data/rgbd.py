@@ -982,10 +982,7 @@ class TumRgbdDataset(_RgbdFolder):
 
     def _gt_bracket(self) -> float:
         """The widest pair of ground-truth samples (s) a depth stamp is interpolated between."""
-        steps = np.diff(self.groundtruth.stamps)
-        steps = steps[steps > 0]
-        period = float(np.median(steps)) if len(steps) else 0.0
-        return max(self.max_time_diff, GT_BRACKET_PERIODS * period)
+        return max(self.max_time_diff, GT_BRACKET_PERIODS * self.groundtruth.median_period())
 
     @property
     def has_gt(self) -> bool:

@@ -356,13 +356,6 @@ def navigation_grid(vmap, poses=None, *, min_height: float = NAV_GRID_MIN_HEIGHT
     floor = floor_height(occupied @ up, vmap.voxel_size)
     if not math.isfinite(floor):  # nothing occupied: the floor through the first camera
         floor = float(poses[0, :3, 3] @ up)
-    if len(occupied):
-        top = float((occupied @ up).max()) - floor
-        if top < min_height:   # before: a grid without one obstacle, said nowhere
-            warnings.warn(f"navigation grid: the obstacle band starts at min_height {min_height:g} m above the floor "
-                          f"(nav_grid.min_height), above everything the map holds (its highest occupied voxel is "
-                          f"{top:.2f} m above the floor): the grid has no obstacle; lower the band",
-                          ConfigWarning, stacklevel=2)
     map_T_grid = grid_frame(up, floor, poses[0])
     free, occupied_cells = [np.zeros((0, 2), np.int64)], [np.zeros((0, 2), np.int64)]
     for chunk in vmap.iter_cells():   # chunk by chunk: a fine map's free cells need not fit in memory twice
@@ -373,8 +366,24 @@ def navigation_grid(vmap, poses=None, *, min_height: float = NAV_GRID_MIN_HEIGHT
         if len(free) > 8:   # keep the lists short: cells repeat across chunks
             free = [np.unique(np.concatenate(free), axis=0)]
             occupied_cells = [np.unique(np.concatenate(occupied_cells), axis=0)]
-    data, origin_xy = paint(np.concatenate(free), np.concatenate(occupied_cells), resolution)
+    occupied_cells = np.concatenate(occupied_cells)
+    if len(occupied) and not len(occupied_cells):   # before: a grid without one obstacle, said nowhere
+        _warn_no_obstacle(float((occupied @ up).max()) - floor, min_height, max_height, vmap.voxel_size)
+    data, origin_xy = paint(np.concatenate(free), occupied_cells, resolution)
     return OccupancyGrid2D(data, resolution, origin_xy, map_T_grid, float(min_height), float(max_height))
+
+
+def _warn_no_obstacle(top: float, min_height: float, max_height: float, voxel: float) -> None:
+    """The warning of a map with occupied voxels whose grid has no obstacle: the band misses
+    them all (``top``: the highest occupied voxel centre above the floor, m)."""
+    if top < 2.0 * voxel:
+        why = "the map holds nothing above the floor, so a ground robot sees no obstacle in it"
+    elif top < min_height:
+        why = f"its highest occupied voxel is {top:.2f} m above the floor: lower nav_grid.min_height below that"
+    else:
+        why = f"no occupied voxel lies between {min_height:g} and {max_height:g} m: check the band"
+    warnings.warn(f"navigation grid: no obstacle in the band nav_grid.min_height {min_height:g} .. max_height "
+                  f"{max_height:g} m above the floor; {why}", ConfigWarning, stacklevel=3)
 
 
 # ------------------------------------------------------------------------- writers

@@ -194,9 +194,10 @@ def resolve_package_path(path) -> Path:
                 if candidate.is_dir():
                     raise MapError(f"{candidate}: is a folder, not the map package file; pass the results folder "
                                    "that `voxslam run` wrote")
-            raise MapError(f"{path}: no map package ({PACKAGE_FILE}) in this folder{_why_no_package(path)}; pass a "
-                           "results folder of `voxslam run` (written since map packages exist) or the package file "
-                           "itself")
+            why = _why_no_package(path)
+            raise MapError(f"{path}: no map package ({PACKAGE_FILE}) in this folder"
+                           + (why or "; pass a results folder of `voxslam run` (written since map packages exist) or "
+                                     "the package file itself"))
         if path.is_symlink() and not path.exists():
             raise MapError(f"{path}: a link to {path.readlink()}, which does not exist")
         if not path.exists():

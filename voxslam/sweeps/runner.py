@@ -43,8 +43,9 @@ __all__ = ["sweep", "SweepResult", "plan", "code_version", "cell_function_name",
 #: How long to try to reach a Dask scheduler given by address.
 CONNECT_TIMEOUT = "20s"
 #: A Dask scheduler greets a new connection first (its handshake's 8-byte frame length); a
-#: server that stays silent this long (s), or greets with another protocol, is not one
-GREETING_TIMEOUT_S = 10.0
+#: server that stays silent this long (s, as long as the connect timeout), or greets with another
+#: protocol, is not one. (The scheduler logs the probe as a connection "closed before handshake".)
+GREETING_TIMEOUT_S = 20.0
 MAX_GREETING_BYTES = 1 << 20   #: a handshake frame longer than this is not Dask's
 
 
@@ -390,13 +391,17 @@ def _write_spec_copy(out_dir: Path, spec: SweepSpec) -> Path:
         old = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError):
         old = None
-    body = lambda t: t.split("\n", 1)[-1]   # noqa: E731 (the header names where the spec was read from)
-    if old is not None and body(old) != body(text):
-        keep = path.with_name(f"{path.stem}-{hashlib.sha256(body(old).encode()).hexdigest()[:8]}.yaml")
+    if old is not None and _spec_body(old) != _spec_body(text):
+        keep = path.with_name(f"{path.stem}-{hashlib.sha256(_spec_body(old).encode()).hexdigest()[:8]}.yaml")
         if not keep.exists():
             atomic_write_text(keep, old)
     atomic_write_text(path, text)
     return path
+
+
+def _spec_body(text: str) -> str:
+    """A spec copy without its header line (which names where the spec was read from)."""
+    return text.split("\n", 1)[-1]
 
 
 def _spec_yaml(spec: SweepSpec) -> str:

@@ -302,7 +302,7 @@ class SweepSpec:
         code = code_digest()  # once per expansion: every cell of a sweep has the same code version
         data = {label: data_digest(path) if resolve_datasets else "" for label, (path, _) in datasets.items()}
         seen: dict[str, int] = {}
-        same: set[tuple[str, str]] = set()
+        same: set[str] = set()   # one line per kind of duplicate
         for base, combo, config_dict in resolved:
             for label, (path, name) in datasets.items():
                 for noise in self.noise:
@@ -469,7 +469,8 @@ def _reader_option(source: str, key: str, name: str, value):
             text = isinstance(value, str) and value != ""
         if isinstance(value, (list, tuple)):
             if not (len(value) == 4 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
-                _fail(source, key, f"must be a camera name (kinect, ros, fr1, fr2, fr3) or [fx, fy, cx, cy], got {value!r}")
+                _fail(source, key, f"must be a camera name ({', '.join(INTRINSICS_NAMES)}) or [fx, fy, cx, cy], "
+                      f"got {value!r}")
             value = tuple(float(v) for v in value)
         elif not text or value.lower() not in INTRINSICS_NAMES:   # before: caught only when the cell ran
             _fail(source, key, f"must be a camera name ({', '.join(INTRINSICS_NAMES)}) or [fx, fy, cx, cy], "

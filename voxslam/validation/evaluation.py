@@ -171,8 +171,8 @@ def _coverage_note(associated: int, poses: int, max_diff: float) -> str:
     if poses == 0 or associated >= MIN_ASSOCIATED_FRACTION * poses:
         return ""
     return (f"only {associated} of the estimate's {poses} poses have a reference pose within {max_diff:g} s: the "
-            "metrics describe those alone (a reference covering part of the run, or sparser than it; --max-diff "
-            "sets the window)")
+            "metrics describe those alone (a reference covering part of the run, or sparser than it; --max-diff, "
+            "Python: max_diff=, sets the window)")
 
 
 #: :func:`_scale_note`: the ground truth's and the estimate's spread differ by more than this
