@@ -8,5 +8,10 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh --test
 export MPLBACKEND=Agg
 started=$(date +%s)
-.venv/bin/python -m pytest -q --durations=15 "$@"   # the slowest 15 listed: the suite must stay well under 20 min
+# two pytest workers (pytest-xdist) on a machine with two or more cores: most tests and every
+# notebook kernel leave a core idle (Python, start-up, I/O), so two at once take about two
+# thirds of the time; VOXSLAM_TEST_WORKERS=0 runs them in this process, one after another
+workers=${VOXSLAM_TEST_WORKERS:-$([ "$(nproc)" -ge 2 ] && echo 2 || echo 0)}
+# the slowest 15 listed: the suite must stay well under 20 min
+.venv/bin/python -m pytest -q -n "$workers" --durations=15 "$@"
 .venv/bin/python scripts/book.py --from-executed notebooks/_executed --since "$started"

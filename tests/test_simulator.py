@@ -388,6 +388,47 @@ def test_default_sequence_is_generated_once_then_cached(monkeypatch, tmp_path, c
     assert not generate.is_current(tmp_path / "cli_bag", 0)
 
 
+def test_two_callers_at_once_simulate_the_default_sequence_once(monkeypatch, tmp_path):
+    """Before: two processes opening the built-in sequence on a fresh clone at once (two
+    notebooks, the tests on two workers) both simulated it, and the second's bag replaced the
+    folder the first was reading. The lock makes the second wait, then reuse the first's
+    (threads lock separately: flock holds per open file)."""
+    import threading
+
+    monkeypatch.setenv("VOXSLAM_DATA_DIR", str(tmp_path))
+    monkeypatch.setattr(generate, "DEFAULT_OPTIONS", {**TINY, "n_frames": 2})
+    calls, inside, overlapped = [], [], []
+    real = generate.simulate
+
+    def counting(*args, **kwargs):
+        overlapped.append(bool(inside))
+        inside.append(1)
+        calls.append(kwargs)
+        try:
+            return real(*args, **kwargs)
+        finally:
+            inside.pop()
+
+    monkeypatch.setattr(generate, "simulate", counting)
+    bags, errors = [], []
+
+    def open_default():
+        try:
+            bags.append(generate.simulate_default(progress=False))
+        except Exception as exc:  # noqa: BLE001 (reported below)
+            errors.append(exc)
+
+    threads = [threading.Thread(target=open_default) for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=120)
+    assert not errors and len(bags) == 2 and bags[0] == bags[1]
+    assert len(calls) == 1 and overlapped == [False]
+    assert generate.is_current(bags[0], 0)
+    assert (bags[0].parent / ".bag.lock").is_file()
+
+
 def test_simulate_replaces_only_a_simulated_sequence(tmp_path, monkeypatch):
     """Before: the sequence was written beside ``out`` and moved onto it, so a folder of the
     user's (or a file) given as ``out`` was deleted. Now only an earlier simulated sequence, an

@@ -18,7 +18,12 @@ import yaml
 
 from .errors import ConfigError, MapError
 
-__all__ = ["read_npz", "atomic_write", "atomic_write_text", "current_umask", "dump_yaml", "jsonable", "read_yaml",
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks (exclusive_lock then runs the block unlocked)
+    fcntl = None
+
+__all__ = ["read_npz", "atomic_write", "exclusive_lock", "atomic_write_text", "current_umask", "dump_yaml", "jsonable", "read_yaml",
            "source_digest", "file_listing", "write_ply", "special_file_kind"]
 
 
@@ -45,6 +50,27 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+@contextlib.contextmanager
+def exclusive_lock(path: str | os.PathLike):
+    """Hold an exclusive advisory lock on the file ``path`` for the ``with`` block: another
+    process (or thread) entering a block with the same ``path`` waits until this one leaves,
+    so a check-then-write of a cache (is the sequence there? if not, write it) runs once, not
+    twice at the same time. The file is created empty if missing and left in place (removing
+    it would let a third process lock a new file while the second holds the old one). POSIX
+    ``flock``; where ``fcntl`` is missing (Windows) the block runs unlocked."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if fcntl is None:
+        yield
+        return
+    with open(path, "a") as handle:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 
 
 def current_umask() -> int:

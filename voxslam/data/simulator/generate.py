@@ -49,7 +49,7 @@ import yaml
 
 from ...core.camera import KINECT_V1, PinholeIntrinsics
 from ...core.errors import DatasetError, InputError
-from ...core.fileio import atomic_write, atomic_write_text
+from ...core.fileio import atomic_write, atomic_write_text, exclusive_lock
 from ...core.progress import ProgressBar
 from ...core.sensor import DepthNoiseModel, apply_depth_noise
 from ..bag import write_sequence_bag
@@ -324,11 +324,20 @@ def simulate_default(out=None, seed: int = 0, force: bool = False, progress: boo
 
     ``out`` defaults to :func:`default_sequence_path`. A cached bag is reused when its
     ``sequence.yaml`` matches the seed, :data:`DEFAULT_OPTIONS` and the generator
-    version. Prints nothing itself (only the progress bar when ``progress``).
+    version. Prints nothing itself (only the progress bar when ``progress``). Without
+    ``force`` the check and the generation hold a lock (:func:`~voxslam.core.fileio.exclusive_lock`,
+    the hidden file ``.<bag name>.lock`` beside the bag): a second caller waits, then reuses it.
     """
     bag = checked_output(out) if out is not None else default_sequence_path()
-    if force or not is_current(bag, seed):
+    if force:
         simulate(bag, seed=seed, progress=progress, **DEFAULT_OPTIONS)
+        return bag
+    # a cache fill: two processes opening the built-in sequence on a fresh clone at once (two
+    # notebooks, the tests on two workers) would both simulate it, and the second's bag would
+    # replace the folder the first is reading; the lock makes the second wait and reuse it
+    with exclusive_lock(bag.parent / f".{bag.name}.lock"):
+        if not is_current(bag, seed):
+            simulate(bag, seed=seed, progress=progress, **DEFAULT_OPTIONS)
     return bag
 
 
