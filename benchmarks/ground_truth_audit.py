@@ -23,12 +23,19 @@ and Sim(3) with its scale), how far the two starts' optima are apart, and the de
 at the nodes against the ground truth and against the optimum (7-Scenes: ``--pose-graph 10``,
 about 10 minutes on 2 cores).
 
+With ``--rotation-gain DELTA`` it measures, per axis of the camera, how much of the ground
+truth's rotation over DELTA frames the default method makes, and the depth alone
+(:func:`~voxslam.validation.ground_truth_audit.rotation_gain` of
+:func:`~voxslam.validation.ground_truth_audit.audit_baselines`' pairs): a gain other than 1 that
+the two share is a disagreement between the depth and the ground truth, not the method's.
+
 Usage (from the project root)::
 
     python benchmarks/ground_truth_audit.py                  # ../shared/data/7scenes
     python benchmarks/ground_truth_audit.py PATH --top 10    # any TUM RGB-D / 7-Scenes folder
     python benchmarks/ground_truth_audit.py --revisits 300   # also frames 300.. against 0-299
     python benchmarks/ground_truth_audit.py --pose-graph 10  # also the depth's own trajectory
+    python benchmarks/ground_truth_audit.py --rotation-gain 10  # also the rotation over 10 frames, per axis
 """
 
 from __future__ import annotations
@@ -44,8 +51,9 @@ import voxslam
 from voxslam import pipeline
 from voxslam.core.config import Config
 from voxslam.validation import metrics
-from voxslam.validation.ground_truth_audit import (audit_ground_truth, audit_revisits, corrected_ground_truth,
-                                                   depth_pose_graph, suspect_steps)
+from voxslam.validation.ground_truth_audit import (audit_baselines, audit_ground_truth, audit_revisits,
+                                                   corrected_ground_truth, depth_pose_graph, relative_rotations,
+                                                   rotation_gain, suspect_steps)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from map_localization import cpu_model  # noqa: E402
@@ -96,6 +104,26 @@ def print_revisits(frames: list, split: int, stride: int, top: int) -> None:
               f"{v.correction_deg:5.2f}  {v.fitness_gt:7.3f} -> {v.fitness_depth:.3f}")
 
 
+def print_rotation_gain(frames: list, delta: int, est: np.ndarray, jumps: list[int]) -> None:
+    """Per-axis rotation gain over ``delta`` frames of the default's estimate and of the depth
+    alone (every third pair registered from the ground truth's relative pose) against the
+    ground truth, leaving out the pairs that span a jumped step (``jumps``)."""
+    gt = np.asarray([f.gt_pose for f in frames])
+    est_rot, first = relative_rotations(est, delta, skip=jumps)
+    gt_rot, _ = relative_rotations(gt, delta, skip=jumps)
+    t0 = time.perf_counter()
+    pairs = [s for s in audit_baselines(frames, delta, stride=3)
+             if s.valid and s.fitness_depth >= 0.5 and not any(s.index <= j < s.next_index for j in jumps)]
+    depth_rot = np.asarray([s.depth_relative[:3, :3] for s in pairs])
+    pair_gt = np.asarray([gt_rot[np.searchsorted(first, s.index)] for s in pairs])
+    fmt = lambda g: " / ".join(f"{v:.3f}" for v in g)  # noqa: E731
+    print(f"rotation gain over {delta} frames against the ground truth (about the sensor's x / y / z: tilt / pan / "
+          f"roll; 1 = the same rotation), pairs spanning {len(jumps)} jumped steps left out:")
+    print(f"  default method   {fmt(rotation_gain(est_rot, gt_rot))}  ({len(first)} pairs)")
+    print(f"  depth alone      {fmt(rotation_gain(depth_rot, pair_gt))}  ({len(pairs)} pairs, every third, ICP from the "
+          f"ground truth's relative pose, in {time.perf_counter() - t0:.0f} s)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("folder", nargs="?", default=str(SEVEN_SCENES), help="TUM RGB-D or 7-Scenes folder")
@@ -103,6 +131,9 @@ def main() -> None:
     parser.add_argument("--revisits", type=int, default=None, metavar="SPLIT",
                         help="also audit frames from position SPLIT on against the earlier frames they see again")
     parser.add_argument("--revisit-stride", type=int, default=10, help="every this-many-th frame after SPLIT")
+    parser.add_argument("--rotation-gain", type=int, default=None, metavar="DELTA",
+                        help="also measure how much of the ground truth's rotation over DELTA frames the default "
+                             "method and the depth alone make, per axis")
     parser.add_argument("--pose-graph", type=int, default=None, metavar="STEP",
                         help="also optimise the depth's own trajectory over every STEP-th frame (a pose graph)")
     args = parser.parse_args()
@@ -112,6 +143,8 @@ def main() -> None:
     frames = list(voxslam.open_dataset(args.folder))
     if args.pose_graph is not None and not 1 <= args.pose_graph <= len(frames) // 2:
         raise SystemExit(f"--pose-graph {args.pose_graph}: give a step between 1 and {len(frames) // 2}")
+    if args.rotation_gain is not None and not 1 <= args.rotation_gain < len(frames) // 2:
+        raise SystemExit(f"--rotation-gain {args.rotation_gain}: give a baseline between 1 and {len(frames) // 2 - 1}")
     if args.revisits is not None and not 0 < args.revisits < len(frames):
         raise SystemExit(f"--revisits {args.revisits}: give a position between 1 and {len(frames) - 1}")
     t0 = time.perf_counter()
@@ -140,6 +173,8 @@ def main() -> None:
         print_revisits(frames, args.revisits, args.revisit_stride, args.top)
     print(f"ATE [m]: corrected ground truth vs as given {ate(corrected, gt):.4f}; default method (loop closure on) "
           f"vs as given {ate(est, gt):.4f}, vs corrected {ate(est, corrected):.4f}")
+    if args.rotation_gain is not None:
+        print_rotation_gain(frames, args.rotation_gain, est, [s.index for s in suspects])
     if args.pose_graph is not None:
         print_pose_graph(frames, args.pose_graph, est)
 

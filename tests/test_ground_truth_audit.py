@@ -13,8 +13,9 @@ from voxslam.core import se3
 from voxslam.core.errors import InputError
 from voxslam.data import FrameWindow
 from voxslam.validation import metrics
-from voxslam.validation.ground_truth_audit import (audit_ground_truth, audit_revisits, corrected_ground_truth,
-                                                   depth_pose_graph, jumped_ground_truth, plane_information,
+from voxslam.validation.ground_truth_audit import (audit_baselines, audit_ground_truth, audit_revisits,
+                                                   corrected_ground_truth, depth_pose_graph, jumped_ground_truth,
+                                                   plane_information, relative_rotations, rotation_gain,
                                                    suspect_steps)
 
 GLITCH_AT = 4  #: the ground truth of frames 5.. is moved: the step 4 -> 5 jumps
@@ -197,6 +198,45 @@ def test_the_seven_scenes_depth_holds_together_a_path_5_cm_from_its_ground_truth
     assert len(graph.edges) > 30 and graph.kept.all()
     assert np.median(graph.residual_gt_m) > 0.01 > 0.005 > np.median(graph.residual_m)
     assert 0.04 < _ate(graph.poses, graph.ground_truth) < 0.06
+
+
+def _nodding_poses(n: int = 120, tilt_gain: float = 1.0) -> np.ndarray:
+    """A camera that nods, pans and rolls (each a sinusoid of its own period), its tilt (about
+    the sensor's x) steps scaled by ``tilt_gain``: what an estimate that tilts less does."""
+    t = np.arange(n)
+    rates = np.radians(np.stack([0.6 * np.sin(t / 7.0), 0.9 * np.cos(t / 11.0), 0.3 * np.sin(t / 5.0)], axis=1))
+    rates[:, 0] *= tilt_gain
+    poses = [np.eye(4)]
+    for k in range(1, n):
+        step = se3.make_pose(se3.rotvec_to_matrix(rates[k]), [0.005, 0.0, 0.002])
+        poses.append(poses[-1] @ step)
+    return np.asarray(poses)
+
+
+def test_the_rotation_gain_finds_an_estimate_that_tilts_less():
+    truth, estimate = _nodding_poses(), _nodding_poses(tilt_gain=0.9)
+    gain = rotation_gain(relative_rotations(estimate, 10)[0], relative_rotations(truth, 10)[0])
+    assert np.allclose(gain, (0.9, 1.0, 1.0), atol=0.01)
+    same = rotation_gain(relative_rotations(truth, 10)[0], relative_rotations(truth, 10)[0])
+    assert np.allclose(same, 1.0, atol=1e-12)
+    rotations, first = relative_rotations(truth, 10, skip=[50])   # the pairs 41..50 span the step 50 -> 51
+    assert len(first) == 110 - 10 and not set(first) & set(range(41, 51)) and {40, 51} <= set(first)
+    with pytest.raises(InputError, match="delta"):
+        relative_rotations(truth, 0)
+    with pytest.raises(InputError, match="same pairs"):
+        rotation_gain(rotations, rotations[:-1])
+    with pytest.raises(InputError, match="does not rotate about axis y"):
+        rotation_gain(rotations, np.repeat(se3.rotvec_to_matrix(np.array([0.01, 0.0, 0.0]))[None], len(rotations), 0))
+
+
+def test_the_baseline_audit_agrees_with_an_exact_ground_truth(frames):
+    steps = audit_baselines(frames, 3, stride=2)
+    assert [(s.index, s.next_index) for s in steps] == [(0, 3), (2, 5), (4, 7)]
+    assert all(s.valid and s.correction_m < 0.005 and s.correction_deg < 0.3 for s in steps)
+    with pytest.raises(InputError, match="more than 8 frames"):
+        audit_baselines(frames, 8)
+    with pytest.raises(InputError, match="stride"):
+        audit_baselines(frames, 2, stride=0)
 
 
 def test_the_audit_plot_marks_the_suspect_steps(frames):

@@ -29,6 +29,12 @@ the depth holds together; on 7-Scenes (``benchmarks/ground_truth_audit.py --pose
 ground truth disagrees with the edges by a median 1.8 cm, the optimum by 3 mm, and the optimum
 lies 4.8 cm (ATE) from the ground truth, reached alike from the ground truth and from an estimate.
 
+And axis by axis, :func:`rotation_gain`: how much of the ground truth's rotation over a baseline
+an estimate, or the depth alone (:func:`audit_baselines`), makes about each axis of the camera. On
+7-Scenes over 10 frames (``benchmarks/ground_truth_audit.py --rotation-gain 10``) both tilt the
+camera 11 % less than the ground truth does (gain 0.886 and 0.887 about x), where on the
+simulator's exact ground truth the default makes 1.008.
+
 Example (``../shared/data/7scenes``: the step 121 -> 122 is corrected by 3.4 cm / 1.6 deg,
 fitness 0.67 -> 0.98, where the median step is corrected by a few millimetres)::
 
@@ -55,7 +61,8 @@ from ..localization.preprocess import downsample, estimate_normals, range_filter
 from ..localization.registration import pose_distance, register
 from ..loops.graph import PoseGraph, optimize
 
-__all__ = ["GroundTruthStep", "audit_ground_truth", "audit_revisits", "suspect_steps", "corrected_ground_truth", "jumped_ground_truth",
+__all__ = ["GroundTruthStep", "audit_ground_truth", "audit_revisits", "audit_baselines", "relative_rotations",
+           "rotation_gain", "suspect_steps", "corrected_ground_truth", "jumped_ground_truth",
            "DepthPoseGraph", "depth_pose_graph", "plane_information", "POSE_GRAPH_MAX_BASELINE", "POSE_GRAPH_MAX_ANGLE_DEG", "POSE_GRAPH_MIN_FITNESS",
            "AUDIT_VOXEL", "REVISIT_COARSE_DISTANCE", "REVISIT_MIN_OVERLAP",
            "AUDIT_MAX_DISTANCE", "AUDIT_MAX_RANGE", "SUSPECT_CORRECTION", "SUSPECT_CORRECTION_DEG"]
@@ -163,6 +170,69 @@ def audit_ground_truth(frames: Iterable[Frame], voxel: float = AUDIT_VOXEL, max_
     clouds, poses, indices = _prepare(frames, voxel, max_range)
     return [_audit_pair(clouds, poses, indices, k, k + 1, voxel, (max_distance,), max_distance / 2)
             for k in range(len(clouds) - 1)]
+
+
+def audit_baselines(frames: Iterable[Frame], delta: int, stride: int = 1, voxel: float = AUDIT_VOXEL,
+                    max_distance: float = AUDIT_MAX_DISTANCE, max_range: float = AUDIT_MAX_RANGE) -> list[GroundTruthStep]:
+    """:func:`audit_ground_truth` over a longer baseline: frame ``k + delta`` registered onto
+    frame ``k`` (every ``stride``-th ``k``) from the ground truth's relative pose, an ICP at
+    ``max_distance`` then at half of it. What the depth alone says the camera did over
+    ``delta`` frames, for :func:`rotation_gain` (one step's few tenths of a degree are within
+    the depth's noise; ten steps' few degrees are not).
+
+    Raises:
+        InputError: ``delta`` or ``stride`` below 1, or no pair (``delta`` >= the frame count).
+    """
+    if isinstance(delta, bool) or int(delta) != delta or delta < 1 or isinstance(stride, bool) or int(stride) != stride \
+            or stride < 1:
+        raise InputError(f"the baseline audit needs a whole delta >= 1 and stride >= 1 (frames), got delta={delta!r}, "
+                         f"stride={stride!r}")
+    clouds, poses, indices = _prepare(frames, voxel, max_range)
+    if int(delta) >= len(clouds):
+        raise InputError(f"a baseline of {delta} frames needs more than {delta} frames, got {len(clouds)}")
+    targets: dict = {}
+    return [_audit_pair(clouds, poses, indices, k, k + int(delta), voxel, (max_distance, max_distance / 2),
+                        max_distance / 4, targets) for k in range(0, len(clouds) - int(delta), int(stride))]
+
+
+def relative_rotations(poses: np.ndarray, delta: int, skip: Iterable[int] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """The rotations ``k_R_k+delta`` (M, 3, 3) of (N, 4, 4) ``world_T_sensor`` poses and their
+    first positions ``k`` (M,), leaving out every pair that spans a step of ``skip`` (positions
+    ``j`` of steps ``j -> j+1``: a ground-truth jump that is not the camera's motion)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if isinstance(delta, bool) or int(delta) != delta or not 1 <= delta < len(poses):
+        raise InputError(f"delta must be a whole number of frames from 1 to {len(poses) - 1}, got {delta!r}")
+    delta = int(delta)
+    skipped = np.zeros(len(poses) - delta, dtype=bool)
+    for j in skip:
+        skipped[max(0, int(j) - delta + 1):max(0, int(j) + 1)] = True
+    first = np.flatnonzero(~skipped)
+    rotations = np.swapaxes(poses[first, :3, :3], 1, 2) @ poses[first + delta, :3, :3]
+    return rotations, first
+
+
+def rotation_gain(estimated: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """How much of the reference's rotation the estimate makes, per axis of the sensor frame:
+    for (M, 3, 3) relative rotations of the same pairs (e.g. :func:`relative_rotations` of an
+    estimate and of its ground truth), the least-squares slope of the estimate's rotation-vector
+    component on the reference's, axis by axis (3,). 1 on every axis: the same motion; 0.9 on x
+    (the camera's tilt, for an optical frame): the estimate tilts the camera 10 % less than the
+    reference does. Over one-frame pairs the reference's own noise pulls the slope below 1;
+    over ten frames it averages out (7-Scenes, ``benchmarks/ground_truth_audit.py --rotation-gain 10``).
+
+    Raises:
+        InputError: the two differ in shape, or the reference does not rotate about an axis.
+    """
+    estimated, reference = np.asarray(estimated, dtype=np.float64), np.asarray(reference, dtype=np.float64)
+    if estimated.shape != reference.shape or estimated.ndim != 3 or estimated.shape[1:] != (3, 3):
+        raise InputError(f"rotation_gain takes two (M, 3, 3) stacks of the same pairs, got {estimated.shape} and "
+                         f"{reference.shape}")
+    est, ref = se3.matrix_to_rotvec(estimated), se3.matrix_to_rotvec(reference)
+    power = np.sum(ref ** 2, axis=0)
+    if not (power > 0).all():
+        raise InputError(f"the reference does not rotate about axis {'xyz'[int(np.argmin(power))]} over these pairs: "
+                         "no gain to measure")
+    return np.sum(est * ref, axis=0) / power
 
 
 def _prepare(frames: Iterable[Frame], voxel: float, max_range: float) -> tuple[list, list, list]:
