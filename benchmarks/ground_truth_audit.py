@@ -114,14 +114,18 @@ def print_rotation_gain(frames: list, delta: int, est: np.ndarray, jumps: list[i
     t0 = time.perf_counter()
     pairs = [s for s in audit_baselines(frames, delta, stride=3)
              if s.valid and s.fitness_depth >= 0.5 and not any(s.index <= j < s.next_index for j in jumps)]
-    depth_rot = np.asarray([s.depth_relative[:3, :3] for s in pairs])
-    pair_gt = np.asarray([gt_rot[np.searchsorted(first, s.index)] for s in pairs])
     fmt = lambda g: " / ".join(f"{v:.3f}" for v in g)  # noqa: E731
     print(f"rotation gain over {delta} frames against the ground truth (about the sensor's x / y / z: tilt / pan / "
           f"roll; 1 = the same rotation), pairs spanning {len(jumps)} jumped steps left out:")
-    print(f"  default method   {fmt(rotation_gain(est_rot, gt_rot))}  ({len(first)} pairs)")
-    print(f"  depth alone      {fmt(rotation_gain(depth_rot, pair_gt))}  ({len(pairs)} pairs, every third, ICP from the "
-          f"ground truth's relative pose, in {time.perf_counter() - t0:.0f} s)")
+    print(f"  default method   {fmt(rotation_gain(est_rot, gt_rot))}  (every pair: {len(first)})")
+    if not pairs:
+        print(f"  depth alone      no pair registered with a fitness of 0.5 or more over {delta} frames")
+        return
+    at = np.searchsorted(first, [s.index for s in pairs])
+    depth_rot = np.asarray([s.depth_relative[:3, :3] for s in pairs])
+    print(f"  depth alone      {fmt(rotation_gain(depth_rot, gt_rot[at]))}  ({len(pairs)} pairs, every third, ICP from "
+          f"the ground truth's relative pose, in {time.perf_counter() - t0:.0f} s)")
+    print(f"  default method   {fmt(rotation_gain(est_rot[at], gt_rot[at]))}  (the depth's {len(pairs)} pairs)")
 
 
 def main() -> None:

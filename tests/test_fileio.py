@@ -1,13 +1,14 @@
-"""core.fileio: YAML reading with errors a user can act on, PLY writing, JSON conversion."""
+"""core.fileio: YAML reading with errors a user can act on, PLY writing, JSON conversion, the lock."""
 
 import json
 import math
+import threading
 
 import numpy as np
 import pytest
 
 from voxslam.core.errors import ConfigError
-from voxslam.core.fileio import jsonable, read_yaml, write_ply
+from voxslam.core.fileio import exclusive_lock, jsonable, read_yaml, write_ply
 
 
 def test_read_yaml_names_the_file_for_every_failure(tmp_path):
@@ -70,3 +71,24 @@ def test_atomic_writes_honour_the_umask(tmp_path):
         os.umask(old)
     assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644
     assert (tmp_path / "b.txt").stat().st_mode & 0o777 == 0o600
+
+
+def test_the_lock_says_when_it_waits_and_runs_unlocked_where_it_cannot_create_its_file(tmp_path):
+    lock, waited, order = tmp_path / "x.lock", [], []
+
+    def second() -> None:
+        with exclusive_lock(lock, on_wait=lambda: waited.append(1)):
+            order.append("second")
+
+    with exclusive_lock(lock):
+        thread = threading.Thread(target=second, daemon=True)
+        thread.start()
+        thread.join(timeout=1)
+        assert thread.is_alive() and waited == [1] and order == []   # it waits, and said so once
+        order.append("first")
+    thread.join(timeout=30)
+    assert not thread.is_alive() and order == ["first", "second"]
+    (tmp_path / "file").write_text("")
+    with exclusive_lock(tmp_path / "file" / "x.lock"):     # its folder cannot exist: the block runs unlocked
+        order.append("unlocked")
+    assert order[-1] == "unlocked"

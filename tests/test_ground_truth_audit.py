@@ -10,7 +10,7 @@ import pytest
 
 import voxslam
 from voxslam.core import se3
-from voxslam.core.errors import InputError
+from voxslam.core.errors import InputError, MetricsError
 from voxslam.data import FrameWindow
 from voxslam.validation import metrics
 from voxslam.validation.ground_truth_audit import (audit_baselines, audit_ground_truth, audit_revisits,
@@ -206,7 +206,7 @@ def _nodding_poses(n: int = 120, tilt_gain: float = 1.0) -> np.ndarray:
     t = np.arange(n)
     rates = np.radians(np.stack([0.6 * np.sin(t / 7.0), 0.9 * np.cos(t / 11.0), 0.3 * np.sin(t / 5.0)], axis=1))
     rates[:, 0] *= tilt_gain
-    poses = [np.eye(4)]
+    poses = [se3.make_pose(se3.rotvec_to_matrix(np.radians([0.0, 0.0, 90.0])))]   # a world yaw: sensor != world axes
     for k in range(1, n):
         step = se3.make_pose(se3.rotvec_to_matrix(rates[k]), [0.005, 0.0, 0.002])
         poses.append(poses[-1] @ step)
@@ -221,12 +221,25 @@ def test_the_rotation_gain_finds_an_estimate_that_tilts_less():
     assert np.allclose(same, 1.0, atol=1e-12)
     rotations, first = relative_rotations(truth, 10, skip=[50])   # the pairs 41..50 span the step 50 -> 51
     assert len(first) == 110 - 10 and not set(first) & set(range(41, 51)) and {40, 51} <= set(first)
-    with pytest.raises(InputError, match="delta"):
-        relative_rotations(truth, 0)
+    for delta in (0, 120, np.nan, None, 2.5, "10", True):
+        with pytest.raises(InputError, match="delta"):
+            relative_rotations(truth, delta)
+    for skip in (None, "12", [np.nan], [-1]):
+        with pytest.raises(InputError, match="skip"):
+            relative_rotations(truth, 10, skip=skip)
+    with pytest.raises(InputError, match="from 1 to 0"):
+        relative_rotations(np.eye(4), 1)                # one pose: no pair
+    with pytest.raises(MetricsError, match="poses"):
+        relative_rotations(np.zeros((5, 3, 3)), 1)
     with pytest.raises(InputError, match="same pairs"):
         rotation_gain(rotations, rotations[:-1])
-    with pytest.raises(InputError, match="does not rotate about axis y"):
+    with pytest.raises(InputError, match="reference does not rotate about axis y"):
         rotation_gain(rotations, np.repeat(se3.rotvec_to_matrix(np.array([0.01, 0.0, 0.0]))[None], len(rotations), 0))
+    nan = rotations.copy()
+    nan[3, 0, 0] = np.nan
+    for bad, name in ((nan, "estimated: entry 3"), (2 * rotations, "estimated: entry 0"), (rotations[:0], "estimated")):
+        with pytest.raises(InputError, match=name):
+            rotation_gain(bad, rotations)
 
 
 def test_the_baseline_audit_agrees_with_an_exact_ground_truth(frames):
@@ -235,8 +248,9 @@ def test_the_baseline_audit_agrees_with_an_exact_ground_truth(frames):
     assert all(s.valid and s.correction_m < 0.005 and s.correction_deg < 0.3 for s in steps)
     with pytest.raises(InputError, match="more than 8 frames"):
         audit_baselines(frames, 8)
-    with pytest.raises(InputError, match="stride"):
-        audit_baselines(frames, 2, stride=0)
+    for stride in (0, np.inf, None):
+        with pytest.raises(InputError, match="stride"):
+            audit_baselines(frames, 2, stride=stride)
 
 
 def test_the_audit_plot_marks_the_suspect_steps(frames):

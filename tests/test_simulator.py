@@ -388,11 +388,13 @@ def test_default_sequence_is_generated_once_then_cached(monkeypatch, tmp_path, c
     assert not generate.is_current(tmp_path / "cli_bag", 0)
 
 
-def test_two_callers_at_once_simulate_the_default_sequence_once(monkeypatch, tmp_path):
+def test_two_callers_at_once_simulate_the_default_sequence_once(monkeypatch, tmp_path, capsys):
     """Before: two processes opening the built-in sequence on a fresh clone at once (two
     notebooks, the tests on two workers) both simulated it, and the second's bag replaced the
     folder the first was reading. The lock makes the second wait, then reuse the first's
-    (threads lock separately: flock holds per open file)."""
+    (threads lock separately: flock holds per open file). ``voxslam simulate`` (``force``)
+    beside a cache fill waits too; a current cache is read without the lock (a read-only data
+    folder keeps working)."""
     import threading
 
     monkeypatch.setenv("VOXSLAM_DATA_DIR", str(tmp_path))
@@ -410,23 +412,39 @@ def test_two_callers_at_once_simulate_the_default_sequence_once(monkeypatch, tmp
             inside.pop()
 
     monkeypatch.setattr(generate, "simulate", counting)
-    bags, errors = [], []
 
-    def open_default():
-        try:
-            bags.append(generate.simulate_default(progress=False))
-        except Exception as exc:  # noqa: BLE001 (reported below)
-            errors.append(exc)
+    def at_once(*calls_kwargs):
+        bags, errors = [], []
 
-    threads = [threading.Thread(target=open_default) for _ in range(2)]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join(timeout=120)
-    assert not errors and len(bags) == 2 and bags[0] == bags[1]
+        def one(kwargs):
+            try:
+                bags.append(generate.simulate_default(**kwargs))
+            except Exception as exc:  # noqa: BLE001 (reported below)
+                errors.append(exc)
+
+        threads = [threading.Thread(target=one, args=(kwargs,), daemon=True) for kwargs in calls_kwargs]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(timeout=120)
+        assert not any(thread.is_alive() for thread in threads), "a caller never got the lock"
+        assert not errors, errors
+        return bags
+
+    bags = at_once({"progress": False}, {"progress": False})
+    assert len(bags) == 2 and bags[0] == bags[1] == generate.default_sequence_path()
     assert len(calls) == 1 and overlapped == [False]
     assert generate.is_current(bags[0], 0)
-    assert (bags[0].parent / ".bag.lock").is_file()
+    lock = bags[0].parent / ".bag.lock"
+    assert lock.is_file()
+    at_once({"progress": False}, {"progress": False, "force": True})   # a cache fill beside `voxslam simulate`
+    assert len(calls) == 2 and overlapped == [False, False]
+    lock.unlink()
+    assert generate.simulate_default(progress=False) == bags[0] and len(calls) == 2 and not lock.exists()
+    # a bag of the user's outside the cache gets no lock file beside it
+    generate.simulate_default(tmp_path.parent / f"{tmp_path.name}-mine" / "seq", progress=False)
+    assert not (tmp_path.parent / f"{tmp_path.name}-mine" / ".seq.lock").exists()
+    assert "waiting" not in capsys.readouterr().err
 
 
 def test_simulate_replaces_only_a_simulated_sequence(tmp_path, monkeypatch):

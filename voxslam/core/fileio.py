@@ -53,24 +53,44 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs):
 
 
 @contextlib.contextmanager
-def exclusive_lock(path: str | os.PathLike):
+def exclusive_lock(path: str | os.PathLike, on_wait=None):
     """Hold an exclusive advisory lock on the file ``path`` for the ``with`` block: another
     process (or thread) entering a block with the same ``path`` waits until this one leaves,
     so a check-then-write of a cache (is the sequence there? if not, write it) runs once, not
-    twice at the same time. The file is created empty if missing and left in place (removing
-    it would let a third process lock a new file while the second holds the old one). POSIX
-    ``flock``; where ``fcntl`` is missing (Windows) the block runs unlocked."""
+    twice at the same time. ``on_wait()`` (optional) is called once if the lock is held
+    elsewhere, before waiting for it (to say why nothing happens). Not re-entrant: a block
+    nested in one on the same ``path`` waits for ever.
+
+    The file is created empty if missing (permissions 0666 less the umask, so other users can
+    lock it too) and left in place: removing it would let a third process lock a new file while
+    the second holds the old one. Where the file cannot be opened (a read-only folder, another
+    user's file), or ``fcntl`` is missing (Windows), the block runs unlocked: a writer that
+    cannot create a file there fails on its own, with its own error. POSIX ``flock``, released
+    when the process ends, however it ends."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if fcntl is None:
+    descriptor = None
+    if fcntl is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            descriptor = os.open(path, os.O_RDONLY | os.O_CREAT, 0o666)
+        except OSError:
+            descriptor = None
+    if descriptor is None:
         yield
         return
-    with open(path, "a") as handle:
-        fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
+    try:
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if on_wait is not None:
+                on_wait()
+            fcntl.flock(descriptor, fcntl.LOCK_EX)
         try:
             yield
         finally:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+            fcntl.flock(descriptor, fcntl.LOCK_UN)
+    finally:
+        os.close(descriptor)
 
 
 def current_umask() -> int:

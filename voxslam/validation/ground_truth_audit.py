@@ -60,6 +60,7 @@ from ..core.frame import Frame
 from ..localization.preprocess import downsample, estimate_normals, range_filter, to_open3d
 from ..localization.registration import pose_distance, register
 from ..loops.graph import PoseGraph, optimize
+from .metrics._inputs import as_poses
 
 __all__ = ["GroundTruthStep", "audit_ground_truth", "audit_revisits", "audit_baselines", "relative_rotations",
            "rotation_gain", "suspect_steps", "corrected_ground_truth", "jumped_ground_truth",
@@ -176,36 +177,43 @@ def audit_baselines(frames: Iterable[Frame], delta: int, stride: int = 1, voxel:
                     max_distance: float = AUDIT_MAX_DISTANCE, max_range: float = AUDIT_MAX_RANGE) -> list[GroundTruthStep]:
     """:func:`audit_ground_truth` over a longer baseline: frame ``k + delta`` registered onto
     frame ``k`` (every ``stride``-th ``k``) from the ground truth's relative pose, an ICP at
-    ``max_distance`` then at half of it. What the depth alone says the camera did over
-    ``delta`` frames, for :func:`rotation_gain` (one step's few tenths of a degree are within
-    the depth's noise; ten steps' few degrees are not).
+    ``max_distance`` then at half of it, the fits measured within a quarter of it. What the
+    depth alone says the camera did over ``delta`` frames, for :func:`rotation_gain` (one
+    step's few tenths of a degree are within the depth's noise; ten steps' few degrees are not).
 
     Raises:
-        InputError: ``delta`` or ``stride`` below 1, or no pair (``delta`` >= the frame count).
+        InputError: ``delta`` or ``stride`` not a whole number >= 1, or no pair (``delta`` >= the
+            frame count); a frame without a finite 4x4 ground-truth pose.
     """
-    if isinstance(delta, bool) or int(delta) != delta or delta < 1 or isinstance(stride, bool) or int(stride) != stride \
-            or stride < 1:
-        raise InputError(f"the baseline audit needs a whole delta >= 1 and stride >= 1 (frames), got delta={delta!r}, "
-                         f"stride={stride!r}")
+    delta, stride = _whole(delta, "delta"), _whole(stride, "stride")
     clouds, poses, indices = _prepare(frames, voxel, max_range)
-    if int(delta) >= len(clouds):
-        raise InputError(f"a baseline of {delta} frames needs more than {delta} frames, got {len(clouds)}")
+    if delta >= len(clouds):
+        raise InputError(f"a baseline of delta={delta} frames needs more than {delta} frames, got {len(clouds)}")
     targets: dict = {}
-    return [_audit_pair(clouds, poses, indices, k, k + int(delta), voxel, (max_distance, max_distance / 2),
-                        max_distance / 4, targets) for k in range(0, len(clouds) - int(delta), int(stride))]
+    return [_audit_pair(clouds, poses, indices, k, k + delta, voxel, (max_distance, max_distance / 2),
+                        max_distance / 4, targets) for k in range(0, len(clouds) - delta, stride)]
 
 
 def relative_rotations(poses: np.ndarray, delta: int, skip: Iterable[int] = ()) -> tuple[np.ndarray, np.ndarray]:
-    """The rotations ``k_R_k+delta`` (M, 3, 3) of (N, 4, 4) ``world_T_sensor`` poses and their
-    first positions ``k`` (M,), leaving out every pair that spans a step of ``skip`` (positions
-    ``j`` of steps ``j -> j+1``: a ground-truth jump that is not the camera's motion)."""
-    poses = np.asarray(poses, dtype=np.float64)
-    if isinstance(delta, bool) or int(delta) != delta or not 1 <= delta < len(poses):
-        raise InputError(f"delta must be a whole number of frames from 1 to {len(poses) - 1}, got {delta!r}")
-    delta = int(delta)
+    """The rotations ``k_R_k+delta`` (M, 3, 3; the sensor frame of ``k``) of (N, 4, 4)
+    ``world_T_sensor`` poses and their first positions ``k`` (M,), leaving out every pair that
+    spans a step of ``skip`` (positions ``j`` of steps ``j -> j+1``: a ground-truth jump that is
+    not the camera's motion).
+
+    Raises:
+        InputError: ``delta`` not a whole number from 1 to N - 1, or an entry of ``skip`` not a
+            whole number >= 0. MetricsError: ``poses`` not finite rigid (N, 4, 4) poses.
+    """
+    poses = as_poses(poses, "poses")
+    delta = _whole(delta, "delta")
+    if delta >= len(poses):
+        raise InputError(f"delta must be a whole number of frames from 1 to {len(poses) - 1} (N - 1), got {delta}")
+    if skip is None or isinstance(skip, (str, bytes)):
+        raise InputError(f"skip must be a list of step positions (whole numbers), got {skip!r}")
     skipped = np.zeros(len(poses) - delta, dtype=bool)
     for j in skip:
-        skipped[max(0, int(j) - delta + 1):max(0, int(j) + 1)] = True
+        j = _whole(j, "each position of skip", minimum=0)
+        skipped[max(0, j - delta + 1):j + 1] = True
     first = np.flatnonzero(~skipped)
     rotations = np.swapaxes(poses[first, :3, :3], 1, 2) @ poses[first + delta, :3, :3]
     return rotations, first
@@ -214,25 +222,58 @@ def relative_rotations(poses: np.ndarray, delta: int, skip: Iterable[int] = ()) 
 def rotation_gain(estimated: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """How much of the reference's rotation the estimate makes, per axis of the sensor frame:
     for (M, 3, 3) relative rotations of the same pairs (e.g. :func:`relative_rotations` of an
-    estimate and of its ground truth), the least-squares slope of the estimate's rotation-vector
-    component on the reference's, axis by axis (3,). 1 on every axis: the same motion; 0.9 on x
-    (the camera's tilt, for an optical frame): the estimate tilts the camera 10 % less than the
-    reference does. Over one-frame pairs the reference's own noise pulls the slope below 1;
-    over ten frames it averages out (7-Scenes, ``benchmarks/ground_truth_audit.py --rotation-gain 10``).
+    estimate and of its ground truth), the least-squares slope through the origin of the
+    estimate's rotation-vector component on the reference's, axis by axis (3,). 1 on every
+    axis: the same motion; 0.9 on x (the camera's tilt, for an optical frame): the estimate
+    tilts the camera 10 % less than the reference does. Over one-frame pairs the reference's
+    own noise is a large part of each rotation and pulls the slope below 1; over ten frames the
+    rotations are about ten times larger and the noise's share small (7-Scenes,
+    ``benchmarks/ground_truth_audit.py --rotation-gain 10``).
 
     Raises:
-        InputError: the two differ in shape, or the reference does not rotate about an axis.
+        InputError: either is not a non-empty (M, 3, 3) stack of finite rotations, the two differ
+            in length, or the reference does not rotate about an axis.
     """
-    estimated, reference = np.asarray(estimated, dtype=np.float64), np.asarray(reference, dtype=np.float64)
-    if estimated.shape != reference.shape or estimated.ndim != 3 or estimated.shape[1:] != (3, 3):
-        raise InputError(f"rotation_gain takes two (M, 3, 3) stacks of the same pairs, got {estimated.shape} and "
-                         f"{reference.shape}")
+    estimated, reference = _rotations(estimated, "estimated"), _rotations(reference, "reference")
+    if len(estimated) != len(reference):
+        raise InputError(f"rotation_gain takes the same pairs twice: estimated has {len(estimated)} rotations, "
+                         f"reference {len(reference)}")
     est, ref = se3.matrix_to_rotvec(estimated), se3.matrix_to_rotvec(reference)
     power = np.sum(ref ** 2, axis=0)
     if not (power > 0).all():
-        raise InputError(f"the reference does not rotate about axis {'xyz'[int(np.argmin(power))]} over these pairs: "
-                         "no gain to measure")
+        raise InputError(f"reference does not rotate about axis {'xyz'[int(np.argmin(power))]} over these "
+                         f"{len(reference)} pairs: no gain to measure")
     return np.sum(est * ref, axis=0) / power
+
+
+def _whole(value, name: str, minimum: int = 1) -> int:
+    """``value`` as an int of at least ``minimum``, else an InputError naming ``name``."""
+    try:
+        ok = (not isinstance(value, (bool, np.bool_, str, bytes)) and float(value) == int(value)
+              and int(value) >= minimum)
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise InputError(f"{name} must be a whole number >= {minimum} (frames), got {value!r}")
+    return int(value)
+
+
+def _rotations(value, name: str) -> np.ndarray:
+    """(M, 3, 3) float64 rotations, M >= 1, each finite and orthonormal with determinant +1."""
+    try:
+        rotations = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected an (M, 3, 3) stack of rotation matrices, got {type(value).__name__}") from None
+    if rotations.ndim != 3 or rotations.shape[1:] != (3, 3) or len(rotations) == 0:
+        raise InputError(f"{name}: expected a non-empty (M, 3, 3) stack of rotation matrices, got shape "
+                         f"{rotations.shape}")
+    poses = np.tile(np.eye(4), (len(rotations), 1, 1))
+    poses[:, :3, :3] = rotations
+    bad = se3.first_non_rigid(poses, rotation_tol=se3.USER_ROTATION_TOL)
+    if bad is not None:
+        raise InputError(f"{name}: entry {bad} is not a rotation (finite, orthonormal, determinant +1): "
+                         f"{np.round(rotations[bad], 6).tolist()}")
+    return rotations
 
 
 def _prepare(frames: Iterable[Frame], voxel: float, max_range: float) -> tuple[list, list, list]:

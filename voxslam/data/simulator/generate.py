@@ -40,7 +40,9 @@ surface sampling. Same seed, same bytes of every frame.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -324,21 +326,34 @@ def simulate_default(out=None, seed: int = 0, force: bool = False, progress: boo
 
     ``out`` defaults to :func:`default_sequence_path`. A cached bag is reused when its
     ``sequence.yaml`` matches the seed, :data:`DEFAULT_OPTIONS` and the generator
-    version. Prints nothing itself (only the progress bar when ``progress``). Without
-    ``force`` the check and the generation hold a lock (:func:`~voxslam.core.fileio.exclusive_lock`,
-    the hidden file ``.<bag name>.lock`` beside the bag): a second caller waits, then reuses it.
+    version. Prints nothing itself (only the progress bar, and a line if it waits for another
+    process, when ``progress``). A bag under :func:`data_dir` (the cache) is checked and
+    generated under a lock (:func:`~voxslam.core.fileio.exclusive_lock` on the hidden file
+    ``.<bag name>.lock`` beside it): a second caller waits, then reuses the first's sequence.
     """
     bag = checked_output(out) if out is not None else default_sequence_path()
-    if force:
-        simulate(bag, seed=seed, progress=progress, **DEFAULT_OPTIONS)
+    if not force and is_current(bag, seed):
         return bag
-    # a cache fill: two processes opening the built-in sequence on a fresh clone at once (two
-    # notebooks, the tests on two workers) would both simulate it, and the second's bag would
-    # replace the folder the first is reading; the lock makes the second wait and reuse it
-    with exclusive_lock(bag.parent / f".{bag.name}.lock"):
-        if not is_current(bag, seed):
+    # two processes filling the cache at once (two notebooks on a fresh clone, the tests on two
+    # workers, `voxslam simulate` beside a notebook) would both simulate it, and the second's
+    # bag would replace the folder the first is reading
+    with _cache_lock(bag, progress):
+        if force or not is_current(bag, seed):
             simulate(bag, seed=seed, progress=progress, **DEFAULT_OPTIONS)
     return bag
+
+
+def _cache_lock(bag: Path, progress: bool):
+    """:func:`~voxslam.core.fileio.exclusive_lock` for a bag under :func:`data_dir`; nothing
+    (no file beside it) for a bag of the user's elsewhere."""
+    bag = bag.resolve()
+    if not bag.is_relative_to(data_dir().resolve()):
+        return contextlib.nullcontext()
+
+    def waiting() -> None:
+        if progress:
+            print(f"waiting for another process that is simulating {bag}", file=sys.stderr, flush=True)
+    return exclusive_lock(bag.parent / f".{bag.name}.lock", on_wait=waiting)
 
 
 def describe_metadata(meta: dict) -> str:
