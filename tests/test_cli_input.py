@@ -256,6 +256,25 @@ def test_seed_is_kept_in_the_runs_config(tmp_path, capsys):
     assert "argument --seed: must be at least 0, got -1" in capsys.readouterr().err
 
 
+def test_ctrl_c_while_the_command_line_imports_is_one_line_and_status_130():
+    """Before: Ctrl-C in the first seconds of a command (the imports of numpy, Open3D, numba)
+    printed a traceback from inside an import. The command line's import of the package now
+    holds a handler that prints one line and exits 130, until console_main puts Python's
+    back; a program that imports voxslam keeps its own (KeyboardInterrupt)."""
+    interrupt = "import os, signal; os.kill(os.getpid(), signal.SIGINT); import time; time.sleep(5)"
+    as_cli = subprocess.run([sys.executable, "-c", f"import sys; sys.argv[0] = 'voxslam'; import voxslam; {interrupt}"],
+                            capture_output=True, text=True, timeout=120)
+    assert as_cli.returncode == 130 and as_cli.stderr == "voxslam: interrupted\n", as_cli.stderr
+    as_library = subprocess.run([sys.executable, "-c", f"import voxslam; {interrupt}"], capture_output=True, text=True,
+                                timeout=120)
+    assert "KeyboardInterrupt" in as_library.stderr and as_library.returncode != 0
+    restored = subprocess.run([sys.executable, "-c", (
+        "import signal, sys; sys.argv = ['voxslam']; from voxslam import cli; "
+        "cli.main = lambda: 0 if signal.getsignal(signal.SIGINT) is signal.default_int_handler else 5; "
+        "raise SystemExit(cli.console_main())")], capture_output=True, text=True, timeout=120)
+    assert restored.returncode == 0, restored.stderr
+
+
 def test_sigterm_removes_the_half_written_sequence(tmp_path):
     """Before: SIGTERM during ``voxslam simulate`` ended the process at once, leaving its hidden
     temporary bag (about 100 MB) beside the output. Now the command stops with status 143 and

@@ -9,11 +9,28 @@ Quick start::
 """
 
 import os as _os
+import signal as _signal
+import sys as _sys
 import time as _time
 
 #: ``time.perf_counter()`` when the package began importing: the command line reports its
 #: start-up time (imports, Python to the first line of the command) from it
 IMPORT_STARTED = _time.perf_counter()
+
+
+def _interrupted_while_importing(signum, frame) -> None:
+    _sys.stderr.write("voxslam: interrupted\n")
+    _sys.stderr.flush()
+    _os._exit(130)
+
+
+# Ctrl-C while the command line imports the package (numpy, Open3D, numba: seconds, before any
+# command has started or written anything) ends it with one line and the shell's status 130, not
+# a traceback from inside an import. Only for the command line (the `voxslam` script, or
+# `python -m voxslam...`, which imports the package while sys.argv[0] is "-m"): a notebook or a
+# program importing voxslam keeps its own handler. cli.console_main puts Python's back first.
+if _os.path.basename(_sys.argv[0] if _sys.argv else "") in ("voxslam", "-m"):
+    _signal.signal(_signal.SIGINT, _interrupted_while_importing)
 
 # Open3D, imported in a Jupyter kernel, starts its WebRTC visualizer and prints a banner in
 # every notebook's first cell; voxslam draws with matplotlib and plotly and never uses it (a user

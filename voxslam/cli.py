@@ -413,6 +413,7 @@ def console_main() -> int:
     time; measured 0.45 -> 0.07 s). Every file is closed by then; the memory goes back with
     the process. Not in :func:`main`, which tests and notebooks call in a living process; nor
     the SIGTERM handler (:class:`Terminated`), which is the process's to set."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)   # the package's import-time handler goes
     signal.signal(signal.SIGTERM, _raise_terminated)
     code = main()
     gc.freeze()
