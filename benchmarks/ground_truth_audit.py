@@ -104,16 +104,16 @@ def print_revisits(frames: list, split: int, stride: int, top: int) -> None:
               f"{v.correction_deg:5.2f}  {v.fitness_gt:7.3f} -> {v.fitness_depth:.3f}")
 
 
-def print_rotation_gain(frames: list, delta: int, est: np.ndarray, jumps: list[int]) -> None:
+def print_rotation_gain(frames: list, gt: np.ndarray, delta: int, est: np.ndarray, jumps: list[int]) -> None:
     """Per-axis rotation gain over ``delta`` frames of the default's estimate and of the depth
     alone (every third pair registered from the ground truth's relative pose) against the
-    ground truth, leaving out the pairs that span a jumped step (``jumps``)."""
-    gt = np.asarray([f.gt_pose for f in frames])
+    ground truth ``gt``, leaving out the pairs that span a jumped step (``jumps``)."""
     est_rot, first = relative_rotations(est, delta, skip=jumps)
     gt_rot, _ = relative_rotations(gt, delta, skip=jumps)
+    kept = set(first.tolist())   # the pairs relative_rotations kept: none spans a jump
     t0 = time.perf_counter()
     pairs = [s for s in audit_baselines(frames, delta, stride=3)
-             if s.valid and s.fitness_depth >= 0.5 and not any(s.index <= j < s.next_index for j in jumps)]
+             if s.valid and s.fitness_depth >= 0.5 and s.index in kept]
     fmt = lambda g: " / ".join(f"{v:.3f}" for v in g)  # noqa: E731
     print(f"rotation gain over {delta} frames against the ground truth (about the sensor's x / y / z: tilt / pan / "
           f"roll; 1 = the same rotation), pairs spanning {len(jumps)} jumped steps left out:")
@@ -178,7 +178,7 @@ def main() -> None:
     print(f"ATE [m]: corrected ground truth vs as given {ate(corrected, gt):.4f}; default method (loop closure on) "
           f"vs as given {ate(est, gt):.4f}, vs corrected {ate(est, corrected):.4f}")
     if args.rotation_gain is not None:
-        print_rotation_gain(frames, args.rotation_gain, est, [s.index for s in suspects])
+        print_rotation_gain(frames, gt, args.rotation_gain, est, [s.index for s in suspects])
     if args.pose_graph is not None:
         print_pose_graph(frames, args.pose_graph, est)
 

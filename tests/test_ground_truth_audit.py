@@ -242,12 +242,7 @@ def test_the_rotation_gain_finds_an_estimate_that_tilts_less():
             rotation_gain(bad, rotations)
 
 
-def _tum_poses(path) -> tuple[np.ndarray, np.ndarray]:
-    """Stamps (s) and (N, 4, 4) poses of a TUM trajectory file (``t tx ty tz qx qy qz qw``)."""
-    rows = np.loadtxt(path, comments="#")
-    return rows[:, 0], np.stack([se3.make_pose(se3.quat_to_matrix(q), t) for q, t in zip(rows[:, 4:8], rows[:, 1:4])])
-
-
+@pytest.mark.filterwarnings("ignore:.*appear on more than one line")   # fr2/desk's ground truth repeats one stamp
 @pytest.mark.parametrize("estimate, truth", [("freiburg1_xyz-rgbdslam.txt", "freiburg1_xyz-groundtruth.txt"),
                                              ("fr2_desk_ORB.txt", "fr2_desk_groundtruth.txt")])
 def test_slam_on_a_kinect_turns_the_camera_as_far_as_motion_capture_does(trajectories_dir, estimate, truth):
@@ -255,10 +250,9 @@ def test_slam_on_a_kinect_turns_the_camera_as_far_as_motion_capture_does(traject
     with: two SLAM estimates from other Kinects against motion capture (TUM RGB-D: RGBD-SLAM
     on fr1/xyz, ORB-SLAM on fr2/desk) make 1.036 / 0.982 / 1.023 and 0.973 / 0.989 / 1.022 of
     its rotation over 10 frames, tilt / pan / roll, within 4 % where 7-Scenes is 11 % off."""
-    est_stamps, est = _tum_poses(trajectories_dir / estimate)
-    ref_stamps, ref = _tum_poses(trajectories_dir / truth)
-    i, j = metrics.associate(est_stamps, ref_stamps, max_diff=0.01)
-    gain = rotation_gain(relative_rotations(est[i], 10)[0], relative_rotations(ref[j], 10)[0])
+    est, ref = voxslam.Trajectory.read(trajectories_dir / estimate), voxslam.Trajectory.read(trajectories_dir / truth)
+    i, j = metrics.associate(est.stamps, ref.stamps, max_diff=0.01)
+    gain = rotation_gain(relative_rotations(est.poses[i], 10)[0], relative_rotations(ref.poses[j], 10)[0])
     assert len(i) > 700 and np.all(np.abs(gain - 1.0) < 0.05), gain
 
 

@@ -79,10 +79,10 @@ def run_folder_name(name: str, now: float | None = None) -> str:
     readable = name.replace("+", "_").replace("[", "_").replace(":", "-").replace("]", "")   # sim[10:901] -> sim_10-901
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in readable)
     safe = re.sub("_+", "_", safe).strip("_") or "run"
-    if len(safe.encode("utf-8", "surrogateescape")) > MAX_NAME_BYTES:   # a folder name has 255 bytes at most,
-        digest = hashlib.sha256(name.encode("utf-8", "surrogateescape")).hexdigest()[:8]   # ".partial-" + 8 around it
-        head = safe.encode("utf-8", "surrogateescape")[:MAX_NAME_BYTES - 9].decode("utf-8", "ignore")
-        safe = f"{head}_{digest}"
+    encoded = safe.encode("utf-8", "surrogateescape")
+    if len(encoded) > MAX_NAME_BYTES:   # a folder name has 255 bytes at most, ".partial-" + 8 around it
+        digest = hashlib.sha256(name.encode("utf-8", "surrogateescape")).hexdigest()[:8]
+        safe = f"{encoded[:MAX_NAME_BYTES - 9].decode('utf-8', 'ignore')}_{digest}"
     return f"{stamp}_{safe}"
 
 
